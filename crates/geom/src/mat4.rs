@@ -311,7 +311,8 @@ impl Mat4 {
         Mat4 { m: o }
     }
 
-    /// Checks that the matrix is finite, affine and non-singular.
+    /// Checks that the matrix is finite, affine (last row (0, 0, 0, 1) within 1e-9) and
+    /// non-singular.
     pub fn check_affine(&self) -> Result<(), PoseError> {
         for (row, r) in self.m.iter().enumerate() {
             for (col, v) in r.iter().enumerate() {
@@ -320,8 +321,11 @@ impl Mat4 {
                 }
             }
         }
+        // An inverse computed as adjoint / determinant (as VTK does) leaves the last row a
+        // few ulps away from (0, 0, 0, 1); that is still affine.
         let last = self.m[3];
-        if last != [0.0, 0.0, 0.0, 1.0] {
+        let ideal = [0.0, 0.0, 0.0, 1.0];
+        if last.iter().zip(ideal).any(|(a, b)| (a - b).abs() > 1e-9) {
             return Err(PoseError::NotAffine(last));
         }
         let det = self.determinant();

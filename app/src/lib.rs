@@ -1,0 +1,92 @@
+//! The `echo3d` application: command-line subcommands over the library crates. The binary
+//! (`main.rs`) only parses arguments, installs logging and calls [`run`].
+
+pub mod bench;
+pub mod data;
+pub mod pipeline;
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand};
+
+/// echo3d: live 3D freehand ultrasound.
+#[derive(Debug, Parser)]
+#[command(name = "echo3d", version, about)]
+pub struct Cli {
+    /// The subcommand; none starts the GUI.
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+/// Subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Reconstruct a PLUS sequence into a volume (.mha / .nrrd).
+    Reconstruct {
+        /// PLUS configuration XML with a <VolumeReconstruction> element.
+        #[arg(long)]
+        config: PathBuf,
+        /// Tracked frames (.igs.mha or .igs.nrrd).
+        #[arg(long)]
+        seq: PathBuf,
+        /// Output volume (.mha, .mhd or .nrrd).
+        #[arg(long)]
+        out: PathBuf,
+        /// Method; default: the one the config names (PLUS's paste).
+        #[arg(long, value_enum)]
+        method: Option<pipeline::MethodArg>,
+        /// Threads per frame (0 = all cores). Results do not depend on it.
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Print one JSON line with counts, grid and timings.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Benchmarks: `recon`.
+    Bench {
+        /// Which benchmark.
+        name: String,
+        /// Print JSON lines.
+        #[arg(long)]
+        json: bool,
+        /// Minimum seconds per case.
+        #[arg(long, default_value_t = 1.0)]
+        min_secs: f64,
+    },
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        None => anyhow::bail!(
+            "the live GUI is not built yet; available now: `echo3d reconstruct` and `echo3d bench recon` (see `echo3d --help`)"
+        ),
+        Some(Command::Reconstruct { config, seq, out, method, threads, json }) => {
+            let threads = if threads == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { threads };
+            let report = pipeline::reconstruct_files(&config, &seq, &out, method, threads)?;
+            if json {
+                println!("{}", report.to_json());
+            } else {
+                for w in &report.warnings {
+                    eprintln!("warning: {w}");
+                }
+                println!(
+                    "{}: {} of {} frames ({} skipped), {:?} voxels, {:.1} ms ({:.2} ms/frame), {:.1}% non-zero",
+                    out.display(),
+                    report.frames_used,
+                    report.frames,
+                    report.frames - report.frames_used,
+                    report.grid.dims,
+                    report.total_ms,
+                    report.insert_ms / report.frames_used.max(1) as f64,
+                    100.0 * report.nonzero_fraction
+                );
+            }
+            Ok(())
+        }
+        Some(Command::Bench { name, json, min_secs }) => match name.as_str() {
+            "recon" => bench::recon(json, min_secs),
+            other => anyhow::bail!("unknown benchmark `{other}` (available: recon)"),
+        },
+    }
+}

@@ -1,0 +1,139 @@
+//! The paper's backward mapping (section 2.1): walk the voxels of the slab between the
+//! last two slices and interpolate linearly between the two slices' bilinear samples,
+//! weighted by the voxel's distance to each plane. Only C0 continuous, but fast.
+
+use geom::{Mat4, Vec3, VoxelBox};
+
+use crate::kernel::{accumulate, for_each_part, normalise, slice_axes, UpdatePolicy};
+use crate::plus::ImageMask;
+use crate::{Frame, ReconBuffer, Sample};
+
+/// A frame kept for the next backward step (pixels copied).
+#[derive(Clone, Debug)]
+pub struct KeptFrame<T> {
+    /// Width, pixels.
+    pub width: usize,
+    /// Height, pixels.
+    pub height: usize,
+    /// Samples.
+    pub pixels: Vec<T>,
+    /// Pixel to reference mm.
+    pub reference_from_image: Mat4,
+}
+
+impl<T: Sample> KeptFrame<T> {
+    /// Copies a frame.
+    pub fn from_frame(f: &Frame<'_, T>) -> Self {
+        KeptFrame { width: f.width, height: f.height, pixels: f.pixels.to_vec(), reference_from_image: f.reference_from_image }
+    }
+}
+
+/// Pixel coordinates and signed elevation distance (mm) of reference points for one slice.
+struct Projector<'a, T> {
+    /// (px, py, elevation_mm) from reference mm.
+    image_from_reference: Mat4,
+    width: usize,
+    height: usize,
+    pixels: &'a [T],
+    mask: &'a ImageMask,
+}
+
+impl<T: Sample> Projector<'_, T> {
+    fn new<'a>(pose: &Mat4, width: usize, height: usize, pixels: &'a [T], mask: &'a ImageMask) -> Option<Projector<'a, T>> {
+        let n = slice_axes(pose)[2];
+        let m = Mat4::from_axes(pose.column(0), pose.column(1), n, pose.column(3));
+        Some(Projector { image_from_reference: m.inverse()?, width, height, pixels, mask })
+    }
+
+    /// (value, elevation distance) of a reference point, when it projects inside the mask.
+    #[inline]
+    fn sample(&self, p: Vec3) -> Option<(f32, f64)> {
+        let q = self.image_from_reference.transform_point(p);
+        let (x, y) = (q.x, q.y);
+        if !(x >= 0.0 && y >= 0.0 && x <= (self.width - 1) as f64 && y <= (self.height - 1) as f64) {
+            return None;
+        }
+        if !self.mask.contains(self.width, self.height, x.round() as i64, y.round() as i64) {
+            return None;
+        }
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
+        let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
+        let px = |i: usize, j: usize| self.pixels[j * self.width + i].to_f64() as f32;
+        let top = px(x0, y0) * (1.0 - fx) + px(x1, y0) * fx;
+        let bottom = px(x0, y1) * (1.0 - fx) + px(x1, y1) * fx;
+        Some((top * (1.0 - fy) + bottom * fy, q.z))
+    }
+}
+
+/// Fills the slab between `prev` (if any) and `frame`. With no previous frame, voxels
+/// within half a voxel of the slice take its value. Returns the voxels touched.
+pub(crate) fn backward_frame<T: Sample>(
+    buffer: &mut ReconBuffer<T>,
+    prev: Option<&KeptFrame<T>>,
+    frame: &Frame<'_, T>,
+    mask: &ImageMask,
+    policy: UpdatePolicy,
+    threads: usize,
+) -> VoxelBox {
+    buffer.ensure_kernel_buffers();
+    let grid = buffer.grid;
+    let Some(cur) = Projector::new(&frame.reference_from_image, frame.width, frame.height, frame.pixels, mask) else {
+        return VoxelBox::EMPTY;
+    };
+    let prev_proj = prev.and_then(|p| Projector::new(&p.reference_from_image, p.width, p.height, &p.pixels, mask));
+    let half_voxel = 0.5 * grid.spacing_mm.x.max(grid.spacing_mm.y).max(grid.spacing_mm.z);
+    let mut bounds = frame.full_quad().bounds();
+    if let Some(p) = prev {
+        let f = Frame { number: 0, width: p.width, height: p.height, pixels: &p.pixels, reference_from_image: p.reference_from_image };
+        bounds = bounds.union(&f.full_quad().bounds());
+    }
+    let pad = Vec3::new(half_voxel, half_voxel, half_voxel);
+    let region = grid.voxels_within(bounds.min - pad, bounds.max + pad);
+    if region.is_empty() {
+        return region;
+    }
+    let tag = frame.number.saturating_add(1);
+    let (nx, ny) = (grid.dims[0], grid.dims[1]);
+    let touched = std::sync::Mutex::new(VoxelBox::EMPTY);
+    for_each_part(buffer, region.lo[2] as usize, region.hi[2] as usize + 1, threads, |part| {
+        let mut local = VoxelBox::EMPTY;
+        for k in region.lo[2].max(part.z0)..=region.hi[2].min(part.z1 - 1) {
+            for j in region.lo[1]..=region.hi[1] {
+                for i in region.lo[0]..=region.hi[0] {
+                    let x = grid.voxel_centre(i as usize, j as usize, k as usize);
+                    let Some((vc, dc)) = cur.sample(x) else { continue };
+                    let value = match &prev_proj {
+                        None => {
+                            if dc.abs() > half_voxel {
+                                continue;
+                            }
+                            vc
+                        }
+                        Some(pp) => {
+                            let Some((vp, dp)) = pp.sample(x) else { continue };
+                            if dp * dc > 0.0 && dc.abs() > half_voxel {
+                                continue;
+                            }
+                            let (ap, ac) = (dp.abs(), dc.abs());
+                            if dp * dc > 0.0 || ap + ac == 0.0 {
+                                vc
+                            } else {
+                                ((ac * vp as f64 + ap * vc as f64) / (ap + ac)) as f32
+                            }
+                        }
+                    };
+                    let o = ((k - part.z0) as usize * ny + j as usize) * nx + i as usize;
+                    accumulate(policy, tag, value, 1.0, &mut part.sum[o], &mut part.weight[o], &mut part.age[o], &mut part.acc[o]);
+                    local.include([i, j, k]);
+                }
+            }
+        }
+        if let Ok(mut t) = touched.lock() {
+            *t = t.union(&local);
+        }
+    });
+    let touched = touched.into_inner().unwrap_or(VoxelBox::EMPTY);
+    normalise(buffer, &touched);
+    touched
+}

@@ -1,0 +1,92 @@
+//! The reconstruction buffer (paper figure 5): voxel values in the reference frame, PLUS's
+//! u16 accumulator (also our hit counter, hence coverage), and for the paper's kernels a
+//! weighted sum, a weight accumulator for normalisation and an age buffer (frame number
+//! of the last write) that drives the update policies.
+
+use geom::{Slab, VoxelBox};
+
+use crate::{Grid, ReconError, Sample};
+
+/// What an insert touched, for the renderer: only this needs re-shading and re-sampling.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DirtyRegion {
+    /// Voxels whose values may have changed.
+    pub voxels: VoxelBox,
+    /// The slab between the previous and the current slice (reference mm).
+    pub slab: Slab,
+}
+
+/// Voxels reached by at least one frame versus all voxels.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Coverage {
+    /// Voxels some frame reached.
+    pub reached: u64,
+    /// All voxels.
+    pub total: u64,
+}
+
+impl Coverage {
+    /// Reached fraction, 0..1.
+    pub fn fraction(&self) -> f64 {
+        if self.total == 0 {
+            0.0
+        } else {
+            self.reached as f64 / self.total as f64
+        }
+    }
+}
+
+/// Voxel storage for one grid.
+#[derive(Clone, Debug)]
+pub struct ReconBuffer<T> {
+    /// The grid.
+    pub grid: Grid,
+    /// Voxel values, x fastest.
+    pub values: Vec<T>,
+    /// PLUS accumulator: 256 per full-weight pixel, saturating at 65535; 0 = never reached.
+    pub acc: Vec<u16>,
+    /// Paper kernels: sum of weight * value (empty until a kernel method runs).
+    pub sum: Vec<f32>,
+    /// Paper kernels: sum of weights.
+    pub weight: Vec<f32>,
+    /// Paper kernels: 1 + number of the last frame that wrote the voxel; 0 = never.
+    pub age: Vec<u32>,
+}
+
+impl<T: Sample> ReconBuffer<T> {
+    /// A zeroed buffer.
+    pub fn new(grid: Grid) -> Result<Self, ReconError> {
+        let n = grid.voxel_count();
+        Ok(ReconBuffer { grid, values: vec![T::default(); n], acc: vec![0; n], sum: Vec::new(), weight: Vec::new(), age: Vec::new() })
+    }
+
+    /// Allocates the kernel accumulators on first use.
+    pub(crate) fn ensure_kernel_buffers(&mut self) {
+        let n = self.grid.voxel_count();
+        if self.sum.len() != n {
+            self.sum = vec![0.0; n];
+            self.weight = vec![0.0; n];
+            self.age = vec![0; n];
+        }
+    }
+
+    /// Clears everything (the grid stays).
+    pub fn reset(&mut self) {
+        self.values.fill(T::default());
+        self.acc.fill(0);
+        self.sum.fill(0.0);
+        self.weight.fill(0.0);
+        self.age.fill(0);
+    }
+
+    /// How many voxels some frame reached.
+    pub fn coverage(&self) -> Coverage {
+        let reached = self.acc.iter().filter(|&&a| a != 0).count() as u64;
+        Coverage { reached, total: self.acc.len() as u64 }
+    }
+
+    /// True when no frame reached voxel (i, j, k).
+    pub fn is_hole(&self, i: usize, j: usize, k: usize) -> bool {
+        self.acc[self.grid.index(i, j, k)] == 0
+    }
+}

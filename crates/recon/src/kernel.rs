@@ -1,0 +1,287 @@
+//! The paper's forward mapping (section 2.1, figure 5): each pixel is spread over the
+//! voxels around it with an anisotropic octahedral kernel attached to the slice (long axis
+//! along the elevation direction), its coefficients computed for each slice orientation;
+//! a weight accumulator normalises the result and an age buffer decides how a re-sweep
+//! mixes with what is already there (update policies).
+
+use rayon::prelude::*;
+
+use geom::{Vec3, VoxelBox};
+
+use crate::plus::ImageMask;
+use crate::{Frame, Grid, ReconBuffer, Sample};
+
+/// How a new frame's contribution mixes with older data in a voxel (paper section 1.3).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum UpdatePolicy {
+    /// "Complete replace": a voxel last written more than `stale_after_frames` frames ago
+    /// is cleared before the new contribution, so a re-sweep replaces the old sweep.
+    CompleteReplace {
+        /// Frames after which data count as stale.
+        stale_after_frames: u32,
+    },
+    /// "Replace by weighted average": old contributions are down-weighted by
+    /// `2^(-age / half_life_frames)` before the new one is added (infinite = plain mean).
+    WeightedAverage {
+        /// Frames after which old data weigh half.
+        half_life_frames: f32,
+    },
+}
+
+impl Default for UpdatePolicy {
+    fn default() -> Self {
+        UpdatePolicy::WeightedAverage { half_life_frames: 64.0 }
+    }
+}
+
+/// The octahedral kernel: `w = 1 - |u|/a - |v|/b - |e|/c` for offsets (u, v, e) along the
+/// slice's lateral, axial and elevation axes, with half-widths a, b, c.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OctahedralKernel {
+    /// Full widths (lateral, axial, elevation), mm. The paper: about 3 x 3 x 6.
+    pub size_mm: [f64; 3],
+    /// Pixels averaged per kernel sample along each image axis (0 = choose so samples are
+    /// at most half a voxel apart). A speed/accuracy knob; `bench recon` measures it.
+    pub pixel_stride: usize,
+}
+
+impl Default for OctahedralKernel {
+    fn default() -> Self {
+        OctahedralKernel { size_mm: [3.0, 3.0, 6.0], pixel_stride: 0 }
+    }
+}
+
+/// Adds `w * value` to a voxel, applying the update policy on the first touch by frame
+/// `tag` (= frame number + 1; 0 means never written).
+#[inline]
+pub(crate) fn accumulate(
+    policy: UpdatePolicy,
+    tag: u32,
+    value: f32,
+    w: f32,
+    sum: &mut f32,
+    weight: &mut f32,
+    age: &mut u32,
+    acc: &mut u16,
+) {
+    if *age != tag {
+        if *age != 0 {
+            let dt = tag.saturating_sub(*age);
+            match policy {
+                UpdatePolicy::CompleteReplace { stale_after_frames } => {
+                    if dt > stale_after_frames {
+                        *sum = 0.0;
+                        *weight = 0.0;
+                    }
+                }
+                UpdatePolicy::WeightedAverage { half_life_frames } => {
+                    if half_life_frames.is_finite() && half_life_frames > 0.0 {
+                        let f = (-(dt as f32) / half_life_frames).exp2();
+                        *sum *= f;
+                        *weight *= f;
+                    }
+                }
+            }
+        }
+        *age = tag;
+        *acc = acc.saturating_add(1);
+    }
+    *sum += w * value;
+    *weight += w;
+}
+
+/// Below this accumulated weight a voxel keeps its previous value (no division by ~0).
+pub const MIN_WEIGHT: f32 = 1e-20;
+
+/// Writes `sum / weight` into `values` over `region`.
+pub(crate) fn normalise<T: Sample>(buffer: &mut ReconBuffer<T>, region: &VoxelBox) {
+    if region.is_empty() {
+        return;
+    }
+    let g = buffer.grid;
+    let (nx, ny) = (g.dims[0], g.dims[1]);
+    for k in region.lo[2]..=region.hi[2] {
+        for j in region.lo[1]..=region.hi[1] {
+            let row = (k as usize * ny + j as usize) * nx;
+            for i in region.lo[0] as usize..=region.hi[0] as usize {
+                let o = row + i;
+                let w = buffer.weight[o];
+                if w > MIN_WEIGHT {
+                    let v = (buffer.sum[o] / w) as f64;
+                    buffer.values[o] = T::from_f64_nearest(v.clamp(0.0, T::MAX_F64));
+                }
+            }
+        }
+    }
+}
+
+/// Mutable z-slab of the kernel accumulators, owned by one thread.
+pub(crate) struct KernelPart<'a> {
+    pub z0: i64,
+    pub z1: i64,
+    pub sum: &'a mut [f32],
+    pub weight: &'a mut [f32],
+    pub age: &'a mut [u32],
+    pub acc: &'a mut [u16],
+}
+
+/// Splits the accumulators of z-planes `[zlo, zhi)` into up to `threads` slabs and runs
+/// `f` on each in parallel.
+pub(crate) fn for_each_part<T: Sample>(
+    buffer: &mut ReconBuffer<T>,
+    zlo: usize,
+    zhi: usize,
+    threads: usize,
+    f: impl Fn(&mut KernelPart<'_>) + Sync,
+) {
+    if zhi <= zlo {
+        return;
+    }
+    let plane = buffer.grid.dims[0] * buffer.grid.dims[1];
+    let step = (zhi - zlo).div_ceil(threads.max(1)) * plane;
+    let r = zlo * plane..zhi * plane;
+    let mut parts: Vec<KernelPart<'_>> = buffer.sum[r.clone()]
+        .chunks_mut(step)
+        .zip(buffer.weight[r.clone()].chunks_mut(step))
+        .zip(buffer.age[r.clone()].chunks_mut(step))
+        .zip(buffer.acc[r].chunks_mut(step))
+        .enumerate()
+        .map(|(n, (((sum, weight), age), acc))| {
+            let z0 = (zlo + n * step / plane) as i64;
+            KernelPart { z0, z1: z0 + (sum.len() / plane) as i64, sum, weight, age, acc }
+        })
+        .collect();
+    if parts.len() == 1 {
+        f(&mut parts[0]);
+    } else {
+        parts.par_iter_mut().for_each(|p| f(p));
+    }
+}
+
+/// Orthonormal slice axes (lateral, axial, elevation) of a frame in the reference frame.
+pub(crate) fn slice_axes(frame_pose: &geom::Mat4) -> [Vec3; 3] {
+    let lat = frame_pose.column(0).normalized();
+    let ax = frame_pose.column(1);
+    let ax = (ax - lat * ax.dot(lat)).normalized();
+    [lat, ax, lat.cross(ax)]
+}
+
+/// Spreads one frame with the octahedral kernel. Returns the voxels touched.
+pub(crate) fn splat_frame<T: Sample>(
+    buffer: &mut ReconBuffer<T>,
+    frame: &Frame<'_, T>,
+    kernel: &OctahedralKernel,
+    mask: &ImageMask,
+    policy: UpdatePolicy,
+    threads: usize,
+) -> VoxelBox {
+    buffer.ensure_kernel_buffers();
+    let grid: Grid = buffer.grid;
+    let pose = frame.reference_from_image;
+    let axes = slice_axes(&pose);
+    let half = kernel.size_mm.map(|s| (s * 0.5).max(1e-6));
+    let pitch = pose.column(0).length().min(pose.column(1).length()).max(1e-9);
+    let min_spacing = grid.spacing_mm.x.min(grid.spacing_mm.y).min(grid.spacing_mm.z);
+    let stride = if kernel.pixel_stride > 0 { kernel.pixel_stride } else { ((min_spacing / (2.0 * pitch)).floor() as usize).max(1) };
+    // Kernel-frame coefficients per voxel step: offset/half-width along each slice axis.
+    let coef: [Vec3; 3] = [0, 1, 2].map(|a| axes[a] * (1.0 / half[a]));
+    let step: [[f32; 3]; 3] = [0, 1, 2].map(|g| [0, 1, 2].map(|a| (coef[a].get(g) * grid.spacing_mm.get(g)) as f32));
+    // Half-extent of the rotated octahedron along each reference axis.
+    let reach = Vec3::from_array([0, 1, 2].map(|g| (0..3).map(|a| half[a] * axes[a].get(g).abs()).fold(0.0, f64::max)));
+    let clip = mask.clip_extent(frame.width, frame.height);
+    let fan = mask.enabled_fan().is_some();
+    // Kernel samples: block means of stride x stride valid pixels.
+    let mut samples: Vec<(Vec3, f32)> = Vec::new();
+    let mut by = clip[2];
+    while by <= clip[3] {
+        let mut bx = clip[0];
+        while bx <= clip[1] {
+            let (mut s, mut n, mut cx, mut cy) = (0f64, 0u32, 0f64, 0f64);
+            for j in by..(by + stride as i64).min(clip[3] + 1) {
+                for i in bx..(bx + stride as i64).min(clip[1] + 1) {
+                    if fan && !mask.contains(frame.width, frame.height, i, j) {
+                        continue;
+                    }
+                    s += frame.pixels[j as usize * frame.width + i as usize].to_f64();
+                    cx += i as f64;
+                    cy += j as f64;
+                    n += 1;
+                }
+            }
+            if n > 0 {
+                let nf = n as f64;
+                samples.push((pose.transform_point(Vec3::new(cx / nf, cy / nf, 0.0)), (s / nf) as f32));
+            }
+            bx += stride as i64;
+        }
+        by += stride as i64;
+    }
+    let mut touched = VoxelBox::EMPTY;
+    for (p, _) in &samples {
+        let b = grid.voxels_within(*p - reach, *p + reach);
+        if !b.is_empty() {
+            touched = touched.union(&b);
+        }
+    }
+    if touched.is_empty() {
+        return touched;
+    }
+    let tag = frame.number.saturating_add(1);
+    let (nx, ny) = (grid.dims[0], grid.dims[1]);
+    let (zlo, zhi) = (touched.lo[2] as usize, touched.hi[2] as usize + 1);
+    for_each_part(buffer, zlo, zhi, threads, |part| {
+        for (p, value) in &samples {
+            let b = grid.voxels_within(*p - reach, *p + reach);
+            let (k0, k1) = (b.lo[2].max(part.z0), b.hi[2].min(part.z1 - 1));
+            if b.is_empty() || k0 > k1 {
+                continue;
+            }
+            // Kernel coordinates of voxel (b.lo.x, b.lo.y, k0) relative to the sample.
+            let d0 = grid.voxel_centre(b.lo[0] as usize, b.lo[1] as usize, k0 as usize) - *p;
+            let base = [0, 1, 2].map(|a| d0.dot(coef[a]) as f32);
+            for k in k0..=k1 {
+                let dk = (k - k0) as f32;
+                for j in b.lo[1]..=b.hi[1] {
+                    let dj = (j - b.lo[1]) as f32;
+                    let row = ((k - part.z0) as usize * ny + j as usize) * nx;
+                    let mut c = [0, 1, 2].map(|a| base[a] + dj * step[1][a] + dk * step[2][a]);
+                    for i in b.lo[0]..=b.hi[0] {
+                        let w = 1.0 - c[0].abs() - c[1].abs() - c[2].abs();
+                        if w > 0.0 {
+                            let o = row + i as usize;
+                            accumulate(policy, tag, *value, w, &mut part.sum[o], &mut part.weight[o], &mut part.age[o], &mut part.acc[o]);
+                        }
+                        c[0] += step[0][0];
+                        c[1] += step[0][1];
+                        c[2] += step[0][2];
+                    }
+                }
+            }
+        }
+    });
+    normalise(buffer, &touched);
+    touched
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn policies() {
+        let (mut s, mut w, mut age, mut acc) = (0f32, 0f32, 0u32, 0u16);
+        let replace = UpdatePolicy::CompleteReplace { stale_after_frames: 5 };
+        accumulate(replace, 1, 100.0, 1.0, &mut s, &mut w, &mut age, &mut acc);
+        accumulate(replace, 2, 50.0, 1.0, &mut s, &mut w, &mut age, &mut acc);
+        assert_eq!(s / w, 75.0, "recent frames average");
+        accumulate(replace, 20, 10.0, 0.5, &mut s, &mut w, &mut age, &mut acc);
+        assert_eq!(s / w, 10.0, "stale data replaced");
+        assert_eq!(acc, 3);
+        let avg = UpdatePolicy::WeightedAverage { half_life_frames: 1.0 };
+        let (mut s, mut w, mut age, mut acc) = (0f32, 0f32, 0u32, 0u16);
+        accumulate(avg, 1, 100.0, 1.0, &mut s, &mut w, &mut age, &mut acc);
+        accumulate(avg, 2, 40.0, 1.0, &mut s, &mut w, &mut age, &mut acc);
+        // Old weight halves: (50 + 40) / 1.5 = 60.
+        assert!((s / w - 60.0).abs() < 1e-4);
+    }
+}

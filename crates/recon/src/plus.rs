@@ -1,0 +1,514 @@
+//! PLUS-compatible slice pasting (`vtkIGSIOPasteSliceIntoVolume`): nearest-neighbour and
+//! trilinear splat, compounding LATEST / MEAN / MAXIMUM, clip rectangle, fan mask, pixel
+//! rejection, in PLUS's three arithmetics (NONE and PARTIAL in f64, FULL in 14-bit fixed
+//! point). The arithmetic is PLUS's to the bit (`shared/notes/plus-reconstruction.md`
+//! sections 3-6), so our volumes equal PLUS's reference volumes voxel for voxel.
+//!
+//! Threads: PLUS splits a frame's rows between threads that race on shared voxels. We
+//! split the *volume* into z-slabs instead; each thread walks every pixel in PLUS's order
+//! but writes only its own slab, so every voxel sees the same updates in the same order
+//! and the result does not depend on the thread count.
+
+use geom::VoxelBox;
+use rayon::prelude::*;
+
+use crate::sample::{plus_ceil, plus_floor, plus_round};
+use crate::{DirtyRegion, Frame, ReconBuffer, ReconError, Sample};
+
+/// How a pixel is spread over voxels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Interpolation {
+    /// The nearest voxel gets the whole pixel.
+    NearestNeighbor,
+    /// The 8 surrounding voxels get trilinear weights.
+    Linear,
+}
+
+/// PLUS's arithmetic.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Optimization {
+    /// f64, every pixel checked.
+    None,
+    /// f64, per-row clipping.
+    Partial,
+    /// 14-bit fixed point, per-row clipping (PLUS's default).
+    Full,
+}
+
+/// How a new pixel combines with the voxel's value.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Compounding {
+    /// The newest pixel wins.
+    Latest,
+    /// Running (weighted) mean.
+    Mean,
+    /// The brightest pixel wins.
+    Maximum,
+}
+
+/// The fan-shaped mask of a curvilinear probe, in pixels of the MF-oriented frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FanMask {
+    /// Angles from +y towards +x, degrees.
+    pub angles_deg: [f64; 2],
+    /// Apex, pixels.
+    pub origin_pixel: [f64; 2],
+    /// Inner radius, pixels.
+    pub radius_start_pixel: f64,
+    /// Outer radius, pixels.
+    pub radius_stop_pixel: f64,
+}
+
+impl FanMask {
+    /// PLUS turns the fan on iff tan of either angle is non-zero.
+    pub fn is_enabled(&self) -> bool {
+        let t = self.angles_deg.map(|a| (a * std::f64::consts::PI / 180.0).tan());
+        t[0] != 0.0 || t[1] != 0.0
+    }
+
+    fn slopes(&self) -> (f64, f64) {
+        // Pixel spacing is 1 in both directions, so |sy/sx| = 1.
+        let t = self.angles_deg.map(|a| (a * std::f64::consts::PI / 180.0).tan());
+        (t[0].min(t[1]), t[0].max(t[1]))
+    }
+}
+
+/// Which pixels of a frame carry image: PLUS's clip rectangle and fan mask. Used by every
+/// reconstruction method, not only PLUS's.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct ImageMask {
+    /// `ClipRectangleOrigin` (pixels).
+    pub clip_origin: [i64; 2],
+    /// `ClipRectangleSize` (pixels; 0 in either = whole image). Both ends are inclusive.
+    pub clip_size: [i64; 2],
+    /// Fan mask, if any (used only when [`FanMask::is_enabled`]).
+    pub fan: Option<FanMask>,
+}
+
+impl ImageMask {
+    /// The inclusive pixel rectangle `[x0, x1, y0, y1]` inside the clip rectangle.
+    pub fn clip_extent(&self, width: usize, height: usize) -> [i64; 4] {
+        let (w, h) = (width as i64, height as i64);
+        if self.clip_size[0] > 0 && self.clip_size[1] > 0 {
+            let [cx, cy] = self.clip_origin;
+            let [cw, ch] = self.clip_size;
+            [cx.max(0), (cx + cw).min(w - 1), cy.max(0), (cy + ch).min(h - 1)]
+        } else {
+            [0, w - 1, 0, h - 1]
+        }
+    }
+
+    /// The fan, when it is switched on.
+    pub fn enabled_fan(&self) -> Option<FanMask> {
+        self.fan.filter(FanMask::is_enabled)
+    }
+
+    /// Per-pixel test (PLUS's NONE semantics): inside the clip rectangle and the fan.
+    pub fn contains(&self, width: usize, height: usize, i: i64, j: i64) -> bool {
+        let c = self.clip_extent(width, height);
+        i >= c[0] && i <= c[1] && j >= c[2] && j <= c[3] && self.enabled_fan().is_none_or(|f| in_fan_none(&f, i, j))
+    }
+}
+
+/// Everything PLUS's paste needs besides the frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlusPaste {
+    /// Interpolation.
+    pub interpolation: Interpolation,
+    /// Arithmetic.
+    pub optimization: Optimization,
+    /// Compounding.
+    pub compounding: Compounding,
+    /// Valid pixels.
+    pub mask: ImageMask,
+    /// Pixels darker than this are skipped.
+    pub pixel_rejection_threshold: Option<f64>,
+}
+
+impl Default for PlusPaste {
+    fn default() -> Self {
+        PlusPaste {
+            interpolation: Interpolation::NearestNeighbor,
+            optimization: Optimization::Full,
+            compounding: Compounding::Mean,
+            mask: ImageMask::default(),
+            pixel_rejection_threshold: None,
+        }
+    }
+}
+
+/// Up to two inclusive x segments of one row (PARTIAL/FULL: PLUS's per-row fan clipping).
+fn row_segments(p: &ImageMask, clip: [i64; 4], width: usize, j: i64) -> [(i64, i64); 2] {
+    const EMPTY: (i64, i64) = (0, -1);
+    if j < clip[2] || j > clip[3] {
+        return [EMPTY; 2];
+    }
+    let (mut xs, mut xe) = (0i64, width as i64 - 1);
+    let mut skip: Option<(i64, i64)> = None;
+    if let Some(fan) = p.enabled_fan() {
+        let (tl, tr) = fan.slopes();
+        let [fx, fy] = fan.origin_pixel;
+        let y = j as f64 - fy;
+        xs = xs.max(plus_ceil(tl * y + fx + 1.0));
+        xe = xe.min(plus_floor(tr * y + fx - 1.0));
+        let q = fan.radius_stop_pixel * fan.radius_stop_pixel - y * y;
+        if q < 0.0 {
+            return [EMPTY; 2];
+        }
+        let dx = q.sqrt();
+        xs = xs.max(plus_ceil(fx - dx + 1.0));
+        xe = xe.min(plus_floor(fx + dx - 1.0));
+        let qs = fan.radius_start_pixel * fan.radius_start_pixel - y * y;
+        if qs > 0.0 {
+            let ds = qs.sqrt();
+            skip = Some((plus_ceil(fx - ds + 1.0), plus_floor(fx + ds - 1.0)));
+        }
+    }
+    xs = xs.max(clip[0]);
+    xe = xe.min(clip[1]);
+    if xs > xe {
+        return [EMPTY; 2];
+    }
+    match skip {
+        None => [(xs, xe), EMPTY],
+        Some((ss, se)) => {
+            if ss < xs {
+                [(xs.max(se + 1), xe), EMPTY]
+            } else if se > xe {
+                [(xs, xe.min(ss - 1)), EMPTY]
+            } else {
+                [(xs, ss - 1), (se + 1, xe)]
+            }
+        }
+    }
+}
+
+/// NONE: PLUS's per-pixel fan test.
+fn in_fan_none(fan: &FanMask, i: i64, j: i64) -> bool {
+    let (tl, tr) = fan.slopes();
+    let x = i as f64 - fan.origin_pixel[0];
+    let y = j as f64 - fan.origin_pixel[1];
+    if y < 0.0 || x / y < tl || x / y > tr {
+        return false;
+    }
+    let d2 = x * x + y * y;
+    !(d2 < fan.radius_start_pixel * fan.radius_start_pixel || d2 > fan.radius_stop_pixel * fan.radius_stop_pixel)
+}
+
+/// A z-range of the volume owned by one thread.
+struct Part<'a, T> {
+    z0: i64,
+    z1: i64,
+    values: &'a mut [T],
+    acc: &'a mut [u16],
+}
+
+struct Ctx<'a, T> {
+    p: &'a PlusPaste,
+    dims: [i64; 3],
+    /// voxel_from_pixel in f64 (NONE / PARTIAL).
+    m: [[f64; 4]; 4],
+    /// voxel_from_pixel in 14-bit fixed point (FULL).
+    q: [[i64; 4]; 4],
+    clip: [i64; 4],
+    width: usize,
+    height: usize,
+    pixels: &'a [T],
+}
+
+const ONE: i64 = 1 << 14;
+
+#[inline]
+fn fixed_mul(a: i64, b: i64) -> i64 {
+    (a * b + 8192) >> 14
+}
+
+impl<T: Sample> Ctx<'_, T> {
+    fn rejected(&self, v: T) -> bool {
+        self.p.pixel_rejection_threshold.is_some_and(|t| v.to_f64() < t)
+    }
+
+    /// Walks pixels in PLUS's order (rows ascending, x ascending) and calls `f(i, j, v)`
+    /// with the continuous voxel coordinate `v` (f64, or fixed point in `vq`).
+    fn for_each_pixel(&self, mut f: impl FnMut(i64, i64, [f64; 3], [i64; 3])) {
+        let m = &self.m;
+        let q = &self.q;
+        match self.p.optimization {
+            Optimization::None => {
+                let fan = self.p.mask.enabled_fan();
+                for j in self.clip[2]..=self.clip[3] {
+                    for i in self.clip[0]..=self.clip[1] {
+                        if fan.is_some_and(|fan| !in_fan_none(&fan, i, j)) {
+                            continue;
+                        }
+                        let (x, y) = (i as f64, j as f64);
+                        let v = [0, 1, 2].map(|r| ((m[r][0] * x + m[r][1] * y) + m[r][2] * 0.0) + m[r][3]);
+                        f(i, j, v, [0; 3]);
+                    }
+                }
+            }
+            Optimization::Partial => {
+                for j in 0..self.height as i64 {
+                    for (xs, xe) in row_segments(&self.p.mask, self.clip, self.width, j) {
+                        let y = j as f64;
+                        let base = [0, 1, 2].map(|r| (m[r][3] + 0.0 * m[r][2]) + y * m[r][1]);
+                        for i in xs..=xe {
+                            let x = i as f64;
+                            let v = [0, 1, 2].map(|r| base[r] + x * m[r][0]);
+                            f(i, j, v, [0; 3]);
+                        }
+                    }
+                }
+            }
+            Optimization::Full => {
+                for j in 0..self.height as i64 {
+                    for (xs, xe) in row_segments(&self.p.mask, self.clip, self.width, j) {
+                        let base = [0, 1, 2].map(|r| q[r][3] + j * q[r][1]);
+                        for i in xs..=xe {
+                            let vq = [0, 1, 2].map(|r| base[r] + i * q[r][0]);
+                            f(i, j, [0.0; 3], vq);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    fn paste_nn(&self, part: &mut Part<'_, T>) {
+        let [nx, ny, _] = self.dims;
+        let full = self.p.optimization == Optimization::Full;
+        let none = self.p.optimization == Optimization::None;
+        let mode = self.p.compounding;
+        let w = self.width as i64;
+        self.for_each_pixel(|i, j, v, vq| {
+            let idx = if full { vq.map(|c| (c + 8192) >> 14) } else { v.map(plus_round) };
+            if idx[2] < part.z0 || idx[2] >= part.z1 {
+                return;
+            }
+            if idx[0] < 0 || idx[0] >= nx || idx[1] < 0 || idx[1] >= ny {
+                return;
+            }
+            let input = self.pixels[(j * w + i) as usize];
+            if self.rejected(input) {
+                return;
+            }
+            let o = (((idx[2] - part.z0) * ny + idx[1]) * nx + idx[0]) as usize;
+            let out = &mut part.values[o];
+            let acc = &mut part.acc[o];
+            match mode {
+                Compounding::Mean => {
+                    let a = *acc as u32;
+                    if a <= 65279 {
+                        let n = a + 256;
+                        *out = T::nn_mean(input, *out, a, n);
+                        *acc = if n < 65535 { n as u16 } else { 65535 };
+                    } else {
+                        *out = T::from_f64_trunc(input.to_f64() / 256.0 + out.to_f64() * 255.0 / 256.0);
+                    }
+                }
+                Compounding::Latest | Compounding::Maximum => {
+                    if mode == Compounding::Latest || input > *out {
+                        *out = input;
+                    }
+                    *acc = if none { acc.saturating_add(256) } else { 256 };
+                }
+            }
+        });
+    }
+
+    fn paste_linear(&self, part: &mut Part<'_, T>) {
+        let [nx, ny, nz] = self.dims;
+        let full = self.p.optimization == Optimization::Full;
+        let mode = self.p.compounding;
+        let w = self.width as i64;
+        self.for_each_pixel(|i, j, v, vq| {
+            // Cell corner, fraction (f64 or fixed) per axis.
+            let (i0, ff, fq) = if full {
+                (vq.map(|c| c >> 14), [0.0; 3], vq.map(|c| c & (ONE - 1)))
+            } else {
+                let i0 = v.map(plus_floor);
+                (i0, [0, 1, 2].map(|a| v[a] - i0[a] as f64), [0; 3])
+            };
+            let i1 = if full {
+                [0, 1, 2].map(|a| i0[a] + (fq[a] != 0) as i64)
+            } else {
+                [0, 1, 2].map(|a| i0[a] + (ff[a] != 0.0) as i64)
+            };
+            if i0[0] < 0 || i0[1] < 0 || i0[2] < 0 || i1[0] >= nx || i1[1] >= ny || i1[2] >= nz {
+                return;
+            }
+            if i1[2] < part.z0 || i0[2] >= part.z1 {
+                return;
+            }
+            let input = self.pixels[(j * w + i) as usize];
+            if self.rejected(input) {
+                return;
+            }
+            for c in (0..8).rev() {
+                let b = [(c >> 2) & 1, (c >> 1) & 1, c & 1];
+                let z = i0[2] + b[2] as i64;
+                if z < part.z0 || z >= part.z1 {
+                    continue;
+                }
+                let o = (((z - part.z0) * ny + i0[1] + b[1] as i64) * nx + i0[0] + b[0] as i64) as usize;
+                if full {
+                    let fac = [0, 1, 2].map(|a| if b[a] == 1 { fq[a] } else { ONE - fq[a] });
+                    let wq = fixed_mul(fac[0], fixed_mul(fac[1], fac[2]));
+                    if wq == 0 {
+                        continue;
+                    }
+                    self.update_linear_fixed(mode, input, wq, &mut part.values[o], &mut part.acc[o]);
+                } else {
+                    let fac = [0, 1, 2].map(|a| if b[a] == 1 { ff[a] } else { 1.0 - ff[a] });
+                    let wf = fac[0] * (fac[1] * fac[2]);
+                    if wf == 0.0 {
+                        continue;
+                    }
+                    update_linear_f64(mode, input, wf, &mut part.values[o], &mut part.acc[o]);
+                }
+            }
+        });
+    }
+
+    #[inline]
+    fn update_linear_fixed(&self, mode: Compounding, input: T, wq: i64, out: &mut T, acc: &mut u16) {
+        match mode {
+            Compounding::Maximum | Compounding::Latest => {
+                if wq >= ONE / 8 && (mode == Compounding::Latest || input > *out) {
+                    *out = input;
+                    *acc = ((wq + 32) >> 6).min(65535) as u16;
+                }
+            }
+            Compounding::Mean => {
+                let a = *acc as i64;
+                if T::INTEGER {
+                    let num = wq * (input.to_f64() as i64) + 64 * a * (out.to_f64() as i64);
+                    let den = wq + 64 * a;
+                    let q = (16384.0 * (num as f64 / den as f64)).round_ties_even() as i64;
+                    *out = T::from_i64((q + 8192) >> 14);
+                } else {
+                    let wf = wq as f32 / ONE as f32;
+                    let r = a as f32 / 256.0;
+                    let s = wf + r;
+                    *out = T::from_f64_trunc(((wf * input.to_f64() as f32 + r * out.to_f64() as f32) / s) as f64);
+                }
+                *acc = (a + ((wq + 32) >> 6)).min(65535) as u16;
+            }
+        }
+    }
+}
+
+#[inline]
+fn update_linear_f64<T: Sample>(mode: Compounding, input: T, w: f64, out: &mut T, acc: &mut u16) {
+    match mode {
+        Compounding::Maximum | Compounding::Latest => {
+            if w >= 0.125 && (mode == Compounding::Latest || input > *out) {
+                *out = input;
+                *acc = plus_round(256.0 * w).clamp(0, 65535) as u16;
+            }
+        }
+        Compounding::Mean => {
+            let r = *acc as f64 / 256.0;
+            let a = w + r;
+            *out = T::from_f64_plus_round((w * input.to_f64() + r * out.to_f64()) / a);
+            let a256 = 256.0 * a;
+            *acc = if a256 < 65535.0 { plus_round(a256) as u16 } else { 65535 };
+        }
+    }
+}
+
+/// Pastes one frame into the buffer with PLUS's arithmetic, using up to `threads` threads
+/// (the result is the same for any count). Returns the region that may have changed.
+pub fn paste_frame<T: Sample>(
+    buffer: &mut ReconBuffer<T>,
+    frame: &Frame<'_, T>,
+    params: &PlusPaste,
+    threads: usize,
+) -> Result<Option<DirtyRegion>, ReconError> {
+    frame.validate()?;
+    let grid = buffer.grid;
+    let clip = params.mask.clip_extent(frame.width, frame.height);
+    if clip[0] > clip[1] || clip[2] > clip[3] {
+        return Ok(None);
+    }
+    let quad = frame.quad([clip[0] as f64, clip[1] as f64], [clip[2] as f64, clip[3] as f64]);
+    let bounds = quad.bounds();
+    let pad = grid.spacing_mm * 1.0;
+    let voxels = grid.voxels_within(bounds.min - pad, bounds.max + pad);
+    if voxels.is_empty() {
+        return Ok(None);
+    }
+    let m = grid.voxel_from_reference().mul_mat(&frame.reference_from_image).m;
+    // Far but intersecting poses: keep fixed-point products well inside i64.
+    let limit = (1i64 << 40) as f64;
+    if m.iter().flatten().any(|x| x.abs() * 16384.0 * (frame.width + frame.height) as f64 > limit) {
+        return Err(ReconError::BadParameter {
+            name: "pose",
+            message: format!("frame {}: voxel coordinates exceed the fixed-point range", frame.number),
+        });
+    }
+    let q = m.map(|row| row.map(|x| (x * 16384.0).round_ties_even() as i64));
+    let dims = grid.dims.map(|d| d as i64);
+    let ctx = Ctx { p: params, dims, m, q, clip, width: frame.width, height: frame.height, pixels: frame.pixels };
+    let plane = grid.dims[0] * grid.dims[1];
+    // Split only the z-range the frame can reach, into one slab per thread.
+    let (zlo, zhi) = (voxels.lo[2].max(0) as usize, (voxels.hi[2] + 1).min(dims[2]) as usize);
+    let threads = threads.max(1).min(zhi - zlo);
+    let run = |part: &mut Part<'_, T>| match params.interpolation {
+        Interpolation::NearestNeighbor => ctx.paste_nn(part),
+        Interpolation::Linear => ctx.paste_linear(part),
+    };
+    if threads <= 1 {
+        let mut part = Part { z0: 0, z1: dims[2], values: &mut buffer.values, acc: &mut buffer.acc };
+        run(&mut part);
+    } else {
+        let step = (zhi - zlo).div_ceil(threads);
+        let (_, values) = buffer.values.split_at_mut(zlo * plane);
+        let (_, acc) = buffer.acc.split_at_mut(zlo * plane);
+        let mut parts: Vec<Part<'_, T>> = values[..(zhi - zlo) * plane]
+            .chunks_mut(step * plane)
+            .zip(acc[..(zhi - zlo) * plane].chunks_mut(step * plane))
+            .enumerate()
+            .map(|(n, (v, a))| {
+                let z0 = (zlo + n * step) as i64;
+                Part { z0, z1: z0 + (v.len() / plane) as i64, values: v, acc: a }
+            })
+            .collect();
+        parts.par_iter_mut().for_each(run);
+    }
+    Ok(Some(DirtyRegion { voxels, slab: geom::Slab { prev: quad, curr: quad } }))
+}
+
+/// The voxel box of the grid that PLUS's paste can reach from `frame` (for tests).
+pub fn reachable_voxels<T: Sample>(buffer: &ReconBuffer<T>, frame: &Frame<'_, T>) -> VoxelBox {
+    let b = frame.full_quad().bounds();
+    buffer.grid.voxels_within(b.min - buffer.grid.spacing_mm, b.max + buffer.grid.spacing_mm)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn row_segments_clip_and_fan() {
+        let mut p = ImageMask { clip_origin: [2, 1], clip_size: [5, 3], fan: None };
+        let clip = p.clip_extent(10, 10);
+        assert_eq!(clip, [2, 7, 1, 4], "both ends inclusive");
+        assert_eq!(row_segments(&p, clip, 10, 0)[0], (0, -1));
+        assert_eq!(row_segments(&p, clip, 10, 1)[0], (2, 7));
+        p.clip_size = [0, 0];
+        p.fan = Some(FanMask { angles_deg: [-45.0, 45.0], origin_pixel: [50.0, 0.0], radius_start_pixel: 10.0, radius_stop_pixel: 40.0 });
+        let clip = p.clip_extent(100, 100);
+        // Row 20: angular edges 30..70 shrink by one; inner radius skips |x-50| < sqrt(0) -> none.
+        let s = row_segments(&p, clip, 100, 20);
+        assert_eq!(s[0], (31, 69));
+        // Row 5: angular range 46..54 lies inside the inner radius skip [43, 57]: empty.
+        let s = row_segments(&p, clip, 100, 5);
+        assert!(s.iter().all(|(a, b)| a > b), "{s:?}");
+        // Row 9: angular 42..58; skip = [ceil(50-sqrt(19)+1), floor(50+sqrt(19)-1)] = [47, 53].
+        let s = row_segments(&p, clip, 100, 9);
+        assert_eq!(s, [(42, 46), (54, 58)]);
+        // Row 45 is beyond the outer radius.
+        assert!(row_segments(&p, clip, 100, 45).iter().all(|(a, b)| a > b));
+    }
+}

@@ -1,0 +1,152 @@
+//! `Reconstructor`: the incremental front door. Each `insert` validates the frame, merges
+//! it with the chosen method and returns the dirty region (voxel box + the slab between
+//! the previous and the current slice) so the renderer touches only that.
+
+use geom::{Quad, Slab};
+
+use crate::backward::{backward_frame, KeptFrame};
+use crate::fill::{fill_holes, HoleFill};
+use crate::kernel::{splat_frame, OctahedralKernel, UpdatePolicy};
+use crate::plus::{paste_frame, ImageMask, PlusPaste};
+use crate::{DirtyRegion, Frame, Grid, ReconBuffer, ReconError, Sample};
+
+/// A reconstruction method.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Method {
+    /// PLUS's nearest-neighbour / trilinear paste, bit-exact with PLUS.
+    Plus(PlusPaste),
+    /// The paper's forward mapping with an octahedral kernel.
+    Octahedral(OctahedralKernel),
+    /// The paper's backward mapping between the last two slices.
+    Backward,
+}
+
+impl Method {
+    /// Short name (`nn`, `linear`, `octahedral`, `backward`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Method::Plus(p) => match p.interpolation {
+                crate::plus::Interpolation::NearestNeighbor => "nn",
+                crate::plus::Interpolation::Linear => "linear",
+            },
+            Method::Octahedral(_) => "octahedral",
+            Method::Backward => "backward",
+        }
+    }
+}
+
+/// All reconstruction settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReconParams {
+    /// Method.
+    pub method: Method,
+    /// Valid pixels (PLUS's clip rectangle and fan), for the paper's methods; PLUS's paste
+    /// uses its own `mask`.
+    pub mask: ImageMask,
+    /// Update policy of the paper's methods.
+    pub policy: UpdatePolicy,
+    /// Threads per frame (results do not depend on it).
+    pub threads: usize,
+}
+
+/// What one insert did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct InsertOutcome {
+    /// What changed; `None` when the frame missed the grid.
+    pub dirty: Option<DirtyRegion>,
+}
+
+/// An incremental reconstruction into one grid.
+#[derive(Debug)]
+pub struct Reconstructor<T> {
+    buffer: ReconBuffer<T>,
+    params: ReconParams,
+    prev_quad: Option<Quad>,
+    prev_frame: Option<KeptFrame<T>>,
+    inserted: u64,
+    missed: u64,
+}
+
+impl<T: Sample> Reconstructor<T> {
+    /// A new, empty reconstruction.
+    pub fn new(grid: Grid, params: ReconParams) -> Result<Self, ReconError> {
+        if let Method::Octahedral(k) = params.method {
+            if k.size_mm.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+                return Err(ReconError::BadParameter { name: "kernel size", message: format!("{:?} mm must be positive", k.size_mm) });
+            }
+        }
+        Ok(Reconstructor { buffer: ReconBuffer::new(grid)?, params, prev_quad: None, prev_frame: None, inserted: 0, missed: 0 })
+    }
+
+    /// The buffer (values, accumulators).
+    pub fn buffer(&self) -> &ReconBuffer<T> {
+        &self.buffer
+    }
+
+    /// The grid.
+    pub fn grid(&self) -> &Grid {
+        &self.buffer.grid
+    }
+
+    /// The settings.
+    pub fn params(&self) -> &ReconParams {
+        &self.params
+    }
+
+    /// Frames merged so far.
+    pub fn inserted(&self) -> u64 {
+        self.inserted
+    }
+
+    /// Valid frames that missed the grid entirely.
+    pub fn missed(&self) -> u64 {
+        self.missed
+    }
+
+    /// Clears the volume (the grid and the settings stay).
+    pub fn reset(&mut self) {
+        self.buffer.reset();
+        self.prev_quad = None;
+        self.prev_frame = None;
+        self.inserted = 0;
+        self.missed = 0;
+    }
+
+    /// Merges one frame. A frame with a bad pose or buffer is rejected with an error and
+    /// changes nothing.
+    pub fn insert(&mut self, frame: &Frame<'_, T>) -> Result<InsertOutcome, ReconError> {
+        frame.validate()?;
+        let p = self.params;
+        let mask = match p.method {
+            Method::Plus(pp) => pp.mask,
+            _ => p.mask,
+        };
+        let clip = mask.clip_extent(frame.width, frame.height);
+        let quad = frame.quad([clip[0] as f64, clip[1] as f64], [clip[2] as f64, clip[3] as f64]);
+        let voxels = match p.method {
+            Method::Plus(pp) => paste_frame(&mut self.buffer, frame, &pp, p.threads)?.map(|d| d.voxels),
+            Method::Octahedral(k) => Some(splat_frame(&mut self.buffer, frame, &k, &mask, p.policy, p.threads)),
+            Method::Backward => {
+                let v = backward_frame(&mut self.buffer, self.prev_frame.as_ref(), frame, &mask, p.policy, p.threads);
+                self.prev_frame = Some(KeptFrame::from_frame(frame));
+                Some(v)
+            }
+        };
+        let prev = self.prev_quad.replace(quad).unwrap_or(quad);
+        self.inserted += 1;
+        let dirty = voxels.filter(|v| !v.is_empty()).map(|voxels| DirtyRegion { voxels, slab: Slab { prev, curr: quad } });
+        if dirty.is_none() {
+            self.missed += 1;
+        }
+        Ok(InsertOutcome { dirty })
+    }
+
+    /// The volume after hole filling (the buffer itself is unchanged), and the number of
+    /// holes filled.
+    pub fn filled(&self, elements: &[HoleFill]) -> (Vec<T>, u64) {
+        if elements.is_empty() {
+            return (self.buffer.values.clone(), 0);
+        }
+        fill_holes(&self.buffer.grid, &self.buffer.values, &self.buffer.acc, elements)
+    }
+}

@@ -1,0 +1,3 @@
+//! Cross-crate integration tests, one binary (real data from ../shared/data).
+
+mod plus_reference;
