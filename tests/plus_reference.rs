@@ -63,7 +63,12 @@ fn check_against_reference(config: &str, reference: &str) -> Agreement {
     assert_eq!(ours.dims, refv.dims, "dims");
     assert_eq!(ours.spacing_mm, refv.spacing_mm, "spacing");
     for a in 0..3 {
-        assert!(same_to_6_digits(ours.origin_mm[a], refv.origin_mm[a]), "origin {:?} vs {:?}", ours.origin_mm, refv.origin_mm);
+        assert!(
+            same_to_6_digits(ours.origin_mm[a], refv.origin_mm[a]),
+            "origin {:?} vs {:?}",
+            ours.origin_mm,
+            refv.origin_mm
+        );
     }
     let agreement = compare(&ours.data, &refv.data);
     eprintln!("{config} vs {reference}: {agreement:?}");
@@ -141,7 +146,8 @@ fn bad_inputs_give_errors_that_name_the_file() {
     let dir = std::env::temp_dir().join(format!("echo3d-bad-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("dir");
     let cfg = dir.join("bad.xml");
-    std::fs::write(&cfg, "<PlusConfiguration><VolumeReconstruction OutputSpacing=\"a b c\"/></PlusConfiguration>").expect("write");
+    std::fs::write(&cfg, "<PlusConfiguration><VolumeReconstruction OutputSpacing=\"a b c\"/></PlusConfiguration>")
+        .expect("write");
     let output = std::process::Command::new(env!("CARGO_BIN_EXE_echo3d"))
         .args(["reconstruct", "--config"])
         .arg(&cfg)

@@ -42,7 +42,10 @@ pub fn recon(json: bool, min_secs: f64) -> anyhow::Result<()> {
                     })
                 );
             } else {
-                println!("recon {name:>10} threads={threads}: {fps:8.1} frames/s ({:.2} ms/frame, {runs} runs)", ms / frames as f64);
+                println!(
+                    "recon {name:>10} threads={threads}: {fps:8.1} frames/s ({:.2} ms/frame, {runs} runs)",
+                    ms / frames as f64
+                );
             }
         }
     }

@@ -22,7 +22,8 @@ pub fn data_dir() -> Option<PathBuf> {
 
 /// `data/plus/<name>`, or an error saying where it was looked for.
 pub fn plus_file(name: &str) -> anyhow::Result<PathBuf> {
-    let d = data_dir().ok_or_else(|| anyhow::anyhow!("shared data not found: set ECHO3D_DATA to the folder holding plus/"))?;
+    let d = data_dir()
+        .ok_or_else(|| anyhow::anyhow!("shared data not found: set ECHO3D_DATA to the folder holding plus/"))?;
     let p = d.join("plus").join(name);
     if !Path::new(&p).exists() {
         anyhow::bail!("{} does not exist", p.display());

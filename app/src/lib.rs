@@ -58,9 +58,14 @@ pub enum Command {
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        None => anyhow::bail!(
-            "the live GUI is not built yet; available now: `echo3d reconstruct` and `echo3d bench recon` (see `echo3d --help`)"
-        ),
+        None => {
+            // The GUI (simulated scanner + virtual arm) is issue 5 and not built yet; say so
+            // plainly and show what does work rather than pretend.
+            eprintln!("echo3d: the live GUI is not built yet. What works today:\n");
+            let mut cmd = <Cli as clap::CommandFactory>::command();
+            cmd.print_help()?;
+            Ok(())
+        }
         Some(Command::Reconstruct { config, seq, out, method, threads, json }) => {
             let threads = if threads == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { threads };
             let report = pipeline::reconstruct_files(&config, &seq, &out, method, threads)?;

@@ -53,7 +53,12 @@ pub struct FramePose {
 /// Walks the frames in order through PLUS's transform repository: config transforms
 /// first, each frame's transforms replacing the previous frame's (a transform absent from
 /// a frame keeps its last value), statuses combined by maximum.
-pub fn frame_poses(config: &PlusConfig, seq: &Sequence, skips: &mut SkipCounts, warnings: &mut Vec<String>) -> Vec<FramePose> {
+pub fn frame_poses(
+    config: &PlusConfig,
+    seq: &Sequence,
+    skips: &mut SkipCounts,
+    warnings: &mut Vec<String>,
+) -> Vec<FramePose> {
     let vr = &config.volume_reconstruction;
     let mut repo = TransformRepository::new();
     for (name, m) in &config.transforms {
@@ -139,10 +144,14 @@ pub fn recon_params(config: &PlusConfig, method: Option<MethodArg>, threads: usi
     };
     let method = match method {
         None => Method::Plus(paste),
-        Some(MethodArg::Nn) => Method::Plus(recon::PlusPaste { interpolation: recon::Interpolation::NearestNeighbor, ..paste }),
-        Some(MethodArg::Linear) => Method::Plus(recon::PlusPaste { interpolation: recon::Interpolation::Linear, ..paste }),
+        Some(MethodArg::Nn) => {
+            Method::Plus(recon::PlusPaste { interpolation: recon::Interpolation::NearestNeighbor, ..paste })
+        }
+        Some(MethodArg::Linear) => {
+            Method::Plus(recon::PlusPaste { interpolation: recon::Interpolation::Linear, ..paste })
+        }
         Some(MethodArg::Octahedral) => Method::Octahedral(recon::OctahedralKernel::default()),
-        Some(MethodArg::Backward) => Method::Backward,
+        Some(MethodArg::Backward) => Method::Backward { max_gap_mm: 10.0 },
     };
     ReconParams { method, mask, policy: recon::UpdatePolicy::default(), threads }
 }
@@ -354,7 +363,8 @@ pub fn reconstruct(
             RawImage::from_u8_volume(grid.dims, spacing, origin, values)
         }
         ElementType::F32 => {
-            let px: Vec<f32> = first_channel(4).chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            let px: Vec<f32> =
+                first_channel(4).chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
             let values = run_typed::<f32>(config, seq, &px, params, &poses, grid, &mut report)?;
             RawImage::from_f32_volume(grid.dims, spacing, origin, &values)
         }

@@ -164,10 +164,8 @@ fn attrs(path: &Path, e: &BytesStart<'_>, pos: u64) -> Result<Vec<(String, Strin
     for a in e.attributes() {
         let a = a.map_err(|err| xml_err(path, Some(pos), format!("bad attribute: {err}")))?;
         let key = String::from_utf8_lossy(a.key.as_ref()).into_owned();
-        let value = a
-            .unescape_value()
-            .map_err(|err| xml_err(path, Some(pos), format!("attribute {key}: {err}")))?
-            .into_owned();
+        let value =
+            a.unescape_value().map_err(|err| xml_err(path, Some(pos), format!("attribute {key}: {err}")))?.into_owned();
         out.push((key, value));
     }
     Ok(out)
@@ -229,7 +227,9 @@ fn parse_volume_reconstruction(
             "ClipRectangleOrigin" => c.clip_rectangle_origin = p.ints::<2>(k, v)?,
             "ClipRectangleSize" => c.clip_rectangle_size = p.ints::<2>(k, v)?,
             "FanAnglesDeg" => c.fan_angles_deg = p.floats::<2>(k, v)?,
-            "FanAngles" => warnings.push(format!("deprecated FanAngles=\"{v}\" is ignored (PLUS resets it from FanAnglesDeg); use FanAnglesDeg")),
+            "FanAngles" => warnings.push(format!(
+                "deprecated FanAngles=\"{v}\" is ignored (PLUS resets it from FanAnglesDeg); use FanAnglesDeg"
+            )),
             "FanOriginPixel" => c.fan_origin_pixel = p.floats::<2>(k, v)?,
             "FanOrigin" => {
                 warnings.push("deprecated FanOrigin read as FanOriginPixel".into());
@@ -360,7 +360,7 @@ fn parse_hole_filling_element(
             }
             "Size" => {
                 e.size = p.uint(k, v)?;
-                if e.size % 2 == 0 {
+                if e.size.is_multiple_of(2) {
                     return Err(p.err(k, v, "size must be odd"));
                 }
             }
@@ -393,7 +393,9 @@ impl PlusConfig {
         let mut saw_root = false;
         loop {
             let pos = reader.buffer_position();
-            let ev = reader.read_event_into(&mut buf).map_err(|e| xml_err(path, Some(reader.error_position()), e.to_string()))?;
+            let ev = reader
+                .read_event_into(&mut buf)
+                .map_err(|e| xml_err(path, Some(reader.error_position()), e.to_string()))?;
             let (e, empty) = match &ev {
                 Event::Start(e) => (e, false),
                 Event::Empty(e) => (e, true),
@@ -421,9 +423,7 @@ impl PlusConfig {
                     let m = get("Matrix").ok_or_else(|| parser.err("Matrix", "", "missing"))?;
                     let vals = parser.floats::<16>("Matrix", m)?;
                     let matrix = Mat4::from_row_major(vals);
-                    matrix
-                        .check_affine()
-                        .map_err(|err| parser.err("Matrix", m, &format!("{from}To{to}: {err}")))?;
+                    matrix.check_affine().map_err(|err| parser.err("Matrix", m, &format!("{from}To{to}: {err}")))?;
                     cfg.transforms.push((TransformName::new(from, to), matrix));
                 }
                 ("VolumeReconstruction", _) => {

@@ -198,11 +198,9 @@ impl RawImage {
     /// All samples as f32 (channel-interleaved).
     pub fn samples_f32(&self) -> Vec<f32> {
         match self.element {
-            ElementType::F32 => self
-                .data
-                .chunks_exact(4)
-                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                .collect(),
+            ElementType::F32 => {
+                self.data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect()
+            }
             _ => self.samples_f64().into_iter().map(|v| v as f32).collect(),
         }
     }

@@ -22,7 +22,9 @@ pub use error::FormatError;
 pub use image::{ElementType, RawImage};
 pub use metaimage::{read_metaimage, read_metaimage_bytes, write_metaimage, MetaWriteOptions};
 pub use nrrd::{read_nrrd, read_nrrd_bytes, write_nrrd};
-pub use sequence::{read_sequence, read_sequence_bytes, write_sequence, FrameFields, ImageOrientation, Sequence, SequenceFrame};
+pub use sequence::{
+    read_sequence, read_sequence_bytes, write_sequence, FrameFields, ImageOrientation, Sequence, SequenceFrame,
+};
 pub use transforms::{TransformName, TransformRepository, TransformStatus};
 
 /// Reads a volume or image from `.mha`, `.mhd` or `.nrrd` by extension.

@@ -27,8 +27,9 @@ pub(crate) fn parse_header(bytes: &[u8], path: &Path) -> Result<(Vec<HeaderLine>
         let line_end = end.unwrap_or(bytes.len());
         let raw = &bytes[pos..line_end];
         pos = end.map(|e| e + 1).unwrap_or(bytes.len());
-        let text = std::str::from_utf8(raw)
-            .map_err(|_| FormatError::field(path, line_no, "?", "header line is not text (is this a MetaImage file?)"))?;
+        let text = std::str::from_utf8(raw).map_err(|_| {
+            FormatError::field(path, line_no, "?", "header line is not text (is this a MetaImage file?)")
+        })?;
         let text = text.trim_end_matches('\r');
         if text.trim().is_empty() {
             continue;
@@ -56,7 +57,8 @@ pub(crate) fn parse_numbers<T: std::str::FromStr>(
     count: Option<usize>,
 ) -> Result<Vec<T>, FormatError> {
     let vals: Result<Vec<T>, _> = h.value.split_whitespace().map(str::parse::<T>).collect();
-    let vals = vals.map_err(|_| FormatError::field(path, h.line, &h.key, format!("`{}` is not a list of numbers", h.value)))?;
+    let vals =
+        vals.map_err(|_| FormatError::field(path, h.line, &h.key, format!("`{}` is not a list of numbers", h.value)))?;
     if let Some(n) = count {
         if vals.len() != n {
             return Err(FormatError::field(path, h.line, &h.key, format!("expected {n} values, found {}", vals.len())));
@@ -84,10 +86,7 @@ pub(crate) fn inflate(path: &Path, compressed: &[u8], expected: usize) -> Result
     };
     result.map_err(|e| FormatError::data(path, format!("cannot decompress: {e}")))?;
     if out.len() < expected {
-        return Err(FormatError::data(
-            path,
-            format!("decompressed {} bytes, header promises {expected}", out.len()),
-        ));
+        return Err(FormatError::data(path, format!("decompressed {} bytes, header promises {expected}", out.len())));
     }
     out.truncate(expected);
     Ok(out)
@@ -131,12 +130,10 @@ pub fn read_metaimage_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, Forma
     let (header, data_start) = parse_header(bytes, path)?;
     let get = |k: &str| header.iter().find(|h| h.key == k);
     let ndims_h = get("NDims").ok_or_else(|| FormatError::field(path, 0, "NDims", "missing"))?;
-    let ndims: usize = ndims_h
-        .value
-        .parse()
-        .ok()
-        .filter(|&n| (1..=16).contains(&n))
-        .ok_or_else(|| FormatError::field(path, ndims_h.line, "NDims", format!("`{}` is not 1..16", ndims_h.value)))?;
+    let ndims: usize =
+        ndims_h.value.parse().ok().filter(|&n| (1..=16).contains(&n)).ok_or_else(|| {
+            FormatError::field(path, ndims_h.line, "NDims", format!("`{}` is not 1..16", ndims_h.value))
+        })?;
     let dims_h = get("DimSize").ok_or_else(|| FormatError::field(path, 0, "DimSize", "missing"))?;
     let dims: Vec<usize> = parse_numbers(path, dims_h, Some(ndims))?;
     let et_h = get("ElementType").ok_or_else(|| FormatError::field(path, 0, "ElementType", "missing"))?;
@@ -147,7 +144,7 @@ pub fn read_metaimage_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, Forma
             .value
             .parse::<usize>()
             .ok()
-            .filter(|&c| c >= 1 && c <= 64)
+            .filter(|c| (1..=64).contains(c))
             .ok_or_else(|| FormatError::field(path, h.line, &h.key, format!("`{}` is not 1..64", h.value)))?,
         None => 1,
     };
@@ -215,7 +212,10 @@ pub fn read_metaimage_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, Forma
         if payload.len() < expected {
             return Err(FormatError::data(
                 path,
-                format!("{} bytes of pixel data, header (DimSize x channels x type) promises {expected}", payload.len()),
+                format!(
+                    "{} bytes of pixel data, header (DimSize x channels x type) promises {expected}",
+                    payload.len()
+                ),
             ));
         }
         payload[..expected].to_vec()

@@ -49,7 +49,8 @@ pub fn read_nrrd_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, FormatErro
     let get = |k: &str| fields.iter().find(|(_, key, _)| key == k).map(|(l, _, v)| (*l, v.as_str()));
     let need = |k: &str| get(k).ok_or_else(|| FormatError::field(path, 0, k, "missing"));
     let (tl, tv) = need("type")?;
-    let element = ElementType::from_nrrd(tv).ok_or_else(|| FormatError::field(path, tl, "type", format!("unsupported `{tv}`")))?;
+    let element = ElementType::from_nrrd(tv)
+        .ok_or_else(|| FormatError::field(path, tl, "type", format!("unsupported `{tv}`")))?;
     let (dl, dv) = need("dimension")?;
     let ndims: usize = dv
         .parse()
@@ -66,9 +67,13 @@ pub fn read_nrrd_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, FormatErro
         return Err(FormatError::field(path, sl, "sizes", format!("expected {ndims} sizes, found {}", sizes.len())));
     }
     // A leading non-spatial axis of a few samples (kinds RGB-color, vector, ...) is channels.
-    let kinds: Vec<String> = get("kinds").map(|(_, v)| v.split_whitespace().map(str::to_string).collect()).unwrap_or_default();
+    let kinds: Vec<String> =
+        get("kinds").map(|(_, v)| v.split_whitespace().map(str::to_string).collect()).unwrap_or_default();
     let channel_axis = kinds.first().is_some_and(|k| {
-        matches!(k.as_str(), "RGB-color" | "RGBA-color" | "vector" | "covariant-vector" | "3-color" | "4-color" | "complex")
+        matches!(
+            k.as_str(),
+            "RGB-color" | "RGBA-color" | "vector" | "covariant-vector" | "3-color" | "4-color" | "complex"
+        )
     });
     let (channels, dims) = if channel_axis { (sizes[0], sizes[1..].to_vec()) } else { (1, sizes.clone()) };
     let n = dims.len();
@@ -92,7 +97,12 @@ pub fn read_nrrd_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, FormatErro
         }
         let dirs: Vec<Vec<f64>> = if channel_axis && dirs.len() == n + 1 { dirs[1..].to_vec() } else { dirs };
         if dirs.len() != n {
-            return Err(FormatError::field(path, l, "space directions", format!("expected {n} vectors, found {}", dirs.len())));
+            return Err(FormatError::field(
+                path,
+                l,
+                "space directions",
+                format!("expected {n} vectors, found {}", dirs.len()),
+            ));
         }
         for (axis, d) in dirs.iter().enumerate() {
             if d.is_empty() {
@@ -130,9 +140,8 @@ pub fn read_nrrd_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, FormatErro
         }
     }
     image.fields = kv;
-    let expected = image
-        .expected_bytes()
-        .ok_or_else(|| FormatError::field(path, sl, "sizes", "image size overflows"))?;
+    let expected =
+        image.expected_bytes().ok_or_else(|| FormatError::field(path, sl, "sizes", "image size overflows"))?;
     let detached;
     let payload: &[u8] = match get("data file").or_else(|| get("datafile")) {
         Some((_, f)) => {
@@ -150,7 +159,10 @@ pub fn read_nrrd_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, FormatErro
     let data = match encoding {
         "raw" => {
             if payload.len() < expected {
-                return Err(FormatError::data(path, format!("{} bytes of data, header promises {expected}", payload.len())));
+                return Err(FormatError::data(
+                    path,
+                    format!("{} bytes of data, header promises {expected}", payload.len()),
+                ));
             }
             payload[payload.len() - expected..].to_vec()
         }
@@ -218,16 +230,17 @@ pub(crate) fn nrrd_header(image: &RawImage, gzip: bool, list_axes: usize) -> Str
         sizes.push(image.dims[axis].to_string());
         if axis < spatial {
             kinds.push("domain");
-            let v: Vec<String> = (0..spatial)
-                .map(|c| (image.direction[axis * n + c] * image.spacing_mm[axis]).to_string())
-                .collect();
+            let v: Vec<String> =
+                (0..spatial).map(|c| (image.direction[axis * n + c] * image.spacing_mm[axis]).to_string()).collect();
             dirs.push(format!("({})", v.join(",")));
         } else {
             kinds.push("list");
             dirs.push("none".into());
         }
     }
-    let mut h = String::from("NRRD0004\n# Complete NRRD file format specification at:\n# http://teem.sourceforge.net/nrrd/format.html\n");
+    let mut h = String::from(
+        "NRRD0004\n# Complete NRRD file format specification at:\n# http://teem.sourceforge.net/nrrd/format.html\n",
+    );
     h += &format!("type: {}\n", image.element.nrrd_name());
     h += &format!("dimension: {}\n", sizes.len());
     if spatial == 3 {

@@ -123,7 +123,8 @@ fn line_of(bytes: &[u8], key: &str) -> usize {
 
 /// Parses a sequence from bytes (MetaImage or NRRD, by content).
 pub fn read_sequence_bytes(bytes: &[u8], path: &Path) -> Result<Sequence, FormatError> {
-    let image = if bytes.starts_with(b"NRRD") { read_nrrd_bytes(bytes, path)? } else { read_metaimage_bytes(bytes, path)? };
+    let image =
+        if bytes.starts_with(b"NRRD") { read_nrrd_bytes(bytes, path)? } else { read_metaimage_bytes(bytes, path)? };
     sequence_from_image(image, path, |key| line_of(bytes, key))
 }
 
@@ -132,17 +133,29 @@ fn sequence_from_image(image: RawImage, path: &Path, line: impl Fn(&str) -> usiz
         [w, h] => (*w, *h, 1),
         [w, h, n] => (*w, *h, *n),
         other => {
-            return Err(FormatError::field(path, line("DimSize"), "DimSize", format!("a sequence has 2 or 3 dimensions, found {}", other.len())))
+            return Err(FormatError::field(
+                path,
+                line("DimSize"),
+                "DimSize",
+                format!("a sequence has 2 or 3 dimensions, found {}", other.len()),
+            ))
         }
     };
-    let mut frames: Vec<SequenceFrame> = (0..n).map(|index| SequenceFrame { index, fields: FrameFields { image_ok: true, ..Default::default() } }).collect();
+    let mut frames: Vec<SequenceFrame> = (0..n)
+        .map(|index| SequenceFrame { index, fields: FrameFields { image_ok: true, ..Default::default() } })
+        .collect();
     let mut statuses: Vec<Vec<(String, TransformStatus)>> = vec![Vec::new(); n];
     let mut global_fields = Vec::new();
     let mut orientation = ImageOrientation::Mf;
     for (key, value) in &image.fields {
         if key == "UltrasoundImageOrientation" {
             orientation = ImageOrientation::parse(value).ok_or_else(|| {
-                FormatError::field(path, line(key), key, format!("`{value}` is not one of MF, UF, MN, UN (with optional A/D)"))
+                FormatError::field(
+                    path,
+                    line(key),
+                    key,
+                    format!("`{value}` is not one of MF, UF, MN, UN (with optional A/D)"),
+                )
             })?;
             continue;
         }
@@ -160,10 +173,9 @@ fn sequence_from_image(image: RawImage, path: &Path, line: impl Fn(&str) -> usiz
             let tn = TransformName::parse(t)
                 .ok_or_else(|| FormatError::field(path, line(key), key, "transform name is not `AToB`"))?;
             let vals: Result<Vec<f64>, _> = value.split_whitespace().map(str::parse::<f64>).collect();
-            let vals = vals
-                .ok()
-                .filter(|v| v.len() == 16)
-                .ok_or_else(|| FormatError::field(path, line(key), key, "expected 16 numbers (a row-major 4x4 matrix)"))?;
+            let vals = vals.ok().filter(|v| v.len() == 16).ok_or_else(|| {
+                FormatError::field(path, line(key), key, "expected 16 numbers (a row-major 4x4 matrix)")
+            })?;
             let mut arr = [0.0; 16];
             arr.copy_from_slice(&vals);
             f.transforms.push((tn, Mat4::from_row_major(arr), None));
@@ -237,7 +249,8 @@ pub fn read_sequence(path: &Path) -> Result<Sequence, FormatError> {
 /// Writes a sequence in MF orientation: `.igs.nrrd` (gzip) or `.igs.mha` (zlib) by
 /// extension.
 pub fn write_sequence(path: &Path, seq: &Sequence) -> Result<(), FormatError> {
-    let mut image = RawImage::new(vec![seq.width, seq.height, seq.frames.len()], seq.channels, seq.element, seq.pixels.clone());
+    let mut image =
+        RawImage::new(vec![seq.width, seq.height, seq.frames.len()], seq.channels, seq.element, seq.pixels.clone());
     if image.expected_bytes() != Some(image.data.len()) {
         return Err(FormatError::data(path, "pixel buffer size does not match frames"));
     }
@@ -313,7 +326,10 @@ mod tests {
 
     #[test]
     fn bad_matrix_names_the_field_and_line() {
-        let b = String::from_utf8_lossy(&tiny("MF")).replace("1 0 0 1 0 1 0 2 0 0 1 3 0 0 0 1\nSeq_Frame0000_ProbeToTrackerTransformStatus", "1 0 0\nSeq_Frame0000_ProbeToTrackerTransformStatus");
+        let b = String::from_utf8_lossy(&tiny("MF")).replace(
+            "1 0 0 1 0 1 0 2 0 0 1 3 0 0 0 1\nSeq_Frame0000_ProbeToTrackerTransformStatus",
+            "1 0 0\nSeq_Frame0000_ProbeToTrackerTransformStatus",
+        );
         let e = read_sequence_bytes(b.as_bytes(), Path::new("t.igs.mha")).unwrap_err().to_string();
         assert!(e.contains("Seq_Frame0000_ProbeToTrackerTransform") && e.contains("line 6"), "{e}");
     }

@@ -73,18 +73,12 @@ impl VoxelBox {
 
     /// Smallest box holding both.
     pub fn union(&self, o: &VoxelBox) -> VoxelBox {
-        VoxelBox {
-            lo: [0, 1, 2].map(|a| self.lo[a].min(o.lo[a])),
-            hi: [0, 1, 2].map(|a| self.hi[a].max(o.hi[a])),
-        }
+        VoxelBox { lo: [0, 1, 2].map(|a| self.lo[a].min(o.lo[a])), hi: [0, 1, 2].map(|a| self.hi[a].max(o.hi[a])) }
     }
 
     /// The overlap of both (possibly empty).
     pub fn intersect(&self, o: &VoxelBox) -> VoxelBox {
-        VoxelBox {
-            lo: [0, 1, 2].map(|a| self.lo[a].max(o.lo[a])),
-            hi: [0, 1, 2].map(|a| self.hi[a].min(o.hi[a])),
-        }
+        VoxelBox { lo: [0, 1, 2].map(|a| self.lo[a].max(o.lo[a])), hi: [0, 1, 2].map(|a| self.hi[a].min(o.hi[a])) }
     }
 
     /// The box grown by `margin` voxels on every side, then clipped to `dims`.
@@ -92,11 +86,7 @@ impl VoxelBox {
         if self.is_empty() {
             return *self;
         }
-        VoxelBox {
-            lo: self.lo.map(|l| l - margin),
-            hi: self.hi.map(|h| h + margin),
-        }
-        .intersect(&VoxelBox::whole(dims))
+        VoxelBox { lo: self.lo.map(|l| l - margin), hi: self.hi.map(|h| h + margin) }.intersect(&VoxelBox::whole(dims))
     }
 
     /// Number of voxels, without overflow (saturates at `u64::MAX`).

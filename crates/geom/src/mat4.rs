@@ -39,11 +39,7 @@ impl Vec3 {
     }
     /// Cross product.
     pub fn cross(self, o: Vec3) -> Vec3 {
-        Vec3::new(
-            self.y * o.z - self.z * o.y,
-            self.z * o.x - self.x * o.z,
-            self.x * o.y - self.y * o.x,
-        )
+        Vec3::new(self.y * o.z - self.z * o.y, self.z * o.x - self.x * o.z, self.x * o.y - self.y * o.x)
     }
     /// Euclidean length.
     pub fn length(self) -> f64 {
@@ -143,14 +139,8 @@ impl Default for Mat4 {
 
 impl Mat4 {
     /// The identity.
-    pub const IDENTITY: Mat4 = Mat4 {
-        m: [
-            [1.0, 0.0, 0.0, 0.0],
-            [0.0, 1.0, 0.0, 0.0],
-            [0.0, 0.0, 1.0, 0.0],
-            [0.0, 0.0, 0.0, 1.0],
-        ],
-    };
+    pub const IDENTITY: Mat4 =
+        Mat4 { m: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]] };
 
     /// From 16 row-major values (the order of PLUS and MetaImage text).
     pub fn from_row_major(v: [f64; 16]) -> Self {
@@ -208,14 +198,7 @@ impl Mat4 {
 
     /// Builds a matrix whose columns 0..3 are `x`, `y`, `z` and column 3 is `t`.
     pub fn from_axes(x: Vec3, y: Vec3, z: Vec3, t: Vec3) -> Self {
-        Self {
-            m: [
-                [x.x, y.x, z.x, t.x],
-                [x.y, y.y, z.y, t.y],
-                [x.z, y.z, z.z, t.z],
-                [0.0, 0.0, 0.0, 1.0],
-            ],
-        }
+        Self { m: [[x.x, y.x, z.x, t.x], [x.y, y.y, z.y, t.y], [x.z, y.z, z.z, t.z], [0.0, 0.0, 0.0, 1.0]] }
     }
 
     /// Column `c` (0..3) as a vector (the image of a basis vector, or the translation).

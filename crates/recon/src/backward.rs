@@ -24,7 +24,12 @@ pub struct KeptFrame<T> {
 impl<T: Sample> KeptFrame<T> {
     /// Copies a frame.
     pub fn from_frame(f: &Frame<'_, T>) -> Self {
-        KeptFrame { width: f.width, height: f.height, pixels: f.pixels.to_vec(), reference_from_image: f.reference_from_image }
+        KeptFrame {
+            width: f.width,
+            height: f.height,
+            pixels: f.pixels.to_vec(),
+            reference_from_image: f.reference_from_image,
+        }
     }
 }
 
@@ -39,7 +44,13 @@ struct Projector<'a, T> {
 }
 
 impl<T: Sample> Projector<'_, T> {
-    fn new<'a>(pose: &Mat4, width: usize, height: usize, pixels: &'a [T], mask: &'a ImageMask) -> Option<Projector<'a, T>> {
+    fn new<'a>(
+        pose: &Mat4,
+        width: usize,
+        height: usize,
+        pixels: &'a [T],
+        mask: &'a ImageMask,
+    ) -> Option<Projector<'a, T>> {
         let n = slice_axes(pose)[2];
         let m = Mat4::from_axes(pose.column(0), pose.column(1), n, pose.column(3));
         Some(Projector { image_from_reference: m.inverse()?, width, height, pixels, mask })
@@ -67,13 +78,15 @@ impl<T: Sample> Projector<'_, T> {
 }
 
 /// Fills the slab between `prev` (if any) and `frame`. With no previous frame, voxels
-/// within half a voxel of the slice take its value. Returns the voxels touched.
+/// within half a voxel of the slice take its value; so do voxels near the slice that the
+/// previous one cannot reach within `max_gap_mm`. Returns the voxels touched.
 pub(crate) fn backward_frame<T: Sample>(
     buffer: &mut ReconBuffer<T>,
     prev: Option<&KeptFrame<T>>,
     frame: &Frame<'_, T>,
     mask: &ImageMask,
     policy: UpdatePolicy,
+    max_gap_mm: f64,
     threads: usize,
 ) -> VoxelBox {
     buffer.ensure_kernel_buffers();
@@ -84,8 +97,14 @@ pub(crate) fn backward_frame<T: Sample>(
     let prev_proj = prev.and_then(|p| Projector::new(&p.reference_from_image, p.width, p.height, &p.pixels, mask));
     let half_voxel = 0.5 * grid.spacing_mm.x.max(grid.spacing_mm.y).max(grid.spacing_mm.z);
     let mut bounds = frame.full_quad().bounds();
-    if let Some(p) = prev {
-        let f = Frame { number: 0, width: p.width, height: p.height, pixels: &p.pixels, reference_from_image: p.reference_from_image };
+    if let Some(p) = prev.filter(|_| prev_proj.is_some()) {
+        let f = Frame {
+            number: 0,
+            width: p.width,
+            height: p.height,
+            pixels: &p.pixels,
+            reference_from_image: p.reference_from_image,
+        };
         bounds = bounds.union(&f.full_quad().bounds());
     }
     let pad = Vec3::new(half_voxel, half_voxel, half_voxel);
@@ -111,7 +130,12 @@ pub(crate) fn backward_frame<T: Sample>(
                             vc
                         }
                         Some(pp) => {
-                            let Some((vp, dp)) = pp.sample(x) else { continue };
+                            let prev_sample = pp.sample(x).filter(|(_, dp)| dp.abs() + dc.abs() <= max_gap_mm);
+                            let Some((vp, dp)) =
+                                prev_sample.or(if dc.abs() <= half_voxel { Some((vc, dc)) } else { None })
+                            else {
+                                continue;
+                            };
                             if dp * dc > 0.0 && dc.abs() > half_voxel {
                                 continue;
                             }
@@ -124,7 +148,16 @@ pub(crate) fn backward_frame<T: Sample>(
                         }
                     };
                     let o = ((k - part.z0) as usize * ny + j as usize) * nx + i as usize;
-                    accumulate(policy, tag, value, 1.0, &mut part.sum[o], &mut part.weight[o], &mut part.age[o], &mut part.acc[o]);
+                    accumulate(
+                        policy,
+                        tag,
+                        value,
+                        1.0,
+                        &mut part.sum[o],
+                        &mut part.weight[o],
+                        &mut part.age[o],
+                        &mut part.acc[o],
+                    );
                     local.include([i, j, k]);
                 }
             }

@@ -57,7 +57,14 @@ impl<T: Sample> ReconBuffer<T> {
     /// A zeroed buffer.
     pub fn new(grid: Grid) -> Result<Self, ReconError> {
         let n = grid.voxel_count();
-        Ok(ReconBuffer { grid, values: vec![T::default(); n], acc: vec![0; n], sum: Vec::new(), weight: Vec::new(), age: Vec::new() })
+        Ok(ReconBuffer {
+            grid,
+            values: vec![T::default(); n],
+            acc: vec![0; n],
+            sum: Vec::new(),
+            weight: Vec::new(),
+            age: Vec::new(),
+        })
     }
 
     /// Allocates the kernel accumulators on first use.

@@ -182,14 +182,16 @@ impl<T: Sample> View<'_, T> {
                         }
                     })
                 }
-                HoleFill::DistanceWeightInverse { size, min_known_ratio } => self.kernel(p, size, min_known_ratio, |d, _| {
-                    let r = ((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) as f32).sqrt();
-                    if r == 0.0 {
-                        0.0
-                    } else {
-                        (1.0 / r) as f64
-                    }
-                }),
+                HoleFill::DistanceWeightInverse { size, min_known_ratio } => {
+                    self.kernel(p, size, min_known_ratio, |d, _| {
+                        let r = ((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) as f32).sqrt();
+                        if r == 0.0 {
+                            0.0
+                        } else {
+                            (1.0 / r) as f64
+                        }
+                    })
+                }
                 HoleFill::NearestNeighbor { size, min_known_ratio } => self.nearest(p, size, min_known_ratio),
             };
             if let Some(v) = r {

@@ -28,7 +28,7 @@ impl<T> Frame<'_, T> {
     /// Checks the buffer size and the pose: finite, affine, non-singular, and with image
     /// axes orthogonal within [`MAX_AXIS_COSINE`] (a calibration may scale, not shear).
     pub fn validate(&self) -> Result<(), ReconError> {
-        let expected = self.width.checked_mul(self.height).unwrap_or(usize::MAX);
+        let expected = self.width.saturating_mul(self.height);
         if self.pixels.len() != expected || expected == 0 {
             return Err(ReconError::FrameSize {
                 frame: self.number,

@@ -58,10 +58,22 @@ impl Grid {
         let s = self.spacing_mm;
         let o = self.origin_mm;
         Mat4::from_row_major([
-            1.0 / s.x, 0.0, 0.0, -o.x / s.x,
-            0.0, 1.0 / s.y, 0.0, -o.y / s.y,
-            0.0, 0.0, 1.0 / s.z, -o.z / s.z,
-            0.0, 0.0, 0.0, 1.0,
+            1.0 / s.x,
+            0.0,
+            0.0,
+            -o.x / s.x,
+            0.0,
+            1.0 / s.y,
+            0.0,
+            -o.y / s.y,
+            0.0,
+            0.0,
+            1.0 / s.z,
+            -o.z / s.z,
+            0.0,
+            0.0,
+            0.0,
+            1.0,
         ])
     }
 

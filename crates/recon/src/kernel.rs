@@ -154,7 +154,7 @@ pub(crate) fn for_each_part<T: Sample>(
     if parts.len() == 1 {
         f(&mut parts[0]);
     } else {
-        parts.par_iter_mut().for_each(|p| f(p));
+        parts.par_iter_mut().for_each(&f);
     }
 }
 
@@ -182,7 +182,11 @@ pub(crate) fn splat_frame<T: Sample>(
     let half = kernel.size_mm.map(|s| (s * 0.5).max(1e-6));
     let pitch = pose.column(0).length().min(pose.column(1).length()).max(1e-9);
     let min_spacing = grid.spacing_mm.x.min(grid.spacing_mm.y).min(grid.spacing_mm.z);
-    let stride = if kernel.pixel_stride > 0 { kernel.pixel_stride } else { ((min_spacing / (2.0 * pitch)).floor() as usize).max(1) };
+    let stride = if kernel.pixel_stride > 0 {
+        kernel.pixel_stride
+    } else {
+        ((min_spacing / (2.0 * pitch)).floor() as usize).max(1)
+    };
     // Kernel-frame coefficients per voxel step: offset/half-width along each slice axis.
     let coef: [Vec3; 3] = [0, 1, 2].map(|a| axes[a] * (1.0 / half[a]));
     let step: [[f32; 3]; 3] = [0, 1, 2].map(|g| [0, 1, 2].map(|a| (coef[a].get(g) * grid.spacing_mm.get(g)) as f32));
@@ -249,7 +253,16 @@ pub(crate) fn splat_frame<T: Sample>(
                         let w = 1.0 - c[0].abs() - c[1].abs() - c[2].abs();
                         if w > 0.0 {
                             let o = row + i as usize;
-                            accumulate(policy, tag, *value, w, &mut part.sum[o], &mut part.weight[o], &mut part.age[o], &mut part.acc[o]);
+                            accumulate(
+                                policy,
+                                tag,
+                                *value,
+                                w,
+                                &mut part.sum[o],
+                                &mut part.weight[o],
+                                &mut part.age[o],
+                                &mut part.acc[o],
+                            );
                         }
                         c[0] += step[0][0];
                         c[1] += step[0][1];

@@ -32,3 +32,6 @@ pub use kernel::{OctahedralKernel, UpdatePolicy};
 pub use plus::{Compounding, FanMask, ImageMask, Interpolation, Optimization, PlusPaste};
 pub use reconstructor::{InsertOutcome, Method, ReconParams, Reconstructor};
 pub use sample::{plus_ceil, plus_floor, plus_round, Sample};
+
+#[cfg(test)]
+mod tests;

@@ -497,7 +497,12 @@ mod tests {
         assert_eq!(row_segments(&p, clip, 10, 0)[0], (0, -1));
         assert_eq!(row_segments(&p, clip, 10, 1)[0], (2, 7));
         p.clip_size = [0, 0];
-        p.fan = Some(FanMask { angles_deg: [-45.0, 45.0], origin_pixel: [50.0, 0.0], radius_start_pixel: 10.0, radius_stop_pixel: 40.0 });
+        p.fan = Some(FanMask {
+            angles_deg: [-45.0, 45.0],
+            origin_pixel: [50.0, 0.0],
+            radius_start_pixel: 10.0,
+            radius_stop_pixel: 40.0,
+        });
         let clip = p.clip_extent(100, 100);
         // Row 20: angular edges 30..70 shrink by one; inner radius skips |x-50| < sqrt(0) -> none.
         let s = row_segments(&p, clip, 100, 20);

@@ -17,8 +17,13 @@ pub enum Method {
     Plus(PlusPaste),
     /// The paper's forward mapping with an octahedral kernel.
     Octahedral(OctahedralKernel),
-    /// The paper's backward mapping between the last two slices.
-    Backward,
+    /// The paper's backward mapping between the last two slices. Voxels farther than
+    /// `max_gap_mm` (summed distance to both planes) are not interpolated across: a jump
+    /// of the probe is not a slab.
+    Backward {
+        /// Widest gap interpolated across, mm.
+        max_gap_mm: f64,
+    },
 }
 
 impl Method {
@@ -30,7 +35,7 @@ impl Method {
                 crate::plus::Interpolation::Linear => "linear",
             },
             Method::Octahedral(_) => "octahedral",
-            Method::Backward => "backward",
+            Method::Backward { .. } => "backward",
         }
     }
 }
@@ -72,10 +77,20 @@ impl<T: Sample> Reconstructor<T> {
     pub fn new(grid: Grid, params: ReconParams) -> Result<Self, ReconError> {
         if let Method::Octahedral(k) = params.method {
             if k.size_mm.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-                return Err(ReconError::BadParameter { name: "kernel size", message: format!("{:?} mm must be positive", k.size_mm) });
+                return Err(ReconError::BadParameter {
+                    name: "kernel size",
+                    message: format!("{:?} mm must be positive", k.size_mm),
+                });
             }
         }
-        Ok(Reconstructor { buffer: ReconBuffer::new(grid)?, params, prev_quad: None, prev_frame: None, inserted: 0, missed: 0 })
+        Ok(Reconstructor {
+            buffer: ReconBuffer::new(grid)?,
+            params,
+            prev_quad: None,
+            prev_frame: None,
+            inserted: 0,
+            missed: 0,
+        })
     }
 
     /// The buffer (values, accumulators).
@@ -126,15 +141,24 @@ impl<T: Sample> Reconstructor<T> {
         let voxels = match p.method {
             Method::Plus(pp) => paste_frame(&mut self.buffer, frame, &pp, p.threads)?.map(|d| d.voxels),
             Method::Octahedral(k) => Some(splat_frame(&mut self.buffer, frame, &k, &mask, p.policy, p.threads)),
-            Method::Backward => {
-                let v = backward_frame(&mut self.buffer, self.prev_frame.as_ref(), frame, &mask, p.policy, p.threads);
+            Method::Backward { max_gap_mm } => {
+                let v = backward_frame(
+                    &mut self.buffer,
+                    self.prev_frame.as_ref(),
+                    frame,
+                    &mask,
+                    p.policy,
+                    max_gap_mm,
+                    p.threads,
+                );
                 self.prev_frame = Some(KeptFrame::from_frame(frame));
                 Some(v)
             }
         };
         let prev = self.prev_quad.replace(quad).unwrap_or(quad);
         self.inserted += 1;
-        let dirty = voxels.filter(|v| !v.is_empty()).map(|voxels| DirtyRegion { voxels, slab: Slab { prev, curr: quad } });
+        let dirty =
+            voxels.filter(|v| !v.is_empty()).map(|voxels| DirtyRegion { voxels, slab: Slab { prev, curr: quad } });
         if dirty.is_none() {
             self.missed += 1;
         }

@@ -1,0 +1,313 @@
+//! Numerical and behavioural tests across the methods: tiny weights, 10^5 hits of one
+//! voxel, far-away poses, coincident and crossing slices, 1-voxel grids, bad poses,
+//! dirty regions that cover every change, and the update policies on a re-sweep.
+
+use geom::{Mat4, Vec3};
+
+use crate::*;
+
+fn grid(dims: [usize; 3], spacing: f64) -> Grid {
+    Grid::new(Vec3::ZERO, Vec3::new(spacing, spacing, spacing), dims).expect("grid")
+}
+
+/// A frame of `w` x `h` pixels of `pitch` mm: image x along `x_axis`, y along `y_axis`,
+/// pixel (0, 0) at `origin`.
+fn pose(origin: Vec3, x_axis: Vec3, y_axis: Vec3, pitch: f64) -> Mat4 {
+    let n = x_axis.cross(y_axis).normalized();
+    Mat4::from_axes(x_axis.normalized() * pitch, y_axis.normalized() * pitch, n * pitch, origin)
+}
+
+fn frame<T>(number: u32, w: usize, h: usize, pixels: &[T], m: Mat4) -> Frame<'_, T> {
+    Frame { number, width: w, height: h, pixels, reference_from_image: m }
+}
+
+fn methods() -> Vec<Method> {
+    let mut v = Vec::new();
+    for interpolation in [Interpolation::NearestNeighbor, Interpolation::Linear] {
+        for optimization in [Optimization::None, Optimization::Partial, Optimization::Full] {
+            for compounding in [Compounding::Mean, Compounding::Latest, Compounding::Maximum] {
+                v.push(Method::Plus(PlusPaste { interpolation, optimization, compounding, ..Default::default() }));
+            }
+        }
+    }
+    v.push(Method::Octahedral(OctahedralKernel::default()));
+    v.push(Method::Octahedral(OctahedralKernel { size_mm: [1.0, 1.0, 2.0], pixel_stride: 1 }));
+    v.push(Method::Backward { max_gap_mm: 10.0 });
+    v
+}
+
+fn params(method: Method, policy: UpdatePolicy) -> ReconParams {
+    ReconParams { method, mask: ImageMask::default(), policy, threads: 2 }
+}
+
+fn xy_frame_at_z(z: f64) -> Mat4 {
+    pose(Vec3::new(0.5, 0.5, z), Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 0.0), 0.5)
+}
+
+#[test]
+fn far_away_poses_touch_nothing_and_do_not_fail() {
+    let px = vec![200u8; 16 * 16];
+    for m in methods() {
+        let mut r = Reconstructor::<u8>::new(grid([10, 10, 10], 1.0), params(m, UpdatePolicy::default())).expect("rec");
+        for far in [1e6, -1e9, 1e15, 1e300] {
+            let f = frame(1, 16, 16, &px, xy_frame_at_z(far));
+            let out = r.insert(&f).expect("far pose is valid, only outside");
+            assert!(out.dirty.is_none(), "{m:?} at {far}");
+        }
+        assert!(r.buffer().values.iter().all(|&v| v == 0), "{m:?}");
+        assert_eq!(r.buffer().coverage().reached, 0);
+    }
+}
+
+#[test]
+fn nan_and_sheared_poses_are_rejected_and_change_nothing() {
+    let px = vec![200u8; 16 * 16];
+    for m in methods() {
+        let mut r = Reconstructor::<u8>::new(grid([10, 10, 10], 1.0), params(m, UpdatePolicy::default())).expect("rec");
+        let mut nan = xy_frame_at_z(3.0);
+        nan.m[0][3] = f64::NAN;
+        let e = r.insert(&frame(7, 16, 16, &px, nan)).unwrap_err();
+        assert!(e.to_string().contains("frame 7") && e.to_string().contains("non-finite"), "{e}");
+        let sheared = pose(Vec3::new(0.5, 0.5, 3.0), Vec3::new(1.0, 0.0, 0.0), Vec3::new(1.0, 1.0, 0.0), 0.5);
+        let e = r.insert(&frame(8, 16, 16, &px, sheared)).unwrap_err();
+        assert!(matches!(e, ReconError::BadPose { frame: 8, .. }), "{e}");
+        let short = r.insert(&frame(9, 16, 16, &px[..10], xy_frame_at_z(3.0))).unwrap_err();
+        assert!(matches!(short, ReconError::FrameSize { .. }));
+        assert!(r.buffer().values.iter().all(|&v| v == 0), "{m:?}");
+        assert_eq!(r.inserted(), 0);
+    }
+}
+
+#[test]
+fn one_voxel_grid_takes_every_method() {
+    let px = vec![123u8; 4 * 4];
+    for m in methods() {
+        let mut r = Reconstructor::<u8>::new(grid([1, 1, 1], 1.0), params(m, UpdatePolicy::default())).expect("rec");
+        // Pixel (2, 2) of a 0.5 mm pitch sits on the voxel centre.
+        let f = frame(
+            0,
+            4,
+            4,
+            &px,
+            pose(Vec3::new(-1.0, -1.0, 0.0), Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 0.0), 0.5),
+        );
+        r.insert(&f).expect("insert");
+        assert_eq!(r.buffer().values[0], 123, "{m:?}");
+        assert_eq!(r.buffer().coverage().reached, 1, "{m:?}");
+    }
+}
+
+#[test]
+fn coincident_and_crossing_slices_stay_finite() {
+    let w = 40;
+    let px: Vec<f32> = (0..w * w).map(|i| (i % 251) as f32).collect();
+    let crossing = pose(Vec3::new(10.0, 0.5, -5.0), Vec3::new(0.0, 0.0, 1.0), Vec3::new(0.0, 1.0, 0.0), 0.5);
+    let tilted = pose(Vec3::new(0.5, 0.5, 2.0), Vec3::new(1.0, 0.0, 0.3), Vec3::new(0.0, 1.0, 0.0), 0.5);
+    for m in methods() {
+        let mut r =
+            Reconstructor::<f32>::new(grid([20, 20, 20], 1.0), params(m, UpdatePolicy::default())).expect("rec");
+        for (n, p) in
+            [xy_frame_at_z(5.0), xy_frame_at_z(5.0), crossing, tilted, xy_frame_at_z(5.0)].into_iter().enumerate()
+        {
+            let out = r.insert(&frame(n as u32, w, w, &px, p)).expect("insert");
+            assert!(out.dirty.is_some(), "{m:?} frame {n}");
+        }
+        let v = &r.buffer().values;
+        assert!(v.iter().all(|x| x.is_finite() && *x >= 0.0 && *x <= 255.0), "{m:?}");
+        assert!(v.iter().any(|&x| x > 0.0), "{m:?}");
+    }
+}
+
+#[test]
+fn tiny_kernel_weights_give_finite_exact_values() {
+    // A single pixel whose kernel only grazes voxels: elevation offsets leave weights
+    // from 1e-2 down to ~1e-9 at the octahedron's tip.
+    let kernel = OctahedralKernel { size_mm: [3.0, 3.0, 6.0], pixel_stride: 1 };
+    for dz in [2.97, 2.9999, 2.999_999_99] {
+        let mut r = Reconstructor::<f32>::new(
+            grid([1, 1, 8], 1.0),
+            params(Method::Octahedral(kernel), UpdatePolicy::default()),
+        )
+        .expect("rec");
+        let px = [200.0f32];
+        r.insert(&frame(0, 1, 1, &px, xy_frame_at_z(-dz).mul_mat(&Mat4::translation(Vec3::new(-1.0, -1.0, 0.0)))))
+            .expect("insert");
+        let b = r.buffer();
+        let w0 = b.weight[0];
+        assert!(w0 >= 0.0 && w0 < 0.02, "tip weight {w0} at {dz}");
+        for (v, w) in b.values.iter().zip(&b.weight) {
+            assert!(v.is_finite());
+            if *w > kernel::MIN_WEIGHT {
+                assert!((v - 200.0).abs() < 1e-3, "value {v} from weight {w}");
+            } else {
+                assert_eq!(*v, 0.0);
+            }
+        }
+    }
+}
+
+#[test]
+fn one_voxel_hit_a_hundred_thousand_times() {
+    // Octahedral, plain mean (infinite half-life): the f32 accumulators against an f64
+    // reference. Measured: |error| < 0.02 grey levels after 10^5 hits (f32 sums of ~10^7).
+    let kernel = OctahedralKernel { size_mm: [3.0, 3.0, 6.0], pixel_stride: 1 };
+    let policy = UpdatePolicy::WeightedAverage { half_life_frames: f32::INFINITY };
+    let mut r =
+        Reconstructor::<f32>::new(grid([1, 1, 1], 1.0), params(Method::Octahedral(kernel), policy)).expect("rec");
+    let (mut sw, mut swv) = (0f64, 0f64);
+    let mut seed = 12345u64;
+    for n in 0..100_000u32 {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        let v = ((seed >> 33) % 256) as f32;
+        let off = ((seed >> 20) % 1000) as f64 / 1000.0; // 0..1 mm off the voxel in elevation
+        let m = xy_frame_at_z(-off).mul_mat(&Mat4::translation(Vec3::new(-1.0, -1.0, 0.0)));
+        r.insert(&frame(n, 1, 1, &[v], m)).expect("insert");
+        let w = 1.0 - off / 3.0;
+        sw += w;
+        swv += w * v as f64;
+    }
+    let got = r.buffer().values[0] as f64;
+    let want = swv / sw;
+    assert!((got - want).abs() < 0.02, "got {got}, f64 reference {want}");
+    assert_eq!(r.buffer().acc[0], 65535, "hit counter saturates, no wrap");
+
+    // PLUS NN MEAN on u8: exact floor-mean for 255 hits, then the accumulator saturates
+    // and PLUS's update becomes out = trunc(in/256 + out*255/256). Its truncation only
+    // ever lowers the value, so alternating 100/200 (true mean 150) slides down to the
+    // smaller input: 100 after 10^5 hits, an error of -50. PLUS warns of accumulator
+    // overflow here; our octahedral kernel (above) has no such bias.
+    for optimization in [Optimization::None, Optimization::Full] {
+        let paste = PlusPaste { optimization, ..Default::default() };
+        let mut r =
+            Reconstructor::<u8>::new(grid([1, 1, 1], 1.0), params(Method::Plus(paste), UpdatePolicy::default()))
+                .expect("rec");
+        for n in 0..100_000u32 {
+            let v = if n % 2 == 0 { 100u8 } else { 200 };
+            r.insert(&frame(n, 1, 1, &[v], xy_frame_at_z(0.0).mul_mat(&Mat4::translation(Vec3::new(-1.0, -1.0, 0.0)))))
+                .expect("insert");
+        }
+        let got = r.buffer().values[0];
+        assert_eq!(got, 100, "{optimization:?}");
+        assert_eq!(r.buffer().acc[0], 65280, "255 hits of 256, then PLUS stops counting");
+    }
+}
+
+#[test]
+fn dirty_region_covers_every_changed_voxel() {
+    let w = 30;
+    let px: Vec<u8> = (0..w * w).map(|i| (i * 7 % 200 + 20) as u8).collect();
+    let poses = [
+        xy_frame_at_z(3.0),
+        xy_frame_at_z(4.2),
+        pose(Vec3::new(2.0, 0.5, 2.0), Vec3::new(1.0, 0.0, 0.4), Vec3::new(0.0, 1.0, 0.1), 0.5),
+        pose(Vec3::new(8.0, 0.5, 0.0), Vec3::new(0.0, 0.0, 1.0), Vec3::new(0.0, 1.0, 0.0), 0.5),
+    ];
+    for m in methods() {
+        let mut r = Reconstructor::<u8>::new(grid([16, 16, 12], 1.0), params(m, UpdatePolicy::default())).expect("rec");
+        for (n, p) in poses.iter().enumerate() {
+            let before = r.buffer().values.clone();
+            let out = r.insert(&frame(n as u32, w, w, &px, *p)).expect("insert");
+            let g = *r.grid();
+            for (o, (a, b)) in before.iter().zip(&r.buffer().values).enumerate() {
+                if a != b {
+                    let v = [o % g.dims[0], o / g.dims[0] % g.dims[1], o / (g.dims[0] * g.dims[1])].map(|x| x as i64);
+                    let d = out.dirty.expect("changed, so dirty").voxels;
+                    assert!((0..3).all(|a| v[a] >= d.lo[a] && v[a] <= d.hi[a]), "{m:?}: voxel {v:?} outside {d:?}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn octahedral_kernel_rotates_with_the_slice() {
+    // One bright pixel; the kernel's long (6 mm) axis follows the slice normal.
+    let kernel = OctahedralKernel { size_mm: [2.0, 2.0, 6.0], pixel_stride: 1 };
+    let along = |m: Mat4| {
+        let mut r = Reconstructor::<f32>::new(
+            grid([21, 21, 21], 0.5),
+            params(Method::Octahedral(kernel), UpdatePolicy::default()),
+        )
+        .expect("rec");
+        r.insert(&frame(0, 1, 1, &[100.0], m)).expect("insert");
+        let b = r.buffer();
+        let reach = |axis: usize| {
+            (0..21)
+                .filter(|&t| {
+                    let mut p = [10usize; 3];
+                    p[axis] = t;
+                    b.weight[b.grid.index(p[0], p[1], p[2])] > 0.0
+                })
+                .count()
+        };
+        [reach(0), reach(1), reach(2)]
+    };
+    let centre = Vec3::new(5.0, 5.0, 5.0);
+    // Slice in the x-y plane: normal = z.
+    assert_eq!(along(pose(centre, Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 0.0), 0.5)), [3, 3, 11]);
+    // Slice in the y-z plane: normal = x.
+    assert_eq!(along(pose(centre, Vec3::new(0.0, 0.0, 1.0), Vec3::new(0.0, 1.0, 0.0), 0.5)), [11, 3, 3]);
+}
+
+#[test]
+fn backward_interpolates_linearly_between_slices() {
+    let w = 24;
+    let a = vec![0u8; w * w];
+    let b = vec![100u8; w * w];
+    let mut r = Reconstructor::<u8>::new(
+        grid([10, 10, 12], 1.0),
+        params(Method::Backward { max_gap_mm: 20.0 }, UpdatePolicy::default()),
+    )
+    .expect("rec");
+    r.insert(&frame(0, w, w, &a, xy_frame_at_z(0.0))).expect("a");
+    r.insert(&frame(1, w, w, &b, xy_frame_at_z(10.0))).expect("b");
+    let v = &r.buffer().values;
+    let g = r.grid();
+    for k in 0..=10 {
+        assert_eq!(v[g.index(4, 4, k)], (10 * k) as u8, "z = {k}");
+    }
+    assert_eq!(v[g.index(4, 4, 11)], 0, "beyond the slab");
+}
+
+#[test]
+fn update_policies_on_a_resweep() {
+    let w = 24;
+    let first = vec![50u8; w * w];
+    let second = vec![100u8; w * w];
+    let run = |policy| {
+        let mut r = Reconstructor::<u8>::new(
+            grid([10, 10, 10], 1.0),
+            params(Method::Octahedral(OctahedralKernel::default()), policy),
+        )
+        .expect("rec");
+        let mut n = 0;
+        for pass in [&first, &second] {
+            for z in 0..10 {
+                r.insert(&frame(n, w, w, pass, xy_frame_at_z(z as f64))).expect("insert");
+                n += 1;
+            }
+        }
+        r.buffer().values[r.grid().index(4, 4, 5)]
+    };
+    assert_eq!(run(UpdatePolicy::CompleteReplace { stale_after_frames: 5 }), 100);
+    assert_eq!(run(UpdatePolicy::WeightedAverage { half_life_frames: f32::INFINITY }), 75);
+    let recent = run(UpdatePolicy::WeightedAverage { half_life_frames: 2.0 });
+    assert!(recent > 95 && recent < 100, "{recent}");
+}
+
+#[test]
+fn constant_sweep_reconstructs_constant_interior() {
+    let w = 40;
+    let px = vec![77u8; w * w];
+    for m in [Method::Octahedral(OctahedralKernel::default()), Method::Backward { max_gap_mm: 10.0 }] {
+        let mut r = Reconstructor::<u8>::new(grid([12, 12, 12], 1.0), params(m, UpdatePolicy::default())).expect("rec");
+        for (n, z) in (0..12).map(|z| z as f64 * 1.7).enumerate() {
+            r.insert(&frame(n as u32, w, w, &px, xy_frame_at_z(z))).expect("insert");
+        }
+        let g = *r.grid();
+        for k in 1..11 {
+            assert_eq!(r.buffer().values[g.index(5, 5, k)], 77, "{m:?} z {k}");
+        }
+        assert!(r.buffer().coverage().fraction() > 0.6, "{m:?}: {}", r.buffer().coverage().fraction());
+    }
+}
