@@ -67,7 +67,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Some(Command::Reconstruct { config, seq, out, method, threads, json }) => {
-            let threads = if threads == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { threads };
+            let threads =
+                if threads == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { threads };
             let report = pipeline::reconstruct_files(&config, &seq, &out, method, threads)?;
             if json {
                 println!("{}", report.to_json());
