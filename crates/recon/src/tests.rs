@@ -134,7 +134,7 @@ fn tiny_kernel_weights_give_finite_exact_values() {
             .expect("insert");
         let b = r.buffer();
         let w0 = b.weight[0];
-        assert!(w0 >= 0.0 && w0 < 0.02, "tip weight {w0} at {dz}");
+        assert!((0.0..0.02).contains(&w0), "tip weight {w0} at {dz}");
         for (v, w) in b.values.iter().zip(&b.weight) {
             assert!(v.is_finite());
             if *w > kernel::MIN_WEIGHT {
