@@ -14,6 +14,9 @@ pub struct DirtyRegion {
     pub voxels: VoxelBox,
     /// The slab between the previous and the current slice (reference mm).
     pub slab: Slab,
+    /// Every changed voxel centre lies within this distance (mm) of the convex hull of the
+    /// slab's corners: the method's reach (kernel half-size, interpolation cell).
+    pub reach_mm: f64,
 }
 
 /// Voxels reached by at least one frame versus all voxels.

@@ -476,7 +476,9 @@ pub fn paste_frame<T: Sample>(
             .collect();
         parts.par_iter_mut().for_each(run);
     }
-    Ok(Some(DirtyRegion { voxels, slab: geom::Slab { prev: quad, curr: quad } }))
+    let s = grid.spacing_mm;
+    let reach_mm = (s.x * s.x + s.y * s.y + s.z * s.z).sqrt();
+    Ok(Some(DirtyRegion { voxels, slab: geom::Slab { prev: quad, curr: quad }, reach_mm }))
 }
 
 /// The voxel box of the grid that PLUS's paste can reach from `frame` (for tests).

@@ -138,6 +138,13 @@ impl<T: Sample> Reconstructor<T> {
         };
         let clip = mask.clip_extent(frame.width, frame.height);
         let quad = frame.quad([clip[0] as f64, clip[1] as f64], [clip[2] as f64, clip[3] as f64]);
+        let s = self.buffer.grid.spacing_mm;
+        let diag = (s.x * s.x + s.y * s.y + s.z * s.z).sqrt();
+        let reach_mm = match p.method {
+            Method::Plus(_) => diag,
+            Method::Octahedral(k) => 0.5 * k.size_mm.iter().cloned().fold(0.0, f64::max),
+            Method::Backward { .. } => 0.5 * diag,
+        };
         let voxels = match p.method {
             Method::Plus(pp) => paste_frame(&mut self.buffer, frame, &pp, p.threads)?.map(|d| d.voxels),
             Method::Octahedral(k) => Some(splat_frame(&mut self.buffer, frame, &k, &mask, p.policy, p.threads)),
@@ -157,8 +164,11 @@ impl<T: Sample> Reconstructor<T> {
         };
         let prev = self.prev_quad.replace(quad).unwrap_or(quad);
         self.inserted += 1;
-        let dirty =
-            voxels.filter(|v| !v.is_empty()).map(|voxels| DirtyRegion { voxels, slab: Slab { prev, curr: quad } });
+        let dirty = voxels.filter(|v| !v.is_empty()).map(|voxels| DirtyRegion {
+            voxels,
+            slab: Slab { prev, curr: quad },
+            reach_mm,
+        });
         if dirty.is_none() {
             self.missed += 1;
         }

@@ -1,0 +1,167 @@
+//! The camera: eye, target, up in the reference frame (mm), perspective (vertical field
+//! of view) or orthographic; one ray per pixel through the pixel centre, row 0 at the top.
+
+use geom::{Aabb, Vec3};
+
+/// Projection.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Projection {
+    /// Perspective with a vertical view angle.
+    Perspective {
+        /// Vertical field of view, degrees.
+        fov_deg: f64,
+    },
+    /// Orthographic with a view height.
+    Orthographic {
+        /// Height of the view, mm.
+        height_mm: f64,
+    },
+}
+
+/// A camera and its image size.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Camera {
+    /// Eye position, mm.
+    pub eye: Vec3,
+    /// Looked-at point, mm.
+    pub target: Vec3,
+    /// Up hint.
+    pub up: Vec3,
+    /// Projection.
+    pub projection: Projection,
+    /// Image width, pixels.
+    pub width: usize,
+    /// Image height, pixels.
+    pub height: usize,
+}
+
+/// A ray: `origin + t * dir`, `dir` unit length, t in mm.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Ray {
+    /// Start.
+    pub origin: Vec3,
+    /// Unit direction.
+    pub dir: Vec3,
+}
+
+impl Ray {
+    /// The point at `t` mm.
+    #[inline]
+    pub fn at(&self, t: f64) -> Vec3 {
+        self.origin + self.dir * t
+    }
+}
+
+impl Camera {
+    /// A perspective camera (30 degrees vertical) that frames the whole `bounds`, looking
+    /// at its centre from the -y side and a little above.
+    pub fn framing(bounds: &Aabb, width: usize, height: usize) -> Camera {
+        let fov_deg: f64 = 30.0;
+        let centre = (bounds.min + bounds.max) * 0.5;
+        let radius = ((bounds.max - bounds.min) * 0.5).length().max(1e-3);
+        let aspect = width as f64 / height.max(1) as f64;
+        let half = (fov_deg.to_radians() * 0.5).tan() * aspect.min(1.0);
+        let distance = radius / half.atan().sin();
+        let dir = Vec3::new(0.35, -1.0, 0.45).normalized();
+        Camera {
+            eye: centre + dir * distance,
+            target: centre,
+            up: Vec3::new(0.0, 0.0, 1.0),
+            projection: Projection::Perspective { fov_deg },
+            width,
+            height,
+        }
+    }
+
+    /// (forward, right, up), orthonormal.
+    pub fn basis(&self) -> (Vec3, Vec3, Vec3) {
+        let f = (self.target - self.eye).normalized();
+        let mut r = f.cross(self.up);
+        if r.length() < 1e-9 {
+            r = f.cross(Vec3::new(1.0, 0.0, 0.0));
+            if r.length() < 1e-9 {
+                r = f.cross(Vec3::new(0.0, 1.0, 0.0));
+            }
+        }
+        let r = r.normalized();
+        (f, r, r.cross(f))
+    }
+
+    /// The ray through the centre of pixel (px, py), row 0 at the top.
+    pub fn ray(&self, px: usize, py: usize) -> Ray {
+        let (f, r, u) = self.basis();
+        let (w, h) = (self.width as f64, self.height as f64);
+        let sx = (px as f64 + 0.5) / w * 2.0 - 1.0;
+        let sy = 1.0 - (py as f64 + 0.5) / h * 2.0;
+        let aspect = w / h;
+        match self.projection {
+            Projection::Perspective { fov_deg } => {
+                let t = (fov_deg.to_radians() * 0.5).tan();
+                Ray { origin: self.eye, dir: (f + r * (sx * t * aspect) + u * (sy * t)).normalized() }
+            }
+            Projection::Orthographic { height_mm } => {
+                let half = height_mm * 0.5;
+                Ray { origin: self.eye + r * (sx * half * aspect) + u * (sy * half), dir: f }
+            }
+        }
+    }
+
+    /// Continuous pixel coordinates (x right, y down; pixel centres at +0.5) of a point in
+    /// front of the camera, or `None` behind it.
+    pub fn project(&self, p: Vec3) -> Option<(f64, f64)> {
+        let (f, r, u) = self.basis();
+        let (w, h) = (self.width as f64, self.height as f64);
+        let aspect = w / h;
+        let (sx, sy) = match self.projection {
+            Projection::Perspective { fov_deg } => {
+                let d = p - self.eye;
+                let z = d.dot(f);
+                if z <= 1e-9 {
+                    return None;
+                }
+                let t = (fov_deg.to_radians() * 0.5).tan();
+                (d.dot(r) / (z * t * aspect), d.dot(u) / (z * t))
+            }
+            Projection::Orthographic { height_mm } => {
+                let d = p - self.eye;
+                let half = height_mm * 0.5;
+                (d.dot(r) / (half * aspect), d.dot(u) / half)
+            }
+        };
+        Some(((sx + 1.0) * 0.5 * w, (1.0 - sy) * 0.5 * h))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn project_inverts_ray() {
+        let b = Aabb { min: Vec3::ZERO, max: Vec3::new(50.0, 40.0, 30.0) };
+        for proj in [Projection::Perspective { fov_deg: 30.0 }, Projection::Orthographic { height_mm: 80.0 }] {
+            let mut c = Camera::framing(&b, 64, 48);
+            c.projection = proj;
+            for (px, py) in [(0, 0), (63, 47), (10, 30)] {
+                let ray = c.ray(px, py);
+                let (x, y) = c.project(ray.at(100.0)).expect("in front");
+                assert!((x - (px as f64 + 0.5)).abs() < 1e-9 && (y - (py as f64 + 0.5)).abs() < 1e-9, "{proj:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn framing_sees_every_corner() {
+        let b = Aabb { min: Vec3::new(-10.0, 5.0, 0.0), max: Vec3::new(60.0, 40.0, 90.0) };
+        let c = Camera::framing(&b, 100, 80);
+        for i in 0..8 {
+            let p = Vec3::new(
+                if i & 1 == 0 { b.min.x } else { b.max.x },
+                if i & 2 == 0 { b.min.y } else { b.max.y },
+                if i & 4 == 0 { b.min.z } else { b.max.z },
+            );
+            let (x, y) = c.project(p).expect("front");
+            assert!((0.0..=100.0).contains(&x) && (0.0..=80.0).contains(&y), "{p:?} -> {x},{y}");
+        }
+    }
+}

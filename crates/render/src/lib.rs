@@ -1,0 +1,29 @@
+//! CPU volume rendering for incremental 3D ultrasound (paper sections 2.2 and 3): Levoy
+//! front-to-back ray casting with classification LUTs and opacity correction ([`tf`]),
+//! value or Phong shading into a shade buffer ([`shade`]), fixed per-pixel ray spans
+//! ([`spans`]), linear and hierarchical ray caches ([`cache`]), Cyrus-Beck and D-buffer
+//! ray clipping ([`clip`]), over / additive / MIP compositing ([`composite`]), and the
+//! incremental renderer that ties them ([`renderer`]). No UI, no files.
+
+pub mod cache;
+pub mod camera;
+pub mod clip;
+pub mod composite;
+mod error;
+pub mod renderer;
+pub mod shade;
+pub mod spans;
+pub mod tf;
+mod volume;
+
+pub use cache::CacheKind;
+pub use camera::{Camera, Projection, Ray};
+pub use composite::CompositeMode;
+pub use error::RenderError;
+pub use renderer::{render_direct, Clipping, IncrementalRenderer, RenderSettings, StageTimings, VolumeChange};
+pub use shade::{Material, Rgba, Shading};
+pub use tf::{corrected_opacity, Classifier, TransferFunction};
+pub use volume::{Scalars, VolumeView};
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,302 @@
+//! The incremental renderer (paper figure 4): a fixed view, a shade buffer in the
+//! reference frame, a ray cache per pixel. `full` renders everything (view, transfer
+//! function or shading change); `update` takes a reconstruction's dirty region, reshades
+//! only the dirty voxels (plus the gradient margin), clips every ray to the region whose
+//! samples can have changed, resamples only there and recomposites only touched rays.
+//!
+//! Invariant that makes incremental == full: a sample is resampled iff its 8 trilinear
+//! neighbours may include a reshaded voxel; reshaded voxels are the dirty box grown by one;
+//! the dirty region's `reach_mm` bounds how far from the slab a changed voxel can lie.
+
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::time::Instant;
+
+use geom::{Aabb, Slab, Vec3, VoxelBox};
+use rayon::prelude::*;
+
+use crate::cache::{CacheKind, RayCache};
+use crate::camera::Camera;
+use crate::clip::{ConvexRegion, DBuffer};
+use crate::composite::{to_rgba8, CompositeMode};
+use crate::shade::{sample, Rgba, ShadeBuffer, Shading};
+use crate::spans::RaySpans;
+use crate::tf::{Classifier, TransferFunction};
+use crate::volume::{Scalars, VolumeView};
+
+/// How rays are clipped to the region an update resamples.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Clipping {
+    /// Resample every sample of every ray.
+    None,
+    /// Cyrus-Beck per ray.
+    CyrusBeck,
+    /// D-buffer scan conversion.
+    DBuffer,
+}
+
+/// Everything that defines an image (changing any of it means a full render).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RenderSettings {
+    /// The camera and image size.
+    pub camera: Camera,
+    /// Transfer function.
+    pub tf: TransferFunction,
+    /// Shading.
+    pub shading: Shading,
+    /// Compositing.
+    pub mode: CompositeMode,
+    /// Sample step, in voxels of the smallest spacing.
+    pub step_voxels: f64,
+    /// Ray clipping for updates.
+    pub clipping: Clipping,
+    /// Ray cache.
+    pub cache: CacheKind,
+}
+
+/// What an update changed in the volume (from the reconstruction's dirty region).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VolumeChange {
+    /// Voxels whose values may have changed.
+    pub voxels: VoxelBox,
+    /// The slab between the last two slices.
+    pub slab: Slab,
+    /// Every changed voxel centre lies within this distance of the slab's hull, mm.
+    pub reach_mm: f64,
+}
+
+/// Milliseconds per stage of one update or full render.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageTimings {
+    /// Classification and shading.
+    pub shade_ms: f64,
+    /// Ray clipping.
+    pub clip_ms: f64,
+    /// Ray sampling.
+    pub sample_ms: f64,
+    /// Ray compositing.
+    pub composite_ms: f64,
+    /// Rays resampled.
+    pub rays: usize,
+    /// Samples taken.
+    pub samples: usize,
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// An incremental renderer for one view of one volume grid.
+pub struct IncrementalRenderer {
+    settings: RenderSettings,
+    classifier: Classifier,
+    light: Vec3,
+    spans: RaySpans,
+    shade: ShadeBuffer,
+    cache: RayCache,
+    dbuffer: DBuffer,
+    image: Vec<Rgba>,
+    origin: Vec3,
+    spacing: Vec3,
+    dims: [usize; 3],
+}
+
+fn inv(s: Vec3) -> [f64; 3] {
+    [1.0 / s.x, 1.0 / s.y, 1.0 / s.z]
+}
+
+impl IncrementalRenderer {
+    /// A renderer for volumes of `vol`'s geometry (nothing is rendered yet).
+    pub fn new(settings: RenderSettings, vol: &VolumeView<'_>) -> Self {
+        let step_mm = settings.step_voxels.max(1e-3) * vol.min_spacing();
+        let classifier = Classifier::new(&settings.tf, step_mm, vol.min_spacing(), matches!(vol.data, Scalars::U8(_)));
+        let spans = RaySpans::new(&settings.camera, &vol.bounds(), step_mm);
+        let cache = RayCache::new(settings.cache, &spans);
+        let (f, _, _) = settings.camera.basis();
+        let (w, h) = (settings.camera.width, settings.camera.height);
+        IncrementalRenderer {
+            classifier,
+            light: -f,
+            shade: ShadeBuffer::new(vol.dims),
+            cache,
+            dbuffer: DBuffer::new(w, h),
+            image: vec![[0.0; 4]; w * h],
+            spans,
+            origin: vol.origin_mm,
+            spacing: vol.spacing_mm,
+            dims: vol.dims,
+            settings,
+        }
+    }
+
+    /// The settings.
+    pub fn settings(&self) -> &RenderSettings {
+        &self.settings
+    }
+
+    /// The ray spans.
+    pub fn spans(&self) -> &RaySpans {
+        &self.spans
+    }
+
+    /// Bytes held by the ray cache.
+    pub fn cache_bytes(&self) -> usize {
+        self.cache.bytes()
+    }
+
+    /// The current image (premultiplied RGBA, row 0 at the top).
+    pub fn image(&self) -> &[Rgba] {
+        &self.image
+    }
+
+    /// The current image as 8-bit RGBA.
+    pub fn image_rgba8(&self) -> Vec<u8> {
+        self.image.iter().flat_map(|p| to_rgba8(*p)).collect()
+    }
+
+    /// Renders everything: shade all voxels, sample every ray, composite every pixel.
+    pub fn full(&mut self, vol: &VolumeView<'_>) -> StageTimings {
+        let mut t = StageTimings::default();
+        let s0 = Instant::now();
+        self.shade.update(vol, &self.classifier, self.settings.shading, self.light, &VoxelBox::whole(self.dims));
+        t.shade_ms = ms(s0);
+        self.resample(None, &mut t);
+        t
+    }
+
+    /// Applies one volume change incrementally.
+    pub fn update(&mut self, vol: &VolumeView<'_>, change: &VolumeChange) -> StageTimings {
+        let mut t = StageTimings::default();
+        if change.voxels.is_empty() {
+            return t;
+        }
+        let s0 = Instant::now();
+        let reshade = change.voxels.dilate_within(1, self.dims);
+        self.shade.update(vol, &self.classifier, self.settings.shading, self.light, &reshade);
+        t.shade_ms = ms(s0);
+        // Samples whose trilinear cell touches a reshaded voxel.
+        let lo =
+            Vec3::from_array([0, 1, 2].map(|a| self.origin.get(a) + (reshade.lo[a] - 1) as f64 * self.spacing.get(a)));
+        let hi =
+            Vec3::from_array([0, 1, 2].map(|a| self.origin.get(a) + (reshade.hi[a] + 1) as f64 * self.spacing.get(a)));
+        let vb = Aabb {
+            min: self.origin,
+            max: self.origin + Vec3::from_array([0, 1, 2].map(|a| (self.dims[a] - 1) as f64 * self.spacing.get(a))),
+        };
+        let bounds = Aabb { min: lo.max(vb.min), max: hi.min(vb.max) };
+        let diag = (self.spacing.x.powi(2) + self.spacing.y.powi(2) + self.spacing.z.powi(2)).sqrt();
+        let region = ConvexRegion::around_slab(&change.slab, change.reach_mm + 2.0 * diag + 1e-6, &bounds);
+        self.resample(Some(&region), &mut t);
+        t
+    }
+
+    /// Resamples inside `region` (everything when `None`) and recomposites touched rays.
+    fn resample(&mut self, region: Option<&ConvexRegion>, t: &mut StageTimings) {
+        let w = self.spans.width;
+        let n = w * self.spans.height;
+        // Clip: per pixel up to two sample-index ranges.
+        let c0 = Instant::now();
+        const EMPTY: [(u32, u32); 2] = [(1, 0), (1, 0)];
+        let mut ranges: Vec<[(u32, u32); 2]> = vec![EMPTY; n];
+        let spans = &self.spans;
+        let to_idx = |p: usize, iv: (f64, f64)| spans.index_range(p, iv.0, iv.1).unwrap_or((1, 0));
+        match (region, self.settings.clipping) {
+            (None, _) | (Some(_), Clipping::None) => {
+                ranges.par_iter_mut().enumerate().for_each(|(p, r)| {
+                    if spans.count[p] > 0 {
+                        r[0] = (0, spans.count[p] - 1);
+                    }
+                });
+            }
+            (Some(reg), Clipping::CyrusBeck) => {
+                let cam = &self.settings.camera;
+                ranges.par_iter_mut().enumerate().for_each(|(p, r)| {
+                    if let Some(iv) = reg.cyrus_beck(&spans.rays[p], Some(cam)) {
+                        r[0] = to_idx(p, iv);
+                    }
+                });
+            }
+            (Some(reg), Clipping::DBuffer) => {
+                self.dbuffer.scan(reg, &self.settings.camera, spans);
+                for &p in self.dbuffer.touched() {
+                    let p = p as usize;
+                    let iv = self.dbuffer.intervals(p);
+                    ranges[p] = [to_idx(p, iv[0]), to_idx(p, iv[1])];
+                }
+            }
+        }
+        t.clip_ms = ms(c0);
+        // Sample, then composite, per pixel; rows in parallel. Stage times are summed
+        // over threads and scaled to wall time.
+        let mode = self.settings.mode;
+        let shade = &self.shade;
+        let (origin, inv_s) = (self.origin, inv(self.spacing));
+        let step = spans.step_mm;
+        let ranges = &ranges;
+        let s0 = Instant::now();
+        let sample_ns = AtomicU64::new(0);
+        let comp_ns = AtomicU64::new(0);
+        let rays = AtomicUsize::new(0);
+        let samples = AtomicUsize::new(0);
+        self.cache.par_rows(w, &mut self.image, |p, pc| {
+            let r = ranges[p];
+            let live: Vec<(u32, u32)> = r.iter().copied().filter(|(a, b)| a <= b).collect();
+            if live.is_empty() {
+                return None;
+            }
+            let ta = Instant::now();
+            let ray = spans.rays[p];
+            let t0 = spans.t_enter[p];
+            let (mut lo, mut hi) = (u32::MAX, 0u32);
+            let mut taken = 0usize;
+            let leaves = pc.leaves();
+            for &(a, b) in &live {
+                for k in a..=b {
+                    leaves[k as usize] = sample(shade, origin, inv_s, ray.at(t0 + k as f64 * step));
+                }
+                taken += (b - a + 1) as usize;
+                lo = lo.min(a);
+                hi = hi.max(b);
+            }
+            let tb = Instant::now();
+            let px = pc.refresh(mode, lo as usize, hi as usize);
+            sample_ns.fetch_add((tb - ta).as_nanos() as u64, Ordering::Relaxed);
+            comp_ns.fetch_add(tb.elapsed().as_nanos() as u64, Ordering::Relaxed);
+            rays.fetch_add(1, Ordering::Relaxed);
+            samples.fetch_add(taken, Ordering::Relaxed);
+            Some(px)
+        });
+        // Stage times are summed over threads, then scaled to the wall time.
+        let wall = ms(s0);
+        let (sn, cn) = (sample_ns.into_inner() as f64, comp_ns.into_inner() as f64);
+        let total = (sn + cn).max(1.0);
+        t.sample_ms = wall * sn / total;
+        t.composite_ms = wall * cn / total;
+        t.rays = rays.into_inner();
+        t.samples = samples.into_inner();
+    }
+}
+
+/// Renders `vol` with no cache: every ray sampled and composited front to back (f64
+/// accumulation, no early termination): the reference "full render".
+pub fn render_direct(settings: &RenderSettings, vol: &VolumeView<'_>) -> Vec<Rgba> {
+    let step_mm = settings.step_voxels.max(1e-3) * vol.min_spacing();
+    let classifier = Classifier::new(&settings.tf, step_mm, vol.min_spacing(), matches!(vol.data, Scalars::U8(_)));
+    let mut shade = ShadeBuffer::new(vol.dims);
+    let (f, _, _) = settings.camera.basis();
+    shade.update(vol, &classifier, settings.shading, -f, &VoxelBox::whole(vol.dims));
+    let spans = RaySpans::new(&settings.camera, &vol.bounds(), step_mm);
+    let (origin, inv_s) = (vol.origin_mm, inv(vol.spacing_mm));
+    let mode = settings.mode;
+    (0..spans.rays.len())
+        .into_par_iter()
+        .map(|p| {
+            let ray = spans.rays[p];
+            let mut acc = [0f64; 4];
+            for k in 0..spans.count[p] {
+                let s = sample(&shade, origin, inv_s, ray.at(spans.t_enter[p] + k as f64 * spans.step_mm));
+                acc = mode.combine(acc, s.map(f64::from));
+            }
+            acc.map(|v| v as f32)
+        })
+        .collect()
+}

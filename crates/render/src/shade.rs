@@ -1,0 +1,166 @@
+//! Classification and shading into the shade buffer (paper section 2.2): per voxel a
+//! premultiplied RGBA in the reference frame, from (1) the value LUT or (2) Phong
+//! (ambient + diffuse + specular) with object-space central-difference gradients and a
+//! headlight. Updated only inside a voxel box; gradients read one voxel beyond it, so a
+//! caller updating the dirty box grown by one voxel gets exactly a full recompute.
+
+use geom::{Vec3, VoxelBox};
+use rayon::prelude::*;
+
+use crate::tf::Classifier;
+use crate::volume::VolumeView;
+
+/// Premultiplied colour and opacity.
+pub type Rgba = [f32; 4];
+
+/// Phong material.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Material {
+    /// Ambient coefficient.
+    pub ambient: f32,
+    /// Diffuse coefficient.
+    pub diffuse: f32,
+    /// Specular coefficient.
+    pub specular: f32,
+    /// Specular power.
+    pub power: f32,
+}
+
+impl Default for Material {
+    fn default() -> Self {
+        Material { ambient: 0.3, diffuse: 0.7, specular: 0.3, power: 20.0 }
+    }
+}
+
+/// How voxels are shaded.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Shading {
+    /// Colour straight from the transfer function.
+    Value,
+    /// Phong with gradient normals.
+    Phong(Material),
+}
+
+/// Premultiplied RGBA per voxel, x fastest.
+#[derive(Clone, Debug)]
+pub struct ShadeBuffer {
+    /// Voxels per axis.
+    pub dims: [usize; 3],
+    /// Values.
+    pub data: Vec<Rgba>,
+}
+
+impl ShadeBuffer {
+    /// An all-transparent buffer.
+    pub fn new(dims: [usize; 3]) -> Self {
+        ShadeBuffer { dims, data: vec![[0.0; 4]; dims[0] * dims[1] * dims[2]] }
+    }
+
+    /// Recomputes the voxels of `region` (clipped to the grid). `light_dir` is the unit
+    /// direction towards the light.
+    pub fn update(
+        &mut self,
+        vol: &VolumeView<'_>,
+        classifier: &Classifier,
+        shading: Shading,
+        light_dir: Vec3,
+        region: &VoxelBox,
+    ) {
+        let region = region.intersect(&VoxelBox::whole(self.dims));
+        if region.is_empty() {
+            return;
+        }
+        let [nx, ny, _] = self.dims;
+        let plane = nx * ny;
+        let s = vol.spacing_mm;
+        let l = [light_dir.x as f32, light_dir.y as f32, light_dir.z as f32];
+        let (k0, k1) = (region.lo[2] as usize, region.hi[2] as usize);
+        self.data[k0 * plane..(k1 + 1) * plane].par_chunks_mut(plane).enumerate().for_each(|(dk, slice)| {
+            let k = k0 + dk;
+            for j in region.lo[1] as usize..=region.hi[1] as usize {
+                for i in region.lo[0] as usize..=region.hi[0] as usize {
+                    let v = vol.value(i, j, k);
+                    let c = classifier.classify(v);
+                    let a = c[3];
+                    let rgb = match shading {
+                        Shading::Value => [c[0], c[1], c[2]],
+                        Shading::Phong(m) => {
+                            if a == 0.0 {
+                                [0.0; 3]
+                            } else {
+                                let g = gradient(vol, i, j, k, s);
+                                let len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+                                let (diff, spec) = if len > 1e-6 {
+                                    let d = ((g[0] * l[0] + g[1] * l[1] + g[2] * l[2]) / len).abs();
+                                    // Headlight: the half vector equals the light direction.
+                                    (d, d.powf(m.power))
+                                } else {
+                                    (1.0, 0.0)
+                                };
+                                let shade = m.ambient + m.diffuse * diff;
+                                [0, 1, 2].map(|ch| (c[ch] * shade + m.specular * spec).min(1.0))
+                            }
+                        }
+                    };
+                    slice[j * nx + i] = [rgb[0] * a, rgb[1] * a, rgb[2] * a, a];
+                }
+            }
+        });
+    }
+}
+
+/// Central differences in mm (one-sided at the borders).
+#[inline]
+fn gradient(vol: &VolumeView<'_>, i: usize, j: usize, k: usize, s: Vec3) -> [f32; 3] {
+    let d = vol.dims;
+    let axis = |c: usize, n: usize, sp: f64, at: &dyn Fn(usize) -> f32| -> f32 {
+        if n == 1 {
+            return 0.0;
+        }
+        let (lo, hi) = (c.saturating_sub(1), (c + 1).min(n - 1));
+        (at(hi) - at(lo)) / ((hi - lo) as f32 * sp as f32)
+    };
+    [
+        axis(i, d[0], s.x, &|x| vol.value(x, j, k)),
+        axis(j, d[1], s.y, &|y| vol.value(i, y, k)),
+        axis(k, d[2], s.z, &|z| vol.value(i, j, z)),
+    ]
+}
+
+/// Trilinear sample of the shade buffer at reference point `p`; transparent outside.
+#[inline]
+pub fn sample(shade: &ShadeBuffer, origin: Vec3, inv_spacing: [f64; 3], p: Vec3) -> Rgba {
+    let d = shade.dims;
+    let u = [(p.x - origin.x) * inv_spacing[0], (p.y - origin.y) * inv_spacing[1], (p.z - origin.z) * inv_spacing[2]];
+    let mut i0 = [0usize; 3];
+    let mut f = [0f32; 3];
+    for a in 0..3 {
+        let max = (d[a] - 1) as f64;
+        // Sample points come from rays clipped to the box; allow rounding slack only.
+        if !(u[a] >= -1e-6 && u[a] <= max + 1e-6) {
+            return [0.0; 4];
+        }
+        let c = u[a].clamp(0.0, max);
+        let fl = c.floor().min((d[a].max(2) - 2) as f64);
+        i0[a] = fl as usize;
+        f[a] = if d[a] == 1 { 0.0 } else { (c - fl) as f32 };
+    }
+    let (nx, ny) = (d[0], d[1]);
+    let step = [usize::from(d[0] > 1), usize::from(d[1] > 1) * nx, usize::from(d[2] > 1) * nx * ny];
+    let base = (i0[2] * ny + i0[1]) * nx + i0[0];
+    let mut out = [0f32; 4];
+    for c in 0..8 {
+        let b = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
+        let w = (if b[0] == 1 { f[0] } else { 1.0 - f[0] })
+            * (if b[1] == 1 { f[1] } else { 1.0 - f[1] })
+            * (if b[2] == 1 { f[2] } else { 1.0 - f[2] });
+        if w == 0.0 {
+            continue;
+        }
+        let v = shade.data[base + b[0] * step[0] + b[1] * step[1] + b[2] * step[2]];
+        for ch in 0..4 {
+            out[ch] += w * v[ch];
+        }
+    }
+    out
+}

@@ -1,0 +1,177 @@
+//! (c) D-buffer intervals == Cyrus-Beck intervals; (d) a known-answer image.
+
+use geom::{Aabb, Quad, Slab, Vec3};
+
+use crate::clip::{ConvexRegion, DBuffer};
+use crate::*;
+
+struct Lcg(u64);
+impl Lcg {
+    fn f(&mut self) -> f64 {
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn range(&mut self, a: f64, b: f64) -> f64 {
+        a + (b - a) * self.f()
+    }
+    fn vec(&mut self, a: f64, b: f64) -> Vec3 {
+        Vec3::new(self.range(a, b), self.range(a, b), self.range(a, b))
+    }
+}
+
+fn quad(c: Vec3, u: Vec3, v: Vec3) -> Quad {
+    Quad { corners: [c - u - v, c + u - v, c + u + v, c - u + v] }
+}
+
+/// Length of the symmetric difference of two interval sets.
+fn sym_diff(a: &[(f64, f64)], b: &[(f64, f64)]) -> f64 {
+    let mut ev: Vec<f64> = a.iter().chain(b).flat_map(|&(x, y)| [x, y]).collect();
+    ev.sort_by(f64::total_cmp);
+    let inside = |set: &[(f64, f64)], t: f64| set.iter().any(|&(x, y)| t >= x && t <= y);
+    ev.windows(2)
+        .map(|w| if inside(a, (w[0] + w[1]) * 0.5) != inside(b, (w[0] + w[1]) * 0.5) { w[1] - w[0] } else { 0.0 })
+        .sum()
+}
+
+fn compare(region: &ConvexRegion, cam: &Camera, bounds: &Aabb, voxel_mm: f64) -> (usize, f64) {
+    let spans = spans::RaySpans::new(cam, bounds, 1.0);
+    let mut db = DBuffer::new(cam.width, cam.height);
+    db.scan(region, cam, &spans);
+    let mut worst = 0f64;
+    for p in 0..cam.width * cam.height {
+        let cb: Vec<(f64, f64)> = region.cyrus_beck(&spans.rays[p], Some(cam)).into_iter().collect();
+        let d: Vec<(f64, f64)> = db.intervals(p).into_iter().filter(|(a, b)| a <= b).collect();
+        let sd = sym_diff(&cb, &d) / voxel_mm;
+        if sd > 1e-4 && std::env::var("DBG").is_ok() {
+            eprintln!("pixel {} {}: cb {cb:?} db {d:?} n={}", p % cam.width, p / cam.width, db.count(p));
+        }
+        worst = worst.max(sd);
+    }
+    (cam.width * cam.height, worst)
+}
+
+#[test]
+fn dbuffer_equals_cyrus_beck_on_random_slabs() {
+    let mut rng = Lcg(99);
+    let bounds = Aabb { min: Vec3::ZERO, max: Vec3::new(64.0, 64.0, 64.0) };
+    let mut rays = 0usize;
+    let mut worst = 0f64;
+    for case in 0..24 {
+        let c = rng.vec(10.0, 54.0);
+        let u = rng.vec(-15.0, 15.0);
+        let v = u.cross(rng.vec(-1.0, 1.0)).normalized() * rng.range(5.0, 20.0);
+        let prev = quad(c, u, v);
+        let curr = match case % 4 {
+            // Parallel, coincident, crossing, oblique.
+            0 => Quad { corners: prev.corners.map(|p| p + u.cross(v).normalized() * rng.range(0.5, 6.0)) },
+            1 => prev,
+            2 => quad(c, u, v.cross(u).normalized() * v.length()),
+            _ => quad(c + rng.vec(-4.0, 4.0), u + rng.vec(-3.0, 3.0), v + rng.vec(-3.0, 3.0)),
+        };
+        let slab = Slab { prev, curr };
+        let cut = Aabb { min: rng.vec(0.0, 20.0), max: rng.vec(44.0, 64.0) };
+        let region = ConvexRegion::around_slab(&slab, rng.range(0.0, 3.0), &cut);
+        let mut cam = Camera::framing(&bounds, 97, 83);
+        cam.eye = Vec3::new(32.0, 32.0, 32.0) + rng.vec(-1.0, 1.0).normalized() * rng.range(90.0, 200.0);
+        if case % 3 == 0 {
+            cam.projection = Projection::Orthographic { height_mm: 110.0 };
+        }
+        let (n, w) = compare(&region, &cam, &bounds, 1.0);
+        rays += n;
+        worst = worst.max(w);
+        assert!(w <= 1e-4, "case {case}: symmetric difference {w} voxel");
+    }
+    assert!(rays >= 100_000, "{rays}");
+    eprintln!("D-buffer vs Cyrus-Beck over {rays} rays: worst {worst:e} voxel");
+}
+
+#[test]
+fn dbuffer_equals_cyrus_beck_through_vertices_and_edges() {
+    // Odd image sizes: the centre pixel's ray passes through the camera target exactly, so
+    // aiming at a vertex or an edge midpoint makes rays through them (and grazing them).
+    let bounds = Aabb { min: Vec3::ZERO, max: Vec3::new(64.0, 64.0, 64.0) };
+    let prev = quad(Vec3::new(32.0, 32.0, 30.0), Vec3::new(12.0, 0.0, 0.0), Vec3::new(0.0, 9.0, 0.0));
+    let curr = quad(Vec3::new(32.0, 32.0, 36.0), Vec3::new(12.0, 0.0, 1.0), Vec3::new(0.0, 9.0, 0.0));
+    let region = ConvexRegion::around_slab(&Slab { prev, curr }, 0.0, &bounds);
+    let faces = region.faces();
+    let mut targets: Vec<Vec3> = faces.iter().flat_map(|(_, p)| p.clone()).collect();
+    for (_, p) in &faces {
+        for i in 0..p.len() {
+            targets.push((p[i] + p[(i + 1) % p.len()]) * 0.5);
+        }
+    }
+    let mut rng = Lcg(5);
+    for (i, t) in targets.iter().enumerate() {
+        let mut cam = Camera::framing(&bounds, 33, 31);
+        cam.target = *t;
+        cam.eye = *t + rng.vec(-1.0, 1.0).normalized() * 150.0;
+        if i % 2 == 0 {
+            // Axis-aligned views make edges project onto pixel rows and columns.
+            cam.eye = *t + Vec3::new(0.0, 0.0, 150.0);
+            cam.up = Vec3::new(0.0, 1.0, 0.0);
+        }
+        let (_, w) = compare(&region, &cam, &bounds, 1.0);
+        assert!(w <= 1e-4, "target {i} {t:?}: {w} voxel");
+    }
+}
+
+fn homogeneous(dims: [usize; 3], value: u8) -> Vec<u8> {
+    vec![value; dims[0] * dims[1] * dims[2]]
+}
+
+/// (d) A homogeneous block seen orthographically along z: N samples of opacity a' give
+/// alpha = 1 - (1 - a)^(N step / unit), colour = c * alpha; MIP = c a'; additive = N c a'.
+#[test]
+fn homogeneous_block_known_answer() {
+    let dims = [8, 8, 21];
+    let data = homogeneous(dims, 100);
+    let vol =
+        VolumeView { dims, origin_mm: Vec3::ZERO, spacing_mm: Vec3::new(1.0, 1.0, 0.5), data: Scalars::U8(&data) };
+    let (a, c) = (0.2f32, [0.8f32, 0.4, 0.2]);
+    let tf = TransferFunction {
+        opacity: vec![[0.0, a], [255.0, a]],
+        color: vec![[0.0, c[0], c[1], c[2]], [255.0, c[0], c[1], c[2]]],
+        opacity_unit_mm: Some(1.0),
+    };
+    let camera = Camera {
+        eye: Vec3::new(3.5, 3.5, 50.0),
+        target: Vec3::new(3.5, 3.5, 0.0),
+        up: Vec3::new(0.0, 1.0, 0.0),
+        projection: Projection::Orthographic { height_mm: 4.0 },
+        width: 4,
+        height: 4,
+    };
+    let step_voxels = 0.5; // of the smallest spacing (0.5 mm): 0.25 mm
+    let step_mm = 0.25;
+    let depth_mm = 10.0; // z from 0 to 10
+    let n = (depth_mm / step_mm) as i32 + 1;
+    let a1 = 1.0 - (1.0 - a as f64).powf(step_mm / 1.0);
+    for mode in [CompositeMode::Over, CompositeMode::Mip, CompositeMode::Additive] {
+        let settings = RenderSettings {
+            camera,
+            tf: tf.clone(),
+            shading: Shading::Value,
+            mode,
+            step_voxels,
+            clipping: Clipping::DBuffer,
+            cache: CacheKind::Hierarchical { arity: 4 },
+        };
+        let img = render_direct(&settings, &vol);
+        let alpha = match mode {
+            CompositeMode::Over => 1.0 - (1.0 - a as f64).powf(n as f64 * step_mm),
+            CompositeMode::Mip => a1,
+            CompositeMode::Additive => n as f64 * a1,
+        };
+        for px in &img {
+            assert!((px[3] as f64 - alpha).abs() < 1e-5, "{mode:?}: {} vs {alpha}", px[3]);
+            for ch in 0..3 {
+                assert!((px[ch] as f64 - c[ch] as f64 * alpha).abs() < 1e-5, "{mode:?} ch {ch}");
+            }
+        }
+        let mut r = IncrementalRenderer::new(settings, &vol);
+        r.full(&vol);
+        for (p, q) in r.image().iter().zip(&img) {
+            assert!((0..4).all(|ch| (p[ch] - q[ch]).abs() < 1e-6));
+        }
+    }
+}
