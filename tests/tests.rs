@@ -1,3 +1,4 @@
 //! Cross-crate integration tests, one binary (real data from ../shared/data).
 
 mod plus_reference;
+mod render_incremental;

@@ -51,3 +51,178 @@ pub fn recon(json: bool, min_secs: f64) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+fn thread_pool(threads: usize) -> anyhow::Result<rayon::ThreadPool> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(|i| format!("bench-worker-{i}"))
+        .build()
+        .context("building the benchmark thread pool")
+}
+
+/// `bench table1`: the paper's Table 1 (workload W1). 36 slices of 256 x 256 pixels about
+/// 5 mm apart through the analytic doll, reconstructed by backward mapping into 128^3
+/// voxels (1.5625 mm), Phong shading, over compositing, 256 x 256 images; the first two
+/// slices warm up, the next 34 are timed. Four configurations: no clipping, Cyrus-Beck and
+/// D-buffer with the linear cache, D-buffer with the hierarchical cache.
+pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
+    use geom::Vec3;
+    use recon::{Frame, Grid, Method, ReconParams, Reconstructor, UpdatePolicy};
+    use render::{
+        CacheKind, Camera, Clipping, CompositeMode, IncrementalRenderer, Material, RenderSettings, Shading,
+        TransferFunction,
+    };
+
+    let parts = crate::phantom::doll(Vec3::new(100.0, 100.0, 100.0));
+    let size = 256;
+    let poses = crate::phantom::w1_poses(36, 5.0, size);
+    let images: Vec<Vec<u8>> = poses.iter().map(|p| crate::phantom::slice(&parts, p, size)).collect();
+    let spacing = 200.0 / 128.0;
+    let grid = Grid::new(Vec3::ZERO, Vec3::new(spacing, spacing, spacing), [128, 128, 128])?;
+    let configs = [
+        ("no clipping", Clipping::None, CacheKind::Linear),
+        ("cyrus-beck", Clipping::CyrusBeck, CacheKind::Linear),
+        ("d-buffer", Clipping::DBuffer, CacheKind::Linear),
+        ("d-buffer + hrc", Clipping::DBuffer, CacheKind::Hierarchical { arity: 4 }),
+    ];
+    let mut rows = Vec::new();
+    for (name, clipping, cache) in configs {
+        if only.is_some_and(|o| !name.contains(o)) {
+            continue;
+        }
+        let params = ReconParams {
+            method: Method::Backward { max_gap_mm: 10.0 },
+            mask: Default::default(),
+            policy: UpdatePolicy::default(),
+            threads: 2,
+        };
+        let mut rec = Reconstructor::<u8>::new(grid, params)?;
+        let vol = crate::view::volume_view(rec.buffer());
+        let camera = Camera::framing(&vol.bounds(), 256, 256);
+        let settings = RenderSettings {
+            camera,
+            tf: TransferFunction::default(),
+            shading: Shading::Phong(Material::default()),
+            mode: CompositeMode::Over,
+            step_voxels: 1.0,
+            clipping,
+            cache,
+        };
+        let mut r = IncrementalRenderer::new(settings, &vol);
+        r.full(&vol);
+        let mut sum = [0f64; 6];
+        let (mut rays, mut samples, mut timed) = (0usize, 0usize, 0usize);
+        for (n, (pose, px)) in poses.iter().zip(&images).enumerate() {
+            let frame = Frame { number: n as u32, width: size, height: size, pixels: px, reference_from_image: *pose };
+            let t0 = Instant::now();
+            let out = rec.insert(&frame)?;
+            let recon_ms = t0.elapsed().as_secs_f64() * 1e3;
+            let st = match out.dirty {
+                Some(d) => r.update(&crate::view::volume_view(rec.buffer()), &crate::view::volume_change(&d)),
+                None => render::StageTimings::default(),
+            };
+            let total = t0.elapsed().as_secs_f64() * 1e3;
+            if n >= 2 {
+                for (s, v) in
+                    sum.iter_mut().zip([recon_ms, st.shade_ms, st.clip_ms, st.sample_ms, st.composite_ms, total])
+                {
+                    *s += v;
+                }
+                rays += st.rays;
+                samples += st.samples;
+                timed += 1;
+            }
+        }
+        let per: Vec<f64> = sum.iter().map(|s| s / timed as f64).collect();
+        let share = |v: f64| 100.0 * v / per[5];
+        let line = serde_json::json!({
+            "bench": "table1", "config": name, "clipping": format!("{clipping:?}"), "cache": format!("{cache:?}"),
+            "frames": timed, "image": [256, 256], "grid": grid.dims, "slices": poses.len(),
+            "ms_per_frame": {"reconstruction": per[0], "shading": per[1], "ray_clipping": per[2], "ray_sampling": per[3], "ray_compositing": per[4], "total": per[5]},
+            "share_pct": {"reconstruction": share(per[0]), "shading": share(per[1]), "ray_clipping": share(per[2]), "ray_sampling": share(per[3]), "ray_compositing": share(per[4])},
+            "rays_per_frame": rays / timed, "samples_per_frame": samples / timed, "cache_mb": r.cache_bytes() as f64 / 1048576.0,
+        });
+        if json {
+            println!("{line}");
+        } else {
+            println!(
+                "{name:>15}: recon {:6.2}  shade {:6.2}  clip {:6.2}  sample {:7.2}  composite {:6.2}  total {:7.2} ms/frame",
+                per[0], per[1], per[2], per[3], per[4], per[5]
+            );
+        }
+        rows.push(per);
+    }
+    if rows.len() < 4 {
+        return Ok(());
+    }
+    let summary = serde_json::json!({
+        "bench": "table1", "summary": true,
+        "dbuffer_vs_cyrus_beck_clip_speedup": rows[1][2] / rows[2][2].max(1e-9),
+        "hrc_vs_lrc_composite_speedup": rows[2][4] / rows[3][4].max(1e-9),
+        "dbuffer_hrc_total_ms": rows[3][5],
+        "dbuffer_clip_share_pct": 100.0 * rows[3][2] / rows[3][5],
+    });
+    println!("{summary}");
+    Ok(())
+}
+
+/// `bench full-render`: a full render (shade every voxel, cast every ray, no cache) of the
+/// analytic doll sampled on 256^3 voxels, to 256^2 and 512^2, 1 and 2 threads, over and
+/// MIP, value and Phong shading.
+pub fn full_render(json: bool) -> anyhow::Result<()> {
+    use geom::Vec3;
+    use render::{
+        render_direct_timed, Camera, Clipping, CompositeMode, Material, RenderSettings, Scalars, Shading,
+        TransferFunction, VolumeView,
+    };
+
+    let n = 256;
+    let spacing = 200.0 / n as f64;
+    let parts = crate::phantom::doll(Vec3::new(100.0, 100.0, 100.0));
+    let data = crate::phantom::volume(&parts, [n, n, n], Vec3::ZERO, Vec3::new(spacing, spacing, spacing));
+    let vol = VolumeView {
+        dims: [n, n, n],
+        origin_mm: Vec3::ZERO,
+        spacing_mm: Vec3::new(spacing, spacing, spacing),
+        data: Scalars::U8(&data),
+    };
+    for size in [256usize, 512] {
+        for threads in [1usize, 2] {
+            for mode in [CompositeMode::Over, CompositeMode::Mip] {
+                for shading in [Shading::Value, Shading::Phong(Material::default())] {
+                    let settings = RenderSettings {
+                        camera: Camera::framing(&vol.bounds(), size, size),
+                        tf: TransferFunction::default(),
+                        shading,
+                        mode,
+                        step_voxels: 1.0,
+                        clipping: Clipping::DBuffer,
+                        cache: render::CacheKind::Linear,
+                    };
+                    let pool = thread_pool(threads)?;
+                    let mut best = (f64::MAX, 0.0, 0.0);
+                    for _ in 0..2 {
+                        let (_, shade_ms, cast_ms) = pool.install(|| render_direct_timed(&settings, &vol));
+                        if shade_ms + cast_ms < best.0 {
+                            best = (shade_ms + cast_ms, shade_ms, cast_ms);
+                        }
+                    }
+                    let line = serde_json::json!({
+                        "bench": "full-render", "volume": [n, n, n], "image": [size, size], "threads": threads,
+                        "mode": format!("{mode:?}"), "shading": if matches!(shading, Shading::Value) { "value" } else { "phong" },
+                        "step_voxels": 1.0, "total_ms": best.0, "shade_ms": best.1, "raycast_ms": best.2,
+                    });
+                    if json {
+                        println!("{line}");
+                    } else {
+                        println!(
+                            "{size}^2 threads={threads} {mode:?} {:?}: total {:.1} ms (shade {:.1}, raycast {:.1})",
+                            line["shading"], best.0, best.1, best.2
+                        );
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}

@@ -3,7 +3,10 @@
 
 pub mod bench;
 pub mod data;
+pub mod phantom;
 pub mod pipeline;
+pub mod render_cmd;
+pub mod view;
 
 use std::path::PathBuf;
 
@@ -42,7 +45,51 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Benchmarks: `recon`.
+    /// Render a volume to PNG.
+    Render {
+        /// The volume (.mha, .mhd, .nrrd).
+        #[arg(long)]
+        volume: PathBuf,
+        /// The PNG to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Camera and renderer settings.
+        #[command(flatten)]
+        view: render_cmd::ViewArgs,
+        /// Render this many times and report min/median.
+        #[arg(long, default_value_t = 1)]
+        repeat: usize,
+        /// Print one JSON line.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Replay a PLUS sequence through the incremental pipeline (reconstruct + render).
+    Replay {
+        /// The sequence (.igs.mha, .igs.nrrd).
+        seq: PathBuf,
+        /// The PLUS config.
+        #[arg(long)]
+        config: PathBuf,
+        /// Reconstruction method (default: the config's).
+        #[arg(long, value_enum)]
+        method: Option<pipeline::MethodArg>,
+        /// Write images here.
+        #[arg(long)]
+        out_dir: Option<PathBuf>,
+        /// Write every N-th image (and always the last).
+        #[arg(long, default_value_t = 1)]
+        every: usize,
+        /// Write the final volume here.
+        #[arg(long)]
+        out_volume: Option<PathBuf>,
+        /// Camera and renderer settings.
+        #[command(flatten)]
+        view: render_cmd::ViewArgs,
+        /// One JSON line per slice and a summary line.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Benchmarks: `recon`, `table1`, `full-render`.
     Bench {
         /// Which benchmark.
         name: String,
@@ -52,6 +99,9 @@ pub enum Command {
         /// Minimum seconds per case.
         #[arg(long, default_value_t = 1.0)]
         min_secs: f64,
+        /// Run only the cases whose name contains this.
+        #[arg(long)]
+        only: Option<String>,
     },
 }
 
@@ -90,9 +140,26 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Some(Command::Bench { name, json, min_secs }) => match name.as_str() {
+        Some(Command::Render { volume, out, view, repeat, json }) => {
+            render_cmd::render_file(&volume, &out, &view, repeat, json)
+        }
+        Some(Command::Replay { seq, config, method, out_dir, every, out_volume, view, json }) => {
+            render_cmd::replay(&render_cmd::ReplayOptions {
+                seq: &seq,
+                config: &config,
+                method,
+                out_dir: out_dir.as_deref(),
+                every,
+                out_volume: out_volume.as_deref(),
+                view: &view,
+                json,
+            })
+        }
+        Some(Command::Bench { name, json, min_secs, only }) => match name.as_str() {
             "recon" => bench::recon(json, min_secs),
-            other => anyhow::bail!("unknown benchmark `{other}` (available: recon)"),
+            "table1" => bench::table1(json, only.as_deref()),
+            "full-render" => bench::full_render(json),
+            other => anyhow::bail!("unknown benchmark `{other}` (available: recon, table1, full-render)"),
         },
     }
 }

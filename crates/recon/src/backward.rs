@@ -5,7 +5,7 @@
 use geom::{Mat4, Vec3, VoxelBox};
 
 use crate::kernel::{accumulate, for_each_part, normalise, slice_axes, UpdatePolicy};
-use crate::plus::ImageMask;
+use crate::plus::{ImageMask, PreparedMask};
 use crate::{Frame, ReconBuffer, Sample};
 
 /// A frame kept for the next backward step (pixels copied).
@@ -40,7 +40,7 @@ struct Projector<'a, T> {
     width: usize,
     height: usize,
     pixels: &'a [T],
-    mask: &'a ImageMask,
+    mask: PreparedMask,
 }
 
 impl<T: Sample> Projector<'_, T> {
@@ -53,7 +53,13 @@ impl<T: Sample> Projector<'_, T> {
     ) -> Option<Projector<'a, T>> {
         let n = slice_axes(pose)[2];
         let m = Mat4::from_axes(pose.column(0), pose.column(1), n, pose.column(3));
-        Some(Projector { image_from_reference: m.inverse()?, width, height, pixels, mask })
+        Some(Projector {
+            image_from_reference: m.inverse()?,
+            width,
+            height,
+            pixels,
+            mask: PreparedMask::new(mask, width, height),
+        })
     }
 
     /// (value, elevation distance) of a reference point, when it projects inside the mask.
@@ -64,10 +70,11 @@ impl<T: Sample> Projector<'_, T> {
         if !(x >= 0.0 && y >= 0.0 && x <= (self.width - 1) as f64 && y <= (self.height - 1) as f64) {
             return None;
         }
-        if !self.mask.contains(self.width, self.height, x.round() as i64, y.round() as i64) {
+        // x, y >= 0 here, so `+ 0.5` truncated rounds and a plain cast floors.
+        if !self.mask.contains((x + 0.5) as i64, (y + 0.5) as i64) {
             return None;
         }
-        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (x0, y0) = (x as usize, y as usize);
         let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
         let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
         let px = |i: usize, j: usize| self.pixels[j * self.width + i].to_f64() as f32;

@@ -192,8 +192,9 @@ pub(crate) fn splat_frame<T: Sample>(
     let step: [[f32; 3]; 3] = [0, 1, 2].map(|g| [0, 1, 2].map(|a| (coef[a].get(g) * grid.spacing_mm.get(g)) as f32));
     // Half-extent of the rotated octahedron along each reference axis.
     let reach = Vec3::from_array([0, 1, 2].map(|g| (0..3).map(|a| half[a] * axes[a].get(g).abs()).fold(0.0, f64::max)));
-    let clip = mask.clip_extent(frame.width, frame.height);
-    let fan = mask.enabled_fan().is_some();
+    let prepared = crate::plus::PreparedMask::new(mask, frame.width, frame.height);
+    let clip = prepared.clip();
+    let fan = prepared.has_fan();
     // Kernel samples: block means of stride x stride valid pixels.
     let mut samples: Vec<(Vec3, f32)> = Vec::new();
     let mut by = clip[2];
@@ -203,7 +204,7 @@ pub(crate) fn splat_frame<T: Sample>(
             let (mut s, mut n, mut cx, mut cy) = (0f64, 0u32, 0f64, 0f64);
             for j in by..(by + stride as i64).min(clip[3] + 1) {
                 for i in bx..(bx + stride as i64).min(clip[1] + 1) {
-                    if fan && !mask.contains(frame.width, frame.height, i, j) {
+                    if fan && !prepared.contains(i, j) {
                         continue;
                     }
                     s += frame.pixels[j as usize * frame.width + i as usize].to_f64();

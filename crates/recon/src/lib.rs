@@ -29,7 +29,7 @@ pub use fill::HoleFill;
 pub use frame::{Frame, MAX_AXIS_COSINE};
 pub use grid::{Grid, MAX_VOXELS};
 pub use kernel::{OctahedralKernel, UpdatePolicy};
-pub use plus::{Compounding, FanMask, ImageMask, Interpolation, Optimization, PlusPaste};
+pub use plus::{Compounding, FanMask, ImageMask, Interpolation, Optimization, PlusPaste, PreparedMask};
 pub use reconstructor::{InsertOutcome, Method, ReconParams, Reconstructor};
 pub use sample::{plus_ceil, plus_floor, plus_round, Sample};
 

@@ -59,6 +59,49 @@ pub struct FanMask {
     pub radius_stop_pixel: f64,
 }
 
+/// An [`ImageMask`] with its clip extent and fan slopes computed once, for per-pixel use.
+#[derive(Clone, Copy, Debug)]
+pub struct PreparedMask {
+    clip: [i64; 4],
+    fan: Option<(FanMask, f64, f64)>,
+}
+
+impl PreparedMask {
+    /// Prepares `mask` for frames of `width x height`.
+    pub fn new(mask: &ImageMask, width: usize, height: usize) -> Self {
+        PreparedMask {
+            clip: mask.clip_extent(width, height),
+            fan: mask.enabled_fan().map(|f| {
+                let (l, r) = f.slopes();
+                (f, l, r)
+            }),
+        }
+    }
+
+    /// The clip extent `[x0, x1, y0, y1]`.
+    pub fn clip(&self) -> [i64; 4] {
+        self.clip
+    }
+
+    /// True when a fan is switched on.
+    pub fn has_fan(&self) -> bool {
+        self.fan.is_some()
+    }
+
+    /// PLUS's per-pixel (NONE) test: inside the clip rectangle and the fan.
+    #[inline]
+    pub fn contains(&self, i: i64, j: i64) -> bool {
+        let c = self.clip;
+        if i < c[0] || i > c[1] || j < c[2] || j > c[3] {
+            return false;
+        }
+        match &self.fan {
+            None => true,
+            Some((f, tl, tr)) => in_fan(f, *tl, *tr, i, j),
+        }
+    }
+}
+
 impl FanMask {
     /// PLUS turns the fan on iff tan of either angle is non-zero.
     pub fn is_enabled(&self) -> bool {
@@ -186,6 +229,11 @@ fn row_segments(p: &ImageMask, clip: [i64; 4], width: usize, j: i64) -> [(i64, i
 /// NONE: PLUS's per-pixel fan test.
 fn in_fan_none(fan: &FanMask, i: i64, j: i64) -> bool {
     let (tl, tr) = fan.slopes();
+    in_fan(fan, tl, tr, i, j)
+}
+
+#[inline]
+fn in_fan(fan: &FanMask, tl: f64, tr: f64, i: i64, j: i64) -> bool {
     let x = i as f64 - fan.origin_pixel[0];
     let y = j as f64 - fan.origin_pixel[1];
     if y < 0.0 || x / y < tl || x / y > tr {
@@ -235,10 +283,11 @@ impl<T: Sample> Ctx<'_, T> {
         let q = &self.q;
         match self.p.optimization {
             Optimization::None => {
-                let fan = self.p.mask.enabled_fan();
+                let mask = PreparedMask::new(&self.p.mask, self.width, self.height);
+                let fan = mask.has_fan();
                 for j in self.clip[2]..=self.clip[3] {
                     for i in self.clip[0]..=self.clip[1] {
-                        if fan.is_some_and(|fan| !in_fan_none(&fan, i, j)) {
+                        if fan && !mask.contains(i, j) {
                             continue;
                         }
                         let (x, y) = (i as f64, j as f64);

@@ -123,38 +123,62 @@ impl RayCache {
     pub fn bytes(&self) -> usize {
         self.data.len() * std::mem::size_of::<Rgba>()
     }
+}
 
-    /// Runs `f(pixel_index, PixelCache)` for every pixel, rows in parallel, and stores
-    /// each `Some` result into `image[pixel_index]`.
-    pub fn par_rows<F>(&mut self, width: usize, image: &mut [Rgba], f: F)
+/// One busy row's work: row index, its pixels, its cache nodes, its image row.
+type RowJob<'a> = (usize, &'a [u32], &'a mut [Rgba], &'a mut [Rgba]);
+
+impl RayCache {
+    /// Runs `f(pixel_index, PixelCache)` for each of `pixels` (ascending indices), rows in
+    /// parallel, and stores each `Some` result into `image[pixel_index]`.
+    pub fn par_pixels<F>(&mut self, width: usize, pixels: &[u32], image: &mut [Rgba], f: F)
     where
         F: Fn(usize, &mut PixelCache<'_>) -> Option<Rgba> + Sync,
     {
+        if width == 0 || pixels.is_empty() {
+            return;
+        }
         let kind = self.kind;
-        let height = if width == 0 { 0 } else { self.count.len() / width };
-        let mut rows: Vec<(usize, &mut [Rgba], &mut [Rgba])> = Vec::with_capacity(height);
+        // Group the pixels by row and hand each busy row its slices of the cache and image.
+        let mut jobs: Vec<RowJob<'_>> = Vec::new();
         let mut rest: &mut [Rgba] = &mut self.data;
         let mut img_rest: &mut [Rgba] = image;
-        for r in 0..height {
-            let len = self.node_offset[(r + 1) * width] - self.node_offset[r * width];
-            let (row, tail) = std::mem::take(&mut rest).split_at_mut(len);
-            let (img_row, img_tail) = std::mem::take(&mut img_rest).split_at_mut(width);
-            rows.push((r, row, img_row));
+        let (mut data_pos, mut img_pos) = (0usize, 0usize);
+        let mut i = 0;
+        while i < pixels.len() {
+            let r = pixels[i] as usize / width;
+            let mut j = i;
+            while j < pixels.len() && pixels[j] as usize / width == r {
+                j += 1;
+            }
+            let (d0, d1) = (self.node_offset[r * width], self.node_offset[(r + 1) * width]);
+            let (_, tail) = std::mem::take(&mut rest).split_at_mut(d0 - data_pos);
+            let (row, tail) = tail.split_at_mut(d1 - d0);
             rest = tail;
-            img_rest = img_tail;
+            data_pos = d1;
+            let (_, itail) = std::mem::take(&mut img_rest).split_at_mut(r * width - img_pos);
+            let (img_row, itail) = itail.split_at_mut(width);
+            img_rest = itail;
+            img_pos = (r + 1) * width;
+            jobs.push((r, &pixels[i..j], row, img_row));
+            i = j;
         }
         let offsets = &self.node_offset;
         let count = &self.count;
-        rows.into_par_iter().for_each(|(r, row, img_row)| {
+        jobs.into_par_iter().for_each(|(r, px, row, img_row)| {
+            let base = offsets[r * width];
             let mut tail: &mut [Rgba] = row;
-            for (x, px) in img_row.iter_mut().enumerate() {
-                let p = r * width + x;
-                let len = offsets[p + 1] - offsets[p];
-                let (nodes, t) = std::mem::take(&mut tail).split_at_mut(len);
+            let mut pos = base;
+            for &p in px {
+                let p = p as usize;
+                let (start, end) = (offsets[p], offsets[p + 1]);
+                let (_, t) = std::mem::take(&mut tail).split_at_mut(start - pos);
+                let (nodes, t) = t.split_at_mut(end - start);
                 tail = t;
+                pos = end;
                 let mut pc = PixelCache { kind, nodes, n: count[p] as usize };
                 if let Some(v) = f(p, &mut pc) {
-                    *px = v;
+                    img_row[p - r * width] = v;
                 }
             }
         });

@@ -250,6 +250,10 @@ fn order_cap(points: &[Vec3], n: Vec3, eps: f64) -> Option<Vec<Vec3>> {
     Some(pts)
 }
 
+/// A projected polygon edge: start, end, and whether pixel centres exactly on it belong to
+/// the polygon.
+type ScreenEdge = ((f64, f64), (f64, f64), bool);
+
 /// Per-pixel intersection distances with the region's faces.
 #[derive(Clone, Debug)]
 pub struct DBuffer {
@@ -322,7 +326,7 @@ impl DBuffer {
         // Edge i from ordered[i] to ordered[i+1]; inside when e(p) = cross(b-a, p-a) > 0
         // (positive area), or e == 0 on an edge going down the screen (the polygon's right
         // boundary) or going left (its bottom boundary). Reversed edges get the opposite.
-        let edges: Vec<((f64, f64), (f64, f64), bool)> = (0..n)
+        let edges: Vec<ScreenEdge> = (0..n)
             .map(|i| {
                 let (a, b) = (ordered[i], ordered[(i + 1) % n]);
                 let (dx, dy) = (b.0 - a.0, b.1 - a.1);
@@ -402,14 +406,14 @@ impl DBuffer {
     pub fn intervals(&self, p: usize) -> [(f64, f64); 2] {
         const NONE: (f64, f64) = (1.0, 0.0);
         let k = (self.n[p] as usize).min(4);
-        let mut l = self.lists[p];
-        l[..k].sort_by(f64::total_cmp);
-        let mut v: Vec<f64> = l[..k].to_vec();
-        if k % 2 == 1 {
-            v.insert(0, 0.0);
-        }
+        let mut l = [0f64; 5];
+        // An odd count (eye inside the region) starts at 0.
+        let start = k % 2;
+        l[start..start + k].copy_from_slice(&self.lists[p][..k]);
+        l[start..start + k].sort_unstable_by(f64::total_cmp);
+        let m = k + start;
         let mut out = [NONE; 2];
-        for (i, pair) in v.chunks_exact(2).take(2).enumerate() {
+        for (i, pair) in l[..m].chunks_exact(2).take(2).enumerate() {
             out[i] = (pair[0].max(0.0), pair[1]);
         }
         out

@@ -20,7 +20,9 @@ pub use cache::CacheKind;
 pub use camera::{Camera, Projection, Ray};
 pub use composite::CompositeMode;
 pub use error::RenderError;
-pub use renderer::{render_direct, Clipping, IncrementalRenderer, RenderSettings, StageTimings, VolumeChange};
+pub use renderer::{
+    render_direct, render_direct_timed, Clipping, IncrementalRenderer, RenderSettings, StageTimings, VolumeChange,
+};
 pub use shade::{Material, Rgba, Shading};
 pub use tf::{corrected_opacity, Classifier, TransferFunction};
 pub use volume::{Scalars, VolumeView};

@@ -8,7 +8,6 @@
 //! neighbours may include a reshaded voxel; reshaded voxels are the dirty box grown by one;
 //! the dirty region's `reach_mm` bounds how far from the slab a changed voxel can lie.
 
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::Instant;
 
 use geom::{Aabb, Slab, Vec3, VoxelBox};
@@ -18,7 +17,7 @@ use crate::cache::{CacheKind, RayCache};
 use crate::camera::Camera;
 use crate::clip::{ConvexRegion, DBuffer};
 use crate::composite::{to_rgba8, CompositeMode};
-use crate::shade::{sample, Rgba, ShadeBuffer, Shading};
+use crate::shade::{sample_voxel, Rgba, ShadeBuffer, Shading};
 use crate::spans::RaySpans;
 use crate::tf::{Classifier, TransferFunction};
 use crate::volume::{Scalars, VolumeView};
@@ -94,10 +93,30 @@ pub struct IncrementalRenderer {
     shade: ShadeBuffer,
     cache: RayCache,
     dbuffer: DBuffer,
+    /// Per pixel up to two sample-index ranges to resample (empty = (1, 0)).
+    ranges: Vec<[(u32, u32); 2]>,
+    /// Pixels whose `ranges` entry is not empty.
+    live: Vec<u32>,
     image: Vec<Rgba>,
     origin: Vec3,
     spacing: Vec3,
     dims: [usize; 3],
+}
+
+/// A ray's first sample and per-sample step in continuous voxel coordinates (both the
+/// incremental and the direct path sample at `u0 + k * du`, bit for bit the same points).
+#[inline]
+fn voxel_ray(
+    ray: &crate::camera::Ray,
+    t_enter: f64,
+    step_mm: f64,
+    origin: Vec3,
+    inv_s: [f64; 3],
+) -> ([f64; 3], [f64; 3]) {
+    let o = ray.at(t_enter);
+    let u0 = [(o.x - origin.x) * inv_s[0], (o.y - origin.y) * inv_s[1], (o.z - origin.z) * inv_s[2]];
+    let du = [ray.dir.x * step_mm * inv_s[0], ray.dir.y * step_mm * inv_s[1], ray.dir.z * step_mm * inv_s[2]];
+    (u0, du)
 }
 
 fn inv(s: Vec3) -> [f64; 3] {
@@ -119,6 +138,8 @@ impl IncrementalRenderer {
             shade: ShadeBuffer::new(vol.dims),
             cache,
             dbuffer: DBuffer::new(w, h),
+            ranges: vec![[(1, 0); 2]; w * h],
+            live: Vec::new(),
             image: vec![[0.0; 4]; w * h],
             spans,
             origin: vol.origin_mm,
@@ -196,7 +217,8 @@ impl IncrementalRenderer {
         // Clip: per pixel up to two sample-index ranges.
         let c0 = Instant::now();
         const EMPTY: [(u32, u32); 2] = [(1, 0), (1, 0)];
-        let mut ranges: Vec<[(u32, u32); 2]> = vec![EMPTY; n];
+        let mut ranges = std::mem::take(&mut self.ranges);
+        ranges.resize(n, EMPTY);
         let spans = &self.spans;
         let to_idx = |p: usize, iv: (f64, f64)| spans.index_range(p, iv.0, iv.1).unwrap_or((1, 0));
         match (region, self.settings.clipping) {
@@ -210,12 +232,17 @@ impl IncrementalRenderer {
             (Some(reg), Clipping::CyrusBeck) => {
                 let cam = &self.settings.camera;
                 ranges.par_iter_mut().enumerate().for_each(|(p, r)| {
+                    *r = EMPTY;
                     if let Some(iv) = reg.cyrus_beck(&spans.rays[p], Some(cam)) {
                         r[0] = to_idx(p, iv);
                     }
                 });
             }
             (Some(reg), Clipping::DBuffer) => {
+                // Only the pixels set last time can hold stale ranges.
+                for &p in &self.live {
+                    ranges[p as usize] = EMPTY;
+                }
                 self.dbuffer.scan(reg, &self.settings.camera, spans);
                 for &p in self.dbuffer.touched() {
                     let p = p as usize;
@@ -224,79 +251,96 @@ impl IncrementalRenderer {
                 }
             }
         }
+        self.live.clear();
+        match (region, self.settings.clipping) {
+            (Some(_), Clipping::DBuffer) => {
+                self.live.extend(self.dbuffer.touched().iter().copied().filter(|&p| ranges[p as usize] != EMPTY));
+                self.live.sort_unstable();
+            }
+            _ => self.live.extend((0..n as u32).filter(|&p| ranges[p as usize] != EMPTY)),
+        }
         t.clip_ms = ms(c0);
+        let live = std::mem::take(&mut self.live);
         // Sample, then composite, per pixel; rows in parallel. Stage times are summed
         // over threads and scaled to wall time.
         let mode = self.settings.mode;
         let shade = &self.shade;
         let (origin, inv_s) = (self.origin, inv(self.spacing));
         let step = spans.step_mm;
-        let ranges = &ranges;
+        let ranges_ref = &ranges[..];
+        // Pass 1: sample into the cache leaves. Pass 2: recomposite touched rays.
         let s0 = Instant::now();
-        let sample_ns = AtomicU64::new(0);
-        let comp_ns = AtomicU64::new(0);
-        let rays = AtomicUsize::new(0);
-        let samples = AtomicUsize::new(0);
-        self.cache.par_rows(w, &mut self.image, |p, pc| {
-            let r = ranges[p];
-            let live: Vec<(u32, u32)> = r.iter().copied().filter(|(a, b)| a <= b).collect();
-            if live.is_empty() {
-                return None;
-            }
-            let ta = Instant::now();
-            let ray = spans.rays[p];
-            let t0 = spans.t_enter[p];
-            let (mut lo, mut hi) = (u32::MAX, 0u32);
-            let mut taken = 0usize;
+        self.cache.par_pixels(w, &live, &mut self.image, |p, pc| {
+            let r = ranges_ref[p];
+            let (u0, du) = voxel_ray(&spans.rays[p], spans.t_enter[p], step, origin, inv_s);
             let leaves = pc.leaves();
-            for &(a, b) in &live {
+            for &(a, b) in &r {
                 for k in a..=b {
-                    leaves[k as usize] = sample(shade, origin, inv_s, ray.at(t0 + k as f64 * step));
+                    let kf = k as f64;
+                    leaves[k as usize] =
+                        sample_voxel(shade, [u0[0] + kf * du[0], u0[1] + kf * du[1], u0[2] + kf * du[2]]);
                 }
-                taken += (b - a + 1) as usize;
-                lo = lo.min(a);
-                hi = hi.max(b);
             }
-            let tb = Instant::now();
-            let px = pc.refresh(mode, lo as usize, hi as usize);
-            sample_ns.fetch_add((tb - ta).as_nanos() as u64, Ordering::Relaxed);
-            comp_ns.fetch_add(tb.elapsed().as_nanos() as u64, Ordering::Relaxed);
-            rays.fetch_add(1, Ordering::Relaxed);
-            samples.fetch_add(taken, Ordering::Relaxed);
-            Some(px)
+            None
         });
-        // Stage times are summed over threads, then scaled to the wall time.
-        let wall = ms(s0);
-        let (sn, cn) = (sample_ns.into_inner() as f64, comp_ns.into_inner() as f64);
-        let total = (sn + cn).max(1.0);
-        t.sample_ms = wall * sn / total;
-        t.composite_ms = wall * cn / total;
-        t.rays = rays.into_inner();
-        t.samples = samples.into_inner();
+        t.sample_ms = ms(s0);
+        let c0 = Instant::now();
+        self.cache.par_pixels(w, &live, &mut self.image, |p, pc| {
+            let r = ranges_ref[p];
+            let (lo, hi) = match (r[0].0 <= r[0].1, r[1].0 <= r[1].1) {
+                (true, true) => (r[0].0.min(r[1].0), r[0].1.max(r[1].1)),
+                (true, false) => r[0],
+                (false, true) => r[1],
+                (false, false) => return None,
+            };
+            Some(pc.refresh(mode, lo as usize, hi as usize))
+        });
+        t.composite_ms = ms(c0);
+        self.live = live;
+        t.rays = self.live.len();
+        t.samples = self
+            .live
+            .iter()
+            .map(|&p| {
+                ranges[p as usize].iter().map(|&(a, b)| if a <= b { (b - a + 1) as usize } else { 0 }).sum::<usize>()
+            })
+            .sum();
+        self.ranges = ranges;
     }
 }
 
 /// Renders `vol` with no cache: every ray sampled and composited front to back (f64
 /// accumulation, no early termination): the reference "full render".
 pub fn render_direct(settings: &RenderSettings, vol: &VolumeView<'_>) -> Vec<Rgba> {
+    render_direct_timed(settings, vol).0
+}
+
+/// [`render_direct`] with the time spent shading and ray casting (ms).
+pub fn render_direct_timed(settings: &RenderSettings, vol: &VolumeView<'_>) -> (Vec<Rgba>, f64, f64) {
+    let t0 = Instant::now();
     let step_mm = settings.step_voxels.max(1e-3) * vol.min_spacing();
     let classifier = Classifier::new(&settings.tf, step_mm, vol.min_spacing(), matches!(vol.data, Scalars::U8(_)));
     let mut shade = ShadeBuffer::new(vol.dims);
     let (f, _, _) = settings.camera.basis();
     shade.update(vol, &classifier, settings.shading, -f, &VoxelBox::whole(vol.dims));
+    let shade_ms = ms(t0);
+    let t1 = Instant::now();
     let spans = RaySpans::new(&settings.camera, &vol.bounds(), step_mm);
     let (origin, inv_s) = (vol.origin_mm, inv(vol.spacing_mm));
     let mode = settings.mode;
-    (0..spans.rays.len())
+    let img = (0..spans.rays.len())
         .into_par_iter()
         .map(|p| {
             let ray = spans.rays[p];
+            let (u0, du) = voxel_ray(&ray, spans.t_enter[p], spans.step_mm, origin, inv_s);
             let mut acc = [0f64; 4];
             for k in 0..spans.count[p] {
-                let s = sample(&shade, origin, inv_s, ray.at(spans.t_enter[p] + k as f64 * spans.step_mm));
+                let kf = k as f64;
+                let s = sample_voxel(&shade, [u0[0] + kf * du[0], u0[1] + kf * du[1], u0[2] + kf * du[2]]);
                 acc = mode.combine(acc, s.map(f64::from));
             }
             acc.map(|v| v as f32)
         })
-        .collect()
+        .collect();
+    (img, shade_ms, ms(t1))
 }

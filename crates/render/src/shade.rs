@@ -130,37 +130,42 @@ fn gradient(vol: &VolumeView<'_>, i: usize, j: usize, k: usize, s: Vec3) -> [f32
 /// Trilinear sample of the shade buffer at reference point `p`; transparent outside.
 #[inline]
 pub fn sample(shade: &ShadeBuffer, origin: Vec3, inv_spacing: [f64; 3], p: Vec3) -> Rgba {
+    sample_voxel(
+        shade,
+        [(p.x - origin.x) * inv_spacing[0], (p.y - origin.y) * inv_spacing[1], (p.z - origin.z) * inv_spacing[2]],
+    )
+}
+
+/// Trilinear sample at continuous voxel coordinates `u` (already inside the grid, up to
+/// rounding slack); the hot path of ray sampling.
+#[inline]
+pub fn sample_voxel(shade: &ShadeBuffer, u: [f64; 3]) -> Rgba {
     let d = shade.dims;
-    let u = [(p.x - origin.x) * inv_spacing[0], (p.y - origin.y) * inv_spacing[1], (p.z - origin.z) * inv_spacing[2]];
     let mut i0 = [0usize; 3];
     let mut f = [0f32; 3];
     for a in 0..3 {
         let max = (d[a] - 1) as f64;
-        // Sample points come from rays clipped to the box; allow rounding slack only.
         if !(u[a] >= -1e-6 && u[a] <= max + 1e-6) {
             return [0.0; 4];
         }
         let c = u[a].clamp(0.0, max);
-        let fl = c.floor().min((d[a].max(2) - 2) as f64);
-        i0[a] = fl as usize;
-        f[a] = if d[a] == 1 { 0.0 } else { (c - fl) as f32 };
+        // c >= 0, so truncation is floor (and avoids a libm call).
+        let fl = (c as usize).min(d[a].max(2) - 2);
+        i0[a] = fl;
+        f[a] = if d[a] == 1 { 0.0 } else { (c - fl as f64) as f32 };
     }
     let (nx, ny) = (d[0], d[1]);
-    let step = [usize::from(d[0] > 1), usize::from(d[1] > 1) * nx, usize::from(d[2] > 1) * nx * ny];
-    let base = (i0[2] * ny + i0[1]) * nx + i0[0];
-    let mut out = [0f32; 4];
-    for c in 0..8 {
-        let b = [c & 1, (c >> 1) & 1, (c >> 2) & 1];
-        let w = (if b[0] == 1 { f[0] } else { 1.0 - f[0] })
-            * (if b[1] == 1 { f[1] } else { 1.0 - f[1] })
-            * (if b[2] == 1 { f[2] } else { 1.0 - f[2] });
-        if w == 0.0 {
-            continue;
-        }
-        let v = shade.data[base + b[0] * step[0] + b[1] * step[1] + b[2] * step[2]];
-        for ch in 0..4 {
-            out[ch] += w * v[ch];
-        }
-    }
-    out
+    let sx = usize::from(d[0] > 1);
+    let sy = usize::from(d[1] > 1) * nx;
+    let sz = usize::from(d[2] > 1) * nx * ny;
+    let b = (i0[2] * ny + i0[1]) * nx + i0[0];
+    let v = &shade.data;
+    let lerp = |a: Rgba, c: Rgba, t: f32| -> Rgba {
+        [a[0] + (c[0] - a[0]) * t, a[1] + (c[1] - a[1]) * t, a[2] + (c[2] - a[2]) * t, a[3] + (c[3] - a[3]) * t]
+    };
+    let x00 = lerp(v[b], v[b + sx], f[0]);
+    let x10 = lerp(v[b + sy], v[b + sy + sx], f[0]);
+    let x01 = lerp(v[b + sz], v[b + sz + sx], f[0]);
+    let x11 = lerp(v[b + sz + sy], v[b + sz + sy + sx], f[0]);
+    lerp(lerp(x00, x10, f[1]), lerp(x01, x11, f[1]), f[2])
 }

@@ -1,0 +1,389 @@
+//! `render` and `replay`: a volume (or a PLUS sequence, reconstructed incrementally) to
+//! PNG images through the incremental renderer, with per-stage timings in JSON.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use formats::{ElementType, PlusConfig, RawImage};
+use geom::Vec3;
+use recon::{Frame, Reconstructor};
+use render::{
+    render_direct, CacheKind, Camera, Clipping, CompositeMode, IncrementalRenderer, Material, Projection,
+    RenderSettings, Rgba, Scalars, Shading, TransferFunction, VolumeView,
+};
+
+use crate::pipeline::{frame_poses, plus_grid, recon_params, MethodArg, SkipCounts};
+use crate::view::{volume_change, volume_view};
+
+fn parse_vec3(s: &str) -> Result<Vec3, String> {
+    let v: Vec<f64> =
+        s.split(',').map(|x| x.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|e| format!("`{s}`: {e}"))?;
+    match v.as_slice() {
+        [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok(Vec3::new(*x, *y, *z)),
+        _ => Err(format!("`{s}`: expected X,Y,Z")),
+    }
+}
+
+/// Compositing on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ModeArg {
+    /// Front-to-back over.
+    Over,
+    /// Additive (X-ray like).
+    Additive,
+    /// Maximum intensity projection.
+    Mip,
+}
+
+/// Shading on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ShadingArg {
+    /// Colour from the transfer function (value LUT).
+    None,
+    /// Phong with gradient normals.
+    Phong,
+}
+
+/// Ray clipping on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ClipArg {
+    /// Resample whole rays.
+    None,
+    /// Cyrus-Beck per ray.
+    CyrusBeck,
+    /// D-buffer.
+    Dbuffer,
+}
+
+/// Camera, transfer function and renderer flags shared by `render` and `replay`. Camera
+/// coordinates are in the reference frame, mm; defaults frame the whole volume.
+#[derive(Clone, Debug, clap::Args)]
+pub struct ViewArgs {
+    /// Image width, pixels.
+    #[arg(long, default_value_t = 256)]
+    pub width: usize,
+    /// Image height, pixels.
+    #[arg(long, default_value_t = 256)]
+    pub height: usize,
+    /// Eye position X,Y,Z (mm).
+    #[arg(long, value_parser = parse_vec3)]
+    pub eye: Option<Vec3>,
+    /// Target X,Y,Z (mm).
+    #[arg(long, value_parser = parse_vec3)]
+    pub target: Option<Vec3>,
+    /// Up vector X,Y,Z.
+    #[arg(long, value_parser = parse_vec3)]
+    pub up: Option<Vec3>,
+    /// Vertical field of view, degrees.
+    #[arg(long, default_value_t = 30.0)]
+    pub fov: f64,
+    /// Orthographic projection with this view height (mm) instead of perspective.
+    #[arg(long)]
+    pub ortho_height: Option<f64>,
+    /// Compositing.
+    #[arg(long, value_enum, default_value_t = ModeArg::Over)]
+    pub mode: ModeArg,
+    /// Sample step, in voxels of the smallest spacing.
+    #[arg(long, default_value_t = 1.0)]
+    pub step: f64,
+    /// Transfer function JSON (default: the B-mode preset, assets/tf/bmode.json).
+    #[arg(long)]
+    pub tf: Option<PathBuf>,
+    /// Shading.
+    #[arg(long, value_enum, default_value_t = ShadingArg::None)]
+    pub shading: ShadingArg,
+    /// Ray clipping for incremental updates.
+    #[arg(long, value_enum, default_value_t = ClipArg::Dbuffer)]
+    pub clipping: ClipArg,
+    /// Ray cache arity (0 = linear cache).
+    #[arg(long, default_value_t = 4)]
+    pub arity: usize,
+}
+
+impl ViewArgs {
+    /// The render settings for a volume with `bounds`.
+    pub fn settings(&self, vol: &VolumeView<'_>) -> anyhow::Result<RenderSettings> {
+        if self.width == 0 || self.height == 0 || self.width > 8192 || self.height > 8192 {
+            bail!("--width/--height must be 1..8192, got {}x{}", self.width, self.height);
+        }
+        if !(self.step.is_finite() && self.step > 0.0) {
+            bail!("--step must be positive, got {}", self.step);
+        }
+        if !(self.fov > 0.0 && self.fov < 180.0) {
+            bail!("--fov must be in (0, 180) degrees, got {}", self.fov);
+        }
+        if self.arity == 1 || self.arity > 16 {
+            bail!("--arity must be 0 (linear cache) or 2..16, got {}", self.arity);
+        }
+        let mut camera = Camera::framing(&vol.bounds(), self.width, self.height);
+        if let Some(t) = self.target {
+            let offset = camera.eye - camera.target;
+            camera.target = t;
+            camera.eye = t + offset;
+        }
+        if let Some(e) = self.eye {
+            camera.eye = e;
+        }
+        if let Some(u) = self.up {
+            camera.up = u;
+        }
+        if (camera.target - camera.eye).length() < 1e-9 {
+            bail!("--eye and --target coincide");
+        }
+        camera.projection = match self.ortho_height {
+            Some(h) if h > 0.0 => Projection::Orthographic { height_mm: h },
+            Some(h) => bail!("--ortho-height must be positive, got {h}"),
+            None => Projection::Perspective { fov_deg: self.fov },
+        };
+        let tf = match &self.tf {
+            Some(p) => {
+                let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+                TransferFunction::from_json(&text, &p.display().to_string())?
+            }
+            None => TransferFunction::default(),
+        };
+        Ok(RenderSettings {
+            camera,
+            tf,
+            shading: match self.shading {
+                ShadingArg::None => Shading::Value,
+                ShadingArg::Phong => Shading::Phong(Material::default()),
+            },
+            mode: match self.mode {
+                ModeArg::Over => CompositeMode::Over,
+                ModeArg::Additive => CompositeMode::Additive,
+                ModeArg::Mip => CompositeMode::Mip,
+            },
+            step_voxels: self.step,
+            clipping: match self.clipping {
+                ClipArg::None => Clipping::None,
+                ClipArg::CyrusBeck => Clipping::CyrusBeck,
+                ClipArg::Dbuffer => Clipping::DBuffer,
+            },
+            cache: if self.arity == 0 { CacheKind::Linear } else { CacheKind::Hierarchical { arity: self.arity } },
+        })
+    }
+}
+
+/// Writes an image (row 0 at the top, black background) as PNG.
+pub fn write_png(path: &Path, width: usize, height: usize, pixels: &[Rgba]) -> anyhow::Result<()> {
+    let rgb: Vec<u8> = pixels.iter().flat_map(|p| render::composite::to_rgba8(*p)[..3].to_vec()).collect();
+    image::save_buffer(path, &rgb, width as u32, height as u32, image::ColorType::Rgb8)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// A volume file's samples as the renderer needs them.
+pub struct LoadedVolume {
+    image: RawImage,
+    floats: Vec<f32>,
+}
+
+impl LoadedVolume {
+    /// Reads `.mha`/`.mhd`/`.nrrd`; u8 stays u8, other types become f32.
+    pub fn read(path: &Path) -> anyhow::Result<Self> {
+        let image = formats::read_image(path)?;
+        if image.dims.len() != 3 {
+            bail!("{}: a volume needs 3 dimensions, found {}", path.display(), image.dims.len());
+        }
+        if image.channels != 1 {
+            bail!("{}: {} channels per voxel; rendering needs 1", path.display(), image.channels);
+        }
+        let identity = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+        if image.direction.iter().zip(identity).any(|(a, b)| (a - b).abs() > 1e-6) {
+            tracing::warn!("{}: TransformMatrix is not identity; rendering in the volume's axes", path.display());
+        }
+        let floats = if image.element == ElementType::U8 { Vec::new() } else { image.samples_f32() };
+        Ok(LoadedVolume { image, floats })
+    }
+
+    /// The renderer's view.
+    pub fn view(&self) -> VolumeView<'_> {
+        let im = &self.image;
+        VolumeView {
+            dims: [im.dims[0], im.dims[1], im.dims[2]],
+            origin_mm: Vec3::new(im.origin_mm[0], im.origin_mm[1], im.origin_mm[2]),
+            spacing_mm: Vec3::new(im.spacing_mm[0], im.spacing_mm[1], im.spacing_mm[2]),
+            data: if im.element == ElementType::U8 { Scalars::U8(&im.data) } else { Scalars::F32(&self.floats) },
+        }
+    }
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+fn settings_json(s: &RenderSettings) -> serde_json::Value {
+    let c = &s.camera;
+    serde_json::json!({
+        "width": c.width, "height": c.height,
+        "eye": c.eye.to_array(), "target": c.target.to_array(), "up": c.up.to_array(),
+        "projection": match c.projection { Projection::Perspective { fov_deg } => format!("perspective fov {fov_deg}"), Projection::Orthographic { height_mm } => format!("orthographic {height_mm} mm") },
+        "mode": format!("{:?}", s.mode), "step_voxels": s.step_voxels, "shading": format!("{:?}", s.shading),
+        "clipping": format!("{:?}", s.clipping), "cache": format!("{:?}", s.cache),
+    })
+}
+
+/// `echo3d render`.
+pub fn render_file(volume: &Path, out: &Path, view: &ViewArgs, repeat: usize, json: bool) -> anyhow::Result<()> {
+    let vol = LoadedVolume::read(volume)?;
+    let v = vol.view();
+    let settings = view.settings(&v)?;
+    let mut times = Vec::new();
+    let mut img = Vec::new();
+    for _ in 0..repeat.max(1) {
+        let t0 = Instant::now();
+        img = render_direct(&settings, &v);
+        times.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    write_png(out, settings.camera.width, settings.camera.height, &img)?;
+    times.sort_by(f64::total_cmp);
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({"command": "render", "volume": volume.display().to_string(), "dims": v.dims,
+                "settings": settings_json(&settings), "repeat": times.len(),
+                "ms": {"min": times[0], "median": percentile(&times, 0.5), "max": times[times.len() - 1]}})
+        );
+    } else {
+        println!("{}: {:.1} ms (min of {})", out.display(), times[0], times.len());
+    }
+    Ok(())
+}
+
+/// Options of `echo3d replay`.
+pub struct ReplayOptions<'a> {
+    /// The sequence.
+    pub seq: &'a Path,
+    /// The PLUS config.
+    pub config: &'a Path,
+    /// Reconstruction method override.
+    pub method: Option<MethodArg>,
+    /// Where images go.
+    pub out_dir: Option<&'a Path>,
+    /// Write every N-th image (the last one is always written).
+    pub every: usize,
+    /// Where the final volume goes.
+    pub out_volume: Option<&'a Path>,
+    /// Camera and renderer.
+    pub view: &'a ViewArgs,
+    /// JSON lines.
+    pub json: bool,
+}
+
+/// `echo3d replay`: the incremental pipeline over a PLUS sequence.
+pub fn replay(o: &ReplayOptions<'_>) -> anyhow::Result<()> {
+    let config = PlusConfig::read(o.config)?;
+    let seq = formats::read_sequence(o.seq)?;
+    if seq.element != ElementType::U8 || seq.channels != 1 {
+        bail!("{}: replay renders 8-bit single-channel frames", o.seq.display());
+    }
+    let mut skips = SkipCounts::default();
+    let mut warnings = config.warnings.clone();
+    let poses = frame_poses(&config, &seq, &mut skips, &mut warnings);
+    for w in &warnings {
+        tracing::warn!("{w}");
+    }
+    let grid = plus_grid(&config, &seq, &poses)?;
+    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let mut rec = Reconstructor::<u8>::new(grid, recon_params(&config, o.method, threads))?;
+    let settings = o.view.settings(&volume_view(rec.buffer()))?;
+    let mut renderer = IncrementalRenderer::new(settings.clone(), &volume_view(rec.buffer()));
+    let t0 = Instant::now();
+    renderer.full(&volume_view(rec.buffer()));
+    let full_ms = t0.elapsed().as_secs_f64() * 1e3;
+    if let Some(d) = o.out_dir {
+        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+    }
+    let n = seq.width * seq.height;
+    let skip = config.volume_reconstruction.skip_interval.max(1);
+    let (mut latencies, mut inserted, mut rejected) = (Vec::new(), 0usize, skips.clone());
+    let mut written = None;
+    for (i, p) in poses.iter().enumerate().step_by(skip) {
+        let Some(m) = p.reference_from_image else { continue };
+        let frame = Frame {
+            number: p.index as u32,
+            width: seq.width,
+            height: seq.height,
+            pixels: &seq.pixels[i * n..(i + 1) * n],
+            reference_from_image: m,
+        };
+        let t = Instant::now();
+        let out = match rec.insert(&frame) {
+            Ok(out) => out,
+            Err(e) => {
+                tracing::warn!("{}: {e}", o.seq.display());
+                rejected.bad_pose += 1;
+                continue;
+            }
+        };
+        let recon_ms = t.elapsed().as_secs_f64() * 1e3;
+        inserted += 1;
+        let st = match out.dirty {
+            Some(d) => renderer.update(&volume_view(rec.buffer()), &volume_change(&d)),
+            None => render::StageTimings::default(),
+        };
+        let total_ms = t.elapsed().as_secs_f64() * 1e3;
+        latencies.push(total_ms);
+        if o.json {
+            println!(
+                "{}",
+                serde_json::json!({"slice": p.index, "recon_ms": recon_ms, "shade_ms": st.shade_ms, "clip_ms": st.clip_ms,
+                    "sample_ms": st.sample_ms, "composite_ms": st.composite_ms, "total_ms": total_ms,
+                    "rays": st.rays, "samples": st.samples})
+            );
+        }
+        if let Some(d) = o.out_dir {
+            if inserted % o.every.max(1) == 0 {
+                let path = d.join(format!("frame_{:04}.png", p.index));
+                write_png(&path, settings.camera.width, settings.camera.height, renderer.image())?;
+                written = Some(p.index);
+            }
+        }
+    }
+    if let Some(d) = o.out_dir {
+        if let Some(last) = poses.iter().rev().find(|p| p.reference_from_image.is_some()) {
+            if written != Some(last.index) {
+                write_png(
+                    &d.join(format!("frame_{:04}.png", last.index)),
+                    settings.camera.width,
+                    settings.camera.height,
+                    renderer.image(),
+                )?;
+            }
+        }
+    }
+    if let Some(v) = o.out_volume {
+        // The rendered (live) buffer, before any hole filling, so `render` reproduces it.
+        let g = rec.grid();
+        let image = RawImage::from_u8_volume(
+            g.dims,
+            g.spacing_mm.to_array(),
+            g.origin_mm.to_array(),
+            rec.buffer().values.clone(),
+        );
+        formats::write_image(v, &image)?;
+    }
+    latencies.sort_by(f64::total_cmp);
+    let summary = serde_json::json!({
+        "summary": true, "frames": seq.frames.len(), "accepted": inserted, "inserted": inserted,
+        "gated": 0, "rejected": rejected.invalid_transform + rejected.missing_status + rejected.image_status + rejected.bad_pose,
+        "merged": 0, "full_render_ms": full_ms, "cache_mb": renderer.cache_bytes() as f64 / 1048576.0,
+        "latency_ms": {"p50": percentile(&latencies, 0.5), "p99": percentile(&latencies, 0.99), "max": latencies.last().copied().unwrap_or(0.0)},
+        "settings": settings_json(&settings),
+    });
+    if o.json {
+        println!("{summary}");
+    } else {
+        println!(
+            "replayed {inserted} frames, latency p50 {:.2} ms, p99 {:.2} ms",
+            percentile(&latencies, 0.5),
+            percentile(&latencies, 0.99)
+        );
+    }
+    Ok(())
+}
