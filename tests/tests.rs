@@ -1,4 +1,5 @@
 //! Cross-crate integration tests, one binary (real data from ../shared/data).
 
+mod cli_render;
 mod plus_reference;
 mod render_incremental;

@@ -17,7 +17,7 @@ use crate::cache::{CacheKind, RayCache};
 use crate::camera::Camera;
 use crate::clip::{ConvexRegion, DBuffer};
 use crate::composite::{to_rgba8, CompositeMode};
-use crate::shade::{sample_voxel, Rgba, ShadeBuffer, Shading};
+use crate::shade::{Rgba, ShadeBuffer, Shading};
 use crate::spans::RaySpans;
 use crate::tf::{Classifier, TransferFunction};
 use crate::volume::{Scalars, VolumeView};
@@ -178,6 +178,7 @@ impl IncrementalRenderer {
     pub fn full(&mut self, vol: &VolumeView<'_>) -> StageTimings {
         let mut t = StageTimings::default();
         let s0 = Instant::now();
+        self.shade.clear_occupancy();
         self.shade.update(vol, &self.classifier, self.settings.shading, self.light, &VoxelBox::whole(self.dims));
         t.shade_ms = ms(s0);
         self.resample(None, &mut t);
@@ -275,10 +276,8 @@ impl IncrementalRenderer {
             let (u0, du) = voxel_ray(&spans.rays[p], spans.t_enter[p], step, origin, inv_s);
             let leaves = pc.leaves();
             for &(a, b) in &r {
-                for k in a..=b {
-                    let kf = k as f64;
-                    leaves[k as usize] =
-                        sample_voxel(shade, [u0[0] + kf * du[0], u0[1] + kf * du[1], u0[2] + kf * du[2]]);
+                if a <= b {
+                    shade.march(u0, du, a, b, true, |k, v| leaves[k as usize] = v);
                 }
             }
             None
@@ -334,10 +333,8 @@ pub fn render_direct_timed(settings: &RenderSettings, vol: &VolumeView<'_>) -> (
             let ray = spans.rays[p];
             let (u0, du) = voxel_ray(&ray, spans.t_enter[p], spans.step_mm, origin, inv_s);
             let mut acc = [0f64; 4];
-            for k in 0..spans.count[p] {
-                let kf = k as f64;
-                let s = sample_voxel(&shade, [u0[0] + kf * du[0], u0[1] + kf * du[1], u0[2] + kf * du[2]]);
-                acc = mode.combine(acc, s.map(f64::from));
+            if spans.count[p] > 0 {
+                shade.march(u0, du, 0, spans.count[p] - 1, false, |_, s| acc = mode.combine(acc, s.map(f64::from)));
             }
             acc.map(|v| v as f32)
         })

@@ -4,6 +4,8 @@
 //! headlight. Updated only inside a voxel box; gradients read one voxel beyond it, so a
 //! caller updating the dirty box grown by one voxel gets exactly a full recompute.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use geom::{Vec3, VoxelBox};
 use rayon::prelude::*;
 
@@ -41,19 +43,124 @@ pub enum Shading {
     Phong(Material),
 }
 
-/// Premultiplied RGBA per voxel, x fastest.
-#[derive(Clone, Debug)]
+/// Shared view for marking blocks from the parallel shading loop.
+struct Marks<'a> {
+    dims: [usize; 3],
+    block_dims: [usize; 3],
+    occupied: &'a [AtomicBool],
+}
+
+impl Marks<'_> {
+    /// Marks the blocks whose cells have voxel (i, j, k) as a corner.
+    #[inline]
+    fn mark(&self, i: usize, j: usize, k: usize) {
+        let bd = self.block_dims;
+        let d = self.dims;
+        let range = |v: usize, ax: usize| {
+            let last_cell = d[ax].max(2) - 2;
+            let lo = v.saturating_sub(1).min(last_cell) / BLOCK;
+            let hi = v.min(last_cell) / BLOCK;
+            (lo.min(bd[ax] - 1), hi.min(bd[ax] - 1))
+        };
+        let (x, y, z) = (range(i, 0), range(j, 1), range(k, 2));
+        for bz in z.0..=z.1 {
+            for by in y.0..=y.1 {
+                for bx in x.0..=x.1 {
+                    let o = &self.occupied[(bz * bd[1] + by) * bd[0] + bx];
+                    // Load first: a read of a shared line costs nothing; a store bounces it.
+                    if !o.load(Ordering::Relaxed) {
+                        o.store(true, Ordering::Relaxed);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Cells per side of an empty-space block.
+pub const BLOCK: usize = 8;
+
+/// Premultiplied RGBA per voxel, x fastest, with an occupancy grid for empty-space
+/// skipping: block b covers the cells [8b, 8b + 8) per axis. A block is marked occupied
+/// whenever a non-transparent value is written to one of its cells' corners and cleared
+/// only before a full reshade, so "not occupied" always means every sample in it is
+/// exactly (0, 0, 0, 0) and skipping it changes no result.
+#[derive(Debug)]
 pub struct ShadeBuffer {
     /// Voxels per axis.
     pub dims: [usize; 3],
     /// Values.
     pub data: Vec<Rgba>,
+    /// Blocks per axis.
+    pub block_dims: [usize; 3],
+    /// Per block: may hold a non-transparent voxel.
+    occupied: Vec<AtomicBool>,
 }
 
 impl ShadeBuffer {
     /// An all-transparent buffer.
     pub fn new(dims: [usize; 3]) -> Self {
-        ShadeBuffer { dims, data: vec![[0.0; 4]; dims[0] * dims[1] * dims[2]] }
+        let block_dims = dims.map(|d| (d.max(2) - 1).div_ceil(BLOCK));
+        ShadeBuffer {
+            dims,
+            data: vec![[0.0; 4]; dims[0] * dims[1] * dims[2]],
+            occupied: (0..block_dims[0] * block_dims[1] * block_dims[2]).map(|_| AtomicBool::new(false)).collect(),
+            block_dims,
+        }
+    }
+
+    /// Forgets all occupancy (before shading the whole volume again).
+    pub fn clear_occupancy(&mut self) {
+        for o in &mut self.occupied {
+            *o.get_mut() = false;
+        }
+    }
+
+    /// True when block (linear index) `b` may hold a non-transparent voxel.
+    #[inline]
+    pub fn is_occupied(&self, b: usize) -> bool {
+        self.occupied[b].load(Ordering::Relaxed)
+    }
+
+    /// Samples `u0 + k * du` (voxel coordinates) for k in `[a, b]`, calling `f(k, sample)`.
+    /// Samples inside empty blocks are exactly zero and not computed: with `report_empty`
+    /// they are passed to `f` as zeros, otherwise skipped.
+    #[inline]
+    pub fn march(&self, u0: [f64; 3], du: [f64; 3], a: u32, b: u32, report_empty: bool, mut f: impl FnMut(u32, Rgba)) {
+        let bd = self.block_dims;
+        let d = self.dims;
+        let mut k = a;
+        while k <= b {
+            let kf = k as f64;
+            let u = [u0[0] + kf * du[0], u0[1] + kf * du[1], u0[2] + kf * du[2]];
+            let cell = [0, 1, 2].map(|ax| (u[ax].clamp(0.0, (d[ax] - 1) as f64) as usize).min(d[ax].max(2) - 2));
+            let blk = cell.map(|c| c / BLOCK);
+            if !self.is_occupied((blk[2] * bd[1] + blk[1]) * bd[0] + blk[0]) {
+                // Last index whose sample is still strictly inside this block.
+                let mut exit = f64::INFINITY;
+                for ax in 0..3 {
+                    if du[ax] != 0.0 {
+                        let edge = if du[ax] > 0.0 { ((blk[ax] + 1) * BLOCK) as f64 } else { (blk[ax] * BLOCK) as f64 };
+                        exit = exit.min((edge - u0[ax]) / du[ax]);
+                    }
+                }
+                let next = if exit.is_finite() {
+                    ((exit - 1e-6).floor().max(kf + 1.0)).min(b as f64 + 1.0) as u32
+                } else {
+                    b + 1
+                };
+                let next = next.max(k + 1);
+                if report_empty {
+                    for z in k..next {
+                        f(z, [0.0; 4]);
+                    }
+                }
+                k = next;
+                continue;
+            }
+            f(k, sample_voxel(self, u));
+            k += 1;
+        }
     }
 
     /// Recomputes the voxels of `region` (clipped to the grid). `light_dir` is the unit
@@ -75,6 +182,7 @@ impl ShadeBuffer {
         let s = vol.spacing_mm;
         let l = [light_dir.x as f32, light_dir.y as f32, light_dir.z as f32];
         let (k0, k1) = (region.lo[2] as usize, region.hi[2] as usize);
+        let marks = Marks { dims: self.dims, block_dims: self.block_dims, occupied: &self.occupied };
         self.data[k0 * plane..(k1 + 1) * plane].par_chunks_mut(plane).enumerate().for_each(|(dk, slice)| {
             let k = k0 + dk;
             for j in region.lo[1] as usize..=region.hi[1] as usize {
@@ -102,7 +210,11 @@ impl ShadeBuffer {
                             }
                         }
                     };
-                    slice[j * nx + i] = [rgb[0] * a, rgb[1] * a, rgb[2] * a, a];
+                    let v = [rgb[0] * a, rgb[1] * a, rgb[2] * a, a];
+                    if v != [0.0; 4] {
+                        marks.mark(i, j, k);
+                    }
+                    slice[j * nx + i] = v;
                 }
             }
         });
