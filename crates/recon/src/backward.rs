@@ -86,7 +86,11 @@ impl<T: Sample> Projector<'_, T> {
 
 /// Fills the slab between `prev` (if any) and `frame`. With no previous frame, voxels
 /// within half a voxel of the slice take its value; so do voxels near the slice that the
-/// previous one cannot reach within `max_gap_mm`. Returns the voxels touched.
+/// previous one cannot reach within `max_gap_mm`. Returns the voxels touched and the
+/// largest distance from a written voxel to the nearer of the two slices (mm): every
+/// written voxel projects inside both images, so it lies within that distance of one of
+/// the quads, which bounds its distance to the slab's hull (or to either convex piece
+/// of a crossing slab).
 pub(crate) fn backward_frame<T: Sample>(
     buffer: &mut ReconBuffer<T>,
     prev: Option<&KeptFrame<T>>,
@@ -95,11 +99,11 @@ pub(crate) fn backward_frame<T: Sample>(
     policy: UpdatePolicy,
     max_gap_mm: f64,
     threads: usize,
-) -> VoxelBox {
+) -> (VoxelBox, f64) {
     buffer.ensure_kernel_buffers();
     let grid = buffer.grid;
     let Some(cur) = Projector::new(&frame.reference_from_image, frame.width, frame.height, frame.pixels, mask) else {
-        return VoxelBox::EMPTY;
+        return (VoxelBox::EMPTY, 0.0);
     };
     let prev_proj = prev.and_then(|p| Projector::new(&p.reference_from_image, p.width, p.height, &p.pixels, mask));
     let half_voxel = 0.5 * grid.spacing_mm.x.max(grid.spacing_mm.y).max(grid.spacing_mm.z);
@@ -117,24 +121,25 @@ pub(crate) fn backward_frame<T: Sample>(
     let pad = Vec3::new(half_voxel, half_voxel, half_voxel);
     let region = grid.voxels_within(bounds.min - pad, bounds.max + pad);
     if region.is_empty() {
-        return region;
+        return (region, 0.0);
     }
     let tag = frame.number.saturating_add(1);
     let (nx, ny) = (grid.dims[0], grid.dims[1]);
-    let touched = std::sync::Mutex::new(VoxelBox::EMPTY);
+    let touched = std::sync::Mutex::new((VoxelBox::EMPTY, 0f64));
     for_each_part(buffer, region.lo[2] as usize, region.hi[2] as usize + 1, threads, |part| {
         let mut local = VoxelBox::EMPTY;
+        let mut reach = 0f64;
         for k in region.lo[2].max(part.z0)..=region.hi[2].min(part.z1 - 1) {
             for j in region.lo[1]..=region.hi[1] {
                 for i in region.lo[0]..=region.hi[0] {
                     let x = grid.voxel_centre(i as usize, j as usize, k as usize);
                     let Some((vc, dc)) = cur.sample(x) else { continue };
-                    let value = match &prev_proj {
+                    let (value, near) = match &prev_proj {
                         None => {
                             if dc.abs() > half_voxel {
                                 continue;
                             }
-                            vc
+                            (vc, dc.abs())
                         }
                         Some(pp) => {
                             let prev_sample = pp.sample(x).filter(|(_, dp)| dp.abs() + dc.abs() <= max_gap_mm);
@@ -148,12 +153,13 @@ pub(crate) fn backward_frame<T: Sample>(
                             }
                             let (ap, ac) = (dp.abs(), dc.abs());
                             if dp * dc > 0.0 || ap + ac == 0.0 {
-                                vc
+                                (vc, ac)
                             } else {
-                                ((ac * vp as f64 + ap * vc as f64) / (ap + ac)) as f32
+                                (((ac * vp as f64 + ap * vc as f64) / (ap + ac)) as f32, ap.min(ac))
                             }
                         }
                     };
+                    reach = reach.max(near);
                     let o = ((k - part.z0) as usize * ny + j as usize) * nx + i as usize;
                     accumulate(
                         policy,
@@ -170,10 +176,10 @@ pub(crate) fn backward_frame<T: Sample>(
             }
         }
         if let Ok(mut t) = touched.lock() {
-            *t = t.union(&local);
+            *t = (t.0.union(&local), t.1.max(reach));
         }
     });
-    let touched = touched.into_inner().unwrap_or(VoxelBox::EMPTY);
+    let (touched, reach) = touched.into_inner().unwrap_or((VoxelBox::EMPTY, 0.0));
     normalise(buffer, &touched);
-    touched
+    (touched, reach)
 }

@@ -140,16 +140,16 @@ impl<T: Sample> Reconstructor<T> {
         let quad = frame.quad([clip[0] as f64, clip[1] as f64], [clip[2] as f64, clip[3] as f64]);
         let s = self.buffer.grid.spacing_mm;
         let diag = (s.x * s.x + s.y * s.y + s.z * s.z).sqrt();
-        let reach_mm = match p.method {
+        let mut reach_mm = match p.method {
             Method::Plus(_) => diag,
             Method::Octahedral(k) => 0.5 * k.size_mm.iter().cloned().fold(0.0, f64::max),
-            Method::Backward { .. } => 0.5 * diag,
+            Method::Backward { .. } => 0.0,
         };
         let voxels = match p.method {
             Method::Plus(pp) => paste_frame(&mut self.buffer, frame, &pp, p.threads)?.map(|d| d.voxels),
             Method::Octahedral(k) => Some(splat_frame(&mut self.buffer, frame, &k, &mask, p.policy, p.threads)),
             Method::Backward { max_gap_mm } => {
-                let v = backward_frame(
+                let (v, reach) = backward_frame(
                     &mut self.buffer,
                     self.prev_frame.as_ref(),
                     frame,
@@ -159,6 +159,7 @@ impl<T: Sample> Reconstructor<T> {
                     p.threads,
                 );
                 self.prev_frame = Some(KeptFrame::from_frame(frame));
+                reach_mm = reach;
                 Some(v)
             }
         };

@@ -193,6 +193,96 @@ impl ConvexRegion {
     }
 }
 
+/// The region an update resamples: one convex piece, or two when the slices cross (the
+/// slab is then concave: two wedges meeting at the planes' intersection line, paper
+/// figure 6b). A ray's samples to redo are the union of its intervals in the pieces.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ResampleRegion {
+    /// Convex pieces (1 or 2).
+    pub pieces: Vec<ConvexRegion>,
+}
+
+impl ResampleRegion {
+    /// The pieces around `slab`, each grown by `margin_mm` and cut by `bounds`.
+    pub fn around_slab(slab: &Slab, margin_mm: f64, bounds: &Aabb) -> Self {
+        if let Some([a, b]) = split_crossing(slab) {
+            let pieces = [a, b]
+                .into_iter()
+                .filter(|pts| pts.len() >= 3)
+                .map(|pts| {
+                    let mut planes: Vec<Plane> =
+                        hull_planes(&pts).into_iter().map(|p| Plane { n: p.n, d: p.d + margin_mm }).collect();
+                    planes.extend(box_planes(bounds));
+                    ConvexRegion { planes }
+                })
+                .collect::<Vec<_>>();
+            if !pieces.is_empty() {
+                return ResampleRegion { pieces };
+            }
+        }
+        ResampleRegion { pieces: vec![ConvexRegion::around_slab(slab, margin_mm, bounds)] }
+    }
+
+    /// Cyrus-Beck over the pieces: up to two intervals, merged where they overlap.
+    pub fn cyrus_beck(&self, ray: &Ray, camera: Option<&Camera>) -> [(f64, f64); 2] {
+        let mut iv = [(1.0, 0.0); 2];
+        for (i, p) in self.pieces.iter().take(2).enumerate() {
+            if let Some(x) = p.cyrus_beck(ray, camera) {
+                iv[i] = x;
+            }
+        }
+        merge(iv)
+    }
+}
+
+/// Sorts two intervals and merges them when they overlap or touch (empty = lo > hi).
+pub fn merge(iv: [(f64, f64); 2]) -> [(f64, f64); 2] {
+    const NONE: (f64, f64) = (1.0, 0.0);
+    let live: Vec<(f64, f64)> = iv.into_iter().filter(|(a, b)| a <= b).collect();
+    match live.as_slice() {
+        [] => [NONE; 2],
+        [x] => [*x, NONE],
+        [x, y] => {
+            let (x, y) = if x.0 <= y.0 { (*x, *y) } else { (*y, *x) };
+            if y.0 <= x.1 {
+                [(x.0, x.1.max(y.1)), NONE]
+            } else {
+                [x, y]
+            }
+        }
+        _ => [NONE; 2],
+    }
+}
+
+/// For crossing slices: the corner sets of the two convex wedges, split by the plane that
+/// holds the slices' intersection line and stands perpendicular to their mean plane.
+fn split_crossing(slab: &Slab) -> Option<[Vec<Vec3>; 2]> {
+    if slab.is_convex() {
+        return None;
+    }
+    let (na, mut nb) = (slab.prev.normal(), slab.curr.normal());
+    if na.dot(nb) < 0.0 {
+        nb = -nb;
+    }
+    let dl = na.cross(nb);
+    let l2 = dl.dot(dl);
+    if l2 < 1e-18 {
+        return None;
+    }
+    let (da, db) = (na.dot(slab.prev.corners[0]), nb.dot(slab.curr.corners[0]));
+    let p0 = (nb.cross(dl) * da + dl.cross(na) * db) * (1.0 / l2);
+    let q = dl.cross((na + nb).normalized()).normalized();
+    let cut = Plane { n: q, d: q.dot(p0) };
+    let flip = Plane { n: -q, d: -q.dot(p0) };
+    let mut sink = Vec::new();
+    let side = |pl: &Plane, sink: &mut Vec<Vec3>| {
+        let mut pts = clip_polygon(&slab.prev.corners, pl, 0.0, sink);
+        pts.extend(clip_polygon(&slab.curr.corners, pl, 0.0, sink));
+        pts
+    };
+    Some([side(&cut, &mut sink), side(&flip, &mut sink)])
+}
+
 /// Intersection of segment a-b with the plane, computed from the endpoints in a canonical
 /// order so both faces sharing the edge get the identical point.
 fn edge_point(a: Vec3, b: Vec3, pl: &Plane) -> Vec3 {

@@ -15,7 +15,7 @@ use rayon::prelude::*;
 
 use crate::cache::{CacheKind, RayCache};
 use crate::camera::Camera;
-use crate::clip::{ConvexRegion, DBuffer};
+use crate::clip::{merge, DBuffer, ResampleRegion};
 use crate::composite::{to_rgba8, CompositeMode};
 use crate::shade::{Rgba, ShadeBuffer, Shading};
 use crate::spans::RaySpans;
@@ -92,7 +92,8 @@ pub struct IncrementalRenderer {
     spans: RaySpans,
     shade: ShadeBuffer,
     cache: RayCache,
-    dbuffer: DBuffer,
+    /// One D-buffer per convex piece of the resample region.
+    dbuffers: [DBuffer; 2],
     /// Per pixel up to two sample-index ranges to resample (empty = (1, 0)).
     ranges: Vec<[(u32, u32); 2]>,
     /// Pixels whose `ranges` entry is not empty.
@@ -137,7 +138,7 @@ impl IncrementalRenderer {
             light: -f,
             shade: ShadeBuffer::new(vol.dims),
             cache,
-            dbuffer: DBuffer::new(w, h),
+            dbuffers: [DBuffer::new(w, h), DBuffer::new(w, h)],
             ranges: vec![[(1, 0); 2]; w * h],
             live: Vec::new(),
             image: vec![[0.0; 4]; w * h],
@@ -206,13 +207,13 @@ impl IncrementalRenderer {
         };
         let bounds = Aabb { min: lo.max(vb.min), max: hi.min(vb.max) };
         let diag = (self.spacing.x.powi(2) + self.spacing.y.powi(2) + self.spacing.z.powi(2)).sqrt();
-        let region = ConvexRegion::around_slab(&change.slab, change.reach_mm + 2.0 * diag + 1e-6, &bounds);
+        let region = ResampleRegion::around_slab(&change.slab, change.reach_mm + 2.0 * diag + 1e-6, &bounds);
         self.resample(Some(&region), &mut t);
         t
     }
 
     /// Resamples inside `region` (everything when `None`) and recomposites touched rays.
-    fn resample(&mut self, region: Option<&ConvexRegion>, t: &mut StageTimings) {
+    fn resample(&mut self, region: Option<&ResampleRegion>, t: &mut StageTimings) {
         let w = self.spans.width;
         let n = w * self.spans.height;
         // Clip: per pixel up to two sample-index ranges.
@@ -233,10 +234,8 @@ impl IncrementalRenderer {
             (Some(reg), Clipping::CyrusBeck) => {
                 let cam = &self.settings.camera;
                 ranges.par_iter_mut().enumerate().for_each(|(p, r)| {
-                    *r = EMPTY;
-                    if let Some(iv) = reg.cyrus_beck(&spans.rays[p], Some(cam)) {
-                        r[0] = to_idx(p, iv);
-                    }
+                    let iv = reg.cyrus_beck(&spans.rays[p], Some(cam));
+                    *r = [to_idx(p, iv[0]), to_idx(p, iv[1])];
                 });
             }
             (Some(reg), Clipping::DBuffer) => {
@@ -244,10 +243,18 @@ impl IncrementalRenderer {
                 for &p in &self.live {
                     ranges[p as usize] = EMPTY;
                 }
-                self.dbuffer.scan(reg, &self.settings.camera, spans);
-                for &p in self.dbuffer.touched() {
+                for (db, piece) in
+                    self.dbuffers.iter_mut().zip(reg.pieces.iter().map(Some).chain(std::iter::repeat(None)))
+                {
+                    match piece {
+                        Some(piece) => db.scan(piece, &self.settings.camera, spans),
+                        None => db.clear(),
+                    }
+                }
+                let [d0, d1] = &self.dbuffers;
+                for &p in d0.touched().iter().chain(d1.touched()) {
                     let p = p as usize;
-                    let iv = self.dbuffer.intervals(p);
+                    let iv = merge([d0.intervals(p)[0], d1.intervals(p)[0]]);
                     ranges[p] = [to_idx(p, iv[0]), to_idx(p, iv[1])];
                 }
             }
@@ -255,8 +262,11 @@ impl IncrementalRenderer {
         self.live.clear();
         match (region, self.settings.clipping) {
             (Some(_), Clipping::DBuffer) => {
-                self.live.extend(self.dbuffer.touched().iter().copied().filter(|&p| ranges[p as usize] != EMPTY));
+                let [d0, d1] = &self.dbuffers;
+                self.live
+                    .extend(d0.touched().iter().chain(d1.touched()).copied().filter(|&p| ranges[p as usize] != EMPTY));
                 self.live.sort_unstable();
+                self.live.dedup();
             }
             _ => self.live.extend((0..n as u32).filter(|&p| ranges[p as usize] != EMPTY)),
         }

@@ -2,7 +2,7 @@
 
 use geom::{Aabb, Quad, Slab, Vec3};
 
-use crate::clip::{ConvexRegion, DBuffer};
+use crate::clip::{merge, ConvexRegion, DBuffer, ResampleRegion};
 use crate::*;
 
 struct Lcg(u64);
@@ -34,16 +34,26 @@ fn sym_diff(a: &[(f64, f64)], b: &[(f64, f64)]) -> f64 {
 }
 
 fn compare(region: &ConvexRegion, cam: &Camera, bounds: &Aabb, voxel_mm: f64) -> (usize, f64) {
+    compare_pieces(&ResampleRegion { pieces: vec![region.clone()] }, cam, bounds, voxel_mm)
+}
+
+/// Worst symmetric difference (voxels) between the D-buffer's and Cyrus-Beck's intervals
+/// over every pixel of `cam`, for a region of one or two convex pieces.
+fn compare_pieces(region: &ResampleRegion, cam: &Camera, bounds: &Aabb, voxel_mm: f64) -> (usize, f64) {
     let spans = spans::RaySpans::new(cam, bounds, 1.0);
-    let mut db = DBuffer::new(cam.width, cam.height);
-    db.scan(region, cam, &spans);
+    let mut dbs = [DBuffer::new(cam.width, cam.height), DBuffer::new(cam.width, cam.height)];
+    for (db, piece) in dbs.iter_mut().zip(&region.pieces) {
+        db.scan(piece, cam, &spans);
+    }
     let mut worst = 0f64;
     for p in 0..cam.width * cam.height {
-        let cb: Vec<(f64, f64)> = region.cyrus_beck(&spans.rays[p], Some(cam)).into_iter().collect();
-        let d: Vec<(f64, f64)> = db.intervals(p).into_iter().filter(|(a, b)| a <= b).collect();
+        let cb: Vec<(f64, f64)> =
+            region.cyrus_beck(&spans.rays[p], Some(cam)).into_iter().filter(|(a, b)| a <= b).collect();
+        let d: Vec<(f64, f64)> =
+            merge([dbs[0].intervals(p)[0], dbs[1].intervals(p)[0]]).into_iter().filter(|(a, b)| a <= b).collect();
         let sd = sym_diff(&cb, &d) / voxel_mm;
         if sd > 1e-4 && std::env::var("DBG").is_ok() {
-            eprintln!("pixel {} {}: cb {cb:?} db {d:?} n={}", p % cam.width, p / cam.width, db.count(p));
+            eprintln!("pixel {} {}: cb {cb:?} db {d:?} n={}", p % cam.width, p / cam.width, dbs[0].count(p));
         }
         worst = worst.max(sd);
     }
@@ -70,13 +80,16 @@ fn dbuffer_equals_cyrus_beck_on_random_slabs() {
         };
         let slab = Slab { prev, curr };
         let cut = Aabb { min: rng.vec(0.0, 20.0), max: rng.vec(44.0, 64.0) };
-        let region = ConvexRegion::around_slab(&slab, rng.range(0.0, 3.0), &cut);
+        let region = ResampleRegion::around_slab(&slab, rng.range(0.0, 3.0), &cut);
+        if case % 4 == 2 {
+            assert_eq!(region.pieces.len(), 2, "crossing slices split into two convex pieces");
+        }
         let mut cam = Camera::framing(&bounds, 97, 83);
         cam.eye = Vec3::new(32.0, 32.0, 32.0) + rng.vec(-1.0, 1.0).normalized() * rng.range(90.0, 200.0);
         if case % 3 == 0 {
             cam.projection = Projection::Orthographic { height_mm: 110.0 };
         }
-        let (n, w) = compare(&region, &cam, &bounds, 1.0);
+        let (n, w) = compare_pieces(&region, &cam, &bounds, 1.0);
         rays += n;
         worst = worst.max(w);
         assert!(w <= 1e-4, "case {case}: symmetric difference {w} voxel");
