@@ -63,7 +63,7 @@ fn thread_pool(threads: usize) -> anyhow::Result<rayon::ThreadPool> {
 /// `bench table1`: the paper's Table 1 (workload W1). 36 slices of 256 x 256 pixels about
 /// 5 mm apart through the analytic doll, reconstructed by backward mapping into 128^3
 /// voxels (1.5625 mm), Phong shading, over compositing, 256 x 256 images; the first two
-/// slices warm up, the next 34 are timed. Four configurations: no clipping, Cyrus-Beck and
+/// slices warm up, the next 34 are timed (three runs, smallest mean per stage). Four configurations: no clipping, Cyrus-Beck and
 /// D-buffer with the linear cache, D-buffer with the hierarchical cache.
 pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
     use geom::Vec3;
@@ -90,57 +90,67 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
         if only.is_some_and(|o| !name.contains(o)) {
             continue;
         }
-        let params = ReconParams {
-            method: Method::Backward { max_gap_mm: 10.0 },
-            mask: Default::default(),
-            policy: UpdatePolicy::default(),
-            threads: 2,
-        };
-        let mut rec = Reconstructor::<u8>::new(grid, params)?;
-        let vol = crate::view::volume_view(rec.buffer());
-        let camera = Camera::framing(&vol.bounds(), 256, 256);
-        let settings = RenderSettings {
-            camera,
-            tf: TransferFunction::default(),
-            shading: Shading::Phong(Material::default()),
-            mode: CompositeMode::Over,
-            step_voxels: 1.0,
-            clipping,
-            cache,
-        };
-        let mut r = IncrementalRenderer::new(settings, &vol);
-        r.full(&vol);
-        let mut sum = [0f64; 6];
-        let (mut rays, mut samples, mut timed) = (0usize, 0usize, 0usize);
-        for (n, (pose, px)) in poses.iter().zip(&images).enumerate() {
-            let frame = Frame { number: n as u32, width: size, height: size, pixels: px, reference_from_image: *pose };
-            let t0 = Instant::now();
-            let out = rec.insert(&frame)?;
-            let recon_ms = t0.elapsed().as_secs_f64() * 1e3;
-            let st = match out.dirty {
-                Some(d) => r.update(&crate::view::volume_view(rec.buffer()), &crate::view::volume_change(&d)),
-                None => render::StageTimings::default(),
+        // Three runs; per stage the smallest mean (the machine is noisy, the work is not).
+        let mut best = [f64::MAX; 6];
+        let (mut rays, mut samples, mut timed, mut cache_bytes) = (0usize, 0usize, 0usize, 0usize);
+        for _run in 0..3 {
+            let params = ReconParams {
+                method: Method::Backward { max_gap_mm: 10.0 },
+                mask: Default::default(),
+                policy: UpdatePolicy::default(),
+                threads: 2,
             };
-            let total = t0.elapsed().as_secs_f64() * 1e3;
-            if n >= 2 {
-                for (s, v) in
-                    sum.iter_mut().zip([recon_ms, st.shade_ms, st.clip_ms, st.sample_ms, st.composite_ms, total])
-                {
-                    *s += v;
+            let mut rec = Reconstructor::<u8>::new(grid, params)?;
+            let vol = crate::view::volume_view(rec.buffer());
+            let camera = Camera::framing(&vol.bounds(), 256, 256);
+            let settings = RenderSettings {
+                camera,
+                tf: TransferFunction::default(),
+                shading: Shading::Phong(Material::default()),
+                mode: CompositeMode::Over,
+                step_voxels: 1.0,
+                clipping,
+                cache,
+            };
+            let mut r = IncrementalRenderer::new(settings, &vol);
+            r.full(&vol);
+            let mut sum = [0f64; 6];
+            (rays, samples, timed) = (0, 0, 0);
+            for (n, (pose, px)) in poses.iter().zip(&images).enumerate() {
+                let frame =
+                    Frame { number: n as u32, width: size, height: size, pixels: px, reference_from_image: *pose };
+                let t0 = Instant::now();
+                let out = rec.insert(&frame)?;
+                let recon_ms = t0.elapsed().as_secs_f64() * 1e3;
+                let st = match out.dirty {
+                    Some(d) => r.update(&crate::view::volume_view(rec.buffer()), &crate::view::volume_change(&d)),
+                    None => render::StageTimings::default(),
+                };
+                let total = t0.elapsed().as_secs_f64() * 1e3;
+                if n >= 2 {
+                    for (s, v) in
+                        sum.iter_mut().zip([recon_ms, st.shade_ms, st.clip_ms, st.sample_ms, st.composite_ms, total])
+                    {
+                        *s += v;
+                    }
+                    rays += st.rays;
+                    samples += st.samples;
+                    timed += 1;
                 }
-                rays += st.rays;
-                samples += st.samples;
-                timed += 1;
             }
+            for (b, s) in best.iter_mut().zip(sum) {
+                *b = b.min(s / timed as f64);
+            }
+            cache_bytes = r.cache_bytes();
         }
-        let per: Vec<f64> = sum.iter().map(|s| s / timed as f64).collect();
+        let per: Vec<f64> = best.to_vec();
         let share = |v: f64| 100.0 * v / per[5];
         let line = serde_json::json!({
             "bench": "table1", "config": name, "clipping": format!("{clipping:?}"), "cache": format!("{cache:?}"),
             "frames": timed, "image": [256, 256], "grid": grid.dims, "slices": poses.len(),
             "ms_per_frame": {"reconstruction": per[0], "shading": per[1], "ray_clipping": per[2], "ray_sampling": per[3], "ray_compositing": per[4], "total": per[5]},
             "share_pct": {"reconstruction": share(per[0]), "shading": share(per[1]), "ray_clipping": share(per[2]), "ray_sampling": share(per[3]), "ray_compositing": share(per[4])},
-            "rays_per_frame": rays / timed, "samples_per_frame": samples / timed, "cache_mb": r.cache_bytes() as f64 / 1048576.0,
+            "rays_per_frame": rays / timed, "samples_per_frame": samples / timed, "cache_mb": cache_bytes as f64 / 1048576.0, "runs": 3,
         });
         if json {
             println!("{line}");

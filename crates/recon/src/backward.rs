@@ -62,11 +62,20 @@ impl<T: Sample> Projector<'_, T> {
         })
     }
 
+    /// Signed elevation distance (mm) of a reference point from the slice plane.
+    #[inline]
+    fn elevation(&self, p: Vec3) -> f64 {
+        let m = &self.image_from_reference.m;
+        m[2][0] * p.x + m[2][1] * p.y + m[2][2] * p.z + m[2][3]
+    }
+
     /// (value, elevation distance) of a reference point, when it projects inside the mask.
     #[inline]
     fn sample(&self, p: Vec3) -> Option<(f32, f64)> {
-        let q = self.image_from_reference.transform_point(p);
-        let (x, y) = (q.x, q.y);
+        let m = &self.image_from_reference.m;
+        let x = m[0][0] * p.x + m[0][1] * p.y + m[0][2] * p.z + m[0][3];
+        let y = m[1][0] * p.x + m[1][1] * p.y + m[1][2] * p.z + m[1][3];
+        let q = Vec3::new(x, y, self.elevation(p));
         if !(x >= 0.0 && y >= 0.0 && x <= (self.width - 1) as f64 && y <= (self.height - 1) as f64) {
             return None;
         }
@@ -133,6 +142,18 @@ pub(crate) fn backward_frame<T: Sample>(
             for j in region.lo[1]..=region.hi[1] {
                 for i in region.lo[0]..=region.hi[0] {
                     let x = grid.voxel_centre(i as usize, j as usize, k as usize);
+                    // Cheap rejection by the signed distances before any projection.
+                    let dc0 = cur.elevation(x);
+                    match &prev_proj {
+                        None if dc0.abs() > half_voxel => continue,
+                        Some(pp) if dc0.abs() > half_voxel => {
+                            let dp0 = pp.elevation(x);
+                            if dp0 * dc0 > 0.0 || dp0.abs() + dc0.abs() > max_gap_mm {
+                                continue;
+                            }
+                        }
+                        _ => {}
+                    }
                     let Some((vc, dc)) = cur.sample(x) else { continue };
                     let (value, near) = match &prev_proj {
                         None => {

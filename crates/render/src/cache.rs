@@ -81,11 +81,11 @@ impl PixelCache<'_> {
                     for parent in plo..=phi {
                         let c0 = start + parent * k;
                         let c1 = (c0 + k).min(start + len);
-                        let mut acc = [0f64; 4];
-                        for c in c0..c1 {
-                            acc = mode.combine(acc, self.nodes[c].map(f64::from));
+                        let mut acc = self.nodes[c0];
+                        for c in c0 + 1..c1 {
+                            acc = mode.combine_f32(acc, self.nodes[c]);
                         }
-                        self.nodes[next_start + parent] = acc.map(|v| v as f32);
+                        self.nodes[next_start + parent] = acc;
                     }
                     start = next_start;
                     len = next_len;

@@ -238,19 +238,19 @@ impl ResampleRegion {
 /// Sorts two intervals and merges them when they overlap or touch (empty = lo > hi).
 pub fn merge(iv: [(f64, f64); 2]) -> [(f64, f64); 2] {
     const NONE: (f64, f64) = (1.0, 0.0);
-    let live: Vec<(f64, f64)> = iv.into_iter().filter(|(a, b)| a <= b).collect();
-    match live.as_slice() {
-        [] => [NONE; 2],
-        [x] => [*x, NONE],
-        [x, y] => {
-            let (x, y) = if x.0 <= y.0 { (*x, *y) } else { (*y, *x) };
+    let [x, y] = iv;
+    match (x.0 <= x.1, y.0 <= y.1) {
+        (false, false) => [NONE; 2],
+        (true, false) => [x, NONE],
+        (false, true) => [y, NONE],
+        (true, true) => {
+            let (x, y) = if x.0 <= y.0 { (x, y) } else { (y, x) };
             if y.0 <= x.1 {
                 [(x.0, x.1.max(y.1)), NONE]
             } else {
                 [x, y]
             }
         }
-        _ => [NONE; 2],
     }
 }
 

@@ -31,6 +31,21 @@ impl CompositeMode {
         }
     }
 
+    /// `front` then `back` in f32 (hierarchical cache nodes: a few levels of rounding only).
+    #[inline]
+    pub fn combine_f32(self, front: Rgba, back: Rgba) -> Rgba {
+        match self {
+            CompositeMode::Over => {
+                let t = 1.0 - front[3];
+                [front[0] + t * back[0], front[1] + t * back[1], front[2] + t * back[2], front[3] + t * back[3]]
+            }
+            CompositeMode::Additive => [front[0] + back[0], front[1] + back[1], front[2] + back[2], front[3] + back[3]],
+            CompositeMode::Mip => {
+                [front[0].max(back[0]), front[1].max(back[1]), front[2].max(back[2]), front[3].max(back[3])]
+            }
+        }
+    }
+
     /// Composites `samples` in order (front first), accumulating in f64.
     pub fn fold(self, samples: &[Rgba]) -> Rgba {
         let acc = samples.iter().fold([0f64; 4], |acc, s| self.combine(acc, s.map(f64::from)));

@@ -263,10 +263,13 @@ impl IncrementalRenderer {
         match (region, self.settings.clipping) {
             (Some(_), Clipping::DBuffer) => {
                 let [d0, d1] = &self.dbuffers;
-                self.live
-                    .extend(d0.touched().iter().chain(d1.touched()).copied().filter(|&p| ranges[p as usize] != EMPTY));
-                self.live.sort_unstable();
-                self.live.dedup();
+                if d1.touched().is_empty() {
+                    // One piece: each pixel is listed once; sort the (few) touched pixels.
+                    self.live.extend(d0.touched().iter().copied().filter(|&p| ranges[p as usize] != EMPTY));
+                    self.live.sort_unstable();
+                } else {
+                    self.live.extend((0..n as u32).filter(|&p| ranges[p as usize] != EMPTY));
+                }
             }
             _ => self.live.extend((0..n as u32).filter(|&p| ranges[p as usize] != EMPTY)),
         }
@@ -318,8 +321,12 @@ impl IncrementalRenderer {
     }
 }
 
+/// Opacity at which a direct "over" render stops a ray: what lies behind can change the
+/// pixel by at most 1e-5 per channel, ten times below the incremental == full tolerance.
+pub const EARLY_TERMINATION_ALPHA: f64 = 1.0 - 1e-5;
+
 /// Renders `vol` with no cache: every ray sampled and composited front to back (f64
-/// accumulation, no early termination): the reference "full render".
+/// accumulation; "over" rays stop at [`EARLY_TERMINATION_ALPHA`]): the reference full render.
 pub fn render_direct(settings: &RenderSettings, vol: &VolumeView<'_>) -> Vec<Rgba> {
     render_direct_timed(settings, vol).0
 }
@@ -344,7 +351,11 @@ pub fn render_direct_timed(settings: &RenderSettings, vol: &VolumeView<'_>) -> (
             let (u0, du) = voxel_ray(&ray, spans.t_enter[p], spans.step_mm, origin, inv_s);
             let mut acc = [0f64; 4];
             if spans.count[p] > 0 {
-                shade.march(u0, du, 0, spans.count[p] - 1, false, |_, s| acc = mode.combine(acc, s.map(f64::from)));
+                let ert = mode == CompositeMode::Over;
+                shade.march_while(u0, du, 0, spans.count[p] - 1, false, |_, s| {
+                    acc = mode.combine(acc, s.map(f64::from));
+                    !(ert && acc[3] >= EARLY_TERMINATION_ALPHA)
+                });
             }
             acc.map(|v| v as f32)
         })

@@ -127,6 +127,23 @@ impl ShadeBuffer {
     /// they are passed to `f` as zeros, otherwise skipped.
     #[inline]
     pub fn march(&self, u0: [f64; 3], du: [f64; 3], a: u32, b: u32, report_empty: bool, mut f: impl FnMut(u32, Rgba)) {
+        self.march_while(u0, du, a, b, report_empty, |k, v| {
+            f(k, v);
+            true
+        });
+    }
+
+    /// [`ShadeBuffer::march`] that stops as soon as `f` returns false.
+    #[inline]
+    pub fn march_while(
+        &self,
+        u0: [f64; 3],
+        du: [f64; 3],
+        a: u32,
+        b: u32,
+        report_empty: bool,
+        mut f: impl FnMut(u32, Rgba) -> bool,
+    ) {
         let bd = self.block_dims;
         let d = self.dims;
         let mut k = a;
@@ -152,13 +169,17 @@ impl ShadeBuffer {
                 let next = next.max(k + 1);
                 if report_empty {
                     for z in k..next {
-                        f(z, [0.0; 4]);
+                        if !f(z, [0.0; 4]) {
+                            return;
+                        }
                     }
                 }
                 k = next;
                 continue;
             }
-            f(k, sample_voxel(self, u));
+            if !f(k, sample_voxel(self, u)) {
+                return;
+            }
             k += 1;
         }
     }
