@@ -63,14 +63,42 @@ impl Camera {
         let half = (fov_deg.to_radians() * 0.5).tan() * aspect.min(1.0);
         let distance = radius / half.atan().sin();
         let dir = Vec3::new(0.35, -1.0, 0.45).normalized();
-        Camera {
+        let mut cam = Camera {
             eye: centre + dir * distance,
             target: centre,
             up: Vec3::new(0.0, 0.0, 1.0),
             projection: Projection::Perspective { fov_deg },
             width,
             height,
+        };
+        // The bounding sphere always fits; move in until the box's corners just fit (with a
+        // 4% border), so the volume fills the view.
+        let fits = |c: &Camera| {
+            (0..8).all(|i| {
+                let p = Vec3::new(
+                    if i & 1 == 0 { bounds.min.x } else { bounds.max.x },
+                    if i & 2 == 0 { bounds.min.y } else { bounds.max.y },
+                    if i & 4 == 0 { bounds.min.z } else { bounds.max.z },
+                );
+                let (w, h) = (c.width as f64, c.height as f64);
+                c.project(p).is_some_and(|(x, y)| x >= 0.04 * w && x <= 0.96 * w && y >= 0.04 * h && y <= 0.96 * h)
+            })
+        };
+        let (mut lo, mut hi) = (0.2 * distance, distance);
+        cam.eye = centre + dir * hi;
+        if fits(&cam) {
+            for _ in 0..30 {
+                let mid = 0.5 * (lo + hi);
+                cam.eye = centre + dir * mid;
+                if fits(&cam) {
+                    hi = mid;
+                } else {
+                    lo = mid;
+                }
+            }
         }
+        cam.eye = centre + dir * hi;
+        cam
     }
 
     /// (forward, right, up), orthonormal.
