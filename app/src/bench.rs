@@ -73,10 +73,10 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
         TransferFunction,
     };
 
-    let parts = crate::phantom::doll(Vec3::new(100.0, 100.0, 100.0));
+    let scene = acquire::phantom::Scene::doll(Vec3::new(100.0, 100.0, 100.0));
     let size = 256;
-    let poses = crate::phantom::w1_poses(36, 5.0, size);
-    let images: Vec<Vec<u8>> = poses.iter().map(|p| crate::phantom::slice(&parts, p, size)).collect();
+    let poses = acquire::phantom::w1_poses(36, 5.0, size);
+    let images: Vec<Vec<u8>> = poses.iter().map(|p| scene.slice(p, size, size)).collect();
     let spacing = 200.0 / 128.0;
     let grid = Grid::new(Vec3::ZERO, Vec3::new(spacing, spacing, spacing), [128, 128, 128])?;
     let configs = [
@@ -188,8 +188,8 @@ pub fn full_render(json: bool) -> anyhow::Result<()> {
 
     let n = 256;
     let spacing = 200.0 / n as f64;
-    let parts = crate::phantom::doll(Vec3::new(100.0, 100.0, 100.0));
-    let data = crate::phantom::volume(&parts, [n, n, n], Vec3::ZERO, Vec3::new(spacing, spacing, spacing));
+    let scene = acquire::phantom::Scene::doll(Vec3::new(100.0, 100.0, 100.0));
+    let data = scene.volume([n, n, n], Vec3::ZERO, Vec3::new(spacing, spacing, spacing));
     let vol = VolumeView {
         dims: [n, n, n],
         origin_mm: Vec3::ZERO,

@@ -3,7 +3,6 @@
 
 pub mod bench;
 pub mod data;
-pub mod phantom;
 pub mod pipeline;
 pub mod render_cmd;
 pub mod view;

@@ -1,0 +1,175 @@
+//! The serial reader: a named thread that polls the arm's board at a fixed rate, parses
+//! replies robustly (garbage, bad checksums, partial lines, out-of-order sequence numbers),
+//! stamps each sample with host time (the midpoint of poll and reply), converts counts to
+//! ProbeToTracker and sends it on. It reopens the port when the device disappears.
+
+use std::io::{Read, Write};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::Sender;
+
+use crate::arm::{sleep_unless, Clock};
+use crate::calibration::ArmCalibration;
+use crate::protocol::{parse_message, Command, LineSplitter, Message, ParseError};
+use crate::sync::PoseSample;
+
+/// Opens (or reopens) the port.
+pub type PortOpener = Box<dyn FnMut() -> std::io::Result<Box<dyn serialport::SerialPort>> + Send>;
+
+/// What the reader saw.
+#[derive(Debug, Default)]
+pub struct ReaderCounters {
+    /// Valid samples forwarded.
+    pub good: AtomicU64,
+    /// Lines with a bad checksum.
+    pub bad_checksum: AtomicU64,
+    /// Lines that were not frames or had bad fields (garbage).
+    pub bad_lines: AtomicU64,
+    /// Samples with a sequence number at or before the last one (dropped).
+    pub out_of_order: AtomicU64,
+    /// Sequence numbers skipped (samples the board sent that never arrived intact).
+    pub missing: AtomicU64,
+    /// Polls with no reply in time.
+    pub timeouts: AtomicU64,
+    /// Times the port was reopened after failing.
+    pub reconnects: AtomicU64,
+    /// Error messages from the board.
+    pub board_errors: AtomicU64,
+    /// Samples the consumer had no room for (never expected).
+    pub overflow: AtomicU64,
+}
+
+/// Reader settings.
+#[derive(Clone, Copy, Debug)]
+pub struct ReaderConfig {
+    /// Polls per second (up to about 800, the board's limit).
+    pub rate_hz: f64,
+    /// How long to wait for a reply.
+    pub reply_timeout: Duration,
+}
+
+impl Default for ReaderConfig {
+    fn default() -> Self {
+        ReaderConfig { rate_hz: 200.0, reply_timeout: Duration::from_millis(20) }
+    }
+}
+
+/// Starts the reader thread (`arm-reader`).
+pub fn spawn_reader(
+    mut open: PortOpener,
+    config: ReaderConfig,
+    calibration: ArmCalibration,
+    clock: Clock,
+    out: Sender<PoseSample>,
+    counters: Arc<ReaderCounters>,
+    stop: Arc<AtomicBool>,
+) -> std::io::Result<std::thread::JoinHandle<()>> {
+    std::thread::Builder::new().name("arm-reader".into()).spawn(move || {
+        let period = Duration::from_secs_f64(1.0 / config.rate_hz.clamp(1.0, 2000.0));
+        let mut port: Option<Box<dyn serialport::SerialPort>> = None;
+        let mut was_connected = false;
+        let mut last_seq: Option<u32> = None;
+        let mut split = LineSplitter::default();
+        let mut next = Instant::now();
+        let mut buf = [0u8; 512];
+        while !stop.load(Ordering::Relaxed) {
+            if port.is_none() {
+                match open() {
+                    Ok(mut p) => {
+                        let _ = p.set_timeout(Duration::from_millis(2));
+                        if was_connected {
+                            counters.reconnects.fetch_add(1, Ordering::Relaxed);
+                            tracing::info!("arm port reopened");
+                        }
+                        was_connected = true;
+                        split = LineSplitter::default();
+                        port = Some(p);
+                    }
+                    Err(e) => {
+                        tracing::debug!("arm port not available: {e}");
+                        sleep_unless(&stop, Duration::from_millis(20));
+                        continue;
+                    }
+                }
+            }
+            let Some(p) = port.as_mut() else { continue };
+            let t_poll = clock.now_secs();
+            if p.write_all(Command::Poll.encode().as_bytes()).is_err() {
+                port = None;
+                continue;
+            }
+            let deadline = Instant::now() + config.reply_timeout;
+            let mut got = false;
+            let mut failed = false;
+            while !got && Instant::now() < deadline {
+                match p.read(&mut buf) {
+                    Ok(0) => {}
+                    Ok(n) => {
+                        let t_reply = clock.now_secs();
+                        let mut msgs = Vec::new();
+                        split.feed(&buf[..n], |line| msgs.push(parse_message(line)));
+                        for m in msgs {
+                            match m {
+                                Ok(Message::Sample { seq, counts, .. }) => {
+                                    got = true;
+                                    if let Some(l) = last_seq {
+                                        let d = seq.wrapping_sub(l);
+                                        if d == 0 || d > u32::MAX / 2 {
+                                            counters.out_of_order.fetch_add(1, Ordering::Relaxed);
+                                            continue;
+                                        }
+                                        counters.missing.fetch_add(u64::from(d - 1), Ordering::Relaxed);
+                                    }
+                                    last_seq = Some(seq);
+                                    let sample = PoseSample {
+                                        time_secs: 0.5 * (t_poll + t_reply),
+                                        tracker_from_probe: calibration.tracker_from_probe(counts),
+                                    };
+                                    if out.try_send(sample).is_ok() {
+                                        counters.good.fetch_add(1, Ordering::Relaxed);
+                                    } else {
+                                        counters.overflow.fetch_add(1, Ordering::Relaxed);
+                                    }
+                                }
+                                Ok(Message::Error { code, text }) => {
+                                    counters.board_errors.fetch_add(1, Ordering::Relaxed);
+                                    tracing::warn!("arm board error {code}: {text}");
+                                }
+                                Ok(Message::Ident { .. }) => {}
+                                Err(ParseError::Checksum { .. }) => {
+                                    got = true;
+                                    counters.bad_checksum.fetch_add(1, Ordering::Relaxed);
+                                }
+                                Err(_) => {
+                                    counters.bad_lines.fetch_add(1, Ordering::Relaxed);
+                                }
+                            }
+                        }
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+                    Err(e) => {
+                        tracing::warn!("arm port failed: {e}");
+                        failed = true;
+                        break;
+                    }
+                }
+            }
+            if failed {
+                port = None;
+                continue;
+            }
+            if !got {
+                counters.timeouts.fetch_add(1, Ordering::Relaxed);
+            }
+            next += period;
+            let now = Instant::now();
+            if next > now {
+                sleep_unless(&stop, next - now);
+            } else {
+                next = now;
+            }
+        }
+    })
+}

@@ -1,0 +1,199 @@
+//! Frame sources behind one trait: the simulated B-mode scanner over an analytic scene,
+//! and replay of a recorded sequence. The simulated scanner images the scene at the true
+//! probe pose of the shared trajectory; the pose it reports is the tracker's, found later
+//! by synchronisation — so the whole tracking path is exercised.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use geom::{Mat4, Vec3};
+
+use crate::arm::{sleep_unless, Clock, Trajectory};
+use crate::calibration::ArmCalibration;
+use crate::phantom::Scene;
+
+/// One grabbed frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RawFrame {
+    /// Frame number from the source.
+    pub index: u64,
+    /// Capture time, seconds on the session clock.
+    pub time_secs: f64,
+    /// Width, pixels.
+    pub width: usize,
+    /// Height, pixels.
+    pub height: usize,
+    /// 8-bit B-mode samples, row after row.
+    pub pixels: Vec<u8>,
+    /// ImageToReference when the source knows it (replay); `None` means "ask the tracker".
+    pub reference_from_image: Option<Mat4>,
+}
+
+/// A source of frames. `next_frame` blocks until a frame is ready; `None` ends the stream.
+pub trait FrameSource: Send {
+    /// The next frame, or `None` when the source has ended or `stop` was set.
+    fn next_frame(&mut self, stop: &AtomicBool) -> Option<RawFrame>;
+}
+
+/// The simulated scanner's image formation, with only what the scene needs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScannerModel {
+    /// Frames per second.
+    pub fps: f64,
+    /// Image height (rows), pixels; width and pixel size come from the arm calibration.
+    pub height: usize,
+    /// Slice thickness (elevation beam width), mm: echoes are averaged across it.
+    pub elevation_mm: f64,
+    /// Round-trip attenuation, dB per mm of depth.
+    pub attenuation_db_per_mm: f64,
+    /// Time-gain compensation, dB per mm (usually a little under the attenuation).
+    pub tgc_db_per_mm: f64,
+}
+
+impl Default for ScannerModel {
+    fn default() -> Self {
+        ScannerModel { fps: 30.0, height: 256, elevation_mm: 3.0, attenuation_db_per_mm: 0.1, tgc_db_per_mm: 0.08 }
+    }
+}
+
+/// The simulated B-mode scanner.
+pub struct SimScanner {
+    /// The scene, in the tracker frame.
+    pub scene: Scene,
+    /// The arm (image mount and kinematics).
+    pub calibration: ArmCalibration,
+    /// The motion the arm follows.
+    pub trajectory: Trajectory,
+    /// Session clock.
+    pub clock: Clock,
+    /// Image formation.
+    pub model: ScannerModel,
+    index: u64,
+    next_secs: f64,
+}
+
+impl SimScanner {
+    /// A scanner starting now.
+    pub fn new(
+        scene: Scene,
+        calibration: ArmCalibration,
+        trajectory: Trajectory,
+        clock: Clock,
+        model: ScannerModel,
+    ) -> Self {
+        SimScanner { scene, calibration, trajectory, clock, model, index: 0, next_secs: clock.now_secs() }
+    }
+
+    /// ImageToTracker at time `t` (the truth).
+    pub fn tracker_from_image_at(&self, t: f64) -> Mat4 {
+        let (x, y, h) = (self.trajectory)(t);
+        self.calibration.tracker_from_probe_at(x, y, h).mul_mat(&self.calibration.probe_from_image())
+    }
+
+    /// The image at a pose: elevation-averaged speckled echoes, attenuated with depth and
+    /// compensated by TGC.
+    pub fn image(&self, tracker_from_image: &Mat4) -> Vec<u8> {
+        let w = self.calibration.image.width;
+        let h = self.model.height;
+        let pitch = self.calibration.image.pixel_mm[1];
+        let normal = tracker_from_image.column(2).normalized();
+        let offsets = [-0.5, -0.25, 0.0, 0.25, 0.5].map(|f| normal * (f * self.model.elevation_mm));
+        let net_db = self.model.tgc_db_per_mm - self.model.attenuation_db_per_mm;
+        let mut out = Vec::with_capacity(w * h);
+        for j in 0..h {
+            let gain = 10f64.powf(net_db * (j as f64 * pitch + self.calibration.image.depth_offset_mm) / 20.0) as f32;
+            for i in 0..w {
+                let p = tracker_from_image.transform_point(Vec3::new(i as f64, j as f64, 0.0));
+                let e: f32 = offsets.iter().map(|o| self.scene.echo(p + *o)).sum::<f32>() / offsets.len() as f32;
+                out.push((e * gain).clamp(0.0, 255.0) as u8);
+            }
+        }
+        out
+    }
+}
+
+impl FrameSource for SimScanner {
+    fn next_frame(&mut self, stop: &AtomicBool) -> Option<RawFrame> {
+        let now = self.clock.now_secs();
+        if self.next_secs > now {
+            sleep_unless(stop, Duration::from_secs_f64(self.next_secs - now));
+        }
+        if stop.load(Ordering::Relaxed) {
+            return None;
+        }
+        let t = self.clock.now_secs();
+        self.next_secs = self.next_secs.max(t - 1.0) + 1.0 / self.model.fps;
+        let pixels = self.image(&self.tracker_from_image_at(t));
+        self.index += 1;
+        Some(RawFrame {
+            index: self.index - 1,
+            time_secs: t,
+            width: self.calibration.image.width,
+            height: self.model.height,
+            pixels,
+            reference_from_image: None,
+        })
+    }
+}
+
+/// Replays frames that carry their own poses, at recorded speed (`realtime`) or as fast
+/// as they are taken.
+pub struct ReplaySource {
+    frames: std::vec::IntoIter<RawFrame>,
+    clock: Clock,
+    realtime: bool,
+    start_offset: Option<f64>,
+}
+
+impl ReplaySource {
+    /// Replays `frames` (their `time_secs` are the recorded times).
+    pub fn new(frames: Vec<RawFrame>, clock: Clock, realtime: bool) -> Self {
+        ReplaySource { frames: frames.into_iter(), clock, realtime, start_offset: None }
+    }
+}
+
+impl FrameSource for ReplaySource {
+    fn next_frame(&mut self, stop: &AtomicBool) -> Option<RawFrame> {
+        let mut f = self.frames.next()?;
+        let now = self.clock.now_secs();
+        let offset = *self.start_offset.get_or_insert(now - f.time_secs);
+        if self.realtime {
+            let due = f.time_secs + offset;
+            if due > now {
+                sleep_unless(stop, Duration::from_secs_f64(due - now));
+            }
+        }
+        if stop.load(Ordering::Relaxed) {
+            return None;
+        }
+        f.time_secs = self.clock.now_secs();
+        Some(f)
+    }
+}
+
+/// The live scene the default app and `acquire --source sim` use: the doll lying along
+/// the sweep (y), under the arm's default sweep path.
+pub fn live_scene() -> Scene {
+    let mut s = Scene::doll(Vec3::ZERO);
+    // Lay the doll down: its long axis (z) along y, centred under the sweep.
+    let centre = Vec3::new(300.0, 100.0, 180.0);
+    let lay = |p: Vec3| centre + Vec3::new(p.x * 0.9, p.z * 0.9, p.y * 0.9);
+    for sh in &mut s.shapes {
+        match sh {
+            crate::phantom::Shape::Ellipsoid { centre: c, radii, .. } => {
+                *c = lay(*c);
+                *radii = Vec3::new(radii.x * 0.9, radii.z * 0.9, radii.y * 0.9);
+            }
+            crate::phantom::Shape::Capsule { a, b, radius, .. } => {
+                *a = lay(*a);
+                *b = lay(*b);
+                *radius *= 0.9;
+            }
+        }
+    }
+    s
+}
+
+/// Shared stop flag type.
+pub type StopFlag = Arc<AtomicBool>;

@@ -1,0 +1,122 @@
+//! The serial path end to end over pseudo-terminal pairs (`serialport::TTYPort::pair`):
+//! virtual arm -> pty -> reader, with injected faults and a disconnect mid-sweep.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use serialport::SerialPort;
+
+use crate::*;
+
+fn pair() -> (serialport::TTYPort, serialport::TTYPort) {
+    let (mut master, slave) = serialport::TTYPort::pair().expect("pty pair");
+    master.set_timeout(Duration::from_millis(5)).expect("timeout");
+    (master, slave)
+}
+
+#[test]
+fn faults_garbage_and_bad_checksums_keep_every_valid_sample() {
+    let clock = Clock::new();
+    let cal = ArmCalibration::default_arm();
+    let faults = Faults { garbage_bytes_per_reply: 48, bad_checksum_every: 100, drop_every: 0 };
+    let mut arm = VirtualArm::new(cal.clone(), default_sweep(8.0), clock, faults);
+    let stats = arm.stats.clone();
+    let (mut master, slave) = pair();
+    let stop_arm = Arc::new(AtomicBool::new(false));
+    let sa = stop_arm.clone();
+    let arm_thread = std::thread::Builder::new()
+        .name("test-arm".into())
+        .spawn(move || {
+            let _ = arm.serve(&mut master, &sa);
+        })
+        .expect("arm thread");
+    let slot = Arc::new(Mutex::new(Some(slave)));
+    let opener: PortOpener = Box::new(move || {
+        slot.lock()
+            .ok()
+            .and_then(|mut s| s.take())
+            .map(|p| Box::new(p) as Box<dyn SerialPort>)
+            .ok_or_else(|| std::io::Error::other("gone"))
+    });
+    let (tx, rx) = crossbeam_channel::bounded(100_000);
+    let counters = Arc::new(ReaderCounters::default());
+    let stop = Arc::new(AtomicBool::new(false));
+    let config = ReaderConfig { rate_hz: 800.0, reply_timeout: Duration::from_millis(50) };
+    let reader = spawn_reader(opener, config, cal, clock, tx, counters.clone(), stop.clone()).expect("reader");
+    while stats.garbage_bytes.load(Ordering::Relaxed) < 100_000 {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    stop.store(true, Ordering::Relaxed);
+    reader.join().expect("reader joins");
+    stop_arm.store(true, Ordering::Relaxed);
+    arm_thread.join().expect("arm joins");
+    let received = rx.try_iter().count() as u64;
+    let good = counters.good.load(Ordering::Relaxed);
+    let timeouts = counters.timeouts.load(Ordering::Relaxed);
+    assert_eq!(received, good, "every forwarded sample arrives");
+    assert!(stats.good_samples.load(Ordering::Relaxed) - good <= timeouts, "every valid sample sent was kept");
+    assert_eq!(counters.bad_checksum.load(Ordering::Relaxed), stats.bad_samples.load(Ordering::Relaxed));
+    assert!(stats.garbage_bytes.load(Ordering::Relaxed) >= 100_000);
+    assert_eq!(counters.overflow.load(Ordering::Relaxed), 0);
+    // A bad checksum is a gap in the sequence: counted as missing, exactly.
+    assert_eq!(counters.missing.load(Ordering::Relaxed), counters.bad_checksum.load(Ordering::Relaxed));
+}
+
+#[test]
+fn disconnect_and_reconnect_mid_sweep() {
+    let clock = Clock::new();
+    let cal = ArmCalibration::default_arm();
+    let mut arm = VirtualArm::new(cal.clone(), default_sweep(8.0), clock, Faults::default());
+    let stats = arm.stats.clone();
+    let slot: Arc<Mutex<Option<serialport::TTYPort>>> = Arc::new(Mutex::new(None));
+    let stop_arm = Arc::new(AtomicBool::new(false));
+    let (slot_a, sa) = (slot.clone(), stop_arm.clone());
+    let arm_thread = std::thread::Builder::new()
+        .name("test-arm".into())
+        .spawn(move || {
+            for round in 0..2 {
+                let (mut master, slave) = pair();
+                if let Ok(mut s) = slot_a.lock() {
+                    *s = Some(slave);
+                }
+                let round_stop = AtomicBool::new(false);
+                let end = std::time::Instant::now() + Duration::from_millis(if round == 0 { 400 } else { 100_000 });
+                // Serve until the round ends (then drop the master: the device is gone).
+                while std::time::Instant::now() < end && !sa.load(Ordering::Relaxed) {
+                    let watchdog_stop = &round_stop;
+                    let _ = arm.serve_for(&mut master, watchdog_stop, Duration::from_millis(50));
+                }
+                drop(master);
+                std::thread::sleep(Duration::from_millis(100));
+                if sa.load(Ordering::Relaxed) {
+                    break;
+                }
+            }
+        })
+        .expect("arm thread");
+    let opener: PortOpener = Box::new(move || {
+        slot.lock()
+            .ok()
+            .and_then(|mut s| s.take())
+            .map(|p| Box::new(p) as Box<dyn SerialPort>)
+            .ok_or_else(|| std::io::Error::other("no device"))
+    });
+    let (tx, rx) = crossbeam_channel::bounded(100_000);
+    let counters = Arc::new(ReaderCounters::default());
+    let stop = Arc::new(AtomicBool::new(false));
+    let reader =
+        spawn_reader(opener, ReaderConfig::default(), cal, clock, tx, counters.clone(), stop.clone()).expect("reader");
+    std::thread::sleep(Duration::from_millis(1200));
+    stop.store(true, Ordering::Relaxed);
+    reader.join().expect("reader joins");
+    stop_arm.store(true, Ordering::Relaxed);
+    arm_thread.join().expect("arm joins");
+    let samples: Vec<PoseSample> = rx.try_iter().collect();
+    assert!(counters.reconnects.load(Ordering::Relaxed) >= 1, "{counters:?}");
+    assert_eq!(samples.len() as u64, counters.good.load(Ordering::Relaxed));
+    assert!(samples.iter().any(|s| s.time_secs > 0.6), "samples resume after the reconnect");
+    let sent = stats.good_samples.load(Ordering::Relaxed);
+    // At most the reply in flight when the device vanished is lost.
+    assert!(sent - counters.good.load(Ordering::Relaxed) <= 1 + counters.timeouts.load(Ordering::Relaxed));
+}
