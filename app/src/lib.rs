@@ -5,7 +5,7 @@ pub mod bench;
 pub mod data;
 pub mod pipeline;
 pub mod render_cmd;
-pub mod view;
+pub use engine::glue as view;
 
 use std::path::PathBuf;
 

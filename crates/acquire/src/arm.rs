@@ -12,20 +12,28 @@ use crate::protocol::{parse_command, Command, LineSplitter, Message};
 /// Wrist x, y (mm) and heading (rad) at time t (seconds since the clock's start).
 pub type Trajectory = Arc<dyn Fn(f64) -> (f64, f64, f64) + Send + Sync>;
 
-/// The shared time base of a session: seconds since `start`.
+/// The shared time base: wall-clock seconds since a fixed epoch (2023-11-14), so that a
+/// virtual arm in one process (`echo3d arm-sim`) and a simulated scanner in another agree
+/// on where the probe is at a given instant. Differences are taken from a monotonic clock.
 #[derive(Clone, Copy, Debug)]
 pub struct Clock {
     start: Instant,
+    start_secs: f64,
 }
 
+/// Seconds of the epoch the clock counts from (Unix time).
+const EPOCH_UNIX_SECS: f64 = 1_700_000_000.0;
+
 impl Clock {
-    /// A clock starting now.
+    /// The clock.
     pub fn new() -> Self {
-        Clock { start: Instant::now() }
+        let unix =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs_f64()).unwrap_or(0.0);
+        Clock { start: Instant::now(), start_secs: unix - EPOCH_UNIX_SECS }
     }
-    /// Seconds since the start.
+    /// Seconds since the epoch (monotonic within a process).
     pub fn now_secs(&self) -> f64 {
-        self.start.elapsed().as_secs_f64()
+        self.start_secs + self.start.elapsed().as_secs_f64()
     }
 }
 

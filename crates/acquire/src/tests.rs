@@ -115,7 +115,7 @@ fn disconnect_and_reconnect_mid_sweep() {
     let samples: Vec<PoseSample> = rx.try_iter().collect();
     assert!(counters.reconnects.load(Ordering::Relaxed) >= 1, "{counters:?}");
     assert_eq!(samples.len() as u64, counters.good.load(Ordering::Relaxed));
-    assert!(samples.iter().any(|s| s.time_secs > 0.6), "samples resume after the reconnect");
+    assert!(samples.iter().any(|s| s.time_secs > t_start + 0.6), "samples resume after the reconnect");
     let sent = stats.good_samples.load(Ordering::Relaxed);
     // At most the reply in flight when the device vanished is lost.
     assert!(sent - counters.good.load(Ordering::Relaxed) <= 1 + counters.timeouts.load(Ordering::Relaxed));

@@ -1,1 +1,26 @@
-//! placeholder
+//! The live pipeline (DESIGN "Threads and data flow"): named acquisition threads (frame
+//! source, arm reader) feed bounded channels; a sync thread interpolates each frame's pose
+//! and gates it; the worker reconstructs and renders incrementally and publishes the
+//! latest image and metrics, waking the UI through a callback.
+//!
+//! ```text
+//! frame-source --RawFrame (bounded 64, try_send)----+
+//! arm-reader  --PoseSample (bounded 8192, try_send)-+--> sync --TrackedFrame (bounded 256)--> worker
+//!                                                      (pose at t - latency, gate)          |
+//!   UI <-- Output {RGBA image, Metrics} (mutex, replaced per update) <-- on_update() <------+
+//! ```
+//!
+//! Queue policies: sources never block (a full queue is counted as overflow, which the
+//! sizes make practically impossible since sync only moves data); sync never drops an
+//! accepted frame (if the worker's queue is full it holds frames in its own backlog); the
+//! worker takes every waiting frame at once, inserts each into the volume and renders once
+//! (a merge), so it falls behind gracefully.
+
+pub mod glue;
+mod pipeline;
+pub mod sim;
+
+pub use pipeline::{Command, Engine, EngineConfig, EngineError, Metrics, Output, Sources};
+
+#[cfg(test)]
+mod tests;

@@ -86,6 +86,14 @@ impl ConvexRegion {
         ConvexRegion { planes }
     }
 
+    /// The hull of `points` grown by `margin_mm`, cut by `bounds`.
+    pub fn around_points(points: &[Vec3], margin_mm: f64, bounds: &Aabb) -> Self {
+        let mut planes: Vec<Plane> =
+            hull_planes(points).into_iter().map(|p| Plane { n: p.n, d: p.d + margin_mm }).collect();
+        planes.extend(box_planes(bounds));
+        ConvexRegion { planes }
+    }
+
     /// A plain box.
     pub fn from_box(b: &Aabb) -> Self {
         ConvexRegion { planes: box_planes(b).to_vec() }

@@ -11,11 +11,12 @@
 use std::time::Instant;
 
 use geom::{Aabb, Slab, Vec3, VoxelBox};
+
 use rayon::prelude::*;
 
 use crate::cache::{CacheKind, RayCache};
 use crate::camera::Camera;
-use crate::clip::{merge, DBuffer, ResampleRegion};
+use crate::clip::{merge, ConvexRegion, DBuffer, ResampleRegion};
 use crate::composite::{to_rgba8, CompositeMode};
 use crate::shade::{Rgba, ShadeBuffer, Shading};
 use crate::spans::RaySpans;
@@ -52,16 +53,20 @@ pub struct RenderSettings {
     pub cache: CacheKind,
 }
 
-/// What an update changed in the volume (from the reconstruction's dirty region).
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// What an update changed in the volume (from the reconstruction's dirty regions).
+#[derive(Clone, Debug, PartialEq)]
 pub struct VolumeChange {
     /// Voxels whose values may have changed.
     pub voxels: VoxelBox,
-    /// The slab between the last two slices.
-    pub slab: Slab,
-    /// Every changed voxel centre lies within this distance of the slab's hull, mm.
+    /// The slabs of the slices merged into this update (one, unless the worker merged
+    /// frames that waited).
+    pub slabs: Vec<Slab>,
+    /// Every changed voxel centre lies within this distance of its slab's hull, mm.
     pub reach_mm: f64,
 }
+
+/// Most slabs whose joint hull bounds a merged update; beyond this only the dirty box does.
+const MAX_HULL_SLABS: usize = 8;
 
 /// Milliseconds per stage of one update or full render.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -207,7 +212,17 @@ impl IncrementalRenderer {
         };
         let bounds = Aabb { min: lo.max(vb.min), max: hi.min(vb.max) };
         let diag = (self.spacing.x.powi(2) + self.spacing.y.powi(2) + self.spacing.z.powi(2)).sqrt();
-        let region = ResampleRegion::around_slab(&change.slab, change.reach_mm + 2.0 * diag + 1e-6, &bounds);
+        let margin = change.reach_mm + 2.0 * diag + 1e-6;
+        let region = match change.slabs.as_slice() {
+            [one] => ResampleRegion::around_slab(one, margin, &bounds),
+            many if many.len() <= MAX_HULL_SLABS => {
+                // Merged frames: one convex piece around every slice's corners.
+                let pts: Vec<Vec3> =
+                    many.iter().flat_map(|s| s.prev.corners.into_iter().chain(s.curr.corners)).collect();
+                ResampleRegion { pieces: vec![ConvexRegion::around_points(&pts, margin, &bounds)] }
+            }
+            _ => ResampleRegion { pieces: vec![ConvexRegion::from_box(&bounds)] },
+        };
         self.resample(Some(&region), &mut t);
         t
     }

@@ -12,5 +12,5 @@ pub fn volume_view(buffer: &ReconBuffer<u8>) -> VolumeView<'_> {
 
 /// The renderer's view of a reconstruction's dirty region.
 pub fn volume_change(d: &DirtyRegion) -> VolumeChange {
-    VolumeChange { voxels: d.voxels, slab: d.slab, reach_mm: d.reach_mm }
+    VolumeChange { voxels: d.voxels, slabs: vec![d.slab], reach_mm: d.reach_mm }
 }

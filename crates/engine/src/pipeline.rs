@@ -1,0 +1,477 @@
+//! Threads, channels and the worker loop.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use acquire::{Clock, FrameSource, MotionGate, PoseBuffer, PoseSample, RawFrame};
+use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender};
+use geom::{Mat4, VoxelBox};
+use recon::{Frame, Grid, ReconParams, Reconstructor};
+use render::{IncrementalRenderer, RenderSettings, StageTimings, VolumeChange};
+
+use crate::glue::volume_view;
+
+/// Why the engine could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    /// The reconstruction grid or parameters are bad.
+    #[error(transparent)]
+    Recon(#[from] recon::ReconError),
+    /// A thread could not be started.
+    #[error("starting thread {name}: {source}")]
+    Thread {
+        /// Thread name.
+        name: &'static str,
+        /// Cause.
+        source: std::io::Error,
+    },
+}
+
+/// Engine settings.
+#[derive(Clone, Debug)]
+pub struct EngineConfig {
+    /// Reconstruction grid (reference frame).
+    pub grid: Grid,
+    /// Reconstruction method and policy.
+    pub recon: ReconParams,
+    /// Renderer.
+    pub render: RenderSettings,
+    /// ImageToProbe (pixels to probe mm), for tracked sources.
+    pub probe_from_image: Mat4,
+    /// ReferenceFromTracker (identity when the reference is the tracker).
+    pub reference_from_tracker: Mat4,
+    /// Frame timestamps lag the tracker's by this much, seconds.
+    pub latency_secs: f64,
+    /// Largest gap between two tracker samples a frame's pose is interpolated across.
+    pub pose_tolerance_secs: f64,
+    /// Motion gate: accept a frame only after moving this far, mm ...
+    pub gate_mm: f64,
+    /// ... or turning this much, degrees.
+    pub gate_deg: f64,
+    /// Test hook: extra time the worker spends per update (a deliberately slow worker).
+    pub worker_delay: Duration,
+}
+
+/// Commands to the worker.
+#[derive(Clone, Debug)]
+pub enum Command {
+    /// New render settings (view, TF, shading, mode, clipping, cache): full render.
+    Render(Box<RenderSettings>),
+    /// New reconstruction settings: the volume is cleared.
+    Recon(Box<ReconParams>),
+    /// Stop or resume inserting frames (they are still counted, and dropped as paused).
+    Pause(bool),
+    /// Clear the volume.
+    Reset,
+}
+
+/// Counters and latencies.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Metrics {
+    /// Frames the source delivered.
+    pub acquired: u64,
+    /// Frames that passed the motion gate.
+    pub accepted: u64,
+    /// Frames the gate held back (not moved enough).
+    pub gated: u64,
+    /// Frames with no pose (tracker gap) or a bad pose.
+    pub rejected: u64,
+    /// Frames inserted into the volume.
+    pub inserted: u64,
+    /// Frames merged into another frame's update (the worker was behind).
+    pub merged: u64,
+    /// Updates rendered.
+    pub updates: u64,
+    /// Frames lost to a full source queue (should stay 0).
+    pub overflow: u64,
+    /// Tracker samples received.
+    pub pose_samples: u64,
+    /// Per inserted frame: capture -> image ready, ms.
+    pub latency_ms: Vec<f64>,
+    /// Stage timings of the last update.
+    pub last: StageTimings,
+    /// Reconstruction time of the last update, ms.
+    pub last_recon_ms: f64,
+    /// Time of the last full render, ms.
+    pub full_render_ms: f64,
+    /// Fraction of voxels reached.
+    pub coverage: f64,
+}
+
+/// What the UI reads.
+#[derive(Clone, Debug, Default)]
+pub struct Output {
+    /// RGBA8, row 0 at the top.
+    pub image: Vec<u8>,
+    /// Image size.
+    pub width: usize,
+    /// Image size.
+    pub height: usize,
+    /// Metrics at this image.
+    pub metrics: Metrics,
+    /// Increases with every new image.
+    pub version: u64,
+}
+
+/// Where frames and poses come from.
+pub struct Sources {
+    /// Frames.
+    pub frames: Box<dyn FrameSource>,
+    /// Tracker samples (from the arm reader), unless frames carry their own poses.
+    pub poses: Option<Receiver<PoseSample>>,
+}
+
+/// A frame ready for the worker.
+struct TrackedFrame {
+    number: u32,
+    time_secs: f64,
+    width: usize,
+    height: usize,
+    pixels: Vec<u8>,
+    reference_from_image: Mat4,
+}
+
+#[derive(Default)]
+struct Shared {
+    acquired: AtomicU64,
+    overflow: AtomicU64,
+    accepted: AtomicU64,
+    gated: AtomicU64,
+    rejected: AtomicU64,
+    pose_samples: AtomicU64,
+}
+
+impl Shared {
+    /// Copies the acquisition-side counters into `m` (`bad_pose`: frames the
+    /// reconstruction refused, counted as rejected too).
+    fn fill(&self, m: &mut Metrics, bad_pose: u64) {
+        m.acquired = self.acquired.load(Ordering::Relaxed);
+        m.accepted = self.accepted.load(Ordering::Relaxed);
+        m.gated = self.gated.load(Ordering::Relaxed);
+        m.rejected = self.rejected.load(Ordering::Relaxed) + bad_pose;
+        m.overflow = self.overflow.load(Ordering::Relaxed);
+        m.pose_samples = self.pose_samples.load(Ordering::Relaxed);
+    }
+}
+
+/// The running pipeline.
+pub struct Engine {
+    stop: Arc<AtomicBool>,
+    commands: Sender<Command>,
+    output: Arc<Mutex<Output>>,
+    threads: Vec<JoinHandle<()>>,
+    worker: Option<JoinHandle<Reconstructor<u8>>>,
+    shared: Arc<Shared>,
+}
+
+fn spawn(name: &'static str, f: impl FnOnce() + Send + 'static) -> Result<JoinHandle<()>, EngineError> {
+    std::thread::Builder::new().name(name.into()).spawn(f).map_err(|source| EngineError::Thread { name, source })
+}
+
+impl Engine {
+    /// Starts the threads. `on_update` is called after every new image (the UI's
+    /// `request_repaint`).
+    pub fn start(
+        config: EngineConfig,
+        sources: Sources,
+        clock: Clock,
+        on_update: Box<dyn Fn() + Send>,
+    ) -> Result<Engine, EngineError> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let shared = Arc::new(Shared::default());
+        let (raw_tx, raw_rx) = bounded::<RawFrame>(64);
+        let (work_tx, work_rx) = bounded::<TrackedFrame>(256);
+        let (cmd_tx, cmd_rx) = bounded::<Command>(64);
+        let output = Arc::new(Mutex::new(Output::default()));
+        let mut threads = Vec::new();
+
+        let (s, sh) = (stop.clone(), shared.clone());
+        let mut frames = sources.frames;
+        threads.push(spawn("frame-source", move || {
+            while let Some(f) = frames.next_frame(&s) {
+                sh.acquired.fetch_add(1, Ordering::Relaxed);
+                if raw_tx.try_send(f).is_err() {
+                    sh.overflow.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        })?);
+
+        let (s, sh) = (stop.clone(), shared.clone());
+        let sync_cfg = config.clone();
+        let poses = sources.poses;
+        threads.push(spawn("sync", move || sync_loop(sync_cfg, raw_rx, poses, work_tx, &s, &sh))?);
+
+        let (s, out) = (stop.clone(), output.clone());
+        let recon = Reconstructor::<u8>::new(config.grid, config.recon)?;
+        let sh = shared.clone();
+        let worker = std::thread::Builder::new()
+            .name("worker".into())
+            .spawn(move || worker_loop(config, recon, work_rx, cmd_rx, out, &s, &sh, clock, on_update))
+            .map_err(|source| EngineError::Thread { name: "worker", source })?;
+        Ok(Engine { stop, commands: cmd_tx, output, threads, worker: Some(worker), shared })
+    }
+
+    /// Sends a command to the worker (waits if 64 are already queued).
+    pub fn send(&self, c: Command) {
+        let _ = self.commands.send(c);
+    }
+
+    /// The latest image and metrics.
+    pub fn output(&self) -> Output {
+        self.output.lock().map(|o| o.clone()).unwrap_or_default()
+    }
+
+    /// Frames acquired so far (cheap; no lock).
+    pub fn acquired(&self) -> u64 {
+        self.shared.acquired.load(Ordering::Relaxed)
+    }
+
+    /// Stops every thread (the worker first finishes every accepted frame) and returns
+    /// the final output and the reconstruction.
+    pub fn stop(mut self) -> (Output, Option<Reconstructor<u8>>) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+        let recon = self.worker.take().and_then(|w| w.join().ok());
+        (self.output(), recon)
+    }
+}
+
+impl Drop for Engine {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+        if let Some(w) = self.worker.take() {
+            let _ = w.join();
+        }
+    }
+}
+
+fn sync_loop(
+    cfg: EngineConfig,
+    raw: Receiver<RawFrame>,
+    poses: Option<Receiver<PoseSample>>,
+    work: Sender<TrackedFrame>,
+    stop: &AtomicBool,
+    sh: &Shared,
+) {
+    let mut buffer = PoseBuffer::new(8192);
+    let mut gate = MotionGate::new(cfg.gate_mm, cfg.gate_deg);
+    let mut waiting: VecDeque<RawFrame> = VecDeque::new();
+    let mut backlog: VecDeque<TrackedFrame> = VecDeque::new();
+    let mut source_done = false;
+    loop {
+        if let Some(p) = &poses {
+            for s in p.try_iter() {
+                buffer.push(s);
+                sh.pose_samples.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        match raw.recv_timeout(Duration::from_millis(2)) {
+            Ok(f) => waiting.push_back(f),
+            Err(RecvTimeoutError::Disconnected) => source_done = true,
+            Err(RecvTimeoutError::Timeout) => {}
+        }
+        // Resolve frames whose pose time the tracker has passed (or that carry a pose).
+        while let Some(f) = waiting.front() {
+            let t = f.time_secs - cfg.latency_secs;
+            let pose = match (f.reference_from_image, &poses) {
+                (Some(m), _) => Some(m),
+                (None, None) => None,
+                (None, Some(_)) => {
+                    let newest = buffer.newest_secs().unwrap_or(f64::MIN);
+                    let stale = (f.time_secs - newest) < -1.0 || source_done || stop.load(Ordering::Relaxed);
+                    if newest < t && !stale && waiting.len() < 256 {
+                        break; // wait for the tracker to catch up
+                    }
+                    buffer.at(t, cfg.pose_tolerance_secs).map(|tracker_from_probe| {
+                        cfg.reference_from_tracker.mul_mat(&tracker_from_probe).mul_mat(&cfg.probe_from_image)
+                    })
+                }
+            };
+            let Some(f) = waiting.pop_front() else { break };
+            match pose {
+                None => {
+                    sh.rejected.fetch_add(1, Ordering::Relaxed);
+                }
+                Some(m) => {
+                    if gate.accept(&m) {
+                        sh.accepted.fetch_add(1, Ordering::Relaxed);
+                        backlog.push_back(TrackedFrame {
+                            number: f.index as u32,
+                            time_secs: f.time_secs,
+                            width: f.width,
+                            height: f.height,
+                            pixels: f.pixels,
+                            reference_from_image: m,
+                        });
+                    } else {
+                        sh.gated.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            }
+        }
+        // Hand accepted frames on; never drop one (the backlog waits for room).
+        while let Some(tf) = backlog.pop_front() {
+            match work.try_send(tf) {
+                Ok(()) => {}
+                Err(crossbeam_channel::TrySendError::Full(tf)) => {
+                    backlog.push_front(tf);
+                    break;
+                }
+                Err(crossbeam_channel::TrySendError::Disconnected(_)) => return,
+            }
+        }
+        // Finish only when the source has ended (it stops on `stop`) and every frame it
+        // delivered has been resolved and handed on, so the counters add up.
+        let drained = waiting.is_empty() && backlog.is_empty();
+        if source_done && drained {
+            return;
+        }
+        if stop.load(Ordering::Relaxed) && !backlog.is_empty() {
+            // Stopping: give the worker the rest, blocking is fine now.
+            for tf in backlog.drain(..) {
+                if work.send(tf).is_err() {
+                    return;
+                }
+            }
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn worker_loop(
+    cfg: EngineConfig,
+    mut recon: Reconstructor<u8>,
+    work: Receiver<TrackedFrame>,
+    commands: Receiver<Command>,
+    out: Arc<Mutex<Output>>,
+    stop: &AtomicBool,
+    sh: &Shared,
+    clock: Clock,
+    on_update: Box<dyn Fn() + Send>,
+) -> Reconstructor<u8> {
+    let mut settings = cfg.render.clone();
+    let mut renderer = IncrementalRenderer::new(settings.clone(), &volume_view(recon.buffer()));
+    let mut metrics = Metrics::default();
+    let mut paused = false;
+    let mut version = 0u64;
+    let mut bad_pose = 0u64;
+    let full = |r: &mut IncrementalRenderer, recon: &Reconstructor<u8>, m: &mut Metrics| {
+        let t0 = Instant::now();
+        r.full(&volume_view(recon.buffer()));
+        m.full_render_ms = t0.elapsed().as_secs_f64() * 1e3;
+    };
+    full(&mut renderer, &recon, &mut metrics);
+    let publish = |r: &IncrementalRenderer, m: &Metrics, version: &mut u64| {
+        *version += 1;
+        if let Ok(mut o) = out.lock() {
+            o.image = r.image_rgba8();
+            o.width = r.settings().camera.width;
+            o.height = r.settings().camera.height;
+            o.metrics = m.clone();
+            o.version = *version;
+        }
+        on_update();
+    };
+    publish(&renderer, &metrics, &mut version);
+    loop {
+        let mut rebuild = false;
+        for c in commands.try_iter() {
+            match c {
+                Command::Render(s) => {
+                    settings = *s;
+                    rebuild = true;
+                }
+                Command::Recon(p) => {
+                    if let Ok(r) = Reconstructor::new(*recon.grid(), *p) {
+                        recon = r;
+                        rebuild = true;
+                    }
+                }
+                Command::Pause(p) => paused = p,
+                Command::Reset => {
+                    recon.reset();
+                    rebuild = true;
+                }
+            }
+        }
+        if rebuild {
+            renderer = IncrementalRenderer::new(settings.clone(), &volume_view(recon.buffer()));
+            full(&mut renderer, &recon, &mut metrics);
+            publish(&renderer, &metrics, &mut version);
+        }
+        let first = match work.recv_timeout(Duration::from_millis(10)) {
+            Ok(f) => f,
+            Err(RecvTimeoutError::Timeout) => {
+                if stop.load(Ordering::Relaxed) && work.is_empty() {
+                    break;
+                }
+                continue;
+            }
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
+        // Take everything that waits: one merged update.
+        let mut batch = vec![first];
+        batch.extend(work.try_iter());
+        if paused {
+            continue;
+        }
+        let t0 = Instant::now();
+        let mut voxels = VoxelBox::EMPTY;
+        let mut slabs = Vec::new();
+        let mut reach = 0f64;
+        let mut times = Vec::with_capacity(batch.len());
+        for f in &batch {
+            let frame = Frame {
+                number: f.number,
+                width: f.width,
+                height: f.height,
+                pixels: &f.pixels,
+                reference_from_image: f.reference_from_image,
+            };
+            match recon.insert(&frame) {
+                Ok(o) => {
+                    metrics.inserted += 1;
+                    times.push(f.time_secs);
+                    if let Some(d) = o.dirty {
+                        voxels = voxels.union(&d.voxels);
+                        slabs.push(d.slab);
+                        reach = reach.max(d.reach_mm);
+                    }
+                }
+                Err(e) => {
+                    tracing::warn!("frame {}: {e}", f.number);
+                    bad_pose += 1;
+                }
+            }
+        }
+        metrics.merged += batch.len().saturating_sub(1) as u64;
+        metrics.last_recon_ms = t0.elapsed().as_secs_f64() * 1e3;
+        if !slabs.is_empty() {
+            let change = VolumeChange { voxels, slabs, reach_mm: reach };
+            metrics.last = renderer.update(&volume_view(recon.buffer()), &change);
+        }
+        if !cfg.worker_delay.is_zero() {
+            std::thread::sleep(cfg.worker_delay);
+        }
+        metrics.updates += 1;
+        let now = clock.now_secs();
+        metrics.latency_ms.extend(times.iter().map(|t| (now - t) * 1e3));
+        sh.fill(&mut metrics, bad_pose);
+        if metrics.updates % 8 == 0 {
+            metrics.coverage = recon.buffer().coverage().fraction();
+        }
+        publish(&renderer, &metrics, &mut version);
+    }
+    sh.fill(&mut metrics, bad_pose);
+    metrics.coverage = recon.buffer().coverage().fraction();
+    publish(&renderer, &metrics, &mut version);
+    recon
+}
