@@ -105,6 +105,7 @@ fn disconnect_and_reconnect_mid_sweep() {
     let (tx, rx) = crossbeam_channel::bounded(100_000);
     let counters = Arc::new(ReaderCounters::default());
     let stop = Arc::new(AtomicBool::new(false));
+    let t_start = clock.now_secs();
     let reader =
         spawn_reader(opener, ReaderConfig::default(), cal, clock, tx, counters.clone(), stop.clone()).expect("reader");
     std::thread::sleep(Duration::from_millis(1200));
