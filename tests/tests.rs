@@ -1,5 +1,6 @@
 //! Cross-crate integration tests, one binary (real data from ../shared/data).
 
+mod cli_acquire;
 mod cli_render;
 mod plus_reference;
 mod render_incremental;

@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod data;
+pub mod live;
 pub mod pipeline;
 pub mod render_cmd;
 pub use engine::glue as view;
@@ -88,6 +89,51 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The live pipeline without a window.
+    Acquire {
+        /// sim | serial:PATH | replay:FILE
+        #[arg(long, value_parser = live::parse_source, default_value = "sim")]
+        source: live::SourceArg,
+        /// PLUS config (for replay:FILE).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Stop after this many inserted frames.
+        #[arg(long)]
+        frames: Option<u64>,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Reconstruction method.
+        #[arg(long, value_enum)]
+        method: Option<pipeline::MethodArg>,
+        /// Grid spacing for live sources, mm.
+        #[arg(long, default_value_t = 1.0)]
+        spacing: f64,
+        /// Camera and renderer settings.
+        #[command(flatten)]
+        view: render_cmd::ViewArgs,
+        /// One JSON line per update and a summary line.
+        #[arg(long)]
+        json: bool,
+    },
+    /// A virtual tracking arm serving the board protocol on a pseudo-terminal.
+    ArmSim {
+        /// Make this path a link to the pseudo-terminal.
+        #[arg(long)]
+        link: Option<PathBuf>,
+        /// Stop after this many seconds (default: run until interrupted).
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Inject this many garbage bytes before every reply.
+        #[arg(long, default_value_t = 0)]
+        garbage: usize,
+        /// Corrupt the checksum of every N-th sample.
+        #[arg(long, default_value_t = 0)]
+        bad_checksum_every: u64,
+        /// Leave every N-th poll unanswered.
+        #[arg(long, default_value_t = 0)]
+        drop_every: u64,
+    },
     /// Benchmarks: `recon`, `table1`, `full-render`.
     Bench {
         /// Which benchmark.
@@ -154,6 +200,23 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 json,
             })
         }
+        Some(Command::Acquire { source, config, frames, seconds, method, spacing, view, json }) => {
+            live::acquire(&live::AcquireOptions {
+                source,
+                config: config.as_deref(),
+                frames,
+                seconds,
+                method,
+                spacing_mm: spacing,
+                view: &view,
+                json,
+            })
+        }
+        Some(Command::ArmSim { link, seconds, garbage, bad_checksum_every, drop_every }) => live::arm_sim(
+            link.as_deref(),
+            seconds,
+            acquire::Faults { garbage_bytes_per_reply: garbage, bad_checksum_every, drop_every },
+        ),
         Some(Command::Bench { name, json, min_secs, only }) => match name.as_str() {
             "recon" => bench::recon(json, min_secs),
             "table1" => bench::table1(json, only.as_deref()),

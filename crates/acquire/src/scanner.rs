@@ -98,7 +98,7 @@ impl SimScanner {
         let h = self.model.height;
         let pitch = self.calibration.image.pixel_mm[1];
         let normal = tracker_from_image.column(2).normalized();
-        let offsets = [-0.5, -0.25, 0.0, 0.25, 0.5].map(|f| normal * (f * self.model.elevation_mm));
+        let offsets = [-0.4, 0.0, 0.4].map(|f| normal * (f * self.model.elevation_mm));
         let net_db = self.model.tgc_db_per_mm - self.model.attenuation_db_per_mm;
         let mut out = Vec::with_capacity(w * h);
         for j in 0..h {

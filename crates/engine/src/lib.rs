@@ -20,7 +20,7 @@ pub mod glue;
 mod pipeline;
 pub mod sim;
 
-pub use pipeline::{Command, Engine, EngineConfig, EngineError, Metrics, Output, Sources};
+pub use pipeline::{Command, Engine, EngineConfig, EngineError, Metrics, Output, Sources, UpdateRecord, WorkerResult};
 
 #[cfg(test)]
 mod tests;

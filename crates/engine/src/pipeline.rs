@@ -89,8 +89,8 @@ pub struct Metrics {
     pub overflow: u64,
     /// Tracker samples received.
     pub pose_samples: u64,
-    /// Per inserted frame: capture -> image ready, ms.
-    pub latency_ms: Vec<f64>,
+    /// Arrival at the engine -> image ready, for the most recent frames (up to 256), ms.
+    pub recent_latency_ms: VecDeque<f64>,
     /// Stage timings of the last update.
     pub last: StageTimings,
     /// Reconstruction time of the last update, ms.
@@ -99,6 +99,29 @@ pub struct Metrics {
     pub full_render_ms: f64,
     /// Fraction of voxels reached.
     pub coverage: f64,
+}
+
+/// One update of the worker, for logs and benchmarks.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct UpdateRecord {
+    /// Frame numbers inserted in this update (more than one when merged).
+    pub frames: Vec<u32>,
+    /// Reconstruction of all of them, ms.
+    pub recon_ms: f64,
+    /// Render stages.
+    pub stages: StageTimings,
+    /// Whole update, ms.
+    pub total_ms: f64,
+    /// Arrival at the engine -> image ready, per frame, ms.
+    pub latency_ms: Vec<f64>,
+}
+
+/// What the worker leaves when it stops.
+pub struct WorkerResult {
+    /// The volume.
+    pub recon: Reconstructor<u8>,
+    /// Every update (capped at 100 000).
+    pub records: Vec<UpdateRecord>,
 }
 
 /// What the UI reads.
@@ -127,7 +150,8 @@ pub struct Sources {
 /// A frame ready for the worker.
 struct TrackedFrame {
     number: u32,
-    time_secs: f64,
+    /// When the frame reached the engine (latency is measured from here).
+    arrived_secs: f64,
     width: usize,
     height: usize,
     pixels: Vec<u8>,
@@ -163,7 +187,7 @@ pub struct Engine {
     commands: Sender<Command>,
     output: Arc<Mutex<Output>>,
     threads: Vec<JoinHandle<()>>,
-    worker: Option<JoinHandle<Reconstructor<u8>>>,
+    worker: Option<JoinHandle<WorkerResult>>,
     shared: Arc<Shared>,
 }
 
@@ -188,6 +212,19 @@ impl Engine {
         let output = Arc::new(Mutex::new(Output::default()));
         let mut threads = Vec::new();
 
+        // The worker first renders the empty volume; sources start once it is ready, so
+        // the first frames do not queue behind the initial full render.
+        let (ready_tx, ready_rx) = bounded::<()>(1);
+        let (s, out) = (stop.clone(), output.clone());
+        let recon = Reconstructor::<u8>::new(config.grid, config.recon)?;
+        let sh = shared.clone();
+        let worker_cfg = config.clone();
+        let worker = std::thread::Builder::new()
+            .name("worker".into())
+            .spawn(move || worker_loop(worker_cfg, recon, work_rx, cmd_rx, out, &s, &sh, clock, on_update, ready_tx))
+            .map_err(|source| EngineError::Thread { name: "worker", source })?;
+        let _ = ready_rx.recv_timeout(Duration::from_secs(60));
+
         let (s, sh) = (stop.clone(), shared.clone());
         let mut frames = sources.frames;
         threads.push(spawn("frame-source", move || {
@@ -200,17 +237,8 @@ impl Engine {
         })?);
 
         let (s, sh) = (stop.clone(), shared.clone());
-        let sync_cfg = config.clone();
         let poses = sources.poses;
-        threads.push(spawn("sync", move || sync_loop(sync_cfg, raw_rx, poses, work_tx, &s, &sh))?);
-
-        let (s, out) = (stop.clone(), output.clone());
-        let recon = Reconstructor::<u8>::new(config.grid, config.recon)?;
-        let sh = shared.clone();
-        let worker = std::thread::Builder::new()
-            .name("worker".into())
-            .spawn(move || worker_loop(config, recon, work_rx, cmd_rx, out, &s, &sh, clock, on_update))
-            .map_err(|source| EngineError::Thread { name: "worker", source })?;
+        threads.push(spawn("sync", move || sync_loop(clock, config, raw_rx, poses, work_tx, &s, &sh))?);
         Ok(Engine { stop, commands: cmd_tx, output, threads, worker: Some(worker), shared })
     }
 
@@ -230,8 +258,8 @@ impl Engine {
     }
 
     /// Stops every thread (the worker first finishes every accepted frame) and returns
-    /// the final output and the reconstruction.
-    pub fn stop(mut self) -> (Output, Option<Reconstructor<u8>>) {
+    /// the final output and what the worker leaves.
+    pub fn stop(mut self) -> (Output, Option<WorkerResult>) {
         self.stop.store(true, Ordering::Relaxed);
         for t in self.threads.drain(..) {
             let _ = t.join();
@@ -254,6 +282,7 @@ impl Drop for Engine {
 }
 
 fn sync_loop(
+    clock: Clock,
     cfg: EngineConfig,
     raw: Receiver<RawFrame>,
     poses: Option<Receiver<PoseSample>>,
@@ -263,7 +292,8 @@ fn sync_loop(
 ) {
     let mut buffer = PoseBuffer::new(8192);
     let mut gate = MotionGate::new(cfg.gate_mm, cfg.gate_deg);
-    let mut waiting: VecDeque<RawFrame> = VecDeque::new();
+    // Frames waiting for the tracker, with their arrival time.
+    let mut waiting: VecDeque<(RawFrame, f64)> = VecDeque::new();
     let mut backlog: VecDeque<TrackedFrame> = VecDeque::new();
     let mut source_done = false;
     loop {
@@ -274,12 +304,12 @@ fn sync_loop(
             }
         }
         match raw.recv_timeout(Duration::from_millis(2)) {
-            Ok(f) => waiting.push_back(f),
+            Ok(f) => waiting.push_back((f, clock.now_secs())),
             Err(RecvTimeoutError::Disconnected) => source_done = true,
             Err(RecvTimeoutError::Timeout) => {}
         }
         // Resolve frames whose pose time the tracker has passed (or that carry a pose).
-        while let Some(f) = waiting.front() {
+        while let Some((f, _)) = waiting.front() {
             let t = f.time_secs - cfg.latency_secs;
             let pose = match (f.reference_from_image, &poses) {
                 (Some(m), _) => Some(m),
@@ -295,7 +325,7 @@ fn sync_loop(
                     })
                 }
             };
-            let Some(f) = waiting.pop_front() else { break };
+            let Some((f, arrived_secs)) = waiting.pop_front() else { break };
             match pose {
                 None => {
                     sh.rejected.fetch_add(1, Ordering::Relaxed);
@@ -305,7 +335,7 @@ fn sync_loop(
                         sh.accepted.fetch_add(1, Ordering::Relaxed);
                         backlog.push_back(TrackedFrame {
                             number: f.index as u32,
-                            time_secs: f.time_secs,
+                            arrived_secs,
                             width: f.width,
                             height: f.height,
                             pixels: f.pixels,
@@ -356,7 +386,9 @@ fn worker_loop(
     sh: &Shared,
     clock: Clock,
     on_update: Box<dyn Fn() + Send>,
-) -> Reconstructor<u8> {
+    ready: Sender<()>,
+) -> WorkerResult {
+    let mut records: Vec<UpdateRecord> = Vec::new();
     let mut settings = cfg.render.clone();
     let mut renderer = IncrementalRenderer::new(settings.clone(), &volume_view(recon.buffer()));
     let mut metrics = Metrics::default();
@@ -381,6 +413,7 @@ fn worker_loop(
         on_update();
     };
     publish(&renderer, &metrics, &mut version);
+    let _ = ready.try_send(());
     loop {
         let mut rebuild = false;
         for c in commands.try_iter() {
@@ -439,7 +472,7 @@ fn worker_loop(
             match recon.insert(&frame) {
                 Ok(o) => {
                     metrics.inserted += 1;
-                    times.push(f.time_secs);
+                    times.push(f.arrived_secs);
                     if let Some(d) = o.dirty {
                         voxels = voxels.union(&d.voxels);
                         slabs.push(d.slab);
@@ -463,7 +496,22 @@ fn worker_loop(
         }
         metrics.updates += 1;
         let now = clock.now_secs();
-        metrics.latency_ms.extend(times.iter().map(|t| (now - t) * 1e3));
+        let latency: Vec<f64> = times.iter().map(|t| (now - t) * 1e3).collect();
+        for l in &latency {
+            if metrics.recent_latency_ms.len() == 256 {
+                metrics.recent_latency_ms.pop_front();
+            }
+            metrics.recent_latency_ms.push_back(*l);
+        }
+        if records.len() < 100_000 {
+            records.push(UpdateRecord {
+                frames: batch.iter().map(|f| f.number).collect(),
+                recon_ms: metrics.last_recon_ms,
+                stages: metrics.last,
+                total_ms: t0.elapsed().as_secs_f64() * 1e3,
+                latency_ms: latency,
+            });
+        }
         sh.fill(&mut metrics, bad_pose);
         if metrics.updates % 8 == 0 {
             metrics.coverage = recon.buffer().coverage().fraction();
@@ -473,5 +521,5 @@ fn worker_loop(
     sh.fill(&mut metrics, bad_pose);
     metrics.coverage = recon.buffer().coverage().fraction();
     publish(&renderer, &metrics, &mut version);
-    recon
+    WorkerResult { recon, records }
 }

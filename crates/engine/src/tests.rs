@@ -63,8 +63,8 @@ fn run(delay: Duration, secs: f64) -> (Output, recon::Reconstructor<u8>, crate::
     while t0.elapsed().as_secs_f64() < secs {
         std::thread::sleep(Duration::from_millis(50));
     }
-    let (out, recon) = engine.stop();
-    (out, recon.expect("worker returns the volume"), rig)
+    let (out, result) = engine.stop();
+    (out, result.expect("worker returns the volume").recon, rig)
 }
 
 #[test]

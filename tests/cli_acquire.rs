@@ -1,0 +1,88 @@
+//! `acquire` and `arm-sim` through the binary: the simulated rig in one process, and the
+//! virtual arm in another process serving `acquire --source serial:PATH`.
+
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+fn echo3d() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_echo3d"))
+}
+
+fn summary(stdout: &[u8]) -> serde_json::Value {
+    let text = String::from_utf8_lossy(stdout);
+    let last = text.lines().last().expect("a summary line");
+    serde_json::from_str(last).expect("json")
+}
+
+fn check_counts(s: &serde_json::Value, min_inserted: u64) {
+    assert_eq!(s["summary"], true);
+    let n = |k: &str| s[k].as_u64().unwrap_or(u64::MAX);
+    assert!(n("inserted") >= min_inserted, "{s}");
+    assert_eq!(n("inserted"), n("accepted"), "no accepted frame lost: {s}");
+    assert_eq!(n("frames"), n("accepted") + n("gated") + n("rejected") + n("overflow"), "{s}");
+    assert!(s["latency_ms"]["p50"].as_f64().is_some_and(|v| v > 0.0));
+}
+
+#[test]
+fn acquire_sim_runs_the_live_pipeline_headless() {
+    let out = echo3d()
+        .args([
+            "acquire",
+            "--source",
+            "sim",
+            "--frames",
+            "20",
+            "--width",
+            "64",
+            "--height",
+            "48",
+            "--spacing",
+            "2",
+            "--json",
+        ])
+        .output()
+        .expect("acquire");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let s = summary(&out.stdout);
+    check_counts(&s, 20);
+    assert!(s["pose_samples"].as_u64().is_some_and(|v| v > 20), "{s}");
+}
+
+#[test]
+fn arm_sim_in_another_process_serves_acquire_over_serial() {
+    let link = std::env::temp_dir().join(format!("echo3d-arm-{}", std::process::id()));
+    let mut arm = echo3d()
+        .arg("arm-sim")
+        .arg("--link")
+        .arg(&link)
+        .args(["--seconds", "20", "--bad-checksum-every", "50"])
+        .stdout(Stdio::null())
+        .spawn()
+        .expect("arm-sim");
+    for _ in 0..100 {
+        if link.exists() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(link.exists(), "arm-sim made its link");
+    let out = echo3d()
+        .arg("acquire")
+        .arg("--source")
+        .arg(format!("serial:{}", link.display()))
+        .args(["--frames", "15", "--width", "64", "--height", "48", "--spacing", "2", "--json"])
+        .output()
+        .expect("acquire");
+    let _ = arm.kill();
+    let _ = arm.wait();
+    let _ = std::fs::remove_file(&link);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    check_counts(&summary(&out.stdout), 15);
+}
+
+#[test]
+fn bad_sources_are_refused_clearly() {
+    let out = echo3d().args(["acquire", "--source", "banana"]).output().expect("acquire");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("expected sim, serial:PATH or replay:FILE"));
+}
