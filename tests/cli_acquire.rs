@@ -84,5 +84,5 @@ fn arm_sim_in_another_process_serves_acquire_over_serial() {
 fn bad_sources_are_refused_clearly() {
     let out = echo3d().args(["acquire", "--source", "banana"]).output().expect("acquire");
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("expected sim, serial:PATH or replay:FILE"));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("expected sim, serial:PATH, replay:FILE"));
 }

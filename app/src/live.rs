@@ -28,6 +28,13 @@ pub enum SourceArg {
     Serial(PathBuf),
     /// A PLUS sequence replayed at recorded speed.
     Replay(PathBuf),
+    /// A V4L2 capture device (feature `v4l2`) with the tracking arm at the serial path.
+    V4l2 {
+        /// The video device.
+        device: PathBuf,
+        /// The arm's serial port.
+        arm: PathBuf,
+    },
 }
 
 /// Parses `sim`, `serial:PATH`, `replay:FILE`.
@@ -41,10 +48,14 @@ pub fn parse_source(s: &str) -> Result<SourceArg, String> {
     if let Some(p) = s.strip_prefix("replay:") {
         return Ok(SourceArg::Replay(PathBuf::from(p)));
     }
+    if let Some(rest) = s.strip_prefix("v4l2:") {
+        let (device, arm) = rest.split_once(',').ok_or("v4l2:DEVICE,ARM_SERIAL_PATH")?;
+        return Ok(SourceArg::V4l2 { device: device.into(), arm: arm.into() });
+    }
     if s.starts_with("igtl:") {
         return Err("igtl: OpenIGTLink sources are not built yet".into());
     }
-    Err(format!("`{s}`: expected sim, serial:PATH or replay:FILE"))
+    Err(format!("`{s}`: expected sim, serial:PATH, replay:FILE or v4l2:DEVICE,ARM_PATH"))
 }
 
 /// Options of `acquire`.
@@ -122,6 +133,40 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
             let (sources, rig) = start_sim(&cal, &SimConfig::default(), clock)?;
             _rig = Some(rig);
             (sources, live_grid(&cal, &scanner, o.spacing_mm)?, live_recon(o.method), cal.probe_from_image())
+        }
+        SourceArg::V4l2 { device, arm } => {
+            #[cfg(feature = "v4l2")]
+            {
+                let p = arm.to_string_lossy().into_owned();
+                let opener: acquire::PortOpener = Box::new(move || {
+                    serialport::new(&p, 115_200).timeout(Duration::from_millis(2)).open().map_err(std::io::Error::other)
+                });
+                let (tx, rx) = crossbeam_channel::bounded(8192);
+                let stop = Arc::new(AtomicBool::new(false));
+                let counters = Arc::new(acquire::ReaderCounters::default());
+                let reader = acquire::spawn_reader(
+                    opener,
+                    ReaderConfig::default(),
+                    cal.clone(),
+                    clock,
+                    tx,
+                    counters,
+                    stop.clone(),
+                )?;
+                _serial = Some(StopOnDrop { stop, thread: Some(reader) });
+                let frames = acquire::v4l2::V4l2Source::open(&device.to_string_lossy(), 640, 480, clock)?;
+                (
+                    Sources { frames: Box::new(frames), poses: Some(rx) },
+                    live_grid(&cal, &scanner, o.spacing_mm)?,
+                    live_recon(o.method),
+                    cal.probe_from_image(),
+                )
+            }
+            #[cfg(not(feature = "v4l2"))]
+            {
+                let _ = (device, arm);
+                bail!("this build has no V4L2 support: build with `--features v4l2` (needs libclang)")
+            }
         }
         SourceArg::Serial(path) => {
             let p = path.to_string_lossy().into_owned();

@@ -12,6 +12,8 @@ pub mod protocol;
 pub mod reader;
 pub mod scanner;
 pub mod sync;
+#[cfg(feature = "v4l2")]
+pub mod v4l2;
 
 pub use arm::{default_sweep, Clock, Faults, Trajectory, VirtualArm};
 pub use calibration::ArmCalibration;
