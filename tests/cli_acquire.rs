@@ -86,3 +86,23 @@ fn bad_sources_are_refused_clearly() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("expected sim, serial:PATH, replay:FILE"));
 }
+
+#[test]
+fn acquire_replays_a_plus_sequence_with_its_own_poses() {
+    let seq = echo3d::data::plus_file("SpinePhantomFreehand.igs.mha").expect("data");
+    let cfg = echo3d::data::plus_file("SpinePhantom_NN_MEAN.xml").expect("data");
+    let out = echo3d()
+        .arg("acquire")
+        .arg("--source")
+        .arg(format!("replay:{}", seq.display()))
+        .arg("--config")
+        .arg(cfg)
+        .args(["--max-speed", "--seconds", "20", "--width", "64", "--height", "48", "--json"])
+        .output()
+        .expect("acquire");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let s = summary(&out.stdout);
+    assert_eq!(s["frames"], 21, "{s}");
+    check_counts(&s, 1);
+    assert_eq!(s["inserted"].as_u64().unwrap_or(0) + s["gated"].as_u64().unwrap_or(0), 21, "{s}");
+}

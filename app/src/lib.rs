@@ -109,6 +109,9 @@ pub enum Command {
         /// Grid spacing for live sources, mm.
         #[arg(long, default_value_t = 1.0)]
         spacing: f64,
+        /// Replay as fast as possible instead of at recorded speed.
+        #[arg(long)]
+        max_speed: bool,
         /// Camera and renderer settings.
         #[command(flatten)]
         view: render_cmd::ViewArgs,
@@ -200,7 +203,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 json,
             })
         }
-        Some(Command::Acquire { source, config, frames, seconds, method, spacing, view, json }) => {
+        Some(Command::Acquire { source, config, frames, seconds, method, spacing, max_speed, view, json }) => {
             live::acquire(&live::AcquireOptions {
                 source,
                 config: config.as_deref(),
@@ -208,6 +211,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 seconds,
                 method,
                 spacing_mm: spacing,
+                max_speed,
                 view: &view,
                 json,
             })

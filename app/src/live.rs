@@ -73,6 +73,8 @@ pub struct AcquireOptions<'a> {
     pub method: Option<MethodArg>,
     /// Grid spacing for live sources, mm.
     pub spacing_mm: f64,
+    /// Replay as fast as frames are taken instead of at recorded speed.
+    pub max_speed: bool,
     /// Camera and renderer.
     pub view: &'a ViewArgs,
     /// JSON lines.
@@ -255,11 +257,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
         if o.frames.is_none() && o.seconds.is_none() && t0.elapsed().as_secs_f64() >= 10.0 {
             break;
         }
-        if matches!(o.source, SourceArg::Replay(_))
-            && engine.acquired() > 0
-            && m.inserted + m.rejected + m.gated >= engine.acquired()
-            && t0.elapsed().as_secs_f64() > 1.0
-        {
+        if engine.source_finished() && m.inserted + m.rejected + m.gated + m.overflow >= engine.acquired() {
             break;
         }
     }

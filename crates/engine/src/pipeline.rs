@@ -160,6 +160,7 @@ struct TrackedFrame {
 
 #[derive(Default)]
 struct Shared {
+    source_finished: AtomicBool,
     acquired: AtomicU64,
     overflow: AtomicU64,
     accepted: AtomicU64,
@@ -234,6 +235,7 @@ impl Engine {
                     sh.overflow.fetch_add(1, Ordering::Relaxed);
                 }
             }
+            sh.source_finished.store(true, Ordering::Relaxed);
         })?);
 
         let (s, sh) = (stop.clone(), shared.clone());
@@ -255,6 +257,11 @@ impl Engine {
     /// Frames acquired so far (cheap; no lock).
     pub fn acquired(&self) -> u64 {
         self.shared.acquired.load(Ordering::Relaxed)
+    }
+
+    /// True once the frame source has ended (a replay reached its last frame).
+    pub fn source_finished(&self) -> bool {
+        self.shared.source_finished.load(Ordering::Relaxed)
     }
 
     /// Stops every thread (the worker first finishes every accepted frame) and returns
