@@ -2,5 +2,7 @@
 
 mod cli_acquire;
 mod cli_render;
+mod gui;
+mod gui_window;
 mod plus_reference;
 mod render_incremental;

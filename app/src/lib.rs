@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod data;
+pub mod gui;
 pub mod live;
 pub mod pipeline;
 pub mod render_cmd;
@@ -24,6 +25,21 @@ pub struct Cli {
 /// Subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// The live GUI on the simulated scanner and virtual arm (the default).
+    Gui {
+        /// Frame source (only `sim` so far).
+        #[arg(long, default_value = "sim")]
+        source: String,
+        /// Save the window as PNG after `--after-frames` slices, then exit.
+        #[arg(long)]
+        screenshot: Option<PathBuf>,
+        /// Slices to wait for before the screenshot.
+        #[arg(long, default_value_t = 30)]
+        after_frames: u64,
+        /// Camera and renderer settings.
+        #[command(flatten)]
+        view: render_cmd::ViewArgs,
+    },
     /// Reconstruct a PLUS sequence into a volume (.mha / .nrrd).
     Reconstruct {
         /// PLUS configuration XML with a <VolumeReconstruction> element.
@@ -156,13 +172,12 @@ pub enum Command {
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        None => {
-            // The GUI (simulated scanner + virtual arm) is issue 5 and not built yet; say so
-            // plainly and show what does work rather than pretend.
-            eprintln!("echo3d: the live GUI is not built yet. What works today:\n");
-            let mut cmd = <Cli as clap::CommandFactory>::command();
-            cmd.print_help()?;
-            Ok(())
+        None => gui::run(render_cmd::ViewArgs::parse_defaults(), None),
+        Some(Command::Gui { source, screenshot, after_frames, view }) => {
+            if source != "sim" {
+                anyhow::bail!("gui --source {source}: only the simulated scanner (sim) is wired into the GUI so far");
+            }
+            gui::run(view, screenshot.map(|p| gui::Screenshot::new(p, after_frames)))
         }
         Some(Command::Reconstruct { config, seq, out, method, threads, json }) => {
             let threads =

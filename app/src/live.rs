@@ -94,6 +94,60 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
     sorted[(((sorted.len() - 1) as f64) * q).round() as usize]
 }
 
+/// The engine on the simulated rig (virtual arm over a pty + simulated scanner), with a
+/// grid of `spacing_mm` over the sweep, as the GUI and `acquire --source sim` run it.
+pub fn start_sim_engine(
+    spacing_mm: f64,
+    method: Option<MethodArg>,
+    view: &ViewArgs,
+    on_update: Box<dyn Fn() + Send>,
+) -> anyhow::Result<(Engine, engine::sim::SimRig)> {
+    let clock = Clock::new();
+    let cal = ArmCalibration::default_arm();
+    let scanner = ScannerModel::default();
+    let (sources, rig) = start_sim(&cal, &SimConfig::default(), clock)?;
+    let grid = live_grid(&cal, &scanner, spacing_mm)?;
+    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
+    let placeholder = [0u8; 1];
+    let probe = render::VolumeView {
+        dims: grid.dims,
+        origin_mm: grid.origin_mm,
+        spacing_mm: grid.spacing_mm,
+        data: render::Scalars::U8(&placeholder),
+    };
+    let config = EngineConfig {
+        grid,
+        recon: live_recon_params(method, threads),
+        render: view.settings(&probe)?,
+        probe_from_image: cal.probe_from_image(),
+        reference_from_tracker: Mat4::IDENTITY,
+        latency_secs: 0.0,
+        pose_tolerance_secs: 0.05,
+        gate_mm: 0.5,
+        gate_deg: 0.5,
+        worker_delay: Duration::ZERO,
+    };
+    Ok((Engine::start(config, sources, clock, on_update)?, rig))
+}
+
+/// Reconstruction settings for live sources: backward mapping unless asked otherwise (it
+/// keeps up with 30 frames/s on 2 cores; the octahedral kernel does not yet).
+pub fn live_recon_params(method: Option<MethodArg>, threads: usize) -> ReconParams {
+    ReconParams {
+        method: match method {
+            Some(MethodArg::Octahedral) => Method::Octahedral(OctahedralKernel::default()),
+            None | Some(MethodArg::Backward) => Method::Backward { max_gap_mm: 10.0 },
+            Some(MethodArg::Nn) => Method::Plus(recon::PlusPaste::default()),
+            Some(MethodArg::Linear) => {
+                Method::Plus(recon::PlusPaste { interpolation: recon::Interpolation::Linear, ..Default::default() })
+            }
+        },
+        mask: ImageMask::default(),
+        policy: UpdatePolicy::default(),
+        threads,
+    }
+}
+
 /// Stops and joins a helper thread when dropped.
 struct StopOnDrop {
     stop: Arc<AtomicBool>,
@@ -115,19 +169,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
     let cal = ArmCalibration::default_arm();
     let scanner = ScannerModel::default();
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
-    let live_recon = |m: Option<MethodArg>| ReconParams {
-        method: match m {
-            Some(MethodArg::Octahedral) => Method::Octahedral(OctahedralKernel::default()),
-            None | Some(MethodArg::Backward) => Method::Backward { max_gap_mm: 10.0 },
-            Some(MethodArg::Nn) => Method::Plus(recon::PlusPaste::default()),
-            Some(MethodArg::Linear) => {
-                Method::Plus(recon::PlusPaste { interpolation: recon::Interpolation::Linear, ..Default::default() })
-            }
-        },
-        mask: ImageMask::default(),
-        policy: UpdatePolicy::default(),
-        threads,
-    };
+    let live_recon = |m: Option<MethodArg>| live_recon_params(m, threads);
     let mut _rig = None;
     let mut _serial = None;
     let (sources, grid, recon, probe_from_image) = match &o.source {

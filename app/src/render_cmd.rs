@@ -102,6 +102,16 @@ pub struct ViewArgs {
 }
 
 impl ViewArgs {
+    /// The defaults, as if no flag were given.
+    pub fn parse_defaults() -> Self {
+        #[derive(clap::Parser)]
+        struct Only {
+            #[command(flatten)]
+            view: ViewArgs,
+        }
+        <Only as clap::Parser>::parse_from(["echo3d"]).view
+    }
+
     /// The render settings for a volume with `bounds`.
     pub fn settings(&self, vol: &VolumeView<'_>) -> anyhow::Result<RenderSettings> {
         if self.width == 0 || self.height == 0 || self.width > 8192 || self.height > 8192 {

@@ -135,6 +135,8 @@ pub struct Output {
     pub height: usize,
     /// Metrics at this image.
     pub metrics: Metrics,
+    /// The render settings this image was made with.
+    pub settings: Option<RenderSettings>,
     /// Increases with every new image.
     pub version: u64,
 }
@@ -415,6 +417,7 @@ fn worker_loop(
             o.width = r.settings().camera.width;
             o.height = r.settings().camera.height;
             o.metrics = m.clone();
+            o.settings = Some(r.settings().clone());
             o.version = *version;
         }
         on_update();

@@ -1,0 +1,43 @@
+//! A real window under Xvfb: `echo3d gui --screenshot OUT.png --after-frames N` opens the
+//! app on the simulated scanner, waits for N slices, saves the window and exits. The image
+//! must show the dark side panel and a rendered volume (not blank). Needs `xvfb-run`
+//! (Debian's `xvfb`; `.ci/run` installs it).
+
+use std::process::Command;
+
+#[test]
+fn real_window_screenshot_shows_panels_and_volume() {
+    let have_xvfb = Command::new("sh").args(["-c", "command -v xvfb-run"]).output().is_ok_and(|o| o.status.success());
+    assert!(have_xvfb, "xvfb-run is needed for this test: apt-get install xvfb (.ci/run does)");
+    let out_png = std::env::temp_dir().join(format!("echo3d-window-{}.png", std::process::id()));
+    let out = Command::new("xvfb-run")
+        .args(["-a", "-s", "-screen 0 1280x800x24"])
+        .arg(env!("CARGO_BIN_EXE_echo3d"))
+        .args(["gui", "--width", "160", "--height", "120", "--after-frames", "10", "--screenshot"])
+        .arg(&out_png)
+        .output()
+        .expect("xvfb-run");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let img = image::open(&out_png).expect("screenshot png").to_rgba8();
+    let (w, h) = img.dimensions();
+    assert!(w >= 800 && h >= 600, "window size {w}x{h}");
+    // The left panel (x < 250) is egui's dark grey, with lighter text on it.
+    let panel: Vec<[u8; 4]> = (0..h)
+        .step_by(7)
+        .flat_map(|y| (0..240).step_by(7).map(move |x| (x, y)))
+        .map(|(x, y)| img.get_pixel(x, y).0)
+        .collect();
+    let grey = panel.iter().filter(|p| p[0] > 15 && p[0] < 60 && p[0].abs_diff(p[2]) < 8).count();
+    let text = panel.iter().filter(|p| p[0] > 120).count();
+    assert!(grey > panel.len() / 2 && text > 0, "side panel: {grey} grey, {text} text of {}", panel.len());
+    // The 3-D view (right of the panel) holds a black background and a lit volume.
+    let view: Vec<[u8; 4]> = (0..h)
+        .step_by(5)
+        .flat_map(|y| (300..w).step_by(5).map(move |x| (x, y)))
+        .map(|(x, y)| img.get_pixel(x, y).0)
+        .collect();
+    let black = view.iter().filter(|p| p[0] < 8 && p[1] < 8 && p[2] < 8).count();
+    let lit = view.iter().filter(|p| p[0] > 60).count();
+    assert!(black > view.len() / 4 && lit > 20, "3-D view: {black} black, {lit} lit of {}", view.len());
+    let _ = std::fs::remove_file(&out_png);
+}
