@@ -148,6 +148,24 @@ pub fn live_recon_params(method: Option<MethodArg>, threads: usize) -> ReconPara
     }
 }
 
+/// Starts the serial reader on the arm at `path` (reopened by path after a disconnect).
+fn read_arm(
+    path: &Path,
+    cal: &ArmCalibration,
+    clock: Clock,
+) -> anyhow::Result<(crossbeam_channel::Receiver<acquire::PoseSample>, StopOnDrop)> {
+    let p = path.to_string_lossy().into_owned();
+    let opener: acquire::PortOpener = Box::new(move || {
+        serialport::new(&p, 115_200).timeout(Duration::from_millis(2)).open().map_err(std::io::Error::other)
+    });
+    let (tx, rx) = crossbeam_channel::bounded(8192);
+    let stop = Arc::new(AtomicBool::new(false));
+    let counters = Arc::new(acquire::ReaderCounters::default());
+    let reader =
+        acquire::spawn_reader(opener, ReaderConfig::default(), cal.clone(), clock, tx, counters, stop.clone())?;
+    Ok((rx, StopOnDrop { stop, thread: Some(reader) }))
+}
+
 /// Stops and joins a helper thread when dropped.
 struct StopOnDrop {
     stop: Arc<AtomicBool>,
@@ -181,23 +199,8 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
         SourceArg::V4l2 { device, arm } => {
             #[cfg(feature = "v4l2")]
             {
-                let p = arm.to_string_lossy().into_owned();
-                let opener: acquire::PortOpener = Box::new(move || {
-                    serialport::new(&p, 115_200).timeout(Duration::from_millis(2)).open().map_err(std::io::Error::other)
-                });
-                let (tx, rx) = crossbeam_channel::bounded(8192);
-                let stop = Arc::new(AtomicBool::new(false));
-                let counters = Arc::new(acquire::ReaderCounters::default());
-                let reader = acquire::spawn_reader(
-                    opener,
-                    ReaderConfig::default(),
-                    cal.clone(),
-                    clock,
-                    tx,
-                    counters,
-                    stop.clone(),
-                )?;
-                _serial = Some(StopOnDrop { stop, thread: Some(reader) });
+                let (rx, serial) = read_arm(arm, &cal, clock)?;
+                _serial = Some(serial);
                 let frames = acquire::v4l2::V4l2Source::open(&device.to_string_lossy(), 640, 480, clock)?;
                 (
                     Sources { frames: Box::new(frames), poses: Some(rx) },
@@ -213,16 +216,8 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
             }
         }
         SourceArg::Serial(path) => {
-            let p = path.to_string_lossy().into_owned();
-            let opener: acquire::PortOpener = Box::new(move || {
-                serialport::new(&p, 115_200).timeout(Duration::from_millis(2)).open().map_err(std::io::Error::other)
-            });
-            let (tx, rx) = crossbeam_channel::bounded(8192);
-            let stop = Arc::new(AtomicBool::new(false));
-            let counters = Arc::new(acquire::ReaderCounters::default());
-            let reader =
-                acquire::spawn_reader(opener, ReaderConfig::default(), cal.clone(), clock, tx, counters, stop.clone())?;
-            _serial = Some(StopOnDrop { stop, thread: Some(reader) });
+            let (rx, serial) = read_arm(path, &cal, clock)?;
+            _serial = Some(serial);
             let frames =
                 SimScanner::new(acquire::scanner::live_scene(), cal.clone(), default_sweep(12.0), clock, scanner);
             (

@@ -83,7 +83,12 @@ pub fn start_sim(cal: &ArmCalibration, config: &SimConfig, clock: Clock) -> std:
     let s = stop.clone();
     let mut threads = vec![std::thread::Builder::new().name("virtual-arm".into()).spawn(move || {
         if let Err(e) = arm.serve(&mut master, &s) {
-            tracing::warn!("virtual arm stopped: {e}");
+            // At shutdown the reader closes its end first; that is not worth a warning.
+            if s.load(Ordering::Relaxed) {
+                tracing::debug!("virtual arm stopped: {e}");
+            } else {
+                tracing::warn!("virtual arm stopped: {e}");
+            }
         }
     })?];
     let slot = Arc::new(Mutex::new(Some(slave)));
