@@ -17,7 +17,7 @@ use geom::{Mat4, Vec3};
 use recon::{Grid, ImageMask, Method, OctahedralKernel, ReconParams, UpdatePolicy};
 
 use crate::pipeline::{frame_poses, plus_grid, recon_params, MethodArg, SkipCounts};
-use crate::render_cmd::ViewArgs;
+use crate::render_cmd::{percentile, ViewArgs};
 
 /// Where `acquire` takes frames from.
 #[derive(Clone, Debug, PartialEq)]
@@ -87,13 +87,6 @@ fn live_grid(cal: &ArmCalibration, scanner: &ScannerModel, spacing: f64) -> anyh
     Ok(Grid::new(b.min, Vec3::new(spacing, spacing, spacing), dims)?)
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return 0.0;
-    }
-    sorted[(((sorted.len() - 1) as f64) * q).round() as usize]
-}
-
 /// The engine on the simulated rig (virtual arm over a pty + simulated scanner), with a
 /// grid of `spacing_mm` over the sweep, as the GUI and `acquire --source sim` run it.
 pub fn start_sim_engine(
@@ -108,6 +101,18 @@ pub fn start_sim_engine(
     let (sources, rig) = start_sim(&cal, &SimConfig::default(), clock)?;
     let grid = live_grid(&cal, &scanner, spacing_mm)?;
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
+    let config = live_engine_config(grid, live_recon_params(method, threads), view, cal.probe_from_image())?;
+    Ok((Engine::start(config, sources, clock, on_update)?, rig))
+}
+
+/// Engine settings for a live source: the grid, reconstruction, the view's render
+/// settings, and the gate/sync defaults (0.5 mm / 0.5 degree gate, 50 ms pose gaps).
+fn live_engine_config(
+    grid: Grid,
+    recon: ReconParams,
+    view: &ViewArgs,
+    probe_from_image: Mat4,
+) -> anyhow::Result<EngineConfig> {
     let placeholder = [0u8; 1];
     let probe = render::VolumeView {
         dims: grid.dims,
@@ -115,19 +120,18 @@ pub fn start_sim_engine(
         spacing_mm: grid.spacing_mm,
         data: render::Scalars::U8(&placeholder),
     };
-    let config = EngineConfig {
-        grid,
-        recon: live_recon_params(method, threads),
+    Ok(EngineConfig {
         render: view.settings(&probe)?,
-        probe_from_image: cal.probe_from_image(),
+        grid,
+        recon,
+        probe_from_image,
         reference_from_tracker: Mat4::IDENTITY,
         latency_secs: 0.0,
         pose_tolerance_secs: 0.05,
         gate_mm: 0.5,
         gate_deg: 0.5,
         worker_delay: Duration::ZERO,
-    };
-    Ok((Engine::start(config, sources, clock, on_update)?, rig))
+    })
 }
 
 /// Reconstruction settings for live sources: backward mapping unless asked otherwise (it
@@ -263,26 +267,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
         }
     };
     let vol_dims = grid.dims;
-    let placeholder = vec![0u8; 1];
-    let probe_view = render::VolumeView {
-        dims: vol_dims,
-        origin_mm: grid.origin_mm,
-        spacing_mm: grid.spacing_mm,
-        data: render::Scalars::U8(&placeholder),
-    };
-    let settings = o.view.settings(&probe_view)?;
-    let config = EngineConfig {
-        grid,
-        recon,
-        render: settings,
-        probe_from_image,
-        reference_from_tracker: Mat4::IDENTITY,
-        latency_secs: 0.0,
-        pose_tolerance_secs: 0.05,
-        gate_mm: 0.5,
-        gate_deg: 0.5,
-        worker_delay: Duration::ZERO,
-    };
+    let config = live_engine_config(grid, recon, o.view, probe_from_image)?;
     let engine = Engine::start(config, sources, clock, Box::new(|| {}))?;
     let t0 = Instant::now();
     loop {
