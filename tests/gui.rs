@@ -28,11 +28,14 @@ fn app_streams_and_applies_controls() {
     view.height = 72;
     let mut h =
         Harness::builder().with_size([900.0, 640.0]).wgpu().build_eframe(|cc| EchoApp::new(&cc.egui_ctx, &view));
+    assert!(wait_until(&mut h, 30.0, |a| a.output().version >= 1), "the first (empty) image");
+    let empty = h.state().output().image.clone();
     assert!(wait_until(&mut h, 30.0, |a| a.output().metrics.inserted >= 5), "frames reach the volume");
-    let early = h.state().output().image.clone();
+    // The sweep starts in water at one end of the doll; the image changes once it is reached.
+    assert!(wait_until(&mut h, 40.0, |a| a.output().image != empty), "the 3-D image changes as slices arrive");
+    let before = h.state().output().image.clone();
     let n0 = h.state().output().metrics.inserted;
-    assert!(wait_until(&mut h, 30.0, |a| a.output().metrics.inserted >= n0 + 10));
-    assert_ne!(h.state().output().image, early, "the 3-D image changes as slices arrive");
+    assert!(wait_until(&mut h, 30.0, |a| a.output().metrics.inserted >= n0 + 15 && a.output().image != before));
     let m = &h.state().output().metrics;
     assert!(m.acquired >= m.inserted && m.pose_samples > 0, "{m:?}");
 

@@ -13,7 +13,8 @@ fn real_window_screenshot_shows_panels_and_volume() {
     let out = Command::new("xvfb-run")
         .args(["-a", "-s", "-screen 0 1280x800x24"])
         .arg(env!("CARGO_BIN_EXE_echo3d"))
-        .args(["gui", "--width", "160", "--height", "120", "--after-frames", "10", "--screenshot"])
+        // 120 slices (about 4 s): the sweep has passed into the doll by then.
+        .args(["gui", "--width", "160", "--height", "120", "--after-frames", "120", "--screenshot"])
         .arg(&out_png)
         .output()
         .expect("xvfb-run");

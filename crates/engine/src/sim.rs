@@ -74,7 +74,11 @@ pub fn sweep_bounds(cal: &ArmCalibration, scanner: &ScannerModel) -> Aabb {
 /// Starts the virtual arm on a pty pair and the reader on the other side; returns the
 /// engine's sources and the rig.
 pub fn start_sim(cal: &ArmCalibration, config: &SimConfig, clock: Clock) -> std::io::Result<(Sources, SimRig)> {
-    let trajectory = default_sweep(config.sweep_period_secs);
+    // The sweep starts at its beginning (y = 10 mm) now, so every run images the doll in
+    // the same order; arm and scanner share this trajectory.
+    let base = default_sweep(config.sweep_period_secs);
+    let t0 = clock.now_secs();
+    let trajectory: acquire::Trajectory = Arc::new(move |t: f64| base(t - t0));
     let stop = Arc::new(AtomicBool::new(false));
     let (mut master, slave) = serialport::TTYPort::pair().map_err(std::io::Error::other)?;
     serialport::SerialPort::set_timeout(&mut master, Duration::from_millis(5)).map_err(std::io::Error::other)?;
