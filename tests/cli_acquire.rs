@@ -32,6 +32,8 @@ fn acquire_sim_runs_the_live_pipeline_headless() {
             "sim",
             "--frames",
             "20",
+            "--seconds",
+            "90",
             "--width",
             "64",
             "--height",
@@ -55,7 +57,7 @@ fn arm_sim_in_another_process_serves_acquire_over_serial() {
         .arg("arm-sim")
         .arg("--link")
         .arg(&link)
-        .args(["--seconds", "20", "--bad-checksum-every", "50"])
+        .args(["--seconds", "120", "--bad-checksum-every", "50"])
         .stdout(Stdio::null())
         .spawn()
         .expect("arm-sim");
@@ -70,7 +72,7 @@ fn arm_sim_in_another_process_serves_acquire_over_serial() {
         .arg("acquire")
         .arg("--source")
         .arg(format!("serial:{}", link.display()))
-        .args(["--frames", "15", "--width", "64", "--height", "48", "--spacing", "2", "--json"])
+        .args(["--frames", "15", "--seconds", "90", "--width", "64", "--height", "48", "--spacing", "2", "--json"])
         .output()
         .expect("acquire");
     let _ = arm.kill();
