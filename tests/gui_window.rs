@@ -10,8 +10,9 @@ fn real_window_screenshot_shows_panels_and_volume() {
     let have_xvfb = Command::new("sh").args(["-c", "command -v xvfb-run"]).output().is_ok_and(|o| o.status.success());
     assert!(have_xvfb, "xvfb-run is needed for this test: apt-get install xvfb (.ci/run does)");
     let out_png = std::env::temp_dir().join(format!("echo3d-window-{}.png", std::process::id()));
-    let out = Command::new("xvfb-run")
-        .args(["-a", "-s", "-screen 0 1280x800x24"])
+    // Bounded: a window that never reaches its slices fails instead of hanging CI.
+    let out = Command::new("timeout")
+        .args(["180", "xvfb-run", "-a", "-s", "-screen 0 1280x800x24"])
         .arg(env!("CARGO_BIN_EXE_echo3d"))
         // 120 slices (about 4 s): the sweep has passed into the doll by then.
         .args(["gui", "--width", "160", "--height", "120", "--after-frames", "120", "--screenshot"])
