@@ -104,8 +104,9 @@ impl EchoApp {
     /// Takes the engine's newest image into the texture (cheap when nothing changed).
     fn drain(&mut self, ctx: &egui::Context) {
         let Some(engine) = &self.engine else { return };
-        let out = engine.output();
-        if out.version != self.output.version && out.width > 0 {
+        // Clone the image only when the worker published a new one.
+        let Some(out) = engine.output_if_newer(self.output.version) else { return };
+        if out.width > 0 {
             let image = egui::ColorImage::from_rgba_unmultiplied([out.width, out.height], &out.image);
             match &mut self.texture {
                 Some(t) => t.set(image, egui::TextureOptions::LINEAR),
@@ -123,15 +124,11 @@ impl EchoApp {
     }
 
     fn controls(&mut self, ui: &mut egui::Ui) {
-        let Some(engine) = &self.engine else { return };
-        let _ = engine;
-        let mut s = match &self.settings {
-            Some(s) => s.clone(),
-            None => match default_settings(&self.output) {
-                Some(s) => s,
-                None => return,
-            },
-        };
+        if self.engine.is_none() {
+            return;
+        }
+        // Until the user changes something, edit the settings the engine rendered with.
+        let Some(mut s) = self.settings.clone().or_else(|| self.output.settings.clone()) else { return };
         let before = s.clone();
         ui.heading("Rendering");
         ui.horizontal(|ui| {
@@ -226,11 +223,6 @@ impl EchoApp {
             ui.end_row();
         });
     }
-}
-
-/// The settings the engine started with cannot be read back; rebuild the same defaults.
-fn default_settings(out: &Output) -> Option<RenderSettings> {
-    out.settings.clone()
 }
 
 impl eframe::App for EchoApp {

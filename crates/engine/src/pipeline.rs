@@ -256,6 +256,12 @@ impl Engine {
         self.output.lock().map(|o| o.clone()).unwrap_or_default()
     }
 
+    /// The latest output if its version is newer than `version` (no copy otherwise: the
+    /// UI calls this every frame).
+    pub fn output_if_newer(&self, version: u64) -> Option<Output> {
+        self.output.lock().ok().filter(|o| o.version != version).map(|o| o.clone())
+    }
+
     /// Frames acquired so far (cheap; no lock).
     pub fn acquired(&self) -> u64 {
         self.shared.acquired.load(Ordering::Relaxed)

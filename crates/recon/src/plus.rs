@@ -9,7 +9,6 @@
 //! but writes only its own slab, so every voxel sees the same updates in the same order
 //! and the result does not depend on the thread count.
 
-use geom::VoxelBox;
 use rayon::prelude::*;
 
 use crate::sample::{plus_ceil, plus_floor, plus_round};
@@ -528,12 +527,6 @@ pub fn paste_frame<T: Sample>(
     let s = grid.spacing_mm;
     let reach_mm = (s.x * s.x + s.y * s.y + s.z * s.z).sqrt();
     Ok(Some(DirtyRegion { voxels, slab: geom::Slab { prev: quad, curr: quad }, reach_mm }))
-}
-
-/// The voxel box of the grid that PLUS's paste can reach from `frame` (for tests).
-pub fn reachable_voxels<T: Sample>(buffer: &ReconBuffer<T>, frame: &Frame<'_, T>) -> VoxelBox {
-    let b = frame.full_quad().bounds();
-    buffer.grid.voxels_within(b.min - buffer.grid.spacing_mm, b.max + buffer.grid.spacing_mm)
 }
 
 #[cfg(test)]

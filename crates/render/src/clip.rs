@@ -309,7 +309,6 @@ fn clip_polygon(poly: &[Vec3], pl: &Plane, eps: f64, cap: &mut Vec<Vec3>) -> Vec
         let da = pl.n.dot(a) - pl.d;
         let db = pl.n.dot(b) - pl.d;
         let a_in = da <= eps;
-        let b_in = db <= eps;
         if a_in {
             out.push(a);
             if da.abs() <= eps {
@@ -321,7 +320,6 @@ fn clip_polygon(poly: &[Vec3], pl: &Plane, eps: f64, cap: &mut Vec<Vec3>) -> Vec
             out.push(p);
             cap.push(p);
         }
-        let _ = b_in;
     }
     out
 }
