@@ -17,10 +17,15 @@
 //! (a merge), so it falls behind gracefully.
 
 pub mod glue;
+pub mod overlay;
 mod pipeline;
 pub mod sim;
+mod worker;
 
-pub use pipeline::{Command, Engine, EngineConfig, EngineError, Metrics, Output, Sources, UpdateRecord, WorkerResult};
+pub use pipeline::{
+    Command, Engine, EngineConfig, EngineError, LiveFrame, Metrics, Output, Overlay, Sources, UpdateRecord,
+    VolumeSnapshot, WorkerResult,
+};
 
 #[cfg(test)]
 mod tests;

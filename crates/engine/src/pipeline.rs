@@ -4,15 +4,15 @@ use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use acquire::{Clock, FrameSource, MotionGate, PoseBuffer, PoseSample, RawFrame};
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender};
-use geom::{Mat4, VoxelBox};
-use recon::{Frame, Grid, ReconParams, Reconstructor};
-use render::{IncrementalRenderer, RenderSettings, StageTimings, VolumeChange};
+use geom::Mat4;
+use recon::{Grid, ReconParams, Reconstructor};
+use render::{RenderSettings, StageTimings};
 
-use crate::glue::volume_view;
+use crate::worker::worker_loop;
 
 /// Why the engine could not start.
 #[derive(Debug, thiserror::Error)]
@@ -62,10 +62,67 @@ pub enum Command {
     Render(Box<RenderSettings>),
     /// New reconstruction settings: the volume is cleared.
     Recon(Box<ReconParams>),
+    /// A new grid (another spacing or extent), same settings: the volume is cleared.
+    Regrid(Box<Grid>),
     /// Stop or resume inserting frames (they are still counted, and dropped as paused).
     Pause(bool),
     /// Clear the volume.
     Reset,
+    /// Compute the undersampling overlay (and keep it up to date) or stop doing so.
+    Overlay(bool),
+    /// Send a copy of the volume (for export) on this channel.
+    Snapshot(Sender<VolumeSnapshot>),
+}
+
+/// A copy of the volume as it is now.
+#[derive(Clone, Debug)]
+pub struct VolumeSnapshot {
+    /// The grid.
+    pub grid: Grid,
+    /// Voxel values, x fastest.
+    pub values: Vec<u8>,
+    /// How it was reconstructed.
+    pub params: ReconParams,
+    /// Frames inserted into it.
+    pub inserted: u64,
+}
+
+/// The frame most recently inserted into the volume, with its pose.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LiveFrame {
+    /// Frame number from the source.
+    pub number: u32,
+    /// Width, pixels.
+    pub width: usize,
+    /// Height, pixels.
+    pub height: usize,
+    /// 8-bit B-mode pixels, row 0 first.
+    pub pixels: Vec<u8>,
+    /// Image pixels (x, y, 0, 1) to reference mm.
+    pub reference_from_image: Mat4,
+}
+
+impl LiveFrame {
+    /// The frame's four corners (pixel-centre extremes) in reference mm: top-left,
+    /// top-right, bottom-right, bottom-left.
+    pub fn corners_mm(&self) -> [geom::Vec3; 4] {
+        let (w, h) = ((self.width.max(1) - 1) as f64, (self.height.max(1) - 1) as f64);
+        [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h)]
+            .map(|(x, y)| self.reference_from_image.transform_point(geom::Vec3::new(x, y, 0.0)))
+    }
+}
+
+/// Where the volume is undersampled, seen from the camera: per pixel of a half-resolution
+/// image, the fraction of the ray's samples inside the grid that fall on voxels no frame
+/// reached (or, for the kernel method, reached only by kernel tails).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Overlay {
+    /// Width, pixels.
+    pub width: usize,
+    /// Height, pixels.
+    pub height: usize,
+    /// Undersampled fraction per pixel, 0..255 (0 also where the ray misses the grid).
+    pub fraction: Vec<u8>,
 }
 
 /// Counters and latencies.
@@ -137,6 +194,24 @@ pub struct Output {
     pub metrics: Metrics,
     /// The render settings this image was made with.
     pub settings: Option<RenderSettings>,
+    /// The reconstruction settings in effect.
+    pub recon: Option<ReconParams>,
+    /// The reconstruction grid in effect.
+    pub grid: Option<Grid>,
+    /// The frame last inserted, with its pose.
+    pub frame: Option<Arc<LiveFrame>>,
+    /// Histogram (256 bins) of the values of the voxels some frame reached; refreshed with
+    /// the coverage.
+    pub histogram: Arc<Vec<u64>>,
+    /// The undersampling overlay, while asked for.
+    pub overlay: Option<Arc<Overlay>>,
+    /// True while the worker is doing a full render for new settings (this image is the
+    /// previous one).
+    pub rendering: bool,
+    /// Frames inserted while paused are dropped; true while paused.
+    pub paused: bool,
+    /// The last command the worker could not carry out, and why.
+    pub error: Option<String>,
     /// Increases with every new image.
     pub version: u64,
 }
@@ -150,18 +225,18 @@ pub struct Sources {
 }
 
 /// A frame ready for the worker.
-struct TrackedFrame {
-    number: u32,
+pub(crate) struct TrackedFrame {
+    pub(crate) number: u32,
     /// When the frame reached the engine (latency is measured from here).
-    arrived_secs: f64,
-    width: usize,
-    height: usize,
-    pixels: Vec<u8>,
-    reference_from_image: Mat4,
+    pub(crate) arrived_secs: f64,
+    pub(crate) width: usize,
+    pub(crate) height: usize,
+    pub(crate) pixels: Vec<u8>,
+    pub(crate) reference_from_image: Mat4,
 }
 
 #[derive(Default)]
-struct Shared {
+pub(crate) struct Shared {
     source_finished: AtomicBool,
     acquired: AtomicU64,
     overflow: AtomicU64,
@@ -174,7 +249,7 @@ struct Shared {
 impl Shared {
     /// Copies the acquisition-side counters into `m` (`bad_pose`: frames the
     /// reconstruction refused, counted as rejected too).
-    fn fill(&self, m: &mut Metrics, bad_pose: u64) {
+    pub(crate) fn fill(&self, m: &mut Metrics, bad_pose: u64) {
         m.acquired = self.acquired.load(Ordering::Relaxed);
         m.accepted = self.accepted.load(Ordering::Relaxed);
         m.gated = self.gated.load(Ordering::Relaxed);
@@ -388,154 +463,4 @@ fn sync_loop(
             }
         }
     }
-}
-
-#[allow(clippy::too_many_arguments)]
-fn worker_loop(
-    cfg: EngineConfig,
-    mut recon: Reconstructor<u8>,
-    work: Receiver<TrackedFrame>,
-    commands: Receiver<Command>,
-    out: Arc<Mutex<Output>>,
-    stop: &AtomicBool,
-    sh: &Shared,
-    clock: Clock,
-    on_update: Box<dyn Fn() + Send>,
-    ready: Sender<()>,
-) -> WorkerResult {
-    let mut records: Vec<UpdateRecord> = Vec::new();
-    let mut settings = cfg.render.clone();
-    let mut renderer = IncrementalRenderer::new(settings.clone(), &volume_view(recon.buffer()));
-    let mut metrics = Metrics::default();
-    let mut paused = false;
-    let mut version = 0u64;
-    let mut bad_pose = 0u64;
-    let full = |r: &mut IncrementalRenderer, recon: &Reconstructor<u8>, m: &mut Metrics| {
-        let t0 = Instant::now();
-        r.full(&volume_view(recon.buffer()));
-        m.full_render_ms = t0.elapsed().as_secs_f64() * 1e3;
-    };
-    full(&mut renderer, &recon, &mut metrics);
-    let publish = |r: &IncrementalRenderer, m: &Metrics, version: &mut u64| {
-        *version += 1;
-        if let Ok(mut o) = out.lock() {
-            o.image = r.image_rgba8();
-            o.width = r.settings().camera.width;
-            o.height = r.settings().camera.height;
-            o.metrics = m.clone();
-            o.settings = Some(r.settings().clone());
-            o.version = *version;
-        }
-        on_update();
-    };
-    publish(&renderer, &metrics, &mut version);
-    let _ = ready.try_send(());
-    loop {
-        let mut rebuild = false;
-        for c in commands.try_iter() {
-            match c {
-                Command::Render(s) => {
-                    settings = *s;
-                    rebuild = true;
-                }
-                Command::Recon(p) => {
-                    if let Ok(r) = Reconstructor::new(*recon.grid(), *p) {
-                        recon = r;
-                        rebuild = true;
-                    }
-                }
-                Command::Pause(p) => paused = p,
-                Command::Reset => {
-                    recon.reset();
-                    rebuild = true;
-                }
-            }
-        }
-        if rebuild {
-            renderer = IncrementalRenderer::new(settings.clone(), &volume_view(recon.buffer()));
-            full(&mut renderer, &recon, &mut metrics);
-            publish(&renderer, &metrics, &mut version);
-        }
-        let first = match work.recv_timeout(Duration::from_millis(10)) {
-            Ok(f) => f,
-            Err(RecvTimeoutError::Timeout) => {
-                if stop.load(Ordering::Relaxed) && work.is_empty() {
-                    break;
-                }
-                continue;
-            }
-            Err(RecvTimeoutError::Disconnected) => break,
-        };
-        // Take everything that waits: one merged update.
-        let mut batch = vec![first];
-        batch.extend(work.try_iter());
-        if paused {
-            continue;
-        }
-        let t0 = Instant::now();
-        let mut voxels = VoxelBox::EMPTY;
-        let mut slabs = Vec::new();
-        let mut reach = 0f64;
-        let mut times = Vec::with_capacity(batch.len());
-        for f in &batch {
-            let frame = Frame {
-                number: f.number,
-                width: f.width,
-                height: f.height,
-                pixels: &f.pixels,
-                reference_from_image: f.reference_from_image,
-            };
-            match recon.insert(&frame) {
-                Ok(o) => {
-                    metrics.inserted += 1;
-                    times.push(f.arrived_secs);
-                    if let Some(d) = o.dirty {
-                        voxels = voxels.union(&d.voxels);
-                        slabs.push(d.slab);
-                        reach = reach.max(d.reach_mm);
-                    }
-                }
-                Err(e) => {
-                    tracing::warn!("frame {}: {e}", f.number);
-                    bad_pose += 1;
-                }
-            }
-        }
-        metrics.merged += batch.len().saturating_sub(1) as u64;
-        metrics.last_recon_ms = t0.elapsed().as_secs_f64() * 1e3;
-        if !slabs.is_empty() {
-            let change = VolumeChange { voxels, slabs, reach_mm: reach };
-            metrics.last = renderer.update(&volume_view(recon.buffer()), &change);
-        }
-        if !cfg.worker_delay.is_zero() {
-            std::thread::sleep(cfg.worker_delay);
-        }
-        metrics.updates += 1;
-        let now = clock.now_secs();
-        let latency: Vec<f64> = times.iter().map(|t| (now - t) * 1e3).collect();
-        for l in &latency {
-            if metrics.recent_latency_ms.len() == 256 {
-                metrics.recent_latency_ms.pop_front();
-            }
-            metrics.recent_latency_ms.push_back(*l);
-        }
-        if records.len() < 100_000 {
-            records.push(UpdateRecord {
-                frames: batch.iter().map(|f| f.number).collect(),
-                recon_ms: metrics.last_recon_ms,
-                stages: metrics.last,
-                total_ms: t0.elapsed().as_secs_f64() * 1e3,
-                latency_ms: latency,
-            });
-        }
-        sh.fill(&mut metrics, bad_pose);
-        if metrics.updates % 8 == 0 {
-            metrics.coverage = recon.buffer().coverage().fraction();
-        }
-        publish(&renderer, &metrics, &mut version);
-    }
-    sh.fill(&mut metrics, bad_pose);
-    metrics.coverage = recon.buffer().coverage().fraction();
-    publish(&renderer, &metrics, &mut version);
-    WorkerResult { recon, records }
 }

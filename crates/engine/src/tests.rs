@@ -123,3 +123,87 @@ fn slowed_worker_merges_and_loses_no_accepted_frame() {
     assert!(m.updates < m.inserted);
     assert_eq!(m.overflow, 0);
 }
+
+#[test]
+fn live_views_follow_the_volume() {
+    let cal = small_arm();
+    let scanner = ScannerModel { fps: 25.0, height: 90, ..ScannerModel::default() };
+    let clock = Clock::new();
+    let sim = SimConfig { sweep_period_secs: 6.0, scanner, ..SimConfig::default() };
+    let (sources, _rig) = start_sim(&cal, &sim, clock).expect("sim rig");
+    let engine =
+        Engine::start(config(&cal, &scanner, Duration::ZERO), sources, clock, Box::new(|| {})).expect("engine");
+    engine.send(Command::Overlay(true));
+    let wait = |what: &str, done: &dyn Fn(&Output) -> bool| {
+        let t0 = Instant::now();
+        while t0.elapsed().as_secs_f64() < 20.0 {
+            let o = engine.output();
+            if done(&o) {
+                return o;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        panic!("timed out waiting for {what}");
+    };
+    let o =
+        wait("frames and overlay", &|o| o.metrics.inserted >= 40 && o.overlay.is_some() && o.metrics.coverage > 0.0);
+    // The latest frame is the one last inserted, with its pose inside the grid's reach.
+    let f = o.frame.as_ref().expect("latest frame");
+    assert_eq!((f.width, f.height, f.pixels.len()), (96, 90, 96 * 90));
+    let g = o.grid.expect("grid");
+    let c = f.corners_mm()[0];
+    assert!((0..3).all(|a| c.get(a) > g.origin_mm.get(a) - 100.0), "{c:?}");
+    // Histogram: reached voxels only (partly covered, so fewer than all voxels).
+    let reached: u64 = o.histogram.iter().sum();
+    assert!(reached > 0 && reached < g.voxel_count() as u64, "{reached}");
+    // Overlay: half resolution; a partly swept volume is partly undersampled.
+    let ov = o.overlay.as_ref().expect("overlay");
+    assert_eq!((ov.width, ov.height), (32, 24));
+    assert!(ov.fraction.iter().any(|&v| v > 0) && ov.fraction.iter().any(|&v| v < 255));
+    // A snapshot is the whole volume.
+    let (tx, rx) = crossbeam_channel::bounded(1);
+    engine.send(Command::Snapshot(tx));
+    let snap = rx.recv_timeout(Duration::from_secs(20)).expect("snapshot");
+    assert_eq!(snap.values.len(), g.voxel_count());
+    assert!(snap.inserted >= 40 && snap.values.iter().any(|&v| v > 0));
+    // Regrid: a coarser grid over the same box, cleared.
+    let coarse = Grid::new(g.origin_mm, Vec3::new(3.0, 3.0, 3.0), g.dims.map(|d| d / 2 + 1)).expect("grid");
+    engine.send(Command::Regrid(Box::new(coarse)));
+    let o = wait("regrid", &|o| o.grid.is_some_and(|g| g.spacing_mm.x == 3.0));
+    assert_eq!(o.grid.map(|g| g.dims), Some(coarse.dims));
+    // Pause is reported back.
+    engine.send(Command::Pause(true));
+    wait("pause", &|o| o.paused);
+    let _ = engine.stop();
+}
+
+#[test]
+fn undersampling_overlay_extremes() {
+    let grid = Grid::new(Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 1.0, 1.0), [8, 8, 8]).expect("grid");
+    let mut buf = recon::ReconBuffer::<u8>::new(grid).expect("buffer");
+    let b = geom::Aabb { min: Vec3::new(0.0, 0.0, 0.0), max: Vec3::new(7.0, 7.0, 7.0) };
+    let cam = Camera::framing(&b, 16, 12);
+    // Nothing reached: every ray through the grid is fully undersampled; rays that miss are 0.
+    let empty = crate::overlay::undersampling(&cam, &buf, None, 1);
+    assert_eq!((empty.width, empty.height), (16, 12));
+    assert!(empty.fraction.iter().all(|&v| v == 0 || v == 255));
+    let hit = empty.fraction.iter().filter(|&&v| v == 255).count();
+    assert!(hit > 16 * 12 / 4, "{hit} of {} pixels see the grid", 16 * 12);
+    // Everything reached: nothing undersampled.
+    buf.acc.fill(256);
+    let full = crate::overlay::undersampling(&cam, &buf, None, 1);
+    assert!(full.fraction.iter().all(|&v| v == 0));
+    // Reached only by kernel tails counts as undersampled for the kernel method.
+    buf.weight = vec![0.01; grid.voxel_count()];
+    let weak = crate::overlay::undersampling(&cam, &buf, Some(crate::overlay::WEAK_WEIGHT), 1);
+    assert_eq!(weak.fraction, empty.fraction);
+    // Downscaled: ceil(16/3) x ceil(12/3).
+    let small = crate::overlay::undersampling(&cam, &buf, None, 3);
+    assert_eq!((small.width, small.height), (6, 4));
+    // Histogram counts reached voxels only.
+    buf.acc.fill(0);
+    buf.acc[0] = 1;
+    buf.values[0] = 77;
+    let h = crate::overlay::histogram(&buf);
+    assert_eq!((h[77], h.iter().sum::<u64>()), (1, 1));
+}
