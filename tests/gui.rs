@@ -1,13 +1,17 @@
 //! The real app in `egui_kittest` on a CPU wgpu adapter (Mesa lavapipe): it streams from
-//! the simulated scanner, the 3-D image changes as slices arrive, and the controls reach
-//! the worker.
+//! the simulated scanner, the 3-D image changes as slices arrive, the controls, the mouse
+//! (orbit, TF points) and the shortcuts reach the worker, the volume exports, and a replay
+//! of real PLUS data ends in a fixed window (snapshot).
 
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use echo3d::gui::EchoApp;
+use echo3d::gui::{EchoApp, StartOptions};
+use echo3d::live::SourceArg;
 use echo3d::render_cmd::ViewArgs;
+use eframe::egui;
 use egui_kittest::kittest::Queryable;
-use egui_kittest::Harness;
+use egui_kittest::{Harness, SnapshotOptions};
 
 fn wait_until(h: &mut Harness<'_, EchoApp>, secs: f64, mut done: impl FnMut(&EchoApp) -> bool) -> bool {
     let t0 = Instant::now();
@@ -21,14 +25,35 @@ fn wait_until(h: &mut Harness<'_, EchoApp>, secs: f64, mut done: impl FnMut(&Ech
     false
 }
 
-#[test]
-fn app_streams_and_applies_controls() {
+fn settings(a: &EchoApp) -> Option<&render::RenderSettings> {
+    a.output().settings.as_ref()
+}
+
+/// Drags with the primary button from `from` by `by` points, in small moves.
+fn drag(h: &mut Harness<'_, EchoApp>, from: egui::Pos2, by: egui::Vec2) {
+    h.hover_at(from);
+    h.step();
+    h.drag_at(from);
+    h.step();
+    for k in 1..=4 {
+        h.hover_at(from + by * (k as f32 / 4.0));
+        h.step();
+    }
+    h.drop_at(from + by);
+    h.step();
+}
+
+fn sim_app(size: [f32; 2]) -> Harness<'static, EchoApp> {
     let mut view = ViewArgs::parse_defaults();
     view.width = 96;
     view.height = 72;
-    let mut h =
-        Harness::builder().with_size([900.0, 640.0]).wgpu().build_eframe(|cc| EchoApp::new(&cc.egui_ctx, &view));
-    assert!(wait_until(&mut h, 30.0, |a| a.output().version >= 1), "the first (empty) image");
+    Harness::builder().with_size(size).wgpu().build_eframe(move |cc| EchoApp::new(&cc.egui_ctx, &view))
+}
+
+#[test]
+fn app_streams_and_applies_controls() {
+    let mut h = sim_app([1100.0, 800.0]);
+    assert!(wait_until(&mut h, 60.0, |a| a.output().version >= 1), "the first (empty) image");
     let empty = h.state().output().image.clone();
     assert!(wait_until(&mut h, 30.0, |a| a.output().metrics.inserted >= 5), "frames reach the volume");
     // The sweep starts in water at one end of the doll; the image changes once it is reached.
@@ -38,30 +63,112 @@ fn app_streams_and_applies_controls() {
     assert!(wait_until(&mut h, 30.0, |a| a.output().metrics.inserted >= n0 + 15 && a.output().image != before));
     let m = &h.state().output().metrics;
     assert!(m.acquired >= m.inserted && m.pose_samples > 0, "{m:?}");
+    assert!(h.state().output().frame.is_some(), "the live B-mode frame");
 
     h.get_by_label("MIP").click();
     assert!(
-        wait_until(&mut h, 30.0, |a| a
-            .output()
-            .settings
-            .as_ref()
-            .is_some_and(|s| s.mode == render::CompositeMode::Mip)),
+        wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Mip)),
         "the worker renders MIP"
     );
     h.get_by_label("Linear").click();
     assert!(
-        wait_until(&mut h, 30.0, |a| a
-            .output()
-            .settings
-            .as_ref()
-            .is_some_and(|s| s.cache == render::CacheKind::Linear)),
+        wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.cache == render::CacheKind::Linear)),
         "the worker switched to the linear cache"
     );
     h.get_by_label("D-buffer").click();
     h.get_by_label("Cyrus-Beck").click();
-    assert!(wait_until(&mut h, 30.0, |a| a
-        .output()
-        .settings
-        .as_ref()
-        .is_some_and(|s| s.clipping == render::Clipping::CyrusBeck)));
+    assert!(wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.clipping == render::Clipping::CyrusBeck)));
+    // Keyboard: 1 = over compositing.
+    h.key_press(egui::Key::Num1);
+    assert!(wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Over)));
+
+    // A TF point dragged up: the worker gets the new TF and the image changes.
+    let tf0 = settings(h.state()).expect("settings").tf.clone();
+    let img0 = h.state().output().image.clone();
+    let p = h.get_by_label("opacity point 2").rect().center();
+    drag(&mut h, p, egui::vec2(0.0, -40.0));
+    assert!(
+        wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.tf.opacity[2][1] > tf0.opacity[2][1] + 0.1)),
+        "the dragged opacity point reaches the worker"
+    );
+    assert!(wait_until(&mut h, 10.0, |a| a.output().image != img0), "a more opaque TF changes the image");
+
+    // Orbit: dragging the 3-D view turns the camera about its target; a full render follows.
+    let cam0 = settings(h.state()).expect("settings").camera;
+    let centre = egui::pos2(550.0, 400.0);
+    drag(&mut h, centre, egui::vec2(60.0, 0.0));
+    assert!(
+        wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.camera.eye != cam0.eye)),
+        "the worker renders the orbited view"
+    );
+    let cam1 = settings(h.state()).expect("settings").camera;
+    assert!((cam1.target - cam0.target).length() < 1e-9);
+    let (d0, d1) = ((cam0.eye - cam0.target).length(), (cam1.eye - cam1.target).length());
+    assert!((d0 - d1).abs() < 1e-6 * d0, "orbit keeps the distance: {d0} vs {d1}");
+
+    // Reconstruction method from its combo box: the worker restarts the volume with it.
+    h.get_by_label("method").click();
+    h.run_steps(3);
+    h.get_by_label("Octahedral kernel").click();
+    assert!(
+        wait_until(&mut h, 30.0, |a| a
+            .output()
+            .recon
+            .is_some_and(|p| matches!(p.method, recon::Method::Octahedral(_)))),
+        "the worker reconstructs with the octahedral kernel"
+    );
+
+    // Undersampling overlay (U) and pause (Space).
+    h.key_press(egui::Key::U);
+    assert!(wait_until(&mut h, 30.0, |a| a.output().overlay.is_some()), "overlay computed");
+    h.key_press(egui::Key::Space);
+    assert!(wait_until(&mut h, 30.0, |a| a.output().paused), "paused");
+
+    // Export: the worker's volume is written off the UI thread and reads back.
+    let path = std::env::temp_dir().join(format!("echo3d-gui-export-{}.nrrd", std::process::id()));
+    h.state_mut().export_volume(path.clone());
+    assert!(
+        wait_until(&mut h, 30.0, |a| a.message().is_some_and(|(m, err)| !err && m.contains("saved"))),
+        "export reported: {:?}",
+        h.state().message()
+    );
+    let vol = formats::read_image(&path).expect("exported volume reads back");
+    let g = h.state().output().grid.expect("grid");
+    assert_eq!(vol.dims, g.dims.to_vec());
+    let _ = std::fs::remove_file(&path);
+}
+
+fn data(rel: &str) -> PathBuf {
+    echo3d::data::data_dir().expect("../shared/data (or $ECHO3D_DATA)").join(rel)
+}
+
+#[test]
+fn replay_of_real_data_ends_in_a_fixed_window() {
+    let mut view = ViewArgs::parse_defaults();
+    view.width = 128;
+    view.height = 128;
+    let start = StartOptions {
+        source: SourceArg::Replay(data("plus/SpinePhantomFreehand.igs.mha")),
+        config: Some(data("plus/SpinePhantom_NN_MEAN.xml")),
+        view,
+        use_stored: false,
+    };
+    let mut h = Harness::builder()
+        .with_size([1000.0, 680.0])
+        .wgpu()
+        .build_eframe(move |cc| EchoApp::with_options(&cc.egui_ctx, start, None));
+    // All 21 frames of the sequence, then the coverage refreshed at the end.
+    assert!(
+        wait_until(&mut h, 60.0, |a| a.output().metrics.inserted == 21 && !a.is_starting()),
+        "{:?}",
+        h.state().output().metrics
+    );
+    assert!(wait_until(&mut h, 20.0, |a| a.output().metrics.coverage > 0.2));
+    h.run_steps(4);
+    // Timings (latency, rates, render times) differ from run to run: a few text lines may
+    // differ; everything else (volume, frame, histogram, layout) must match.
+    let opts = SnapshotOptions::new()
+        .output_path(concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/snapshots"))
+        .max_failed_pixels(6000);
+    h.snapshot_options("replay_spine_window", &opts);
 }

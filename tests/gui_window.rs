@@ -32,14 +32,23 @@ fn real_window_screenshot_shows_panels_and_volume() {
     let grey = panel.iter().filter(|p| p[0] > 15 && p[0] < 60 && p[0].abs_diff(p[2]) < 8).count();
     let text = panel.iter().filter(|p| p[0] > 120).count();
     assert!(grey > panel.len() / 2 && text > 0, "side panel: {grey} grey, {text} text of {}", panel.len());
-    // The 3-D view (right of the panel) holds a black background and a lit volume.
-    let view: Vec<[u8; 4]> = (0..h)
+    // The 3-D view (between the side panels) holds a black background and a lit volume.
+    let view: Vec<[u8; 4]> = (40..h - 40)
         .step_by(5)
-        .flat_map(|y| (300..w).step_by(5).map(move |x| (x, y)))
+        .flat_map(|y| (300..w - 310).step_by(5).map(move |x| (x, y)))
         .map(|(x, y)| img.get_pixel(x, y).0)
         .collect();
     let black = view.iter().filter(|p| p[0] < 8 && p[1] < 8 && p[2] < 8).count();
     let lit = view.iter().filter(|p| p[0] > 60).count();
     assert!(black > view.len() / 4 && lit > 20, "3-D view: {black} black, {lit} lit of {}", view.len());
+    // The right panel (B-mode frame, TF editor) is panel grey with some lighter pixels.
+    let right: Vec<[u8; 4]> = (0..h)
+        .step_by(7)
+        .flat_map(|y| (w - 280..w - 10).step_by(7).map(move |x| (x, y)))
+        .map(|(x, y)| img.get_pixel(x, y).0)
+        .collect();
+    let grey = right.iter().filter(|p| p[0] > 15 && p[0] < 60 && p[0].abs_diff(p[2]) < 8).count();
+    let light = right.iter().filter(|p| p[0] > 100).count();
+    assert!(grey > right.len() / 3 && light > 0, "right panel: {grey} grey, {light} light of {}", right.len());
     let _ = std::fs::remove_file(&out_png);
 }

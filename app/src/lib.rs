@@ -27,9 +27,13 @@ pub struct Cli {
 pub enum Command {
     /// The live GUI on the simulated scanner and virtual arm (the default).
     Gui {
-        /// Frame source (only `sim` so far).
-        #[arg(long, default_value = "sim")]
-        source: String,
+        /// Frame source: sim | serial:PATH (the tracking arm, with the simulated scanner) |
+        /// replay:FILE (a PLUS sequence, with --config).
+        #[arg(long, value_parser = live::parse_source, default_value = "sim")]
+        source: live::SourceArg,
+        /// PLUS config (for replay:FILE).
+        #[arg(long)]
+        config: Option<PathBuf>,
         /// Save the window as PNG after `--after-frames` slices, then exit.
         #[arg(long)]
         screenshot: Option<PathBuf>,
@@ -172,12 +176,19 @@ pub enum Command {
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        None => gui::run(render_cmd::ViewArgs::parse_defaults(), None),
-        Some(Command::Gui { source, screenshot, after_frames, view }) => {
-            if source != "sim" {
-                anyhow::bail!("gui --source {source}: only the simulated scanner (sim) is wired into the GUI so far");
+        None => {
+            let start = gui::StartOptions {
+                use_stored: true,
+                ..gui::StartOptions::sim(&render_cmd::ViewArgs::parse_defaults())
+            };
+            gui::run(start, None)
+        }
+        Some(Command::Gui { source, config, screenshot, after_frames, view }) => {
+            if matches!(source, live::SourceArg::Replay(_)) && config.is_none() {
+                anyhow::bail!("gui --source replay:FILE needs --config CFG.xml (the PLUS calibration)");
             }
-            gui::run(view, screenshot.map(|p| gui::Screenshot::new(p, after_frames)))
+            let start = gui::StartOptions { source, config, view, use_stored: false };
+            gui::run(start, screenshot.map(|p| gui::Screenshot::new(p, after_frames)))
         }
         Some(Command::Reconstruct { config, seq, out, method, threads, json }) => {
             let threads =

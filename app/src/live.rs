@@ -87,22 +87,132 @@ fn live_grid(cal: &ArmCalibration, scanner: &ScannerModel, spacing: f64) -> anyh
     Ok(Grid::new(b.min, Vec3::new(spacing, spacing, spacing), dims)?)
 }
 
-/// The engine on the simulated rig (virtual arm over a pty + simulated scanner), with a
-/// grid of `spacing_mm` over the sweep, as the GUI and `acquire --source sim` run it.
-pub fn start_sim_engine(
+/// What must stay alive while an engine runs on a source (the simulated rig's threads,
+/// the serial reader); dropping it stops them.
+#[derive(Default)]
+pub struct SourceGuard {
+    _rig: Option<engine::sim::SimRig>,
+    _serial: Option<StopOnDrop>,
+}
+
+/// A source opened, with the grid and reconstruction that suit it.
+pub struct OpenedSource {
+    /// Frames and poses for the engine.
+    pub sources: Sources,
+    /// Reconstruction grid (the sweep's box for live sources, PLUS's grid for replay).
+    pub grid: Grid,
+    /// Reconstruction settings.
+    pub recon: ReconParams,
+    /// ImageToProbe for tracked sources (identity for replay: frames carry their pose).
+    pub probe_from_image: Mat4,
+    /// Keeps the source's helper threads running.
+    pub guard: SourceGuard,
+}
+
+/// Opens `source`: the simulated rig, the simulated scanner with the arm at a serial path,
+/// a V4L2 device, or a PLUS sequence (with its `config`) replayed at recorded speed (or
+/// as fast as frames are taken with `max_speed`). `spacing_mm` sets live grids.
+pub fn open_source(
+    source: &SourceArg,
+    config: Option<&Path>,
+    spacing_mm: f64,
+    method: Option<MethodArg>,
+    max_speed: bool,
+    clock: Clock,
+) -> anyhow::Result<OpenedSource> {
+    let cal = ArmCalibration::default_arm();
+    let scanner = ScannerModel::default();
+    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
+    let live_recon = |m: Option<MethodArg>| live_recon_params(m, threads);
+    let mut guard = SourceGuard::default();
+    let (sources, grid, recon, probe_from_image) = match source {
+        SourceArg::Sim => {
+            let (sources, rig) = start_sim(&cal, &SimConfig::default(), clock)?;
+            guard._rig = Some(rig);
+            (sources, live_grid(&cal, &scanner, spacing_mm)?, live_recon(method), cal.probe_from_image())
+        }
+        SourceArg::V4l2 { device, arm } => {
+            #[cfg(feature = "v4l2")]
+            {
+                let (rx, serial) = read_arm(arm, &cal, clock)?;
+                guard._serial = Some(serial);
+                let frames = acquire::v4l2::V4l2Source::open(&device.to_string_lossy(), 640, 480, clock)?;
+                (
+                    Sources { frames: Box::new(frames), poses: Some(rx) },
+                    live_grid(&cal, &scanner, spacing_mm)?,
+                    live_recon(method),
+                    cal.probe_from_image(),
+                )
+            }
+            #[cfg(not(feature = "v4l2"))]
+            {
+                let _ = (device, arm);
+                bail!("this build has no V4L2 support: build with `--features v4l2` (needs libclang)")
+            }
+        }
+        SourceArg::Serial(path) => {
+            let (rx, serial) = read_arm(path, &cal, clock)?;
+            guard._serial = Some(serial);
+            let frames =
+                SimScanner::new(acquire::scanner::live_scene(), cal.clone(), default_sweep(12.0), clock, scanner);
+            (
+                Sources { frames: Box::new(frames), poses: Some(rx) },
+                live_grid(&cal, &scanner, spacing_mm)?,
+                live_recon(method),
+                cal.probe_from_image(),
+            )
+        }
+        SourceArg::Replay(file) => {
+            let cfg_path = config.context("replay:FILE needs --config CFG.xml (the ImageToProbe calibration)")?;
+            let config = PlusConfig::read(cfg_path)?;
+            let seq = formats::read_sequence(file)?;
+            if seq.element != formats::ElementType::U8 || seq.channels != 1 {
+                bail!("{}: only 8-bit single-channel frames are replayed", file.display());
+            }
+            let mut skips = SkipCounts::default();
+            let mut warnings = Vec::new();
+            let poses = frame_poses(&config, &seq, &mut skips, &mut warnings);
+            let grid = plus_grid(&config, &seq, &poses)?;
+            let n = seq.width * seq.height;
+            let t0 = seq.frames.first().and_then(|f| f.fields.timestamp_secs).unwrap_or(0.0);
+            let frames: Vec<RawFrame> = poses
+                .iter()
+                .enumerate()
+                .map(|(i, p)| RawFrame {
+                    index: p.index as u64,
+                    time_secs: seq.frames[i].fields.timestamp_secs.unwrap_or(t0 + i as f64 / 30.0) - t0,
+                    width: seq.width,
+                    height: seq.height,
+                    pixels: seq.pixels[i * n..(i + 1) * n].to_vec(),
+                    // No pose (invalid transform): sync rejects and counts it.
+                    reference_from_image: p.reference_from_image,
+                })
+                .collect();
+            (
+                Sources { frames: Box::new(ReplaySource::new(frames, clock, !max_speed)), poses: None },
+                grid,
+                recon_params(&config, method, threads),
+                Mat4::IDENTITY,
+            )
+        }
+    };
+    Ok(OpenedSource { sources, grid, recon, probe_from_image, guard })
+}
+
+/// Opens `source` and starts the engine on it with `view`'s render settings, as the GUI
+/// and `acquire` run it; `on_update` is called after every new image.
+pub fn start_engine(
+    source: &SourceArg,
+    config: Option<&Path>,
     spacing_mm: f64,
     method: Option<MethodArg>,
     view: &ViewArgs,
     on_update: Box<dyn Fn() + Send>,
-) -> anyhow::Result<(Engine, engine::sim::SimRig)> {
+) -> anyhow::Result<(Engine, SourceGuard)> {
     let clock = Clock::new();
-    let cal = ArmCalibration::default_arm();
-    let scanner = ScannerModel::default();
-    let (sources, rig) = start_sim(&cal, &SimConfig::default(), clock)?;
-    let grid = live_grid(&cal, &scanner, spacing_mm)?;
-    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
-    let config = live_engine_config(grid, live_recon_params(method, threads), view, cal.probe_from_image())?;
-    Ok((Engine::start(config, sources, clock, on_update)?, rig))
+    let opened = open_source(source, config, spacing_mm, method, false, clock)?;
+    let config = live_engine_config(opened.grid, opened.recon, view, opened.probe_from_image)?;
+    Ok((Engine::start(config, opened.sources, clock, on_update)?, opened.guard))
 }
 
 /// Engine settings for a live source: the grid, reconstruction, the view's render
@@ -188,84 +298,9 @@ impl Drop for StopOnDrop {
 /// `echo3d acquire`.
 pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
     let clock = Clock::new();
-    let cal = ArmCalibration::default_arm();
-    let scanner = ScannerModel::default();
-    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
-    let live_recon = |m: Option<MethodArg>| live_recon_params(m, threads);
-    let mut _rig = None;
-    let mut _serial = None;
-    let (sources, grid, recon, probe_from_image) = match &o.source {
-        SourceArg::Sim => {
-            let (sources, rig) = start_sim(&cal, &SimConfig::default(), clock)?;
-            _rig = Some(rig);
-            (sources, live_grid(&cal, &scanner, o.spacing_mm)?, live_recon(o.method), cal.probe_from_image())
-        }
-        SourceArg::V4l2 { device, arm } => {
-            #[cfg(feature = "v4l2")]
-            {
-                let (rx, serial) = read_arm(arm, &cal, clock)?;
-                _serial = Some(serial);
-                let frames = acquire::v4l2::V4l2Source::open(&device.to_string_lossy(), 640, 480, clock)?;
-                (
-                    Sources { frames: Box::new(frames), poses: Some(rx) },
-                    live_grid(&cal, &scanner, o.spacing_mm)?,
-                    live_recon(o.method),
-                    cal.probe_from_image(),
-                )
-            }
-            #[cfg(not(feature = "v4l2"))]
-            {
-                let _ = (device, arm);
-                bail!("this build has no V4L2 support: build with `--features v4l2` (needs libclang)")
-            }
-        }
-        SourceArg::Serial(path) => {
-            let (rx, serial) = read_arm(path, &cal, clock)?;
-            _serial = Some(serial);
-            let frames =
-                SimScanner::new(acquire::scanner::live_scene(), cal.clone(), default_sweep(12.0), clock, scanner);
-            (
-                Sources { frames: Box::new(frames), poses: Some(rx) },
-                live_grid(&cal, &scanner, o.spacing_mm)?,
-                live_recon(o.method),
-                cal.probe_from_image(),
-            )
-        }
-        SourceArg::Replay(file) => {
-            let cfg_path = o.config.context("replay:FILE needs --config CFG.xml (the ImageToProbe calibration)")?;
-            let config = PlusConfig::read(cfg_path)?;
-            let seq = formats::read_sequence(file)?;
-            if seq.element != formats::ElementType::U8 || seq.channels != 1 {
-                bail!("{}: only 8-bit single-channel frames are replayed", file.display());
-            }
-            let mut skips = SkipCounts::default();
-            let mut warnings = Vec::new();
-            let poses = frame_poses(&config, &seq, &mut skips, &mut warnings);
-            let grid = plus_grid(&config, &seq, &poses)?;
-            let n = seq.width * seq.height;
-            let t0 = seq.frames.first().and_then(|f| f.fields.timestamp_secs).unwrap_or(0.0);
-            let frames: Vec<RawFrame> = poses
-                .iter()
-                .enumerate()
-                .map(|(i, p)| RawFrame {
-                    index: p.index as u64,
-                    time_secs: seq.frames[i].fields.timestamp_secs.unwrap_or(t0 + i as f64 / 30.0) - t0,
-                    width: seq.width,
-                    height: seq.height,
-                    pixels: seq.pixels[i * n..(i + 1) * n].to_vec(),
-                    // No pose (invalid transform): sync rejects and counts it.
-                    reference_from_image: p.reference_from_image,
-                })
-                .collect();
-            let recon = recon_params(&config, o.method, threads);
-            (
-                Sources { frames: Box::new(ReplaySource::new(frames, clock, true)), poses: None },
-                grid,
-                recon,
-                Mat4::IDENTITY,
-            )
-        }
-    };
+    let opened = open_source(&o.source, o.config, o.spacing_mm, o.method, o.max_speed, clock)?;
+    let _guard = opened.guard;
+    let (sources, grid, recon, probe_from_image) = (opened.sources, opened.grid, opened.recon, opened.probe_from_image);
     let vol_dims = grid.dims;
     let config = live_engine_config(grid, recon, o.view, probe_from_image)?;
     let engine = Engine::start(config, sources, clock, Box::new(|| {}))?;

@@ -268,7 +268,7 @@ pub(crate) fn worker_loop(
             }));
         }
         sh.fill(&mut w.metrics, bad_pose);
-        if w.metrics.updates % REFRESH_EVERY == 0 {
+        if w.metrics.updates.is_multiple_of(REFRESH_EVERY) {
             w.refresh();
         }
         w.publish(false);

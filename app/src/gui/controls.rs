@@ -1,0 +1,435 @@
+//! The panels' widgets: menu bar (source, files, view toggles), status (counters, rates,
+//! latencies, coverage), renderer and reconstruction controls, the TF panel. Each change
+//! goes to the worker as one engine command.
+
+use eframe::egui;
+use engine::Command;
+use recon::{Grid, Method, OctahedralKernel, UpdatePolicy};
+use render::{CacheKind, Clipping, CompositeMode, Material, Shading, TransferFunction};
+
+use super::files::Purpose;
+use super::{EchoApp, PRESETS};
+use crate::live::SourceArg;
+
+/// Grid spacings offered, mm.
+const SPACINGS_MM: [f64; 6] = [0.5, 0.75, 1.0, 1.5, 2.0, 3.0];
+/// Image sizes offered (the longer side), pixels.
+const IMAGE_PX: [usize; 5] = [128, 192, 256, 384, 512];
+
+/// A slider's value is committed when the drag ends or it changed without a drag.
+fn committed(r: &egui::Response) -> bool {
+    r.drag_stopped() || (r.changed() && !r.dragged())
+}
+
+/// `g` over the same box at `spacing_mm` (the box grows to a whole number of voxels).
+pub fn regrid(g: &Grid, spacing_mm: f64) -> Result<Grid, recon::ReconError> {
+    let dims = [0, 1, 2].map(|a| {
+        let extent = (g.dims[a].max(1) - 1) as f64 * g.spacing_mm.get(a);
+        (extent / spacing_mm).ceil() as usize + 1
+    });
+    Grid::new(g.origin_mm, geom::Vec3::new(spacing_mm, spacing_mm, spacing_mm), dims)
+}
+
+fn percentile(v: &[f64], q: f64) -> f64 {
+    crate::render_cmd::percentile(v, q)
+}
+
+impl EchoApp {
+    pub(super) fn menu_bar(&mut self, ui: &mut egui::Ui) {
+        let ctx = ui.ctx().clone();
+        ui.horizontal(|ui| {
+            ui.menu_button("File", |ui| {
+                if ui.button("Replay a PLUS sequence...  (Ctrl+O)").clicked() {
+                    self.open_dialog(Purpose::ReplaySequence);
+                    ui.close();
+                }
+                if ui.button("Export volume (.mha / .nrrd)...  (Ctrl+E)").clicked() {
+                    self.open_dialog(Purpose::ExportVolume);
+                    ui.close();
+                }
+                if ui.button("Save 3-D view as PNG...  (Ctrl+S)").clicked() {
+                    self.open_dialog(Purpose::SavePng);
+                    ui.close();
+                }
+                ui.separator();
+                if ui.button("Load transfer function...").clicked() {
+                    self.open_dialog(Purpose::LoadTf);
+                    ui.close();
+                }
+                if ui.button("Save transfer function...").clicked() {
+                    self.open_dialog(Purpose::SaveTf);
+                    ui.close();
+                }
+            });
+            ui.menu_button("Source", |ui| {
+                if ui.button("Simulated scanner + virtual arm").clicked() {
+                    self.open(&ctx, SourceArg::Sim, None);
+                    ui.close();
+                }
+                ui.separator();
+                ui.label("Tracking arm on a serial port (simulated scanner):");
+                if ui.button("refresh port list").clicked() || self.serial_ports.is_empty() {
+                    self.serial_ports = serialport::available_ports()
+                        .map(|ps| ps.into_iter().map(|p| p.port_name).collect())
+                        .unwrap_or_default();
+                }
+                for p in self.serial_ports.clone() {
+                    if ui.selectable_label(self.serial_path == p, &p).clicked() {
+                        self.serial_path = p;
+                    }
+                }
+                ui.horizontal(|ui| {
+                    ui.label("port");
+                    ui.text_edit_singleline(&mut self.serial_path);
+                });
+                if ui.add_enabled(!self.serial_path.is_empty(), egui::Button::new("Connect")).clicked() {
+                    let path = std::path::PathBuf::from(self.serial_path.clone());
+                    self.open(&ctx, SourceArg::Serial(path), None);
+                    ui.close();
+                }
+                ui.separator();
+                if ui.button("Replay a PLUS sequence...").clicked() {
+                    self.open_dialog(Purpose::ReplaySequence);
+                    ui.close();
+                }
+            });
+            ui.menu_button("View", |ui| {
+                let mut overlay = self.prefs.overlay;
+                if ui.checkbox(&mut overlay, "Undersampling overlay  (U)").changed() {
+                    self.toggle_overlay();
+                }
+                ui.checkbox(&mut self.prefs.slice, "Probe slice in 3-D  (L)");
+                if ui.button("Home view  (H)").clicked() {
+                    self.home_view();
+                    ui.close();
+                }
+            });
+            ui.menu_button("Help", |ui| {
+                ui.label("Space: pause / resume    R: reset volume");
+                ui.label("1 / 2 / 3: over / additive / MIP");
+                ui.label("H: home view    U: undersampling    L: slice");
+                ui.label("Ctrl+S: PNG    Ctrl+E: export volume    Ctrl+O: replay");
+                ui.label("3-D view: drag orbit, right/shift-drag pan, wheel zoom");
+            });
+            ui.separator();
+            let source = match &self.start.source {
+                SourceArg::Sim => "simulated rig".to_string(),
+                SourceArg::Serial(p) => format!("arm on {}", p.display()),
+                SourceArg::Replay(p) => format!("replay {}", p.file_name().unwrap_or_default().to_string_lossy()),
+                SourceArg::V4l2 { device, .. } => format!("V4L2 {}", device.display()),
+            };
+            ui.label(format!("source: {source}"));
+            if self.starting.is_some() {
+                ui.spinner();
+            } else if self.engine.as_ref().is_some_and(|e| e.source_finished()) {
+                ui.label("(finished)");
+            }
+        });
+    }
+
+    pub(super) fn status_bar(&mut self, ui: &mut egui::Ui) {
+        ui.horizontal(|ui| {
+            match (&self.message, &self.output.error) {
+                (_, Some(e)) => {
+                    ui.colored_label(egui::Color32::LIGHT_RED, e);
+                }
+                (Some((m, true)), _) => {
+                    ui.colored_label(egui::Color32::LIGHT_RED, m);
+                }
+                (Some((m, false)), _) => {
+                    ui.label(m);
+                }
+                (None, None) => {
+                    ui.weak("ready");
+                }
+            };
+        });
+    }
+
+    pub(super) fn status(&self, ui: &mut egui::Ui) {
+        let m = &self.output.metrics;
+        ui.heading("Acquisition");
+        let (acq_rate, ins_rate) = match (self.rate.front(), self.rate.back()) {
+            (Some(a), Some(b)) if b.0 > a.0 => {
+                let dt = b.0.duration_since(a.0).as_secs_f64();
+                ((b.1 - a.1) as f64 / dt, (b.2 - a.2) as f64 / dt)
+            }
+            _ => (0.0, 0.0),
+        };
+        egui::Grid::new("counters").num_columns(2).show(ui, |ui| {
+            ui.label("rate");
+            ui.label(format!("{acq_rate:.1} frames/s in, {ins_rate:.1} inserted/s"));
+            ui.end_row();
+            for (k, v) in [
+                ("acquired", m.acquired),
+                ("accepted", m.accepted),
+                ("inserted", m.inserted),
+                ("gated", m.gated),
+                ("rejected", m.rejected),
+                ("merged", m.merged),
+                ("tracker samples", m.pose_samples),
+            ] {
+                ui.label(k);
+                ui.label(v.to_string());
+                ui.end_row();
+            }
+            let mut lat: Vec<f64> = m.recent_latency_ms.iter().copied().collect();
+            lat.sort_by(f64::total_cmp);
+            ui.label("latency p50 / p99");
+            ui.label(format!("{:.1} / {:.1} ms", percentile(&lat, 0.5), percentile(&lat, 0.99)));
+            ui.end_row();
+            ui.label("last update");
+            let s = m.last;
+            ui.label(format!(
+                "recon {:.1} + render {:.1} ms",
+                m.last_recon_ms,
+                s.shade_ms + s.clip_ms + s.sample_ms + s.composite_ms
+            ))
+            .on_hover_text(format!(
+                "shade {:.1}, clip {:.1}, sample {:.1}, composite {:.1} ms; {} rays",
+                s.shade_ms, s.clip_ms, s.sample_ms, s.composite_ms, s.rays
+            ));
+            ui.end_row();
+            ui.label("full render");
+            ui.label(format!("{:.0} ms", m.full_render_ms));
+            ui.end_row();
+            ui.label("coverage");
+            ui.label(format!("{:.1} %", 100.0 * m.coverage));
+            ui.end_row();
+        });
+        ui.horizontal(|ui| {
+            if ui.button(if self.paused { "Resume" } else { "Pause" }).on_hover_text("Space").clicked() {
+                self.send(Command::Pause(!self.paused));
+            }
+            if ui.button("Reset volume").on_hover_text("R").clicked() {
+                self.send(Command::Reset);
+            }
+        });
+    }
+
+    pub(super) fn render_controls(&mut self, ui: &mut egui::Ui) {
+        let Some(mut s) = self.render.clone() else { return };
+        ui.heading("Rendering");
+        ui.horizontal(|ui| {
+            ui.label("Compositing");
+            ui.selectable_value(&mut s.mode, CompositeMode::Over, "Over");
+            ui.selectable_value(&mut s.mode, CompositeMode::Additive, "Additive");
+            ui.selectable_value(&mut s.mode, CompositeMode::Mip, "MIP");
+        });
+        ui.horizontal(|ui| {
+            ui.label("Shading");
+            ui.selectable_value(&mut s.shading, Shading::Value, "Value LUT");
+            if ui.selectable_label(matches!(s.shading, Shading::Phong(_)), "Phong").clicked() {
+                s.shading = Shading::Phong(Material::default());
+            }
+        });
+        if let Shading::Phong(m) = &mut s.shading {
+            let mut mat = *m;
+            let mut done = false;
+            for (v, name, hi) in [
+                (&mut mat.ambient, "ambient", 1.0),
+                (&mut mat.diffuse, "diffuse", 1.0),
+                (&mut mat.specular, "specular", 1.0),
+                (&mut mat.power, "shininess", 128.0),
+            ] {
+                done |= committed(&ui.add(egui::Slider::new(v, 0.0..=hi).text(name)));
+            }
+            if done {
+                *m = mat;
+            }
+        }
+        ui.horizontal(|ui| {
+            ui.label("Ray cache");
+            ui.selectable_value(&mut s.cache, CacheKind::Linear, "Linear");
+            if ui.selectable_label(matches!(s.cache, CacheKind::Hierarchical { .. }), "Hierarchical").clicked() {
+                s.cache = CacheKind::Hierarchical { arity: 4 };
+            }
+        });
+        if let CacheKind::Hierarchical { arity } = &mut s.cache {
+            let mut a = *arity;
+            if committed(&ui.add(egui::Slider::new(&mut a, 2..=16).text("arity"))) {
+                *arity = a;
+            }
+        }
+        ui.horizontal(|ui| {
+            ui.label("Clipping");
+            ui.selectable_value(&mut s.clipping, Clipping::None, "None");
+            ui.selectable_value(&mut s.clipping, Clipping::CyrusBeck, "Cyrus-Beck");
+            ui.selectable_value(&mut s.clipping, Clipping::DBuffer, "D-buffer");
+        });
+        let mut step = s.step_voxels;
+        if committed(&ui.add(egui::Slider::new(&mut step, 0.25..=4.0).logarithmic(true).text("ray step (voxels)"))) {
+            s.step_voxels = step;
+        }
+        let (w, h) = (s.camera.width, s.camera.height);
+        let long = w.max(h);
+        egui::ComboBox::from_label("image size").selected_text(format!("{w} x {h}")).show_ui(ui, |ui| {
+            for n in IMAGE_PX {
+                if ui.selectable_label(long == n, format!("{n} px")).clicked() && n != long {
+                    s.camera.width = (w * n).div_ceil(long).max(1);
+                    s.camera.height = (h * n).div_ceil(long).max(1);
+                }
+            }
+        });
+        if Some(&s) != self.render.as_ref() {
+            self.set_render(s);
+        }
+    }
+
+    pub(super) fn tf_panel(&mut self, ui: &mut egui::Ui) {
+        let Some(mut s) = self.render.clone() else { return };
+        ui.heading("Transfer function");
+        let mut preset = self.preset;
+        let name = preset.map(|i| PRESETS[i].0).unwrap_or("custom");
+        egui::ComboBox::from_label("preset").selected_text(name).show_ui(ui, |ui| {
+            for (i, (name, _)) in PRESETS.iter().enumerate() {
+                ui.selectable_value(&mut preset, Some(i), *name);
+            }
+        });
+        if preset != self.preset {
+            if let Some(i) = preset {
+                match TransferFunction::from_json(PRESETS[i].1, PRESETS[i].0) {
+                    Ok(tf) => s.tf = tf,
+                    Err(e) => self.message = Some((format!("{e}"), true)),
+                }
+            }
+            self.preset = preset;
+        }
+        let histogram = self.output.histogram.clone();
+        if self.tf_editor.show(ui, &mut s.tf, &histogram) {
+            self.preset = None;
+        }
+        ui.horizontal(|ui| {
+            if ui.button("Load...").clicked() {
+                self.open_dialog(Purpose::LoadTf);
+            }
+            if ui.button("Save...").clicked() {
+                self.open_dialog(Purpose::SaveTf);
+            }
+        });
+        if s.tf.validate().is_ok() && Some(&s) != self.render.as_ref() {
+            self.set_render(s);
+        }
+    }
+
+    pub(super) fn recon_controls(&mut self, ui: &mut egui::Ui) {
+        let Some(mut p) = self.recon else { return };
+        let before = p;
+        ui.heading("Reconstruction");
+        let name = |m: &Method| match m {
+            Method::Backward { .. } => "Backward mapping",
+            Method::Octahedral(_) => "Octahedral kernel",
+            Method::Plus(pp) => match pp.interpolation {
+                recon::Interpolation::NearestNeighbor => "PLUS nearest",
+                recon::Interpolation::Linear => "PLUS linear",
+            },
+        };
+        // Switching between PLUS's two interpolations keeps the rest of its settings.
+        let plus = if let Method::Plus(pp) = p.method { pp } else { recon::PlusPaste::default() };
+        egui::ComboBox::from_label("method").selected_text(name(&p.method)).show_ui(ui, |ui| {
+            let choices = [
+                Method::Backward { max_gap_mm: 10.0 },
+                Method::Octahedral(OctahedralKernel::default()),
+                Method::Plus(recon::PlusPaste { interpolation: recon::Interpolation::NearestNeighbor, ..plus }),
+                Method::Plus(recon::PlusPaste { interpolation: recon::Interpolation::Linear, ..plus }),
+            ];
+            for c in choices {
+                if ui.selectable_label(name(&p.method) == name(&c), name(&c)).clicked() && name(&p.method) != name(&c) {
+                    p.method = c;
+                }
+            }
+        });
+        match &mut p.method {
+            Method::Backward { max_gap_mm } => {
+                let mut g = *max_gap_mm;
+                if committed(&ui.add(egui::Slider::new(&mut g, 1.0..=40.0).text("max gap (mm)"))) {
+                    *max_gap_mm = g;
+                }
+            }
+            Method::Octahedral(k) => {
+                let mut size = k.size_mm;
+                let mut done = false;
+                for (v, axis) in size.iter_mut().zip(["lateral", "axial", "elevation"]) {
+                    done |= committed(&ui.add(egui::Slider::new(v, 0.5..=12.0).text(format!("kernel {axis} (mm)"))));
+                }
+                if done {
+                    k.size_mm = size;
+                }
+            }
+            Method::Plus(pp) => {
+                ui.horizontal(|ui| {
+                    ui.label("compounding");
+                    for (c, n) in [
+                        (recon::Compounding::Latest, "Latest"),
+                        (recon::Compounding::Mean, "Mean"),
+                        (recon::Compounding::Maximum, "Maximum"),
+                    ] {
+                        ui.selectable_value(&mut pp.compounding, c, n);
+                    }
+                });
+            }
+        }
+        if !matches!(p.method, Method::Plus(_)) {
+            ui.horizontal(|ui| {
+                ui.label("update");
+                let wa = matches!(p.policy, UpdatePolicy::WeightedAverage { .. });
+                if ui.selectable_label(wa, "Weighted average").clicked() && !wa {
+                    p.policy = UpdatePolicy::WeightedAverage { half_life_frames: 64.0 };
+                }
+                if ui.selectable_label(!wa, "Complete replace").clicked() && wa {
+                    p.policy = UpdatePolicy::CompleteReplace { stale_after_frames: 30 };
+                }
+            });
+            match &mut p.policy {
+                UpdatePolicy::WeightedAverage { half_life_frames } => {
+                    let mut v = *half_life_frames;
+                    let r =
+                        ui.add(egui::Slider::new(&mut v, 1.0..=10_000.0).logarithmic(true).text("half-life (frames)"));
+                    if committed(&r) {
+                        *half_life_frames = v;
+                    }
+                }
+                UpdatePolicy::CompleteReplace { stale_after_frames } => {
+                    let mut v = *stale_after_frames;
+                    if committed(
+                        &ui.add(egui::Slider::new(&mut v, 1..=10_000).logarithmic(true).text("stale after (frames)")),
+                    ) {
+                        *stale_after_frames = v;
+                    }
+                }
+            }
+        }
+        if p != before {
+            self.recon = Some(p);
+            self.send(Command::Recon(Box::new(p)));
+        }
+        if let Some(g) = self.output.grid {
+            let cur = g.spacing_mm.x;
+            egui::ComboBox::from_label("spacing").selected_text(format!("{cur} mm")).show_ui(ui, |ui| {
+                for sp in SPACINGS_MM {
+                    if ui.selectable_label((cur - sp).abs() < 1e-9, format!("{sp} mm")).clicked()
+                        && (cur - sp).abs() > 1e-9
+                    {
+                        match regrid(&g, sp) {
+                            Ok(ng) => {
+                                self.send(Command::Regrid(Box::new(ng)));
+                                self.prefs.spacing_mm = sp;
+                            }
+                            Err(e) => self.message = Some((format!("spacing {sp} mm: {e}"), true)),
+                        }
+                    }
+                }
+            });
+            ui.label(format!(
+                "grid {} x {} x {} = {:.1} M voxels",
+                g.dims[0],
+                g.dims[1],
+                g.dims[2],
+                g.voxel_count() as f64 / 1e6
+            ));
+        }
+        if matches!(p.method, Method::Octahedral(_)) {
+            ui.weak("the kernel does not keep up with 30 frames/s on 2 cores; frames are merged");
+        }
+    }
+}

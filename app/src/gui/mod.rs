@@ -1,0 +1,623 @@
+//! The live desktop app (egui/eframe on wgpu): the engine on a source (simulated rig by
+//! default, a serial arm, or a PLUS replay), the 3-D view updating as slices arrive (orbit /
+//! zoom / pan; a view change is a full render), the live B-mode frame and the probe's slice,
+//! every renderer and reconstruction setting applied live through the engine's command
+//! enum, the transfer-function editor over the histogram, exports, and the acquisition
+//! counters. The UI thread only reads the engine's latest output and sends commands; all
+//! heavy work stays on the worker and on named helper threads.
+
+mod controls;
+pub mod files;
+pub mod prefs;
+pub mod tf_editor;
+pub mod view3d;
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use crossbeam_channel::{bounded, Receiver};
+use eframe::egui;
+use engine::{Command, Engine, Output, VolumeSnapshot};
+use recon::ReconParams;
+use render::{CompositeMode, RenderSettings};
+
+use crate::live::{SourceArg, SourceGuard};
+use crate::pipeline::MethodArg;
+use crate::render_cmd::ViewArgs;
+use files::{FileDialog, Pending, Purpose};
+use prefs::Prefs;
+use tf_editor::TfEditor;
+use view3d::{ViewOptions, ViewTextures};
+
+/// Transfer-function presets shipped in `assets/tf`.
+const PRESETS: [(&str, &str); 3] = [
+    ("B-mode", include_str!("../../../assets/tf/bmode.json")),
+    ("MIP grey", include_str!("../../../assets/tf/mip-gray.json")),
+    ("X-ray", include_str!("../../../assets/tf/xray.json")),
+];
+
+/// Where the app takes frames from, and how it starts.
+#[derive(Clone, Debug)]
+pub struct StartOptions {
+    /// The source.
+    pub source: SourceArg,
+    /// PLUS config (replay).
+    pub config: Option<PathBuf>,
+    /// Camera and renderer at start.
+    pub view: ViewArgs,
+    /// Apply the settings stored by the last run (plain `echo3d`; `echo3d gui` starts from
+    /// its flags).
+    pub use_stored: bool,
+}
+
+impl StartOptions {
+    /// The simulated rig with `view`.
+    pub fn sim(view: &ViewArgs) -> Self {
+        StartOptions { source: SourceArg::Sim, config: None, view: view.clone(), use_stored: false }
+    }
+}
+
+type Started = anyhow::Result<(Engine, SourceGuard)>;
+
+/// The app.
+pub struct EchoApp {
+    engine: Option<Engine>,
+    guard: Option<SourceGuard>,
+    starting: Option<Receiver<Started>>,
+    start: StartOptions,
+    tex: ViewTextures,
+    output: Output,
+    /// The render settings the UI wants (sent when the worker has caught up).
+    render: Option<RenderSettings>,
+    render_dirty: bool,
+    last_sent: Option<(RenderSettings, Instant)>,
+    /// The reconstruction settings the UI edits.
+    recon: Option<ReconParams>,
+    prefs: Prefs,
+    stored_pending: bool,
+    tf_editor: TfEditor,
+    preset: Option<usize>,
+    paused: bool,
+    error: Option<String>,
+    message: Option<(String, bool)>,
+    dialog: Option<FileDialog>,
+    replay_seq: Option<PathBuf>,
+    pending: Vec<Pending>,
+    snapshot: Option<(PathBuf, Receiver<VolumeSnapshot>)>,
+    serial_path: String,
+    serial_ports: Vec<String>,
+    rate: VecDeque<(Instant, u64, u64)>,
+    screenshot: Option<Screenshot>,
+}
+
+/// `--screenshot OUT.png --after-frames N`: save the window after N inserted slices, exit.
+#[derive(Clone, Debug)]
+pub struct Screenshot {
+    /// Where the PNG goes.
+    pub path: PathBuf,
+    /// Slices to wait for.
+    pub after_frames: u64,
+    requested: bool,
+}
+
+impl Screenshot {
+    /// A screenshot request.
+    pub fn new(path: PathBuf, after_frames: u64) -> Self {
+        Screenshot { path, after_frames, requested: false }
+    }
+}
+
+fn save_window_png(path: &std::path::Path, image: &egui::ColorImage) -> anyhow::Result<()> {
+    let rgba: Vec<u8> = image.pixels.iter().flat_map(|c| c.to_array()).collect();
+    image::save_buffer(path, &rgba, image.size[0] as u32, image.size[1] as u32, image::ColorType::Rgba8)?;
+    Ok(())
+}
+
+fn method_arg(name: &str) -> Option<MethodArg> {
+    match name {
+        "octahedral" => Some(MethodArg::Octahedral),
+        "nn" => Some(MethodArg::Nn),
+        "linear" => Some(MethodArg::Linear),
+        "backward" => Some(MethodArg::Backward),
+        _ => None,
+    }
+}
+
+impl EchoApp {
+    /// The app on the simulated rig with `view` (what the tests build).
+    pub fn new(ctx: &egui::Context, view: &ViewArgs) -> Self {
+        Self::with_options(ctx, StartOptions::sim(view), None)
+    }
+
+    /// The app on `start`'s source; `storage` holds the settings of the last run.
+    pub fn with_options(ctx: &egui::Context, start: StartOptions, storage: Option<&dyn eframe::Storage>) -> Self {
+        let prefs = match storage.and_then(|s| s.get_string(prefs::KEY)) {
+            Some(text) if start.use_stored => Prefs::from_json(&text),
+            _ => Prefs::default(),
+        };
+        let mut app = EchoApp {
+            engine: None,
+            guard: None,
+            starting: None,
+            stored_pending: start.use_stored,
+            start: start.clone(),
+            tex: ViewTextures::default(),
+            output: Output::default(),
+            render: None,
+            render_dirty: false,
+            last_sent: None,
+            recon: None,
+            prefs,
+            tf_editor: TfEditor::default(),
+            preset: Some(0),
+            paused: false,
+            error: None,
+            message: None,
+            dialog: None,
+            replay_seq: None,
+            pending: Vec::new(),
+            snapshot: None,
+            serial_path: String::new(),
+            serial_ports: Vec::new(),
+            rate: VecDeque::new(),
+            screenshot: None,
+        };
+        app.open(ctx, start.source, start.config);
+        app
+    }
+
+    /// Asks for a screenshot after `after_frames` inserted slices (then the app closes).
+    pub fn with_screenshot(mut self, shot: Option<Screenshot>) -> Self {
+        self.screenshot = shot;
+        self
+    }
+
+    /// The latest engine output the UI has taken.
+    pub fn output(&self) -> &Output {
+        &self.output
+    }
+
+    /// The render settings the UI wants (after the engine's first image).
+    pub fn applied_settings(&self) -> Option<&RenderSettings> {
+        self.render.as_ref()
+    }
+
+    /// The last status line (`true` = an error).
+    pub fn message(&self) -> Option<&(String, bool)> {
+        self.message.as_ref()
+    }
+
+    /// True while a source is being opened.
+    pub fn is_starting(&self) -> bool {
+        self.starting.is_some()
+    }
+
+    /// Opens `source` on a helper thread (the old engine is stopped there too), so the UI
+    /// never waits for a file to load or a port to open.
+    fn open(&mut self, ctx: &egui::Context, source: SourceArg, config: Option<PathBuf>) {
+        let old = (self.engine.take(), self.guard.take());
+        let live = !matches!(source, SourceArg::Replay(_));
+        let method = if live { method_arg(&self.prefs.method) } else { None };
+        let spacing = if live { self.prefs.spacing_mm } else { 1.0 };
+        let view = self.start.view.clone();
+        self.start.source = source.clone();
+        self.start.config = config.clone();
+        let (tx, rx) = bounded(1);
+        let repaint = ctx.clone();
+        let spawned = std::thread::Builder::new().name("engine-start".into()).spawn(move || {
+            drop(old);
+            let wake = repaint.clone();
+            let started = crate::live::start_engine(
+                &source,
+                config.as_deref(),
+                spacing,
+                method,
+                &view,
+                Box::new(move || wake.request_repaint()),
+            );
+            let _ = tx.send(started);
+            repaint.request_repaint();
+        });
+        match spawned {
+            Ok(_) => self.starting = Some(rx),
+            Err(e) => self.error = Some(format!("starting thread engine-start: {e}")),
+        }
+        self.output = Output::default();
+        self.tex = ViewTextures::default();
+        self.render = None;
+        self.recon = None;
+        self.last_sent = None;
+        self.render_dirty = false;
+        self.paused = false;
+        self.rate.clear();
+    }
+
+    fn send(&self, c: Command) {
+        if let Some(e) = &self.engine {
+            e.send(c);
+        }
+    }
+
+    /// Takes a started engine, the newest image, finished writes.
+    fn drain(&mut self, ctx: &egui::Context) {
+        if let Some(rx) = &self.starting {
+            if let Ok(started) = rx.try_recv() {
+                self.starting = None;
+                match started {
+                    Ok((engine, guard)) => {
+                        self.engine = Some(engine);
+                        self.guard = Some(guard);
+                        self.error = None;
+                    }
+                    Err(e) => self.error = Some(format!("{e:#}")),
+                }
+            }
+        }
+        let mut waiting = Vec::new();
+        for rx in self.pending.drain(..) {
+            match rx.try_recv() {
+                Ok(Ok(m)) => self.message = Some((m, false)),
+                Ok(Err(e)) => self.message = Some((e, true)),
+                Err(crossbeam_channel::TryRecvError::Empty) => waiting.push(rx),
+                Err(crossbeam_channel::TryRecvError::Disconnected) => {}
+            }
+        }
+        self.pending = waiting;
+        if let Some((path, rx)) = &self.snapshot {
+            if let Ok(snap) = rx.try_recv() {
+                self.pending.push(files::export_volume(path.clone(), snap));
+                self.snapshot = None;
+            }
+        }
+        let Some(engine) = &self.engine else { return };
+        // Clone the output only when the worker published a new one.
+        let Some(out) = engine.output_if_newer(self.output.version) else { return };
+        if out.width > 0 && out.version != 0 && !out.image.is_empty() {
+            self.tex.set_volume(ctx, &out);
+        }
+        let now = Instant::now();
+        self.rate.push_back((now, out.metrics.acquired, out.metrics.inserted));
+        while self.rate.front().is_some_and(|(t, _, _)| now.duration_since(*t) > Duration::from_secs(2)) {
+            self.rate.pop_front();
+        }
+        self.output = out;
+        if self.render.is_none() {
+            self.render = self.output.settings.clone();
+        }
+        if self.recon.is_none() {
+            self.recon = self.output.recon;
+        }
+        if self.stored_pending && self.output.settings.is_some() {
+            self.stored_pending = false;
+            self.apply_stored();
+        }
+    }
+
+    /// The stored settings of the last run, applied once the engine runs.
+    fn apply_stored(&mut self) {
+        if let Some(s) = &self.render {
+            let wanted = self.prefs.apply_render(s);
+            if &wanted != s {
+                self.render = Some(wanted);
+                self.render_dirty = true;
+            }
+        }
+        if self.prefs.overlay {
+            self.send(Command::Overlay(true));
+        }
+        if !matches!(self.start.source, SourceArg::Replay(_)) {
+            if let Some(p) = self.recon {
+                let wanted = self.prefs.apply_recon(&p);
+                if wanted != p {
+                    self.recon = Some(wanted);
+                    self.send(Command::Recon(Box::new(wanted)));
+                }
+            }
+        }
+    }
+
+    /// Sends the wanted render settings once the worker has caught up with the last ones
+    /// (a drag produces many views; only the newest is rendered).
+    fn flush_render(&mut self) {
+        if !self.render_dirty {
+            return;
+        }
+        let Some(s) = self.render.clone() else { return };
+        let caught_up = match &self.last_sent {
+            None => true,
+            Some((sent, t)) => {
+                (self.output.settings.as_ref() == Some(sent) && !self.output.rendering)
+                    || t.elapsed() > Duration::from_secs(2)
+            }
+        };
+        if caught_up && self.engine.is_some() {
+            self.send(Command::Render(Box::new(s.clone())));
+            self.last_sent = Some((s, Instant::now()));
+            self.render_dirty = false;
+        }
+    }
+
+    fn rendering(&self) -> bool {
+        self.output.rendering
+            || self.render_dirty
+            || self.last_sent.as_ref().is_some_and(|(s, _)| self.output.settings.as_ref() != Some(s))
+    }
+
+    fn set_render(&mut self, s: RenderSettings) {
+        if self.render.as_ref() != Some(&s) {
+            self.render = Some(s);
+            self.render_dirty = true;
+        }
+    }
+
+    fn toggle_pause(&mut self) {
+        self.paused = !self.paused;
+        self.send(Command::Pause(self.paused));
+    }
+
+    fn reset_volume(&mut self) {
+        self.send(Command::Reset);
+        self.message = Some(("volume cleared".into(), false));
+    }
+
+    fn home_view(&mut self) {
+        if let (Some(s), Some(g)) = (self.render.clone(), self.output.grid) {
+            let mut s2 = s;
+            s2.camera = view3d::home(&s2.camera, &g);
+            self.set_render(s2);
+        }
+    }
+
+    fn toggle_overlay(&mut self) {
+        self.prefs.overlay = !self.prefs.overlay;
+        self.send(Command::Overlay(self.prefs.overlay));
+    }
+
+    fn folder(&self) -> PathBuf {
+        self.prefs.folder.clone().or_else(|| std::env::current_dir().ok()).unwrap_or_else(|| PathBuf::from("."))
+    }
+
+    fn open_dialog(&mut self, purpose: Purpose) {
+        let name = match purpose {
+            Purpose::ExportVolume => "echo3d-volume.mha".to_string(),
+            Purpose::SavePng => "echo3d-view.png".to_string(),
+            Purpose::SaveTf => "transfer-function.json".to_string(),
+            _ => String::new(),
+        };
+        self.dialog = Some(FileDialog::new(purpose, self.folder(), &name));
+    }
+
+    /// Asks the worker for the volume, then writes it on a helper thread.
+    pub fn export_volume(&mut self, path: PathBuf) {
+        let (tx, rx) = bounded(1);
+        self.send(Command::Snapshot(tx));
+        self.snapshot = Some((path, rx));
+    }
+
+    /// Saves the 3-D view (the rendered image, at its resolution) as PNG.
+    pub fn save_view_png(&mut self, path: PathBuf) {
+        let o = &self.output;
+        if o.width == 0 {
+            self.message = Some(("no image to save yet".into(), true));
+            return;
+        }
+        self.pending.push(files::save_png(path, o.width, o.height, o.image.clone()));
+    }
+
+    fn chosen(&mut self, ctx: &egui::Context, purpose: Purpose, path: PathBuf) {
+        if let Some(dir) = path.parent() {
+            self.prefs.folder = Some(dir.to_path_buf());
+        }
+        match purpose {
+            Purpose::ReplaySequence => {
+                self.replay_seq = Some(path);
+                self.open_dialog(Purpose::ReplayConfig);
+            }
+            Purpose::ReplayConfig => {
+                if let Some(seq) = self.replay_seq.take() {
+                    self.message = Some((format!("replaying {}", seq.display()), false));
+                    self.open(ctx, SourceArg::Replay(seq), Some(path));
+                }
+            }
+            Purpose::LoadTf => match files::load_tf(&path) {
+                Ok(tf) => {
+                    if let Some(mut s) = self.render.clone() {
+                        s.tf = tf;
+                        self.preset = None;
+                        self.set_render(s);
+                        self.message = Some((format!("transfer function loaded from {}", path.display()), false));
+                    }
+                }
+                Err(e) => self.message = Some((format!("{e:#}"), true)),
+            },
+            Purpose::SaveTf => {
+                if let Some(s) = &self.render {
+                    self.pending.push(files::save_tf(path, s.tf.clone()));
+                }
+            }
+            Purpose::ExportVolume => self.export_volume(path),
+            Purpose::SavePng => self.save_view_png(path),
+        }
+    }
+
+    /// Keyboard shortcuts (not while a text field has the keyboard).
+    fn shortcuts(&mut self, ctx: &egui::Context) {
+        use egui::{Key, Modifiers};
+        let typing = ctx.egui_wants_keyboard_input();
+        let pressed = |m: Modifiers, k: Key| ctx.input_mut(|i| i.consume_key(m, k));
+        if pressed(Modifiers::COMMAND, Key::S) {
+            self.open_dialog(Purpose::SavePng);
+        }
+        if pressed(Modifiers::COMMAND, Key::E) {
+            self.open_dialog(Purpose::ExportVolume);
+        }
+        if pressed(Modifiers::COMMAND, Key::O) {
+            self.open_dialog(Purpose::ReplaySequence);
+        }
+        if typing {
+            return;
+        }
+        let pressed = |k: Key| ctx.input_mut(|i| i.consume_key(Modifiers::NONE, k));
+        if pressed(Key::Space) {
+            self.toggle_pause();
+        }
+        if pressed(Key::R) {
+            self.reset_volume();
+        }
+        if pressed(Key::H) || pressed(Key::Home) {
+            self.home_view();
+        }
+        if pressed(Key::U) {
+            self.toggle_overlay();
+        }
+        if pressed(Key::L) {
+            self.prefs.slice = !self.prefs.slice;
+        }
+        for (k, mode) in
+            [(Key::Num1, CompositeMode::Over), (Key::Num2, CompositeMode::Additive), (Key::Num3, CompositeMode::Mip)]
+        {
+            if pressed(k) {
+                if let Some(mut s) = self.render.clone() {
+                    s.mode = mode;
+                    self.set_render(s);
+                }
+            }
+        }
+    }
+
+    fn take_screenshot(&mut self, ctx: &egui::Context) {
+        let rendering = self.rendering();
+        let Some(shot) = &mut self.screenshot else { return };
+        if shot.requested || self.output.metrics.inserted < shot.after_frames || rendering {
+            return;
+        }
+        shot.requested = true;
+        let (path, c) = (shot.path.clone(), ctx.clone());
+        ctx.request_screenshot(move |image| {
+            match save_window_png(&path, &image) {
+                Ok(()) => eprintln!("screenshot saved to {}", path.display()),
+                Err(e) => eprintln!("error: screenshot {}: {e:#}", path.display()),
+            }
+            c.send_viewport_cmd(egui::ViewportCommand::Close);
+        });
+    }
+
+    fn view_input(&mut self, input: view3d::ViewInput) {
+        let Some(mut s) = self.render.clone() else { return };
+        if input.home {
+            self.home_view();
+            return;
+        }
+        let mut cam = s.camera;
+        if input.orbit_deg != (0.0, 0.0) {
+            cam = view3d::orbit(&cam, input.orbit_deg.0, input.orbit_deg.1);
+        }
+        if input.pan_px != (0.0, 0.0) {
+            cam = view3d::pan(&cam, input.pan_px.0, input.pan_px.1);
+        }
+        if input.zoom != 1.0 {
+            cam = view3d::zoom(&cam, input.zoom);
+        }
+        if cam != s.camera {
+            s.camera = cam;
+            self.set_render(s);
+        }
+    }
+}
+
+impl eframe::App for EchoApp {
+    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        let ctx = ui.ctx().clone();
+        self.drain(&ctx);
+        self.shortcuts(&ctx);
+        self.take_screenshot(&ctx);
+        egui::Panel::top("menu").show(ui, |ui| self.menu_bar(ui));
+        egui::Panel::bottom("status").show(ui, |ui| self.status_bar(ui));
+        egui::Panel::left("controls").default_size(290.0).show(ui, |ui| {
+            egui::ScrollArea::vertical().show(ui, |ui| {
+                ui.add_space(4.0);
+                if let Some(e) = &self.error {
+                    ui.colored_label(egui::Color32::LIGHT_RED, e);
+                    ui.separator();
+                }
+                self.status(ui);
+                ui.separator();
+                self.render_controls(ui);
+                ui.separator();
+                self.recon_controls(ui);
+            });
+        });
+        egui::Panel::right("frame").default_size(300.0).show(ui, |ui| {
+            egui::ScrollArea::vertical().show(ui, |ui| {
+                ui.heading("B-mode frame");
+                let w = ui.available_width();
+                view3d::frame_view(ui, &mut self.tex, &self.output, w);
+                ui.separator();
+                self.tf_panel(ui);
+            });
+        });
+        egui::CentralPanel::default().show(ui, |ui| {
+            let opts =
+                ViewOptions { overlay: self.prefs.overlay, slice: self.prefs.slice, rendering: self.rendering() };
+            let input = if self.engine.is_some() || self.output.width > 0 {
+                view3d::volume_view(ui, &mut self.tex, &self.output, opts)
+            } else {
+                ui.centered_and_justified(|ui| {
+                    ui.label(if self.starting.is_some() { "opening the source..." } else { "no source" })
+                });
+                view3d::ViewInput { zoom: 1.0, ..Default::default() }
+            };
+            self.view_input(input);
+        });
+        if let Some(mut d) = self.dialog.take() {
+            let mut open = true;
+            match d.show(&ctx, &mut open) {
+                Some(path) => {
+                    let purpose = d.purpose.clone();
+                    self.chosen(&ctx, purpose, path);
+                }
+                None if open => self.dialog = Some(d),
+                None => {}
+            }
+        }
+        self.flush_render();
+        if self.starting.is_some() || !self.pending.is_empty() || self.snapshot.is_some() || self.render_dirty {
+            ctx.request_repaint_after(Duration::from_millis(50));
+        }
+    }
+
+    fn save(&mut self, storage: &mut dyn eframe::Storage) {
+        if let Some(s) = &self.render {
+            self.prefs.set_render(s);
+        }
+        if let Some(p) = &self.recon {
+            self.prefs.set_recon(p);
+        }
+        if !matches!(self.start.source, SourceArg::Replay(_)) {
+            if let Some(g) = &self.output.grid {
+                self.prefs.spacing_mm = g.spacing_mm.x;
+            }
+        }
+        storage.set_string(prefs::KEY, self.prefs.to_json());
+    }
+}
+
+/// Runs the GUI until the window is closed (or the screenshot is taken).
+pub fn run(start: StartOptions, screenshot: Option<Screenshot>) -> anyhow::Result<()> {
+    let options = eframe::NativeOptions {
+        viewport: egui::ViewportBuilder::default().with_inner_size([1240.0, 780.0]).with_title("echo3d"),
+        ..Default::default()
+    };
+    eframe::run_native(
+        "echo3d",
+        options,
+        Box::new(move |cc| {
+            Ok(Box::new(EchoApp::with_options(&cc.egui_ctx, start, cc.storage).with_screenshot(screenshot)))
+        }),
+    )
+    .map_err(|e| anyhow::anyhow!("the window could not be opened: {e}"))
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,128 @@
+//! Camera manipulation, regridding and stored settings, without a window.
+
+use geom::{Aabb, Vec3};
+use render::{Camera, Projection};
+
+use super::controls::regrid;
+use super::prefs::Prefs;
+use super::view3d::{home, mm_per_pixel, orbit, pan, zoom};
+
+fn cam() -> Camera {
+    let b = Aabb { min: Vec3::new(-50.0, -20.0, 0.0), max: Vec3::new(50.0, 80.0, 60.0) };
+    Camera::framing(&b, 200, 150)
+}
+
+fn close(a: Vec3, b: Vec3, tol: f64) -> bool {
+    (a - b).length() <= tol
+}
+
+#[test]
+fn orbit_turns_about_the_target_and_comes_back() {
+    let c = cam();
+    let d = (c.eye - c.target).length();
+    let mut o = c;
+    for _ in 0..36 {
+        o = orbit(&o, 10.0, 0.0);
+        assert!(((o.eye - o.target).length() - d).abs() < 1e-9 * d);
+    }
+    assert!(close(o.eye, c.eye, 1e-9 * d), "{:?} vs {:?}", o.eye, c.eye);
+    // Pitch up and back down again.
+    let p = orbit(&orbit(&c, 0.0, 20.0), 0.0, -20.0);
+    assert!(close(p.eye, c.eye, 1e-9 * d));
+    assert_eq!(p.target, c.target);
+}
+
+#[test]
+fn orbit_stops_short_of_the_poles() {
+    let c = cam();
+    let mut o = c;
+    for _ in 0..100 {
+        o = orbit(&o, 0.0, 5.0);
+    }
+    let f = (o.target - o.eye).normalized();
+    let angle = f.dot(c.up.normalized()).abs().acos().to_degrees();
+    assert!(angle >= 3.0 - 1e-9 && angle.is_finite(), "{angle} degrees from the up axis");
+    // Huge and non-finite inputs leave a usable camera.
+    let h = orbit(&c, 1e12, 1e12);
+    assert!(h.eye.is_finite());
+}
+
+#[test]
+fn zoom_and_pan_extremes() {
+    let c = cam();
+    let d = (c.eye - c.target).length();
+    let z = zoom(&c, 0.5);
+    assert!(((z.eye - z.target).length() - 0.5 * d).abs() < 1e-9 * d);
+    // Never through the target, never NaN.
+    let near = zoom(&c, 1e-30);
+    assert!(((near.eye - near.target).length() - 1.0).abs() < 1e-9);
+    for bad in [f64::NAN, f64::INFINITY, -2.0, 0.0] {
+        assert_eq!(zoom(&c, bad), c, "factor {bad}");
+    }
+    let mut o = c;
+    o.projection = Projection::Orthographic { height_mm: 100.0 };
+    assert_eq!(zoom(&o, 2.0).projection, Projection::Orthographic { height_mm: 200.0 });
+    assert_eq!(zoom(&o, 1e-9).projection, Projection::Orthographic { height_mm: 1.0 });
+    // Pan: the target moves by pixels x mm-per-pixel, in the view plane.
+    let s = mm_per_pixel(&c);
+    let p = pan(&c, 10.0, -4.0);
+    let shift = p.target - c.target;
+    assert!((shift.length() - s * (10f64.hypot(4.0))).abs() < 1e-9 * d);
+    assert!(shift.dot((c.target - c.eye).normalized()).abs() < 1e-9 * d);
+    assert!(close(p.eye - p.target, c.eye - c.target, 1e-9 * d));
+    // A point under the pointer stays under it (perspective, at the target depth).
+    let (x0, y0) = c.project(c.target).expect("in front");
+    let (x1, y1) = p.project(c.target).expect("in front");
+    assert!((x1 - x0 - 10.0).abs() < 1e-6 && (y1 - y0 + 4.0).abs() < 1e-6, "{x0},{y0} -> {x1},{y1}");
+}
+
+#[test]
+fn home_frames_the_grid() {
+    let g = recon::Grid::new(Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 1.0, 1.0), [101, 51, 31]).expect("grid");
+    let far = zoom(&orbit(&cam(), 77.0, 13.0), 9.0);
+    let h = home(&far, &g);
+    assert_eq!((h.width, h.height), (far.width, far.height));
+    assert!(close(h.target, Vec3::new(50.0, 25.0, 15.0), 1e-9));
+}
+
+#[test]
+fn regrid_keeps_the_box() {
+    let g = recon::Grid::new(Vec3::new(-10.0, 5.0, 2.0), Vec3::new(1.0, 1.0, 1.0), [101, 51, 31]).expect("grid");
+    let c = regrid(&g, 2.0).expect("coarser");
+    assert_eq!(c.dims, [51, 26, 16]);
+    assert_eq!(c.origin_mm, g.origin_mm);
+    let f = regrid(&g, 0.75).expect("finer");
+    // ceil(100 / 0.75) + 1 = 135: the box grows to a whole number of voxels.
+    assert_eq!(f.dims, [135, 68, 41]);
+    assert!(regrid(&g, 1e-4).is_err(), "an absurd grid is refused, not allocated");
+}
+
+#[test]
+fn stored_settings_round_trip_and_survive_garbage() {
+    let view = crate::render_cmd::ViewArgs::parse_defaults();
+    let grid = recon::Grid::new(Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 1.0, 1.0), [40, 30, 20]).expect("grid");
+    let probe = render::VolumeView {
+        dims: grid.dims,
+        origin_mm: grid.origin_mm,
+        spacing_mm: grid.spacing_mm,
+        data: render::Scalars::U8(&[0]),
+    };
+    let mut s = view.settings(&probe).expect("settings");
+    s.mode = render::CompositeMode::Mip;
+    s.cache = render::CacheKind::Linear;
+    s.clipping = render::Clipping::CyrusBeck;
+    s.step_voxels = 0.5;
+    s.tf.opacity[1][1] = 0.25;
+    let mut p = Prefs::default();
+    p.set_render(&s);
+    let back = Prefs::from_json(&p.to_json());
+    assert_eq!(back, p);
+    assert_eq!(back.apply_render(&s), s);
+    let recon = crate::live::live_recon_params(Some(crate::pipeline::MethodArg::Octahedral), 2);
+    p.set_recon(&recon);
+    assert_eq!(Prefs::from_json(&p.to_json()).apply_recon(&recon), recon);
+    // Unreadable or invalid stored values fall back to defaults.
+    assert_eq!(Prefs::from_json("not json"), Prefs::default());
+    let bad_tf = p.to_json().replace("\"opacity\":[[0.0,0.0]", "\"opacity\":[[9.0,0.0]");
+    assert!(Prefs::from_json(&bad_tf).tf.validate().is_ok());
+}
