@@ -132,6 +132,9 @@ pub enum Command {
         /// Replay as fast as possible instead of at recorded speed.
         #[arg(long)]
         max_speed: bool,
+        /// Keep the undersampling overlay up to date (its cost is `refresh_ms`).
+        #[arg(long)]
+        overlay: bool,
         /// Camera and renderer settings.
         #[command(flatten)]
         view: render_cmd::ViewArgs,
@@ -229,7 +232,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 json,
             })
         }
-        Some(Command::Acquire { source, config, frames, seconds, method, spacing, max_speed, view, json }) => {
+        Some(Command::Acquire { source, config, frames, seconds, method, spacing, max_speed, overlay, view, json }) => {
             live::acquire(&live::AcquireOptions {
                 source,
                 config: config.as_deref(),
@@ -239,6 +242,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 spacing_mm: spacing,
                 max_speed,
                 view: &view,
+                overlay,
                 json,
             })
         }

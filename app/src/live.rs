@@ -77,6 +77,8 @@ pub struct AcquireOptions<'a> {
     pub max_speed: bool,
     /// Camera and renderer.
     pub view: &'a ViewArgs,
+    /// Keep the undersampling overlay up to date (as the GUI does when it is shown).
+    pub overlay: bool,
     /// JSON lines.
     pub json: bool,
 }
@@ -304,6 +306,9 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
     let vol_dims = grid.dims;
     let config = live_engine_config(grid, recon, o.view, probe_from_image)?;
     let engine = Engine::start(config, sources, clock, Box::new(|| {}))?;
+    if o.overlay {
+        engine.send(engine::Command::Overlay(true));
+    }
     let t0 = Instant::now();
     loop {
         std::thread::sleep(Duration::from_millis(20));
@@ -338,6 +343,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
                 "summary": true, "frames": m.acquired, "accepted": m.accepted, "inserted": m.inserted, "gated": m.gated,
                 "rejected": m.rejected, "merged": m.merged, "updates": m.updates, "overflow": m.overflow,
                 "pose_samples": m.pose_samples, "full_render_ms": m.full_render_ms, "coverage": m.coverage,
+                "refresh_ms": m.refresh_ms, "overlay": o.overlay,
                 "elapsed_s": t0.elapsed().as_secs_f64(), "grid": vol_dims,
                 "latency_ms": {"p50": percentile(&lat, 0.5), "p99": percentile(&lat, 0.99), "max": lat.last().copied().unwrap_or(0.0)},
             })

@@ -68,12 +68,20 @@ impl EchoApp {
                 }
                 ui.separator();
                 ui.label("Tracking arm on a serial port (simulated scanner):");
-                if ui.button("refresh port list").clicked() || self.serial_ports.is_empty() {
-                    self.serial_ports = serialport::available_ports()
-                        .map(|ps| ps.into_iter().map(|p| p.port_name).collect())
-                        .unwrap_or_default();
+                if ui.button("refresh port list").clicked() || self.serial_ports.is_none() {
+                    self.serial_ports = Some(match serialport::available_ports() {
+                        Ok(ps) => ps.into_iter().map(|p| p.port_name).collect(),
+                        Err(e) => {
+                            self.message = Some((format!("listing serial ports: {e}"), true));
+                            Vec::new()
+                        }
+                    });
                 }
-                for p in self.serial_ports.clone() {
+                let ports = self.serial_ports.clone().unwrap_or_default();
+                if ports.is_empty() {
+                    ui.weak("no serial ports found (type a path, e.g. the one `echo3d arm-sim` prints)");
+                }
+                for p in ports {
                     if ui.selectable_label(self.serial_path == p, &p).clicked() {
                         self.serial_path = p;
                     }
@@ -146,7 +154,7 @@ impl EchoApp {
         });
     }
 
-    pub(super) fn status(&self, ui: &mut egui::Ui) {
+    pub(super) fn status(&mut self, ui: &mut egui::Ui) {
         let m = &self.output.metrics;
         ui.heading("Acquisition");
         let (acq_rate, ins_rate) = match (self.rate.front(), self.rate.back()) {
@@ -194,15 +202,18 @@ impl EchoApp {
             ui.label(format!("{:.0} ms", m.full_render_ms));
             ui.end_row();
             ui.label("coverage");
-            ui.label(format!("{:.1} %", 100.0 * m.coverage));
+            ui.label(format!("{:.1} %", 100.0 * m.coverage)).on_hover_text(format!(
+                "coverage, histogram and overlay took {:.1} ms (every 8 updates)",
+                m.refresh_ms
+            ));
             ui.end_row();
         });
         ui.horizontal(|ui| {
             if ui.button(if self.paused { "Resume" } else { "Pause" }).on_hover_text("Space").clicked() {
-                self.send(Command::Pause(!self.paused));
+                self.toggle_pause();
             }
             if ui.button("Reset volume").on_hover_text("R").clicked() {
-                self.send(Command::Reset);
+                self.reset_volume();
             }
         });
     }

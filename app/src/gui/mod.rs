@@ -86,7 +86,7 @@ pub struct EchoApp {
     pending: Vec<Pending>,
     snapshot: Option<(PathBuf, Receiver<VolumeSnapshot>)>,
     serial_path: String,
-    serial_ports: Vec<String>,
+    serial_ports: Option<Vec<String>>,
     rate: VecDeque<(Instant, u64, u64)>,
     screenshot: Option<Screenshot>,
 }
@@ -159,7 +159,7 @@ impl EchoApp {
             pending: Vec::new(),
             snapshot: None,
             serial_path: String::new(),
-            serial_ports: Vec::new(),
+            serial_ports: None,
             rate: VecDeque::new(),
             screenshot: None,
         };
@@ -196,6 +196,19 @@ impl EchoApp {
     /// Opens `source` on a helper thread (the old engine is stopped there too), so the UI
     /// never waits for a file to load or a port to open.
     fn open(&mut self, ctx: &egui::Context, source: SourceArg, config: Option<PathBuf>) {
+        // The next source starts with the choices made on this one.
+        if let Some(s) = &self.render {
+            self.prefs.set_render(s);
+            self.stored_pending = true;
+        }
+        if !matches!(self.start.source, SourceArg::Replay(_)) {
+            if let Some(p) = &self.recon {
+                self.prefs.set_recon(p);
+            }
+            if let Some(g) = &self.output.grid {
+                self.prefs.spacing_mm = g.spacing_mm.x;
+            }
+        }
         let old = (self.engine.take(), self.guard.take());
         let live = !matches!(source, SourceArg::Replay(_));
         let method = if live { method_arg(&self.prefs.method) } else { None };
@@ -265,9 +278,16 @@ impl EchoApp {
         }
         self.pending = waiting;
         if let Some((path, rx)) = &self.snapshot {
-            if let Ok(snap) = rx.try_recv() {
-                self.pending.push(files::export_volume(path.clone(), snap));
-                self.snapshot = None;
+            match rx.try_recv() {
+                Ok(snap) => {
+                    self.pending.push(files::export_volume(path.clone(), snap));
+                    self.snapshot = None;
+                }
+                Err(crossbeam_channel::TryRecvError::Disconnected) => {
+                    self.message = Some(("export: the engine stopped before sending the volume".into(), true));
+                    self.snapshot = None;
+                }
+                Err(crossbeam_channel::TryRecvError::Empty) => {}
             }
         }
         let Some(engine) = &self.engine else { return };
@@ -390,6 +410,10 @@ impl EchoApp {
 
     /// Asks the worker for the volume, then writes it on a helper thread.
     pub fn export_volume(&mut self, path: PathBuf) {
+        if self.engine.is_none() {
+            self.message = Some(("export: no source is running".into(), true));
+            return;
+        }
         let (tx, rx) = bounded(1);
         self.send(Command::Snapshot(tx));
         self.snapshot = Some((path, rx));

@@ -23,8 +23,8 @@ pub struct Prefs {
     pub clipping: String,
     /// Ray step, voxels.
     pub step_voxels: f64,
-    /// Image size (square), pixels.
-    pub image_px: usize,
+    /// Image width and height, pixels.
+    pub image_px: [usize; 2],
     /// The transfer function.
     pub tf: TransferFunction,
     /// `backward`, `octahedral`, `nn`, `linear`.
@@ -55,7 +55,7 @@ impl Default for Prefs {
             arity: 4,
             clipping: "d-buffer".into(),
             step_voxels: 1.0,
-            image_px: 256,
+            image_px: [256, 256],
             tf: TransferFunction::default(),
             method: "backward".into(),
             kernel_mm: OctahedralKernel::default().size_mm,
@@ -111,7 +111,7 @@ impl Prefs {
         }
         .into();
         self.step_voxels = s.step_voxels;
-        self.image_px = s.camera.width;
+        self.image_px = [s.camera.width, s.camera.height];
         self.tf = s.tf.clone();
     }
 
@@ -140,9 +140,8 @@ impl Prefs {
         if self.step_voxels.is_finite() && self.step_voxels > 0.0 {
             out.step_voxels = self.step_voxels.clamp(0.1, 8.0);
         }
-        if (32..=1024).contains(&self.image_px) {
-            out.camera.width = self.image_px;
-            out.camera.height = self.image_px;
+        if self.image_px.iter().all(|n| (16..=2048).contains(n)) {
+            [out.camera.width, out.camera.height] = self.image_px;
         }
         out.tf = self.tf.clone();
         out

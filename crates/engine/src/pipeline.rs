@@ -156,6 +156,9 @@ pub struct Metrics {
     pub full_render_ms: f64,
     /// Fraction of voxels reached.
     pub coverage: f64,
+    /// Time of the last refresh of coverage, histogram and (when on) overlay, ms (done
+    /// every 8 updates and after every full render).
+    pub refresh_ms: f64,
 }
 
 /// One update of the worker, for logs and benchmarks.

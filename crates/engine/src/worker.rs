@@ -44,11 +44,13 @@ impl Worker {
 
     /// Coverage, histogram and (when on) the overlay.
     fn refresh(&mut self) {
+        let t0 = Instant::now();
         self.metrics.coverage = self.recon.buffer().coverage().fraction();
         self.histogram = Arc::new(histogram(self.recon.buffer()));
         self.overlay = self.overlay_on.then(|| {
             Arc::new(undersampling(&self.renderer.settings().camera, self.recon.buffer(), self.weak_weight(), 2))
         });
+        self.metrics.refresh_ms = t0.elapsed().as_secs_f64() * 1e3;
     }
 
     fn publish(&mut self, rendering: bool) {
