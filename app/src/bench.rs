@@ -236,3 +236,83 @@ pub fn full_render(json: bool) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// `bench view-change`: what a view change in the GUI costs on the 256^3 doll — a new
+/// renderer with a full render (shade every voxel + cast every ray) against
+/// `IncrementalRenderer::reconfigure` (keeps the shade buffer; value shading, or Phong
+/// when the view direction stays, as in a zoom), best of 3, all cores.
+pub fn view_change(json: bool) -> anyhow::Result<()> {
+    use geom::Vec3;
+    use render::{
+        Camera, Clipping, CompositeMode, IncrementalRenderer, Material, RenderSettings, Scalars, Shading,
+        TransferFunction, VolumeView,
+    };
+    use std::time::Instant;
+
+    let n = 256;
+    let spacing = 200.0 / n as f64;
+    let scene = acquire::phantom::Scene::doll(Vec3::new(100.0, 100.0, 100.0));
+    let data = scene.volume([n, n, n], Vec3::ZERO, Vec3::new(spacing, spacing, spacing));
+    let vol = VolumeView {
+        dims: [n, n, n],
+        origin_mm: Vec3::ZERO,
+        spacing_mm: Vec3::new(spacing, spacing, spacing),
+        data: Scalars::U8(&data),
+    };
+    for size in [256usize, 512] {
+        for (shading, change) in [
+            (Shading::Value, "orbit"),
+            (Shading::Phong(Material::default()), "orbit"),
+            (Shading::Phong(Material::default()), "zoom"),
+        ] {
+            let base = RenderSettings {
+                camera: Camera::framing(&vol.bounds(), size, size),
+                tf: TransferFunction::default(),
+                shading,
+                mode: CompositeMode::Over,
+                step_voxels: 1.0,
+                clipping: Clipping::DBuffer,
+                cache: render::CacheKind::Hierarchical { arity: 4 },
+            };
+            let mut moved = base.clone();
+            let c = &mut moved.camera;
+            match change {
+                "orbit" => {
+                    let r = geom::Mat4::rotation(c.up, 10f64.to_radians());
+                    c.eye = c.target + r.transform_vector(c.eye - c.target);
+                }
+                _ => c.eye = c.target + (c.eye - c.target) * 0.9,
+            }
+            let (mut full_ms, mut reconf_ms, mut kept) = (f64::MAX, f64::MAX, false);
+            for _ in 0..3 {
+                let t0 = Instant::now();
+                let mut r = IncrementalRenderer::new(moved.clone(), &vol);
+                r.full(&vol);
+                full_ms = full_ms.min(t0.elapsed().as_secs_f64() * 1e3);
+                let mut r = IncrementalRenderer::new(base.clone(), &vol);
+                r.full(&vol);
+                let t0 = Instant::now();
+                kept = r.reconfigure(&moved, &vol).is_some();
+                if !kept {
+                    r = IncrementalRenderer::new(moved.clone(), &vol);
+                    r.full(&vol);
+                }
+                reconf_ms = reconf_ms.min(t0.elapsed().as_secs_f64() * 1e3);
+            }
+            let shading_name = if matches!(shading, Shading::Value) { "value" } else { "phong" };
+            let line = serde_json::json!({
+                "bench": "view-change", "volume": [n, n, n], "image": [size, size], "shading": shading_name,
+                "change": change, "new_renderer_ms": full_ms, "reconfigure_ms": reconf_ms, "shade_kept": kept,
+                "threads": rayon::current_num_threads(),
+            });
+            if json {
+                println!("{line}");
+            } else {
+                println!(
+                    "{size}^2 {shading_name} {change}: new renderer {full_ms:.1} ms, reconfigure {reconf_ms:.1} ms (shade kept: {kept})"
+                );
+            }
+        }
+    }
+    Ok(())
+}

@@ -160,7 +160,7 @@ pub enum Command {
         #[arg(long, default_value_t = 0)]
         drop_every: u64,
     },
-    /// Benchmarks: `recon`, `table1`, `full-render`.
+    /// Benchmarks: `recon`, `table1`, `full-render`, `view-change`.
     Bench {
         /// Which benchmark.
         name: String,
@@ -255,7 +255,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             "recon" => bench::recon(json, min_secs),
             "table1" => bench::table1(json, only.as_deref()),
             "full-render" => bench::full_render(json),
-            other => anyhow::bail!("unknown benchmark `{other}` (available: recon, table1, full-render)"),
+            "view-change" => bench::view_change(json),
+            other => anyhow::bail!("unknown benchmark `{other}` (available: recon, table1, full-render, view-change)"),
         },
     }
 }

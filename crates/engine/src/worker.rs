@@ -89,14 +89,31 @@ impl Worker {
         self.publish(false);
     }
 
-    /// Applies the waiting commands; true when a full render is needed.
-    fn commands(&mut self, commands: &Receiver<Command>, settings: &mut render::RenderSettings) -> bool {
+    /// New render settings: without re-shading when only the view, compositing, clipping
+    /// or cache changed, else a new renderer.
+    fn reconfigure(&mut self, settings: render::RenderSettings) {
+        self.publish(true);
+        let t0 = Instant::now();
+        if self.renderer.reconfigure(&settings, &volume_view(self.recon.buffer())).is_none() {
+            self.renderer = IncrementalRenderer::new(settings, &volume_view(self.recon.buffer()));
+            self.renderer.full(&volume_view(self.recon.buffer()));
+        }
+        self.metrics.full_render_ms = t0.elapsed().as_secs_f64() * 1e3;
+        if self.overlay_on {
+            self.refresh();
+        }
+        self.publish(false);
+    }
+
+    /// Applies the waiting commands; says what must be rendered again.
+    fn commands(&mut self, commands: &Receiver<Command>, settings: &mut render::RenderSettings) -> Redo {
+        let mut redo = Redo::Nothing;
         let mut rebuild = false;
         for c in commands.try_iter() {
             match c {
                 Command::Render(s) => {
                     *settings = *s;
-                    rebuild = true;
+                    redo = Redo::Settings;
                 }
                 Command::Recon(p) => match Reconstructor::new(*self.recon.grid(), *p) {
                     Ok(r) => {
@@ -135,8 +152,22 @@ impl Worker {
                 }
             }
         }
-        rebuild
+        if rebuild {
+            Redo::Volume
+        } else {
+            redo
+        }
     }
+}
+
+/// What the commands require.
+enum Redo {
+    /// Nothing to render.
+    Nothing,
+    /// New render settings.
+    Settings,
+    /// A new volume (cleared or regridded): a new renderer and a full render.
+    Volume,
 }
 
 fn snapshot(recon: &Reconstructor<u8>) -> VolumeSnapshot {
@@ -182,8 +213,10 @@ pub(crate) fn worker_loop(
     w.rebuild(settings.clone());
     let _ = ready.try_send(());
     loop {
-        if w.commands(&commands, &mut settings) {
-            w.rebuild(settings.clone());
+        match w.commands(&commands, &mut settings) {
+            Redo::Nothing => {}
+            Redo::Settings => w.reconfigure(settings.clone()),
+            Redo::Volume => w.rebuild(settings.clone()),
         }
         let first = match work.recv_timeout(Duration::from_millis(10)) {
             Ok(f) => f,

@@ -23,6 +23,10 @@ use crate::spans::RaySpans;
 use crate::tf::{Classifier, TransferFunction};
 use crate::volume::{Scalars, VolumeView};
 
+/// Two headlight directions closer than this (unit vectors) shade alike: a zoom or pan
+/// moves the view direction by rounding only.
+const LIGHT_TOLERANCE: f64 = 1e-12;
+
 /// How rays are clipped to the region an update resamples.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Clipping {
@@ -189,6 +193,40 @@ impl IncrementalRenderer {
         t.shade_ms = ms(s0);
         self.resample(None, &mut t);
         t
+    }
+
+    /// Takes new `settings` without re-shading when only what lies after the shade buffer
+    /// changed (camera, compositing, clipping, cache): the transfer function, the ray step
+    /// and the shading must be equal, and for Phong also the light (the headlight follows
+    /// the view direction, so an orbit re-shades; a pan or zoom does not). Re-samples and
+    /// re-composites every ray; the image equals a new renderer's full render (bit for bit
+    /// with value shading; Phong keeps a light within 1e-12 of the new one). `None`, and
+    /// nothing changed, when the shade buffer would change: build a new renderer.
+    pub fn reconfigure(&mut self, settings: &RenderSettings, vol: &VolumeView<'_>) -> Option<StageTimings> {
+        let (f, _, _) = settings.camera.basis();
+        let light = -f;
+        let keeps_shade = settings.tf == self.settings.tf
+            && settings.step_voxels == self.settings.step_voxels
+            && settings.shading == self.settings.shading
+            && (matches!(settings.shading, Shading::Value) || (light - self.light).length() < LIGHT_TOLERANCE)
+            && vol.dims == self.dims
+            && vol.origin_mm == self.origin
+            && vol.spacing_mm == self.spacing;
+        if !keeps_shade {
+            return None;
+        }
+        let step_mm = settings.step_voxels.max(1e-3) * vol.min_spacing();
+        let (w, h) = (settings.camera.width, settings.camera.height);
+        self.spans = RaySpans::new(&settings.camera, &vol.bounds(), step_mm);
+        self.cache = RayCache::new(settings.cache, &self.spans);
+        self.dbuffers = [DBuffer::new(w, h), DBuffer::new(w, h)];
+        self.ranges = vec![[(1, 0); 2]; w * h];
+        self.live.clear();
+        self.image = vec![[0.0; 4]; w * h];
+        self.settings = settings.clone();
+        let mut t = StageTimings::default();
+        self.resample(None, &mut t);
+        Some(t)
     }
 
     /// Applies one volume change incrementally.

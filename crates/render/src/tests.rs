@@ -188,3 +188,89 @@ fn homogeneous_block_known_answer() {
         }
     }
 }
+
+/// A view change without re-shading gives, bit for bit, the image of a new renderer, and
+/// incremental updates after it still equal a full render; changes that need re-shading
+/// are refused.
+#[test]
+fn reconfigure_equals_a_new_renderer() {
+    let dims = [24, 20, 16];
+    let mut data: Vec<u8> = (0..dims[0] * dims[1] * dims[2]).map(|i| ((i * 37) % 251) as u8).collect();
+    fn vol(dims: [usize; 3], d: &[u8]) -> VolumeView<'_> {
+        VolumeView {
+            dims,
+            origin_mm: Vec3::new(-3.0, 1.0, 2.0),
+            spacing_mm: Vec3::new(1.0, 1.0, 0.8),
+            data: Scalars::U8(d),
+        }
+    }
+    let v = vol(dims, &data);
+    let base = RenderSettings {
+        camera: Camera::framing(&v.bounds(), 40, 30),
+        tf: TransferFunction::default(),
+        shading: Shading::Value,
+        mode: CompositeMode::Over,
+        step_voxels: 1.0,
+        clipping: Clipping::DBuffer,
+        cache: CacheKind::Hierarchical { arity: 4 },
+    };
+    let mut r = IncrementalRenderer::new(base.clone(), &v);
+    r.full(&v);
+    let mut orbited = base.camera;
+    orbited.eye = orbited.target + (orbited.eye - orbited.target).cross(Vec3::new(0.0, 0.0, 1.0));
+    let mut bigger = orbited;
+    bigger.width = 64;
+    bigger.height = 16;
+    let changes = [
+        RenderSettings { camera: orbited, ..base.clone() },
+        RenderSettings { mode: CompositeMode::Mip, ..base.clone() },
+        RenderSettings { camera: bigger, cache: CacheKind::Linear, clipping: Clipping::CyrusBeck, ..base.clone() },
+    ];
+    for s in &changes {
+        assert!(r.reconfigure(s, &v).is_some(), "{s:?}");
+        let mut fresh = IncrementalRenderer::new(s.clone(), &v);
+        fresh.full(&v);
+        assert_eq!(r.image(), fresh.image());
+        assert_eq!(r.settings(), s);
+    }
+    // An update after the reconfiguration equals a full render of the changed volume.
+    for i in 0..dims[0] * dims[1] * 4 {
+        data[i] = 255;
+    }
+    let v2 = vol(dims, &data);
+    let layer = |z: f64| Quad {
+        corners: [Vec3::new(-3.0, 1.0, z), Vec3::new(20.0, 1.0, z), Vec3::new(20.0, 20.0, z), Vec3::new(-3.0, 20.0, z)],
+    };
+    let change = VolumeChange {
+        voxels: geom::VoxelBox { lo: [0, 0, 0], hi: [dims[0] as i64 - 1, dims[1] as i64 - 1, 3] },
+        slabs: vec![Slab { prev: layer(2.0), curr: layer(2.0 + 3.0 * 0.8) }],
+        reach_mm: 0.0,
+    };
+    r.update(&v2, &change);
+    let mut fresh = IncrementalRenderer::new(r.settings().clone(), &v2);
+    fresh.full(&v2);
+    let worst = r
+        .image()
+        .iter()
+        .zip(fresh.image())
+        .flat_map(|(p, q)| (0..4).map(move |c| (p[c] - q[c]).abs()))
+        .fold(0f32, f32::max);
+    assert!(worst < 1e-6, "update after reconfigure differs by {worst}");
+    // Re-shading changes are refused and leave the renderer as it was.
+    let before = r.image().to_vec();
+    let mut tf = base.tf.clone();
+    tf.opacity[1][1] = 0.5;
+    let phong = RenderSettings { shading: Shading::Phong(crate::Material::default()), ..base.clone() };
+    for s in [RenderSettings { tf, ..base.clone() }, RenderSettings { step_voxels: 0.5, ..base.clone() }, phong.clone()]
+    {
+        assert!(r.reconfigure(&s, &v2).is_none());
+    }
+    assert_eq!(r.image(), &before[..]);
+    // Phong: a zoom keeps the headlight (kept shading), an orbit moves it (refused).
+    let mut p = IncrementalRenderer::new(phong.clone(), &v2);
+    p.full(&v2);
+    let mut zoomed = phong.camera;
+    zoomed.eye = zoomed.target + (zoomed.eye - zoomed.target) * 0.5;
+    assert!(p.reconfigure(&RenderSettings { camera: zoomed, ..phong.clone() }, &v2).is_some());
+    assert!(p.reconfigure(&RenderSettings { camera: orbited, ..phong }, &v2).is_none());
+}
