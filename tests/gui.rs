@@ -138,6 +138,30 @@ fn app_streams_and_applies_controls() {
     let _ = std::fs::remove_file(&path);
 }
 
+#[test]
+fn switching_source_keeps_the_users_choices() {
+    let mut h = sim_app([1100.0, 800.0]);
+    assert!(wait_until(&mut h, 60.0, |a| a.output().metrics.inserted >= 3), "the sim streams");
+    h.get_by_label("Additive").click();
+    assert!(wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Additive)));
+    let ctx = h.ctx.clone();
+    h.state_mut().open_source(
+        &ctx,
+        SourceArg::Replay(data("plus/SpinePhantomFreehand.igs.mha")),
+        Some(data("plus/SpinePhantom_NN_MEAN.xml")),
+    );
+    assert!(
+        wait_until(&mut h, 60.0, |a| a.output().metrics.inserted == 21
+            && a.output().frame.as_ref().is_some_and(|f| f.width == 820)),
+        "the replay's 21 frames of 820 x 616: {:?}",
+        h.state().output().metrics
+    );
+    // PLUS's grid for the sequence, the config's method, the user's compositing.
+    assert_eq!(h.state().output().grid.map(|g| g.dims), Some([147, 106, 105]));
+    assert!(matches!(h.state().output().recon.map(|p| p.method), Some(recon::Method::Plus(_))));
+    assert!(wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Additive)));
+}
+
 fn data(rel: &str) -> PathBuf {
     echo3d::data::data_dir().expect("../shared/data (or $ECHO3D_DATA)").join(rel)
 }

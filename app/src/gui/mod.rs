@@ -193,6 +193,12 @@ impl EchoApp {
         self.starting.is_some()
     }
 
+    /// Switches to `source` (what the Source menu does): the current engine stops, the new
+    /// one starts with the user's current render and reconstruction choices.
+    pub fn open_source(&mut self, ctx: &egui::Context, source: SourceArg, config: Option<PathBuf>) {
+        self.open(ctx, source, config);
+    }
+
     /// Opens `source` on a helper thread (the old engine is stopped there too), so the UI
     /// never waits for a file to load or a port to open.
     fn open(&mut self, ctx: &egui::Context, source: SourceArg, config: Option<PathBuf>) {
