@@ -160,6 +160,13 @@ fn switching_source_keeps_the_users_choices() {
     assert_eq!(h.state().output().grid.map(|g| g.dims), Some([147, 106, 105]));
     assert!(matches!(h.state().output().recon.map(|p| p.method), Some(recon::Method::Plus(_))));
     assert!(wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Additive)));
+    // A sequence that is not there: the error names the file; the app stays up.
+    let missing = std::env::temp_dir().join("echo3d-no-such-sequence.igs.mha");
+    h.state_mut().open_source(&ctx, SourceArg::Replay(missing.clone()), Some(data("plus/SpinePhantom_NN_MEAN.xml")));
+    assert!(wait_until(&mut h, 30.0, |a| !a.is_starting()));
+    let e = h.state().error().expect("an error").to_string();
+    assert!(e.contains("echo3d-no-such-sequence.igs.mha"), "{e}");
+    h.run_steps(2);
 }
 
 fn data(rel: &str) -> PathBuf {

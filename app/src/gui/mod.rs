@@ -188,6 +188,11 @@ impl EchoApp {
         self.message.as_ref()
     }
 
+    /// Why the last source could not be opened.
+    pub fn error(&self) -> Option<&str> {
+        self.error.as_deref()
+    }
+
     /// True while a source is being opened.
     pub fn is_starting(&self) -> bool {
         self.starting.is_some()
@@ -261,16 +266,22 @@ impl EchoApp {
     /// Takes a started engine, the newest image, finished writes.
     fn drain(&mut self, ctx: &egui::Context) {
         if let Some(rx) = &self.starting {
-            if let Ok(started) = rx.try_recv() {
-                self.starting = None;
-                match started {
-                    Ok((engine, guard)) => {
-                        self.engine = Some(engine);
-                        self.guard = Some(guard);
-                        self.error = None;
-                    }
-                    Err(e) => self.error = Some(format!("{e:#}")),
+            match rx.try_recv() {
+                Ok(Ok((engine, guard))) => {
+                    self.engine = Some(engine);
+                    self.guard = Some(guard);
+                    self.error = None;
+                    self.starting = None;
                 }
+                Ok(Err(e)) => {
+                    self.error = Some(format!("{e:#}"));
+                    self.starting = None;
+                }
+                Err(crossbeam_channel::TryRecvError::Disconnected) => {
+                    self.error = Some("the source could not be opened (its start-up thread ended)".into());
+                    self.starting = None;
+                }
+                Err(crossbeam_channel::TryRecvError::Empty) => {}
             }
         }
         let mut waiting = Vec::new();

@@ -53,6 +53,8 @@ impl TfEditor {
                 egui::Color32::from_gray(70),
             );
         }
+        // The plot itself, below the points (registered first, so the points win).
+        let bg = ui.interact(plot, ui.scope_id().with("tf-plot"), egui::Sense::click());
         // Opacity curve.
         let line: Vec<egui::Pos2> = tf.opacity.iter().map(|p| to_screen(plot, p[0], p[1])).collect();
         painter.add(egui::Shape::line(line, egui::Stroke::new(1.5, egui::Color32::from_rgb(120, 200, 255))));
@@ -94,7 +96,6 @@ impl TfEditor {
             changed = true;
         }
         // Double-click on the plot adds an opacity point.
-        let bg = ui.interact(plot, ui.scope_id().with("tf-plot"), egui::Sense::click());
         if bg.double_clicked() {
             if let Some(p) = bg.interact_pointer_pos() {
                 let (x, a) = from_screen(plot, p);
