@@ -64,12 +64,14 @@ pub struct FileDialog {
     /// The file name typed (saving) or picked.
     pub name: String,
     error: Option<String>,
+    /// Saving over this existing file was asked once; asking again replaces it.
+    confirm_overwrite: Option<PathBuf>,
 }
 
 impl FileDialog {
     /// A dialog in `folder`, proposing `name`.
     pub fn new(purpose: Purpose, folder: PathBuf, name: &str) -> Self {
-        FileDialog { purpose, folder, name: name.into(), error: None }
+        FileDialog { purpose, folder, name: name.into(), error: None, confirm_overwrite: None }
     }
 
     /// Shows the dialog; `Some(path)` once chosen, and `open` turns false on cancel.
@@ -136,6 +138,9 @@ impl FileDialog {
                         self.error = Some("type or pick a file name".into());
                     } else if !self.purpose.saving() && !p.is_file() {
                         self.error = Some(format!("{} is not a file", p.display()));
+                    } else if self.purpose.saving() && p.exists() && self.confirm_overwrite.as_ref() != Some(&p) {
+                        self.error = Some(format!("{} exists: Save again to replace it", p.display()));
+                        self.confirm_overwrite = Some(p);
                     } else {
                         chosen = Some(p);
                     }
