@@ -6,6 +6,7 @@
 //! counters. The UI thread only reads the engine's latest output and sends commands; all
 //! heavy work stays on the worker and on named helper threads.
 
+mod actions;
 mod controls;
 pub mod files;
 pub mod prefs;
@@ -20,12 +21,12 @@ use crossbeam_channel::{bounded, Receiver};
 use eframe::egui;
 use engine::{Command, Engine, Output, VolumeSnapshot};
 use recon::ReconParams;
-use render::{CompositeMode, RenderSettings};
+use render::RenderSettings;
 
 use crate::live::{SourceArg, SourceGuard};
 use crate::pipeline::MethodArg;
 use crate::render_cmd::ViewArgs;
-use files::{FileDialog, Pending, Purpose};
+use files::{FileDialog, Pending};
 use prefs::Prefs;
 use tf_editor::TfEditor;
 use view3d::{ViewOptions, ViewTextures};
@@ -385,184 +386,6 @@ impl EchoApp {
         if self.render.as_ref() != Some(&s) {
             self.render = Some(s);
             self.render_dirty = true;
-        }
-    }
-
-    fn toggle_pause(&mut self) {
-        self.paused = !self.paused;
-        self.send(Command::Pause(self.paused));
-    }
-
-    fn reset_volume(&mut self) {
-        self.send(Command::Reset);
-        self.message = Some(("volume cleared".into(), false));
-    }
-
-    fn home_view(&mut self) {
-        if let (Some(s), Some(g)) = (self.render.clone(), self.output.grid) {
-            let mut s2 = s;
-            s2.camera = view3d::home(&s2.camera, &g);
-            self.set_render(s2);
-        }
-    }
-
-    fn toggle_overlay(&mut self) {
-        self.prefs.overlay = !self.prefs.overlay;
-        self.send(Command::Overlay(self.prefs.overlay));
-    }
-
-    fn folder(&self) -> PathBuf {
-        self.prefs.folder.clone().or_else(|| std::env::current_dir().ok()).unwrap_or_else(|| PathBuf::from("."))
-    }
-
-    fn open_dialog(&mut self, purpose: Purpose) {
-        let name = match purpose {
-            Purpose::ExportVolume => "echo3d-volume.mha".to_string(),
-            Purpose::SavePng => "echo3d-view.png".to_string(),
-            Purpose::SaveTf => "transfer-function.json".to_string(),
-            _ => String::new(),
-        };
-        self.dialog = Some(FileDialog::new(purpose, self.folder(), &name));
-    }
-
-    /// Asks the worker for the volume, then writes it on a helper thread.
-    pub fn export_volume(&mut self, path: PathBuf) {
-        if self.engine.is_none() {
-            self.message = Some(("export: no source is running".into(), true));
-            return;
-        }
-        let (tx, rx) = bounded(1);
-        self.send(Command::Snapshot(tx));
-        self.snapshot = Some((path, rx));
-    }
-
-    /// Saves the 3-D view (the rendered image, at its resolution) as PNG.
-    pub fn save_view_png(&mut self, path: PathBuf) {
-        let o = &self.output;
-        if o.width == 0 {
-            self.message = Some(("no image to save yet".into(), true));
-            return;
-        }
-        self.pending.push(files::save_png(path, o.width, o.height, o.image.clone()));
-    }
-
-    fn chosen(&mut self, ctx: &egui::Context, purpose: Purpose, path: PathBuf) {
-        if let Some(dir) = path.parent() {
-            self.prefs.folder = Some(dir.to_path_buf());
-        }
-        match purpose {
-            Purpose::ReplaySequence => {
-                self.replay_seq = Some(path);
-                self.open_dialog(Purpose::ReplayConfig);
-            }
-            Purpose::ReplayConfig => {
-                if let Some(seq) = self.replay_seq.take() {
-                    self.message = Some((format!("replaying {}", seq.display()), false));
-                    self.open(ctx, SourceArg::Replay(seq), Some(path));
-                }
-            }
-            Purpose::LoadTf => match files::load_tf(&path) {
-                Ok(tf) => {
-                    if let Some(mut s) = self.render.clone() {
-                        s.tf = tf;
-                        self.preset = None;
-                        self.set_render(s);
-                        self.message = Some((format!("transfer function loaded from {}", path.display()), false));
-                    }
-                }
-                Err(e) => self.message = Some((format!("{e:#}"), true)),
-            },
-            Purpose::SaveTf => {
-                if let Some(s) = &self.render {
-                    self.pending.push(files::save_tf(path, s.tf.clone()));
-                }
-            }
-            Purpose::ExportVolume => self.export_volume(path),
-            Purpose::SavePng => self.save_view_png(path),
-        }
-    }
-
-    /// Keyboard shortcuts (not while a text field has the keyboard).
-    fn shortcuts(&mut self, ctx: &egui::Context) {
-        use egui::{Key, Modifiers};
-        let typing = ctx.egui_wants_keyboard_input();
-        let pressed = |m: Modifiers, k: Key| ctx.input_mut(|i| i.consume_key(m, k));
-        if pressed(Modifiers::COMMAND, Key::S) {
-            self.open_dialog(Purpose::SavePng);
-        }
-        if pressed(Modifiers::COMMAND, Key::E) {
-            self.open_dialog(Purpose::ExportVolume);
-        }
-        if pressed(Modifiers::COMMAND, Key::O) {
-            self.open_dialog(Purpose::ReplaySequence);
-        }
-        if typing {
-            return;
-        }
-        let pressed = |k: Key| ctx.input_mut(|i| i.consume_key(Modifiers::NONE, k));
-        if pressed(Key::Space) {
-            self.toggle_pause();
-        }
-        if pressed(Key::R) {
-            self.reset_volume();
-        }
-        if pressed(Key::H) || pressed(Key::Home) {
-            self.home_view();
-        }
-        if pressed(Key::U) {
-            self.toggle_overlay();
-        }
-        if pressed(Key::L) {
-            self.prefs.slice = !self.prefs.slice;
-        }
-        for (k, mode) in
-            [(Key::Num1, CompositeMode::Over), (Key::Num2, CompositeMode::Additive), (Key::Num3, CompositeMode::Mip)]
-        {
-            if pressed(k) {
-                if let Some(mut s) = self.render.clone() {
-                    s.mode = mode;
-                    self.set_render(s);
-                }
-            }
-        }
-    }
-
-    fn take_screenshot(&mut self, ctx: &egui::Context) {
-        let rendering = self.rendering();
-        let Some(shot) = &mut self.screenshot else { return };
-        if shot.requested || self.output.metrics.inserted < shot.after_frames || rendering {
-            return;
-        }
-        shot.requested = true;
-        let (path, c) = (shot.path.clone(), ctx.clone());
-        ctx.request_screenshot(move |image| {
-            match save_window_png(&path, &image) {
-                Ok(()) => eprintln!("screenshot saved to {}", path.display()),
-                Err(e) => eprintln!("error: screenshot {}: {e:#}", path.display()),
-            }
-            c.send_viewport_cmd(egui::ViewportCommand::Close);
-        });
-    }
-
-    fn view_input(&mut self, input: view3d::ViewInput) {
-        let Some(mut s) = self.render.clone() else { return };
-        if input.home {
-            self.home_view();
-            return;
-        }
-        let mut cam = s.camera;
-        if input.orbit_deg != (0.0, 0.0) {
-            cam = view3d::orbit(&cam, input.orbit_deg.0, input.orbit_deg.1);
-        }
-        if input.pan_px != (0.0, 0.0) {
-            cam = view3d::pan(&cam, input.pan_px.0, input.pan_px.1);
-        }
-        if input.zoom != 1.0 {
-            cam = view3d::zoom(&cam, input.zoom);
-        }
-        if cam != s.camera {
-            s.camera = cam;
-            self.set_render(s);
         }
     }
 }
