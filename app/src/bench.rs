@@ -240,7 +240,8 @@ pub fn full_render(json: bool) -> anyhow::Result<()> {
 /// `bench view-change`: what a view change in the GUI costs on the 256^3 doll — a new
 /// renderer with a full render (shade every voxel + cast every ray) against
 /// `IncrementalRenderer::reconfigure` (keeps the shade buffer; value shading, or Phong
-/// when the view direction stays, as in a zoom), best of 3, all cores.
+/// when the view direction stays, as in a zoom), best of 3, all cores, with progress
+/// reporting on as in the engine.
 pub fn view_change(json: bool) -> anyhow::Result<()> {
     use geom::Vec3;
     use render::{
@@ -284,17 +285,22 @@ pub fn view_change(json: bool) -> anyhow::Result<()> {
                 _ => c.eye = c.target + (c.eye - c.target) * 0.9,
             }
             let (mut full_ms, mut reconf_ms, mut kept) = (f64::MAX, f64::MAX, false);
+            // As the engine's worker does: progress reported for the UI's bar.
+            let progress = std::sync::Arc::new(render::Progress::default());
             for _ in 0..3 {
                 let t0 = Instant::now();
                 let mut r = IncrementalRenderer::new(moved.clone(), &vol);
+                r.set_progress(progress.clone());
                 r.full(&vol);
                 full_ms = full_ms.min(t0.elapsed().as_secs_f64() * 1e3);
                 let mut r = IncrementalRenderer::new(base.clone(), &vol);
+                r.set_progress(progress.clone());
                 r.full(&vol);
                 let t0 = Instant::now();
                 kept = r.reconfigure(&moved, &vol).is_some();
                 if !kept {
                     r = IncrementalRenderer::new(moved.clone(), &vol);
+                    r.set_progress(progress.clone());
                     r.full(&vol);
                 }
                 reconf_ms = reconf_ms.min(t0.elapsed().as_secs_f64() * 1e3);

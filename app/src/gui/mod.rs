@@ -422,8 +422,13 @@ impl eframe::App for EchoApp {
             });
         });
         egui::CentralPanel::default().show(ui, |ui| {
-            let opts =
-                ViewOptions { overlay: self.prefs.overlay, slice: self.prefs.slice, rendering: self.rendering() };
+            let progress = self.engine.as_ref().and_then(|e| e.render_progress()).filter(|_| self.output.rendering);
+            let opts = ViewOptions {
+                overlay: self.prefs.overlay,
+                slice: self.prefs.slice,
+                rendering: self.rendering(),
+                progress,
+            };
             let input = if self.engine.is_some() || self.output.width > 0 {
                 view3d::volume_view(ui, &mut self.tex, &self.output, opts)
             } else {

@@ -175,6 +175,8 @@ pub struct ViewOptions {
     pub slice: bool,
     /// A full render for new settings is under way (or has been asked for).
     pub rendering: bool,
+    /// How far the worker's full render is (0..1), `None` while it shades.
+    pub progress: Option<f64>,
 }
 
 /// The 3-D view: the image scaled to fit, the overlay and the slice outline over it, a
@@ -236,11 +238,16 @@ pub fn volume_view(ui: &mut egui::Ui, tex: &mut ViewTextures, out: &Output, opts
     }
     if opts.rendering {
         let last = out.metrics.full_render_ms;
-        let text = format!("full render... (last took {last:.0} ms)");
+        let stage = match opts.progress {
+            Some(f) => format!("rays {:.0} %", 100.0 * f),
+            None => "shading".to_string(),
+        };
+        let text = format!("full render: {stage} (last took {last:.0} ms)");
         let pos = rect.left_top() + egui::vec2(8.0, 8.0);
         painter.text(pos, egui::Align2::LEFT_TOP, text, egui::FontId::proportional(13.0), egui::Color32::LIGHT_GRAY);
-        let spinner = egui::Rect::from_min_size(pos + egui::vec2(-2.0, 20.0), egui::vec2(18.0, 18.0));
-        ui.put(spinner, egui::Spinner::new());
+        let bar = egui::Rect::from_min_size(pos + egui::vec2(0.0, 20.0), egui::vec2(160.0, 10.0));
+        let fraction = opts.progress.unwrap_or(0.0) as f32;
+        ui.put(bar, egui::ProgressBar::new(fraction).desired_height(8.0).animate(true));
     }
     if out.paused {
         painter.text(

@@ -240,6 +240,8 @@ pub(crate) struct TrackedFrame {
 
 #[derive(Default)]
 pub(crate) struct Shared {
+    /// The worker's full renders report here.
+    pub(crate) progress: Arc<render::Progress>,
     source_finished: AtomicBool,
     acquired: AtomicU64,
     overflow: AtomicU64,
@@ -343,6 +345,12 @@ impl Engine {
     /// Frames acquired so far (cheap; no lock).
     pub fn acquired(&self) -> u64 {
         self.shared.acquired.load(Ordering::Relaxed)
+    }
+
+    /// How far the full render under way is (0..1), `None` while it shades; meaningful
+    /// while the output says `rendering`.
+    pub fn render_progress(&self) -> Option<f64> {
+        self.shared.progress.fraction()
     }
 
     /// True once the frame source has ended (a replay reached its last frame).

@@ -169,8 +169,9 @@ fn live_views_follow_the_volume() {
     // Regrid: a coarser grid over the same box, cleared.
     let coarse = Grid::new(g.origin_mm, Vec3::new(3.0, 3.0, 3.0), g.dims.map(|d| d / 2 + 1)).expect("grid");
     engine.send(Command::Regrid(Box::new(coarse)));
-    let o = wait("regrid", &|o| o.grid.is_some_and(|g| g.spacing_mm.x == 3.0));
+    let o = wait("regrid", &|o| o.grid.is_some_and(|g| g.spacing_mm.x == 3.0) && !o.rendering);
     assert_eq!(o.grid.map(|g| g.dims), Some(coarse.dims));
+    assert_eq!(engine.render_progress(), Some(1.0), "the full render after the regrid finished its rays");
     // Pause is reported back.
     engine.send(Command::Pause(true));
     wait("pause", &|o| o.paused);

@@ -35,6 +35,7 @@ struct Worker {
     overlay: Option<Arc<crate::Overlay>>,
     paused: bool,
     error: Option<String>,
+    progress: Arc<render::Progress>,
 }
 
 impl Worker {
@@ -83,6 +84,7 @@ impl Worker {
         self.publish(true);
         let t0 = Instant::now();
         self.renderer = IncrementalRenderer::new(settings, &volume_view(self.recon.buffer()));
+        self.renderer.set_progress(self.progress.clone());
         self.renderer.full(&volume_view(self.recon.buffer()));
         self.metrics.full_render_ms = t0.elapsed().as_secs_f64() * 1e3;
         self.refresh();
@@ -96,6 +98,7 @@ impl Worker {
         let t0 = Instant::now();
         if self.renderer.reconfigure(&settings, &volume_view(self.recon.buffer())).is_none() {
             self.renderer = IncrementalRenderer::new(settings, &volume_view(self.recon.buffer()));
+            self.renderer.set_progress(self.progress.clone());
             self.renderer.full(&volume_view(self.recon.buffer()));
         }
         self.metrics.full_render_ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -208,6 +211,7 @@ pub(crate) fn worker_loop(
         overlay: None,
         paused: false,
         error: None,
+        progress: sh.progress.clone(),
     };
     let mut bad_pose = 0u64;
     w.rebuild(settings.clone());

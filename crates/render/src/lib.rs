@@ -21,7 +21,8 @@ pub use camera::{Camera, Projection, Ray};
 pub use composite::CompositeMode;
 pub use error::RenderError;
 pub use renderer::{
-    render_direct, render_direct_timed, Clipping, IncrementalRenderer, RenderSettings, StageTimings, VolumeChange,
+    render_direct, render_direct_timed, Clipping, IncrementalRenderer, Progress, RenderSettings, StageTimings,
+    VolumeChange,
 };
 pub use shade::{Material, Rgba, Shading};
 pub use tf::{corrected_opacity, Classifier, TransferFunction};

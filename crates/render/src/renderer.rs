@@ -8,6 +8,8 @@
 //! neighbours may include a reshaded voxel; reshaded voxels are the dirty box grown by one;
 //! the dirty region's `reach_mm` bounds how far from the slab a changed voxel can lie.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 use geom::{Aabb, Slab, Vec3, VoxelBox};
@@ -36,6 +38,24 @@ pub enum Clipping {
     CyrusBeck,
     /// D-buffer scan conversion.
     DBuffer,
+}
+
+/// How far a full render is, for a progress bar on another thread: `done` of `total`
+/// ray passes (every pixel is sampled, then composited); both 0 while shading.
+#[derive(Debug, Default)]
+pub struct Progress {
+    /// Ray passes finished.
+    pub done: AtomicUsize,
+    /// Ray passes of this render (2 per pixel with a ray); 0 until the rays start.
+    pub total: AtomicUsize,
+}
+
+impl Progress {
+    /// Fraction done, 0..1, or `None` before the rays start (while shading).
+    pub fn fraction(&self) -> Option<f64> {
+        let total = self.total.load(Ordering::Relaxed);
+        (total > 0).then(|| (self.done.load(Ordering::Relaxed) as f64 / total as f64).min(1.0))
+    }
 }
 
 /// Everything that defines an image (changing any of it means a full render).
@@ -111,6 +131,8 @@ pub struct IncrementalRenderer {
     origin: Vec3,
     spacing: Vec3,
     dims: [usize; 3],
+    /// Reported during full renders, when set.
+    progress: Option<Arc<Progress>>,
 }
 
 /// A ray's first sample and per-sample step in continuous voxel coordinates (both the
@@ -156,7 +178,13 @@ impl IncrementalRenderer {
             spacing: vol.spacing_mm,
             dims: vol.dims,
             settings,
+            progress: None,
         }
+    }
+
+    /// Reports the progress of full renders (and reconfigurations) into `p`.
+    pub fn set_progress(&mut self, p: Arc<Progress>) {
+        self.progress = Some(p);
     }
 
     /// The settings.
@@ -187,6 +215,10 @@ impl IncrementalRenderer {
     /// Renders everything: shade all voxels, sample every ray, composite every pixel.
     pub fn full(&mut self, vol: &VolumeView<'_>) -> StageTimings {
         let mut t = StageTimings::default();
+        if let Some(p) = &self.progress {
+            p.total.store(0, Ordering::Relaxed);
+            p.done.store(0, Ordering::Relaxed);
+        }
         let s0 = Instant::now();
         self.shade.clear_occupancy();
         self.shade.update(vol, &self.classifier, self.settings.shading, self.light, &VoxelBox::whole(self.dims));
@@ -328,6 +360,17 @@ impl IncrementalRenderer {
         }
         t.clip_ms = ms(c0);
         let live = std::mem::take(&mut self.live);
+        let progress = if region.is_none() { self.progress.as_deref() } else { None };
+        if let Some(p) = progress {
+            p.done.store(0, Ordering::Relaxed);
+            p.total.store(2 * live.len(), Ordering::Relaxed);
+        }
+        // One shared counter update per 64 pixels keeps the threads off one cache line.
+        let tick = |pixel: usize| {
+            if let Some(p) = progress.filter(|_| pixel.is_multiple_of(64)) {
+                p.done.fetch_add(64, Ordering::Relaxed);
+            }
+        };
         // Sample, then composite, per pixel; rows in parallel. Stage times are summed
         // over threads and scaled to wall time.
         let mode = self.settings.mode;
@@ -346,12 +389,14 @@ impl IncrementalRenderer {
                     shade.march(u0, du, a, b, true, |k, v| leaves[k as usize] = v);
                 }
             }
+            tick(p);
             None
         });
         t.sample_ms = ms(s0);
         let c0 = Instant::now();
         self.cache.par_pixels(w, &live, &mut self.image, |p, pc| {
             let r = ranges_ref[p];
+            tick(p);
             let (lo, hi) = match (r[0].0 <= r[0].1, r[1].0 <= r[1].1) {
                 (true, true) => (r[0].0.min(r[1].0), r[0].1.max(r[1].1)),
                 (true, false) => r[0],
@@ -361,6 +406,9 @@ impl IncrementalRenderer {
             Some(pc.refresh(mode, lo as usize, hi as usize))
         });
         t.composite_ms = ms(c0);
+        if let Some(p) = progress {
+            p.done.store(2 * live.len(), Ordering::Relaxed);
+        }
         self.live = live;
         t.rays = self.live.len();
         t.samples = self

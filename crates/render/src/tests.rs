@@ -215,7 +215,15 @@ fn reconfigure_equals_a_new_renderer() {
         cache: CacheKind::Hierarchical { arity: 4 },
     };
     let mut r = IncrementalRenderer::new(base.clone(), &v);
+    let progress = std::sync::Arc::new(Progress::default());
+    r.set_progress(progress.clone());
+    assert_eq!(progress.fraction(), None, "nothing yet");
     r.full(&v);
+    // Every pixel whose ray crosses the volume was sampled and composited.
+    let rays = r.spans().count.iter().filter(|&&c| c > 0).count();
+    assert!(rays > 0);
+    assert_eq!(progress.total.load(std::sync::atomic::Ordering::Relaxed), 2 * rays);
+    assert_eq!(progress.fraction(), Some(1.0));
     let mut orbited = base.camera;
     orbited.eye = orbited.target + (orbited.eye - orbited.target).cross(Vec3::new(0.0, 0.0, 1.0));
     let mut bigger = orbited;
@@ -228,6 +236,7 @@ fn reconfigure_equals_a_new_renderer() {
     ];
     for s in &changes {
         assert!(r.reconfigure(s, &v).is_some(), "{s:?}");
+        assert_eq!(progress.fraction(), Some(1.0), "a reconfiguration reports its rays too");
         let mut fresh = IncrementalRenderer::new(s.clone(), &v);
         fresh.full(&v);
         assert_eq!(r.image(), fresh.image());
