@@ -106,6 +106,21 @@ fn app_streams_and_applies_controls() {
     let (d0, d1) = ((cam0.eye - cam0.target).length(), (cam1.eye - cam1.target).length());
     assert!((d0 - d1).abs() < 1e-6 * d0, "orbit keeps the distance: {d0} vs {d1}");
 
+    // A reconstruction slider is sent when let go: the worker gets the dragged max gap.
+    let gap = |a: &EchoApp| match a.output().recon.map(|p| p.method) {
+        Some(recon::Method::Backward { max_gap_mm }) => max_gap_mm,
+        _ => f64::NAN,
+    };
+    assert_eq!(gap(h.state()), 10.0);
+    // The slider and its number box share the label: the slider is the wider one.
+    let r = h
+        .get_all_by_label("max gap (mm)")
+        .map(|n| n.rect())
+        .max_by(|a, b| a.width().total_cmp(&b.width()))
+        .expect("the max gap slider");
+    drag(&mut h, egui::pos2(r.left() + 0.2 * r.width(), r.center().y), egui::vec2(0.5 * r.width(), 0.0));
+    assert!(wait_until(&mut h, 30.0, |a| gap(a) > 11.0), "max gap after the drag: {}", gap(h.state()));
+
     // Reconstruction method from its combo box: the worker restarts the volume with it.
     h.get_by_label("method").click();
     h.run_steps(3);

@@ -16,9 +16,9 @@ const SPACINGS_MM: [f64; 6] = [0.5, 0.75, 1.0, 1.5, 2.0, 3.0];
 /// Image sizes offered (the longer side), pixels.
 const IMAGE_PX: [usize; 5] = [128, 192, 256, 384, 512];
 
-/// A slider's value is committed when the drag ends or it changed without a drag.
-fn committed(r: &egui::Response) -> bool {
-    r.drag_stopped() || (r.changed() && !r.dragged())
+/// True while the user holds a slider (its value is not final yet).
+fn dragging(r: &egui::Response) -> bool {
+    r.dragged() && !r.drag_stopped()
 }
 
 /// `g` over the same box at `spacing_mm` (the box grows to a whole number of voxels).
@@ -234,19 +234,16 @@ impl EchoApp {
                 s.shading = Shading::Phong(Material::default());
             }
         });
+        // Render sliders apply as they move: a new view is sent whenever the worker has
+        // finished the last one.
         if let Shading::Phong(m) = &mut s.shading {
-            let mut mat = *m;
-            let mut done = false;
             for (v, name, hi) in [
-                (&mut mat.ambient, "ambient", 1.0),
-                (&mut mat.diffuse, "diffuse", 1.0),
-                (&mut mat.specular, "specular", 1.0),
-                (&mut mat.power, "shininess", 128.0),
+                (&mut m.ambient, "ambient", 1.0),
+                (&mut m.diffuse, "diffuse", 1.0),
+                (&mut m.specular, "specular", 1.0),
+                (&mut m.power, "shininess", 128.0),
             ] {
-                done |= committed(&ui.add(egui::Slider::new(v, 0.0..=hi).text(name)));
-            }
-            if done {
-                *m = mat;
+                ui.add(egui::Slider::new(v, 0.0..=hi).text(name));
             }
         }
         ui.horizontal(|ui| {
@@ -257,10 +254,7 @@ impl EchoApp {
             }
         });
         if let CacheKind::Hierarchical { arity } = &mut s.cache {
-            let mut a = *arity;
-            if committed(&ui.add(egui::Slider::new(&mut a, 2..=16).text("arity"))) {
-                *arity = a;
-            }
+            ui.add(egui::Slider::new(arity, 2..=16).text("arity"));
         }
         ui.horizontal(|ui| {
             ui.label("Clipping");
@@ -268,10 +262,7 @@ impl EchoApp {
             ui.selectable_value(&mut s.clipping, Clipping::CyrusBeck, "Cyrus-Beck");
             ui.selectable_value(&mut s.clipping, Clipping::DBuffer, "D-buffer");
         });
-        let mut step = s.step_voxels;
-        if committed(&ui.add(egui::Slider::new(&mut step, 0.25..=4.0).logarithmic(true).text("ray step (voxels)"))) {
-            s.step_voxels = step;
-        }
+        ui.add(egui::Slider::new(&mut s.step_voxels, 0.25..=4.0).logarithmic(true).text("ray step (voxels)"));
         let (w, h) = (s.camera.width, s.camera.height);
         let long = w.max(h);
         egui::ComboBox::from_label("image size").selected_text(format!("{w} x {h}")).show_ui(ui, |ui| {
@@ -326,6 +317,7 @@ impl EchoApp {
     pub(super) fn recon_controls(&mut self, ui: &mut egui::Ui) {
         let Some(mut p) = self.recon else { return };
         let before = p;
+        let mut held = false;
         ui.heading("Reconstruction");
         let name = |m: &Method| match m {
             Method::Backward { .. } => "Backward mapping",
@@ -352,19 +344,11 @@ impl EchoApp {
         });
         match &mut p.method {
             Method::Backward { max_gap_mm } => {
-                let mut g = *max_gap_mm;
-                if committed(&ui.add(egui::Slider::new(&mut g, 1.0..=40.0).text("max gap (mm)"))) {
-                    *max_gap_mm = g;
-                }
+                held |= dragging(&ui.add(egui::Slider::new(max_gap_mm, 1.0..=40.0).text("max gap (mm)")));
             }
             Method::Octahedral(k) => {
-                let mut size = k.size_mm;
-                let mut done = false;
-                for (v, axis) in size.iter_mut().zip(["lateral", "axial", "elevation"]) {
-                    done |= committed(&ui.add(egui::Slider::new(v, 0.5..=12.0).text(format!("kernel {axis} (mm)"))));
-                }
-                if done {
-                    k.size_mm = size;
+                for (v, axis) in k.size_mm.iter_mut().zip(["lateral", "axial", "elevation"]) {
+                    held |= dragging(&ui.add(egui::Slider::new(v, 0.5..=12.0).text(format!("kernel {axis} (mm)"))));
                 }
             }
             Method::Plus(pp) => {
@@ -393,26 +377,24 @@ impl EchoApp {
             });
             match &mut p.policy {
                 UpdatePolicy::WeightedAverage { half_life_frames } => {
-                    let mut v = *half_life_frames;
-                    let r =
-                        ui.add(egui::Slider::new(&mut v, 1.0..=10_000.0).logarithmic(true).text("half-life (frames)"));
-                    if committed(&r) {
-                        *half_life_frames = v;
-                    }
+                    let slider = egui::Slider::new(half_life_frames, 1.0..=10_000.0).logarithmic(true);
+                    held |= dragging(&ui.add(slider.text("half-life (frames)")));
                 }
                 UpdatePolicy::CompleteReplace { stale_after_frames } => {
-                    let mut v = *stale_after_frames;
-                    if committed(
-                        &ui.add(egui::Slider::new(&mut v, 1..=10_000).logarithmic(true).text("stale after (frames)")),
-                    ) {
-                        *stale_after_frames = v;
-                    }
+                    let slider = egui::Slider::new(stale_after_frames, 1..=10_000).logarithmic(true);
+                    held |= dragging(&ui.add(slider.text("stale after (frames)")));
                 }
             }
         }
+        // A reconstruction change clears the volume: sent once the slider is let go.
         if p != before {
             self.recon = Some(p);
-            self.send(Command::Recon(Box::new(p)));
+        }
+        if !held && self.recon_sent != self.recon {
+            if let Some(p) = self.recon {
+                self.send(Command::Recon(Box::new(p)));
+                self.recon_sent = Some(p);
+            }
         }
         if let Some(g) = self.output.grid {
             let cur = g.spacing_mm.x;

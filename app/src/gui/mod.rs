@@ -75,6 +75,8 @@ pub struct EchoApp {
     last_sent: Option<(RenderSettings, Instant)>,
     /// The reconstruction settings the UI edits.
     recon: Option<ReconParams>,
+    /// The reconstruction settings last sent to (or first received from) the worker.
+    recon_sent: Option<ReconParams>,
     prefs: Prefs,
     stored_pending: bool,
     tf_editor: TfEditor,
@@ -149,6 +151,7 @@ impl EchoApp {
             render_dirty: false,
             last_sent: None,
             recon: None,
+            recon_sent: None,
             prefs,
             tf_editor: TfEditor::default(),
             preset: Some(0),
@@ -252,6 +255,7 @@ impl EchoApp {
         self.tex = ViewTextures::default();
         self.render = None;
         self.recon = None;
+        self.recon_sent = None;
         self.last_sent = None;
         self.render_dirty = false;
         self.paused = false;
@@ -325,6 +329,7 @@ impl EchoApp {
         }
         if self.recon.is_none() {
             self.recon = self.output.recon;
+            self.recon_sent = self.output.recon;
         }
         if self.stored_pending && self.output.settings.is_some() {
             self.stored_pending = false;
@@ -349,6 +354,7 @@ impl EchoApp {
                 let wanted = self.prefs.apply_recon(&p);
                 if wanted != p {
                     self.recon = Some(wanted);
+                    self.recon_sent = Some(wanted);
                     self.send(Command::Recon(Box::new(wanted)));
                 }
             }
