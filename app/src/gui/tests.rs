@@ -126,3 +126,44 @@ fn stored_settings_round_trip_and_survive_garbage() {
     let bad_tf = p.to_json().replace("\"opacity\":[[0.0,0.0]", "\"opacity\":[[9.0,0.0]");
     assert!(Prefs::from_json(&bad_tf).tf.validate().is_ok());
 }
+
+#[test]
+fn tf_files_and_volume_export_round_trip() {
+    let dir = std::env::temp_dir().join(format!("echo3d-gui-files-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let mut tf = render::TransferFunction::default();
+    tf.opacity[2] = [130.0, 0.125];
+    tf.color.insert(1, [30.0, 0.1, 0.2, 0.3]);
+    let path = dir.join("tf.json");
+    let done = super::files::save_tf(path.clone(), tf.clone()).recv().expect("reply");
+    assert!(done.expect("saved").contains("tf.json"));
+    assert_eq!(super::files::load_tf(&path).expect("loads"), tf);
+    // A bad file names itself and the problem.
+    std::fs::write(&path, r#"{"opacity": [[10, 0.5], [5, 0.2]], "color": [[0, 1, 1, 1]]}"#).expect("write");
+    let e = format!("{:#}", super::files::load_tf(&path).expect_err("descending x"));
+    assert!(e.contains("tf.json") && e.contains("ascending"), "{e}");
+    // Volume export: .mha and .nrrd read back with the grid and the values.
+    let grid = recon::Grid::new(Vec3::new(-1.5, 2.0, 3.0), Vec3::new(0.5, 0.5, 0.5), [5, 4, 3]).expect("grid");
+    let values: Vec<u8> = (0..60).collect();
+    for name in ["v.mha", "v.nrrd"] {
+        let snap = engine::VolumeSnapshot {
+            grid,
+            values: values.clone(),
+            params: crate::live::live_recon_params(None, 1),
+            inserted: 7,
+        };
+        let out = dir.join(name);
+        super::files::export_volume(out.clone(), snap).recv().expect("reply").expect("written");
+        let img = formats::read_image(&out).expect("reads back");
+        assert_eq!(img.dims, vec![5, 4, 3]);
+        assert_eq!(img.data, values);
+        assert_eq!(img.origin_mm, vec![-1.5, 2.0, 3.0]);
+        assert_eq!(img.spacing_mm, vec![0.5, 0.5, 0.5]);
+    }
+    // An unwritable place is an error naming it, not a panic.
+    let bad = dir.join("no-such-dir").join("v.mha");
+    let snap = engine::VolumeSnapshot { grid, values, params: crate::live::live_recon_params(None, 1), inserted: 0 };
+    let e = super::files::export_volume(bad, snap).recv().expect("reply").expect_err("no folder");
+    assert!(e.contains("no-such-dir"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
