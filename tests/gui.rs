@@ -175,6 +175,15 @@ fn switching_source_keeps_the_users_choices() {
     assert_eq!(h.state().output().grid.map(|g| g.dims), Some([147, 106, 105]));
     assert!(matches!(h.state().output().recon.map(|p| p.method), Some(recon::Method::Plus(_))));
     assert!(wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Additive)));
+    // The replay has ended; its volume can still be viewed another way.
+    assert!(wait_until(&mut h, 30.0, |a| a.source_finished()));
+    std::thread::sleep(Duration::from_millis(200));
+    h.get_by_label("MIP").click();
+    assert!(
+        wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Mip)),
+        "a finished replay still renders new settings"
+    );
+    assert_eq!(h.state().output().metrics.inserted, 21);
     // A sequence that is not there: the error names the file; the app stays up.
     let missing = std::env::temp_dir().join("echo3d-no-such-sequence.igs.mha");
     h.state_mut().open_source(&ctx, SourceArg::Replay(missing.clone()), Some(data("plus/SpinePhantom_NN_MEAN.xml")));

@@ -197,6 +197,11 @@ impl EchoApp {
         self.error.as_deref()
     }
 
+    /// True once the source has delivered its last frame (a replay reached its end).
+    pub fn source_finished(&self) -> bool {
+        self.engine.as_ref().is_some_and(|e| e.source_finished())
+    }
+
     /// True while a source is being opened.
     pub fn is_starting(&self) -> bool {
         self.starting.is_some()

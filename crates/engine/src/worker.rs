@@ -214,6 +214,7 @@ pub(crate) fn worker_loop(
         progress: sh.progress.clone(),
     };
     let mut bad_pose = 0u64;
+    let mut source_ended = false;
     w.rebuild(settings.clone());
     let _ = ready.try_send(());
     loop {
@@ -222,15 +223,27 @@ pub(crate) fn worker_loop(
             Redo::Settings => w.reconfigure(settings.clone()),
             Redo::Volume => w.rebuild(settings.clone()),
         }
+        if source_ended {
+            // Nothing more will arrive: keep serving commands (a finished replay can
+            // still be viewed and re-rendered) until the engine stops.
+            if stop.load(Ordering::Relaxed) {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+            continue;
+        }
         let first = match work.recv_timeout(Duration::from_millis(10)) {
             Ok(f) => f,
-            Err(RecvTimeoutError::Timeout) => {
-                if stop.load(Ordering::Relaxed) && work.is_empty() {
-                    break;
-                }
+            Err(RecvTimeoutError::Timeout) => continue,
+            // Sync has ended (it does once the source stops and every frame it delivered
+            // is resolved) and everything it sent is inserted: the counters add up.
+            Err(RecvTimeoutError::Disconnected) => {
+                source_ended = true;
+                sh.fill(&mut w.metrics, bad_pose);
+                w.refresh();
+                w.publish(false);
                 continue;
             }
-            Err(RecvTimeoutError::Disconnected) => break,
         };
         // Take everything that waits: one merged update.
         let mut batch = vec![first];
