@@ -106,5 +106,29 @@ fn acquire_replays_a_plus_sequence_with_its_own_poses() {
     let s = summary(&out.stdout);
     assert_eq!(s["frames"], 21, "{s}");
     check_counts(&s, 1);
-    assert_eq!(s["inserted"].as_u64().unwrap_or(0) + s["gated"].as_u64().unwrap_or(0), 21, "{s}");
+    // A replay uses every frame with a pose, as PLUS does: no motion gate.
+    assert_eq!((s["inserted"].as_u64(), s["gated"].as_u64()), (Some(21), Some(0)), "{s}");
+}
+
+#[test]
+fn replay_takes_every_frame_of_a_slow_sweep() {
+    // NwirePhantom moves little between frames: the live motion gate held back ~30% of
+    // them; a replay must not.
+    let seq = echo3d::data::plus_file("NwirePhantomFreehand.igs.mha").expect("data");
+    let cfg = echo3d::data::plus_file("NwirePhantomFreehand_LN_MEAN.xml").expect("data");
+    let out = echo3d()
+        .arg("acquire")
+        .arg("--source")
+        .arg(format!("replay:{}", seq.display()))
+        .arg("--config")
+        .arg(cfg)
+        .args(["--max-speed", "--seconds", "60", "--width", "48", "--height", "48", "--json"])
+        .output()
+        .expect("acquire");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let s = summary(&out.stdout);
+    check_counts(&s, 1);
+    assert_eq!(s["gated"], 0, "{s}");
+    let n = |k: &str| s[k].as_u64().unwrap_or(u64::MAX);
+    assert_eq!(n("inserted") + n("rejected"), n("frames"), "{s}");
 }

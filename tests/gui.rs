@@ -184,6 +184,17 @@ fn switching_source_keeps_the_users_choices() {
         "a finished replay still renders new settings"
     );
     assert_eq!(h.state().output().metrics.inserted, 21);
+    // The volume the GUI built from the replay is, voxel for voxel, what the offline
+    // reconstruction (same PLUS paste, same order, before hole filling) gives.
+    let path = std::env::temp_dir().join(format!("echo3d-gui-replay-{}.mha", std::process::id()));
+    h.state_mut().export_volume(path.clone());
+    assert!(wait_until(&mut h, 30.0, |a| a.message().is_some_and(|(m, err)| !err && m.contains("saved"))));
+    let exported = formats::read_image(&path).expect("exported volume");
+    let _ = std::fs::remove_file(&path);
+    let offline = offline_volume("plus/SpinePhantomFreehand.igs.mha", "plus/SpinePhantom_NN_MEAN.xml");
+    assert_eq!(exported.dims, offline.grid().dims.to_vec());
+    let differing = exported.data.iter().zip(&offline.buffer().values).filter(|(a, b)| a != b).count();
+    assert_eq!(differing, 0, "voxels differing between the GUI's replay and the offline reconstruction");
     // A sequence that is not there: the error names the file; the app stays up.
     let missing = std::env::temp_dir().join("echo3d-no-such-sequence.igs.mha");
     h.state_mut().open_source(&ctx, SourceArg::Replay(missing.clone()), Some(data("plus/SpinePhantom_NN_MEAN.xml")));
@@ -191,6 +202,33 @@ fn switching_source_keeps_the_users_choices() {
     let e = h.state().error().expect("an error").to_string();
     assert!(e.contains("echo3d-no-such-sequence.igs.mha"), "{e}");
     h.run_steps(2);
+}
+
+/// The sequence reconstructed frame by frame in file order with the config's settings,
+/// without hole filling.
+fn offline_volume(seq: &str, cfg: &str) -> recon::Reconstructor<u8> {
+    let config = formats::PlusConfig::read(&data(cfg)).expect("config");
+    let seq = formats::read_sequence(&data(seq)).expect("sequence");
+    let mut skips = echo3d::pipeline::SkipCounts::default();
+    let mut warnings = Vec::new();
+    let poses = echo3d::pipeline::frame_poses(&config, &seq, &mut skips, &mut warnings);
+    let grid = echo3d::pipeline::plus_grid(&config, &seq, &poses).expect("grid");
+    let mut rec =
+        recon::Reconstructor::<u8>::new(grid, echo3d::pipeline::recon_params(&config, None, 2)).expect("recon");
+    let n = seq.width * seq.height;
+    for (i, p) in poses.iter().enumerate() {
+        if let Some(m) = p.reference_from_image {
+            let frame = recon::Frame {
+                number: p.index as u32,
+                width: seq.width,
+                height: seq.height,
+                pixels: &seq.pixels[i * n..(i + 1) * n],
+                reference_from_image: m,
+            };
+            rec.insert(&frame).expect("insert");
+        }
+    }
+    rec
 }
 
 fn data(rel: &str) -> PathBuf {

@@ -107,6 +107,9 @@ pub struct OpenedSource {
     pub recon: ReconParams,
     /// ImageToProbe for tracked sources (identity for replay: frames carry their pose).
     pub probe_from_image: Mat4,
+    /// Motion gate (mm, degrees); `None` for a replay: every frame with a pose is used,
+    /// as PLUS uses them.
+    pub gate: Option<(f64, f64)>,
     /// Keeps the source's helper threads running.
     pub guard: SourceGuard,
 }
@@ -198,7 +201,8 @@ pub fn open_source(
             )
         }
     };
-    Ok(OpenedSource { sources, grid, recon, probe_from_image, guard })
+    let gate = if matches!(source, SourceArg::Replay(_)) { None } else { Some(LIVE_GATE) };
+    Ok(OpenedSource { sources, grid, recon, probe_from_image, gate, guard })
 }
 
 /// Opens `source` and starts the engine on it with `view`'s render settings, as the GUI
@@ -213,8 +217,18 @@ pub fn start_engine(
 ) -> anyhow::Result<(Engine, SourceGuard)> {
     let clock = Clock::new();
     let opened = open_source(source, config, spacing_mm, method, false, clock)?;
-    let config = live_engine_config(opened.grid, opened.recon, view, opened.probe_from_image)?;
+    let mut config = live_engine_config(opened.grid, opened.recon, view, opened.probe_from_image)?;
+    set_gate(&mut config, opened.gate);
     Ok((Engine::start(config, opened.sources, clock, on_update)?, opened.guard))
+}
+
+/// Motion gate of live sources: 0.5 mm or 0.5 degree.
+const LIVE_GATE: (f64, f64) = (0.5, 0.5);
+
+/// Applies a motion gate; `None` lets every frame through (the gate's thresholds are
+/// strict, so a negative one passes even a repeated pose).
+fn set_gate(config: &mut EngineConfig, gate: Option<(f64, f64)>) {
+    (config.gate_mm, config.gate_deg) = gate.unwrap_or((-1.0, -1.0));
 }
 
 /// Engine settings for a live source: the grid, reconstruction, the view's render
@@ -240,8 +254,8 @@ fn live_engine_config(
         reference_from_tracker: Mat4::IDENTITY,
         latency_secs: 0.0,
         pose_tolerance_secs: 0.05,
-        gate_mm: 0.5,
-        gate_deg: 0.5,
+        gate_mm: LIVE_GATE.0,
+        gate_deg: LIVE_GATE.1,
         worker_delay: Duration::ZERO,
     })
 }
@@ -303,8 +317,10 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
     let opened = open_source(&o.source, o.config, o.spacing_mm, o.method, o.max_speed, clock)?;
     let _guard = opened.guard;
     let (sources, grid, recon, probe_from_image) = (opened.sources, opened.grid, opened.recon, opened.probe_from_image);
+    let gate = opened.gate;
     let vol_dims = grid.dims;
-    let config = live_engine_config(grid, recon, o.view, probe_from_image)?;
+    let mut config = live_engine_config(grid, recon, o.view, probe_from_image)?;
+    set_gate(&mut config, gate);
     let engine = Engine::start(config, sources, clock, Box::new(|| {}))?;
     if o.overlay {
         engine.send(engine::Command::Overlay(true));

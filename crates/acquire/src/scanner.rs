@@ -34,6 +34,12 @@ pub struct RawFrame {
 pub trait FrameSource: Send {
     /// The next frame, or `None` when the source has ended or `stop` was set.
     fn next_frame(&mut self, stop: &AtomicBool) -> Option<RawFrame>;
+
+    /// True for recorded sources: they can wait for room in a full queue instead of
+    /// dropping a frame (a live scanner cannot wait: its next frame is already coming).
+    fn can_wait(&self) -> bool {
+        false
+    }
 }
 
 /// The simulated scanner's image formation, with only what the scene needs.
@@ -154,6 +160,10 @@ impl ReplaySource {
 }
 
 impl FrameSource for ReplaySource {
+    fn can_wait(&self) -> bool {
+        true
+    }
+
     fn next_frame(&mut self, stop: &AtomicBool) -> Option<RawFrame> {
         let mut f = self.frames.next()?;
         let now = self.clock.now_secs();

@@ -10,8 +10,9 @@
 //!   UI <-- Output {RGBA image, Metrics} (mutex, replaced per update) <-- on_update() <------+
 //! ```
 //!
-//! Queue policies: sources never block (a full queue is counted as overflow, which the
-//! sizes make practically impossible since sync only moves data); sync never drops an
+//! Queue policies: live sources never block (a full queue is counted as overflow, which
+//! the sizes make practically impossible since sync only moves data); recorded sources
+//! (`FrameSource::can_wait`, a replay at full speed) wait for room instead; sync never drops an
 //! accepted frame (if the worker's queue is full it holds frames in its own backlog); the
 //! worker takes every waiting frame at once, inserts each into the volume and renders once
 //! (a merge), so it falls behind gracefully.

@@ -7,7 +7,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use acquire::{Clock, FrameSource, MotionGate, PoseBuffer, PoseSample, RawFrame};
-use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, Sender};
+use crossbeam_channel::{bounded, Receiver, RecvTimeoutError, SendTimeoutError, Sender};
 use geom::Mat4;
 use recon::{Grid, ReconParams, Reconstructor};
 use render::{RenderSettings, StageTimings};
@@ -311,10 +311,26 @@ impl Engine {
         let (s, sh) = (stop.clone(), shared.clone());
         let mut frames = sources.frames;
         threads.push(spawn("frame-source", move || {
+            let waits = frames.can_wait();
             while let Some(f) = frames.next_frame(&s) {
                 sh.acquired.fetch_add(1, Ordering::Relaxed);
-                if raw_tx.try_send(f).is_err() {
-                    sh.overflow.fetch_add(1, Ordering::Relaxed);
+                if !waits {
+                    if raw_tx.try_send(f).is_err() {
+                        sh.overflow.fetch_add(1, Ordering::Relaxed);
+                    }
+                    continue;
+                }
+                // A recorded source waits for room (until the engine stops).
+                let mut f = f;
+                loop {
+                    match raw_tx.send_timeout(f, Duration::from_millis(50)) {
+                        Ok(()) => break,
+                        Err(SendTimeoutError::Timeout(back)) if !s.load(Ordering::Relaxed) => f = back,
+                        Err(_) => {
+                            sh.overflow.fetch_add(1, Ordering::Relaxed);
+                            break;
+                        }
+                    }
                 }
             }
             sh.source_finished.store(true, Ordering::Relaxed);
