@@ -62,6 +62,11 @@ impl<T: Sample> Projector<'_, T> {
         })
     }
 
+    /// Change of the elevation distance per `dx_mm` along the reference x axis.
+    fn elevation_per_x(&self, dx_mm: f64) -> f64 {
+        self.image_from_reference.m[2][0] * dx_mm
+    }
+
     /// Signed elevation distance (mm) of a reference point from the slice plane.
     #[inline]
     fn elevation(&self, p: Vec3) -> f64 {
@@ -93,6 +98,50 @@ impl<T: Sample> Projector<'_, T> {
     }
 }
 
+/// Real i with |a + b i| <= t (a closed interval; unbounded when b is ~0 and |a| <= t).
+fn within(a: f64, b: f64, t: f64) -> Option<(f64, f64)> {
+    if b.abs() < 1e-12 {
+        return (a.abs() <= t).then_some((f64::NEG_INFINITY, f64::INFINITY));
+    }
+    let (u, v) = ((-t - a) / b, (t - a) / b);
+    Some((u.min(v), u.max(v)))
+}
+
+fn intersect(x: Option<(f64, f64)>, y: Option<(f64, f64)>) -> Option<(f64, f64)> {
+    let ((a0, a1), (b0, b1)) = (x?, y?);
+    let (lo, hi) = (a0.max(b0), a1.min(b1));
+    (lo <= hi).then_some((lo, hi))
+}
+
+fn hull(x: Option<(f64, f64)>, y: Option<(f64, f64)>) -> Option<(f64, f64)> {
+    match (x, y) {
+        (Some((a0, a1)), Some((b0, b1))) => Some((a0.min(b0), a1.max(b1))),
+        (x, None) => x,
+        (None, y) => y,
+    }
+}
+
+/// The voxels of one grid row that can pass the per-voxel tests of [`backward_frame`]: a
+/// superset (one voxel of slack each side for rounding) of those within `half_voxel` of
+/// the current plane, or between the planes and within `max_gap_mm` of both. `ac`, `ap`:
+/// elevations of the row's first voxel centre; `bc`, `bp`: their change per voxel.
+fn row_candidates(
+    (ac, bc): (f64, f64),
+    prev: Option<(f64, f64)>,
+    half_voxel: f64,
+    max_gap_mm: f64,
+) -> Option<(f64, f64)> {
+    let near = within(ac, bc, half_voxel);
+    let Some((ap, bp)) = prev else { return near.map(|(lo, hi)| (lo - 1.0, hi + 1.0)) };
+    let mut between = intersect(within(ac, bc, max_gap_mm), within(ap, bp, max_gap_mm));
+    // Same-sign slopes: the planes' product is <= 0 only between their roots.
+    if bc.abs() >= 1e-12 && bp.abs() >= 1e-12 && bc * bp > 0.0 {
+        let (rc, rp) = (-ac / bc, -ap / bp);
+        between = intersect(between, Some((rc.min(rp), rc.max(rp))));
+    }
+    hull(near, between).map(|(lo, hi)| (lo - 1.0, hi + 1.0))
+}
+
 /// Fills the slab between `prev` (if any) and `frame`. With no previous frame, voxels
 /// within half a voxel of the slice take its value; so do voxels near the slice that the
 /// previous one cannot reach within `max_gap_mm`. Returns the voxels touched and the
@@ -108,6 +157,22 @@ pub(crate) fn backward_frame<T: Sample>(
     policy: UpdatePolicy,
     max_gap_mm: f64,
     threads: usize,
+) -> (VoxelBox, f64) {
+    backward_frame_rows(buffer, prev, frame, mask, policy, max_gap_mm, threads, true)
+}
+
+/// [`backward_frame`], visiting per row either only the voxels that can pass
+/// (`row_ranges`, the default) or the whole bounding box of the two slices (the reference
+/// the tests compare against).
+pub(crate) fn backward_frame_rows<T: Sample>(
+    buffer: &mut ReconBuffer<T>,
+    prev: Option<&KeptFrame<T>>,
+    frame: &Frame<'_, T>,
+    mask: &ImageMask,
+    policy: UpdatePolicy,
+    max_gap_mm: f64,
+    threads: usize,
+    row_ranges: bool,
 ) -> (VoxelBox, f64) {
     buffer.ensure_kernel_buffers();
     let grid = buffer.grid;
@@ -140,7 +205,18 @@ pub(crate) fn backward_frame<T: Sample>(
         let mut reach = 0f64;
         for k in region.lo[2].max(part.z0)..=region.hi[2].min(part.z1 - 1) {
             for j in region.lo[1]..=region.hi[1] {
-                for i in region.lo[0]..=region.hi[0] {
+                let (mut i0, mut i1) = (region.lo[0], region.hi[0]);
+                if row_ranges {
+                    let x0 = grid.voxel_centre(0, j as usize, k as usize);
+                    let cur_row = (cur.elevation(x0), cur.elevation_per_x(grid.spacing_mm.x));
+                    let prev_row =
+                        prev_proj.as_ref().map(|pp| (pp.elevation(x0), pp.elevation_per_x(grid.spacing_mm.x)));
+                    let Some((lo, hi)) = row_candidates(cur_row, prev_row, half_voxel, max_gap_mm) else { continue };
+                    // Saturating casts: an unbounded side keeps the box's limit.
+                    i0 = i0.max(lo.floor() as i64);
+                    i1 = i1.min(hi.ceil() as i64);
+                }
+                for i in i0..=i1 {
                     let x = grid.voxel_centre(i as usize, j as usize, k as usize);
                     // Cheap rejection by the signed distances before any projection.
                     let dc0 = cur.elevation(x);

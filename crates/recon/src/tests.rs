@@ -311,3 +311,62 @@ fn constant_sweep_reconstructs_constant_interior() {
         assert!(r.buffer().coverage().fraction() > 0.6, "{m:?}: {}", r.buffer().coverage().fraction());
     }
 }
+
+/// Backward mapping visiting only each row's candidate voxels gives exactly what visiting
+/// the whole bounding box gives: random sweeps with tilts up to 90 degrees (slices parallel
+/// to the rows, slopes of opposite sign), jumps beyond the gap, coincident slices, and
+/// slices grazing the grid.
+#[test]
+fn backward_row_ranges_equal_the_full_box() {
+    use crate::backward::{backward_frame_rows, KeptFrame};
+    let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+    let mut rnd = move || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let g = Grid::new(Vec3::new(-3.0, 1.0, 2.0), Vec3::new(1.1, 0.9, 1.3), [23, 19, 17]).expect("grid");
+    let (w, h) = (20, 16);
+    let mut cases = 0;
+    for sweep in 0..24 {
+        let mut a = ReconBuffer::<u8>::new(g).expect("buffer");
+        let mut b = ReconBuffer::<u8>::new(g).expect("buffer");
+        let mut prev: Option<KeptFrame<u8>> = None;
+        let gap = [2.0, 10.0, 40.0][sweep % 3];
+        for n in 0..8u32 {
+            let tilt = (rnd() - 0.5) * std::f64::consts::PI;
+            let yaw = (rnd() - 0.5) * std::f64::consts::PI;
+            let (x_axis, y_axis) = match sweep % 4 {
+                // Slices containing the row direction (slope 0 along x).
+                0 => (Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, tilt.cos(), tilt.sin())),
+                _ => (
+                    Vec3::new(yaw.cos(), yaw.sin(), 0.0),
+                    Vec3::new(-yaw.sin() * tilt.cos(), yaw.cos() * tilt.cos(), tilt.sin()),
+                ),
+            };
+            let jump = if n == 5 { 25.0 } else { 0.0 };
+            let origin = Vec3::new(-6.0 + 30.0 * rnd(), -2.0 + 5.0 * rnd() + jump, 2.0 * n as f64 + rnd());
+            let m = if n == 3 && sweep % 2 == 0 {
+                prev.as_ref().map(|p| p.reference_from_image).unwrap_or(Mat4::IDENTITY)
+            } else {
+                pose(origin, x_axis, y_axis, 1.0 + rnd())
+            };
+            let px: Vec<u8> = (0..w * h).map(|_| (rnd() * 255.0) as u8).collect();
+            let f = frame(n, w, h, &px, m);
+            let mask = ImageMask::default();
+            let policy = UpdatePolicy::default();
+            let ra = backward_frame_rows(&mut a, prev.as_ref(), &f, &mask, policy, gap, 2, true);
+            let rb = backward_frame_rows(&mut b, prev.as_ref(), &f, &mask, policy, gap, 2, false);
+            assert_eq!(ra, rb, "sweep {sweep} frame {n}: touched box and reach");
+            assert_eq!(a.values, b.values, "sweep {sweep} frame {n}");
+            assert_eq!((&a.acc, &a.age), (&b.acc, &b.age));
+            assert!(a.weight.iter().zip(&b.weight).all(|(x, y)| x.to_bits() == y.to_bits()));
+            if !ra.0.is_empty() {
+                cases += 1;
+            }
+            prev = Some(KeptFrame::from_frame(&f));
+        }
+    }
+    assert!(cases > 60, "only {cases} frames touched the grid");
+}
