@@ -89,33 +89,11 @@ fn bad_sources_are_refused_clearly() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("expected sim, serial:PATH, replay:FILE"));
 }
 
-#[test]
-fn acquire_replays_a_plus_sequence_with_its_own_poses() {
-    let seq = echo3d::data::plus_file("SpinePhantomFreehand.igs.mha").expect("data");
-    let cfg = echo3d::data::plus_file("SpinePhantom_NN_MEAN.xml").expect("data");
-    let out = echo3d()
-        .arg("acquire")
-        .arg("--source")
-        .arg(format!("replay:{}", seq.display()))
-        .arg("--config")
-        .arg(cfg)
-        .args(["--max-speed", "--seconds", "20", "--width", "64", "--height", "48", "--json"])
-        .output()
-        .expect("acquire");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let s = summary(&out.stdout);
-    assert_eq!(s["frames"], 21, "{s}");
-    check_counts(&s, 1);
-    // A replay uses every frame with a pose, as PLUS does: no motion gate.
-    assert_eq!((s["inserted"].as_u64(), s["gated"].as_u64()), (Some(21), Some(0)), "{s}");
-}
-
-#[test]
-fn replay_takes_every_frame_of_a_slow_sweep() {
-    // NwirePhantom moves little between frames: the live motion gate held back ~30% of
-    // them; a replay must not.
-    let seq = echo3d::data::plus_file("NwirePhantomFreehand.igs.mha").expect("data");
-    let cfg = echo3d::data::plus_file("NwirePhantomFreehand_LN_MEAN.xml").expect("data");
+/// `acquire --source replay:SEQ --config CFG --max-speed` on the shared PLUS data: the
+/// summary line.
+fn replay_at_full_speed(seq: &str, cfg: &str) -> serde_json::Value {
+    let seq = echo3d::data::plus_file(seq).expect("data");
+    let cfg = echo3d::data::plus_file(cfg).expect("data");
     let out = echo3d()
         .arg("acquire")
         .arg("--source")
@@ -126,7 +104,23 @@ fn replay_takes_every_frame_of_a_slow_sweep() {
         .output()
         .expect("acquire");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let s = summary(&out.stdout);
+    summary(&out.stdout)
+}
+
+#[test]
+fn acquire_replays_a_plus_sequence_with_its_own_poses() {
+    let s = replay_at_full_speed("SpinePhantomFreehand.igs.mha", "SpinePhantom_NN_MEAN.xml");
+    assert_eq!(s["frames"], 21, "{s}");
+    check_counts(&s, 1);
+    // A replay uses every frame with a pose, as PLUS does: no motion gate.
+    assert_eq!((s["inserted"].as_u64(), s["gated"].as_u64()), (Some(21), Some(0)), "{s}");
+}
+
+#[test]
+fn replay_takes_every_frame_of_a_slow_sweep() {
+    // NwirePhantom moves little between frames: the live motion gate held back ~30% of
+    // them; a replay must not.
+    let s = replay_at_full_speed("NwirePhantomFreehand.igs.mha", "NwirePhantomFreehand_LN_MEAN.xml");
     check_counts(&s, 1);
     assert_eq!(s["gated"], 0, "{s}");
     let n = |k: &str| s[k].as_u64().unwrap_or(u64::MAX);

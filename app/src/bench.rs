@@ -176,6 +176,16 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The analytic doll sampled on 256^3 voxels over 200 mm: (voxels per axis, spacing mm,
+/// values).
+fn doll_volume() -> (usize, f64, Vec<u8>) {
+    let n = 256;
+    let spacing = 200.0 / n as f64;
+    let scene = acquire::phantom::Scene::doll(geom::Vec3::new(100.0, 100.0, 100.0));
+    let s = geom::Vec3::new(spacing, spacing, spacing);
+    (n, spacing, scene.volume([n, n, n], geom::Vec3::ZERO, s))
+}
+
 /// `bench full-render`: a full render (shade every voxel, cast every ray, no cache) of the
 /// analytic doll sampled on 256^3 voxels, to 256^2 and 512^2, 1 and 2 threads, over and
 /// MIP, value and Phong shading.
@@ -186,10 +196,7 @@ pub fn full_render(json: bool) -> anyhow::Result<()> {
         TransferFunction, VolumeView,
     };
 
-    let n = 256;
-    let spacing = 200.0 / n as f64;
-    let scene = acquire::phantom::Scene::doll(Vec3::new(100.0, 100.0, 100.0));
-    let data = scene.volume([n, n, n], Vec3::ZERO, Vec3::new(spacing, spacing, spacing));
+    let (n, spacing, data) = doll_volume();
     let vol = VolumeView {
         dims: [n, n, n],
         origin_mm: Vec3::ZERO,
@@ -250,10 +257,7 @@ pub fn view_change(json: bool) -> anyhow::Result<()> {
     };
     use std::time::Instant;
 
-    let n = 256;
-    let spacing = 200.0 / n as f64;
-    let scene = acquire::phantom::Scene::doll(Vec3::new(100.0, 100.0, 100.0));
-    let data = scene.volume([n, n, n], Vec3::ZERO, Vec3::new(spacing, spacing, spacing));
+    let (n, spacing, data) = doll_volume();
     let vol = VolumeView {
         dims: [n, n, n],
         origin_mm: Vec3::ZERO,

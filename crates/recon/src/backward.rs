@@ -148,23 +148,10 @@ fn row_candidates(
 /// largest distance from a written voxel to the nearer of the two slices (mm): every
 /// written voxel projects inside both images, so it lies within that distance of one of
 /// the quads, which bounds its distance to the slab's hull (or to either convex piece
-/// of a crossing slab).
+/// of a crossing slab). With `row_ranges` (what the reconstructor uses) each grid row
+/// visits only the voxels that can pass; without, the whole bounding box of the two
+/// slices (the reference the tests compare against).
 pub(crate) fn backward_frame<T: Sample>(
-    buffer: &mut ReconBuffer<T>,
-    prev: Option<&KeptFrame<T>>,
-    frame: &Frame<'_, T>,
-    mask: &ImageMask,
-    policy: UpdatePolicy,
-    max_gap_mm: f64,
-    threads: usize,
-) -> (VoxelBox, f64) {
-    backward_frame_rows(buffer, prev, frame, mask, policy, max_gap_mm, threads, true)
-}
-
-/// [`backward_frame`], visiting per row either only the voxels that can pass
-/// (`row_ranges`, the default) or the whole bounding box of the two slices (the reference
-/// the tests compare against).
-pub(crate) fn backward_frame_rows<T: Sample>(
     buffer: &mut ReconBuffer<T>,
     prev: Option<&KeptFrame<T>>,
     frame: &Frame<'_, T>,

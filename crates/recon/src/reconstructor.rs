@@ -157,6 +157,7 @@ impl<T: Sample> Reconstructor<T> {
                     p.policy,
                     max_gap_mm,
                     p.threads,
+                    true,
                 );
                 self.prev_frame = Some(KeptFrame::from_frame(frame));
                 reach_mm = reach;

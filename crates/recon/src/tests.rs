@@ -318,7 +318,7 @@ fn constant_sweep_reconstructs_constant_interior() {
 /// slices grazing the grid.
 #[test]
 fn backward_row_ranges_equal_the_full_box() {
-    use crate::backward::{backward_frame_rows, KeptFrame};
+    use crate::backward::{backward_frame, KeptFrame};
     let mut seed = 0x9e37_79b9_7f4a_7c15u64;
     let mut rnd = move || {
         seed ^= seed << 13;
@@ -356,8 +356,8 @@ fn backward_row_ranges_equal_the_full_box() {
             let f = frame(n, w, h, &px, m);
             let mask = ImageMask::default();
             let policy = UpdatePolicy::default();
-            let ra = backward_frame_rows(&mut a, prev.as_ref(), &f, &mask, policy, gap, 2, true);
-            let rb = backward_frame_rows(&mut b, prev.as_ref(), &f, &mask, policy, gap, 2, false);
+            let ra = backward_frame(&mut a, prev.as_ref(), &f, &mask, policy, gap, 2, true);
+            let rb = backward_frame(&mut b, prev.as_ref(), &f, &mask, policy, gap, 2, false);
             assert_eq!(ra, rb, "sweep {sweep} frame {n}: touched box and reach");
             assert_eq!(a.values, b.values, "sweep {sweep} frame {n}");
             assert_eq!((&a.acc, &a.age), (&b.acc, &b.age));
