@@ -266,3 +266,54 @@ fn replay_of_real_data_ends_in_a_fixed_window() {
         .max_failed_pixels(10_000);
     h.snapshot_options("replay_spine_window", &opts);
 }
+
+/// eframe storage held in memory.
+#[derive(Default)]
+struct MemoryStorage(std::collections::HashMap<String, String>);
+
+impl eframe::Storage for MemoryStorage {
+    fn get_string(&self, key: &str) -> Option<String> {
+        self.0.get(key).cloned()
+    }
+    fn set_string(&mut self, key: &str, value: String) {
+        self.0.insert(key.to_string(), value);
+    }
+    fn remove_string(&mut self, key: &str) {
+        self.0.remove(key);
+    }
+    fn flush(&mut self) {}
+}
+
+#[test]
+fn settings_are_kept_between_runs_and_home_restores_the_view() {
+    // First run: MIP, then the app saves what eframe would store at exit.
+    let mut h = sim_app([1100.0, 800.0]);
+    assert!(wait_until(&mut h, 60.0, |a| a.output().version >= 1));
+    h.get_by_label("MIP").click();
+    assert!(wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Mip)));
+    let mut storage = MemoryStorage::default();
+    eframe::App::save(h.state_mut(), &mut storage);
+    drop(h);
+    // Second run, as plain `echo3d` starts (stored settings applied): MIP again.
+    let mut view = ViewArgs::parse_defaults();
+    view.width = 96;
+    view.height = 72;
+    let start = StartOptions { use_stored: true, ..StartOptions::sim(&view) };
+    let mut h = Harness::builder()
+        .with_size([1100.0, 800.0])
+        .wgpu()
+        .build_eframe(move |cc| EchoApp::with_options(&cc.egui_ctx, start, Some(&storage)));
+    assert!(
+        wait_until(&mut h, 60.0, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Mip)),
+        "the stored compositing is applied at start"
+    );
+    // Orbit away, then H brings back the default view of the grid.
+    let home = settings(h.state()).expect("settings").camera;
+    drag(&mut h, egui::pos2(550.0, 400.0), egui::vec2(80.0, 30.0));
+    assert!(wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.camera.eye != home.eye)));
+    h.key_press(egui::Key::H);
+    assert!(
+        wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| (s.camera.eye - home.eye).length() < 1e-6)),
+        "H restores the home view"
+    );
+}

@@ -176,33 +176,38 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The analytic doll sampled on 256^3 voxels over 200 mm: (voxels per axis, spacing mm,
-/// values).
-fn doll_volume() -> (usize, f64, Vec<u8>) {
-    let n = 256;
-    let spacing = 200.0 / n as f64;
+/// Voxels per axis of the benchmarks' doll volume (over 200 mm).
+const DOLL_N: usize = 256;
+
+/// The analytic doll sampled on `DOLL_N`^3 voxels over 200 mm.
+fn doll_volume() -> Vec<u8> {
+    let s = 200.0 / DOLL_N as f64;
     let scene = acquire::phantom::Scene::doll(geom::Vec3::new(100.0, 100.0, 100.0));
-    let s = geom::Vec3::new(spacing, spacing, spacing);
-    (n, spacing, scene.volume([n, n, n], geom::Vec3::ZERO, s))
+    scene.volume([DOLL_N; 3], geom::Vec3::ZERO, geom::Vec3::new(s, s, s))
+}
+
+/// The renderer's view of [`doll_volume`]'s values.
+fn doll_view(data: &[u8]) -> render::VolumeView<'_> {
+    let s = 200.0 / DOLL_N as f64;
+    render::VolumeView {
+        dims: [DOLL_N; 3],
+        origin_mm: geom::Vec3::ZERO,
+        spacing_mm: geom::Vec3::new(s, s, s),
+        data: render::Scalars::U8(data),
+    }
 }
 
 /// `bench full-render`: a full render (shade every voxel, cast every ray, no cache) of the
 /// analytic doll sampled on 256^3 voxels, to 256^2 and 512^2, 1 and 2 threads, over and
 /// MIP, value and Phong shading.
 pub fn full_render(json: bool) -> anyhow::Result<()> {
-    use geom::Vec3;
     use render::{
-        render_direct_timed, Camera, Clipping, CompositeMode, Material, RenderSettings, Scalars, Shading,
-        TransferFunction, VolumeView,
+        render_direct_timed, Camera, Clipping, CompositeMode, Material, RenderSettings, Shading, TransferFunction,
     };
 
-    let (n, spacing, data) = doll_volume();
-    let vol = VolumeView {
-        dims: [n, n, n],
-        origin_mm: Vec3::ZERO,
-        spacing_mm: Vec3::new(spacing, spacing, spacing),
-        data: Scalars::U8(&data),
-    };
+    let data = doll_volume();
+    let vol = doll_view(&data);
+    let n = DOLL_N;
     for size in [256usize, 512] {
         for threads in [1usize, 2] {
             for mode in [CompositeMode::Over, CompositeMode::Mip] {
@@ -250,20 +255,14 @@ pub fn full_render(json: bool) -> anyhow::Result<()> {
 /// when the view direction stays, as in a zoom), best of 3, all cores, with progress
 /// reporting on as in the engine.
 pub fn view_change(json: bool) -> anyhow::Result<()> {
-    use geom::Vec3;
     use render::{
-        Camera, Clipping, CompositeMode, IncrementalRenderer, Material, RenderSettings, Scalars, Shading,
-        TransferFunction, VolumeView,
+        Camera, Clipping, CompositeMode, IncrementalRenderer, Material, RenderSettings, Shading, TransferFunction,
     };
     use std::time::Instant;
 
-    let (n, spacing, data) = doll_volume();
-    let vol = VolumeView {
-        dims: [n, n, n],
-        origin_mm: Vec3::ZERO,
-        spacing_mm: Vec3::new(spacing, spacing, spacing),
-        data: Scalars::U8(&data),
-    };
+    let data = doll_volume();
+    let vol = doll_view(&data);
+    let n = DOLL_N;
     for size in [256usize, 512] {
         for (shading, change) in [
             (Shading::Value, "orbit"),

@@ -15,8 +15,8 @@ use crate::live::SourceArg;
 
 impl EchoApp {
     pub(super) fn toggle_pause(&mut self) {
-        self.paused = !self.paused;
-        self.send(Command::Pause(self.paused));
+        // The worker reports whether it is paused; the button and key flip that.
+        self.send(Command::Pause(!self.output.paused));
     }
 
     pub(super) fn reset_volume(&mut self) {

@@ -209,7 +209,7 @@ impl EchoApp {
             ui.end_row();
         });
         ui.horizontal(|ui| {
-            if ui.button(if self.paused { "Resume" } else { "Pause" }).on_hover_text("Space").clicked() {
+            if ui.button(if self.output.paused { "Resume" } else { "Pause" }).on_hover_text("Space").clicked() {
                 self.toggle_pause();
             }
             if ui.button("Reset volume").on_hover_text("R").clicked() {

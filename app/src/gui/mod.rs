@@ -81,7 +81,6 @@ pub struct EchoApp {
     stored_pending: bool,
     tf_editor: TfEditor,
     preset: Option<usize>,
-    paused: bool,
     error: Option<String>,
     message: Option<(String, bool)>,
     dialog: Option<FileDialog>,
@@ -155,7 +154,6 @@ impl EchoApp {
             prefs,
             tf_editor: TfEditor::default(),
             preset: Some(0),
-            paused: false,
             error: None,
             message: None,
             dialog: None,
@@ -263,7 +261,6 @@ impl EchoApp {
         self.recon_sent = None;
         self.last_sent = None;
         self.render_dirty = false;
-        self.paused = false;
         self.rate.clear();
     }
 
