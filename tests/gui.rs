@@ -7,11 +7,11 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use echo3d::gui::{EchoApp, StartOptions};
-use echo3d::live::SourceArg;
 use echo3d::render_cmd::ViewArgs;
 use eframe::egui;
 use egui_kittest::kittest::Queryable;
 use egui_kittest::{Harness, SnapshotOptions};
+use engine::SourceSpec;
 
 fn wait_until(h: &mut Harness<'_, EchoApp>, secs: f64, mut done: impl FnMut(&EchoApp) -> bool) -> bool {
     let t0 = Instant::now();
@@ -162,7 +162,7 @@ fn switching_source_keeps_the_users_choices() {
     let ctx = h.ctx.clone();
     h.state_mut().open_source(
         &ctx,
-        SourceArg::Replay(data("plus/SpinePhantomFreehand.igs.mha")),
+        SourceSpec::Replay(data("plus/SpinePhantomFreehand.igs.mha")),
         Some(data("plus/SpinePhantom_NN_MEAN.xml")),
     );
     assert!(
@@ -197,7 +197,7 @@ fn switching_source_keeps_the_users_choices() {
     assert_eq!(differing, 0, "voxels differing between the GUI's replay and the offline reconstruction");
     // A sequence that is not there: the error names the file; the app stays up.
     let missing = std::env::temp_dir().join("echo3d-no-such-sequence.igs.mha");
-    h.state_mut().open_source(&ctx, SourceArg::Replay(missing.clone()), Some(data("plus/SpinePhantom_NN_MEAN.xml")));
+    h.state_mut().open_source(&ctx, SourceSpec::Replay(missing.clone()), Some(data("plus/SpinePhantom_NN_MEAN.xml")));
     assert!(wait_until(&mut h, 30.0, |a| !a.is_starting()));
     let e = h.state().error().expect("an error").to_string();
     assert!(e.contains("echo3d-no-such-sequence.igs.mha"), "{e}");
@@ -209,17 +209,16 @@ fn switching_source_keeps_the_users_choices() {
 fn offline_volume(seq: &str, cfg: &str) -> recon::Reconstructor<u8> {
     let config = formats::PlusConfig::read(&data(cfg)).expect("config");
     let seq = formats::read_sequence(&data(seq)).expect("sequence");
-    let mut skips = echo3d::pipeline::SkipCounts::default();
+    let mut skips = plus::SkipCounts::default();
     let mut warnings = Vec::new();
-    let poses = echo3d::pipeline::frame_poses(&config, &seq, &mut skips, &mut warnings);
-    let grid = echo3d::pipeline::plus_grid(&config, &seq, &poses).expect("grid");
-    let mut rec =
-        recon::Reconstructor::<u8>::new(grid, echo3d::pipeline::recon_params(&config, None, 2)).expect("recon");
+    let poses = plus::frame_poses(&config, &seq, &mut skips, &mut warnings);
+    let grid = plus::output_grid(&config, seq.width, seq.height, &poses).expect("grid");
+    let mut rec = recon::Reconstructor::<u8>::new(grid, plus::recon_params(&config, None, 2)).expect("recon");
     let n = seq.width * seq.height;
     for (i, p) in poses.iter().enumerate() {
         if let Some(m) = p.reference_from_image {
             let frame = recon::Frame {
-                number: p.index as u32,
+                number: p.number,
                 width: seq.width,
                 height: seq.height,
                 pixels: &seq.pixels[i * n..(i + 1) * n],
@@ -241,7 +240,7 @@ fn replay_of_real_data_ends_in_a_fixed_window() {
     view.width = 128;
     view.height = 128;
     let start = StartOptions {
-        source: SourceArg::Replay(data("plus/SpinePhantomFreehand.igs.mha")),
+        source: SourceSpec::Replay(data("plus/SpinePhantomFreehand.igs.mha")),
         config: Some(data("plus/SpinePhantom_NN_MEAN.xml")),
         view,
         use_stored: false,

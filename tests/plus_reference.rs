@@ -6,8 +6,8 @@
 use std::path::PathBuf;
 
 use echo3d::data::plus_file;
-use echo3d::pipeline::reconstruct;
 use formats::{read_metaimage, ElementType, PlusConfig, RawImage};
+use plus::reconstruct;
 
 /// Figures of one comparison.
 #[derive(Debug)]
@@ -93,7 +93,7 @@ fn spine_linear_maximum_equals_plus_voxel_for_voxel() {
 fn reconstruction_is_thread_count_independent() {
     let cfg = PlusConfig::read(&plus_file("SpinePhantom_LN_MAXI.xml").expect("data")).expect("config");
     let seq = formats::read_sequence(&plus_file("SpinePhantomFreehand.igs.mha").expect("data")).expect("sequence");
-    for method in [echo3d::pipeline::MethodArg::Nn, echo3d::pipeline::MethodArg::Linear] {
+    for method in [recon::MethodKind::Nn, recon::MethodKind::Linear] {
         let (one, _) = reconstruct(&cfg, &seq, Some(method), 1).expect("1 thread");
         let (three, _) = reconstruct(&cfg, &seq, Some(method), 3).expect("3 threads");
         assert!(one.data == three.data, "{method:?}");

@@ -1,16 +1,16 @@
 //! (a) After random sequences of slices (parallel, oblique, crossing, coincident), the
 //! incremental image equals a full render of the same volume within 1e-4 per channel, for
-//! every reconstruction method, compositing mode, cache and clipping.
+//! every reconstruction method, compositing mode, cache and clipping — through the
+//! engine's incremental core, as the live worker, replay and the benchmarks run it.
 
-use echo3d::view::{volume_change, volume_view};
+use engine::Incremental;
 use geom::{Mat4, Vec3};
 use recon::{
     Compounding, Grid, ImageMask, Interpolation, Method, OctahedralKernel, Optimization, PlusPaste, ReconParams,
     Reconstructor, UpdatePolicy,
 };
 use render::{
-    render_direct, CacheKind, Camera, Clipping, CompositeMode, IncrementalRenderer, Material, RenderSettings, Shading,
-    TransferFunction,
+    render_direct, CacheKind, Camera, Clipping, CompositeMode, Material, RenderSettings, Shading, TransferFunction,
 };
 
 fn pose(origin: Vec3, x: Vec3, y: Vec3, pitch: f64) -> Mat4 {
@@ -78,33 +78,28 @@ fn incremental_equals_full_render() {
                 for clipping in [Clipping::DBuffer, Clipping::CyrusBeck, Clipping::None] {
                     let params =
                         ReconParams { method, mask: ImageMask::default(), policy: UpdatePolicy::default(), threads: 2 };
-                    let mut rec = Reconstructor::<u8>::new(grid, params).expect("rec");
-                    let vol = volume_view(rec.buffer());
-                    let mut camera = Camera::framing(&vol.bounds(), 40, 30);
+                    let rec = Reconstructor::<u8>::new(grid, params).expect("rec");
+                    let mut camera = Camera::framing(&grid.bounds(), 40, 30);
                     if mi % 2 == 1 {
                         camera.projection = render::Projection::Orthographic { height_mm: 40.0 };
                     }
                     let shading = if mi == 2 { Shading::Phong(Material::default()) } else { Shading::Value };
                     let settings =
                         RenderSettings { camera, tf: tf.clone(), shading, mode, step_voxels: 0.7, clipping, cache };
-                    let mut r = IncrementalRenderer::new(settings.clone(), &vol);
-                    r.full(&vol);
+                    let mut core = Incremental::new(rec, settings.clone());
+                    core.full();
                     for (n, p) in sequence().into_iter().enumerate() {
                         let px = image(n, w);
                         let f = recon::Frame {
-                            number: n as u32,
+                            number: n as u64,
                             width: w,
                             height: w,
                             pixels: &px,
                             reference_from_image: p,
                         };
-                        let out = rec.insert(&f).expect("insert");
-                        let vol = volume_view(rec.buffer());
-                        if let Some(d) = out.dirty {
-                            r.update(&vol, &volume_change(&d));
-                        }
-                        let full = render_direct(&settings, &vol);
-                        for (a, b) in r.image().iter().zip(&full) {
+                        core.insert(&f).expect("insert");
+                        let full = render_direct(&settings, &core.view());
+                        for (a, b) in core.renderer().image().iter().zip(&full) {
                             for c in 0..4 {
                                 let e = (a[c] - b[c]).abs();
                                 worst = worst.max(e);

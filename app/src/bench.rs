@@ -6,27 +6,30 @@ use std::time::Instant;
 use anyhow::Context;
 use formats::PlusConfig;
 
+use engine::Incremental;
+use recon::MethodKind;
+
 use crate::data::plus_file;
-use crate::pipeline::{reconstruct, MethodArg};
 
 /// `bench recon`: frames/s of each method on SpinePhantomFreehand (820x616, 0.5 mm), one
 /// and two threads. Insert time only (file reading and hole filling excluded).
 pub fn recon(json: bool, min_secs: f64) -> anyhow::Result<()> {
     let seq_path = plus_file("SpinePhantomFreehand.igs.mha")?;
     let seq = formats::read_sequence(&seq_path)?;
-    let cases: [(&str, &str, MethodArg); 4] = [
-        ("nn", "SpinePhantom_NN_MEAN.xml", MethodArg::Nn),
-        ("linear", "SpinePhantom_LN_MAXI.xml", MethodArg::Linear),
-        ("octahedral", "SpinePhantom_NN_MEAN.xml", MethodArg::Octahedral),
-        ("backward", "SpinePhantom_NN_MEAN.xml", MethodArg::Backward),
+    let cases = [
+        (MethodKind::Nn, "SpinePhantom_NN_MEAN.xml"),
+        (MethodKind::Linear, "SpinePhantom_LN_MAXI.xml"),
+        (MethodKind::Octahedral, "SpinePhantom_NN_MEAN.xml"),
+        (MethodKind::Backward, "SpinePhantom_NN_MEAN.xml"),
     ];
-    for (name, cfg, method) in cases {
+    for (method, cfg) in cases {
+        let name = method.name();
         let config = PlusConfig::read(&plus_file(cfg)?).with_context(|| format!("reading {cfg}"))?;
         for threads in [1usize, 2] {
             let (mut frames, mut ms, mut runs) = (0usize, 0f64, 0usize);
             let t0 = Instant::now();
             while runs < 3 || t0.elapsed().as_secs_f64() < min_secs {
-                let (_, r) = reconstruct(&config, &seq, Some(method), threads)?;
+                let (_, r) = plus::reconstruct(&config, &seq, Some(method), threads)?;
                 frames += r.frames_used;
                 ms += r.insert_ms;
                 runs += 1;
@@ -67,11 +70,8 @@ fn thread_pool(threads: usize) -> anyhow::Result<rayon::ThreadPool> {
 /// D-buffer with the linear cache, D-buffer with the hierarchical cache.
 pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
     use geom::Vec3;
-    use recon::{Frame, Grid, Method, ReconParams, Reconstructor, UpdatePolicy};
-    use render::{
-        CacheKind, Camera, Clipping, CompositeMode, IncrementalRenderer, Material, RenderSettings, Shading,
-        TransferFunction,
-    };
+    use recon::{Frame, Grid, Method, ReconParams, Reconstructor};
+    use render::{CacheKind, Camera, Clipping, CompositeMode, Material, RenderSettings, Shading, TransferFunction};
 
     let scene = acquire::phantom::Scene::doll(Vec3::new(100.0, 100.0, 100.0));
     let size = 256;
@@ -94,15 +94,8 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
         let mut best = [f64::MAX; 6];
         let (mut rays, mut samples, mut timed, mut cache_bytes) = (0usize, 0usize, 0usize, 0usize);
         for _run in 0..3 {
-            let params = ReconParams {
-                method: Method::Backward { max_gap_mm: 10.0 },
-                mask: Default::default(),
-                policy: UpdatePolicy::default(),
-                threads: 2,
-            };
-            let mut rec = Reconstructor::<u8>::new(grid, params)?;
-            let vol = crate::view::volume_view(rec.buffer());
-            let camera = Camera::framing(&vol.bounds(), 256, 256);
+            let rec = Reconstructor::<u8>::new(grid, ReconParams::with_method(Method::BACKWARD, 2))?;
+            let camera = Camera::framing(&grid.bounds(), 256, 256);
             let settings = RenderSettings {
                 camera,
                 tf: TransferFunction::default(),
@@ -112,21 +105,15 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
                 clipping,
                 cache,
             };
-            let mut r = IncrementalRenderer::new(settings, &vol);
-            r.full(&vol);
+            let mut core = Incremental::new(rec, settings);
+            core.full();
             let mut sum = [0f64; 6];
             (rays, samples, timed) = (0, 0, 0);
             for (n, (pose, px)) in poses.iter().zip(&images).enumerate() {
                 let frame =
-                    Frame { number: n as u32, width: size, height: size, pixels: px, reference_from_image: *pose };
-                let t0 = Instant::now();
-                let out = rec.insert(&frame)?;
-                let recon_ms = t0.elapsed().as_secs_f64() * 1e3;
-                let st = match out.dirty {
-                    Some(d) => r.update(&crate::view::volume_view(rec.buffer()), &crate::view::volume_change(&d)),
-                    None => render::StageTimings::default(),
-                };
-                let total = t0.elapsed().as_secs_f64() * 1e3;
+                    Frame { number: n as u64, width: size, height: size, pixels: px, reference_from_image: *pose };
+                let t = core.insert(&frame)?;
+                let (recon_ms, st, total) = (t.recon_ms, t.stages, t.total_ms);
                 if n >= 2 {
                     for (s, v) in
                         sum.iter_mut().zip([recon_ms, st.shade_ms, st.clip_ms, st.sample_ms, st.composite_ms, total])
@@ -141,7 +128,7 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
             for (b, s) in best.iter_mut().zip(sum) {
                 *b = b.min(s / timed as f64);
             }
-            cache_bytes = r.cache_bytes();
+            cache_bytes = core.renderer().cache_bytes();
         }
         let per: Vec<f64> = best.to_vec();
         let share = |v: f64| 100.0 * v / per[5];
@@ -187,14 +174,10 @@ fn doll_volume() -> Vec<u8> {
 }
 
 /// The renderer's view of [`doll_volume`]'s values.
-fn doll_view(data: &[u8]) -> render::VolumeView<'_> {
+fn doll_view(data: &[u8]) -> anyhow::Result<render::VolumeView<'_>> {
     let s = 200.0 / DOLL_N as f64;
-    render::VolumeView {
-        dims: [DOLL_N; 3],
-        origin_mm: geom::Vec3::ZERO,
-        spacing_mm: geom::Vec3::new(s, s, s),
-        data: render::Scalars::U8(data),
-    }
+    let grid = geom::Grid::new(geom::Vec3::ZERO, geom::Vec3::new(s, s, s), [DOLL_N; 3])?;
+    Ok(render::VolumeView { grid, data: render::Scalars::U8(data) })
 }
 
 /// `bench full-render`: a full render (shade every voxel, cast every ray, no cache) of the
@@ -206,14 +189,14 @@ pub fn full_render(json: bool) -> anyhow::Result<()> {
     };
 
     let data = doll_volume();
-    let vol = doll_view(&data);
+    let vol = doll_view(&data)?;
     let n = DOLL_N;
     for size in [256usize, 512] {
         for threads in [1usize, 2] {
             for mode in [CompositeMode::Over, CompositeMode::Mip] {
                 for shading in [Shading::Value, Shading::Phong(Material::default())] {
                     let settings = RenderSettings {
-                        camera: Camera::framing(&vol.bounds(), size, size),
+                        camera: Camera::framing(&vol.grid.bounds(), size, size),
                         tf: TransferFunction::default(),
                         shading,
                         mode,
@@ -261,7 +244,7 @@ pub fn view_change(json: bool) -> anyhow::Result<()> {
     use std::time::Instant;
 
     let data = doll_volume();
-    let vol = doll_view(&data);
+    let vol = doll_view(&data)?;
     let n = DOLL_N;
     for size in [256usize, 512] {
         for (shading, change) in [
@@ -270,7 +253,7 @@ pub fn view_change(json: bool) -> anyhow::Result<()> {
             (Shading::Phong(Material::default()), "zoom"),
         ] {
             let base = RenderSettings {
-                camera: Camera::framing(&vol.bounds(), size, size),
+                camera: Camera::framing(&vol.grid.bounds(), size, size),
                 tf: TransferFunction::default(),
                 shading,
                 mode: CompositeMode::Over,

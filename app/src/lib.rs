@@ -5,13 +5,13 @@ pub mod bench;
 pub mod data;
 pub mod gui;
 pub mod live;
-pub mod pipeline;
 pub mod render_cmd;
-pub use engine::glue as view;
 
 use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
+use engine::{SourceOptions, SourceSpec};
+use recon::MethodKind;
 
 /// echo3d: live 3D freehand ultrasound.
 #[derive(Debug, Parser)]
@@ -29,8 +29,8 @@ pub enum Command {
     Gui {
         /// Frame source: sim | serial:PATH (the tracking arm, with the simulated scanner) |
         /// replay:FILE (a PLUS sequence, with --config).
-        #[arg(long, value_parser = live::parse_source, default_value = "sim")]
-        source: live::SourceArg,
+        #[arg(long, default_value_t = SourceSpec::Sim)]
+        source: SourceSpec,
         /// PLUS config (for replay:FILE).
         #[arg(long)]
         config: Option<PathBuf>,
@@ -55,9 +55,10 @@ pub enum Command {
         /// Output volume (.mha, .mhd or .nrrd).
         #[arg(long)]
         out: PathBuf,
-        /// Method; default: the one the config names (PLUS's paste).
-        #[arg(long, value_enum)]
-        method: Option<pipeline::MethodArg>,
+        /// Method (nn, linear, octahedral, backward); default: the one the config names
+        /// (PLUS's paste).
+        #[arg(long)]
+        method: Option<MethodKind>,
         /// Threads per frame (0 = all cores). Results do not depend on it.
         #[arg(long, default_value_t = 0)]
         threads: usize,
@@ -90,9 +91,9 @@ pub enum Command {
         /// The PLUS config.
         #[arg(long)]
         config: PathBuf,
-        /// Reconstruction method (default: the config's).
-        #[arg(long, value_enum)]
-        method: Option<pipeline::MethodArg>,
+        /// Reconstruction method (nn, linear, octahedral, backward; default: the config's).
+        #[arg(long)]
+        method: Option<MethodKind>,
         /// Write images here.
         #[arg(long)]
         out_dir: Option<PathBuf>,
@@ -111,9 +112,9 @@ pub enum Command {
     },
     /// The live pipeline without a window.
     Acquire {
-        /// sim | serial:PATH | replay:FILE
-        #[arg(long, value_parser = live::parse_source, default_value = "sim")]
-        source: live::SourceArg,
+        /// sim | serial:PATH | replay:FILE | v4l2:DEVICE,ARM_PATH
+        #[arg(long, default_value_t = SourceSpec::Sim)]
+        source: SourceSpec,
         /// PLUS config (for replay:FILE).
         #[arg(long)]
         config: Option<PathBuf>,
@@ -123,9 +124,10 @@ pub enum Command {
         /// Stop after this many seconds.
         #[arg(long)]
         seconds: Option<f64>,
-        /// Reconstruction method.
-        #[arg(long, value_enum)]
-        method: Option<pipeline::MethodArg>,
+        /// Reconstruction method (nn, linear, octahedral, backward; default: backward for
+        /// live sources, the config's for a replay).
+        #[arg(long)]
+        method: Option<MethodKind>,
         /// Grid spacing for live sources, mm.
         #[arg(long, default_value_t = 1.0)]
         spacing: f64,
@@ -187,7 +189,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             gui::run(start, None)
         }
         Some(Command::Gui { source, config, screenshot, after_frames, view }) => {
-            if matches!(source, live::SourceArg::Replay(_)) && config.is_none() {
+            if !source.is_live() && config.is_none() {
                 anyhow::bail!("gui --source replay:FILE needs --config CFG.xml (the PLUS calibration)");
             }
             let start = gui::StartOptions { source, config, view, use_stored: false };
@@ -196,9 +198,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Reconstruct { config, seq, out, method, threads, json }) => {
             let threads =
                 if threads == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { threads };
-            let report = pipeline::reconstruct_files(&config, &seq, &out, method, threads)?;
+            let report = plus::reconstruct_files(&config, &seq, &out, method, threads)?;
             if json {
-                println!("{}", report.to_json());
+                println!("{}", reconstruct_json(&report));
             } else {
                 for w in &report.warnings {
                     eprintln!("warning: {w}");
@@ -235,12 +237,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Acquire { source, config, frames, seconds, method, spacing, max_speed, overlay, view, json }) => {
             live::acquire(&live::AcquireOptions {
                 source,
-                config: config.as_deref(),
+                open: SourceOptions { config, spacing_mm: spacing, method, max_speed },
                 frames,
                 seconds,
-                method,
-                spacing_mm: spacing,
-                max_speed,
                 view: &view,
                 overlay,
                 json,
@@ -259,4 +258,33 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             other => anyhow::bail!("unknown benchmark `{other}` (available: recon, table1, full-render, view-change)"),
         },
     }
+}
+
+/// The `reconstruct --json` line.
+pub fn reconstruct_json(r: &plus::ReconstructReport) -> serde_json::Value {
+    let g = &r.grid;
+    serde_json::json!({
+        "command": "reconstruct",
+        "method": r.method.name(),
+        "threads": r.threads,
+        "frames": r.frames,
+        "frames_used": r.frames_used,
+        "frames_skipped": r.skipped.total(),
+        "skipped": {
+            "invalid_transform": r.skipped.invalid_transform,
+            "missing_status": r.skipped.missing_status,
+            "image_status": r.skipped.image_status,
+            "bad_pose": r.skipped.bad_pose,
+            "skip_interval": r.skipped_by_interval,
+        },
+        "grid": {"dims": g.dims, "origin_mm": g.origin_mm.to_array(), "spacing_mm": g.spacing_mm.to_array()},
+        "insert_ms": r.insert_ms,
+        "fill_ms": r.fill_ms,
+        "total_ms": r.total_ms,
+        "ms_per_frame": if r.frames_used > 0 { r.insert_ms / r.frames_used as f64 } else { 0.0 },
+        "filled_voxel_fraction": r.nonzero_fraction,
+        "reached_voxel_fraction": r.reached_fraction,
+        "holes_filled": r.holes_filled,
+        "warnings": r.warnings,
+    })
 }

@@ -5,16 +5,14 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context};
+use engine::Incremental;
 use formats::{ElementType, PlusConfig, RawImage};
-use geom::Vec3;
-use recon::{Frame, Reconstructor};
+use geom::{Grid, Vec3};
+use recon::{Frame, MethodKind, Reconstructor};
 use render::{
-    render_direct, CacheKind, Camera, Clipping, CompositeMode, IncrementalRenderer, Material, Projection,
-    RenderSettings, Rgba, Scalars, Shading, TransferFunction, VolumeView,
+    render_direct, CacheKind, Camera, Clipping, CompositeMode, Projection, RenderSettings, Rgba, Scalars, Shading,
+    TransferFunction, VolumeView,
 };
-
-use crate::pipeline::{frame_poses, plus_grid, recon_params, MethodArg, SkipCounts};
-use crate::view::{volume_change, volume_view};
 
 fn parse_vec3(s: &str) -> Result<Vec3, String> {
     let v: Vec<f64> =
@@ -23,37 +21,6 @@ fn parse_vec3(s: &str) -> Result<Vec3, String> {
         [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok(Vec3::new(*x, *y, *z)),
         _ => Err(format!("`{s}`: expected X,Y,Z")),
     }
-}
-
-/// Compositing on the command line.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum ModeArg {
-    /// Front-to-back over.
-    Over,
-    /// Additive (X-ray like).
-    Additive,
-    /// Maximum intensity projection.
-    Mip,
-}
-
-/// Shading on the command line.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum ShadingArg {
-    /// Colour from the transfer function (value LUT).
-    None,
-    /// Phong with gradient normals.
-    Phong,
-}
-
-/// Ray clipping on the command line.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum ClipArg {
-    /// Resample whole rays.
-    None,
-    /// Cyrus-Beck per ray.
-    CyrusBeck,
-    /// D-buffer.
-    Dbuffer,
 }
 
 /// Camera, transfer function and renderer flags shared by `render` and `replay`. Camera
@@ -81,23 +48,23 @@ pub struct ViewArgs {
     /// Orthographic projection with this view height (mm) instead of perspective.
     #[arg(long)]
     pub ortho_height: Option<f64>,
-    /// Compositing.
-    #[arg(long, value_enum, default_value_t = ModeArg::Over)]
-    pub mode: ModeArg,
+    /// Compositing: over, additive, mip.
+    #[arg(long, default_value_t = CompositeMode::default())]
+    pub mode: CompositeMode,
     /// Sample step, in voxels of the smallest spacing.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = RenderSettings::DEFAULT_STEP_VOXELS)]
     pub step: f64,
     /// Transfer function JSON (default: the B-mode preset, assets/tf/bmode.json).
     #[arg(long)]
     pub tf: Option<PathBuf>,
-    /// Shading.
-    #[arg(long, value_enum, default_value_t = ShadingArg::None)]
-    pub shading: ShadingArg,
-    /// Ray clipping for incremental updates.
-    #[arg(long, value_enum, default_value_t = ClipArg::Dbuffer)]
-    pub clipping: ClipArg,
-    /// Ray cache arity (0 = linear cache).
-    #[arg(long, default_value_t = 4)]
+    /// Shading: none (colour from the transfer function) or phong (gradient normals).
+    #[arg(long, default_value_t = Shading::default())]
+    pub shading: Shading,
+    /// Ray clipping for incremental updates: none, cyrus-beck, d-buffer.
+    #[arg(long, default_value_t = Clipping::default())]
+    pub clipping: Clipping,
+    /// Ray cache arity (0 = linear cache, 2..16 hierarchical).
+    #[arg(long, default_value_t = CacheKind::default().arity())]
     pub arity: usize,
 }
 
@@ -112,8 +79,8 @@ impl ViewArgs {
         <Only as clap::Parser>::parse_from(["echo3d"]).view
     }
 
-    /// The render settings for a volume with `bounds`.
-    pub fn settings(&self, vol: &VolumeView<'_>) -> anyhow::Result<RenderSettings> {
+    /// The render settings for a volume on `grid` (the default camera frames it).
+    pub fn settings(&self, grid: &Grid) -> anyhow::Result<RenderSettings> {
         if self.width == 0 || self.height == 0 || self.width > 8192 || self.height > 8192 {
             bail!("--width/--height must be 1..8192, got {}x{}", self.width, self.height);
         }
@@ -123,10 +90,8 @@ impl ViewArgs {
         if !(self.fov > 0.0 && self.fov < 180.0) {
             bail!("--fov must be in (0, 180) degrees, got {}", self.fov);
         }
-        if self.arity == 1 || self.arity > 16 {
-            bail!("--arity must be 0 (linear cache) or 2..16, got {}", self.arity);
-        }
-        let mut camera = Camera::framing(&vol.bounds(), self.width, self.height);
+        let cache = CacheKind::from_arity(self.arity).map_err(|e| anyhow::anyhow!("--{e}"))?;
+        let mut camera = Camera::framing(&grid.bounds(), self.width, self.height);
         if let Some(t) = self.target {
             let offset = camera.eye - camera.target;
             camera.target = t;
@@ -156,22 +121,11 @@ impl ViewArgs {
         Ok(RenderSettings {
             camera,
             tf,
-            shading: match self.shading {
-                ShadingArg::None => Shading::Value,
-                ShadingArg::Phong => Shading::Phong(Material::default()),
-            },
-            mode: match self.mode {
-                ModeArg::Over => CompositeMode::Over,
-                ModeArg::Additive => CompositeMode::Additive,
-                ModeArg::Mip => CompositeMode::Mip,
-            },
+            shading: self.shading,
+            mode: self.mode,
             step_voxels: self.step,
-            clipping: match self.clipping {
-                ClipArg::None => Clipping::None,
-                ClipArg::CyrusBeck => Clipping::CyrusBeck,
-                ClipArg::Dbuffer => Clipping::DBuffer,
-            },
-            cache: if self.arity == 0 { CacheKind::Linear } else { CacheKind::Hierarchical { arity: self.arity } },
+            clipping: self.clipping,
+            cache,
         })
     }
 }
@@ -186,6 +140,7 @@ pub fn write_png(path: &Path, width: usize, height: usize, pixels: &[Rgba]) -> a
 /// A volume file's samples as the renderer needs them.
 pub struct LoadedVolume {
     image: RawImage,
+    grid: Grid,
     floats: Vec<f32>,
 }
 
@@ -203,24 +158,29 @@ impl LoadedVolume {
         if image.direction.iter().zip(identity).any(|(a, b)| (a - b).abs() > 1e-6) {
             tracing::warn!("{}: TransformMatrix is not identity; rendering in the volume's axes", path.display());
         }
+        let (o, s) = (&image.origin_mm, &image.spacing_mm);
+        let grid = Grid::new(
+            Vec3::new(o[0], o[1], o[2]),
+            Vec3::new(s[0], s[1], s[2]),
+            [image.dims[0], image.dims[1], image.dims[2]],
+        )
+        .with_context(|| format!("{}: its geometry", path.display()))?;
         let floats = if image.element == ElementType::U8 { Vec::new() } else { image.samples_f32() };
-        Ok(LoadedVolume { image, floats })
+        Ok(LoadedVolume { image, grid, floats })
     }
 
     /// The renderer's view.
     pub fn view(&self) -> VolumeView<'_> {
         let im = &self.image;
         VolumeView {
-            dims: [im.dims[0], im.dims[1], im.dims[2]],
-            origin_mm: Vec3::new(im.origin_mm[0], im.origin_mm[1], im.origin_mm[2]),
-            spacing_mm: Vec3::new(im.spacing_mm[0], im.spacing_mm[1], im.spacing_mm[2]),
+            grid: self.grid,
             data: if im.element == ElementType::U8 { Scalars::U8(&im.data) } else { Scalars::F32(&self.floats) },
         }
     }
 }
 
 /// The `q` quantile (0..1) of sorted values, nearest rank; 0 when empty.
-pub(crate) fn percentile(sorted: &[f64], q: f64) -> f64 {
+pub fn percentile(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {
         return 0.0;
     }
@@ -234,8 +194,8 @@ fn settings_json(s: &RenderSettings) -> serde_json::Value {
         "width": c.width, "height": c.height,
         "eye": c.eye.to_array(), "target": c.target.to_array(), "up": c.up.to_array(),
         "projection": match c.projection { Projection::Perspective { fov_deg } => format!("perspective fov {fov_deg}"), Projection::Orthographic { height_mm } => format!("orthographic {height_mm} mm") },
-        "mode": format!("{:?}", s.mode), "step_voxels": s.step_voxels, "shading": format!("{:?}", s.shading),
-        "clipping": format!("{:?}", s.clipping), "cache": format!("{:?}", s.cache),
+        "mode": s.mode.to_string(), "step_voxels": s.step_voxels, "shading": format!("{:?}", s.shading),
+        "clipping": s.clipping.to_string(), "cache": format!("{:?}", s.cache),
     })
 }
 
@@ -243,7 +203,7 @@ fn settings_json(s: &RenderSettings) -> serde_json::Value {
 pub fn render_file(volume: &Path, out: &Path, view: &ViewArgs, repeat: usize, json: bool) -> anyhow::Result<()> {
     let vol = LoadedVolume::read(volume)?;
     let v = vol.view();
-    let settings = view.settings(&v)?;
+    let settings = view.settings(&v.grid)?;
     let mut times = Vec::new();
     let mut img = Vec::new();
     for _ in 0..repeat.max(1) {
@@ -256,7 +216,7 @@ pub fn render_file(volume: &Path, out: &Path, view: &ViewArgs, repeat: usize, js
     if json {
         println!(
             "{}",
-            serde_json::json!({"command": "render", "volume": volume.display().to_string(), "dims": v.dims,
+            serde_json::json!({"command": "render", "volume": volume.display().to_string(), "dims": v.grid.dims,
                 "settings": settings_json(&settings), "repeat": times.len(),
                 "ms": {"min": times[0], "median": percentile(&times, 0.5), "max": times[times.len() - 1]}})
         );
@@ -273,7 +233,7 @@ pub struct ReplayOptions<'a> {
     /// The PLUS config.
     pub config: &'a Path,
     /// Reconstruction method override.
-    pub method: Option<MethodArg>,
+    pub method: Option<MethodKind>,
     /// Where images go.
     pub out_dir: Option<&'a Path>,
     /// Write every N-th image (the last one is always written).
@@ -286,27 +246,28 @@ pub struct ReplayOptions<'a> {
     pub json: bool,
 }
 
-/// `echo3d replay`: the incremental pipeline over a PLUS sequence.
+/// `echo3d replay`: the incremental pipeline over a PLUS sequence, one slice at a time.
 pub fn replay(o: &ReplayOptions<'_>) -> anyhow::Result<()> {
     let config = PlusConfig::read(o.config)?;
     let seq = formats::read_sequence(o.seq)?;
     if seq.element != ElementType::U8 || seq.channels != 1 {
         bail!("{}: replay renders 8-bit single-channel frames", o.seq.display());
     }
-    let mut skips = SkipCounts::default();
+    let mut skips = plus::SkipCounts::default();
     let mut warnings = config.warnings.clone();
-    let poses = frame_poses(&config, &seq, &mut skips, &mut warnings);
+    let poses = plus::frame_poses(&config, &seq, &mut skips, &mut warnings);
     for w in &warnings {
         tracing::warn!("{w}");
     }
-    let grid = plus_grid(&config, &seq, &poses)?;
+    let grid = plus::output_grid(&config, seq.width, seq.height, &poses)?;
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    let mut rec = Reconstructor::<u8>::new(grid, recon_params(&config, o.method, threads))?;
-    let settings = o.view.settings(&volume_view(rec.buffer()))?;
-    let mut renderer = IncrementalRenderer::new(settings.clone(), &volume_view(rec.buffer()));
+    let settings = o.view.settings(&grid)?;
+    let mut core =
+        Incremental::new(Reconstructor::new(grid, plus::recon_params(&config, o.method, threads))?, settings);
     let t0 = Instant::now();
-    renderer.full(&volume_view(rec.buffer()));
+    core.full();
     let full_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let (width, height) = (core.renderer().settings().camera.width, core.renderer().settings().camera.height);
     if let Some(d) = o.out_dir {
         std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
     }
@@ -317,75 +278,63 @@ pub fn replay(o: &ReplayOptions<'_>) -> anyhow::Result<()> {
     for (i, p) in poses.iter().enumerate().step_by(skip) {
         let Some(m) = p.reference_from_image else { continue };
         let frame = Frame {
-            number: p.index as u32,
+            number: p.number,
             width: seq.width,
             height: seq.height,
             pixels: &seq.pixels[i * n..(i + 1) * n],
             reference_from_image: m,
         };
-        let t = Instant::now();
-        let out = match rec.insert(&frame) {
-            Ok(out) => out,
+        let t = match core.insert(&frame) {
+            Ok(t) => t,
             Err(e) => {
                 tracing::warn!("{}: {e}", o.seq.display());
                 rejected.bad_pose += 1;
                 continue;
             }
         };
-        let recon_ms = t.elapsed().as_secs_f64() * 1e3;
         inserted += 1;
-        let st = match out.dirty {
-            Some(d) => renderer.update(&volume_view(rec.buffer()), &volume_change(&d)),
-            None => render::StageTimings::default(),
-        };
-        let total_ms = t.elapsed().as_secs_f64() * 1e3;
-        latencies.push(total_ms);
+        latencies.push(t.total_ms);
         if o.json {
+            let st = t.stages;
             println!(
                 "{}",
-                serde_json::json!({"slice": p.index, "recon_ms": recon_ms, "shade_ms": st.shade_ms, "clip_ms": st.clip_ms,
-                    "sample_ms": st.sample_ms, "composite_ms": st.composite_ms, "total_ms": total_ms,
+                serde_json::json!({"slice": p.number, "recon_ms": t.recon_ms, "shade_ms": st.shade_ms, "clip_ms": st.clip_ms,
+                    "sample_ms": st.sample_ms, "composite_ms": st.composite_ms, "total_ms": t.total_ms,
                     "rays": st.rays, "samples": st.samples})
             );
         }
         if let Some(d) = o.out_dir {
             if inserted % o.every.max(1) == 0 {
-                let path = d.join(format!("frame_{:04}.png", p.index));
-                write_png(&path, settings.camera.width, settings.camera.height, renderer.image())?;
-                written = Some(p.index);
+                write_png(&d.join(format!("frame_{:04}.png", p.number)), width, height, core.renderer().image())?;
+                written = Some(p.number);
             }
         }
     }
     if let Some(d) = o.out_dir {
         if let Some(last) = poses.iter().rev().find(|p| p.reference_from_image.is_some()) {
-            if written != Some(last.index) {
-                write_png(
-                    &d.join(format!("frame_{:04}.png", last.index)),
-                    settings.camera.width,
-                    settings.camera.height,
-                    renderer.image(),
-                )?;
+            if written != Some(last.number) {
+                write_png(&d.join(format!("frame_{:04}.png", last.number)), width, height, core.renderer().image())?;
             }
         }
     }
     if let Some(v) = o.out_volume {
         // The rendered (live) buffer, before any hole filling, so `render` reproduces it.
-        let g = rec.grid();
+        let g = core.recon().grid();
         let image = RawImage::from_u8_volume(
             g.dims,
             g.spacing_mm.to_array(),
             g.origin_mm.to_array(),
-            rec.buffer().values.clone(),
+            core.recon().buffer().values.clone(),
         );
         formats::write_image(v, &image)?;
     }
     latencies.sort_by(f64::total_cmp);
     let summary = serde_json::json!({
         "summary": true, "frames": seq.frames.len(), "accepted": inserted, "inserted": inserted,
-        "gated": 0, "rejected": rejected.invalid_transform + rejected.missing_status + rejected.image_status + rejected.bad_pose,
-        "merged": 0, "full_render_ms": full_ms, "cache_mb": renderer.cache_bytes() as f64 / 1048576.0,
+        "gated": 0, "rejected": rejected.total(),
+        "merged": 0, "full_render_ms": full_ms, "cache_mb": core.renderer().cache_bytes() as f64 / 1048576.0,
         "latency_ms": {"p50": percentile(&latencies, 0.5), "p99": percentile(&latencies, 0.99), "max": latencies.last().copied().unwrap_or(0.0)},
-        "settings": settings_json(&settings),
+        "settings": settings_json(core.renderer().settings()),
     });
     if o.json {
         println!("{summary}");

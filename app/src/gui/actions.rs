@@ -11,7 +11,7 @@ use render::CompositeMode;
 
 use super::files::{self, FileDialog, Purpose};
 use super::{save_window_png, view3d, EchoApp};
-use crate::live::SourceArg;
+use engine::SourceSpec;
 
 impl EchoApp {
     pub(super) fn toggle_pause(&mut self) {
@@ -84,7 +84,7 @@ impl EchoApp {
             Purpose::ReplayConfig => {
                 if let Some(seq) = self.replay_seq.take() {
                     self.message = Some((format!("replaying {}", seq.display()), false));
-                    self.open(ctx, SourceArg::Replay(seq), Some(path));
+                    self.open(ctx, SourceSpec::Replay(seq), Some(path));
                 }
             }
             Purpose::LoadTf => match files::load_tf(&path) {

@@ -4,12 +4,12 @@
 
 use eframe::egui;
 use engine::Command;
-use recon::{Grid, Method, OctahedralKernel, UpdatePolicy};
+use recon::{Method, MethodKind, UpdatePolicy};
 use render::{CacheKind, Clipping, CompositeMode, Material, Shading, TransferFunction};
 
 use super::files::Purpose;
 use super::{EchoApp, PRESETS};
-use crate::live::SourceArg;
+use engine::SourceSpec;
 
 /// Grid spacings offered, mm.
 const SPACINGS_MM: [f64; 6] = [0.5, 0.75, 1.0, 1.5, 2.0, 3.0];
@@ -19,15 +19,6 @@ const IMAGE_PX: [usize; 5] = [128, 192, 256, 384, 512];
 /// True while the user holds a slider (its value is not final yet).
 fn dragging(r: &egui::Response) -> bool {
     r.dragged() && !r.drag_stopped()
-}
-
-/// `g` over the same box at `spacing_mm` (the box grows to a whole number of voxels).
-pub fn regrid(g: &Grid, spacing_mm: f64) -> Result<Grid, recon::ReconError> {
-    let dims = [0, 1, 2].map(|a| {
-        let extent = (g.dims[a].max(1) - 1) as f64 * g.spacing_mm.get(a);
-        (extent / spacing_mm).ceil() as usize + 1
-    });
-    Grid::new(g.origin_mm, geom::Vec3::new(spacing_mm, spacing_mm, spacing_mm), dims)
 }
 
 fn percentile(v: &[f64], q: f64) -> f64 {
@@ -63,16 +54,16 @@ impl EchoApp {
             });
             ui.menu_button("Source", |ui| {
                 if ui.button("Simulated scanner + virtual arm").clicked() {
-                    self.open(&ctx, SourceArg::Sim, None);
+                    self.open(&ctx, SourceSpec::Sim, None);
                     ui.close();
                 }
                 ui.separator();
                 ui.label("Tracking arm on a serial port (simulated scanner):");
                 if ui.button("refresh port list").clicked() || self.serial_ports.is_none() {
-                    self.serial_ports = Some(match serialport::available_ports() {
-                        Ok(ps) => ps.into_iter().map(|p| p.port_name).collect(),
+                    self.serial_ports = Some(match engine::sources::serial_ports() {
+                        Ok(ports) => ports,
                         Err(e) => {
-                            self.message = Some((format!("listing serial ports: {e}"), true));
+                            self.message = Some((e.to_string(), true));
                             Vec::new()
                         }
                     });
@@ -92,7 +83,7 @@ impl EchoApp {
                 });
                 if ui.add_enabled(!self.serial_path.is_empty(), egui::Button::new("Connect")).clicked() {
                     let path = std::path::PathBuf::from(self.serial_path.clone());
-                    self.open(&ctx, SourceArg::Serial(path), None);
+                    self.open(&ctx, SourceSpec::Serial(path), None);
                     ui.close();
                 }
                 ui.separator();
@@ -121,10 +112,10 @@ impl EchoApp {
             });
             ui.separator();
             let source = match &self.start.source {
-                SourceArg::Sim => "simulated rig".to_string(),
-                SourceArg::Serial(p) => format!("arm on {}", p.display()),
-                SourceArg::Replay(p) => format!("replay {}", p.file_name().unwrap_or_default().to_string_lossy()),
-                SourceArg::V4l2 { device, .. } => format!("V4L2 {}", device.display()),
+                SourceSpec::Sim => "simulated rig".to_string(),
+                SourceSpec::Serial(p) => format!("arm on {}", p.display()),
+                SourceSpec::Replay(p) => format!("replay {}", p.file_name().unwrap_or_default().to_string_lossy()),
+                SourceSpec::V4l2 { device, .. } => format!("V4L2 {}", device.display()),
             };
             ui.label(format!("source: {source}"));
             if self.starting.is_some() {
@@ -139,7 +130,7 @@ impl EchoApp {
         ui.horizontal(|ui| {
             match (&self.message, &self.output.error) {
                 (_, Some(e)) => {
-                    ui.colored_label(egui::Color32::LIGHT_RED, e);
+                    ui.colored_label(egui::Color32::LIGHT_RED, e.to_string());
                 }
                 (Some((m, true)), _) => {
                     ui.colored_label(egui::Color32::LIGHT_RED, m);
@@ -250,7 +241,7 @@ impl EchoApp {
             ui.label("Ray cache");
             ui.selectable_value(&mut s.cache, CacheKind::Linear, "Linear");
             if ui.selectable_label(matches!(s.cache, CacheKind::Hierarchical { .. }), "Hierarchical").clicked() {
-                s.cache = CacheKind::Hierarchical { arity: 4 };
+                s.cache = CacheKind::default();
             }
         });
         if let CacheKind::Hierarchical { arity } = &mut s.cache {
@@ -319,26 +310,13 @@ impl EchoApp {
         let before = p;
         let mut held = false;
         ui.heading("Reconstruction");
-        let name = |m: &Method| match m {
-            Method::Backward { .. } => "Backward mapping",
-            Method::Octahedral(_) => "Octahedral kernel",
-            Method::Plus(pp) => match pp.interpolation {
-                recon::Interpolation::NearestNeighbor => "PLUS nearest",
-                recon::Interpolation::Linear => "PLUS linear",
-            },
-        };
         // Switching between PLUS's two interpolations keeps the rest of its settings.
         let plus = if let Method::Plus(pp) = p.method { pp } else { recon::PlusPaste::default() };
-        egui::ComboBox::from_label("method").selected_text(name(&p.method)).show_ui(ui, |ui| {
-            let choices = [
-                Method::Backward { max_gap_mm: 10.0 },
-                Method::Octahedral(OctahedralKernel::default()),
-                Method::Plus(recon::PlusPaste { interpolation: recon::Interpolation::NearestNeighbor, ..plus }),
-                Method::Plus(recon::PlusPaste { interpolation: recon::Interpolation::Linear, ..plus }),
-            ];
-            for c in choices {
-                if ui.selectable_label(name(&p.method) == name(&c), name(&c)).clicked() && name(&p.method) != name(&c) {
-                    p.method = c;
+        let current = p.method.kind();
+        egui::ComboBox::from_label("method").selected_text(current.label()).show_ui(ui, |ui| {
+            for k in MethodKind::ALL {
+                if ui.selectable_label(current == k, k.label()).clicked() && current != k {
+                    p.method = k.with_defaults(plus);
                 }
             }
         });
@@ -403,7 +381,7 @@ impl EchoApp {
                     if ui.selectable_label((cur - sp).abs() < 1e-9, format!("{sp} mm")).clicked()
                         && (cur - sp).abs() > 1e-9
                     {
-                        match regrid(&g, sp) {
+                        match g.respaced(sp) {
                             Ok(ng) => {
                                 self.send(Command::Regrid(Box::new(ng)));
                                 self.prefs.spacing_mm = sp;

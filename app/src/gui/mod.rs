@@ -23,8 +23,8 @@ use engine::{Command, Engine, Output, VolumeSnapshot};
 use recon::ReconParams;
 use render::RenderSettings;
 
-use crate::live::{SourceArg, SourceGuard};
-use crate::pipeline::MethodArg;
+use engine::{SourceGuard, SourceOptions, SourceSpec};
+
 use crate::render_cmd::ViewArgs;
 use files::{FileDialog, Pending};
 use prefs::Prefs;
@@ -42,7 +42,7 @@ const PRESETS: [(&str, &str); 3] = [
 #[derive(Clone, Debug)]
 pub struct StartOptions {
     /// The source.
-    pub source: SourceArg,
+    pub source: SourceSpec,
     /// PLUS config (replay).
     pub config: Option<PathBuf>,
     /// Camera and renderer at start.
@@ -55,7 +55,7 @@ pub struct StartOptions {
 impl StartOptions {
     /// The simulated rig with `view`.
     pub fn sim(view: &ViewArgs) -> Self {
-        StartOptions { source: SourceArg::Sim, config: None, view: view.clone(), use_stored: false }
+        StartOptions { source: SourceSpec::Sim, config: None, view: view.clone(), use_stored: false }
     }
 }
 
@@ -114,16 +114,6 @@ fn save_window_png(path: &std::path::Path, image: &egui::ColorImage) -> anyhow::
     let rgba: Vec<u8> = image.pixels.iter().flat_map(|c| c.to_array()).collect();
     image::save_buffer(path, &rgba, image.size[0] as u32, image.size[1] as u32, image::ColorType::Rgba8)?;
     Ok(())
-}
-
-fn method_arg(name: &str) -> Option<MethodArg> {
-    match name {
-        "octahedral" => Some(MethodArg::Octahedral),
-        "nn" => Some(MethodArg::Nn),
-        "linear" => Some(MethodArg::Linear),
-        "backward" => Some(MethodArg::Backward),
-        _ => None,
-    }
 }
 
 impl EchoApp {
@@ -207,19 +197,19 @@ impl EchoApp {
 
     /// Switches to `source` (what the Source menu does): the current engine stops, the new
     /// one starts with the user's current render and reconstruction choices.
-    pub fn open_source(&mut self, ctx: &egui::Context, source: SourceArg, config: Option<PathBuf>) {
+    pub fn open_source(&mut self, ctx: &egui::Context, source: SourceSpec, config: Option<PathBuf>) {
         self.open(ctx, source, config);
     }
 
     /// Opens `source` on a helper thread (the old engine is stopped there too), so the UI
     /// never waits for a file to load or a port to open.
-    fn open(&mut self, ctx: &egui::Context, source: SourceArg, config: Option<PathBuf>) {
+    fn open(&mut self, ctx: &egui::Context, source: SourceSpec, config: Option<PathBuf>) {
         // The next source starts with the choices made on this one.
         if let Some(s) = &self.render {
             self.prefs.set_render(s);
             self.stored_pending = true;
         }
-        if !matches!(self.start.source, SourceArg::Replay(_)) {
+        if !matches!(self.start.source, SourceSpec::Replay(_)) {
             if let Some(p) = &self.recon {
                 self.prefs.set_recon(p);
             }
@@ -228,9 +218,16 @@ impl EchoApp {
             }
         }
         let old = (self.engine.take(), self.guard.take());
-        let live = !matches!(source, SourceArg::Replay(_));
-        let method = if live { method_arg(&self.prefs.method) } else { None };
-        let spacing = if live { self.prefs.spacing_mm } else { 1.0 };
+        let options = if source.is_live() {
+            SourceOptions {
+                config: config.clone(),
+                spacing_mm: self.prefs.spacing_mm,
+                method: Some(self.prefs.method),
+                max_speed: false,
+            }
+        } else {
+            SourceOptions { config: config.clone(), ..SourceOptions::default() }
+        };
         let view = self.start.view.clone();
         self.start.source = source.clone();
         self.start.config = config.clone();
@@ -239,14 +236,11 @@ impl EchoApp {
         let spawned = std::thread::Builder::new().name("engine-start".into()).spawn(move || {
             drop(old);
             let wake = repaint.clone();
-            let started = crate::live::start_engine(
-                &source,
-                config.as_deref(),
-                spacing,
-                method,
-                &view,
-                Box::new(move || wake.request_repaint()),
-            );
+            let started = (|| -> Started {
+                let opened = engine::sources::open(&source, &options)?;
+                let render = view.settings(&opened.grid)?;
+                Ok(opened.start(render, Box::new(move || wake.request_repaint()))?)
+            })();
             let _ = tx.send(started);
             repaint.request_repaint();
         });
@@ -264,9 +258,11 @@ impl EchoApp {
         self.rate.clear();
     }
 
-    fn send(&self, c: Command) {
-        if let Some(e) = &self.engine {
-            e.send(c);
+    /// Sends `c` to the worker; a refusal (the worker is busy with a long full render
+    /// and 64 commands already wait) is shown in the status line, never waited out.
+    fn send(&mut self, c: Command) {
+        if let Some(Err(e)) = self.engine.as_ref().map(|e| e.send(c)) {
+            self.message = Some((format!("{e}; try again when the render has finished"), true));
         }
     }
 
@@ -351,7 +347,7 @@ impl EchoApp {
         if self.prefs.overlay {
             self.send(Command::Overlay(true));
         }
-        if !matches!(self.start.source, SourceArg::Replay(_)) {
+        if !matches!(self.start.source, SourceSpec::Replay(_)) {
             if let Some(p) = self.recon {
                 let wanted = self.prefs.apply_recon(&p);
                 if wanted != p {
@@ -471,7 +467,7 @@ impl eframe::App for EchoApp {
         if let Some(p) = &self.recon {
             self.prefs.set_recon(p);
         }
-        if !matches!(self.start.source, SourceArg::Replay(_)) {
+        if !matches!(self.start.source, SourceSpec::Replay(_)) {
             if let Some(g) = &self.output.grid {
                 self.prefs.spacing_mm = g.spacing_mm.x;
             }

@@ -1,9 +1,9 @@
 //! Camera manipulation, regridding and stored settings, without a window.
 
+use engine::sources::live_recon_params;
 use geom::{Aabb, Vec3};
 use render::{Camera, Projection};
 
-use super::controls::regrid;
 use super::prefs::Prefs;
 use super::view3d::{home, mm_per_pixel, orbit, pan, zoom};
 
@@ -86,28 +86,10 @@ fn home_frames_the_grid() {
 }
 
 #[test]
-fn regrid_keeps_the_box() {
-    let g = recon::Grid::new(Vec3::new(-10.0, 5.0, 2.0), Vec3::new(1.0, 1.0, 1.0), [101, 51, 31]).expect("grid");
-    let c = regrid(&g, 2.0).expect("coarser");
-    assert_eq!(c.dims, [51, 26, 16]);
-    assert_eq!(c.origin_mm, g.origin_mm);
-    let f = regrid(&g, 0.75).expect("finer");
-    // ceil(100 / 0.75) + 1 = 135: the box grows to a whole number of voxels.
-    assert_eq!(f.dims, [135, 68, 41]);
-    assert!(regrid(&g, 1e-4).is_err(), "an absurd grid is refused, not allocated");
-}
-
-#[test]
 fn stored_settings_round_trip_and_survive_garbage() {
     let view = crate::render_cmd::ViewArgs::parse_defaults();
     let grid = recon::Grid::new(Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 1.0, 1.0), [40, 30, 20]).expect("grid");
-    let probe = render::VolumeView {
-        dims: grid.dims,
-        origin_mm: grid.origin_mm,
-        spacing_mm: grid.spacing_mm,
-        data: render::Scalars::U8(&[0]),
-    };
-    let mut s = view.settings(&probe).expect("settings");
+    let mut s = view.settings(&grid).expect("settings");
     s.mode = render::CompositeMode::Mip;
     s.cache = render::CacheKind::Linear;
     s.clipping = render::Clipping::CyrusBeck;
@@ -118,13 +100,20 @@ fn stored_settings_round_trip_and_survive_garbage() {
     let back = Prefs::from_json(&p.to_json());
     assert_eq!(back, p);
     assert_eq!(back.apply_render(&s), s);
-    let recon = crate::live::live_recon_params(Some(crate::pipeline::MethodArg::Octahedral), 2);
+    let mut recon = live_recon_params(Some(recon::MethodKind::Octahedral), 2);
+    recon.policy = recon::UpdatePolicy::CompleteReplace { stale_after_frames: 9 };
     p.set_recon(&recon);
     assert_eq!(Prefs::from_json(&p.to_json()).apply_recon(&recon), recon);
     // Unreadable or invalid stored values fall back to defaults.
     assert_eq!(Prefs::from_json("not json"), Prefs::default());
-    let bad_tf = p.to_json().replace("\"opacity\":[[0.0,0.0]", "\"opacity\":[[9.0,0.0]");
-    assert!(Prefs::from_json(&bad_tf).tf.validate().is_ok());
+    // A stored TF that is invalid (x not ascending) is replaced by the default; the
+    // other choices are kept.
+    let mut bad = p.clone();
+    bad.tf.opacity = vec![[10.0, 0.5], [5.0, 0.2]];
+    assert!(bad.tf.validate().is_err(), "the stored TF must really be invalid");
+    let read = Prefs::from_json(&bad.to_json());
+    assert_eq!(read.tf, render::TransferFunction::default());
+    assert_eq!(Prefs { tf: p.tf.clone(), ..read }, p);
 }
 
 #[test]
@@ -146,12 +135,8 @@ fn tf_files_and_volume_export_round_trip() {
     let grid = recon::Grid::new(Vec3::new(-1.5, 2.0, 3.0), Vec3::new(0.5, 0.5, 0.5), [5, 4, 3]).expect("grid");
     let values: Vec<u8> = (0..60).collect();
     for name in ["v.mha", "v.nrrd"] {
-        let snap = engine::VolumeSnapshot {
-            grid,
-            values: values.clone(),
-            params: crate::live::live_recon_params(None, 1),
-            inserted: 7,
-        };
+        let snap =
+            engine::VolumeSnapshot { grid, values: values.clone(), params: live_recon_params(None, 1), inserted: 7 };
         let out = dir.join(name);
         super::files::export_volume(out.clone(), snap).recv().expect("reply").expect("written");
         let img = formats::read_image(&out).expect("reads back");
@@ -162,7 +147,7 @@ fn tf_files_and_volume_export_round_trip() {
     }
     // An unwritable place is an error naming it, not a panic.
     let bad = dir.join("no-such-dir").join("v.mha");
-    let snap = engine::VolumeSnapshot { grid, values, params: crate::live::live_recon_params(None, 1), inserted: 0 };
+    let snap = engine::VolumeSnapshot { grid, values, params: live_recon_params(None, 1), inserted: 0 };
     let e = super::files::export_volume(bad, snap).recv().expect("reply").expect_err("no folder");
     assert!(e.contains("no-such-dir"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);

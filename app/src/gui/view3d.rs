@@ -5,9 +5,10 @@
 
 use std::sync::Arc;
 
+use acquire::Frame;
 use eframe::egui;
-use engine::{LiveFrame, Output, Overlay};
-use geom::{Aabb, Mat4, Vec3};
+use engine::{Output, Overlay};
+use geom::{Mat4, Vec3};
 use recon::Grid;
 use render::{Camera, Projection};
 
@@ -71,19 +72,9 @@ pub fn pan(cam: &Camera, dx_px: f64, dy_px: f64) -> Camera {
     c
 }
 
-/// The voxel-centre box of a grid, mm.
-pub fn grid_bounds(g: &Grid) -> Aabb {
-    let max = Vec3::new(
-        g.origin_mm.x + (g.dims[0] - 1) as f64 * g.spacing_mm.x,
-        g.origin_mm.y + (g.dims[1] - 1) as f64 * g.spacing_mm.y,
-        g.origin_mm.z + (g.dims[2] - 1) as f64 * g.spacing_mm.z,
-    );
-    Aabb { min: g.origin_mm, max }
-}
-
 /// The default view of `g` at the camera's image size and projection kind.
 pub fn home(cam: &Camera, g: &Grid) -> Camera {
-    let mut c = Camera::framing(&grid_bounds(g), cam.width, cam.height);
+    let mut c = Camera::framing(&g.bounds(), cam.width, cam.height);
     if let Projection::Orthographic { .. } = cam.projection {
         c.projection =
             Projection::Orthographic { height_mm: 2.0 * (c.eye - c.target).length() * 15f64.to_radians().tan() };
@@ -97,7 +88,7 @@ pub struct ViewTextures {
     /// The rendered image.
     pub volume: Option<egui::TextureHandle>,
     overlay: Option<(Arc<Overlay>, egui::TextureHandle)>,
-    frame: Option<(Arc<LiveFrame>, egui::TextureHandle)>,
+    frame: Option<(Arc<Frame>, egui::TextureHandle)>,
 }
 
 /// What the user did in the 3-D view this frame.
@@ -143,7 +134,7 @@ impl ViewTextures {
         id
     }
 
-    fn frame_texture(&mut self, ctx: &egui::Context, f: &Arc<LiveFrame>) -> egui::TextureId {
+    fn frame_texture(&mut self, ctx: &egui::Context, f: &Arc<Frame>) -> egui::TextureId {
         if let Some((cur, t)) = &self.frame {
             if Arc::ptr_eq(cur, f) {
                 return t.id();
@@ -213,10 +204,9 @@ pub fn volume_view(ui: &mut egui::Ui, tex: &mut ViewTextures, out: &Output, opts
         }
     }
     if opts.slice {
-        if let (Some(f), Some(s)) = (&out.frame, &out.settings) {
+        if let (Some(corners), Some(s)) = (out.frame.as_ref().and_then(|f| f.corners_mm()), &out.settings) {
             let cam = &s.camera;
-            let pts: Option<Vec<egui::Pos2>> = f
-                .corners_mm()
+            let pts: Option<Vec<egui::Pos2>> = corners
                 .iter()
                 .map(|p| {
                     cam.project(*p).map(|(x, y)| {
@@ -292,7 +282,7 @@ pub fn frame_view(ui: &mut egui::Ui, tex: &mut ViewTextures, out: &Output, max_w
     let (w, h) = (f.width as f32, f.height as f32);
     let scale = (max_width / w).min(220.0 / h);
     ui.image((id, egui::vec2(w * scale, h * scale)));
-    let m = f.reference_from_image;
+    let Some(m) = f.reference_from_image else { return };
     let p = m.transform_point(Vec3::new(0.0, 0.0, 0.0));
     let normal = m.transform_vector(Vec3::new(0.0, 0.0, 1.0)).normalized();
     ui.label(format!("frame {}  {}x{} px", f.number, f.width, f.height));

@@ -1,4 +1,4 @@
-//! Acquisition: the tracking arm's serial protocol ([`protocol`]), its calibration and
+//! Acquisition: the owned frame of the live pipeline ([`Frame`]), the tracking arm's serial protocol ([`protocol`]), its calibration and
 //! kinematics ([`calibration`]), the virtual arm ([`arm`]) and the serial reader
 //! ([`reader`]), frame sources — the simulated B-mode scanner over analytic phantoms
 //! ([`phantom`], [`scanner`]) and replay — and pose/frame synchronisation with motion
@@ -7,6 +7,7 @@
 
 pub mod arm;
 pub mod calibration;
+mod frame;
 pub mod phantom;
 pub mod protocol;
 pub mod reader;
@@ -17,8 +18,9 @@ pub mod v4l2;
 
 pub use arm::{default_sweep, Clock, Faults, Trajectory, VirtualArm};
 pub use calibration::ArmCalibration;
+pub use frame::Frame;
 pub use reader::{spawn_reader, PortOpener, ReaderConfig, ReaderCounters};
-pub use scanner::{FrameSource, RawFrame, ReplaySource, ScannerModel, SimScanner};
+pub use scanner::{FrameSource, ReplaySource, ScannerModel, SimScanner};
 pub use sync::{MotionGate, PoseBuffer, PoseSample};
 
 #[cfg(test)]

@@ -11,29 +11,13 @@ use geom::{Mat4, Vec3};
 
 use crate::arm::{sleep_unless, Clock, Trajectory};
 use crate::calibration::ArmCalibration;
+use crate::frame::Frame;
 use crate::phantom::Scene;
-
-/// One grabbed frame.
-#[derive(Clone, Debug, PartialEq)]
-pub struct RawFrame {
-    /// Frame number from the source.
-    pub index: u64,
-    /// Capture time, seconds on the session clock.
-    pub time_secs: f64,
-    /// Width, pixels.
-    pub width: usize,
-    /// Height, pixels.
-    pub height: usize,
-    /// 8-bit B-mode samples, row after row.
-    pub pixels: Vec<u8>,
-    /// ImageToReference when the source knows it (replay); `None` means "ask the tracker".
-    pub reference_from_image: Option<Mat4>,
-}
 
 /// A source of frames. `next_frame` blocks until a frame is ready; `None` ends the stream.
 pub trait FrameSource: Send {
     /// The next frame, or `None` when the source has ended or `stop` was set.
-    fn next_frame(&mut self, stop: &AtomicBool) -> Option<RawFrame>;
+    fn next_frame(&mut self, stop: &AtomicBool) -> Option<Frame>;
 
     /// True for recorded sources: they can wait for room in a full queue instead of
     /// dropping a frame (a live scanner cannot wait: its next frame is already coming).
@@ -120,7 +104,7 @@ impl SimScanner {
 }
 
 impl FrameSource for SimScanner {
-    fn next_frame(&mut self, stop: &AtomicBool) -> Option<RawFrame> {
+    fn next_frame(&mut self, stop: &AtomicBool) -> Option<Frame> {
         let now = self.clock.now_secs();
         if self.next_secs > now {
             sleep_unless(stop, Duration::from_secs_f64(self.next_secs - now));
@@ -132,8 +116,8 @@ impl FrameSource for SimScanner {
         self.next_secs = self.next_secs.max(t - 1.0) + 1.0 / self.model.fps;
         let pixels = self.image(&self.tracker_from_image_at(t));
         self.index += 1;
-        Some(RawFrame {
-            index: self.index - 1,
+        Some(Frame {
+            number: self.index - 1,
             time_secs: t,
             width: self.calibration.image.width,
             height: self.model.height,
@@ -146,7 +130,7 @@ impl FrameSource for SimScanner {
 /// Replays frames that carry their own poses, at recorded speed (`realtime`) or as fast
 /// as they are taken.
 pub struct ReplaySource {
-    frames: std::vec::IntoIter<RawFrame>,
+    frames: std::vec::IntoIter<Frame>,
     clock: Clock,
     realtime: bool,
     start_offset: Option<f64>,
@@ -154,7 +138,7 @@ pub struct ReplaySource {
 
 impl ReplaySource {
     /// Replays `frames` (their `time_secs` are the recorded times).
-    pub fn new(frames: Vec<RawFrame>, clock: Clock, realtime: bool) -> Self {
+    pub fn new(frames: Vec<Frame>, clock: Clock, realtime: bool) -> Self {
         ReplaySource { frames: frames.into_iter(), clock, realtime, start_offset: None }
     }
 }
@@ -164,7 +148,7 @@ impl FrameSource for ReplaySource {
         true
     }
 
-    fn next_frame(&mut self, stop: &AtomicBool) -> Option<RawFrame> {
+    fn next_frame(&mut self, stop: &AtomicBool) -> Option<Frame> {
         let mut f = self.frames.next()?;
         let now = self.clock.now_secs();
         let offset = *self.start_offset.get_or_insert(now - f.time_secs);

@@ -9,7 +9,8 @@ use v4l::io::traits::CaptureStream;
 use v4l::video::Capture;
 
 use crate::arm::Clock;
-use crate::scanner::{FrameSource, RawFrame};
+use crate::frame::Frame;
+use crate::scanner::FrameSource;
 
 /// A V4L2 capture device as a frame source.
 pub struct V4l2Source {
@@ -75,7 +76,7 @@ impl V4l2Source {
 }
 
 impl FrameSource for V4l2Source {
-    fn next_frame(&mut self, stop: &AtomicBool) -> Option<RawFrame> {
+    fn next_frame(&mut self, stop: &AtomicBool) -> Option<Frame> {
         if stop.load(Ordering::Relaxed) {
             return None;
         }
@@ -100,6 +101,6 @@ impl FrameSource for V4l2Source {
             }
         }
         self.index += 1;
-        Some(RawFrame { index: self.index - 1, time_secs, width: w, height: h, pixels, reference_from_image: None })
+        Some(Frame { number: self.index - 1, time_secs, width: w, height: h, pixels, reference_from_image: None })
     }
 }

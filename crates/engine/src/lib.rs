@@ -1,13 +1,15 @@
-//! The live pipeline (DESIGN "Threads and data flow"): named acquisition threads (frame
-//! source, arm reader) feed bounded channels; a sync thread interpolates each frame's pose
-//! and gates it; the worker reconstructs and renders incrementally and publishes the
-//! latest image and metrics, waking the UI through a callback.
+//! The live pipeline: a source opener
+//! ([`sources`]), named acquisition threads (frame source, arm reader) feeding bounded
+//! channels, a sync thread that gives each frame its pose and gates it, and a worker that
+//! reconstructs and renders incrementally through the one [`Incremental`] core and
+//! publishes the latest image and metrics, waking the UI through a callback.
 //!
 //! ```text
-//! frame-source --RawFrame (bounded 64, try_send)----+
-//! arm-reader  --PoseSample (bounded 8192, try_send)-+--> sync --TrackedFrame (bounded 256)--> worker
+//! frame-source --Frame (bounded 64, try_send)-------+
+//! arm-reader  --PoseSample (bounded 8192, try_send)-+--> sync --Frame + pose (bounded 256)--> worker
 //!                                                      (pose at t - latency, gate)          |
-//!   UI <-- Output {RGBA image, Metrics} (mutex, replaced per update) <-- on_update() <------+
+//!   UI <-- Output {RGBA image, Metrics, Arc<Frame>} (mutex, replaced per update) <-- on_update()
+//!   UI --Command (bounded 64, try_send: refused when full, never blocks)--> worker
 //! ```
 //!
 //! Queue policies: live sources never block (a full queue is counted as overflow, which
@@ -16,16 +18,25 @@
 //! accepted frame (if the worker's queue is full it holds frames in its own backlog); the
 //! worker takes every waiting frame at once, inserts each into the volume and renders once
 //! (a merge), so it falls behind gracefully.
+//!
+//! Modules: [`types`] (settings, commands, output, errors), `engine` (the threads),
+//! `sync`, `worker`, [`overlay`] (histogram and undersampling), [`incremental`] (the core),
+//! [`sources`] (opening sim, serial, V4L2 and replay sources).
 
-pub mod glue;
+mod engine;
+pub mod incremental;
 pub mod overlay;
-mod pipeline;
-pub mod sim;
+pub mod sources;
+mod sync;
+pub mod types;
 mod worker;
 
-pub use pipeline::{
-    Command, Engine, EngineConfig, EngineError, LiveFrame, Metrics, Output, Overlay, Sources, UpdateRecord,
-    VolumeSnapshot, WorkerResult,
+pub use engine::Engine;
+pub use incremental::{volume_change, volume_view, BatchOutcome, Incremental, UpdateTimings};
+pub use sources::{OpenedSource, SourceError, SourceGuard, SourceOptions, SourceSpec};
+pub use types::{
+    Command, CommandError, EngineConfig, EngineError, Metrics, Output, Overlay, SendError, Sources, UpdateRecord,
+    VolumeSnapshot, WorkerResult, COMMAND_QUEUE,
 };
 
 #[cfg(test)]

@@ -6,7 +6,7 @@ use rayon::prelude::*;
 use recon::ReconBuffer;
 use render::Camera;
 
-use crate::pipeline::Overlay;
+use crate::types::Overlay;
 
 /// Kernel weight below which a voxel counts as reached only by kernel tails (the centre of
 /// one octahedral kernel weighs 1).
@@ -37,9 +37,9 @@ pub fn undersampling(camera: &Camera, buffer: &ReconBuffer<u8>, weak_weight: Opt
     let g = &buffer.grid;
     let ds = downscale.max(1);
     let (w, h) = (camera.width.div_ceil(ds), camera.height.div_ceil(ds));
-    let lo = g.origin_mm;
-    let hi = [0, 1, 2].map(|a| g.origin_mm.get(a) + (g.dims[a].max(1) - 1) as f64 * g.spacing_mm.get(a));
-    let step = g.spacing_mm.x.min(g.spacing_mm.y).min(g.spacing_mm.z);
+    let bounds = g.bounds();
+    let (lo, hi) = (bounds.min, bounds.max.to_array());
+    let step = g.min_spacing_mm();
     let mut fraction = vec![0u8; w * h];
     fraction.par_chunks_mut(w.max(1)).enumerate().for_each(|(py, row)| {
         for (px, out) in row.iter_mut().enumerate() {

@@ -9,7 +9,7 @@ use geom::Vec3;
 use recon::{Grid, ImageMask, Method, OctahedralKernel, ReconParams, UpdatePolicy};
 use render::{CacheKind, Camera, Clipping, CompositeMode, RenderSettings, Shading, TransferFunction};
 
-use crate::sim::{start_sim, sweep_bounds, SimConfig};
+use crate::sources::{start_sim, sweep_bounds, SimConfig, SimRig};
 use crate::*;
 
 fn small_arm() -> ArmCalibration {
@@ -52,7 +52,7 @@ fn config(cal: &ArmCalibration, scanner: &ScannerModel, delay: Duration) -> Engi
     }
 }
 
-fn run(delay: Duration, secs: f64) -> (Output, recon::Reconstructor<u8>, crate::sim::SimRig) {
+fn run(delay: Duration, secs: f64) -> (Output, recon::Reconstructor<u8>, SimRig) {
     let cal = small_arm();
     let scanner = ScannerModel { fps: 25.0, height: 90, ..ScannerModel::default() };
     let clock = Clock::new();
@@ -133,7 +133,7 @@ fn live_views_follow_the_volume() {
     let (sources, _rig) = start_sim(&cal, &sim, clock).expect("sim rig");
     let engine =
         Engine::start(config(&cal, &scanner, Duration::ZERO), sources, clock, Box::new(|| {})).expect("engine");
-    engine.send(Command::Overlay(true));
+    engine.send(Command::Overlay(true)).expect("queued");
     let wait = |what: &str, done: &dyn Fn(&Output) -> bool| {
         let t0 = Instant::now();
         while t0.elapsed().as_secs_f64() < 20.0 {
@@ -151,7 +151,7 @@ fn live_views_follow_the_volume() {
     let f = o.frame.as_ref().expect("latest frame");
     assert_eq!((f.width, f.height, f.pixels.len()), (96, 90, 96 * 90));
     let g = o.grid.expect("grid");
-    let c = f.corners_mm()[0];
+    let c = f.corners_mm().expect("the inserted frame has its pose")[0];
     assert!((0..3).all(|a| c.get(a) > g.origin_mm.get(a) - 100.0), "{c:?}");
     // Histogram: reached voxels only (partly covered, so fewer than all voxels).
     let reached: u64 = o.histogram.iter().sum();
@@ -162,19 +162,32 @@ fn live_views_follow_the_volume() {
     assert!(ov.fraction.iter().any(|&v| v > 0) && ov.fraction.iter().any(|&v| v < 255));
     // A snapshot is the whole volume.
     let (tx, rx) = crossbeam_channel::bounded(1);
-    engine.send(Command::Snapshot(tx));
+    engine.send(Command::Snapshot(tx)).expect("queued");
     let snap = rx.recv_timeout(Duration::from_secs(20)).expect("snapshot");
     assert_eq!(snap.values.len(), g.voxel_count());
     assert!(snap.inserted >= 40 && snap.values.iter().any(|&v| v > 0));
     // Regrid: a coarser grid over the same box, cleared.
     let coarse = Grid::new(g.origin_mm, Vec3::new(3.0, 3.0, 3.0), g.dims.map(|d| d / 2 + 1)).expect("grid");
-    engine.send(Command::Regrid(Box::new(coarse)));
+    engine.send(Command::Regrid(Box::new(coarse))).expect("queued");
     let o = wait("regrid", &|o| o.grid.is_some_and(|g| g.spacing_mm.x == 3.0) && !o.rendering);
     assert_eq!(o.grid.map(|g| g.dims), Some(coarse.dims));
     assert_eq!(engine.render_progress(), Some(1.0), "the full render after the regrid finished its rays");
     // Pause is reported back.
-    engine.send(Command::Pause(true));
+    engine.send(Command::Pause(true)).expect("queued");
     wait("pause", &|o| o.paused);
+    // A refused command is reported as a typed error, and the old settings stay.
+    let bad = ReconParams {
+        method: Method::Octahedral(OctahedralKernel { size_mm: [0.0, 3.0, 6.0], pixel_stride: 0 }),
+        ..config(&cal, &scanner, Duration::ZERO).recon
+    };
+    engine.send(Command::Recon(Box::new(bad))).expect("queued");
+    let o = wait("the refusal", &|o| o.error.is_some());
+    assert!(
+        matches!(o.error, Some(CommandError::Recon(recon::ReconError::BadParameter { name: "kernel size", .. }))),
+        "{:?}",
+        o.error
+    );
+    assert!(matches!(o.recon.map(|p| p.method), Some(Method::Octahedral(k)) if k.size_mm[0] == 3.0));
     let _ = engine.stop();
 }
 
@@ -207,4 +220,58 @@ fn undersampling_overlay_extremes() {
     buf.values[0] = 77;
     let h = crate::overlay::histogram(&buf);
     assert_eq!((h[77], h.iter().sum::<u64>()), (1, 1));
+}
+
+/// A worker busy for seconds (here: a deliberately slow update) must not block the
+/// caller of `send` (the UI thread): once the queue is full, commands are refused.
+#[test]
+fn send_never_blocks_on_a_busy_worker() {
+    let cal = small_arm();
+    let scanner = ScannerModel { fps: 25.0, height: 90, ..ScannerModel::default() };
+    let clock = Clock::new();
+    let sim = SimConfig { sweep_period_secs: 6.0, scanner, ..SimConfig::default() };
+    let (sources, _rig) = start_sim(&cal, &sim, clock).expect("sim rig");
+    let engine =
+        Engine::start(config(&cal, &scanner, Duration::from_secs(3)), sources, clock, Box::new(|| {})).expect("engine");
+    let t0 = Instant::now();
+    while engine.acquired() == 0 && t0.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // The worker takes the first frames and sleeps through its slow update.
+    std::thread::sleep(Duration::from_millis(300));
+    let t1 = Instant::now();
+    let results: Vec<_> = (0..3 * COMMAND_QUEUE).map(|_| engine.send(Command::Pause(false))).collect();
+    let took = t1.elapsed();
+    assert!(took < Duration::from_secs(1), "sending took {took:?}");
+    assert!(results.iter().any(|r| matches!(r, Err(SendError::Busy(_)))), "a full queue refuses");
+    assert!(results.iter().filter(|r| r.is_ok()).count() >= COMMAND_QUEUE / 2);
+}
+
+/// A worker that panicked while holding the output's lock must not blank the UI: the
+/// last output published whole is still returned.
+#[test]
+fn output_survives_a_poisoned_lock() {
+    let cal = small_arm();
+    let scanner = ScannerModel { fps: 25.0, height: 90, ..ScannerModel::default() };
+    let clock = Clock::new();
+    let sim = SimConfig { sweep_period_secs: 6.0, scanner, ..SimConfig::default() };
+    let (sources, _rig) = start_sim(&cal, &sim, clock).expect("sim rig");
+    let engine =
+        Engine::start(config(&cal, &scanner, Duration::ZERO), sources, clock, Box::new(|| {})).expect("engine");
+    let before = engine.output();
+    assert!(before.version > 0 && !before.image.is_empty(), "the first full render was published");
+    let shared = engine.output_handle();
+    let _ = std::thread::Builder::new()
+        .name("poisoner".into())
+        .spawn(move || {
+            let _held = shared.lock();
+            panic!("a worker dying mid-publish");
+        })
+        .expect("thread")
+        .join();
+    let after = engine.output();
+    assert!(after.version >= before.version, "{} < {}", after.version, before.version);
+    assert_eq!(after.image.len(), before.image.len());
+    assert!(engine.output_if_newer(0).is_some());
+    let _ = engine.stop();
 }

@@ -1,21 +1,21 @@
 //! The worker thread: applies commands, inserts every waiting frame into the volume (a
-//! merge when it fell behind), renders the change incrementally and publishes the image,
+//! merge when it fell behind) through the [`Incremental`] core, and publishes the image,
 //! the metrics, the latest frame, the histogram and the undersampling overlay.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use acquire::Clock;
+use acquire::{Clock, Frame};
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender};
-use geom::VoxelBox;
-use recon::{Frame, Method, Reconstructor};
-use render::{IncrementalRenderer, VolumeChange};
+use recon::{Method, Reconstructor};
 
-use crate::glue::volume_view;
+use crate::engine::{lock, Shared};
+use crate::incremental::Incremental;
 use crate::overlay::{histogram, undersampling, WEAK_WEIGHT};
-use crate::pipeline::{
-    Command, EngineConfig, LiveFrame, Metrics, Output, Shared, TrackedFrame, UpdateRecord, VolumeSnapshot, WorkerResult,
+use crate::sync::Queued;
+use crate::types::{
+    Command, CommandError, EngineConfig, Metrics, Output, Overlay, UpdateRecord, VolumeSnapshot, WorkerResult,
 };
 
 /// Coverage, histogram and overlay are refreshed every this many updates.
@@ -23,41 +23,41 @@ const REFRESH_EVERY: u64 = 8;
 
 /// Everything the worker owns.
 struct Worker {
-    recon: Reconstructor<u8>,
-    renderer: IncrementalRenderer,
+    core: Incremental,
     metrics: Metrics,
     out: Arc<Mutex<Output>>,
     on_update: Box<dyn Fn() + Send>,
     version: u64,
-    frame: Option<Arc<LiveFrame>>,
+    frame: Option<Arc<Frame>>,
     histogram: Arc<Vec<u64>>,
     overlay_on: bool,
-    overlay: Option<Arc<crate::Overlay>>,
+    overlay: Option<Arc<Overlay>>,
     paused: bool,
-    error: Option<String>,
-    progress: Arc<render::Progress>,
+    error: Option<CommandError>,
 }
 
 impl Worker {
     fn weak_weight(&self) -> Option<f32> {
-        matches!(self.recon.params().method, Method::Octahedral(_)).then_some(WEAK_WEIGHT)
+        matches!(self.core.recon().params().method, Method::Octahedral(_)).then_some(WEAK_WEIGHT)
     }
 
     /// Coverage, histogram and (when on) the overlay.
     fn refresh(&mut self) {
         let t0 = Instant::now();
-        self.metrics.coverage = self.recon.buffer().coverage().fraction();
-        self.histogram = Arc::new(histogram(self.recon.buffer()));
-        self.overlay = self.overlay_on.then(|| {
-            Arc::new(undersampling(&self.renderer.settings().camera, self.recon.buffer(), self.weak_weight(), 2))
-        });
+        let buffer = self.core.recon().buffer();
+        self.metrics.coverage = buffer.coverage().fraction();
+        self.histogram = Arc::new(histogram(buffer));
+        self.overlay = self
+            .overlay_on
+            .then(|| Arc::new(undersampling(&self.core.renderer().settings().camera, buffer, self.weak_weight(), 2)));
         self.metrics.refresh_ms = t0.elapsed().as_secs_f64() * 1e3;
     }
 
     fn publish(&mut self, rendering: bool) {
         self.version += 1;
-        if let Ok(mut o) = self.out.lock() {
-            let r = &self.renderer;
+        {
+            let mut o = lock(&self.out);
+            let r = self.core.renderer();
             if !rendering {
                 o.image = r.image_rgba8();
                 o.width = r.settings().camera.width;
@@ -65,8 +65,8 @@ impl Worker {
                 o.settings = Some(r.settings().clone());
             }
             o.metrics = self.metrics.clone();
-            o.recon = Some(*self.recon.params());
-            o.grid = Some(*self.recon.grid());
+            o.recon = Some(*self.core.recon().params());
+            o.grid = Some(*self.core.recon().grid());
             o.frame = self.frame.clone();
             o.histogram = self.histogram.clone();
             o.overlay = self.overlay.clone();
@@ -78,34 +78,34 @@ impl Worker {
         (self.on_update)();
     }
 
-    /// A new renderer for `settings` and a full render (the UI is told first, so it can
-    /// show that a full render is under way).
-    fn rebuild(&mut self, settings: render::RenderSettings) {
+    /// Runs `render` (a full render or a reconfiguration), telling the UI first so it can
+    /// show that a full render is under way, then publishes the new image.
+    fn full_render(&mut self, refresh: bool, render: impl FnOnce(&mut Incremental)) {
         self.publish(true);
         let t0 = Instant::now();
-        self.renderer = IncrementalRenderer::new(settings, &volume_view(self.recon.buffer()));
-        self.renderer.set_progress(self.progress.clone());
-        self.renderer.full(&volume_view(self.recon.buffer()));
+        render(&mut self.core);
         self.metrics.full_render_ms = t0.elapsed().as_secs_f64() * 1e3;
-        self.refresh();
-        self.publish(false);
-    }
-
-    /// New render settings: without re-shading when only the view, compositing, clipping
-    /// or cache changed, else a new renderer.
-    fn reconfigure(&mut self, settings: render::RenderSettings) {
-        self.publish(true);
-        let t0 = Instant::now();
-        if self.renderer.reconfigure(&settings, &volume_view(self.recon.buffer())).is_none() {
-            self.renderer = IncrementalRenderer::new(settings, &volume_view(self.recon.buffer()));
-            self.renderer.set_progress(self.progress.clone());
-            self.renderer.full(&volume_view(self.recon.buffer()));
-        }
-        self.metrics.full_render_ms = t0.elapsed().as_secs_f64() * 1e3;
-        if self.overlay_on {
+        if refresh {
             self.refresh();
         }
         self.publish(false);
+    }
+
+    /// A new, empty volume (other settings or grid), or the error why not.
+    fn new_volume(&mut self, made: Result<Reconstructor<u8>, CommandError>) -> bool {
+        match made {
+            Ok(r) => {
+                self.frame = None;
+                self.error = None;
+                self.core.set_recon_unrendered(r);
+                true
+            }
+            Err(e) => {
+                self.error = Some(e);
+                self.publish(false);
+                false
+            }
+        }
     }
 
     /// Applies the waiting commands; says what must be rendered again.
@@ -118,30 +118,20 @@ impl Worker {
                     *settings = *s;
                     redo = Redo::Settings;
                 }
-                Command::Recon(p) => match Reconstructor::new(*self.recon.grid(), *p) {
-                    Ok(r) => {
-                        self.recon = r;
-                        self.frame = None;
-                        self.error = None;
-                        rebuild = true;
-                    }
-                    Err(e) => self.error = Some(format!("reconstruction settings: {e}")),
-                },
-                Command::Regrid(g) => match Reconstructor::new(*g, *self.recon.params()) {
-                    Ok(r) => {
-                        self.recon = r;
-                        self.frame = None;
-                        self.error = None;
-                        rebuild = true;
-                    }
-                    Err(e) => self.error = Some(format!("grid: {e}")),
-                },
+                Command::Recon(p) => {
+                    let made = Reconstructor::new(*self.core.recon().grid(), *p).map_err(CommandError::Recon);
+                    rebuild |= self.new_volume(made);
+                }
+                Command::Regrid(g) => {
+                    let made = Reconstructor::new(*g, *self.core.recon().params()).map_err(CommandError::Grid);
+                    rebuild |= self.new_volume(made);
+                }
                 Command::Pause(p) => {
                     self.paused = p;
                     self.publish(false);
                 }
                 Command::Reset => {
-                    self.recon.reset();
+                    self.core.reset_unrendered();
                     self.frame = None;
                     rebuild = true;
                 }
@@ -151,7 +141,7 @@ impl Worker {
                     self.publish(false);
                 }
                 Command::Snapshot(reply) => {
-                    let _ = reply.try_send(snapshot(&self.recon));
+                    let _ = reply.try_send(snapshot(self.core.recon()));
                 }
             }
         }
@@ -186,7 +176,7 @@ fn snapshot(recon: &Reconstructor<u8>) -> VolumeSnapshot {
 pub(crate) fn worker_loop(
     cfg: EngineConfig,
     recon: Reconstructor<u8>,
-    work: Receiver<TrackedFrame>,
+    work: Receiver<Queued>,
     commands: Receiver<Command>,
     out: Arc<Mutex<Output>>,
     stop: &AtomicBool,
@@ -197,10 +187,10 @@ pub(crate) fn worker_loop(
 ) -> WorkerResult {
     let mut records: Vec<UpdateRecord> = Vec::new();
     let mut settings = cfg.render.clone();
-    let renderer = IncrementalRenderer::new(settings.clone(), &volume_view(recon.buffer()));
+    let mut core = Incremental::new(recon, settings.clone());
+    core.set_progress(sh.progress.clone());
     let mut w = Worker {
-        recon,
-        renderer,
+        core,
         metrics: Metrics::default(),
         out,
         on_update,
@@ -211,17 +201,29 @@ pub(crate) fn worker_loop(
         overlay: None,
         paused: false,
         error: None,
-        progress: sh.progress.clone(),
     };
     let mut bad_pose = 0u64;
     let mut source_ended = false;
-    w.rebuild(settings.clone());
+    w.full_render(true, |c| {
+        c.full();
+    });
     let _ = ready.try_send(());
     loop {
         match w.commands(&commands, &mut settings) {
             Redo::Nothing => {}
-            Redo::Settings => w.reconfigure(settings.clone()),
-            Redo::Volume => w.rebuild(settings.clone()),
+            Redo::Settings => {
+                let refresh = w.overlay_on;
+                let s = settings.clone();
+                w.full_render(refresh, |c| {
+                    c.reconfigure(s);
+                });
+            }
+            Redo::Volume => {
+                let s = settings.clone();
+                w.full_render(true, |c| {
+                    c.rebuild(s);
+                });
+            }
         }
         if source_ended {
             // Nothing more will arrive: keep serving commands (a finished replay can
@@ -251,73 +253,57 @@ pub(crate) fn worker_loop(
         if w.paused {
             continue;
         }
-        let t0 = Instant::now();
-        let mut voxels = VoxelBox::EMPTY;
-        let mut slabs = Vec::new();
-        let mut reach = 0f64;
-        let mut times = Vec::with_capacity(batch.len());
-        let mut last_inserted = None;
-        for (i, f) in batch.iter().enumerate() {
-            let frame = Frame {
-                number: f.number,
-                width: f.width,
-                height: f.height,
-                pixels: &f.pixels,
-                reference_from_image: f.reference_from_image,
-            };
-            match w.recon.insert(&frame) {
-                Ok(o) => {
-                    w.metrics.inserted += 1;
-                    times.push(f.arrived_secs);
-                    last_inserted = Some(i);
-                    if let Some(d) = o.dirty {
-                        voxels = voxels.union(&d.voxels);
-                        slabs.push(d.slab);
-                        reach = reach.max(d.reach_mm);
-                    }
-                }
-                Err(e) => {
-                    tracing::warn!("frame {}: {e}", f.number);
-                    bad_pose += 1;
-                }
-            }
+        let views: Vec<recon::Frame<'_, u8>> = batch
+            .iter()
+            .filter_map(|q| {
+                let f = &q.frame;
+                f.reference_from_image.map(|m| recon::Frame {
+                    number: f.number,
+                    width: f.width,
+                    height: f.height,
+                    pixels: &f.pixels,
+                    reference_from_image: m,
+                })
+            })
+            .collect();
+        // Sync gives every frame it hands on a pose; one without is refused, as a bad pose.
+        bad_pose += (batch.len() - views.len()) as u64;
+        let outcome = w.core.insert_all(&views);
+        drop(views);
+        for (number, e) in &outcome.rejected {
+            tracing::warn!("frame {number}: {e}");
         }
+        bad_pose += outcome.rejected.len() as u64;
+        w.metrics.inserted += outcome.inserted as u64;
         w.metrics.merged += batch.len().saturating_sub(1) as u64;
-        w.metrics.last_recon_ms = t0.elapsed().as_secs_f64() * 1e3;
-        if !slabs.is_empty() {
-            let change = VolumeChange { voxels, slabs, reach_mm: reach };
-            w.metrics.last = w.renderer.update(&volume_view(w.recon.buffer()), &change);
-        }
+        w.metrics.last_recon_ms = outcome.timings.recon_ms;
+        w.metrics.last = outcome.timings.stages;
         if !cfg.worker_delay.is_zero() {
             std::thread::sleep(cfg.worker_delay);
         }
         w.metrics.updates += 1;
         let now = clock.now_secs();
-        let latency: Vec<f64> = times.iter().map(|t| (now - t) * 1e3).collect();
+        let refused = |q: &Queued| {
+            q.frame.reference_from_image.is_none() || outcome.rejected.iter().any(|(n, _)| *n == q.frame.number)
+        };
+        let latency: Vec<f64> = batch.iter().filter(|q| !refused(q)).map(|q| (now - q.arrived_secs) * 1e3).collect();
         for l in &latency {
             if w.metrics.recent_latency_ms.len() == 256 {
                 w.metrics.recent_latency_ms.pop_front();
             }
             w.metrics.recent_latency_ms.push_back(*l);
         }
-        let frames: Vec<u32> = batch.iter().map(|f| f.number).collect();
         if records.len() < 100_000 {
             records.push(UpdateRecord {
-                frames,
-                recon_ms: w.metrics.last_recon_ms,
-                stages: w.metrics.last,
-                total_ms: t0.elapsed().as_secs_f64() * 1e3,
+                frames: batch.iter().map(|q| q.frame.number).collect(),
+                recon_ms: outcome.timings.recon_ms,
+                stages: outcome.timings.stages,
+                total_ms: outcome.timings.total_ms + cfg.worker_delay.as_secs_f64() * 1e3,
                 latency_ms: latency,
             });
         }
-        if let Some(f) = last_inserted.and_then(|i| batch.into_iter().nth(i)) {
-            w.frame = Some(Arc::new(LiveFrame {
-                number: f.number,
-                width: f.width,
-                height: f.height,
-                pixels: f.pixels,
-                reference_from_image: f.reference_from_image,
-            }));
+        if let Some(q) = batch.into_iter().rev().find(|q| !refused(q)) {
+            w.frame = Some(Arc::new(q.frame));
         }
         sh.fill(&mut w.metrics, bad_pose);
         if w.metrics.updates.is_multiple_of(REFRESH_EVERY) {
@@ -328,5 +314,5 @@ pub(crate) fn worker_loop(
     sh.fill(&mut w.metrics, bad_pose);
     w.refresh();
     w.publish(false);
-    WorkerResult { recon: w.recon, records }
+    WorkerResult { recon: w.core.into_recon(), records }
 }

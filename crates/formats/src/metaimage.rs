@@ -92,12 +92,25 @@ pub(crate) fn inflate(path: &Path, compressed: &[u8], expected: usize) -> Result
     Ok(out)
 }
 
-pub(crate) fn deflate(data: &[u8]) -> Vec<u8> {
+/// Compresses `data` into `out` (zlib for MetaImage, gzip for NRRD) and returns `out`; any
+/// error of the encoder or of `out` is returned, never a short payload.
+pub(crate) fn compress<W: std::io::Write>(out: W, data: &[u8], gzip: bool) -> std::io::Result<W> {
     use std::io::Write;
-    let mut enc = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::fast());
-    // Writing into a Vec cannot fail.
-    let _ = enc.write_all(data);
-    enc.finish().unwrap_or_default()
+    let level = flate2::Compression::fast();
+    if gzip {
+        let mut enc = flate2::write::GzEncoder::new(out, level);
+        enc.write_all(data)?;
+        enc.finish()
+    } else {
+        let mut enc = flate2::write::ZlibEncoder::new(out, level);
+        enc.write_all(data)?;
+        enc.finish()
+    }
+}
+
+/// `data` zlib-compressed for the file at `path` (named in the error).
+pub(crate) fn deflate(data: &[u8], path: &Path) -> Result<Vec<u8>, FormatError> {
+    compress(Vec::with_capacity(data.len() / 4), data, false).map_err(|e| FormatError::io(path, e))
 }
 
 /// Header fields interpreted as geometry; the rest go to `RawImage::fields`.
@@ -274,7 +287,7 @@ pub fn write_metaimage(path: &Path, image: &RawImage, opts: &MetaWriteOptions) -
     if image.expected_bytes() != Some(image.data.len()) {
         return Err(FormatError::data(path, "pixel buffer size does not match dims"));
     }
-    let payload = if opts.compress { deflate(&image.data) } else { image.data.clone() };
+    let payload = if opts.compress { deflate(&image.data, path)? } else { image.data.clone() };
     let mut header = header_text(image, opts.compress.then_some(payload.len()));
     let detached = path.extension().is_some_and(|e| e.eq_ignore_ascii_case("mhd"));
     if detached {
@@ -319,6 +332,39 @@ mod tests {
             }
         }
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A writer that accepts `room` bytes, then fails.
+    struct Full {
+        room: usize,
+    }
+
+    impl std::io::Write for Full {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            if self.room == 0 {
+                return Err(std::io::Error::new(std::io::ErrorKind::StorageFull, "no room"));
+            }
+            let n = buf.len().min(self.room);
+            self.room -= n;
+            Ok(n)
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn compression_errors_are_returned_not_written_as_an_empty_payload() {
+        let data: Vec<u8> = (0..200_000u32).map(|i| (i.wrapping_mul(2_654_435_761) >> 24) as u8).collect();
+        for gzip in [false, true] {
+            for room in [0, 10, 1000] {
+                let e = compress(Full { room }, &data, gzip).map(|_| ()).unwrap_err();
+                assert_eq!(e.kind(), std::io::ErrorKind::StorageFull, "gzip {gzip}, room {room}");
+            }
+            assert!(compress(Full { room: usize::MAX }, &data, gzip).is_ok());
+        }
+        let z = deflate(&data, Path::new("v.mha")).expect("deflate");
+        assert!(!z.is_empty() && z.len() < data.len());
     }
 
     #[test]

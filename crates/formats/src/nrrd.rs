@@ -262,17 +262,16 @@ pub(crate) fn nrrd_header(image: &RawImage, gzip: bool, list_axes: usize) -> Str
     h
 }
 
-pub(crate) fn nrrd_bytes(image: &RawImage, gzip: bool, list_axes: usize) -> Vec<u8> {
-    let mut bytes = nrrd_header(image, gzip, list_axes).into_bytes();
+/// The whole `.nrrd` file for `path` (named in a compression error).
+pub(crate) fn nrrd_bytes(image: &RawImage, gzip: bool, list_axes: usize, path: &Path) -> Result<Vec<u8>, FormatError> {
+    let bytes = nrrd_header(image, gzip, list_axes).into_bytes();
     if gzip {
-        use std::io::Write;
-        let mut enc = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
-        let _ = enc.write_all(&image.data);
-        bytes.extend_from_slice(&enc.finish().unwrap_or_default());
+        crate::metaimage::compress(bytes, &image.data, true).map_err(|e| FormatError::io(path, e))
     } else {
+        let mut bytes = bytes;
         bytes.extend_from_slice(&image.data);
+        Ok(bytes)
     }
-    bytes
 }
 
 /// Writes a `.nrrd` with attached data (gzip or raw).
@@ -280,7 +279,7 @@ pub fn write_nrrd(path: &Path, image: &RawImage, gzip: bool) -> Result<(), Forma
     if image.expected_bytes() != Some(image.data.len()) {
         return Err(FormatError::data(path, "pixel buffer size does not match dims"));
     }
-    write_file_atomic(path, &nrrd_bytes(image, gzip, 0))
+    write_file_atomic(path, &nrrd_bytes(image, gzip, 0, path)?)
 }
 
 #[cfg(test)]

@@ -275,9 +275,9 @@ pub fn write_sequence(path: &Path, seq: &Sequence) -> Result<(), FormatError> {
     }
     let name = path.to_string_lossy().to_ascii_lowercase();
     let bytes = if name.ends_with(".nrrd") {
-        nrrd_bytes(&image, true, 1)
+        nrrd_bytes(&image, true, 1, path)?
     } else {
-        let payload = crate::metaimage::deflate(&image.data);
+        let payload = crate::metaimage::deflate(&image.data, path)?;
         let mut b = header_text(&image, Some(payload.len())).into_bytes();
         b.extend_from_slice(b"ElementDataFile = LOCAL\n");
         b.extend_from_slice(&payload);

@@ -98,7 +98,7 @@ impl Mul<f64> for Vec3 {
 }
 
 /// Why a matrix is not usable as a pose.
-#[derive(Debug, thiserror::Error, PartialEq)]
+#[derive(Clone, Debug, thiserror::Error, PartialEq)]
 pub enum PoseError {
     /// Some element is NaN or infinite.
     #[error("pose has a non-finite element at row {row}, column {col}")]

@@ -184,7 +184,7 @@ pub(crate) fn backward_frame<T: Sample>(
     if region.is_empty() {
         return (region, 0.0);
     }
-    let tag = frame.number.saturating_add(1);
+    let tag = crate::buffer::age_tag(frame.number);
     let (nx, ny) = (grid.dims[0], grid.dims[1]);
     let touched = std::sync::Mutex::new((VoxelBox::EMPTY, 0f64));
     for_each_part(buffer, region.lo[2] as usize, region.hi[2] as usize + 1, threads, |part| {

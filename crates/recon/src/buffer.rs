@@ -100,3 +100,9 @@ impl<T: Sample> ReconBuffer<T> {
         self.acc[self.grid.index(i, j, k)] == 0
     }
 }
+
+/// The age-buffer tag of frame `number`: number + 1 (0 means never written), saturating at
+/// `u32::MAX` (the buffer keeps 4 bytes a voxel; that is 4.5 years of frames at 30/s).
+pub(crate) fn age_tag(number: u64) -> u32 {
+    u32::try_from(number.saturating_add(1)).unwrap_or(u32::MAX)
+}

@@ -1,15 +1,15 @@
 //! Reconstruction errors.
 
-use geom::PoseError;
+use geom::{GridError, PoseError};
 
 /// Why a grid could not be made or a frame could not be inserted.
-#[derive(Debug, thiserror::Error, PartialEq)]
+#[derive(Clone, Debug, thiserror::Error, PartialEq)]
 pub enum ReconError {
     /// The frame's pose is unusable (NaN, singular, sheared).
     #[error("frame {frame}: bad pose: {source}")]
     BadPose {
         /// Frame number.
-        frame: u32,
+        frame: u64,
         /// What is wrong with it.
         source: PoseError,
     },
@@ -20,7 +20,7 @@ pub enum ReconError {
     #[error("frame {frame}: {width}x{height} pixels need {expected} samples, buffer has {actual}")]
     FrameSize {
         /// Frame number.
-        frame: u32,
+        frame: u64,
         /// Width.
         width: usize,
         /// Height.
@@ -38,4 +38,10 @@ pub enum ReconError {
         /// What is wrong.
         message: String,
     },
+}
+
+impl From<GridError> for ReconError {
+    fn from(e: GridError) -> Self {
+        ReconError::BadGrid(e.0)
+    }
 }

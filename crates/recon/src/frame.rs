@@ -9,11 +9,12 @@ use crate::ReconError;
 /// Cosine of the angle between image axes above which a pose counts as sheared.
 pub const MAX_AXIS_COSINE: f64 = 0.05;
 
-/// One frame, borrowed.
+/// One frame, borrowed: the view of an owned frame (a live `acquire::Frame`, a PLUS
+/// sequence's pixels) that the reconstruction reads.
 #[derive(Clone, Copy, Debug)]
 pub struct Frame<'a, T> {
     /// Frame number (for errors and the age buffer).
-    pub number: u32,
+    pub number: u64,
     /// Width, pixels.
     pub width: usize,
     /// Height, pixels.

@@ -12,7 +12,9 @@ use crate::plus::ImageMask;
 use crate::{Frame, Grid, ReconBuffer, Sample};
 
 /// How a new frame's contribution mixes with older data in a voxel (paper section 1.3).
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// Stored as `{"weighted-average": {"half_life_frames": 64.0}}`.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum UpdatePolicy {
     /// "Complete replace": a voxel last written more than `stale_after_frames` frames ago
     /// is cleared before the new contribution, so a re-sweep replaces the old sweep.
@@ -231,7 +233,7 @@ pub(crate) fn splat_frame<T: Sample>(
     if touched.is_empty() {
         return touched;
     }
-    let tag = frame.number.saturating_add(1);
+    let tag = crate::buffer::age_tag(frame.number);
     let (nx, ny) = (grid.dims[0], grid.dims[1]);
     let (zlo, zhi) = (touched.lo[2] as usize, touched.hi[2] as usize + 1);
     for_each_part(buffer, zlo, zhi, threads, |part| {

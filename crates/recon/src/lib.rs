@@ -17,8 +17,8 @@ mod buffer;
 mod error;
 pub mod fill;
 mod frame;
-mod grid;
 pub mod kernel;
+mod method;
 pub mod plus;
 mod reconstructor;
 mod sample;
@@ -27,10 +27,11 @@ pub use buffer::{Coverage, DirtyRegion, ReconBuffer};
 pub use error::ReconError;
 pub use fill::HoleFill;
 pub use frame::{Frame, MAX_AXIS_COSINE};
-pub use grid::{Grid, MAX_VOXELS};
+pub use geom::{Grid, MAX_VOXELS};
 pub use kernel::{OctahedralKernel, UpdatePolicy};
+pub use method::{Method, MethodKind, ReconParams};
 pub use plus::{Compounding, FanMask, ImageMask, Interpolation, Optimization, PlusPaste, PreparedMask};
-pub use reconstructor::{InsertOutcome, Method, ReconParams, Reconstructor};
+pub use reconstructor::{InsertOutcome, Reconstructor};
 pub use sample::{plus_ceil, plus_floor, plus_round, Sample};
 
 #[cfg(test)]

@@ -6,53 +6,9 @@ use geom::{Quad, Slab};
 
 use crate::backward::{backward_frame, KeptFrame};
 use crate::fill::{fill_holes, HoleFill};
-use crate::kernel::{splat_frame, OctahedralKernel, UpdatePolicy};
-use crate::plus::{paste_frame, ImageMask, PlusPaste};
-use crate::{DirtyRegion, Frame, Grid, ReconBuffer, ReconError, Sample};
-
-/// A reconstruction method.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum Method {
-    /// PLUS's nearest-neighbour / trilinear paste, bit-exact with PLUS.
-    Plus(PlusPaste),
-    /// The paper's forward mapping with an octahedral kernel.
-    Octahedral(OctahedralKernel),
-    /// The paper's backward mapping between the last two slices. Voxels farther than
-    /// `max_gap_mm` (summed distance to both planes) are not interpolated across: a jump
-    /// of the probe is not a slab.
-    Backward {
-        /// Widest gap interpolated across, mm.
-        max_gap_mm: f64,
-    },
-}
-
-impl Method {
-    /// Short name (`nn`, `linear`, `octahedral`, `backward`).
-    pub fn name(&self) -> &'static str {
-        match self {
-            Method::Plus(p) => match p.interpolation {
-                crate::plus::Interpolation::NearestNeighbor => "nn",
-                crate::plus::Interpolation::Linear => "linear",
-            },
-            Method::Octahedral(_) => "octahedral",
-            Method::Backward { .. } => "backward",
-        }
-    }
-}
-
-/// All reconstruction settings.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct ReconParams {
-    /// Method.
-    pub method: Method,
-    /// Valid pixels (PLUS's clip rectangle and fan), for the paper's methods; PLUS's paste
-    /// uses its own `mask`.
-    pub mask: ImageMask,
-    /// Update policy of the paper's methods.
-    pub policy: UpdatePolicy,
-    /// Threads per frame (results do not depend on it).
-    pub threads: usize,
-}
+use crate::kernel::splat_frame;
+use crate::plus::paste_frame;
+use crate::{DirtyRegion, Frame, Grid, Method, ReconBuffer, ReconError, ReconParams, Sample};
 
 /// What one insert did.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -17,7 +17,7 @@ fn pose(origin: Vec3, x_axis: Vec3, y_axis: Vec3, pitch: f64) -> Mat4 {
     Mat4::from_axes(x_axis.normalized() * pitch, y_axis.normalized() * pitch, n * pitch, origin)
 }
 
-fn frame<T>(number: u32, w: usize, h: usize, pixels: &[T], m: Mat4) -> Frame<'_, T> {
+fn frame<T>(number: u64, w: usize, h: usize, pixels: &[T], m: Mat4) -> Frame<'_, T> {
     Frame { number, width: w, height: h, pixels, reference_from_image: m }
 }
 
@@ -32,7 +32,7 @@ fn methods() -> Vec<Method> {
     }
     v.push(Method::Octahedral(OctahedralKernel::default()));
     v.push(Method::Octahedral(OctahedralKernel { size_mm: [1.0, 1.0, 2.0], pixel_stride: 1 }));
-    v.push(Method::Backward { max_gap_mm: 10.0 });
+    v.push(Method::BACKWARD);
     v
 }
 
@@ -109,7 +109,7 @@ fn coincident_and_crossing_slices_stay_finite() {
         for (n, p) in
             [xy_frame_at_z(5.0), xy_frame_at_z(5.0), crossing, tilted, xy_frame_at_z(5.0)].into_iter().enumerate()
         {
-            let out = r.insert(&frame(n as u32, w, w, &px, p)).expect("insert");
+            let out = r.insert(&frame(n as u64, w, w, &px, p)).expect("insert");
             assert!(out.dirty.is_some(), "{m:?} frame {n}");
         }
         let v = &r.buffer().values;
@@ -156,7 +156,7 @@ fn one_voxel_hit_a_hundred_thousand_times() {
         Reconstructor::<f32>::new(grid([1, 1, 1], 1.0), params(Method::Octahedral(kernel), policy)).expect("rec");
     let (mut sw, mut swv) = (0f64, 0f64);
     let mut seed = 12345u64;
-    for n in 0..100_000u32 {
+    for n in 0..100_000u64 {
         seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         let v = ((seed >> 33) % 256) as f32;
         let off = ((seed >> 20) % 1000) as f64 / 1000.0; // 0..1 mm off the voxel in elevation
@@ -181,7 +181,7 @@ fn one_voxel_hit_a_hundred_thousand_times() {
         let mut r =
             Reconstructor::<u8>::new(grid([1, 1, 1], 1.0), params(Method::Plus(paste), UpdatePolicy::default()))
                 .expect("rec");
-        for n in 0..100_000u32 {
+        for n in 0..100_000u64 {
             let v = if n % 2 == 0 { 100u8 } else { 200 };
             r.insert(&frame(n, 1, 1, &[v], xy_frame_at_z(0.0).mul_mat(&Mat4::translation(Vec3::new(-1.0, -1.0, 0.0)))))
                 .expect("insert");
@@ -206,7 +206,7 @@ fn dirty_region_covers_every_changed_voxel() {
         let mut r = Reconstructor::<u8>::new(grid([16, 16, 12], 1.0), params(m, UpdatePolicy::default())).expect("rec");
         for (n, p) in poses.iter().enumerate() {
             let before = r.buffer().values.clone();
-            let out = r.insert(&frame(n as u32, w, w, &px, *p)).expect("insert");
+            let out = r.insert(&frame(n as u64, w, w, &px, *p)).expect("insert");
             let g = *r.grid();
             for (o, (a, b)) in before.iter().zip(&r.buffer().values).enumerate() {
                 if a != b {
@@ -299,10 +299,10 @@ fn update_policies_on_a_resweep() {
 fn constant_sweep_reconstructs_constant_interior() {
     let w = 40;
     let px = vec![77u8; w * w];
-    for m in [Method::Octahedral(OctahedralKernel::default()), Method::Backward { max_gap_mm: 10.0 }] {
+    for m in [Method::Octahedral(OctahedralKernel::default()), Method::BACKWARD] {
         let mut r = Reconstructor::<u8>::new(grid([12, 12, 12], 1.0), params(m, UpdatePolicy::default())).expect("rec");
         for (n, z) in (0..12).map(|z| z as f64 * 1.7).enumerate() {
-            r.insert(&frame(n as u32, w, w, &px, xy_frame_at_z(z))).expect("insert");
+            r.insert(&frame(n as u64, w, w, &px, xy_frame_at_z(z))).expect("insert");
         }
         let g = *r.grid();
         for k in 1..11 {
@@ -334,7 +334,7 @@ fn backward_row_ranges_equal_the_full_box() {
         let mut b = ReconBuffer::<u8>::new(g).expect("buffer");
         let mut prev: Option<KeptFrame<u8>> = None;
         let gap = [2.0, 10.0, 40.0][sweep % 3];
-        for n in 0..8u32 {
+        for n in 0..8u64 {
             let tilt = (rnd() - 0.5) * std::f64::consts::PI;
             let yaw = (rnd() - 0.5) * std::f64::consts::PI;
             let (x_axis, y_axis) = match sweep % 4 {

@@ -12,8 +12,10 @@ use crate::composite::CompositeMode;
 use crate::shade::Rgba;
 use crate::spans::RaySpans;
 
-/// Which cache.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// Which cache. Stored as `"linear"` or `{"hierarchical": {"arity": 4}}`; the default
+/// is the hierarchical cache of arity 4.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum CacheKind {
     /// Linear ray cache.
     Linear,

@@ -4,10 +4,13 @@
 
 use crate::shade::Rgba;
 
-/// How samples along a ray combine into a pixel.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// How samples along a ray combine into a pixel (`over`, `additive`, `mip` on the command
+/// line and in stored settings; the default is `over`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum CompositeMode {
     /// Front-to-back "over" of premultiplied samples.
+    #[default]
     Over,
     /// Sum of premultiplied samples.
     Additive,

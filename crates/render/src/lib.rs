@@ -10,6 +10,7 @@ pub mod camera;
 pub mod clip;
 pub mod composite;
 mod error;
+mod names;
 pub mod renderer;
 pub mod shade;
 pub mod spans;

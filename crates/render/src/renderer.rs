@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
-use geom::{Aabb, Slab, Vec3, VoxelBox};
+use geom::{Aabb, Grid, Slab, Vec3, VoxelBox};
 
 use rayon::prelude::*;
 
@@ -29,14 +29,17 @@ use crate::volume::{Scalars, VolumeView};
 /// moves the view direction by rounding only.
 const LIGHT_TOLERANCE: f64 = 1e-12;
 
-/// How rays are clipped to the region an update resamples.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// How rays are clipped to the region an update resamples (`none`, `cyrus-beck`,
+/// `d-buffer`; the default is the D-buffer).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Clipping {
     /// Resample every sample of every ray.
     None,
     /// Cyrus-Beck per ray.
     CyrusBeck,
     /// D-buffer scan conversion.
+    #[default]
     DBuffer,
 }
 
@@ -75,6 +78,11 @@ pub struct RenderSettings {
     pub clipping: Clipping,
     /// Ray cache.
     pub cache: CacheKind,
+}
+
+impl RenderSettings {
+    /// The default ray step, voxels of the smallest spacing.
+    pub const DEFAULT_STEP_VOXELS: f64 = 1.0;
 }
 
 /// What an update changed in the volume (from the reconstruction's dirty regions).
@@ -128,9 +136,8 @@ pub struct IncrementalRenderer {
     /// Pixels whose `ranges` entry is not empty.
     live: Vec<u32>,
     image: Vec<Rgba>,
-    origin: Vec3,
-    spacing: Vec3,
-    dims: [usize; 3],
+    /// The geometry of the volumes this renderer takes.
+    grid: Grid,
     /// Reported during full renders, when set.
     progress: Option<Arc<Progress>>,
 }
@@ -158,25 +165,24 @@ fn inv(s: Vec3) -> [f64; 3] {
 impl IncrementalRenderer {
     /// A renderer for volumes of `vol`'s geometry (nothing is rendered yet).
     pub fn new(settings: RenderSettings, vol: &VolumeView<'_>) -> Self {
-        let step_mm = settings.step_voxels.max(1e-3) * vol.min_spacing();
-        let classifier = Classifier::new(&settings.tf, step_mm, vol.min_spacing(), matches!(vol.data, Scalars::U8(_)));
-        let spans = RaySpans::new(&settings.camera, &vol.bounds(), step_mm);
+        let step_mm = settings.step_voxels.max(1e-3) * vol.grid.min_spacing_mm();
+        let classifier =
+            Classifier::new(&settings.tf, step_mm, vol.grid.min_spacing_mm(), matches!(vol.data, Scalars::U8(_)));
+        let spans = RaySpans::new(&settings.camera, &vol.grid.bounds(), step_mm);
         let cache = RayCache::new(settings.cache, &spans);
         let (f, _, _) = settings.camera.basis();
         let (w, h) = (settings.camera.width, settings.camera.height);
         IncrementalRenderer {
             classifier,
             light: -f,
-            shade: ShadeBuffer::new(vol.dims),
+            shade: ShadeBuffer::new(vol.grid.dims),
             cache,
             dbuffers: [DBuffer::new(w, h), DBuffer::new(w, h)],
             ranges: vec![[(1, 0); 2]; w * h],
             live: Vec::new(),
             image: vec![[0.0; 4]; w * h],
             spans,
-            origin: vol.origin_mm,
-            spacing: vol.spacing_mm,
-            dims: vol.dims,
+            grid: vol.grid,
             settings,
             progress: None,
         }
@@ -221,7 +227,7 @@ impl IncrementalRenderer {
         }
         let s0 = Instant::now();
         self.shade.clear_occupancy();
-        self.shade.update(vol, &self.classifier, self.settings.shading, self.light, &VoxelBox::whole(self.dims));
+        self.shade.update(vol, &self.classifier, self.settings.shading, self.light, &VoxelBox::whole(self.grid.dims));
         t.shade_ms = ms(s0);
         self.resample(None, &mut t);
         t
@@ -241,15 +247,13 @@ impl IncrementalRenderer {
             && settings.step_voxels == self.settings.step_voxels
             && settings.shading == self.settings.shading
             && (matches!(settings.shading, Shading::Value) || (light - self.light).length() < LIGHT_TOLERANCE)
-            && vol.dims == self.dims
-            && vol.origin_mm == self.origin
-            && vol.spacing_mm == self.spacing;
+            && vol.grid == self.grid;
         if !keeps_shade {
             return None;
         }
-        let step_mm = settings.step_voxels.max(1e-3) * vol.min_spacing();
+        let step_mm = settings.step_voxels.max(1e-3) * vol.grid.min_spacing_mm();
         let (w, h) = (settings.camera.width, settings.camera.height);
-        self.spans = RaySpans::new(&settings.camera, &vol.bounds(), step_mm);
+        self.spans = RaySpans::new(&settings.camera, &vol.grid.bounds(), step_mm);
         self.cache = RayCache::new(settings.cache, &self.spans);
         self.dbuffers = [DBuffer::new(w, h), DBuffer::new(w, h)];
         self.ranges = vec![[(1, 0); 2]; w * h];
@@ -268,20 +272,16 @@ impl IncrementalRenderer {
             return t;
         }
         let s0 = Instant::now();
-        let reshade = change.voxels.dilate_within(1, self.dims);
+        let reshade = change.voxels.dilate_within(1, self.grid.dims);
         self.shade.update(vol, &self.classifier, self.settings.shading, self.light, &reshade);
         t.shade_ms = ms(s0);
         // Samples whose trilinear cell touches a reshaded voxel.
-        let lo =
-            Vec3::from_array([0, 1, 2].map(|a| self.origin.get(a) + (reshade.lo[a] - 1) as f64 * self.spacing.get(a)));
-        let hi =
-            Vec3::from_array([0, 1, 2].map(|a| self.origin.get(a) + (reshade.hi[a] + 1) as f64 * self.spacing.get(a)));
-        let vb = Aabb {
-            min: self.origin,
-            max: self.origin + Vec3::from_array([0, 1, 2].map(|a| (self.dims[a] - 1) as f64 * self.spacing.get(a))),
-        };
+        let (origin_mm, spacing_mm) = (self.grid.origin_mm, self.grid.spacing_mm);
+        let lo = Vec3::from_array([0, 1, 2].map(|a| origin_mm.get(a) + (reshade.lo[a] - 1) as f64 * spacing_mm.get(a)));
+        let hi = Vec3::from_array([0, 1, 2].map(|a| origin_mm.get(a) + (reshade.hi[a] + 1) as f64 * spacing_mm.get(a)));
+        let vb = self.grid.bounds();
         let bounds = Aabb { min: lo.max(vb.min), max: hi.min(vb.max) };
-        let diag = (self.spacing.x.powi(2) + self.spacing.y.powi(2) + self.spacing.z.powi(2)).sqrt();
+        let diag = spacing_mm.length();
         let margin = change.reach_mm + 2.0 * diag + 1e-6;
         let region = match change.slabs.as_slice() {
             [one] => ResampleRegion::around_slab(one, margin, &bounds),
@@ -375,7 +375,7 @@ impl IncrementalRenderer {
         // over threads and scaled to wall time.
         let mode = self.settings.mode;
         let shade = &self.shade;
-        let (origin, inv_s) = (self.origin, inv(self.spacing));
+        let (origin, inv_s) = (self.grid.origin_mm, inv(self.grid.spacing_mm));
         let step = spans.step_mm;
         let ranges_ref = &ranges[..];
         // Pass 1: sample into the cache leaves. Pass 2: recomposite touched rays.
@@ -435,15 +435,16 @@ pub fn render_direct(settings: &RenderSettings, vol: &VolumeView<'_>) -> Vec<Rgb
 /// [`render_direct`] with the time spent shading and ray casting (ms).
 pub fn render_direct_timed(settings: &RenderSettings, vol: &VolumeView<'_>) -> (Vec<Rgba>, f64, f64) {
     let t0 = Instant::now();
-    let step_mm = settings.step_voxels.max(1e-3) * vol.min_spacing();
-    let classifier = Classifier::new(&settings.tf, step_mm, vol.min_spacing(), matches!(vol.data, Scalars::U8(_)));
-    let mut shade = ShadeBuffer::new(vol.dims);
+    let step_mm = settings.step_voxels.max(1e-3) * vol.grid.min_spacing_mm();
+    let classifier =
+        Classifier::new(&settings.tf, step_mm, vol.grid.min_spacing_mm(), matches!(vol.data, Scalars::U8(_)));
+    let mut shade = ShadeBuffer::new(vol.grid.dims);
     let (f, _, _) = settings.camera.basis();
-    shade.update(vol, &classifier, settings.shading, -f, &VoxelBox::whole(vol.dims));
+    shade.update(vol, &classifier, settings.shading, -f, &VoxelBox::whole(vol.grid.dims));
     let shade_ms = ms(t0);
     let t1 = Instant::now();
-    let spans = RaySpans::new(&settings.camera, &vol.bounds(), step_mm);
-    let (origin, inv_s) = (vol.origin_mm, inv(vol.spacing_mm));
+    let spans = RaySpans::new(&settings.camera, &vol.grid.bounds(), step_mm);
+    let (origin, inv_s) = (vol.grid.origin_mm, inv(vol.grid.spacing_mm));
     let mode = settings.mode;
     let img = (0..spans.rays.len())
         .into_par_iter()

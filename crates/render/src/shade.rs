@@ -16,7 +16,7 @@ use crate::volume::VolumeView;
 pub type Rgba = [f32; 4];
 
 /// Phong material.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Material {
     /// Ambient coefficient.
     pub ambient: f32,
@@ -34,10 +34,14 @@ impl Default for Material {
     }
 }
 
-/// How voxels are shaded.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// How voxels are shaded (`none` or `phong` on the command line; stored as `"none"` or
+/// `{"phong": {material}}`; the default is `none`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Shading {
     /// Colour straight from the transfer function.
+    #[default]
+    #[serde(rename = "none")]
     Value,
     /// Phong with gradient normals.
     Phong(Material),
@@ -200,7 +204,7 @@ impl ShadeBuffer {
         }
         let [nx, ny, _] = self.dims;
         let plane = nx * ny;
-        let s = vol.spacing_mm;
+        let s = vol.grid.spacing_mm;
         let l = [light_dir.x as f32, light_dir.y as f32, light_dir.z as f32];
         let (k0, k1) = (region.lo[2] as usize, region.hi[2] as usize);
         let marks = Marks { dims: self.dims, block_dims: self.block_dims, occupied: &self.occupied };
@@ -245,7 +249,7 @@ impl ShadeBuffer {
 /// Central differences in mm (one-sided at the borders).
 #[inline]
 fn gradient(vol: &VolumeView<'_>, i: usize, j: usize, k: usize, s: Vec3) -> [f32; 3] {
-    let d = vol.dims;
+    let d = vol.grid.dims;
     let axis = |c: usize, n: usize, sp: f64, at: &dyn Fn(usize) -> f32| -> f32 {
         if n == 1 {
             return 0.0;

@@ -138,8 +138,7 @@ fn homogeneous(dims: [usize; 3], value: u8) -> Vec<u8> {
 fn homogeneous_block_known_answer() {
     let dims = [8, 8, 21];
     let data = homogeneous(dims, 100);
-    let vol =
-        VolumeView { dims, origin_mm: Vec3::ZERO, spacing_mm: Vec3::new(1.0, 1.0, 0.5), data: Scalars::U8(&data) };
+    let vol = VolumeView { grid: grid(Vec3::ZERO, Vec3::new(1.0, 1.0, 0.5), dims), data: Scalars::U8(&data) };
     let (a, c) = (0.2f32, [0.8f32, 0.4, 0.2]);
     let tf = TransferFunction {
         opacity: vec![[0.0, a], [255.0, a]],
@@ -197,16 +196,11 @@ fn reconfigure_equals_a_new_renderer() {
     let dims = [24, 20, 16];
     let mut data: Vec<u8> = (0..dims[0] * dims[1] * dims[2]).map(|i| ((i * 37) % 251) as u8).collect();
     fn vol(dims: [usize; 3], d: &[u8]) -> VolumeView<'_> {
-        VolumeView {
-            dims,
-            origin_mm: Vec3::new(-3.0, 1.0, 2.0),
-            spacing_mm: Vec3::new(1.0, 1.0, 0.8),
-            data: Scalars::U8(d),
-        }
+        VolumeView { grid: grid(Vec3::new(-3.0, 1.0, 2.0), Vec3::new(1.0, 1.0, 0.8), dims), data: Scalars::U8(d) }
     }
     let v = vol(dims, &data);
     let base = RenderSettings {
-        camera: Camera::framing(&v.bounds(), 40, 30),
+        camera: Camera::framing(&v.grid.bounds(), 40, 30),
         tf: TransferFunction::default(),
         shading: Shading::Value,
         mode: CompositeMode::Over,
@@ -282,4 +276,8 @@ fn reconfigure_equals_a_new_renderer() {
     zoomed.eye = zoomed.target + (zoomed.eye - zoomed.target) * 0.5;
     assert!(p.reconfigure(&RenderSettings { camera: zoomed, ..phong.clone() }, &v2).is_some());
     assert!(p.reconfigure(&RenderSettings { camera: orbited, ..phong }, &v2).is_none());
+}
+
+fn grid(origin_mm: Vec3, spacing_mm: Vec3, dims: [usize; 3]) -> geom::Grid {
+    geom::Grid::new(origin_mm, spacing_mm, dims).expect("test grid")
 }

@@ -1,0 +1,218 @@
+//! The running pipeline: starts the named threads (`worker`, `frame-source`, `sync`) on
+//! bounded channels, hands commands to the worker and the latest output to the UI.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use acquire::{Clock, Frame};
+use crossbeam_channel::{bounded, SendTimeoutError, Sender, TrySendError};
+
+use crate::sync::{sync_loop, Queued};
+use crate::types::{
+    Command, EngineConfig, EngineError, Metrics, Output, SendError, Sources, WorkerResult, COMMAND_QUEUE,
+};
+use crate::worker::worker_loop;
+
+/// The output behind its lock; a worker that panicked while holding it leaves the last
+/// whole output (fields are replaced one by one, each a valid value), so it is taken back.
+pub(crate) fn lock(output: &Mutex<Output>) -> MutexGuard<'_, Output> {
+    output.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Counters the acquisition threads keep (no lock).
+#[derive(Default)]
+pub(crate) struct Shared {
+    /// The worker's full renders report here.
+    pub(crate) progress: Arc<render::Progress>,
+    pub(crate) source_finished: AtomicBool,
+    pub(crate) acquired: AtomicU64,
+    pub(crate) overflow: AtomicU64,
+    pub(crate) accepted: AtomicU64,
+    pub(crate) gated: AtomicU64,
+    pub(crate) rejected: AtomicU64,
+    pub(crate) pose_samples: AtomicU64,
+}
+
+impl Shared {
+    /// Copies the acquisition-side counters into `m` (`bad_pose`: frames the
+    /// reconstruction refused, counted as rejected too).
+    pub(crate) fn fill(&self, m: &mut Metrics, bad_pose: u64) {
+        m.acquired = self.acquired.load(Ordering::Relaxed);
+        m.accepted = self.accepted.load(Ordering::Relaxed);
+        m.gated = self.gated.load(Ordering::Relaxed);
+        m.rejected = self.rejected.load(Ordering::Relaxed) + bad_pose;
+        m.overflow = self.overflow.load(Ordering::Relaxed);
+        m.pose_samples = self.pose_samples.load(Ordering::Relaxed);
+    }
+}
+
+/// The running pipeline.
+pub struct Engine {
+    stop: Arc<AtomicBool>,
+    commands: Sender<Command>,
+    output: Arc<Mutex<Output>>,
+    threads: Vec<JoinHandle<()>>,
+    worker: Option<JoinHandle<WorkerResult>>,
+    shared: Arc<Shared>,
+}
+
+fn spawn(name: &'static str, f: impl FnOnce() + Send + 'static) -> Result<JoinHandle<()>, EngineError> {
+    std::thread::Builder::new().name(name.into()).spawn(f).map_err(|source| EngineError::Thread { name, source })
+}
+
+impl Engine {
+    /// Starts the threads. `on_update` is called after every new image (the UI's
+    /// `request_repaint`).
+    pub fn start(
+        config: EngineConfig,
+        sources: Sources,
+        clock: Clock,
+        on_update: Box<dyn Fn() + Send>,
+    ) -> Result<Engine, EngineError> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let shared = Arc::new(Shared::default());
+        let (raw_tx, raw_rx) = bounded::<Frame>(64);
+        let (work_tx, work_rx) = bounded::<Queued>(256);
+        let (cmd_tx, cmd_rx) = bounded::<Command>(COMMAND_QUEUE);
+        let output = Arc::new(Mutex::new(Output::default()));
+        let mut threads = Vec::new();
+
+        // The worker first renders the empty volume; sources start once it is ready, so
+        // the first frames do not queue behind the initial full render.
+        let (ready_tx, ready_rx) = bounded::<()>(1);
+        let (s, out) = (stop.clone(), output.clone());
+        let recon = recon::Reconstructor::<u8>::new(config.grid, config.recon)?;
+        let sh = shared.clone();
+        let worker_cfg = config.clone();
+        let worker = std::thread::Builder::new()
+            .name("worker".into())
+            .spawn(move || worker_loop(worker_cfg, recon, work_rx, cmd_rx, out, &s, &sh, clock, on_update, ready_tx))
+            .map_err(|source| EngineError::Thread { name: "worker", source })?;
+        let _ = ready_rx.recv_timeout(Duration::from_secs(60));
+
+        let (s, sh) = (stop.clone(), shared.clone());
+        let mut frames = sources.frames;
+        threads.push(spawn("frame-source", move || {
+            let waits = frames.can_wait();
+            while let Some(f) = frames.next_frame(&s) {
+                sh.acquired.fetch_add(1, Ordering::Relaxed);
+                if !waits {
+                    if raw_tx.try_send(f).is_err() {
+                        sh.overflow.fetch_add(1, Ordering::Relaxed);
+                    }
+                    continue;
+                }
+                // A recorded source waits for room (until the engine stops).
+                let mut f = f;
+                loop {
+                    match raw_tx.send_timeout(f, Duration::from_millis(50)) {
+                        Ok(()) => break,
+                        Err(SendTimeoutError::Timeout(back)) if !s.load(Ordering::Relaxed) => f = back,
+                        Err(_) => {
+                            sh.overflow.fetch_add(1, Ordering::Relaxed);
+                            break;
+                        }
+                    }
+                }
+            }
+            sh.source_finished.store(true, Ordering::Relaxed);
+        })?);
+
+        let (s, sh) = (stop.clone(), shared.clone());
+        let poses = sources.poses;
+        threads.push(spawn("sync", move || sync_loop(clock, config, raw_rx, poses, work_tx, &s, &sh))?);
+        Ok(Engine { stop, commands: cmd_tx, output, threads, worker: Some(worker), shared })
+    }
+
+    /// Queues a command for the worker without waiting: when [`COMMAND_QUEUE`] commands
+    /// already wait (the worker is in a long full render) the command is refused with
+    /// [`SendError::Busy`], so the UI thread never blocks on the worker.
+    pub fn send(&self, c: Command) -> Result<(), SendError> {
+        self.commands.try_send(c).map_err(|e| match e {
+            TrySendError::Full(_) => SendError::Busy(self.commands.len()),
+            TrySendError::Disconnected(_) => SendError::Stopped,
+        })
+    }
+
+    /// The latest image and metrics. Were the worker to panic while publishing, the last
+    /// output it published whole is still returned (the lock is taken back), not a
+    /// blank one.
+    pub fn output(&self) -> Output {
+        lock(&self.output).clone()
+    }
+
+    /// The latest output if its version is newer than `version` (no copy otherwise: the
+    /// UI calls this every frame).
+    pub fn output_if_newer(&self, version: u64) -> Option<Output> {
+        let o = lock(&self.output);
+        (o.version != version).then(|| o.clone())
+    }
+
+    /// Waits until `frames` frames were inserted, `seconds` passed, or the source ended
+    /// and every frame it delivered was counted (whichever comes first; with neither
+    /// limit, 10 s at most).
+    pub fn wait(&self, frames: Option<u64>, seconds: Option<f64>) {
+        let t0 = std::time::Instant::now();
+        let limit_secs = match (frames, seconds) {
+            (None, None) => Some(10.0),
+            (_, s) => s,
+        };
+        loop {
+            std::thread::sleep(Duration::from_millis(20));
+            let m = self.output().metrics;
+            if frames.is_some_and(|n| m.inserted >= n) || limit_secs.is_some_and(|s| t0.elapsed().as_secs_f64() >= s) {
+                return;
+            }
+            if self.source_finished() && m.inserted + m.rejected + m.gated + m.overflow >= self.acquired() {
+                return;
+            }
+        }
+    }
+
+    /// The output's shared slot (tests poison it).
+    #[cfg(test)]
+    pub(crate) fn output_handle(&self) -> Arc<Mutex<Output>> {
+        self.output.clone()
+    }
+
+    /// Frames acquired so far (cheap; no lock).
+    pub fn acquired(&self) -> u64 {
+        self.shared.acquired.load(Ordering::Relaxed)
+    }
+
+    /// How far the full render under way is (0..1), `None` while it shades; meaningful
+    /// while the output says `rendering`.
+    pub fn render_progress(&self) -> Option<f64> {
+        self.shared.progress.fraction()
+    }
+
+    /// True once the frame source has ended (a replay reached its last frame).
+    pub fn source_finished(&self) -> bool {
+        self.shared.source_finished.load(Ordering::Relaxed)
+    }
+
+    /// Stops every thread (the worker first finishes every accepted frame) and returns
+    /// the final output and what the worker leaves.
+    pub fn stop(mut self) -> (Output, Option<WorkerResult>) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+        let recon = self.worker.take().and_then(|w| w.join().ok());
+        (self.output(), recon)
+    }
+}
+
+impl Drop for Engine {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+        if let Some(w) = self.worker.take() {
+            let _ = w.join();
+        }
+    }
+}

@@ -1,0 +1,540 @@
+//! The one source opener: the simulated rig (a virtual arm serving the board protocol on
+//! a pseudo-terminal, the serial reader on the other end, the simulated scanner imaging
+//! the live scene along the same trajectory), the tracking arm on a serial port with the
+//! simulated scanner, a V4L2 capture device (feature `v4l2`) with the arm, and a PLUS
+//! sequence replayed with its config. Each comes with the grid, reconstruction and gate
+//! that suit it, and starts the [`Engine`] on itself. Also the virtual arm alone on a
+//! pseudo-terminal (`echo3d arm-sim`).
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use acquire::{
+    default_sweep, spawn_reader, ArmCalibration, Clock, Faults, Frame, PortOpener, PoseSample, ReaderConfig,
+    ReaderCounters, ReplaySource, ScannerModel, SimScanner, VirtualArm,
+};
+use crossbeam_channel::{bounded, Receiver};
+use formats::PlusConfig;
+use geom::{Aabb, Grid, Mat4, Vec3};
+use recon::{Method, MethodKind, ReconParams};
+use render::RenderSettings;
+
+use crate::{Engine, EngineConfig, EngineError, Sources};
+
+/// Tracker samples the reader can have waiting for sync.
+const POSE_QUEUE: usize = 8192;
+
+/// Motion gate of live sources: 0.5 mm or 0.5 degree.
+pub const LIVE_GATE: (f64, f64) = (0.5, 0.5);
+
+/// Largest gap between two tracker samples a live frame's pose is interpolated across, s.
+pub const POSE_TOLERANCE_SECS: f64 = 0.05;
+
+/// Why a source could not be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum SourceError {
+    /// A pseudo-terminal, serial port or device could not be opened.
+    #[error("{what}: {source}")]
+    Io {
+        /// What was being opened.
+        what: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// A replay's file could not be read.
+    #[error(transparent)]
+    Format(#[from] formats::FormatError),
+    /// A replay's grid could not be formed.
+    #[error(transparent)]
+    Plus(#[from] plus::PlusError),
+    /// The live grid is unusable (spacing).
+    #[error(transparent)]
+    Grid(#[from] geom::GridError),
+    /// The source cannot be used as asked.
+    #[error("{0}")]
+    Unsupported(String),
+}
+
+fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> SourceError {
+    let what = what.into();
+    move |source| SourceError::Io { what, source }
+}
+
+/// Where frames come from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum SourceSpec {
+    /// Simulated scanner + virtual arm over a pty.
+    Sim,
+    /// A tracking arm (real or `echo3d arm-sim --link PATH`) at PATH, with the simulated scanner.
+    Serial(PathBuf),
+    /// A PLUS sequence, replayed with its config.
+    Replay(PathBuf),
+    /// A V4L2 capture device (feature `v4l2`) with the tracking arm at the serial path.
+    V4l2 {
+        /// The video device.
+        device: PathBuf,
+        /// The arm's serial port.
+        arm: PathBuf,
+    },
+}
+
+impl SourceSpec {
+    /// True for a live source (frames posed by the tracker and motion-gated); false for a
+    /// replay, whose frames carry their poses and are all used, as PLUS uses them.
+    pub fn is_live(&self) -> bool {
+        !matches!(self, SourceSpec::Replay(_))
+    }
+}
+
+impl FromStr for SourceSpec {
+    type Err = String;
+    /// Parses `sim`, `serial:PATH`, `replay:FILE`, `v4l2:DEVICE,ARM_PATH`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "sim" {
+            return Ok(SourceSpec::Sim);
+        }
+        if let Some(p) = s.strip_prefix("serial:") {
+            return Ok(SourceSpec::Serial(PathBuf::from(p)));
+        }
+        if let Some(p) = s.strip_prefix("replay:") {
+            return Ok(SourceSpec::Replay(PathBuf::from(p)));
+        }
+        if let Some(rest) = s.strip_prefix("v4l2:") {
+            let (device, arm) = rest.split_once(',').ok_or("v4l2:DEVICE,ARM_SERIAL_PATH")?;
+            return Ok(SourceSpec::V4l2 { device: device.into(), arm: arm.into() });
+        }
+        if s.starts_with("igtl:") {
+            return Err("igtl: OpenIGTLink sources are not built yet".into());
+        }
+        Err(format!("`{s}`: expected sim, serial:PATH, replay:FILE or v4l2:DEVICE,ARM_PATH"))
+    }
+}
+
+impl fmt::Display for SourceSpec {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            SourceSpec::Sim => write!(f, "sim"),
+            SourceSpec::Serial(p) => write!(f, "serial:{}", p.display()),
+            SourceSpec::Replay(p) => write!(f, "replay:{}", p.display()),
+            SourceSpec::V4l2 { device, arm } => write!(f, "v4l2:{},{}", device.display(), arm.display()),
+        }
+    }
+}
+
+/// How to open a source.
+#[derive(Clone, Debug)]
+pub struct SourceOptions {
+    /// PLUS config (replay: its calibration and reconstruction settings).
+    pub config: Option<PathBuf>,
+    /// Grid spacing of live sources, mm.
+    pub spacing_mm: f64,
+    /// Reconstruction method; default: the backward mapping for live sources (it keeps
+    /// up with 30 frames/s on 2 cores, the octahedral kernel does not yet), the config's
+    /// for a replay.
+    pub method: Option<MethodKind>,
+    /// Replay as fast as frames are taken instead of at recorded speed.
+    pub max_speed: bool,
+}
+
+impl Default for SourceOptions {
+    fn default() -> Self {
+        SourceOptions { config: None, spacing_mm: 1.0, method: None, max_speed: false }
+    }
+}
+
+/// Reconstruction settings for live sources: `method` with its default parameters, the
+/// backward mapping when none is asked for.
+pub fn live_recon_params(method: Option<MethodKind>, threads: usize) -> ReconParams {
+    let method = method.map_or(Method::BACKWARD, |k| k.with_defaults(recon::PlusPaste::default()));
+    ReconParams::with_method(method, threads)
+}
+
+/// Threads per frame for reconstruction: every core.
+fn all_cores() -> usize {
+    std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2)
+}
+
+/// What must stay alive while an engine runs on a source (the simulated rig's threads,
+/// the serial reader); dropping it stops them.
+#[derive(Default)]
+pub struct SourceGuard {
+    rig: Option<SimRig>,
+    _serial: Option<Helpers>,
+}
+
+impl SourceGuard {
+    /// The simulated rig, when the source is one.
+    pub fn rig(&self) -> Option<&SimRig> {
+        self.rig.as_ref()
+    }
+}
+
+/// A source opened, with the grid and reconstruction that suit it.
+pub struct OpenedSource {
+    /// Frames and poses for the engine.
+    pub sources: Sources,
+    /// Reconstruction grid (the sweep's box for live sources, PLUS's grid for replay).
+    pub grid: Grid,
+    /// Reconstruction settings.
+    pub recon: ReconParams,
+    /// ImageToProbe for tracked sources (identity for replay: frames carry their pose).
+    pub probe_from_image: Mat4,
+    /// Motion gate (mm, degrees); `None` for a replay: every frame with a pose is used.
+    pub gate: Option<(f64, f64)>,
+    /// The clock the source stamps frames with (the engine measures latency on it).
+    pub clock: Clock,
+    /// Keeps the source's helper threads running.
+    pub guard: SourceGuard,
+}
+
+impl OpenedSource {
+    /// The engine settings for this source rendered with `render`.
+    pub fn engine_config(&self, render: RenderSettings) -> EngineConfig {
+        // The gate's thresholds are strict, so a negative one passes even a repeated pose.
+        let (gate_mm, gate_deg) = self.gate.unwrap_or((-1.0, -1.0));
+        EngineConfig {
+            grid: self.grid,
+            recon: self.recon,
+            render,
+            probe_from_image: self.probe_from_image,
+            reference_from_tracker: Mat4::IDENTITY,
+            latency_secs: 0.0,
+            pose_tolerance_secs: POSE_TOLERANCE_SECS,
+            gate_mm,
+            gate_deg,
+            worker_delay: Duration::ZERO,
+        }
+    }
+
+    /// Starts the engine on this source; `on_update` is called after every new image.
+    /// Keep the guard as long as the engine runs.
+    pub fn start(
+        self,
+        render: RenderSettings,
+        on_update: Box<dyn Fn() + Send>,
+    ) -> Result<(Engine, SourceGuard), EngineError> {
+        let config = self.engine_config(render);
+        Ok((Engine::start(config, self.sources, self.clock, on_update)?, self.guard))
+    }
+}
+
+/// Opens `spec` with `options` on a new clock.
+pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, SourceError> {
+    let clock = Clock::new();
+    let cal = ArmCalibration::default_arm();
+    let scanner = ScannerModel::default();
+    let threads = all_cores();
+    let live = |sources: Sources, guard: SourceGuard| -> Result<OpenedSource, SourceError> {
+        Ok(OpenedSource {
+            sources,
+            grid: live_grid(&cal, &scanner, options.spacing_mm)?,
+            recon: live_recon_params(options.method, threads),
+            probe_from_image: cal.probe_from_image(),
+            gate: Some(LIVE_GATE),
+            clock,
+            guard,
+        })
+    };
+    match spec {
+        SourceSpec::Sim => {
+            let (sources, rig) = start_sim(&cal, &SimConfig::default(), clock)?;
+            live(sources, SourceGuard { rig: Some(rig), _serial: None })
+        }
+        SourceSpec::Serial(path) => {
+            let (poses, serial) = read_arm_at(path, &cal, clock)?;
+            let frames =
+                SimScanner::new(acquire::scanner::live_scene(), cal.clone(), default_sweep(12.0), clock, scanner);
+            live(
+                Sources { frames: Box::new(frames), poses: Some(poses) },
+                SourceGuard { rig: None, _serial: Some(serial) },
+            )
+        }
+        SourceSpec::V4l2 { device, arm } => {
+            #[cfg(feature = "v4l2")]
+            {
+                let (poses, serial) = read_arm_at(arm, &cal, clock)?;
+                let frames = acquire::v4l2::V4l2Source::open(&device.to_string_lossy(), 640, 480, clock)
+                    .map_err(io(format!("opening {}", device.display())))?;
+                live(
+                    Sources { frames: Box::new(frames), poses: Some(poses) },
+                    SourceGuard { rig: None, _serial: Some(serial) },
+                )
+            }
+            #[cfg(not(feature = "v4l2"))]
+            {
+                let _ = (device, arm);
+                Err(SourceError::Unsupported(
+                    "this build has no V4L2 support: build with `--features v4l2` (needs libclang)".into(),
+                ))
+            }
+        }
+        SourceSpec::Replay(file) => {
+            let cfg_path = options.config.as_deref().ok_or_else(|| {
+                SourceError::Unsupported("replay:FILE needs --config CFG.xml (the ImageToProbe calibration)".into())
+            })?;
+            let config = PlusConfig::read(cfg_path)?;
+            let seq = formats::read_sequence(file)?;
+            if seq.element != formats::ElementType::U8 || seq.channels != 1 {
+                return Err(SourceError::Unsupported(format!(
+                    "{}: only 8-bit single-channel frames are replayed",
+                    file.display()
+                )));
+            }
+            let (frames, grid) = replay_frames(&config, &seq)?;
+            Ok(OpenedSource {
+                sources: Sources {
+                    frames: Box::new(ReplaySource::new(frames, clock, !options.max_speed)),
+                    poses: None,
+                },
+                grid,
+                recon: plus::recon_params(&config, options.method, threads),
+                probe_from_image: Mat4::IDENTITY,
+                gate: None,
+                clock,
+                guard: SourceGuard::default(),
+            })
+        }
+    }
+}
+
+/// A PLUS sequence's frames with their poses (PLUS's transform chain; a frame PLUS leaves
+/// out has none, and sync rejects and counts it), timed from its first frame, and PLUS's
+/// output grid for them.
+pub fn replay_frames(config: &PlusConfig, seq: &formats::Sequence) -> Result<(Vec<Frame>, Grid), SourceError> {
+    let mut skips = plus::SkipCounts::default();
+    let mut warnings = Vec::new();
+    let poses = plus::frame_poses(config, seq, &mut skips, &mut warnings);
+    for w in &warnings {
+        tracing::warn!("{w}");
+    }
+    let grid = plus::output_grid(config, seq.width, seq.height, &poses)?;
+    let n = seq.width * seq.height;
+    let t0 = seq.frames.first().and_then(|f| f.fields.timestamp_secs).unwrap_or(0.0);
+    let frames = poses
+        .iter()
+        .enumerate()
+        .map(|(i, p)| Frame {
+            number: p.number,
+            time_secs: seq.frames[i].fields.timestamp_secs.unwrap_or(t0 + i as f64 / 30.0) - t0,
+            width: seq.width,
+            height: seq.height,
+            pixels: seq.pixels[i * n..(i + 1) * n].to_vec(),
+            reference_from_image: p.reference_from_image,
+        })
+        .collect();
+    Ok((frames, grid))
+}
+
+/// The grid of live sources: the sweep's box at `spacing_mm`.
+pub fn live_grid(cal: &ArmCalibration, scanner: &ScannerModel, spacing_mm: f64) -> Result<Grid, geom::GridError> {
+    Grid::covering(&sweep_bounds(cal, scanner), spacing_mm)
+}
+
+/// The serial ports the system lists (for a port picker).
+pub fn serial_ports() -> Result<Vec<String>, SourceError> {
+    let ports = serialport::available_ports()
+        .map_err(|e| SourceError::Io { what: "listing serial ports".into(), source: e.into() })?;
+    Ok(ports.into_iter().map(|p| p.port_name).collect())
+}
+
+/// The region the default sweep images (tracker frame), for the reconstruction grid.
+pub fn sweep_bounds(cal: &ArmCalibration, scanner: &ScannerModel) -> Aabb {
+    let half_w = cal.image.width as f64 * cal.image.pixel_mm[0] * 0.5;
+    let depth = cal.image.depth_offset_mm + scanner.height as f64 * cal.image.pixel_mm[1];
+    Aabb {
+        min: Vec3::new(300.0 - half_w, 5.0, cal.plane_height_mm - depth),
+        max: Vec3::new(300.0 + half_w, 195.0, cal.plane_height_mm - cal.image.depth_offset_mm),
+    }
+}
+
+/// Helper threads that stop (and are joined) on drop.
+struct Helpers {
+    stop: Arc<AtomicBool>,
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl Drop for Helpers {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Starts the serial reader thread on `opener` (the one arm-reader setup of every
+/// tracked source); its samples arrive on the receiver.
+fn start_reader(
+    opener: PortOpener,
+    reader: ReaderConfig,
+    cal: &ArmCalibration,
+    clock: Clock,
+    helpers: &mut Helpers,
+) -> Result<(Receiver<PoseSample>, Arc<ReaderCounters>), SourceError> {
+    let (tx, rx) = bounded(POSE_QUEUE);
+    let counters = Arc::new(ReaderCounters::default());
+    let t = spawn_reader(opener, reader, cal.clone(), clock, tx, counters.clone(), helpers.stop.clone())
+        .map_err(io("starting the arm reader"))?;
+    helpers.threads.push(t);
+    Ok((rx, counters))
+}
+
+/// The reader on the arm at `path` (reopened by path after a disconnect).
+fn read_arm_at(
+    path: &Path,
+    cal: &ArmCalibration,
+    clock: Clock,
+) -> Result<(Receiver<PoseSample>, Helpers), SourceError> {
+    let p = path.to_string_lossy().into_owned();
+    let opener: PortOpener = Box::new(move || {
+        serialport::new(&p, 115_200).timeout(Duration::from_millis(2)).open().map_err(std::io::Error::other)
+    });
+    let mut helpers = Helpers { stop: Arc::new(AtomicBool::new(false)), threads: Vec::new() };
+    let (rx, _) = start_reader(opener, ReaderConfig::default(), cal, clock, &mut helpers)?;
+    Ok((rx, helpers))
+}
+
+/// The running arm and reader of the simulated rig (stopped on drop).
+pub struct SimRig {
+    _helpers: Helpers,
+    /// Reader counters.
+    pub reader: Arc<ReaderCounters>,
+    /// What the virtual arm sent.
+    pub arm: Arc<acquire::arm::ArmStats>,
+    /// The scene's ground truth.
+    pub scene: acquire::phantom::Scene,
+}
+
+/// Settings of the simulated rig.
+#[derive(Clone, Copy, Debug)]
+pub struct SimConfig {
+    /// Seconds per back-and-forth sweep.
+    pub sweep_period_secs: f64,
+    /// Scanner.
+    pub scanner: ScannerModel,
+    /// Tracker polling.
+    pub reader: ReaderConfig,
+    /// Injected faults.
+    pub faults: Faults,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            sweep_period_secs: 12.0,
+            scanner: ScannerModel::default(),
+            reader: ReaderConfig::default(),
+            faults: Faults::default(),
+        }
+    }
+}
+
+/// Starts the virtual arm on a pty pair and the reader on the other side; returns the
+/// engine's sources and the rig.
+pub fn start_sim(cal: &ArmCalibration, config: &SimConfig, clock: Clock) -> Result<(Sources, SimRig), SourceError> {
+    // The sweep starts at its beginning (y = 10 mm) now, so every run images the doll in
+    // the same order; arm and scanner share this trajectory.
+    let base = default_sweep(config.sweep_period_secs);
+    let t0 = clock.now_secs();
+    let trajectory: acquire::Trajectory = Arc::new(move |t: f64| base(t - t0));
+    let mut helpers = Helpers { stop: Arc::new(AtomicBool::new(false)), threads: Vec::new() };
+    let (mut master, slave) = serialport::TTYPort::pair()
+        .map_err(|e| SourceError::Io { what: "creating a pseudo-terminal".into(), source: e.into() })?;
+    serialport::SerialPort::set_timeout(&mut master, Duration::from_millis(5))
+        .map_err(|e| SourceError::Io { what: "setting the pseudo-terminal's timeout".into(), source: e.into() })?;
+    let mut arm = VirtualArm::new(cal.clone(), trajectory.clone(), clock, config.faults);
+    let arm_stats = arm.stats.clone();
+    let s = helpers.stop.clone();
+    let t = std::thread::Builder::new()
+        .name("virtual-arm".into())
+        .spawn(move || {
+            if let Err(e) = arm.serve(&mut master, &s) {
+                // At shutdown the reader closes its end first; that is not worth a warning.
+                if s.load(Ordering::Relaxed) {
+                    tracing::debug!("virtual arm stopped: {e}");
+                } else {
+                    tracing::warn!("virtual arm stopped: {e}");
+                }
+            }
+        })
+        .map_err(io("starting the virtual arm"))?;
+    helpers.threads.push(t);
+    let slot = Arc::new(Mutex::new(Some(slave)));
+    let opener: PortOpener = Box::new(move || {
+        slot.lock()
+            .ok()
+            .and_then(|mut s| s.take())
+            .map(|p| Box::new(p) as Box<dyn serialport::SerialPort>)
+            .ok_or_else(|| std::io::Error::other("the virtual arm's port was closed"))
+    });
+    let (rx, counters) = start_reader(opener, config.reader, cal, clock, &mut helpers)?;
+    let scene = acquire::scanner::live_scene();
+    let scanner = SimScanner::new(scene.clone(), cal.clone(), trajectory, clock, config.scanner);
+    Ok((
+        Sources { frames: Box::new(scanner), poses: Some(rx) },
+        SimRig { _helpers: helpers, reader: counters, arm: arm_stats, scene },
+    ))
+}
+
+/// The virtual arm alone, serving the board protocol on a new pseudo-terminal
+/// (`echo3d arm-sim`), following the default sweep.
+pub struct ArmSim {
+    arm: VirtualArm,
+    master: serialport::TTYPort,
+    // Kept open so the pty stays up while no client is connected.
+    _slave: serialport::TTYPort,
+    name: String,
+    link: Option<PathBuf>,
+}
+
+impl ArmSim {
+    /// Opens the pseudo-terminal; with `link`, makes that path a symbolic link to it
+    /// (replacing what is there) until the arm is dropped.
+    pub fn open(link: Option<&Path>, faults: Faults) -> Result<ArmSim, SourceError> {
+        let pty = |what: &str| {
+            let what = what.to_string();
+            move |e: serialport::Error| SourceError::Io { what, source: e.into() }
+        };
+        let (mut master, slave) = serialport::TTYPort::pair().map_err(pty("creating a pseudo-terminal"))?;
+        serialport::SerialPort::set_timeout(&mut master, Duration::from_millis(5))
+            .map_err(pty("setting the pseudo-terminal's timeout"))?;
+        let name = serialport::SerialPort::name(&slave)
+            .ok_or_else(|| SourceError::Unsupported("the pseudo-terminal has no name".into()))?;
+        if let Some(l) = link {
+            let _ = std::fs::remove_file(l);
+            std::os::unix::fs::symlink(&name, l).map_err(io(format!("linking {} to {name}", l.display())))?;
+        }
+        let arm = VirtualArm::new(ArmCalibration::default_arm(), default_sweep(12.0), Clock::new(), faults);
+        Ok(ArmSim { arm, master, _slave: slave, name, link: link.map(Path::to_path_buf) })
+    }
+
+    /// The pseudo-terminal's path.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Serves until `seconds` have passed (forever with `None`).
+    pub fn run(&mut self, seconds: Option<f64>) -> Result<(), SourceError> {
+        let stop = AtomicBool::new(false);
+        let t0 = std::time::Instant::now();
+        loop {
+            self.arm.serve_for(&mut self.master, &stop, Duration::from_millis(200)).map_err(io("virtual arm"))?;
+            if seconds.is_some_and(|s| t0.elapsed().as_secs_f64() >= s) {
+                return Ok(());
+            }
+        }
+    }
+}
+
+impl Drop for ArmSim {
+    fn drop(&mut self) {
+        if let Some(l) = &self.link {
+            let _ = std::fs::remove_file(l);
+        }
+    }
+}

@@ -1,0 +1,109 @@
+//! The `sync` thread: gives each frame its pose (the tracker's at the frame's time minus
+//! the latency, SLERP between samples, or the pose a recorded frame carries), gates it on
+//! motion and hands accepted frames to the worker; it never drops an accepted frame.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use acquire::{Clock, Frame, MotionGate, PoseBuffer, PoseSample};
+use crossbeam_channel::{Receiver, RecvTimeoutError, Sender};
+
+use crate::engine::Shared;
+use crate::types::EngineConfig;
+
+/// A frame with its pose (`reference_from_image` is set), waiting for the worker.
+pub(crate) struct Queued {
+    /// The frame, owned; the worker shares the last inserted one with the UI.
+    pub(crate) frame: Frame,
+    /// When the frame reached the engine (latency is measured from here).
+    pub(crate) arrived_secs: f64,
+}
+
+pub(crate) fn sync_loop(
+    clock: Clock,
+    cfg: EngineConfig,
+    raw: Receiver<Frame>,
+    poses: Option<Receiver<PoseSample>>,
+    work: Sender<Queued>,
+    stop: &AtomicBool,
+    sh: &Shared,
+) {
+    let mut buffer = PoseBuffer::new(8192);
+    let mut gate = MotionGate::new(cfg.gate_mm, cfg.gate_deg);
+    // Frames waiting for the tracker, with their arrival time.
+    let mut waiting: VecDeque<(Frame, f64)> = VecDeque::new();
+    let mut backlog: VecDeque<Queued> = VecDeque::new();
+    let mut source_done = false;
+    loop {
+        if let Some(p) = &poses {
+            for s in p.try_iter() {
+                buffer.push(s);
+                sh.pose_samples.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        match raw.recv_timeout(Duration::from_millis(2)) {
+            Ok(f) => waiting.push_back((f, clock.now_secs())),
+            Err(RecvTimeoutError::Disconnected) => source_done = true,
+            Err(RecvTimeoutError::Timeout) => {}
+        }
+        // Resolve frames whose pose time the tracker has passed (or that carry a pose).
+        while let Some((f, _)) = waiting.front() {
+            let t = f.time_secs - cfg.latency_secs;
+            let pose = match (f.reference_from_image, &poses) {
+                (Some(m), _) => Some(m),
+                (None, None) => None,
+                (None, Some(_)) => {
+                    let newest = buffer.newest_secs().unwrap_or(f64::MIN);
+                    let stale = (f.time_secs - newest) < -1.0 || source_done || stop.load(Ordering::Relaxed);
+                    if newest < t && !stale && waiting.len() < 256 {
+                        break; // wait for the tracker to catch up
+                    }
+                    buffer.at(t, cfg.pose_tolerance_secs).map(|tracker_from_probe| {
+                        cfg.reference_from_tracker.mul_mat(&tracker_from_probe).mul_mat(&cfg.probe_from_image)
+                    })
+                }
+            };
+            let Some((mut f, arrived_secs)) = waiting.pop_front() else { break };
+            match pose {
+                None => {
+                    sh.rejected.fetch_add(1, Ordering::Relaxed);
+                }
+                Some(m) => {
+                    if gate.accept(&m) {
+                        sh.accepted.fetch_add(1, Ordering::Relaxed);
+                        f.reference_from_image = Some(m);
+                        backlog.push_back(Queued { frame: f, arrived_secs });
+                    } else {
+                        sh.gated.fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            }
+        }
+        // Hand accepted frames on; never drop one (the backlog waits for room).
+        while let Some(tf) = backlog.pop_front() {
+            match work.try_send(tf) {
+                Ok(()) => {}
+                Err(crossbeam_channel::TrySendError::Full(tf)) => {
+                    backlog.push_front(tf);
+                    break;
+                }
+                Err(crossbeam_channel::TrySendError::Disconnected(_)) => return,
+            }
+        }
+        // Finish only when the source has ended (it stops on `stop`) and every frame it
+        // delivered has been resolved and handed on, so the counters add up.
+        let drained = waiting.is_empty() && backlog.is_empty();
+        if source_done && drained {
+            return;
+        }
+        if stop.load(Ordering::Relaxed) && !backlog.is_empty() {
+            // Stopping: give the worker the rest, blocking is fine now.
+            for tf in backlog.drain(..) {
+                if work.send(tf).is_err() {
+                    return;
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,227 @@
+//! The engine's vocabulary: its settings, the commands the UI sends, what the worker
+//! publishes (image, metrics, the last frame, histogram, overlay), and its errors.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+use std::time::Duration;
+
+use acquire::{Frame, FrameSource, PoseSample};
+use crossbeam_channel::{Receiver, Sender};
+use geom::Mat4;
+use recon::{Grid, ReconParams, Reconstructor};
+use render::{RenderSettings, StageTimings};
+
+/// Commands the worker can have waiting; [`Engine::send`](crate::Engine::send) refuses
+/// more instead of blocking the caller (the UI thread).
+pub const COMMAND_QUEUE: usize = 64;
+
+/// Why the engine could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    /// The reconstruction grid or parameters are bad.
+    #[error(transparent)]
+    Recon(#[from] recon::ReconError),
+    /// A thread could not be started.
+    #[error("starting thread {name}: {source}")]
+    Thread {
+        /// Thread name.
+        name: &'static str,
+        /// Cause.
+        source: std::io::Error,
+    },
+}
+
+/// Why the worker could not carry out a command (published in [`Output::error`]).
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum CommandError {
+    /// New reconstruction settings were refused; the old ones stay.
+    #[error("reconstruction settings: {0}")]
+    Recon(recon::ReconError),
+    /// A new grid was refused; the old one stays.
+    #[error("grid: {0}")]
+    Grid(recon::ReconError),
+}
+
+/// Why [`Engine::send`](crate::Engine::send) did not queue a command.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum SendError {
+    /// The worker is busy (a full render) and already has this many commands waiting;
+    /// the command was not queued. Sending again later is safe.
+    #[error("the worker is busy: {0} commands are already waiting")]
+    Busy(usize),
+    /// The worker has stopped.
+    #[error("the worker has stopped")]
+    Stopped,
+}
+
+/// Engine settings.
+#[derive(Clone, Debug)]
+pub struct EngineConfig {
+    /// Reconstruction grid (reference frame).
+    pub grid: Grid,
+    /// Reconstruction method and policy.
+    pub recon: ReconParams,
+    /// Renderer.
+    pub render: RenderSettings,
+    /// ImageToProbe (pixels to probe mm), for tracked sources.
+    pub probe_from_image: Mat4,
+    /// ReferenceFromTracker (identity when the reference is the tracker).
+    pub reference_from_tracker: Mat4,
+    /// Frame timestamps lag the tracker's by this much, seconds.
+    pub latency_secs: f64,
+    /// Largest gap between two tracker samples a frame's pose is interpolated across.
+    pub pose_tolerance_secs: f64,
+    /// Motion gate: accept a frame only after moving this far, mm ...
+    pub gate_mm: f64,
+    /// ... or turning this much, degrees.
+    pub gate_deg: f64,
+    /// Test hook: extra time the worker spends per update (a deliberately slow worker).
+    pub worker_delay: Duration,
+}
+
+/// Commands to the worker.
+#[derive(Clone, Debug)]
+pub enum Command {
+    /// New render settings (view, TF, shading, mode, clipping, cache): full render.
+    Render(Box<RenderSettings>),
+    /// New reconstruction settings: the volume is cleared.
+    Recon(Box<ReconParams>),
+    /// A new grid (another spacing or extent), same settings: the volume is cleared.
+    Regrid(Box<Grid>),
+    /// Stop or resume inserting frames (they are still counted, and dropped as paused).
+    Pause(bool),
+    /// Clear the volume.
+    Reset,
+    /// Compute the undersampling overlay (and keep it up to date) or stop doing so.
+    Overlay(bool),
+    /// Send a copy of the volume (for export) on this channel.
+    Snapshot(Sender<VolumeSnapshot>),
+}
+
+/// A copy of the volume as it is now.
+#[derive(Clone, Debug)]
+pub struct VolumeSnapshot {
+    /// The grid.
+    pub grid: Grid,
+    /// Voxel values, x fastest.
+    pub values: Vec<u8>,
+    /// How it was reconstructed.
+    pub params: ReconParams,
+    /// Frames inserted into it.
+    pub inserted: u64,
+}
+
+/// Where the volume is undersampled, seen from the camera: per pixel of a half-resolution
+/// image, the fraction of the ray's samples inside the grid that fall on voxels no frame
+/// reached (or, for the kernel method, reached only by kernel tails).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Overlay {
+    /// Width, pixels.
+    pub width: usize,
+    /// Height, pixels.
+    pub height: usize,
+    /// Undersampled fraction per pixel, 0..255 (0 also where the ray misses the grid).
+    pub fraction: Vec<u8>,
+}
+
+/// Counters and latencies.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Metrics {
+    /// Frames the source delivered.
+    pub acquired: u64,
+    /// Frames that passed the motion gate.
+    pub accepted: u64,
+    /// Frames the gate held back (not moved enough).
+    pub gated: u64,
+    /// Frames with no pose (tracker gap) or a bad pose.
+    pub rejected: u64,
+    /// Frames inserted into the volume.
+    pub inserted: u64,
+    /// Frames merged into another frame's update (the worker was behind).
+    pub merged: u64,
+    /// Updates rendered.
+    pub updates: u64,
+    /// Frames lost to a full source queue (should stay 0).
+    pub overflow: u64,
+    /// Tracker samples received.
+    pub pose_samples: u64,
+    /// Arrival at the engine -> image ready, for the most recent frames (up to 256), ms.
+    pub recent_latency_ms: VecDeque<f64>,
+    /// Stage timings of the last update.
+    pub last: StageTimings,
+    /// Reconstruction time of the last update, ms.
+    pub last_recon_ms: f64,
+    /// Time of the last full render, ms.
+    pub full_render_ms: f64,
+    /// Fraction of voxels reached.
+    pub coverage: f64,
+    /// Time of the last refresh of coverage, histogram and (when on) overlay, ms (done
+    /// every 8 updates and after every full render).
+    pub refresh_ms: f64,
+}
+
+/// One update of the worker, for logs and benchmarks.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct UpdateRecord {
+    /// Frame numbers inserted in this update (more than one when merged).
+    pub frames: Vec<u64>,
+    /// Reconstruction of all of them, ms.
+    pub recon_ms: f64,
+    /// Render stages.
+    pub stages: StageTimings,
+    /// Whole update, ms.
+    pub total_ms: f64,
+    /// Arrival at the engine -> image ready, per frame, ms.
+    pub latency_ms: Vec<f64>,
+}
+
+/// What the worker leaves when it stops.
+pub struct WorkerResult {
+    /// The volume.
+    pub recon: Reconstructor<u8>,
+    /// Every update (capped at 100 000).
+    pub records: Vec<UpdateRecord>,
+}
+
+/// What the UI reads.
+#[derive(Clone, Debug, Default)]
+pub struct Output {
+    /// RGBA8, row 0 at the top.
+    pub image: Vec<u8>,
+    /// Image size.
+    pub width: usize,
+    /// Image size.
+    pub height: usize,
+    /// Metrics at this image.
+    pub metrics: Metrics,
+    /// The render settings this image was made with.
+    pub settings: Option<RenderSettings>,
+    /// The reconstruction settings in effect.
+    pub recon: Option<ReconParams>,
+    /// The reconstruction grid in effect.
+    pub grid: Option<Grid>,
+    /// The frame last inserted, with its pose (the worker's own, shared).
+    pub frame: Option<Arc<Frame>>,
+    /// Histogram (256 bins) of the values of the voxels some frame reached; refreshed with
+    /// the coverage.
+    pub histogram: Arc<Vec<u64>>,
+    /// The undersampling overlay, while asked for.
+    pub overlay: Option<Arc<Overlay>>,
+    /// True while the worker is doing a full render for new settings (this image is the
+    /// previous one).
+    pub rendering: bool,
+    /// Frames inserted while paused are dropped; true while paused.
+    pub paused: bool,
+    /// The last command the worker could not carry out, and why.
+    pub error: Option<CommandError>,
+    /// Increases with every new image.
+    pub version: u64,
+}
+
+/// Where frames and poses come from.
+pub struct Sources {
+    /// Frames.
+    pub frames: Box<dyn FrameSource>,
+    /// Tracker samples (from the arm reader), unless frames carry their own poses.
+    pub poses: Option<Receiver<PoseSample>>,
+}

@@ -1,0 +1,168 @@
+//! The whole offline reconstruction: a PLUS sequence + config -> a volume, in file order,
+//! with SkipInterval and hole filling, as PLUS's VolumeReconstructor does it.
+
+use std::path::Path;
+use std::time::Instant;
+
+use formats::{ElementType, PlusConfig, RawImage, Sequence};
+use geom::Grid;
+use recon::{Frame, MethodKind, ReconParams, Reconstructor, Sample};
+
+use crate::{frame_poses, hole_fill, output_grid, recon_params, FramePose, PlusError, SkipCounts};
+
+/// What a reconstruction did.
+#[derive(Clone, Debug)]
+pub struct ReconstructReport {
+    /// Frames in the file.
+    pub frames: usize,
+    /// Frames merged.
+    pub frames_used: usize,
+    /// Frames left out, by reason.
+    pub skipped: SkipCounts,
+    /// Frames passed over by SkipInterval.
+    pub skipped_by_interval: usize,
+    /// The method.
+    pub method: MethodKind,
+    /// Threads.
+    pub threads: usize,
+    /// The grid.
+    pub grid: Grid,
+    /// Time inserting frames, ms.
+    pub insert_ms: f64,
+    /// Time filling holes, ms.
+    pub fill_ms: f64,
+    /// Wall time of the whole reconstruction (with file reading and writing for
+    /// [`reconstruct_files`]), ms.
+    pub total_ms: f64,
+    /// Fraction of voxels with a non-zero value after hole filling.
+    pub nonzero_fraction: f64,
+    /// Fraction of voxels some frame reached (before hole filling).
+    pub reached_fraction: f64,
+    /// Holes filled.
+    pub holes_filled: u64,
+    /// Config and data warnings.
+    pub warnings: Vec<String>,
+}
+
+fn run_typed<T: Sample>(
+    config: &PlusConfig,
+    seq: &Sequence,
+    samples: &[T],
+    params: ReconParams,
+    poses: &[FramePose],
+    grid: Grid,
+    report: &mut ReconstructReport,
+) -> Result<Vec<T>, PlusError> {
+    let mut rec = Reconstructor::<T>::new(grid, params)?;
+    let skip = config.volume_reconstruction.skip_interval.max(1);
+    let n = seq.width * seq.height;
+    let t0 = Instant::now();
+    for (i, p) in poses.iter().enumerate().step_by(skip) {
+        let Some(m) = p.reference_from_image else { continue };
+        let frame = Frame {
+            number: p.number,
+            width: seq.width,
+            height: seq.height,
+            pixels: &samples[i * n..(i + 1) * n],
+            reference_from_image: m,
+        };
+        match rec.insert(&frame) {
+            Ok(_) => report.frames_used += 1,
+            Err(e) => {
+                report.skipped.bad_pose += 1;
+                report.warnings.push(e.to_string());
+            }
+        }
+    }
+    report.skipped_by_interval = poses.len() - poses.len().div_ceil(skip);
+    report.insert_ms = t0.elapsed().as_secs_f64() * 1e3;
+    report.reached_fraction = rec.buffer().coverage().fraction();
+    let t1 = Instant::now();
+    let (values, holes) = rec.filled(&hole_fill(config));
+    report.fill_ms = t1.elapsed().as_secs_f64() * 1e3;
+    report.holes_filled = holes;
+    let nonzero = values.iter().filter(|v| v.to_f64() != 0.0).count();
+    report.nonzero_fraction = nonzero as f64 / values.len().max(1) as f64;
+    Ok(values)
+}
+
+/// Reconstructs `seq` with `config` (PLUS's paste as configured, or `method` in its place)
+/// into a volume on PLUS's output grid, hole-filled as the config asks.
+pub fn reconstruct(
+    config: &PlusConfig,
+    seq: &Sequence,
+    method: Option<MethodKind>,
+    threads: usize,
+) -> Result<(RawImage, ReconstructReport), PlusError> {
+    let t0 = Instant::now();
+    let mut skipped = SkipCounts::default();
+    let mut warnings = config.warnings.clone();
+    if !config.has_volume_reconstruction {
+        warnings.push("config has no <VolumeReconstruction> element: PLUS defaults used".into());
+    }
+    let poses = frame_poses(config, seq, &mut skipped, &mut warnings);
+    let grid = output_grid(config, seq.width, seq.height, &poses)?;
+    let params = recon_params(config, method, threads);
+    let mut report = ReconstructReport {
+        frames: seq.frames.len(),
+        frames_used: 0,
+        skipped,
+        skipped_by_interval: 0,
+        method: params.method.kind(),
+        threads,
+        grid,
+        insert_ms: 0.0,
+        fill_ms: 0.0,
+        total_ms: 0.0,
+        nonzero_fraction: 0.0,
+        reached_fraction: 0.0,
+        holes_filled: 0,
+        warnings,
+    };
+    let first_channel = |bytes_per: usize| -> Vec<u8> {
+        if seq.channels == 1 {
+            return seq.pixels.clone();
+        }
+        seq.pixels.chunks_exact(bytes_per * seq.channels).flat_map(|px| px[..bytes_per].to_vec()).collect()
+    };
+    if seq.channels > 1 {
+        report.warnings.push(format!("{} channels per pixel: only channel 0 is reconstructed", seq.channels));
+    }
+    let spacing = grid.spacing_mm.to_array();
+    let origin = grid.origin_mm.to_array();
+    let mut image = match seq.element {
+        ElementType::U8 => {
+            let px = first_channel(1);
+            let values = run_typed::<u8>(config, seq, &px, params, &poses, grid, &mut report)?;
+            RawImage::from_u8_volume(grid.dims, spacing, origin, values)
+        }
+        ElementType::F32 => {
+            let px: Vec<f32> =
+                first_channel(4).chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            let values = run_typed::<f32>(config, seq, &px, params, &poses, grid, &mut report)?;
+            RawImage::from_f32_volume(grid.dims, spacing, origin, &values)
+        }
+        other => return Err(PlusError::PixelType(other.met_name())),
+    };
+    image.set_field("UltrasoundImageOrientation", "MFA");
+    report.total_ms = t0.elapsed().as_secs_f64() * 1e3;
+    Ok((image, report))
+}
+
+/// Reads the config and the sequence, reconstructs, writes the volume to `out`
+/// (`.mha` / `.mhd` / `.nrrd` by extension).
+pub fn reconstruct_files(
+    config_path: &Path,
+    seq_path: &Path,
+    out: &Path,
+    method: Option<MethodKind>,
+    threads: usize,
+) -> Result<ReconstructReport, PlusError> {
+    let t0 = Instant::now();
+    let config = PlusConfig::read(config_path)?;
+    let seq = formats::read_sequence(seq_path)?;
+    let (image, mut report) = reconstruct(&config, &seq, method, threads)?;
+    formats::write_image(out, &image)?;
+    report.total_ms = t0.elapsed().as_secs_f64() * 1e3;
+    Ok(report)
+}
