@@ -214,18 +214,9 @@ fn offline_volume(seq: &str, cfg: &str) -> recon::Reconstructor<u8> {
     let poses = plus::frame_poses(&config, &seq, &mut skips, &mut warnings);
     let grid = plus::output_grid(&config, seq.width, seq.height, &poses).expect("grid");
     let mut rec = recon::Reconstructor::<u8>::new(grid, plus::recon_params(&config, None, 2)).expect("recon");
-    let n = seq.width * seq.height;
-    for (i, p) in poses.iter().enumerate() {
-        if let Some(m) = p.reference_from_image {
-            let frame = recon::Frame {
-                number: p.number,
-                width: seq.width,
-                height: seq.height,
-                pixels: &seq.pixels[i * n..(i + 1) * n],
-                reference_from_image: m,
-            };
-            rec.insert(&frame).expect("insert");
-        }
+    // Every frame with a pose, as the live replay takes them (no SkipInterval).
+    for frame in plus::posed_frames(&seq, &seq.pixels, &poses, 1) {
+        rec.insert(&frame).expect("insert");
     }
     rec
 }

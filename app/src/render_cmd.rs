@@ -8,7 +8,7 @@ use anyhow::{bail, Context};
 use engine::Incremental;
 use formats::{ElementType, PlusConfig, RawImage};
 use geom::{Grid, Vec3};
-use recon::{Frame, MethodKind, Reconstructor};
+use recon::{MethodKind, Reconstructor};
 use render::{
     render_direct, CacheKind, Camera, Clipping, CompositeMode, Projection, RenderSettings, Rgba, Scalars, Shading,
     TransferFunction, VolumeView,
@@ -271,19 +271,10 @@ pub fn replay(o: &ReplayOptions<'_>) -> anyhow::Result<()> {
     if let Some(d) = o.out_dir {
         std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
     }
-    let n = seq.width * seq.height;
     let skip = config.volume_reconstruction.skip_interval.max(1);
     let (mut latencies, mut inserted, mut rejected) = (Vec::new(), 0usize, skips.clone());
     let mut written = None;
-    for (i, p) in poses.iter().enumerate().step_by(skip) {
-        let Some(m) = p.reference_from_image else { continue };
-        let frame = Frame {
-            number: p.number,
-            width: seq.width,
-            height: seq.height,
-            pixels: &seq.pixels[i * n..(i + 1) * n],
-            reference_from_image: m,
-        };
+    for frame in plus::posed_frames(&seq, &seq.pixels, &poses, skip) {
         let t = match core.insert(&frame) {
             Ok(t) => t,
             Err(e) => {
@@ -298,15 +289,15 @@ pub fn replay(o: &ReplayOptions<'_>) -> anyhow::Result<()> {
             let st = t.stages;
             println!(
                 "{}",
-                serde_json::json!({"slice": p.number, "recon_ms": t.recon_ms, "shade_ms": st.shade_ms, "clip_ms": st.clip_ms,
+                serde_json::json!({"slice": frame.number, "recon_ms": t.recon_ms, "shade_ms": st.shade_ms, "clip_ms": st.clip_ms,
                     "sample_ms": st.sample_ms, "composite_ms": st.composite_ms, "total_ms": t.total_ms,
                     "rays": st.rays, "samples": st.samples})
             );
         }
         if let Some(d) = o.out_dir {
             if inserted % o.every.max(1) == 0 {
-                write_png(&d.join(format!("frame_{:04}.png", p.number)), width, height, core.renderer().image())?;
-                written = Some(p.number);
+                write_png(&d.join(format!("frame_{:04}.png", frame.number)), width, height, core.renderer().image())?;
+                written = Some(frame.number);
             }
         }
     }

@@ -55,6 +55,10 @@ pub enum SourceError {
     /// The live grid is unusable (spacing).
     #[error(transparent)]
     Grid(#[from] geom::GridError),
+    /// A V4L2 device could not be opened.
+    #[cfg(feature = "v4l2")]
+    #[error(transparent)]
+    V4l2(#[from] acquire::v4l2::V4l2Error),
     /// The source cannot be used as asked.
     #[error("{0}")]
     Unsupported(String),
@@ -258,8 +262,7 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
             #[cfg(feature = "v4l2")]
             {
                 let (poses, serial) = read_arm_at(arm, &cal, clock)?;
-                let frames = acquire::v4l2::V4l2Source::open(&device.to_string_lossy(), 640, 480, clock)
-                    .map_err(io(format!("opening {}", device.display())))?;
+                let frames = acquire::v4l2::V4l2Source::open(&device.to_string_lossy(), 640, 480, clock)?;
                 live(
                     Sources { frames: Box::new(frames), poses: Some(poses) },
                     SourceGuard { rig: None, _serial: Some(serial) },

@@ -52,13 +52,20 @@ fn config(cal: &ArmCalibration, scanner: &ScannerModel, delay: Duration) -> Engi
     }
 }
 
-fn run(delay: Duration, secs: f64) -> (Output, recon::Reconstructor<u8>, SimRig) {
+/// The engine on the small simulated rig (96 x 90 frames at 25/s, 6 s sweeps), with a
+/// worker that spends `delay` extra per update.
+fn start_small(delay: Duration) -> (Engine, SimRig) {
     let cal = small_arm();
     let scanner = ScannerModel { fps: 25.0, height: 90, ..ScannerModel::default() };
     let clock = Clock::new();
     let sim = SimConfig { sweep_period_secs: 6.0, scanner, ..SimConfig::default() };
     let (sources, rig) = start_sim(&cal, &sim, clock).expect("sim rig");
     let engine = Engine::start(config(&cal, &scanner, delay), sources, clock, Box::new(|| {})).expect("engine");
+    (engine, rig)
+}
+
+fn run(delay: Duration, secs: f64) -> (Output, recon::Reconstructor<u8>, SimRig) {
+    let (engine, rig) = start_small(delay);
     let t0 = Instant::now();
     while t0.elapsed().as_secs_f64() < secs {
         std::thread::sleep(Duration::from_millis(50));
@@ -126,13 +133,7 @@ fn slowed_worker_merges_and_loses_no_accepted_frame() {
 
 #[test]
 fn live_views_follow_the_volume() {
-    let cal = small_arm();
-    let scanner = ScannerModel { fps: 25.0, height: 90, ..ScannerModel::default() };
-    let clock = Clock::new();
-    let sim = SimConfig { sweep_period_secs: 6.0, scanner, ..SimConfig::default() };
-    let (sources, _rig) = start_sim(&cal, &sim, clock).expect("sim rig");
-    let engine =
-        Engine::start(config(&cal, &scanner, Duration::ZERO), sources, clock, Box::new(|| {})).expect("engine");
+    let (engine, _rig) = start_small(Duration::ZERO);
     engine.send(Command::Overlay(true)).expect("queued");
     let wait = |what: &str, done: &dyn Fn(&Output) -> bool| {
         let t0 = Instant::now();
@@ -178,7 +179,7 @@ fn live_views_follow_the_volume() {
     // A refused command is reported as a typed error, and the old settings stay.
     let bad = ReconParams {
         method: Method::Octahedral(OctahedralKernel { size_mm: [0.0, 3.0, 6.0], pixel_stride: 0 }),
-        ..config(&cal, &scanner, Duration::ZERO).recon
+        ..o.recon.expect("recon settings")
     };
     engine.send(Command::Recon(Box::new(bad))).expect("queued");
     let o = wait("the refusal", &|o| o.error.is_some());
@@ -226,13 +227,7 @@ fn undersampling_overlay_extremes() {
 /// caller of `send` (the UI thread): once the queue is full, commands are refused.
 #[test]
 fn send_never_blocks_on_a_busy_worker() {
-    let cal = small_arm();
-    let scanner = ScannerModel { fps: 25.0, height: 90, ..ScannerModel::default() };
-    let clock = Clock::new();
-    let sim = SimConfig { sweep_period_secs: 6.0, scanner, ..SimConfig::default() };
-    let (sources, _rig) = start_sim(&cal, &sim, clock).expect("sim rig");
-    let engine =
-        Engine::start(config(&cal, &scanner, Duration::from_secs(3)), sources, clock, Box::new(|| {})).expect("engine");
+    let (engine, _rig) = start_small(Duration::from_secs(3));
     let t0 = Instant::now();
     while engine.acquired() == 0 && t0.elapsed() < Duration::from_secs(20) {
         std::thread::sleep(Duration::from_millis(10));
@@ -251,13 +246,7 @@ fn send_never_blocks_on_a_busy_worker() {
 /// last output published whole is still returned.
 #[test]
 fn output_survives_a_poisoned_lock() {
-    let cal = small_arm();
-    let scanner = ScannerModel { fps: 25.0, height: 90, ..ScannerModel::default() };
-    let clock = Clock::new();
-    let sim = SimConfig { sweep_period_secs: 6.0, scanner, ..SimConfig::default() };
-    let (sources, _rig) = start_sim(&cal, &sim, clock).expect("sim rig");
-    let engine =
-        Engine::start(config(&cal, &scanner, Duration::ZERO), sources, clock, Box::new(|| {})).expect("engine");
+    let (engine, _rig) = start_small(Duration::ZERO);
     let before = engine.output();
     assert!(before.version > 0 && !before.image.is_empty(), "the first full render was published");
     let shared = engine.output_handle();

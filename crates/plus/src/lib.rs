@@ -17,7 +17,7 @@ mod poses;
 mod reconstruct;
 
 pub use poses::{frame_poses, FramePose, SkipCounts};
-pub use reconstruct::{reconstruct, reconstruct_files, ReconstructReport};
+pub use reconstruct::{posed_frames, reconstruct, reconstruct_files, ReconstructReport};
 
 use formats::PlusConfig;
 use geom::{Grid, Vec3};

@@ -55,17 +55,8 @@ fn run_typed<T: Sample>(
 ) -> Result<Vec<T>, PlusError> {
     let mut rec = Reconstructor::<T>::new(grid, params)?;
     let skip = config.volume_reconstruction.skip_interval.max(1);
-    let n = seq.width * seq.height;
     let t0 = Instant::now();
-    for (i, p) in poses.iter().enumerate().step_by(skip) {
-        let Some(m) = p.reference_from_image else { continue };
-        let frame = Frame {
-            number: p.number,
-            width: seq.width,
-            height: seq.height,
-            pixels: &samples[i * n..(i + 1) * n],
-            reference_from_image: m,
-        };
+    for frame in posed_frames(seq, samples, poses, skip) {
         match rec.insert(&frame) {
             Ok(_) => report.frames_used += 1,
             Err(e) => {
@@ -84,6 +75,28 @@ fn run_typed<T: Sample>(
     let nonzero = values.iter().filter(|v| v.to_f64() != 0.0).count();
     report.nonzero_fraction = nonzero as f64 / values.len().max(1) as f64;
     Ok(values)
+}
+
+/// The frames PLUS merges, in file order: every `skip`-th frame (SkipInterval) that has a
+/// pose, as views of `samples` (the sequence's first channel, `width * height` a frame).
+pub fn posed_frames<'a, T>(
+    seq: &Sequence,
+    samples: &'a [T],
+    poses: &'a [FramePose],
+    skip: usize,
+) -> impl Iterator<Item = Frame<'a, T>> + 'a {
+    let (width, height) = (seq.width, seq.height);
+    let n = width * height;
+    poses.iter().enumerate().step_by(skip.max(1)).filter_map(move |(i, p)| {
+        let m = p.reference_from_image?;
+        Some(Frame {
+            number: p.number,
+            width,
+            height,
+            pixels: samples.get(i * n..(i + 1) * n)?,
+            reference_from_image: m,
+        })
+    })
 }
 
 /// Reconstructs `seq` with `config` (PLUS's paste as configured, or `method` in its place)
