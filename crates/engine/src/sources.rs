@@ -167,15 +167,8 @@ fn all_cores() -> usize {
 /// the serial reader); dropping it stops them.
 #[derive(Default)]
 pub struct SourceGuard {
-    rig: Option<SimRig>,
+    _rig: Option<SimRig>,
     _serial: Option<Helpers>,
-}
-
-impl SourceGuard {
-    /// The simulated rig, when the source is one.
-    pub fn rig(&self) -> Option<&SimRig> {
-        self.rig.as_ref()
-    }
 }
 
 /// A source opened, with the grid and reconstruction that suit it.
@@ -247,7 +240,7 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
     match spec {
         SourceSpec::Sim => {
             let (sources, rig) = start_sim(&cal, &SimConfig::default(), clock)?;
-            live(sources, SourceGuard { rig: Some(rig), _serial: None })
+            live(sources, SourceGuard { _rig: Some(rig), _serial: None })
         }
         SourceSpec::Serial(path) => {
             let (poses, serial) = read_arm_at(path, &cal, clock)?;
@@ -255,7 +248,7 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
                 SimScanner::new(acquire::scanner::live_scene(), cal.clone(), default_sweep(12.0), clock, scanner);
             live(
                 Sources { frames: Box::new(frames), poses: Some(poses) },
-                SourceGuard { rig: None, _serial: Some(serial) },
+                SourceGuard { _rig: None, _serial: Some(serial) },
             )
         }
         SourceSpec::V4l2 { device, arm } => {
@@ -265,7 +258,7 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
                 let frames = acquire::v4l2::V4l2Source::open(&device.to_string_lossy(), 640, 480, clock)?;
                 live(
                     Sources { frames: Box::new(frames), poses: Some(poses) },
-                    SourceGuard { rig: None, _serial: Some(serial) },
+                    SourceGuard { _rig: None, _serial: Some(serial) },
                 )
             }
             #[cfg(not(feature = "v4l2"))]
