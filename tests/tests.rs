@@ -4,5 +4,6 @@ mod cli_acquire;
 mod cli_render;
 mod gui;
 mod gui_window;
+mod igtl_interop;
 mod plus_reference;
 mod render_incremental;

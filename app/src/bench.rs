@@ -308,3 +308,97 @@ pub fn view_change(json: bool) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// `bench igtl`: the OpenIGTLink path on loopback — a server thread streams 300 frames of
+/// 820 x 616 uint8 (the spine sequence's size) as IMAGE messages, the client
+/// (`acquire::igtl::IgtlSource`) receives, checks the CRC and converts. Two cases: `max`
+/// (the server writes as fast as the socket takes them: throughput, with latency that is
+/// mostly queueing in the socket buffers) and `30fps` (paced as a scanner: the added
+/// latency per frame, server starts writing the message -> frame out of the client).
+pub fn igtl(json: bool) -> anyhow::Result<()> {
+    for fps in [None, Some(30.0)] {
+        igtl_case(json, fps)?;
+    }
+    Ok(())
+}
+
+fn igtl_case(json: bool, fps: Option<f64>) -> anyhow::Result<()> {
+    use acquire::igtl::wire::{encode, image_content};
+    use acquire::igtl::{IgtlConfig, IgtlSource, TestServer};
+    use acquire::FrameSource;
+    use std::io::Write;
+    use std::sync::atomic::AtomicBool;
+    use std::sync::{Arc, Mutex};
+
+    let (w, h) = (820usize, 616usize);
+    let n = if fps.is_some() { 150 } else { 300 };
+    let server = TestServer::new()?;
+    let address = server.address.clone();
+    let pixels: Vec<u8> = (0..w * h).map(|i| (i % 251) as u8).collect();
+    let sent_at = Arc::new(Mutex::new(Vec::with_capacity(n)));
+    let stamps = sent_at.clone();
+    let streamer =
+        std::thread::Builder::new().name("bench-igtl-server".into()).spawn(move || -> anyhow::Result<()> {
+            let mut client = server.accept()?;
+            let pose = geom::Mat4::IDENTITY;
+            let t0 = Instant::now();
+            for k in 0..n {
+                if let Some(f) = fps {
+                    let due = std::time::Duration::from_secs_f64(k as f64 / f);
+                    if let Some(wait) = due.checked_sub(t0.elapsed()) {
+                        std::thread::sleep(wait);
+                    }
+                }
+                let msg =
+                    encode("IMAGE", "Image_Reference", 1000.0 + k as f64 / 30.0, &image_content(w, h, &pixels, &pose));
+                if let Ok(mut s) = stamps.lock() {
+                    s.push(Instant::now());
+                }
+                client.write_all(&msg)?;
+            }
+            // Stay connected until the client has gone.
+            std::thread::sleep(std::time::Duration::from_millis(500));
+            Ok(())
+        })?;
+    let mut src = IgtlSource::start(IgtlConfig::new(address), acquire::Clock::new(), None)?;
+    let stop = AtomicBool::new(false);
+    let mut latency_ms = Vec::with_capacity(n);
+    let mut t0 = None;
+    while latency_ms.len() < n {
+        let Some(f) = src.next_frame(&stop) else { break };
+        let now = Instant::now();
+        t0.get_or_insert(now);
+        let sent = sent_at.lock().ok().and_then(|s| s.get(f.number as usize).copied());
+        if let Some(s) = sent {
+            latency_ms.push(now.duration_since(s).as_secs_f64() * 1e3);
+        }
+        if f.number as usize + 1 == n {
+            break;
+        }
+    }
+    let elapsed = t0.map(|t| t.elapsed().as_secs_f64()).unwrap_or(0.0);
+    let dropped = src.counters.dropped.load(std::sync::atomic::Ordering::Relaxed);
+    drop(src);
+    streamer.join().map_err(|_| anyhow::anyhow!("the benchmark's server thread panicked"))??;
+    let received = latency_ms.len();
+    latency_ms.sort_by(f64::total_cmp);
+    let p = |q: f64| crate::render_cmd::percentile(&latency_ms, q);
+    let case = if fps.is_some() { "30fps" } else { "max" };
+    let line = serde_json::json!({
+        "bench": "igtl", "case": case, "frame": [w, h], "frames": received, "dropped": dropped,
+        "frames_per_s": if elapsed > 0.0 { received.saturating_sub(1) as f64 / elapsed } else { 0.0 },
+        "mb_per_s": if elapsed > 0.0 { (received * w * h) as f64 / elapsed / 1e6 } else { 0.0 },
+        "latency_ms": {"p50": p(0.5), "p99": p(0.99), "max": latency_ms.last().copied().unwrap_or(0.0)},
+    });
+    if json {
+        println!("{line}");
+    } else {
+        println!(
+            "igtl 820x616 {case}: {:.0} frames/s, latency p50 {:.2} ms, p99 {:.2} ms ({received} frames, {dropped} dropped)",
+            line["frames_per_s"].as_f64().unwrap_or(0.0),
+            p(0.5),
+            p(0.99)
+        );
+    }
+    Ok(())
+}

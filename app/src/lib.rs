@@ -28,12 +28,15 @@ pub enum Command {
     /// The live GUI on the simulated scanner and virtual arm (the default).
     Gui {
         /// Frame source: sim | serial:PATH (the tracking arm, with the simulated scanner) |
-        /// replay:FILE (a PLUS sequence, with --config).
+        /// replay:FILE (a PLUS sequence, with --config) | igtl:HOST:PORT (OpenIGTLink).
         #[arg(long, default_value_t = SourceSpec::Sim)]
         source: SourceSpec,
-        /// PLUS config (for replay:FILE).
+        /// PLUS config (for replay:FILE; for igtl: ImageToProbe and the live grid).
         #[arg(long)]
         config: Option<PathBuf>,
+        /// OpenIGTLink devices to take.
+        #[command(flatten)]
+        igtl: IgtlArgs,
         /// Save the window as PNG after `--after-frames` slices, then exit.
         #[arg(long)]
         screenshot: Option<PathBuf>,
@@ -112,12 +115,15 @@ pub enum Command {
     },
     /// The live pipeline without a window.
     Acquire {
-        /// sim | serial:PATH | replay:FILE | v4l2:DEVICE,ARM_PATH
+        /// sim | serial:PATH | replay:FILE | v4l2:DEVICE,ARM_PATH | igtl:HOST:PORT
         #[arg(long, default_value_t = SourceSpec::Sim)]
         source: SourceSpec,
-        /// PLUS config (for replay:FILE).
+        /// PLUS config (for replay:FILE; for igtl: ImageToProbe and the live grid).
         #[arg(long)]
         config: Option<PathBuf>,
+        /// OpenIGTLink devices to take.
+        #[command(flatten)]
+        igtl: IgtlArgs,
         /// Stop after this many inserted frames.
         #[arg(long)]
         frames: Option<u64>,
@@ -162,7 +168,7 @@ pub enum Command {
         #[arg(long, default_value_t = 0)]
         drop_every: u64,
     },
-    /// Benchmarks: `recon`, `table1`, `full-render`, `view-change`.
+    /// Benchmarks: `recon`, `table1`, `full-render`, `view-change`, `igtl`.
     Bench {
         /// Which benchmark.
         name: String,
@@ -178,6 +184,35 @@ pub enum Command {
     },
 }
 
+/// OpenIGTLink flags (for `--source igtl:HOST:PORT`).
+#[derive(Clone, Debug, Default, clap::Args)]
+pub struct IgtlArgs {
+    /// Take IMAGE messages of this device only (default: any).
+    #[arg(long)]
+    pub image_device: Option<String>,
+    /// Pose frames by this TRANSFORM device (e.g. ProbeToTracker, matched by time stamp and
+    /// chained with the --config's ImageToProbe) instead of the IMAGE's own matrix.
+    #[arg(long)]
+    pub transform: Option<String>,
+}
+
+impl IgtlArgs {
+    /// `source` with these devices, when it is an OpenIGTLink source.
+    pub fn apply(&self, source: SourceSpec) -> anyhow::Result<SourceSpec> {
+        match source {
+            SourceSpec::Igtl(mut spec) => {
+                spec.image_device = self.image_device.clone();
+                spec.transform = self.transform.clone();
+                Ok(SourceSpec::Igtl(spec))
+            }
+            _ if self.image_device.is_some() || self.transform.is_some() => {
+                anyhow::bail!("--image-device and --transform are for --source igtl:HOST:PORT")
+            }
+            other => Ok(other),
+        }
+    }
+}
+
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
@@ -188,7 +223,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             };
             gui::run(start, None)
         }
-        Some(Command::Gui { source, config, screenshot, after_frames, view }) => {
+        Some(Command::Gui { source, config, igtl, screenshot, after_frames, view }) => {
+            let source = igtl.apply(source)?;
             if !source.is_live() && config.is_none() {
                 anyhow::bail!("gui --source replay:FILE needs --config CFG.xml (the PLUS calibration)");
             }
@@ -234,17 +270,27 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 json,
             })
         }
-        Some(Command::Acquire { source, config, frames, seconds, method, spacing, max_speed, overlay, view, json }) => {
-            live::acquire(&live::AcquireOptions {
-                source,
-                open: SourceOptions { config, spacing_mm: spacing, method, max_speed },
-                frames,
-                seconds,
-                view: &view,
-                overlay,
-                json,
-            })
-        }
+        Some(Command::Acquire {
+            source,
+            config,
+            igtl,
+            frames,
+            seconds,
+            method,
+            spacing,
+            max_speed,
+            overlay,
+            view,
+            json,
+        }) => live::acquire(&live::AcquireOptions {
+            source: igtl.apply(source)?,
+            open: SourceOptions { config, spacing_mm: spacing, method, max_speed },
+            frames,
+            seconds,
+            view: &view,
+            overlay,
+            json,
+        }),
         Some(Command::ArmSim { link, seconds, garbage, bad_checksum_every, drop_every }) => live::arm_sim(
             link.as_deref(),
             seconds,
@@ -255,7 +301,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             "table1" => bench::table1(json, only.as_deref()),
             "full-render" => bench::full_render(json),
             "view-change" => bench::view_change(json),
-            other => anyhow::bail!("unknown benchmark `{other}` (available: recon, table1, full-render, view-change)"),
+            "igtl" => bench::igtl(json),
+            other => {
+                anyhow::bail!("unknown benchmark `{other}` (available: recon, table1, full-render, view-change, igtl)")
+            }
         },
     }
 }

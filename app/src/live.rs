@@ -30,7 +30,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
     let opened = sources::open(&o.source, &o.open)?;
     let render = o.view.settings(&opened.grid)?;
     let vol_dims = opened.grid.dims;
-    let (engine, _guard) = opened.start(render, Box::new(|| {}))?;
+    let (engine, guard) = opened.start(render, Box::new(|| {}))?;
     if o.overlay {
         engine.send(engine::Command::Overlay(true))?;
     }
@@ -58,6 +58,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
                 "pose_samples": m.pose_samples, "full_render_ms": m.full_render_ms, "coverage": m.coverage,
                 "refresh_ms": m.refresh_ms, "overlay": o.overlay,
                 "elapsed_s": t0.elapsed().as_secs_f64(), "grid": vol_dims,
+                "igtl": guard.igtl().map(igtl_json),
                 "latency_ms": {"p50": percentile(&lat, 0.5), "p99": percentile(&lat, 0.99), "max": lat.last().copied().unwrap_or(0.0)},
             })
         );
@@ -88,4 +89,16 @@ pub fn arm_sim(link: Option<&std::path::Path>, seconds: Option<f64>, faults: acq
     );
     arm.run(seconds)?;
     Ok(())
+}
+
+/// The OpenIGTLink client's counters for the summary line.
+fn igtl_json(c: &acquire::igtl::IgtlCounters) -> serde_json::Value {
+    let n = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
+    serde_json::json!({
+        "connected": c.connected.load(std::sync::atomic::Ordering::Relaxed),
+        "messages": n(&c.messages), "images": n(&c.images), "transforms": n(&c.transforms),
+        "statuses": n(&c.statuses), "skipped": n(&c.skipped), "bad_crc": n(&c.bad_crc),
+        "malformed": n(&c.malformed), "dropped": n(&c.dropped), "reconnects": n(&c.reconnects),
+        "bytes": n(&c.bytes),
+    })
 }

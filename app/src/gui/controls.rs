@@ -87,6 +87,16 @@ impl EchoApp {
                     ui.close();
                 }
                 ui.separator();
+                ui.label("OpenIGTLink server (PlusServer, 3D Slicer), HOST:PORT:");
+                ui.text_edit_singleline(&mut self.igtl_address);
+                if ui.add_enabled(!self.igtl_address.is_empty(), egui::Button::new("Connect to server")).clicked() {
+                    match format!("igtl:{}", self.igtl_address).parse::<SourceSpec>() {
+                        Ok(spec) => self.open(&ctx, spec, None),
+                        Err(e) => self.message = Some((e, true)),
+                    }
+                    ui.close();
+                }
+                ui.separator();
                 if ui.button("Replay a PLUS sequence...").clicked() {
                     self.open_dialog(Purpose::ReplaySequence);
                     ui.close();
@@ -116,6 +126,7 @@ impl EchoApp {
                 SourceSpec::Serial(p) => format!("arm on {}", p.display()),
                 SourceSpec::Replay(p) => format!("replay {}", p.file_name().unwrap_or_default().to_string_lossy()),
                 SourceSpec::V4l2 { device, .. } => format!("V4L2 {}", device.display()),
+                SourceSpec::Igtl(spec) => format!("OpenIGTLink {}", spec.address),
             };
             ui.label(format!("source: {source}"));
             if self.starting.is_some() {
@@ -198,6 +209,24 @@ impl EchoApp {
                 m.refresh_ms
             ));
             ui.end_row();
+            if let Some(c) = self.guard.as_ref().and_then(|g| g.igtl()) {
+                let n = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
+                ui.label("OpenIGTLink");
+                let state = if c.connected.load(std::sync::atomic::Ordering::Relaxed) { "connected" } else { "connecting..." };
+                ui.label(format!("{state}, {} images, {} transforms", n(&c.images), n(&c.transforms))).on_hover_text(
+                    format!(
+                        "{} messages, {} skipped, {} bad CRC, {} malformed, {} dropped (engine behind), {} reconnects, {:.1} MB",
+                        n(&c.messages),
+                        n(&c.skipped),
+                        n(&c.bad_crc),
+                        n(&c.malformed),
+                        n(&c.dropped),
+                        n(&c.reconnects),
+                        n(&c.bytes) as f64 / 1e6
+                    ),
+                );
+                ui.end_row();
+            }
         });
         ui.horizontal(|ui| {
             if ui.button(if self.output.paused { "Resume" } else { "Pause" }).on_hover_text("Space").clicked() {

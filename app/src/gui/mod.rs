@@ -88,6 +88,7 @@ pub struct EchoApp {
     pending: Vec<Pending>,
     snapshot: Option<(PathBuf, Receiver<VolumeSnapshot>)>,
     serial_path: String,
+    igtl_address: String,
     serial_ports: Option<Vec<String>>,
     rate: VecDeque<(Instant, u64, u64)>,
     screenshot: Option<Screenshot>,
@@ -151,6 +152,7 @@ impl EchoApp {
             pending: Vec::new(),
             snapshot: None,
             serial_path: String::new(),
+            igtl_address: "localhost:18944".into(),
             serial_ports: None,
             rate: VecDeque::new(),
             screenshot: None,
@@ -223,7 +225,7 @@ impl EchoApp {
                 config: config.clone(),
                 spacing_mm: self.prefs.spacing_mm,
                 method: Some(self.prefs.method),
-                max_speed: false,
+                ..SourceOptions::default()
             }
         } else {
             SourceOptions { config: config.clone(), ..SourceOptions::default() }

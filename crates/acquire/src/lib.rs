@@ -1,6 +1,6 @@
 //! Acquisition: the owned frame of the live pipeline ([`Frame`]), the tracking arm's serial protocol ([`protocol`]), its calibration and
 //! kinematics ([`calibration`]), the virtual arm ([`arm`]) and the serial reader
-//! ([`reader`]), frame sources — the simulated B-mode scanner over analytic phantoms
+//! ([`reader`]), OpenIGTLink input ([`igtl`]), frame sources — the simulated B-mode scanner over analytic phantoms
 //! ([`phantom`], [`scanner`]) and replay — and pose/frame synchronisation with motion
 //! gating ([`sync`]). Everything runs with no hardware: the virtual arm serves the same
 //! protocol on a pseudo-terminal. This crate knows nothing of reconstruction or rendering.
@@ -8,6 +8,7 @@
 pub mod arm;
 pub mod calibration;
 mod frame;
+pub mod igtl;
 pub mod phantom;
 pub mod protocol;
 pub mod reader;

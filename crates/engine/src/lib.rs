@@ -33,7 +33,7 @@ mod worker;
 
 pub use engine::Engine;
 pub use incremental::{volume_change, volume_view, BatchOutcome, Incremental, UpdateTimings};
-pub use sources::{OpenedSource, SourceError, SourceGuard, SourceOptions, SourceSpec};
+pub use sources::{IgtlSpec, OpenedSource, SourceError, SourceGuard, SourceOptions, SourceSpec};
 pub use types::{
     Command, CommandError, EngineConfig, EngineError, Metrics, Output, Overlay, SendError, Sources, UpdateRecord,
     VolumeSnapshot, WorkerResult, COMMAND_QUEUE,

@@ -264,3 +264,91 @@ fn output_survives_a_poisoned_lock() {
     assert!(engine.output_if_newer(0).is_some());
     let _ = engine.stop();
 }
+
+/// `igtl:HOST:PORT` with `--transform ProbeToTracker` and a config: frames are posed by
+/// the TRANSFORM at their time stamp chained with the config's ImageToProbe, on the
+/// config's live grid; the spellings and the missing pieces are errors that say what to do.
+#[test]
+fn igtl_source_poses_frames_by_the_named_transform_and_the_configs_calibration() {
+    use std::io::Write;
+
+    use acquire::igtl::wire::{encode, image_content, transform_content};
+    use acquire::igtl::TestServer;
+
+    use crate::sources::{self, IgtlSpec, SourceOptions, SourceSpec};
+
+    assert!("igtl:localhost".parse::<SourceSpec>().is_err());
+    assert!("igtl::18944".parse::<SourceSpec>().is_err());
+    let parsed: SourceSpec = "igtl:localhost:18944".parse().expect("spec");
+    assert_eq!(parsed.to_string(), "igtl:localhost:18944");
+
+    let dir = std::env::temp_dir().join(format!("echo3d-igtl-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let cfg = dir.join("live.xml");
+    std::fs::write(
+        &cfg,
+        r#"<PlusConfiguration version="2.1"><CoordinateDefinitions>
+             <Transform From="Image" To="Probe" Matrix="0.2 0 0 -5  0 0.2 0 1  0 0 0.2 0  0 0 0 1"/>
+           </CoordinateDefinitions>
+           <VolumeReconstruction OutputSpacing="1 1 1" OutputOrigin="-20 -20 -20" OutputExtent="0 40 0 40 0 40"/>
+           </PlusConfiguration>"#,
+    )
+    .expect("config");
+    let server = TestServer::new().expect("server");
+    let address = server.address.clone();
+    let probe_to_tracker = |k: usize| geom::Mat4::translation(Vec3::new(0.0, 0.0, -10.0 + 2.0 * k as f64));
+    let script = std::thread::Builder::new()
+        .name("igtl-test-server".into())
+        .spawn(move || {
+            let mut c = server.accept().expect("client");
+            for k in 0..10 {
+                let t = 10.0 + k as f64 * 0.04;
+                let m = encode("TRANSFORM", "ProbeToTracker", t, &transform_content(&probe_to_tracker(k)));
+                c.write_all(&m).expect("send");
+                let px = vec![(100 + k) as u8; 40 * 30];
+                c.write_all(&encode("IMAGE", "Image", t, &image_content(40, 30, &px, &geom::Mat4::IDENTITY)))
+                    .expect("send");
+                std::thread::sleep(Duration::from_millis(40));
+            }
+            // One more sample after the last frame.
+            let m = encode("TRANSFORM", "ProbeToTracker", 10.4, &transform_content(&probe_to_tracker(10)));
+            c.write_all(&m).expect("send");
+            std::thread::sleep(Duration::from_millis(1500));
+        })
+        .expect("thread");
+    let spec = SourceSpec::Igtl(IgtlSpec { address, image_device: None, transform: Some("ProbeToTracker".into()) });
+    // Without a config the transform cannot place the image.
+    let e = sources::open(&spec, &SourceOptions::default()).err().expect("needs a config");
+    assert!(e.to_string().contains("--config"), "{e}");
+    let options = SourceOptions { config: Some(cfg.clone()), ..SourceOptions::default() };
+    let opened = sources::open(&spec, &options).expect("opens");
+    assert_eq!(opened.grid.dims, [41, 41, 41]);
+    assert_eq!(opened.grid.origin_mm, Vec3::new(-20.0, -20.0, -20.0));
+    let render = RenderSettings {
+        camera: Camera::framing(&opened.grid.bounds(), 32, 24),
+        tf: TransferFunction::default(),
+        shading: Shading::Value,
+        mode: CompositeMode::Over,
+        step_voxels: 1.0,
+        clipping: Clipping::DBuffer,
+        cache: CacheKind::Linear,
+    };
+    let (engine, guard) = opened.start(render, Box::new(|| {})).expect("engine");
+    let t0 = Instant::now();
+    while engine.output().metrics.inserted < 10 && t0.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = engine.output();
+    assert_eq!(out.metrics.inserted, 10, "every frame posed and inserted: {:?}", out.metrics);
+    assert_eq!(out.metrics.rejected, 0, "{:?}", out.metrics);
+    let f = out.frame.as_ref().expect("a frame");
+    let k = (f.pixels[0] - 100) as f64;
+    let m = f.reference_from_image.expect("posed");
+    // ProbeToTracker(k) * ImageToProbe: x spacing 0.2, origin (-5, 1, -10 + 2k).
+    assert!((m.m[0][0] - 0.2).abs() < 1e-6 && (m.m[0][3] + 5.0).abs() < 1e-5, "{m:?}");
+    assert!((m.m[2][3] - (-10.0 + 2.0 * k)).abs() < 1e-3, "frame {k}: {m:?}");
+    assert!(guard.igtl().is_some_and(|c| c.transforms.load(std::sync::atomic::Ordering::Relaxed) >= 10));
+    script.join().expect("server");
+    let _ = engine.stop();
+    let _ = std::fs::remove_dir_all(&dir);
+}

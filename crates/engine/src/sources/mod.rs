@@ -1,28 +1,27 @@
-//! The one source opener: the simulated rig (a virtual arm serving the board protocol on
-//! a pseudo-terminal, the serial reader on the other end, the simulated scanner imaging
-//! the live scene along the same trajectory), the tracking arm on a serial port with the
-//! simulated scanner, a V4L2 capture device (feature `v4l2`) with the arm, and a PLUS
-//! sequence replayed with its config. Each comes with the grid, reconstruction and gate
-//! that suit it, and starts the [`Engine`] on itself. Also the virtual arm alone on a
-//! pseudo-terminal (`echo3d arm-sim`).
+//! The one source opener: the simulated rig, the tracking arm on a serial port with the
+//! simulated scanner, a V4L2 capture device (feature `v4l2`) with the arm, a PLUS
+//! sequence replayed with its config, and an OpenIGTLink server (PlusServer, 3D Slicer).
+//! Each comes with the grid, reconstruction and gate that suit it, and starts the
+//! [`Engine`] on itself. The rig's and the arm's threads live in [`sim`], the
+//! OpenIGTLink source's set-up in `igtl`.
+
+mod igtl;
+pub mod sim;
 
 use std::fmt;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::str::FromStr;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
+use std::sync::Arc;
 use std::time::Duration;
 
-use acquire::{
-    default_sweep, spawn_reader, ArmCalibration, Clock, Faults, Frame, PortOpener, PoseSample, ReaderConfig,
-    ReaderCounters, ReplaySource, ScannerModel, SimScanner, VirtualArm,
-};
-use crossbeam_channel::{bounded, Receiver};
+use acquire::{default_sweep, ArmCalibration, Clock, Frame, ReplaySource, ScannerModel, SimScanner};
 use formats::PlusConfig;
 use geom::{Aabb, Grid, Mat4, Vec3};
 use recon::{Method, MethodKind, ReconParams};
 use render::RenderSettings;
+
+use sim::{read_arm_at, Helpers};
+pub use sim::{start_sim, ArmSim, SimConfig, SimRig};
 
 use crate::{Engine, EngineConfig, EngineError, Sources};
 
@@ -85,6 +84,20 @@ pub enum SourceSpec {
         /// The arm's serial port.
         arm: PathBuf,
     },
+    /// An OpenIGTLink server (PlusServer, 3D Slicer).
+    Igtl(IgtlSpec),
+}
+
+/// Which OpenIGTLink server, and what to take from it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct IgtlSpec {
+    /// `HOST:PORT` (PlusServer's default port is 18944).
+    pub address: String,
+    /// Take IMAGEs of this device only (any when `None`).
+    pub image_device: Option<String>,
+    /// Pose frames by this TRANSFORM (e.g. `ProbeToTracker`, chained with the config's
+    /// ImageToProbe) instead of the IMAGE's own matrix.
+    pub transform: Option<String>,
 }
 
 impl SourceSpec {
@@ -112,10 +125,18 @@ impl FromStr for SourceSpec {
             let (device, arm) = rest.split_once(',').ok_or("v4l2:DEVICE,ARM_SERIAL_PATH")?;
             return Ok(SourceSpec::V4l2 { device: device.into(), arm: arm.into() });
         }
-        if s.starts_with("igtl:") {
-            return Err("igtl: OpenIGTLink sources are not built yet".into());
+        if let Some(address) = s.strip_prefix("igtl:") {
+            let port_ok = address.rsplit_once(':').is_some_and(|(h, p)| !h.is_empty() && p.parse::<u16>().is_ok());
+            if !port_ok {
+                return Err(format!("`{s}`: expected igtl:HOST:PORT, e.g. igtl:localhost:18944"));
+            }
+            return Ok(SourceSpec::Igtl(IgtlSpec {
+                address: address.to_string(),
+                image_device: None,
+                transform: None,
+            }));
         }
-        Err(format!("`{s}`: expected sim, serial:PATH, replay:FILE or v4l2:DEVICE,ARM_PATH"))
+        Err(format!("`{s}`: expected sim, serial:PATH, replay:FILE, v4l2:DEVICE,ARM_PATH or igtl:HOST:PORT"))
     }
 }
 
@@ -126,6 +147,7 @@ impl fmt::Display for SourceSpec {
             SourceSpec::Serial(p) => write!(f, "serial:{}", p.display()),
             SourceSpec::Replay(p) => write!(f, "replay:{}", p.display()),
             SourceSpec::V4l2 { device, arm } => write!(f, "v4l2:{},{}", device.display(), arm.display()),
+            SourceSpec::Igtl(spec) => write!(f, "igtl:{}", spec.address),
         }
     }
 }
@@ -169,6 +191,14 @@ fn all_cores() -> usize {
 pub struct SourceGuard {
     _rig: Option<SimRig>,
     _serial: Option<Helpers>,
+    igtl: Option<Arc<acquire::igtl::IgtlCounters>>,
+}
+
+impl SourceGuard {
+    /// The OpenIGTLink client's counters, for an OpenIGTLink source.
+    pub fn igtl(&self) -> Option<&acquire::igtl::IgtlCounters> {
+        self.igtl.as_deref()
+    }
 }
 
 /// A source opened, with the grid and reconstruction that suit it.
@@ -240,7 +270,7 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
     match spec {
         SourceSpec::Sim => {
             let (sources, rig) = start_sim(&cal, &SimConfig::default(), clock)?;
-            live(sources, SourceGuard { _rig: Some(rig), _serial: None })
+            live(sources, SourceGuard { _rig: Some(rig), ..Default::default() })
         }
         SourceSpec::Serial(path) => {
             let (poses, serial) = read_arm_at(path, &cal, clock)?;
@@ -248,7 +278,7 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
                 SimScanner::new(acquire::scanner::live_scene(), cal.clone(), default_sweep(12.0), clock, scanner);
             live(
                 Sources { frames: Box::new(frames), poses: Some(poses) },
-                SourceGuard { _rig: None, _serial: Some(serial) },
+                SourceGuard { _serial: Some(serial), ..Default::default() },
             )
         }
         SourceSpec::V4l2 { device, arm } => {
@@ -258,7 +288,7 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
                 let frames = acquire::v4l2::V4l2Source::open(&device.to_string_lossy(), 640, 480, clock)?;
                 live(
                     Sources { frames: Box::new(frames), poses: Some(poses) },
-                    SourceGuard { _rig: None, _serial: Some(serial) },
+                    SourceGuard { _serial: Some(serial), ..Default::default() },
                 )
             }
             #[cfg(not(feature = "v4l2"))]
@@ -268,6 +298,18 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
                     "this build has no V4L2 support: build with `--features v4l2` (needs libclang)".into(),
                 ))
             }
+        }
+        SourceSpec::Igtl(spec) => {
+            let o = igtl::open(spec, options, clock)?;
+            Ok(OpenedSource {
+                sources: o.sources,
+                grid: o.grid,
+                recon: live_recon_params(options.method, threads),
+                probe_from_image: o.probe_from_image,
+                gate: Some(LIVE_GATE),
+                clock,
+                guard: SourceGuard { igtl: Some(o.counters), ..Default::default() },
+            })
         }
         SourceSpec::Replay(file) => {
             let cfg_path = options.config.as_deref().ok_or_else(|| {
@@ -345,192 +387,5 @@ pub fn sweep_bounds(cal: &ArmCalibration, scanner: &ScannerModel) -> Aabb {
     Aabb {
         min: Vec3::new(300.0 - half_w, 5.0, cal.plane_height_mm - depth),
         max: Vec3::new(300.0 + half_w, 195.0, cal.plane_height_mm - cal.image.depth_offset_mm),
-    }
-}
-
-/// Helper threads that stop (and are joined) on drop.
-struct Helpers {
-    stop: Arc<AtomicBool>,
-    threads: Vec<JoinHandle<()>>,
-}
-
-impl Drop for Helpers {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        for t in self.threads.drain(..) {
-            let _ = t.join();
-        }
-    }
-}
-
-/// Starts the serial reader thread on `opener` (the one arm-reader setup of every
-/// tracked source); its samples arrive on the receiver.
-fn start_reader(
-    opener: PortOpener,
-    reader: ReaderConfig,
-    cal: &ArmCalibration,
-    clock: Clock,
-    helpers: &mut Helpers,
-) -> Result<(Receiver<PoseSample>, Arc<ReaderCounters>), SourceError> {
-    let (tx, rx) = bounded(POSE_QUEUE);
-    let counters = Arc::new(ReaderCounters::default());
-    let t = spawn_reader(opener, reader, cal.clone(), clock, tx, counters.clone(), helpers.stop.clone())
-        .map_err(io("starting the arm reader"))?;
-    helpers.threads.push(t);
-    Ok((rx, counters))
-}
-
-/// The reader on the arm at `path` (reopened by path after a disconnect).
-fn read_arm_at(
-    path: &Path,
-    cal: &ArmCalibration,
-    clock: Clock,
-) -> Result<(Receiver<PoseSample>, Helpers), SourceError> {
-    let p = path.to_string_lossy().into_owned();
-    let opener: PortOpener = Box::new(move || {
-        serialport::new(&p, 115_200).timeout(Duration::from_millis(2)).open().map_err(std::io::Error::other)
-    });
-    let mut helpers = Helpers { stop: Arc::new(AtomicBool::new(false)), threads: Vec::new() };
-    let (rx, _) = start_reader(opener, ReaderConfig::default(), cal, clock, &mut helpers)?;
-    Ok((rx, helpers))
-}
-
-/// The running arm and reader of the simulated rig (stopped on drop).
-pub struct SimRig {
-    _helpers: Helpers,
-    /// Reader counters.
-    pub reader: Arc<ReaderCounters>,
-    /// What the virtual arm sent.
-    pub arm: Arc<acquire::arm::ArmStats>,
-    /// The scene's ground truth.
-    pub scene: acquire::phantom::Scene,
-}
-
-/// Settings of the simulated rig.
-#[derive(Clone, Copy, Debug)]
-pub struct SimConfig {
-    /// Seconds per back-and-forth sweep.
-    pub sweep_period_secs: f64,
-    /// Scanner.
-    pub scanner: ScannerModel,
-    /// Tracker polling.
-    pub reader: ReaderConfig,
-    /// Injected faults.
-    pub faults: Faults,
-}
-
-impl Default for SimConfig {
-    fn default() -> Self {
-        SimConfig {
-            sweep_period_secs: 12.0,
-            scanner: ScannerModel::default(),
-            reader: ReaderConfig::default(),
-            faults: Faults::default(),
-        }
-    }
-}
-
-/// Starts the virtual arm on a pty pair and the reader on the other side; returns the
-/// engine's sources and the rig.
-pub fn start_sim(cal: &ArmCalibration, config: &SimConfig, clock: Clock) -> Result<(Sources, SimRig), SourceError> {
-    // The sweep starts at its beginning (y = 10 mm) now, so every run images the doll in
-    // the same order; arm and scanner share this trajectory.
-    let base = default_sweep(config.sweep_period_secs);
-    let t0 = clock.now_secs();
-    let trajectory: acquire::Trajectory = Arc::new(move |t: f64| base(t - t0));
-    let mut helpers = Helpers { stop: Arc::new(AtomicBool::new(false)), threads: Vec::new() };
-    let (mut master, slave) = serialport::TTYPort::pair()
-        .map_err(|e| SourceError::Io { what: "creating a pseudo-terminal".into(), source: e.into() })?;
-    serialport::SerialPort::set_timeout(&mut master, Duration::from_millis(5))
-        .map_err(|e| SourceError::Io { what: "setting the pseudo-terminal's timeout".into(), source: e.into() })?;
-    let mut arm = VirtualArm::new(cal.clone(), trajectory.clone(), clock, config.faults);
-    let arm_stats = arm.stats.clone();
-    let s = helpers.stop.clone();
-    let t = std::thread::Builder::new()
-        .name("virtual-arm".into())
-        .spawn(move || {
-            if let Err(e) = arm.serve(&mut master, &s) {
-                // At shutdown the reader closes its end first; that is not worth a warning.
-                if s.load(Ordering::Relaxed) {
-                    tracing::debug!("virtual arm stopped: {e}");
-                } else {
-                    tracing::warn!("virtual arm stopped: {e}");
-                }
-            }
-        })
-        .map_err(io("starting the virtual arm"))?;
-    helpers.threads.push(t);
-    let slot = Arc::new(Mutex::new(Some(slave)));
-    let opener: PortOpener = Box::new(move || {
-        slot.lock()
-            .ok()
-            .and_then(|mut s| s.take())
-            .map(|p| Box::new(p) as Box<dyn serialport::SerialPort>)
-            .ok_or_else(|| std::io::Error::other("the virtual arm's port was closed"))
-    });
-    let (rx, counters) = start_reader(opener, config.reader, cal, clock, &mut helpers)?;
-    let scene = acquire::scanner::live_scene();
-    let scanner = SimScanner::new(scene.clone(), cal.clone(), trajectory, clock, config.scanner);
-    Ok((
-        Sources { frames: Box::new(scanner), poses: Some(rx) },
-        SimRig { _helpers: helpers, reader: counters, arm: arm_stats, scene },
-    ))
-}
-
-/// The virtual arm alone, serving the board protocol on a new pseudo-terminal
-/// (`echo3d arm-sim`), following the default sweep.
-pub struct ArmSim {
-    arm: VirtualArm,
-    master: serialport::TTYPort,
-    // Kept open so the pty stays up while no client is connected.
-    _slave: serialport::TTYPort,
-    name: String,
-    link: Option<PathBuf>,
-}
-
-impl ArmSim {
-    /// Opens the pseudo-terminal; with `link`, makes that path a symbolic link to it
-    /// (replacing what is there) until the arm is dropped.
-    pub fn open(link: Option<&Path>, faults: Faults) -> Result<ArmSim, SourceError> {
-        let pty = |what: &str| {
-            let what = what.to_string();
-            move |e: serialport::Error| SourceError::Io { what, source: e.into() }
-        };
-        let (mut master, slave) = serialport::TTYPort::pair().map_err(pty("creating a pseudo-terminal"))?;
-        serialport::SerialPort::set_timeout(&mut master, Duration::from_millis(5))
-            .map_err(pty("setting the pseudo-terminal's timeout"))?;
-        let name = serialport::SerialPort::name(&slave)
-            .ok_or_else(|| SourceError::Unsupported("the pseudo-terminal has no name".into()))?;
-        if let Some(l) = link {
-            let _ = std::fs::remove_file(l);
-            std::os::unix::fs::symlink(&name, l).map_err(io(format!("linking {} to {name}", l.display())))?;
-        }
-        let arm = VirtualArm::new(ArmCalibration::default_arm(), default_sweep(12.0), Clock::new(), faults);
-        Ok(ArmSim { arm, master, _slave: slave, name, link: link.map(Path::to_path_buf) })
-    }
-
-    /// The pseudo-terminal's path.
-    pub fn name(&self) -> &str {
-        &self.name
-    }
-
-    /// Serves until `seconds` have passed (forever with `None`).
-    pub fn run(&mut self, seconds: Option<f64>) -> Result<(), SourceError> {
-        let stop = AtomicBool::new(false);
-        let t0 = std::time::Instant::now();
-        loop {
-            self.arm.serve_for(&mut self.master, &stop, Duration::from_millis(200)).map_err(io("virtual arm"))?;
-            if seconds.is_some_and(|s| t0.elapsed().as_secs_f64() >= s) {
-                return Ok(());
-            }
-        }
-    }
-}
-
-impl Drop for ArmSim {
-    fn drop(&mut self) {
-        if let Some(l) = &self.link {
-            let _ = std::fs::remove_file(l);
-        }
     }
 }
