@@ -307,3 +307,55 @@ fn settings_are_kept_between_runs_and_home_restores_the_view() {
         "H restores the home view"
     );
 }
+
+/// The app on an OpenIGTLink server (a scripted loopback server): frames arrive posed by
+/// their IMAGE matrix and the left panel shows the connection and its counters.
+#[test]
+fn app_takes_an_openigtlink_stream_and_shows_its_counters() {
+    use std::io::Write;
+
+    use acquire::igtl::wire::{encode, image_content};
+    use acquire::igtl::TestServer;
+
+    let server = TestServer::new().expect("server");
+    let address = server.address.clone();
+    let script = std::thread::Builder::new()
+        .name("igtl-gui-server".into())
+        .spawn(move || {
+            let mut c = server.accept().expect("client");
+            for k in 0..30 {
+                let pose = geom::Mat4::from_axes(
+                    geom::Vec3::new(0.5, 0.0, 0.0),
+                    geom::Vec3::new(0.0, 0.5, 0.0),
+                    geom::Vec3::new(0.0, 0.0, 1.0),
+                    geom::Vec3::new(0.0, 0.0, 2.0 * k as f64),
+                );
+                let px: Vec<u8> = (0..64 * 48).map(|i| ((i + k * 7) % 200 + 50) as u8).collect();
+                if c.write_all(&encode(
+                    "IMAGE",
+                    "Image_Reference",
+                    5.0 + k as f64 / 30.0,
+                    &image_content(64, 48, &px, &pose),
+                ))
+                .is_err()
+                {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(33));
+            }
+            std::thread::sleep(Duration::from_secs(20));
+        })
+        .expect("thread");
+    let mut h = sim_app([1100.0, 800.0]);
+    let ctx = h.ctx.clone();
+    let spec = format!("igtl:{address}").parse::<SourceSpec>().expect("spec");
+    h.state_mut().open_source(&ctx, spec, None);
+    assert!(wait_until(&mut h, 60.0, |a| a.output().metrics.inserted >= 10), "frames from the server reach the volume");
+    let f = h.state().output().frame.clone().expect("the live frame");
+    assert_eq!((f.width, f.height), (64, 48));
+    h.run_steps(2);
+    h.get_by_label("OpenIGTLink");
+    assert!(h.query_by_label_contains("connected,").is_some(), "the connection state and counters");
+    drop(h);
+    let _ = script.join();
+}

@@ -89,9 +89,21 @@ impl EchoApp {
                 ui.separator();
                 ui.label("OpenIGTLink server (PlusServer, 3D Slicer), HOST:PORT:");
                 ui.text_edit_singleline(&mut self.igtl_address);
+                let hints =
+                    ["image device (any)", "pose TRANSFORM (the IMAGE's matrix)", "PLUS config for the TRANSFORM"];
+                for (field, hint) in self.igtl_fields.iter_mut().zip(hints) {
+                    ui.add(egui::TextEdit::singleline(field).hint_text(hint));
+                }
                 if ui.add_enabled(!self.igtl_address.is_empty(), egui::Button::new("Connect to server")).clicked() {
                     match format!("igtl:{}", self.igtl_address).parse::<SourceSpec>() {
-                        Ok(spec) => self.open(&ctx, spec, None),
+                        Ok(SourceSpec::Igtl(mut spec)) => {
+                            let some = |s: &String| (!s.trim().is_empty()).then(|| s.trim().to_string());
+                            spec.image_device = some(&self.igtl_fields[0]);
+                            spec.transform = some(&self.igtl_fields[1]);
+                            let config = some(&self.igtl_fields[2]).map(std::path::PathBuf::from);
+                            self.open(&ctx, SourceSpec::Igtl(spec), config);
+                        }
+                        Ok(_) => {}
                         Err(e) => self.message = Some((e, true)),
                     }
                     ui.close();

@@ -89,6 +89,9 @@ pub struct EchoApp {
     snapshot: Option<(PathBuf, Receiver<VolumeSnapshot>)>,
     serial_path: String,
     igtl_address: String,
+    /// OpenIGTLink image device, transform device and config (for the transform's
+    /// calibration), as typed in the Source menu; empty = not used.
+    igtl_fields: [String; 3],
     serial_ports: Option<Vec<String>>,
     rate: VecDeque<(Instant, u64, u64)>,
     screenshot: Option<Screenshot>,
@@ -153,6 +156,7 @@ impl EchoApp {
             snapshot: None,
             serial_path: String::new(),
             igtl_address: "localhost:18944".into(),
+            igtl_fields: Default::default(),
             serial_ports: None,
             rate: VecDeque::new(),
             screenshot: None,
