@@ -126,3 +126,45 @@ fn replay_takes_every_frame_of_a_slow_sweep() {
     let n = |k: &str| s[k].as_u64().unwrap_or(u64::MAX);
     assert_eq!(n("inserted") + n("rejected"), n("frames"), "{s}");
 }
+
+/// Replay of a sequence whose time stamps include `inf` and a jump to 1e12 s: those frames
+/// are rejected and counted, the rest are inserted, and the run ends (it used to panic the
+/// frame-source thread, then hang or exit 0 with a few frames).
+#[test]
+fn replay_with_bad_time_stamps_rejects_those_frames_and_finishes() {
+    let seq = echo3d::data::plus_file("SpinePhantomFreehand.igs.mha").expect("data");
+    let cfg = echo3d::data::plus_file("SpinePhantom_NN_MEAN.xml").expect("data");
+    let bytes = std::fs::read(&seq).expect("read");
+    let split = bytes.windows(24).position(|w| w == b"ElementDataFile = LOCAL\n").expect("header end") + 24;
+    let header = String::from_utf8_lossy(&bytes[..split]).into_owned();
+    let mut edited = String::new();
+    for line in header.lines() {
+        match line.split_once(" = ") {
+            Some(("Seq_Frame0005_Timestamp", _)) => edited += "Seq_Frame0005_Timestamp = inf\n",
+            Some(("Seq_Frame0009_Timestamp", _)) => edited += "Seq_Frame0009_Timestamp = 1e12\n",
+            _ => {
+                edited += line;
+                edited += "\n";
+            }
+        }
+    }
+    let mut out = edited.into_bytes();
+    out.extend_from_slice(&bytes[split..]);
+    let path = std::env::temp_dir().join(format!("echo3d-bad-stamps-{}.igs.mha", std::process::id()));
+    std::fs::write(&path, out).expect("write");
+    let run = echo3d()
+        .args(["acquire", "--source"])
+        .arg(format!("replay:{}", path.display()))
+        .arg("--config")
+        .arg(&cfg)
+        .args(["--max-speed", "--frames", "21", "--seconds", "60", "--width", "48", "--height", "32", "--json"])
+        .output()
+        .expect("run");
+    let _ = std::fs::remove_file(&path);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let s = summary(&run.stdout);
+    assert_eq!(s["frames"], 21, "{s}");
+    assert_eq!(s["rejected"], 2, "the two bad stamps: {s}");
+    assert_eq!(s["inserted"], 19, "{s}");
+    assert!(s["elapsed_s"].as_f64().is_some_and(|t| t < 30.0), "it finishes: {s}");
+}

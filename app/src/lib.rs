@@ -128,7 +128,7 @@ pub enum Command {
         #[arg(long)]
         frames: Option<u64>,
         /// Stop after this many seconds.
-        #[arg(long)]
+        #[arg(long, value_parser = parse_seconds)]
         seconds: Option<f64>,
         /// Reconstruction method (nn, linear, octahedral, backward; default: backward for
         /// live sources, the config's for a replay).
@@ -156,11 +156,11 @@ pub enum Command {
         #[arg(long)]
         link: Option<PathBuf>,
         /// Stop after this many seconds (default: run until interrupted).
-        #[arg(long)]
+        #[arg(long, value_parser = parse_seconds)]
         seconds: Option<f64>,
-        /// Inject this many garbage bytes before every reply.
-        #[arg(long, default_value_t = 0)]
-        garbage: usize,
+        /// Inject this many garbage bytes before every reply (at most 65536).
+        #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=65_536))]
+        garbage: u32,
         /// Corrupt the checksum of every N-th sample.
         #[arg(long, default_value_t = 0)]
         bad_checksum_every: u64,
@@ -182,6 +182,19 @@ pub enum Command {
         #[arg(long)]
         only: Option<String>,
     },
+}
+
+/// Largest `--seconds` accepted (a year).
+const MAX_SECONDS: f64 = 365.0 * 24.0 * 3600.0;
+
+/// `--seconds`: a finite, positive duration of at most a year.
+fn parse_seconds(s: &str) -> Result<f64, String> {
+    let v: f64 = s.trim().parse().map_err(|_| format!("`{s}` is not a number of seconds"))?;
+    if v.is_finite() && v > 0.0 && v <= MAX_SECONDS {
+        Ok(v)
+    } else {
+        Err(format!("`{s}`: seconds must be positive, finite and at most {MAX_SECONDS}"))
+    }
 }
 
 /// OpenIGTLink flags (for `--source igtl:HOST:PORT`).
@@ -294,7 +307,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Command::ArmSim { link, seconds, garbage, bad_checksum_every, drop_every }) => live::arm_sim(
             link.as_deref(),
             seconds,
-            acquire::Faults { garbage_bytes_per_reply: garbage, bad_checksum_every, drop_every },
+            acquire::Faults { garbage_bytes_per_reply: garbage as usize, bad_checksum_every, drop_every },
         ),
         Some(Command::Bench { name, json, min_secs, only }) => match name.as_str() {
             "recon" => bench::recon(json, min_secs),

@@ -28,7 +28,7 @@ pub struct AcquireOptions<'a> {
 /// `echo3d acquire`.
 pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
     let opened = sources::open(&o.source, &o.open)?;
-    let render = o.view.settings(&opened.grid)?;
+    let render = o.view.settings_within_budget(&opened.grid, true)?;
     let vol_dims = opened.grid.dims;
     let (engine, guard) = opened.start(render, Box::new(|| {}))?;
     if o.overlay {
@@ -38,7 +38,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
     engine.wait(o.frames, o.seconds);
     let (out, result) = engine.stop();
     let m = out.metrics;
-    let records = result.map(|r| r.records).unwrap_or_default();
+    let records = result.as_ref().map(|r| r.records.clone()).unwrap_or_default();
     let mut lat: Vec<f64> = records.iter().flat_map(|r| r.latency_ms.iter().copied()).collect();
     lat.sort_by(f64::total_cmp);
     if o.json {
@@ -75,6 +75,8 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
             percentile(&lat, 0.99)
         );
     }
+    // A pipeline thread that died fails the run (after the summary of what it did).
+    result?;
     Ok(())
 }
 
@@ -82,12 +84,17 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
 /// until interrupted (or for `seconds`), following the default sweep.
 pub fn arm_sim(link: Option<&std::path::Path>, seconds: Option<f64>, faults: acquire::Faults) -> anyhow::Result<()> {
     let mut arm = ArmSim::open(link, faults)?;
+    // SIGINT / SIGTERM end the loop, so the link is removed on the way out.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, stop.clone())?;
+    }
     println!(
         "virtual arm on {}{}",
         arm.name(),
         link.map(|l| format!(" (linked as {})", l.display())).unwrap_or_default()
     );
-    arm.run(seconds)?;
+    arm.run(seconds, &stop)?;
     Ok(())
 }
 

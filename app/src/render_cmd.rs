@@ -79,6 +79,14 @@ impl ViewArgs {
         <Only as clap::Parser>::parse_from(["echo3d"]).view
     }
 
+    /// [`settings`](Self::settings), checked against the memory budget for the
+    /// incremental renderer (`cached`, with its ray cache) or the direct full render.
+    pub fn settings_within_budget(&self, grid: &Grid, cached: bool) -> anyhow::Result<RenderSettings> {
+        let s = self.settings(grid)?;
+        render::budget::check_budget(&s, grid, cached)?;
+        Ok(s)
+    }
+
     /// The render settings for a volume on `grid` (the default camera frames it).
     pub fn settings(&self, grid: &Grid) -> anyhow::Result<RenderSettings> {
         if self.width == 0 || self.height == 0 || self.width > 8192 || self.height > 8192 {
@@ -103,8 +111,18 @@ impl ViewArgs {
         if let Some(u) = self.up {
             camera.up = u;
         }
-        if (camera.target - camera.eye).length() < 1e-9 {
+        let forward = camera.target - camera.eye;
+        if forward.length() < 1e-9 {
             bail!("--eye and --target coincide");
+        }
+        if !camera.up.is_finite() || camera.up.length() < 1e-9 {
+            bail!("--up must be a non-zero vector, got {:?}", camera.up.to_array());
+        }
+        if forward.normalized().cross(camera.up.normalized()).length() < 1e-6 {
+            bail!(
+                "--up {:?} is parallel to the view direction (eye to target): the picture's rotation is undefined",
+                camera.up.to_array()
+            );
         }
         camera.projection = match self.ortho_height {
             Some(h) if h > 0.0 => Projection::Orthographic { height_mm: h },
@@ -132,9 +150,26 @@ impl ViewArgs {
 
 /// Writes an image (row 0 at the top, black background) as PNG.
 pub fn write_png(path: &Path, width: usize, height: usize, pixels: &[Rgba]) -> anyhow::Result<()> {
+    check_png_output(path)?;
     let rgb: Vec<u8> = pixels.iter().flat_map(|p| render::composite::to_rgba8(*p)[..3].to_vec()).collect();
-    image::save_buffer(path, &rgb, width as u32, height as u32, image::ColorType::Rgb8)
-        .with_context(|| format!("writing {}", path.display()))
+    let mut png = Vec::new();
+    image::ImageEncoder::write_image(
+        image::codecs::png::PngEncoder::new(&mut png),
+        &rgb,
+        width as u32,
+        height as u32,
+        image::ExtendedColorType::Rgb8,
+    )
+    .with_context(|| format!("encoding {}", path.display()))?;
+    Ok(formats::write_file_safely(path, &png)?)
+}
+
+/// Checks, before any work, that `path` can take a PNG: a `.png` name, a writable place.
+pub fn check_png_output(path: &Path) -> anyhow::Result<()> {
+    if !path.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
+        bail!("{}: the image is written as PNG; give a name ending in .png", path.display());
+    }
+    Ok(formats::check_output(path)?)
 }
 
 /// A volume file's samples as the renderer needs them.
@@ -201,9 +236,11 @@ fn settings_json(s: &RenderSettings) -> serde_json::Value {
 
 /// `echo3d render`.
 pub fn render_file(volume: &Path, out: &Path, view: &ViewArgs, repeat: usize, json: bool) -> anyhow::Result<()> {
+    check_png_output(out)?;
+    formats::check_not_input(out, &[volume])?;
     let vol = LoadedVolume::read(volume)?;
     let v = vol.view();
-    let settings = view.settings(&v.grid)?;
+    let settings = view.settings_within_budget(&v.grid, false)?;
     let mut times = Vec::new();
     let mut img = Vec::new();
     for _ in 0..repeat.max(1) {
@@ -261,7 +298,7 @@ pub fn replay(o: &ReplayOptions<'_>) -> anyhow::Result<()> {
     }
     let grid = plus::output_grid(&config, seq.width, seq.height, &poses)?;
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    let settings = o.view.settings(&grid)?;
+    let settings = o.view.settings_within_budget(&grid, true)?;
     let mut core =
         Incremental::new(Reconstructor::new(grid, plus::recon_params(&config, o.method, threads))?, settings);
     let t0 = Instant::now();

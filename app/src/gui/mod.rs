@@ -244,7 +244,7 @@ impl EchoApp {
             let wake = repaint.clone();
             let started = (|| -> Started {
                 let opened = engine::sources::open(&source, &options)?;
-                let render = view.settings(&opened.grid)?;
+                let render = view.settings_within_budget(&opened.grid, true)?;
                 Ok(opened.start(render, Box::new(move || wake.request_repaint()))?)
             })();
             let _ = tx.send(started);

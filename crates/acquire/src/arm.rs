@@ -199,7 +199,9 @@ pub fn default_sweep(period_secs: f64) -> Trajectory {
 
 /// Sleeps in small steps until `stop` or `d` passes.
 pub fn sleep_unless(stop: &AtomicBool, d: Duration) {
-    let end = Instant::now() + d;
+    // A duration past what an Instant can hold sleeps until `stop`.
+    let now = Instant::now();
+    let end = now.checked_add(d).unwrap_or_else(|| now + Duration::from_secs(365 * 24 * 3600));
     while !stop.load(Ordering::Relaxed) && Instant::now() < end {
         std::thread::sleep(Duration::from_millis(1).min(end.saturating_duration_since(Instant::now())));
     }

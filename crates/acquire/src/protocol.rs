@@ -231,3 +231,30 @@ mod tests {
         assert!(lines.last().is_some_and(|l| l.len() <= MAX_LINE));
     }
 }
+
+#[cfg(test)]
+mod fuzz_tests {
+    use super::*;
+
+    proptest::proptest! {
+        /// The board protocol on arbitrary bytes: the splitter yields bounded lines and the
+        /// parser an error or a message, never a panic.
+        #[test]
+        fn arbitrary_serial_bytes_never_panic(chunks in proptest::collection::vec(proptest::collection::vec(proptest::num::u8::ANY, 0..120), 0..8)) {
+            let mut split = LineSplitter::default();
+            for c in &chunks {
+                split.feed(c, |line| {
+                    let _ = parse_message(line);
+                });
+            }
+        }
+
+        /// Lines that look like frames, with any fields.
+        #[test]
+        fn frame_like_lines_never_panic(body in "[SIE$*,0-9A-Fa-z.-]{0,90}") {
+            let _ = parse_message(&body);
+            let cs = body.bytes().fold(0u8, |a, b| a ^ b);
+            let _ = parse_message(&format!("${body}*{cs:02X}"));
+        }
+    }
+}

@@ -107,7 +107,7 @@ impl FrameSource for SimScanner {
     fn next_frame(&mut self, stop: &AtomicBool) -> Option<Frame> {
         let now = self.clock.now_secs();
         if self.next_secs > now {
-            sleep_unless(stop, Duration::from_secs_f64(self.next_secs - now));
+            sleep_unless(stop, Duration::try_from_secs_f64(self.next_secs - now).unwrap_or_default());
         }
         if stop.load(Ordering::Relaxed) {
             return None;
@@ -155,7 +155,8 @@ impl FrameSource for ReplaySource {
         if self.realtime {
             let due = f.time_secs + offset;
             if due > now {
-                sleep_unless(stop, Duration::from_secs_f64(due - now));
+                // Recorded times are checked where a replay is built; never panic here.
+                sleep_unless(stop, Duration::try_from_secs_f64(due - now).unwrap_or_default());
             }
         }
         if stop.load(Ordering::Relaxed) {

@@ -53,13 +53,34 @@ pub struct Engine {
     stop: Arc<AtomicBool>,
     commands: Sender<Command>,
     output: Arc<Mutex<Output>>,
-    threads: Vec<JoinHandle<()>>,
+    threads: Vec<(&'static str, JoinHandle<()>)>,
     worker: Option<JoinHandle<WorkerResult>>,
     shared: Arc<Shared>,
 }
 
-fn spawn(name: &'static str, f: impl FnOnce() + Send + 'static) -> Result<JoinHandle<()>, EngineError> {
-    std::thread::Builder::new().name(name.into()).spawn(f).map_err(|source| EngineError::Thread { name, source })
+fn spawn(name: &'static str, f: impl FnOnce() + Send + 'static) -> Result<(&'static str, JoinHandle<()>), EngineError> {
+    let t = std::thread::Builder::new()
+        .name(name.into())
+        .spawn(f)
+        .map_err(|source| EngineError::Thread { name, source })?;
+    Ok((name, t))
+}
+
+/// Sets its flag when dropped (also while a panic unwinds).
+struct Finished<'a>(&'a AtomicBool);
+
+impl Drop for Finished<'_> {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
+/// A panic's message.
+fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "(no message)".into())
 }
 
 impl Engine {
@@ -95,6 +116,8 @@ impl Engine {
         let (s, sh) = (stop.clone(), shared.clone());
         let mut frames = sources.frames;
         threads.push(spawn("frame-source", move || {
+            // Set even when the source panics, so nobody waits for frames that never come.
+            let _finished = Finished(&sh.source_finished);
             let waits = frames.can_wait();
             while let Some(f) = frames.next_frame(&s) {
                 sh.acquired.fetch_add(1, Ordering::Relaxed);
@@ -117,7 +140,6 @@ impl Engine {
                     }
                 }
             }
-            sh.source_finished.store(true, Ordering::Relaxed);
         })?);
 
         let (s, sh) = (stop.clone(), shared.clone());
@@ -195,20 +217,34 @@ impl Engine {
 
     /// Stops every thread (the worker first finishes every accepted frame) and returns
     /// the final output and what the worker leaves.
-    pub fn stop(mut self) -> (Output, Option<WorkerResult>) {
+    /// A thread that died (panicked) is an error naming it and its panic message.
+    pub fn stop(mut self) -> (Output, Result<WorkerResult, EngineError>) {
         self.stop.store(true, Ordering::Relaxed);
-        for t in self.threads.drain(..) {
-            let _ = t.join();
+        let mut died = None;
+        for (name, t) in self.threads.drain(..) {
+            if let Err(p) = t.join() {
+                let message = panic_message(p.as_ref());
+                tracing::error!("thread {name} died: {message}");
+                died.get_or_insert(EngineError::Died { name, message });
+            }
         }
-        let recon = self.worker.take().and_then(|w| w.join().ok());
-        (self.output(), recon)
+        let worker = match self.worker.take().map(JoinHandle::join) {
+            Some(Ok(r)) => Ok(r),
+            Some(Err(p)) => Err(EngineError::Died { name: "worker", message: panic_message(p.as_ref()) }),
+            None => Err(EngineError::Died { name: "worker", message: "already stopped".into() }),
+        };
+        let result = match died {
+            Some(e) => Err(e),
+            None => worker,
+        };
+        (self.output(), result)
     }
 }
 
 impl Drop for Engine {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
-        for t in self.threads.drain(..) {
+        for (_, t) in self.threads.drain(..) {
             let _ = t.join();
         }
         if let Some(w) = self.worker.take() {

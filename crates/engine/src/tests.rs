@@ -352,3 +352,43 @@ fn igtl_source_poses_frames_by_the_named_transform_and_the_configs_calibration()
     let _ = engine.stop();
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A frame source that panics on its third frame.
+struct PanickingSource(u64);
+
+impl acquire::FrameSource for PanickingSource {
+    fn next_frame(&mut self, _stop: &std::sync::atomic::AtomicBool) -> Option<acquire::Frame> {
+        self.0 += 1;
+        assert!(self.0 < 3, "a source that breaks");
+        Some(acquire::Frame {
+            number: self.0,
+            time_secs: self.0 as f64 * 0.03,
+            width: 8,
+            height: 8,
+            pixels: vec![100; 64],
+            reference_from_image: Some(geom::Mat4::translation(Vec3::new(300.0, 50.0 + self.0 as f64, 100.0))),
+        })
+    }
+}
+
+/// A pipeline thread that dies ends the wait at once and is reported by `stop` as an
+/// error naming the thread (it used to look like a source that ended, or hang).
+#[test]
+fn a_dying_frame_source_is_reported_not_waited_for() {
+    let cal = small_arm();
+    let scanner = ScannerModel { fps: 25.0, height: 90, ..ScannerModel::default() };
+    let sources = Sources { frames: Box::new(PanickingSource(0)), poses: None };
+    let engine =
+        Engine::start(config(&cal, &scanner, Duration::ZERO), sources, Clock::new(), Box::new(|| {})).expect("engine");
+    let t0 = Instant::now();
+    engine.wait(Some(1000), Some(60.0));
+    assert!(t0.elapsed() < Duration::from_secs(20), "the wait ends when the source dies");
+    let (_, result) = engine.stop();
+    match result {
+        Err(EngineError::Died { name, message }) => {
+            assert_eq!(name, "frame-source");
+            assert!(message.contains("a source that breaks"), "{message}");
+        }
+        other => panic!("expected the frame source's death, got {:?}", other.map(|r| r.records.len())),
+    }
+}

@@ -21,6 +21,14 @@ pub enum EngineError {
     /// The reconstruction grid or parameters are bad.
     #[error(transparent)]
     Recon(#[from] recon::ReconError),
+    /// A thread of the pipeline died (panicked); what it had done is lost.
+    #[error("thread {name} died: {message}")]
+    Died {
+        /// Thread name.
+        name: &'static str,
+        /// Its panic message.
+        message: String,
+    },
     /// A thread could not be started.
     #[error("starting thread {name}: {source}")]
     Thread {

@@ -142,6 +142,12 @@ impl Default for VolumeReconstructionConfig {
     }
 }
 
+/// Largest clip-rectangle coordinate accepted, pixels (frames are at most 65535 wide).
+pub const MAX_CLIP_PX: i64 = 65_535;
+
+/// Largest hole-filling kernel accepted, voxels per side.
+pub const MAX_HOLE_FILL_SIZE: usize = 63;
+
 /// What a PLUS config says about reconstruction.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PlusConfig {
@@ -224,8 +230,20 @@ fn parse_volume_reconstruction(
             "OutputExtent" => c.output_extent = Some(p.ints::<6>(k, v)?),
             "ReferenceCoordinateFrame" => c.reference_frame = v.to_string(),
             "ImageCoordinateFrame" => c.image_frame = v.to_string(),
-            "ClipRectangleOrigin" => c.clip_rectangle_origin = p.ints::<2>(k, v)?,
-            "ClipRectangleSize" => c.clip_rectangle_size = p.ints::<2>(k, v)?,
+            "ClipRectangleOrigin" => {
+                c.clip_rectangle_origin = p.ints::<2>(k, v)?;
+                if c.clip_rectangle_origin.iter().any(|&o| !(0..=MAX_CLIP_PX).contains(&o)) {
+                    return Err(p.err(k, v, &format!("origin must be 0..{MAX_CLIP_PX} pixels")));
+                }
+            }
+            "ClipRectangleSize" => {
+                // "0 0" is PLUS's "no clipping"; anything else is a real rectangle.
+                c.clip_rectangle_size = p.ints::<2>(k, v)?;
+                let s = c.clip_rectangle_size;
+                if s != [0, 0] && s.iter().any(|&n| !(1..=MAX_CLIP_PX).contains(&n)) {
+                    return Err(p.err(k, v, &format!("size must be 1..{MAX_CLIP_PX} pixels (or \"0 0\" for none)")));
+                }
+            }
             "FanAnglesDeg" => c.fan_angles_deg = p.floats::<2>(k, v)?,
             "FanAngles" => warnings.push(format!(
                 "deprecated FanAngles=\"{v}\" is ignored (PLUS resets it from FanAnglesDeg); use FanAnglesDeg"
@@ -363,6 +381,10 @@ fn parse_hole_filling_element(
                 if e.size.is_multiple_of(2) {
                     return Err(p.err(k, v, "size must be odd"));
                 }
+                // The kernel costs size^3 per hole voxel: beyond this it runs for hours.
+                if e.size > MAX_HOLE_FILL_SIZE {
+                    return Err(p.err(k, v, &format!("size must be at most {MAX_HOLE_FILL_SIZE} voxels")));
+                }
             }
             "Stdev" => e.stdev = p.float(k, v)?,
             "MinimumKnownVoxelsRatio" => e.minimum_known_voxels_ratio = p.float(k, v)?,
@@ -443,6 +465,9 @@ impl PlusConfig {
         }
         if !saw_root {
             return Err(xml_err(path, None, "no XML element found"));
+        }
+        if let Some(open) = stack.last() {
+            return Err(xml_err(path, None, format!("the file ends inside <{open}>: the XML is truncated")));
         }
         if cfg.volume_reconstruction.fill_holes && cfg.volume_reconstruction.hole_filling.is_empty() {
             cfg.warnings.push("FillHoles=ON but no <HoleFillingElement>: no hole is filled".into());

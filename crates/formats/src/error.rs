@@ -6,12 +6,14 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum FormatError {
     /// The operating system refused a read or write.
-    #[error("{path}: {source}")]
+    // The OS error is part of the message, not a `source()`: a chain printer would say it
+    // twice otherwise.
+    #[error("{path}: {error}")]
     Io {
         /// The file.
         path: PathBuf,
         /// The underlying error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// A header field is missing or has a bad value.
     #[error("{path}: line {line}: field `{field}`: {message}")]
@@ -31,6 +33,15 @@ pub enum FormatError {
         /// The file.
         path: PathBuf,
         /// What is wrong.
+        message: String,
+    },
+    /// An output path that must not be written (a directory, a special file, a link, an
+    /// input, an unknown extension).
+    #[error("{path}: {message}")]
+    Output {
+        /// The path.
+        path: PathBuf,
+        /// Why not.
         message: String,
     },
     /// A configuration file is not well-formed XML or an element is malformed.
@@ -53,7 +64,7 @@ impl FormatError {
         FormatError::Data { path: path.to_path_buf(), message: message.into() }
     }
     pub(crate) fn io(path: &std::path::Path, source: std::io::Error) -> Self {
-        FormatError::Io { path: path.to_path_buf(), source }
+        FormatError::Io { path: path.to_path_buf(), error: source }
     }
 }
 
@@ -62,12 +73,63 @@ pub(crate) fn read_file(path: &std::path::Path) -> Result<Vec<u8>, FormatError> 
     std::fs::read(path).map_err(|e| FormatError::io(path, e))
 }
 
-/// Writes a whole file through a temporary sibling and a rename, so an interrupted write
-/// never leaves a truncated file where a good one was.
-pub(crate) fn write_file_atomic(path: &std::path::Path, bytes: &[u8]) -> Result<(), FormatError> {
+/// Checks that `path` may be written: a new path in an existing folder, or a regular
+/// file (never a directory, a symbolic link, a FIFO or a device, which a rename would
+/// replace with a regular file).
+pub fn check_output(path: &std::path::Path) -> Result<(), FormatError> {
+    let refuse = |message: &str| Err(FormatError::Output { path: path.to_path_buf(), message: message.into() });
+    match std::fs::symlink_metadata(path) {
+        Ok(m) if m.file_type().is_symlink() => {
+            refuse("is a symbolic link; refusing to replace it (write to its target)")
+        }
+        Ok(m) if m.is_dir() => refuse("is a directory; give a file name"),
+        Ok(m) if !m.is_file() => refuse("is not a regular file (a FIFO, socket or device); refusing to replace it"),
+        Ok(_) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            let parent = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+            if parent.is_dir() {
+                Ok(())
+            } else {
+                refuse(&format!("its folder {} does not exist", parent.display()))
+            }
+        }
+        Err(e) => Err(FormatError::io(path, e)),
+    }
+}
+
+/// Refuses `out` when it is one of `inputs` (the same file, by any path).
+pub fn check_not_input(out: &std::path::Path, inputs: &[&std::path::Path]) -> Result<(), FormatError> {
+    let canonical = |p: &std::path::Path| {
+        std::fs::canonicalize(p).ok().or_else(|| {
+            let parent = p.parent().filter(|q| !q.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+            Some(std::fs::canonicalize(parent).ok()?.join(p.file_name()?))
+        })
+    };
+    let o = canonical(out);
+    for i in inputs {
+        if o.is_some() && o == canonical(i) {
+            return Err(FormatError::Output {
+                path: out.to_path_buf(),
+                message: "is an input of this command; refusing to overwrite it".into(),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Writes a whole file through a temporary file in the target's folder and a rename, so
+/// an interrupted write never leaves a truncated file where a good one was; the target
+/// must pass [`check_output`], and the temporary file is removed on every error.
+pub fn write_file_safely(path: &std::path::Path, bytes: &[u8]) -> Result<(), FormatError> {
+    check_output(path)?;
     let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".partial");
+    tmp.push(format!(".partial-{}", std::process::id()));
     let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).map_err(|e| FormatError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| FormatError::io(path, e))
+    let written = std::fs::write(&tmp, bytes)
+        .map_err(|e| FormatError::io(&tmp, e))
+        .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| FormatError::io(path, e)));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
 }

@@ -14,11 +14,14 @@ mod nrrd;
 mod sequence;
 mod transforms;
 
+#[cfg(test)]
+mod regressions;
+
 pub use config::{
     CompoundingMode, HoleFillingElement, HoleFillingType, Interpolation, Optimization, PlusConfig,
     VolumeReconstructionConfig,
 };
-pub use error::FormatError;
+pub use error::{check_not_input, check_output, write_file_safely, FormatError};
 pub use image::{ElementType, RawImage};
 pub use metaimage::{read_metaimage, read_metaimage_bytes, write_metaimage, MetaWriteOptions};
 pub use nrrd::{read_nrrd, read_nrrd_bytes, write_nrrd};
@@ -37,12 +40,18 @@ pub fn read_image(path: &std::path::Path) -> Result<RawImage, FormatError> {
     }
 }
 
-/// Writes a volume or image as `.mha`/`.mhd` or `.nrrd` by extension (compressed).
+/// Writes a volume or image as `.mha`/`.mhd` or `.nrrd` by extension (compressed); any
+/// other extension is an error (it would not be what its name says).
 pub fn write_image(path: &std::path::Path, image: &RawImage) -> Result<(), FormatError> {
     let name = path.to_string_lossy().to_ascii_lowercase();
     if name.ends_with(".nrrd") {
         write_nrrd(path, image, true)
-    } else {
+    } else if name.ends_with(".mha") || name.ends_with(".mhd") {
         write_metaimage(path, image, &MetaWriteOptions { compress: true })
+    } else {
+        Err(FormatError::Output {
+            path: path.to_path_buf(),
+            message: "unknown volume format: the name must end in .mha, .mhd or .nrrd".into(),
+        })
     }
 }

@@ -5,7 +5,7 @@
 use std::io::Read;
 use std::path::Path;
 
-use crate::error::{read_file, write_file_atomic, FormatError};
+use crate::error::{read_file, write_file_safely, FormatError};
 use crate::image::{ElementType, RawImage};
 
 /// One `Key = Value` header line.
@@ -88,7 +88,12 @@ pub(crate) fn inflate(path: &Path, compressed: &[u8], expected: usize) -> Result
     if out.len() < expected {
         return Err(FormatError::data(path, format!("decompressed {} bytes, header promises {expected}", out.len())));
     }
-    out.truncate(expected);
+    if out.len() > expected {
+        return Err(FormatError::data(
+            path,
+            format!("the data decompress to more than the {expected} bytes the header's sizes promise"),
+        ));
+    }
     Ok(out)
 }
 
@@ -192,6 +197,8 @@ pub fn read_metaimage_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, Forma
     let expected = image
         .expected_bytes()
         .ok_or_else(|| FormatError::field(path, dims_h.line, "DimSize", "image size overflows"))?;
+    geom::check_budget("the data DimSize promises", expected as u64)
+        .map_err(|e| FormatError::field(path, dims_h.line, "DimSize", e.to_string()))?;
     let df = get("ElementDataFile").ok_or_else(|| FormatError::field(path, 0, "ElementDataFile", "missing"))?;
     let detached;
     let payload: &[u8] = if df.value == "LOCAL" {
@@ -222,7 +229,7 @@ pub fn read_metaimage_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, Forma
         };
         inflate(path, payload, expected)?
     } else {
-        if payload.len() < expected {
+        if payload.len() != expected {
             return Err(FormatError::data(
                 path,
                 format!(
@@ -231,7 +238,7 @@ pub fn read_metaimage_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, Forma
                 ),
             ));
         }
-        payload[..expected].to_vec()
+        payload.to_vec()
     };
     std::mem::swap(&mut image.data, &mut data);
     if msb {
@@ -294,14 +301,14 @@ pub fn write_metaimage(path: &Path, image: &RawImage, opts: &MetaWriteOptions) -
         let ext = if opts.compress { "zraw" } else { "raw" };
         let data_path = path.with_extension(ext);
         let name = data_path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        write_file_atomic(&data_path, &payload)?;
+        write_file_safely(&data_path, &payload)?;
         header += &format!("ElementDataFile = {name}\n");
-        write_file_atomic(path, header.as_bytes())
+        write_file_safely(path, header.as_bytes())
     } else {
         header += "ElementDataFile = LOCAL\n";
         let mut bytes = header.into_bytes();
         bytes.extend_from_slice(&payload);
-        write_file_atomic(path, &bytes)
+        write_file_safely(path, &bytes)
     }
 }
 

@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use crate::error::{read_file, write_file_atomic, FormatError};
+use crate::error::{read_file, write_file_safely, FormatError};
 use crate::image::{ElementType, RawImage};
 use crate::metaimage::inflate;
 
@@ -142,6 +142,8 @@ pub fn read_nrrd_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, FormatErro
     image.fields = kv;
     let expected =
         image.expected_bytes().ok_or_else(|| FormatError::field(path, sl, "sizes", "image size overflows"))?;
+    geom::check_budget("the data its sizes promise", expected as u64)
+        .map_err(|e| FormatError::field(path, sl, "sizes", e.to_string()))?;
     let detached;
     let payload: &[u8] = match get("data file").or_else(|| get("datafile")) {
         Some((_, f)) => {
@@ -158,13 +160,13 @@ pub fn read_nrrd_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, FormatErro
     let encoding = get("encoding").map(|(_, v)| v).unwrap_or("raw");
     let data = match encoding {
         "raw" => {
-            if payload.len() < expected {
+            if payload.len() != expected {
                 return Err(FormatError::data(
                     path,
-                    format!("{} bytes of data, header promises {expected}", payload.len()),
+                    format!("{} bytes of data, header (sizes x type) promises {expected}", payload.len()),
                 ));
             }
-            payload[payload.len() - expected..].to_vec()
+            payload.to_vec()
         }
         "gzip" | "gz" => inflate(path, payload, expected)?,
         other => {
@@ -279,7 +281,7 @@ pub fn write_nrrd(path: &Path, image: &RawImage, gzip: bool) -> Result<(), Forma
     if image.expected_bytes() != Some(image.data.len()) {
         return Err(FormatError::data(path, "pixel buffer size does not match dims"));
     }
-    write_file_atomic(path, &nrrd_bytes(image, gzip, 0, path)?)
+    write_file_safely(path, &nrrd_bytes(image, gzip, 0, path)?)
 }
 
 #[cfg(test)]

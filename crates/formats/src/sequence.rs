@@ -7,7 +7,7 @@ use std::path::Path;
 
 use geom::Mat4;
 
-use crate::error::{read_file, write_file_atomic, FormatError};
+use crate::error::{read_file, write_file_safely, FormatError};
 use crate::image::{ElementType, RawImage};
 use crate::metaimage::{header_text, read_metaimage_bytes};
 use crate::nrrd::{nrrd_bytes, read_nrrd_bytes};
@@ -141,6 +141,14 @@ fn sequence_from_image(image: RawImage, path: &Path, line: impl Fn(&str) -> usiz
             ))
         }
     };
+    if width == 0 || height == 0 || n == 0 {
+        return Err(FormatError::field(
+            path,
+            line("DimSize"),
+            "DimSize",
+            format!("{width} x {height} pixels x {n} frames holds no frame"),
+        ));
+    }
     let mut frames: Vec<SequenceFrame> = (0..n)
         .map(|index| SequenceFrame { index, fields: FrameFields { image_ok: true, ..Default::default() } })
         .collect();
@@ -168,7 +176,17 @@ fn sequence_from_image(image: RawImage, path: &Path, line: impl Fn(&str) -> usiz
         }
         let f = &mut frames[idx].fields;
         if let Some(t) = name.strip_suffix("TransformStatus") {
-            statuses[idx].push((t.to_string(), TransformStatus::parse(value)));
+            // PLUS would read a misspelt status as UNKNOWN, which ranks below OK and so
+            // passes a chain: refuse it instead.
+            let status = TransformStatus::from_name(value).ok_or_else(|| {
+                FormatError::field(
+                    path,
+                    line(key),
+                    key,
+                    format!("`{value}` is not a transform status (OK, INVALID, MISSING, ...)"),
+                )
+            })?;
+            statuses[idx].push((t.to_string(), status));
         } else if let Some(t) = name.strip_suffix("Transform") {
             let tn = TransformName::parse(t)
                 .ok_or_else(|| FormatError::field(path, line(key), key, "transform name is not `AToB`"))?;
@@ -283,7 +301,7 @@ pub fn write_sequence(path: &Path, seq: &Sequence) -> Result<(), FormatError> {
         b.extend_from_slice(&payload);
         b
     };
-    write_file_atomic(path, &bytes)
+    write_file_safely(path, &bytes)
 }
 
 #[cfg(test)]

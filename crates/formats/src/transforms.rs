@@ -67,6 +67,13 @@ pub enum TransformStatus {
 }
 
 impl TransformStatus {
+    /// A status by its name; `None` for a string that is no status (which
+    /// [`parse`](Self::parse) would read as `UNKNOWN`, as PLUS does).
+    pub fn from_name(s: &str) -> Option<Self> {
+        let st = Self::parse(s);
+        (st != TransformStatus::Unknown || s.trim() == "UNKNOWN").then_some(st)
+    }
+
     /// Parses a status string; unknown strings give `Unknown`, exactly as PLUS does.
     pub fn parse(s: &str) -> Self {
         match s.trim() {

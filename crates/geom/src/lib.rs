@@ -7,11 +7,13 @@
 //! Naming follows `a_from_b`: `reference_from_image * image_point` is a reference point.
 
 mod boxes;
+pub mod budget;
 mod grid;
 mod mat4;
 mod slab;
 
 pub use boxes::{Aabb, VoxelBox};
+pub use budget::{check_budget, OverBudget};
 pub use grid::{Grid, GridError, MAX_VOXELS};
 pub use mat4::{Mat4, PoseError, Vec3};
 pub use slab::{Quad, Slab};

@@ -124,6 +124,21 @@ pub fn hole_fill(config: &PlusConfig) -> Vec<HoleFill> {
 pub fn output_grid(config: &PlusConfig, width: usize, height: usize, poses: &[FramePose]) -> Result<Grid, PlusError> {
     let vr = &config.volume_reconstruction;
     let c = image_mask(config).clip_extent(width, height);
+    if c[0] > c[1] || c[2] > c[3] {
+        return Err(PlusError::Grid(format!(
+            "ClipRectangleOrigin {:?} / ClipRectangleSize {:?} lies outside the {width} x {height} frames",
+            vr.clip_rectangle_origin, vr.clip_rectangle_size
+        )));
+    }
+    if poses.iter().all(|p| p.reference_from_image.is_none()) {
+        let (image, reference) = (&vr.image_frame, &vr.reference_frame);
+        let known: Vec<String> = config.transforms.iter().map(|(n, _)| n.to_string()).collect();
+        return Err(PlusError::Grid(format!(
+            "no frame has a valid {image}To{reference} transform (the config defines {}; each frame adds its \
+             tracker transforms): check the config's {image}To... calibration and the frames' statuses",
+            if known.is_empty() { "no transform".to_string() } else { known.join(", ") }
+        )));
+    }
     let mut pts = Vec::new();
     for m in poses.iter().filter_map(|p| p.reference_from_image.as_ref()) {
         for x in [c[0], c[1]] {
@@ -169,6 +184,33 @@ mod tests {
         assert_eq!(g.dims, [147, 106, 105]);
         assert_eq!(g.origin_mm, Vec3::ZERO);
         assert!(grid_from_points(&[], Vec3::new(0.5, 0.5, 0.5)).is_err());
+    }
+
+    fn bare_config() -> PlusConfig {
+        PlusConfig {
+            transforms: Vec::new(),
+            volume_reconstruction: formats::VolumeReconstructionConfig::default(),
+            has_volume_reconstruction: true,
+            warnings: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn a_clip_rectangle_outside_the_frames_is_an_error_not_an_empty_grid() {
+        let mut config = bare_config();
+        config.volume_reconstruction.clip_rectangle_origin = [900, 10];
+        config.volume_reconstruction.clip_rectangle_size = [50, 50];
+        let poses = [FramePose { number: 0, reference_from_image: Some(geom::Mat4::IDENTITY) }];
+        let e = output_grid(&config, 820, 616, &poses).unwrap_err().to_string();
+        assert!(e.contains("ClipRectangle") && e.contains("820 x 616"), "{e}");
+    }
+
+    #[test]
+    fn no_valid_pose_names_the_missing_transform() {
+        let config = bare_config();
+        let poses = [FramePose { number: 0, reference_from_image: None }];
+        let e = output_grid(&config, 8, 8, &poses).unwrap_err().to_string();
+        assert!(e.contains("ImageToReference") && e.contains("no transform"), "{e}");
     }
 
     #[test]

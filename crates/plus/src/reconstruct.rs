@@ -172,6 +172,9 @@ pub fn reconstruct_files(
     threads: usize,
 ) -> Result<ReconstructReport, PlusError> {
     let t0 = Instant::now();
+    // Before any work: the output must be writable and none of the inputs.
+    formats::check_not_input(out, &[config_path, seq_path])?;
+    formats::check_output(out)?;
     let config = PlusConfig::read(config_path)?;
     let seq = formats::read_sequence(seq_path)?;
     let (image, mut report) = reconstruct(&config, &seq, method, threads)?;

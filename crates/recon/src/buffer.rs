@@ -60,6 +60,10 @@ impl<T: Sample> ReconBuffer<T> {
     /// A zeroed buffer.
     pub fn new(grid: Grid) -> Result<Self, ReconError> {
         let n = grid.voxel_count();
+        // Values and PLUS's accumulator now; the kernels' sum, weight and age on first use.
+        let bytes = n as u64 * (std::mem::size_of::<T>() as u64 + 2 + 4 + 4 + 4);
+        geom::check_budget(format!("a {:?} voxel grid", grid.dims), bytes)
+            .map_err(|e| ReconError::BadGrid(e.to_string()))?;
         Ok(ReconBuffer {
             grid,
             values: vec![T::default(); n],

@@ -5,6 +5,7 @@
 //! ray clipping ([`clip`]), over / additive / MIP compositing ([`composite`]), and the
 //! incremental renderer that ties them ([`renderer`]). No UI, no files.
 
+pub mod budget;
 pub mod cache;
 pub mod camera;
 pub mod clip;

@@ -221,3 +221,31 @@ mod tests {
         }
     }
 }
+
+#[cfg(test)]
+mod fuzz_tests {
+    use super::*;
+
+    proptest::proptest! {
+        /// Transfer-function files: arbitrary text and mutated valid JSON give an error or
+        /// a function that validates, never a panic.
+        #[test]
+        fn tf_json_never_panics(text in "\\PC{0,200}", cut in 0usize..200, at in 0usize..200, c in proptest::char::any()) {
+            if let Ok(tf) = TransferFunction::from_json(&text, "fuzz.json") {
+                proptest::prop_assert!(tf.validate().is_ok());
+            }
+            let mut valid = serde_json::to_string(&TransferFunction::default()).expect("json");
+            let i = (at % valid.len().max(1)).min(valid.len());
+            if valid.is_char_boundary(i) {
+                valid.insert(i, c);
+            }
+            let cut = cut.min(valid.len());
+            if valid.is_char_boundary(cut) {
+                valid.truncate(cut.max(1));
+            }
+            if let Ok(tf) = TransferFunction::from_json(&valid, "mutated.json") {
+                proptest::prop_assert!(tf.validate().is_ok());
+            }
+        }
+    }
+}

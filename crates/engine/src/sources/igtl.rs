@@ -95,7 +95,7 @@ pub(super) fn open(spec: &IgtlSpec, options: &SourceOptions, clock: Clock) -> Re
         None => (None, None),
     };
     let mut source = IgtlSource::start(ic, clock, pose_tx)
-        .map_err(|e| SourceError::Io { what: "starting the OpenIGTLink client".into(), source: e })?;
+        .map_err(|e| SourceError::Io { what: "starting the OpenIGTLink client".into(), error: e })?;
     let counters = source.counters.clone();
     let grid = match config.as_ref().map(config_grid).transpose()?.flatten() {
         Some(g) => g,
@@ -116,7 +116,7 @@ pub(super) fn open(spec: &IgtlSpec, options: &SourceOptions, clock: Clock) -> Re
                     let _ = tx.send(f);
                     source
                 })
-                .map_err(|e| SourceError::Io { what: "starting the OpenIGTLink client".into(), source: e })?;
+                .map_err(|e| SourceError::Io { what: "starting the OpenIGTLink client".into(), error: e })?;
             let first = rx.recv_timeout(FIRST_FRAME_WAIT).ok().flatten();
             // On a timeout the waiter returns at once and the client is dropped (stopped).
             stop.store(true, std::sync::atomic::Ordering::Relaxed);

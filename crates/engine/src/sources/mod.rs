@@ -38,12 +38,12 @@ pub const POSE_TOLERANCE_SECS: f64 = 0.05;
 #[derive(Debug, thiserror::Error)]
 pub enum SourceError {
     /// A pseudo-terminal, serial port or device could not be opened.
-    #[error("{what}: {source}")]
+    #[error("{what}: {error}")]
     Io {
         /// What was being opened.
         what: String,
-        /// Cause.
-        source: std::io::Error,
+        /// Cause (in the message, not a `source()`, so chains do not repeat it).
+        error: std::io::Error,
     },
     /// A replay's file could not be read.
     #[error(transparent)]
@@ -65,7 +65,7 @@ pub enum SourceError {
 
 fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> SourceError {
     let what = what.into();
-    move |source| SourceError::Io { what, source }
+    move |error| SourceError::Io { what, error }
 }
 
 /// Where frames come from.
@@ -256,10 +256,21 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
     let cal = ArmCalibration::default_arm();
     let scanner = ScannerModel::default();
     let threads = all_cores();
-    let live = |sources: Sources, guard: SourceGuard| -> Result<OpenedSource, SourceError> {
+    // The grid first: a bad spacing is refused before any thread or port is opened.
+    let grid = || -> Result<Grid, SourceError> {
+        let g = live_grid(&cal, &scanner, options.spacing_mm)
+            .map_err(|e| SourceError::Unsupported(format!("--spacing {} mm: {e}", options.spacing_mm)))?;
+        geom::check_budget(
+            format!("--spacing {} mm ({:?} voxels)", options.spacing_mm, g.dims),
+            g.voxel_count() as u64 * 15,
+        )
+        .map_err(|e| SourceError::Unsupported(e.to_string()))?;
+        Ok(g)
+    };
+    let live = |sources: Sources, guard: SourceGuard, grid: Grid| -> Result<OpenedSource, SourceError> {
         Ok(OpenedSource {
             sources,
-            grid: live_grid(&cal, &scanner, options.spacing_mm)?,
+            grid,
             recon: live_recon_params(options.method, threads),
             probe_from_image: cal.probe_from_image(),
             gate: Some(LIVE_GATE),
@@ -269,26 +280,31 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
     };
     match spec {
         SourceSpec::Sim => {
+            let g = grid()?;
             let (sources, rig) = start_sim(&cal, &SimConfig::default(), clock)?;
-            live(sources, SourceGuard { _rig: Some(rig), ..Default::default() })
+            live(sources, SourceGuard { _rig: Some(rig), ..Default::default() }, g)
         }
         SourceSpec::Serial(path) => {
+            let g = grid()?;
             let (poses, serial) = read_arm_at(path, &cal, clock)?;
             let frames =
                 SimScanner::new(acquire::scanner::live_scene(), cal.clone(), default_sweep(12.0), clock, scanner);
             live(
                 Sources { frames: Box::new(frames), poses: Some(poses) },
                 SourceGuard { _serial: Some(serial), ..Default::default() },
+                g,
             )
         }
         SourceSpec::V4l2 { device, arm } => {
             #[cfg(feature = "v4l2")]
             {
+                let g = grid()?;
                 let (poses, serial) = read_arm_at(arm, &cal, clock)?;
                 let frames = acquire::v4l2::V4l2Source::open(&device.to_string_lossy(), 640, 480, clock)?;
                 live(
                     Sources { frames: Box::new(frames), poses: Some(poses) },
                     SourceGuard { _serial: Some(serial), ..Default::default() },
+                    g,
                 )
             }
             #[cfg(not(feature = "v4l2"))]
@@ -340,9 +356,15 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
     }
 }
 
+/// Largest gap between two consecutive recorded frames a replay waits out, seconds; a
+/// larger jump (or a time stamp that is not finite, or runs backwards) marks the frame bad.
+pub const MAX_REPLAY_GAP_SECS: f64 = 10.0;
+
 /// A PLUS sequence's frames with their poses (PLUS's transform chain; a frame PLUS leaves
 /// out has none, and sync rejects and counts it), timed from its first frame, and PLUS's
-/// output grid for them.
+/// output grid for them. A frame whose time stamp is not finite, runs backwards or jumps
+/// more than [`MAX_REPLAY_GAP_SECS`] is kept in order but loses its pose (rejected and
+/// counted, never waited for), and the replay goes on at the last good time.
 pub fn replay_frames(config: &PlusConfig, seq: &formats::Sequence) -> Result<(Vec<Frame>, Grid), SourceError> {
     let mut skips = plus::SkipCounts::default();
     let mut warnings = Vec::new();
@@ -352,19 +374,33 @@ pub fn replay_frames(config: &PlusConfig, seq: &formats::Sequence) -> Result<(Ve
     }
     let grid = plus::output_grid(config, seq.width, seq.height, &poses)?;
     let n = seq.width * seq.height;
-    let t0 = seq.frames.first().and_then(|f| f.fields.timestamp_secs).unwrap_or(0.0);
-    let frames = poses
-        .iter()
-        .enumerate()
-        .map(|(i, p)| Frame {
+    let stamps: Vec<Option<f64>> = seq.frames.iter().map(|f| f.fields.timestamp_secs).collect();
+    let t0 = stamps.iter().flatten().copied().find(|t| t.is_finite()).unwrap_or(0.0);
+    let (mut last, mut bad) = (0.0f64, Vec::new());
+    let mut frames = Vec::with_capacity(poses.len());
+    for (i, p) in poses.iter().enumerate() {
+        let t = stamps[i].map_or(last + 1.0 / 30.0, |t| t - t0);
+        let good = t.is_finite() && t >= last && t - last <= MAX_REPLAY_GAP_SECS;
+        if !good {
+            bad.push(p.number);
+        }
+        let time_secs = if good { t } else { last };
+        last = time_secs;
+        frames.push(Frame {
             number: p.number,
-            time_secs: seq.frames[i].fields.timestamp_secs.unwrap_or(t0 + i as f64 / 30.0) - t0,
+            time_secs,
             width: seq.width,
             height: seq.height,
             pixels: seq.pixels[i * n..(i + 1) * n].to_vec(),
-            reference_from_image: p.reference_from_image,
-        })
-        .collect();
+            reference_from_image: p.reference_from_image.filter(|_| good),
+        });
+    }
+    if !bad.is_empty() {
+        tracing::warn!(
+            "{} frame(s) with a bad time stamp (not finite, backwards, or a jump over {MAX_REPLAY_GAP_SECS} s) are rejected: {bad:?}",
+            bad.len()
+        );
+    }
     Ok((frames, grid))
 }
 
@@ -376,7 +412,7 @@ pub fn live_grid(cal: &ArmCalibration, scanner: &ScannerModel, spacing_mm: f64) 
 /// The serial ports the system lists (for a port picker).
 pub fn serial_ports() -> Result<Vec<String>, SourceError> {
     let ports = serialport::available_ports()
-        .map_err(|e| SourceError::Io { what: "listing serial ports".into(), source: e.into() })?;
+        .map_err(|e| SourceError::Io { what: "listing serial ports".into(), error: e.into() })?;
     Ok(ports.into_iter().map(|p| p.port_name).collect())
 }
 

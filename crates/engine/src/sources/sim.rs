@@ -110,9 +110,9 @@ pub fn start_sim(cal: &ArmCalibration, config: &SimConfig, clock: Clock) -> Resu
     let trajectory: acquire::Trajectory = Arc::new(move |t: f64| base(t - t0));
     let mut helpers = Helpers { stop: Arc::new(AtomicBool::new(false)), threads: Vec::new() };
     let (mut master, slave) = serialport::TTYPort::pair()
-        .map_err(|e| SourceError::Io { what: "creating a pseudo-terminal".into(), source: e.into() })?;
+        .map_err(|e| SourceError::Io { what: "creating a pseudo-terminal".into(), error: e.into() })?;
     serialport::SerialPort::set_timeout(&mut master, Duration::from_millis(5))
-        .map_err(|e| SourceError::Io { what: "setting the pseudo-terminal's timeout".into(), source: e.into() })?;
+        .map_err(|e| SourceError::Io { what: "setting the pseudo-terminal's timeout".into(), error: e.into() })?;
     let mut arm = VirtualArm::new(cal.clone(), trajectory.clone(), clock, config.faults);
     let arm_stats = arm.stats.clone();
     let s = helpers.stop.clone();
@@ -159,12 +159,13 @@ pub struct ArmSim {
 }
 
 impl ArmSim {
-    /// Opens the pseudo-terminal; with `link`, makes that path a symbolic link to it
-    /// (replacing what is there) until the arm is dropped.
+    /// Opens the pseudo-terminal; with `link`, makes that path a symbolic link to it until
+    /// the arm is dropped. An existing symbolic link at `link` (a killed arm's) is
+    /// replaced; anything else there is refused, never deleted.
     pub fn open(link: Option<&Path>, faults: Faults) -> Result<ArmSim, SourceError> {
         let pty = |what: &str| {
             let what = what.to_string();
-            move |e: serialport::Error| SourceError::Io { what, source: e.into() }
+            move |e: serialport::Error| SourceError::Io { what, error: e.into() }
         };
         let (mut master, slave) = serialport::TTYPort::pair().map_err(pty("creating a pseudo-terminal"))?;
         serialport::SerialPort::set_timeout(&mut master, Duration::from_millis(5))
@@ -172,7 +173,18 @@ impl ArmSim {
         let name = serialport::SerialPort::name(&slave)
             .ok_or_else(|| SourceError::Unsupported("the pseudo-terminal has no name".into()))?;
         if let Some(l) = link {
-            let _ = std::fs::remove_file(l);
+            match std::fs::symlink_metadata(l) {
+                Ok(m) if m.file_type().is_symlink() => {
+                    std::fs::remove_file(l).map_err(io(format!("replacing the old link {}", l.display())))?;
+                }
+                Ok(_) => {
+                    return Err(SourceError::Unsupported(format!(
+                        "{} exists and is not a link: refusing to replace it (give another --link path)",
+                        l.display()
+                    )))
+                }
+                Err(_) => {}
+            }
             std::os::unix::fs::symlink(&name, l).map_err(io(format!("linking {} to {name}", l.display())))?;
         }
         let arm = VirtualArm::new(ArmCalibration::default_arm(), default_sweep(12.0), Clock::new(), faults);
@@ -184,23 +196,31 @@ impl ArmSim {
         &self.name
     }
 
-    /// Serves until `seconds` have passed (forever with `None`).
-    pub fn run(&mut self, seconds: Option<f64>) -> Result<(), SourceError> {
-        let stop = AtomicBool::new(false);
+    /// Serves until `seconds` have passed (forever with `None`) or `stop` is set (the
+    /// app sets it on SIGINT / SIGTERM, so the link is removed on the way out).
+    pub fn run(&mut self, seconds: Option<f64>, stop: &AtomicBool) -> Result<(), SourceError> {
         let t0 = std::time::Instant::now();
-        loop {
-            self.arm.serve_for(&mut self.master, &stop, Duration::from_millis(200)).map_err(io("virtual arm"))?;
+        while !stop.load(Ordering::Relaxed) {
+            match self.arm.serve_for(&mut self.master, stop, Duration::from_millis(200)) {
+                // A signal interrupted a read: the loop looks at `stop` again.
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                r => r.map_err(io("virtual arm"))?,
+            }
             if seconds.is_some_and(|s| t0.elapsed().as_secs_f64() >= s) {
-                return Ok(());
+                break;
             }
         }
+        Ok(())
     }
 }
 
 impl Drop for ArmSim {
     fn drop(&mut self) {
+        // Only our own link: never a file someone put there since.
         if let Some(l) = &self.link {
-            let _ = std::fs::remove_file(l);
+            if std::fs::read_link(l).is_ok_and(|t| t == Path::new(&self.name)) {
+                let _ = std::fs::remove_file(l);
+            }
         }
     }
 }

@@ -1,0 +1,94 @@
+//! What a render will hold in memory, estimated before anything is allocated, and checked
+//! against the machine's budget (`geom::budget`): the shade buffer, the image, the ray
+//! spans and, for the incremental renderer, the ray cache (sampled over at most 64k
+//! pixels: exact for the box, within a few percent for the sum).
+
+use geom::Grid;
+
+use crate::cache::{tree_nodes, CacheKind};
+use crate::shade::Rgba;
+use crate::spans::ray_box;
+use crate::{RenderError, RenderSettings};
+
+/// Bytes a renderer for `settings` over `grid` holds: with the ray cache when `cached`
+/// (the incremental renderer), without it for the direct full render.
+pub fn estimate_bytes(settings: &RenderSettings, grid: &Grid) -> (u64, u64) {
+    let cam = &settings.camera;
+    let (w, h) = (cam.width as u64, cam.height as u64);
+    let px = w * h;
+    let rgba = std::mem::size_of::<Rgba>() as u64;
+    // Shade buffer, image, spans (ray, entry, count, offset) and per-pixel clip ranges.
+    let fixed = grid.voxel_count() as u64 * rgba + px * (rgba + 48 + 8 + 4 + 8 + 16 + 32);
+    let step_mm = settings.step_voxels.max(1e-3) * grid.min_spacing_mm();
+    let bounds = grid.bounds();
+    // Samples over a sub-grid of pixels, scaled to all of them.
+    let stride = ((px as f64 / 65_536.0).sqrt().ceil() as usize).max(1);
+    let (mut samples, mut traced) = (0f64, 0u64);
+    for py in (0..cam.height).step_by(stride) {
+        for px_i in (0..cam.width).step_by(stride) {
+            traced += 1;
+            if let Some((t0, t1)) = ray_box(&cam.ray(px_i, py), &bounds) {
+                samples += ((t1 - t0) / step_mm).floor() + 1.0;
+            }
+        }
+    }
+    let samples = (samples * px as f64 / traced.max(1) as f64) as u64;
+    let per_ray = samples / px.max(1) + 1;
+    let cache = match settings.cache {
+        CacheKind::Linear => samples * rgba,
+        CacheKind::Hierarchical { arity } => px * tree_nodes(per_ray as usize, arity.max(2)) as u64 * rgba,
+    };
+    (fixed, fixed + cache)
+}
+
+/// Checks the estimate (with the cache when `cached`) against the memory budget.
+pub fn check_budget(settings: &RenderSettings, grid: &Grid, cached: bool) -> Result<u64, RenderError> {
+    let (direct, incremental) = estimate_bytes(settings, grid);
+    let bytes = if cached { incremental } else { direct };
+    let what = format!(
+        "rendering {} x {} pixels over {:?} voxels at step {} voxel{}",
+        settings.camera.width,
+        settings.camera.height,
+        grid.dims,
+        settings.step_voxels,
+        if cached { " with the ray cache" } else { "" }
+    );
+    geom::check_budget(what, bytes)
+        .map_err(|e| RenderError::BadSetting { name: "image size", message: e.to_string() })?;
+    Ok(bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use geom::Vec3;
+
+    use super::*;
+    use crate::{Camera, RenderSettings, TransferFunction};
+
+    #[test]
+    fn the_estimate_matches_a_real_cache_and_refuses_the_absurd() {
+        let grid = Grid::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), [40, 30, 20]).expect("grid");
+        let mut s = RenderSettings {
+            camera: Camera::framing(&grid.bounds(), 64, 48),
+            tf: TransferFunction::default(),
+            shading: Default::default(),
+            mode: Default::default(),
+            step_voxels: 0.5,
+            clipping: Default::default(),
+            cache: CacheKind::Linear,
+        };
+        let data = vec![0u8; grid.voxel_count()];
+        let vol = crate::VolumeView { grid, data: crate::Scalars::U8(&data) };
+        let r = crate::IncrementalRenderer::new(s.clone(), &vol);
+        let (_, est) = estimate_bytes(&s, &grid);
+        let (direct, _) = estimate_bytes(&s, &grid);
+        let real = r.cache_bytes() as u64;
+        let est_cache = est - direct;
+        assert!((est_cache as f64 - real as f64).abs() <= 0.05 * real as f64, "estimate {est_cache} vs {real}");
+        s.camera.width = 8192;
+        s.camera.height = 8192;
+        let big = Grid::new(Vec3::ZERO, Vec3::new(0.5, 0.5, 0.5), [512, 512, 512]).expect("grid");
+        let e = check_budget(&s, &big, true).unwrap_err().to_string();
+        assert!(e.contains("8192 x 8192") && e.contains("budget"), "{e}");
+    }
+}
