@@ -21,6 +21,10 @@ fn check_counts(s: &serde_json::Value, min_inserted: u64) {
     assert_eq!(n("inserted"), n("accepted"), "no accepted frame lost: {s}");
     assert_eq!(n("frames"), n("accepted") + n("gated") + n("rejected") + n("overflow"), "{s}");
     assert!(s["latency_ms"]["p50"].as_f64().is_some_and(|v| v > 0.0));
+    // Tracked sources report their reader's counters (docs/protocol.md).
+    if !s["reader"].is_null() {
+        assert!(s["reader"]["good"].as_u64().is_some_and(|g| g > 0), "{s}");
+    }
 }
 
 #[test]

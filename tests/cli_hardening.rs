@@ -167,3 +167,45 @@ fn an_os_error_is_said_once() {
     assert_eq!(e.matches("No such file or directory").count(), 1, "{e}");
     assert!(e.contains("no-such-config.xml"), "{e}");
 }
+
+#[test]
+fn a_volume_with_a_degenerate_geometry_is_refused_not_rendered_flat() {
+    for (field, value) in [
+        ("ElementSpacing", "0 1 1"),
+        ("ElementSpacing", "-1 1 1"),
+        ("ElementSpacing", "nan 1 1"),
+        ("Offset", "nan 0 0"),
+    ] {
+        let path = temp(&format!("degenerate-{}.mha", value.replace(' ', "_")));
+        let mut h = String::from("ObjectType = Image\nNDims = 3\nDimSize = 4 4 4\nElementType = MET_UCHAR\n");
+        h += &format!("{field} = {value}\nElementDataFile = LOCAL\n");
+        let mut b = h.into_bytes();
+        b.extend(std::iter::repeat_n(100u8, 64));
+        std::fs::write(&path, b).expect("write");
+        let mut c = echo3d();
+        c.args(["render", "--volume"]).arg(&path).arg("--out").arg(temp("flat.png"));
+        let e = fails(&mut c);
+        assert!(
+            e.contains("degenerate-") && (e.contains("spacing") || e.contains("origin") || e.contains(field)),
+            "{field} {value}: {e}"
+        );
+    }
+}
+
+#[test]
+fn a_serial_path_that_is_no_arm_is_an_error_naming_it() {
+    let regular = temp("regular-file");
+    std::fs::write(&regular, b"not a port").expect("write");
+    for path in [regular.display().to_string(), "/dev/null".into(), temp("no-such-port").display().to_string()] {
+        let e = fails(echo3d().args([
+            "acquire",
+            "--source",
+            &format!("serial:{path}"),
+            "--frames",
+            "3",
+            "--seconds",
+            "10",
+        ]));
+        assert!(e.contains(&path) && e.contains("serial port"), "{path}: {e}");
+    }
+}

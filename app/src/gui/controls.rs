@@ -221,6 +221,20 @@ impl EchoApp {
                 m.refresh_ms
             ));
             ui.end_row();
+            if let Some(r) = self.guard.as_ref().and_then(|g| g.reader()) {
+                let n = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
+                ui.label("tracker");
+                ui.label(format!("{} samples, {} reconnects", n(&r.good), n(&r.reconnects))).on_hover_text(format!(
+                    "{} bad checksums, {} bad lines, {} unanswered polls, {} out of order, {} missing, {} board errors",
+                    n(&r.bad_checksum),
+                    n(&r.bad_lines),
+                    n(&r.timeouts),
+                    n(&r.out_of_order),
+                    n(&r.missing),
+                    n(&r.board_errors)
+                ));
+                ui.end_row();
+            }
             if let Some(c) = self.guard.as_ref().and_then(|g| g.igtl()) {
                 let n = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
                 ui.label("OpenIGTLink");

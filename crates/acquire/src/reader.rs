@@ -56,6 +56,27 @@ impl Default for ReaderConfig {
     }
 }
 
+fn period_secs(rate_hz: f64) -> f64 {
+    1.0 / rate_hz.clamp(1.0, 2000.0)
+}
+
+/// At most one message a second (the first at once).
+#[derive(Default)]
+struct RateLimit {
+    last: Option<Instant>,
+}
+
+impl RateLimit {
+    fn allow(&mut self) -> bool {
+        let now = Instant::now();
+        let ok = self.last.is_none_or(|t| now.duration_since(t) >= Duration::from_secs(1));
+        if ok {
+            self.last = Some(now);
+        }
+        ok
+    }
+}
+
 /// Starts the reader thread (`arm-reader`).
 pub fn spawn_reader(
     mut open: PortOpener,
@@ -67,9 +88,19 @@ pub fn spawn_reader(
     stop: Arc<AtomicBool>,
 ) -> std::io::Result<std::thread::JoinHandle<()>> {
     std::thread::Builder::new().name("arm-reader".into()).spawn(move || {
-        let period = Duration::from_secs_f64(1.0 / config.rate_hz.clamp(1.0, 2000.0));
+        let period = Duration::from_secs_f64(period_secs(config.rate_hz));
         let mut port: Option<Box<dyn serialport::SerialPort>> = None;
         let mut was_connected = false;
+        // Reopen attempts back off from 20 ms to at most 500 ms, so a port that comes back
+        // is found within about half a second; each state change is logged once.
+        let mut backoff = Duration::from_millis(20);
+        let mut said_unavailable = false;
+        // Half a second without a reply and the line counts as lost (a pty whose other end
+        // went away, or a hung board, may read as empty forever instead of failing).
+        let mut last_reply = Instant::now();
+        const LOST_AFTER: Duration = Duration::from_millis(500);
+        let mut board_errors_logged = RateLimit::default();
+        let mut lost_logged = RateLimit::default();
         let mut last_seq: Option<u32> = None;
         let mut split = LineSplitter::default();
         let mut next = Instant::now();
@@ -81,15 +112,24 @@ pub fn spawn_reader(
                         let _ = p.set_timeout(Duration::from_millis(2));
                         if was_connected {
                             counters.reconnects.fetch_add(1, Ordering::Relaxed);
-                            tracing::info!("arm port reopened");
+                            tracing::info!("arm port reconnected");
+                        } else {
+                            tracing::info!("arm port connected");
                         }
                         was_connected = true;
+                        said_unavailable = false;
+                        backoff = Duration::from_millis(20);
+                        last_reply = Instant::now();
                         split = LineSplitter::default();
                         port = Some(p);
                     }
                     Err(e) => {
-                        tracing::debug!("arm port not available: {e}");
-                        sleep_unless(&stop, Duration::from_millis(20));
+                        if !said_unavailable {
+                            tracing::warn!("arm port not available ({e}); retrying");
+                            said_unavailable = true;
+                        }
+                        sleep_unless(&stop, backoff);
+                        backoff = (backoff * 2).min(Duration::from_millis(500));
                         continue;
                     }
                 }
@@ -105,7 +145,11 @@ pub fn spawn_reader(
             let mut failed = false;
             while !got && Instant::now() < deadline {
                 match p.read(&mut buf) {
-                    Ok(0) => {}
+                    // End of file: the other end has gone.
+                    Ok(0) => {
+                        failed = true;
+                        break;
+                    }
                     Ok(n) => {
                         let t_reply = clock.now_secs();
                         let mut msgs = Vec::new();
@@ -134,8 +178,10 @@ pub fn spawn_reader(
                                     }
                                 }
                                 Ok(Message::Error { code, text }) => {
-                                    counters.board_errors.fetch_add(1, Ordering::Relaxed);
-                                    tracing::warn!("arm board error {code}: {text}");
+                                    let n = counters.board_errors.fetch_add(1, Ordering::Relaxed) + 1;
+                                    if board_errors_logged.allow() {
+                                        tracing::warn!("arm board error {code}: {text} ({n} so far)");
+                                    }
                                 }
                                 Ok(Message::Ident { .. }) => {}
                                 Err(ParseError::Checksum { .. }) => {
@@ -150,18 +196,24 @@ pub fn spawn_reader(
                     }
                     Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
                     Err(e) => {
-                        tracing::warn!("arm port failed: {e}");
+                        tracing::debug!("arm port read failed: {e}");
                         failed = true;
                         break;
                     }
                 }
             }
+            if got {
+                last_reply = Instant::now();
+            } else if !failed {
+                counters.timeouts.fetch_add(1, Ordering::Relaxed);
+                failed = last_reply.elapsed() >= LOST_AFTER;
+            }
             if failed {
+                if lost_logged.allow() {
+                    tracing::warn!("arm port lost; reconnecting");
+                }
                 port = None;
                 continue;
-            }
-            if !got {
-                counters.timeouts.fetch_add(1, Ordering::Relaxed);
             }
             next += period;
             let now = Instant::now();

@@ -121,3 +121,63 @@ fn disconnect_and_reconnect_mid_sweep() {
     // At most the reply in flight when the device vanished is lost.
     assert!(sent - counters.good.load(Ordering::Relaxed) <= 1 + counters.timeouts.load(Ordering::Relaxed));
 }
+
+/// A device that stops answering while its port stays open (a hung or replaced arm) is
+/// treated as lost after half a second of silence and reopened; samples resume within a
+/// second of a working port being there (the reader used to stay on the silent port).
+#[test]
+fn a_silent_port_is_reopened_within_a_second() {
+    let clock = Clock::new();
+    let cal = ArmCalibration::default_arm();
+    let mut arm = VirtualArm::new(cal.clone(), default_sweep(8.0), clock, Faults::default());
+    let slot: Arc<Mutex<Option<serialport::TTYPort>>> = Arc::new(Mutex::new(None));
+    let stop_arm = Arc::new(AtomicBool::new(false));
+    let (slot_a, sa) = (slot.clone(), stop_arm.clone());
+    let arm_thread = std::thread::Builder::new()
+        .name("test-arm".into())
+        .spawn(move || {
+            let never = AtomicBool::new(false);
+            // Round 0: answer for 300 ms, then fall silent with the port still open.
+            let (mut first, slave) = pair();
+            if let Ok(mut s) = slot_a.lock() {
+                *s = Some(slave);
+            }
+            let t0 = std::time::Instant::now();
+            while t0.elapsed() < Duration::from_millis(300) {
+                let _ = arm.serve_for(&mut first, &never, Duration::from_millis(50));
+            }
+            std::thread::sleep(Duration::from_millis(500));
+            // Round 1: a working port is there from 0.8 s on.
+            let (mut second, slave) = pair();
+            if let Ok(mut s) = slot_a.lock() {
+                *s = Some(slave);
+            }
+            while !sa.load(Ordering::Relaxed) {
+                let _ = arm.serve_for(&mut second, &never, Duration::from_millis(50));
+            }
+            drop(first);
+        })
+        .expect("arm thread");
+    let opener: PortOpener = Box::new(move || {
+        slot.lock()
+            .ok()
+            .and_then(|mut s| s.take())
+            .map(|p| Box::new(p) as Box<dyn SerialPort>)
+            .ok_or_else(|| std::io::Error::other("no device"))
+    });
+    let (tx, rx) = crossbeam_channel::bounded(100_000);
+    let counters = Arc::new(ReaderCounters::default());
+    let stop = Arc::new(AtomicBool::new(false));
+    let t_start = clock.now_secs();
+    let reader =
+        spawn_reader(opener, ReaderConfig::default(), cal, clock, tx, counters.clone(), stop.clone()).expect("reader");
+    std::thread::sleep(Duration::from_millis(2300));
+    stop.store(true, Ordering::Relaxed);
+    reader.join().expect("reader joins");
+    stop_arm.store(true, Ordering::Relaxed);
+    arm_thread.join().expect("arm joins");
+    let samples: Vec<PoseSample> = rx.try_iter().collect();
+    assert_eq!(counters.reconnects.load(Ordering::Relaxed), 1, "{counters:?}");
+    let resumed = samples.iter().map(|s| s.time_secs - t_start).find(|&t| t > 0.8);
+    assert!(resumed.is_some_and(|t| t < 1.8), "samples resume within a second of the port coming back: {resumed:?}");
+}

@@ -191,10 +191,16 @@ fn all_cores() -> usize {
 pub struct SourceGuard {
     _rig: Option<SimRig>,
     _serial: Option<Helpers>,
+    reader: Option<Arc<acquire::ReaderCounters>>,
     igtl: Option<Arc<acquire::igtl::IgtlCounters>>,
 }
 
 impl SourceGuard {
+    /// The tracking arm reader's counters, for a tracked source (sim, serial, V4L2).
+    pub fn reader(&self) -> Option<&acquire::ReaderCounters> {
+        self.reader.as_deref()
+    }
+
     /// The OpenIGTLink client's counters, for an OpenIGTLink source.
     pub fn igtl(&self) -> Option<&acquire::igtl::IgtlCounters> {
         self.igtl.as_deref()
@@ -282,16 +288,17 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
         SourceSpec::Sim => {
             let g = grid()?;
             let (sources, rig) = start_sim(&cal, &SimConfig::default(), clock)?;
-            live(sources, SourceGuard { _rig: Some(rig), ..Default::default() }, g)
+            let reader = Some(rig.reader.clone());
+            live(sources, SourceGuard { _rig: Some(rig), reader, ..Default::default() }, g)
         }
         SourceSpec::Serial(path) => {
             let g = grid()?;
-            let (poses, serial) = read_arm_at(path, &cal, clock)?;
+            let (poses, serial, reader) = read_arm_at(path, &cal, clock)?;
             let frames =
                 SimScanner::new(acquire::scanner::live_scene(), cal.clone(), default_sweep(12.0), clock, scanner);
             live(
                 Sources { frames: Box::new(frames), poses: Some(poses) },
-                SourceGuard { _serial: Some(serial), ..Default::default() },
+                SourceGuard { _serial: Some(serial), reader: Some(reader), ..Default::default() },
                 g,
             )
         }
@@ -299,11 +306,11 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
             #[cfg(feature = "v4l2")]
             {
                 let g = grid()?;
-                let (poses, serial) = read_arm_at(arm, &cal, clock)?;
+                let (poses, serial, reader) = read_arm_at(arm, &cal, clock)?;
                 let frames = acquire::v4l2::V4l2Source::open(&device.to_string_lossy(), 640, 480, clock)?;
                 live(
                     Sources { frames: Box::new(frames), poses: Some(poses) },
-                    SourceGuard { _serial: Some(serial), ..Default::default() },
+                    SourceGuard { _serial: Some(serial), reader: Some(reader), ..Default::default() },
                     g,
                 )
             }

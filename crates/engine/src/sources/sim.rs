@@ -55,14 +55,20 @@ pub(super) fn read_arm_at(
     path: &Path,
     cal: &ArmCalibration,
     clock: Clock,
-) -> Result<(Receiver<PoseSample>, Helpers), SourceError> {
+) -> Result<(Receiver<PoseSample>, Helpers, Arc<ReaderCounters>), SourceError> {
     let p = path.to_string_lossy().into_owned();
-    let opener: PortOpener = Box::new(move || {
-        serialport::new(&p, 115_200).timeout(Duration::from_millis(2)).open().map_err(std::io::Error::other)
-    });
+    let open = move || serialport::new(&p, 115_200).timeout(Duration::from_millis(2)).open();
+    // The first open is tried here, so a missing path, a regular file or /dev/null is an
+    // error naming it instead of a run in which every frame is rejected; later reopens
+    // (after the arm went away) are the reader's, with backoff.
+    drop(open().map_err(|e| SourceError::Io {
+        what: format!("opening the arm's serial port {}", path.display()),
+        error: e.into(),
+    })?);
+    let opener: PortOpener = Box::new(move || open().map_err(std::io::Error::other));
     let mut helpers = Helpers { stop: Arc::new(AtomicBool::new(false)), threads: Vec::new() };
-    let (rx, _) = start_reader(opener, ReaderConfig::default(), cal, clock, &mut helpers)?;
-    Ok((rx, helpers))
+    let (rx, counters) = start_reader(opener, ReaderConfig::default(), cal, clock, &mut helpers)?;
+    Ok((rx, helpers, counters))
 }
 
 /// The running arm and reader of the simulated rig (stopped on drop).

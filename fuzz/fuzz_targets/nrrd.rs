@@ -1,0 +1,9 @@
+//! Fuzz target: nrrd parsing must never panic.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+use std::path::Path;
+
+fuzz_target!(|data: &[u8]| {
+    let _ = formats::read_nrrd_bytes(data, Path::new("fuzz.nrrd"));
+});
