@@ -132,5 +132,6 @@ fn reader_json(r: &acquire::ReaderCounters) -> serde_json::Value {
         "good": n(&r.good), "bad_checksum": n(&r.bad_checksum), "bad_lines": n(&r.bad_lines),
         "out_of_order": n(&r.out_of_order), "missing": n(&r.missing), "timeouts": n(&r.timeouts),
         "reconnects": n(&r.reconnects), "board_errors": n(&r.board_errors), "overflow": n(&r.overflow),
+        "bytes": n(&r.bytes), "lines": n(&r.lines),
     })
 }

@@ -39,6 +39,10 @@ pub struct ReaderCounters {
     pub board_errors: AtomicU64,
     /// Samples the consumer had no room for (never expected).
     pub overflow: AtomicU64,
+    /// Bytes read from the port.
+    pub bytes: AtomicU64,
+    /// Lines framed (`$...*CS`), valid or not.
+    pub lines: AtomicU64,
 }
 
 /// Reader settings.
@@ -152,8 +156,10 @@ pub fn spawn_reader(
                     }
                     Ok(n) => {
                         let t_reply = clock.now_secs();
+                        counters.bytes.fetch_add(n as u64, Ordering::Relaxed);
                         let mut msgs = Vec::new();
                         split.feed(&buf[..n], |line| msgs.push(parse_message(line)));
+                        counters.lines.fetch_add(msgs.len() as u64, Ordering::Relaxed);
                         for m in msgs {
                             match m {
                                 Ok(Message::Sample { seq, counts, .. }) => {

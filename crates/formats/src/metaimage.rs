@@ -77,7 +77,9 @@ fn parse_bool(path: &Path, h: &HeaderLine) -> Result<bool, FormatError> {
 
 /// Decompresses zlib or gzip data (by magic number) up to `expected` bytes.
 pub(crate) fn inflate(path: &Path, compressed: &[u8], expected: usize) -> Result<Vec<u8>, FormatError> {
-    let mut out = Vec::with_capacity(expected.min(1 << 31));
+    let mut out = Vec::new();
+    out.try_reserve_exact(expected)
+        .map_err(|e| FormatError::data(path, format!("{expected} bytes could not be allocated: {e}")))?;
     let limit = expected as u64 + 1;
     let result = if compressed.starts_with(&[0x1f, 0x8b]) {
         flate2::read::GzDecoder::new(compressed).take(limit).read_to_end(&mut out)

@@ -66,8 +66,8 @@ impl<T: Sample> ReconBuffer<T> {
             .map_err(|e| ReconError::BadGrid(e.to_string()))?;
         Ok(ReconBuffer {
             grid,
-            values: vec![T::default(); n],
-            acc: vec![0; n],
+            values: filled(n, T::default())?,
+            acc: filled(n, 0)?,
             sum: Vec::new(),
             weight: Vec::new(),
             age: Vec::new(),
@@ -109,4 +109,14 @@ impl<T: Sample> ReconBuffer<T> {
 /// `u32::MAX` (the buffer keeps 4 bytes a voxel; that is 4.5 years of frames at 30/s).
 pub(crate) fn age_tag(number: u64) -> u32 {
     u32::try_from(number.saturating_add(1)).unwrap_or(u32::MAX)
+}
+
+/// `n` copies of `v`, or an error when the memory cannot be had (instead of an abort).
+fn filled<V: Clone>(n: usize, v: V) -> Result<Vec<V>, ReconError> {
+    let mut out = Vec::new();
+    out.try_reserve_exact(n).map_err(|e| {
+        ReconError::BadGrid(format!("{n} voxels of {} bytes could not be allocated: {e}", std::mem::size_of::<V>()))
+    })?;
+    out.resize(n, v);
+    Ok(out)
 }
