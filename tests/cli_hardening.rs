@@ -174,6 +174,7 @@ fn a_volume_with_a_degenerate_geometry_is_refused_not_rendered_flat() {
         ("ElementSpacing", "0 1 1"),
         ("ElementSpacing", "-1 1 1"),
         ("ElementSpacing", "nan 1 1"),
+        ("ElementSpacing", "1e-30 1 1"),
         ("Offset", "nan 0 0"),
     ] {
         let path = temp(&format!("degenerate-{}.mha", value.replace(' ', "_")));

@@ -7,6 +7,12 @@ use crate::{Aabb, Mat4, Vec3, VoxelBox};
 /// Largest grid we allocate, in voxels (2^31: 2 GiB of u8 plus its accumulators).
 pub const MAX_VOXELS: u64 = 1 << 31;
 
+/// Smallest voxel spacing accepted, mm (a nanometre: anything finer is a broken header).
+pub const MIN_SPACING_MM: f64 = 1e-6;
+
+/// Largest voxel spacing accepted, mm (a kilometre).
+pub const MAX_SPACING_MM: f64 = 1e6;
+
 /// Why a grid could not be made.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 #[error("bad grid: {0}")]
@@ -31,8 +37,10 @@ impl Grid {
             return Err(GridError(format!("origin {origin_mm:?} is not finite")));
         }
         let s = spacing_mm.to_array();
-        if s.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
-            return Err(GridError(format!("spacing {s:?} must be positive and finite")));
+        if s.iter().any(|v| !(v.is_finite() && (MIN_SPACING_MM..=MAX_SPACING_MM).contains(v))) {
+            return Err(GridError(format!(
+                "spacing {s:?} mm must be finite and within {MIN_SPACING_MM:e}..{MAX_SPACING_MM:e} mm"
+            )));
         }
         if dims.contains(&0) {
             return Err(GridError(format!("dims {dims:?} must all be at least 1")));
