@@ -231,3 +231,18 @@ pub fn spawn_reader(
         }
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Board error lines (`$E`) used to flood the log (479 lines in 10 s): one a second now.
+    #[test]
+    fn warnings_are_rate_limited_to_one_a_second() {
+        let mut r = RateLimit::default();
+        assert!(r.allow(), "the first passes");
+        assert!((0..1000).all(|_| !r.allow()), "the rest of the second is quiet");
+        r.last = Instant::now().checked_sub(Duration::from_millis(1100));
+        assert!(r.allow(), "a second later one more passes");
+    }
+}

@@ -181,3 +181,51 @@ fn a_silent_port_is_reopened_within_a_second() {
     let resumed = samples.iter().map(|s| s.time_secs - t_start).find(|&t| t > 0.8);
     assert!(resumed.is_some_and(|t| t < 1.8), "samples resume within a second of the port coming back: {resumed:?}");
 }
+
+/// A port that sends only garbage: no sample is forwarded, the garbage is counted, and
+/// the silent line is reopened (the run's summary then says so and fails).
+#[test]
+fn a_port_sending_only_garbage_forwards_nothing_and_counts_it() {
+    let (mut master, slave) = pair();
+    let stop_noise = Arc::new(AtomicBool::new(false));
+    let sn = stop_noise.clone();
+    let noise = std::thread::Builder::new()
+        .name("test-noise".into())
+        .spawn(move || {
+            use std::io::Write;
+            while !sn.load(Ordering::Relaxed) {
+                let _ = master.write_all(b"$S,garbage,*ZZ\r\n~~~~\r\n");
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        })
+        .expect("noise");
+    let slot = Arc::new(Mutex::new(Some(slave)));
+    let opener: PortOpener = Box::new(move || {
+        slot.lock()
+            .ok()
+            .and_then(|mut s| s.take())
+            .map(|p| Box::new(p) as Box<dyn SerialPort>)
+            .ok_or_else(|| std::io::Error::other("gone"))
+    });
+    let (tx, rx) = crossbeam_channel::bounded(1000);
+    let counters = Arc::new(ReaderCounters::default());
+    let stop = Arc::new(AtomicBool::new(false));
+    let cal = ArmCalibration::default_arm();
+    let reader = spawn_reader(opener, ReaderConfig::default(), cal, Clock::new(), tx, counters.clone(), stop.clone())
+        .expect("reader");
+    std::thread::sleep(Duration::from_millis(900));
+    stop.store(true, Ordering::Relaxed);
+    reader.join().expect("reader");
+    stop_noise.store(true, Ordering::Relaxed);
+    noise.join().expect("noise");
+    assert_eq!(rx.try_iter().count(), 0);
+    assert_eq!(counters.good.load(Ordering::Relaxed), 0);
+    assert!(
+        counters.bad_lines.load(Ordering::Relaxed) + counters.bad_checksum.load(Ordering::Relaxed) > 10,
+        "{counters:?}"
+    );
+    assert!(
+        counters.bytes.load(Ordering::Relaxed) > 100 && counters.lines.load(Ordering::Relaxed) > 10,
+        "{counters:?}"
+    );
+}
