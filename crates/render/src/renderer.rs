@@ -135,6 +135,9 @@ pub struct IncrementalRenderer {
     ranges: Vec<[(u32, u32); 2]>,
     /// Pixels whose `ranges` entry is not empty.
     live: Vec<u32>,
+    /// One bit per pixel, all clear between updates: collects the D-buffer's touched
+    /// pixels in ascending order without sorting them.
+    marks: Vec<u64>,
     image: Vec<Rgba>,
     /// The geometry of the volumes this renderer takes.
     grid: Grid,
@@ -180,6 +183,7 @@ impl IncrementalRenderer {
             dbuffers: [DBuffer::new(w, h), DBuffer::new(w, h)],
             ranges: vec![[(1, 0); 2]; w * h],
             live: Vec::new(),
+            marks: Vec::new(),
             image: vec![[0.0; 4]; w * h],
             spans,
             grid: vol.grid,
@@ -347,13 +351,24 @@ impl IncrementalRenderer {
         self.live.clear();
         match (region, self.settings.clipping) {
             (Some(_), Clipping::DBuffer) => {
+                // The touched pixels of both pieces, in ascending order and each once: set
+                // their bits, then read the words back (cost ~ touched + span / 64).
                 let [d0, d1] = &self.dbuffers;
-                if d1.touched().is_empty() {
-                    // One piece: each pixel is listed once; sort the (few) touched pixels.
-                    self.live.extend(d0.touched().iter().copied().filter(|&p| ranges[p as usize] != EMPTY));
-                    self.live.sort_unstable();
-                } else {
-                    self.live.extend((0..n as u32).filter(|&p| ranges[p as usize] != EMPTY));
+                self.marks.resize(n.div_ceil(64), 0);
+                let (mut lo, mut hi) = (usize::MAX, 0usize);
+                for &p in d0.touched().iter().chain(d1.touched()) {
+                    if ranges[p as usize] != EMPTY {
+                        let w = p as usize / 64;
+                        self.marks[w] |= 1 << (p % 64);
+                        (lo, hi) = (lo.min(w), hi.max(w));
+                    }
+                }
+                for w in lo..=hi.min(self.marks.len().saturating_sub(1)) {
+                    let mut bits = std::mem::take(&mut self.marks[w]);
+                    while bits != 0 {
+                        self.live.push((w * 64) as u32 + bits.trailing_zeros());
+                        bits &= bits - 1;
+                    }
                 }
             }
             _ => self.live.extend((0..n as u32).filter(|&p| ranges[p as usize] != EMPTY)),
