@@ -9,6 +9,18 @@ use serialport::SerialPort;
 
 use crate::*;
 
+/// An opener that hands out the port waiting in `slot` (each once), as a device that
+/// appears and disappears would.
+fn take_from(slot: Arc<Mutex<Option<serialport::TTYPort>>>) -> PortOpener {
+    Box::new(move || {
+        slot.lock()
+            .ok()
+            .and_then(|mut s| s.take())
+            .map(|p| Box::new(p) as Box<dyn SerialPort>)
+            .ok_or_else(|| std::io::Error::other("no device"))
+    })
+}
+
 fn pair() -> (serialport::TTYPort, serialport::TTYPort) {
     let (mut master, slave) = serialport::TTYPort::pair().expect("pty pair");
     master.set_timeout(Duration::from_millis(5)).expect("timeout");
@@ -32,13 +44,7 @@ fn faults_garbage_and_bad_checksums_keep_every_valid_sample() {
         })
         .expect("arm thread");
     let slot = Arc::new(Mutex::new(Some(slave)));
-    let opener: PortOpener = Box::new(move || {
-        slot.lock()
-            .ok()
-            .and_then(|mut s| s.take())
-            .map(|p| Box::new(p) as Box<dyn SerialPort>)
-            .ok_or_else(|| std::io::Error::other("gone"))
-    });
+    let opener = take_from(slot);
     let (tx, rx) = crossbeam_channel::bounded(100_000);
     let counters = Arc::new(ReaderCounters::default());
     let stop = Arc::new(AtomicBool::new(false));
@@ -95,13 +101,7 @@ fn disconnect_and_reconnect_mid_sweep() {
             }
         })
         .expect("arm thread");
-    let opener: PortOpener = Box::new(move || {
-        slot.lock()
-            .ok()
-            .and_then(|mut s| s.take())
-            .map(|p| Box::new(p) as Box<dyn SerialPort>)
-            .ok_or_else(|| std::io::Error::other("no device"))
-    });
+    let opener = take_from(slot);
     let (tx, rx) = crossbeam_channel::bounded(100_000);
     let counters = Arc::new(ReaderCounters::default());
     let stop = Arc::new(AtomicBool::new(false));
@@ -158,13 +158,7 @@ fn a_silent_port_is_reopened_within_a_second() {
             drop(first);
         })
         .expect("arm thread");
-    let opener: PortOpener = Box::new(move || {
-        slot.lock()
-            .ok()
-            .and_then(|mut s| s.take())
-            .map(|p| Box::new(p) as Box<dyn SerialPort>)
-            .ok_or_else(|| std::io::Error::other("no device"))
-    });
+    let opener = take_from(slot);
     let (tx, rx) = crossbeam_channel::bounded(100_000);
     let counters = Arc::new(ReaderCounters::default());
     let stop = Arc::new(AtomicBool::new(false));
@@ -200,13 +194,7 @@ fn a_port_sending_only_garbage_forwards_nothing_and_counts_it() {
         })
         .expect("noise");
     let slot = Arc::new(Mutex::new(Some(slave)));
-    let opener: PortOpener = Box::new(move || {
-        slot.lock()
-            .ok()
-            .and_then(|mut s| s.take())
-            .map(|p| Box::new(p) as Box<dyn SerialPort>)
-            .ok_or_else(|| std::io::Error::other("gone"))
-    });
+    let opener = take_from(slot);
     let (tx, rx) = crossbeam_channel::bounded(1000);
     let counters = Arc::new(ReaderCounters::default());
     let stop = Arc::new(AtomicBool::new(false));

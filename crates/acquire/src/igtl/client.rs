@@ -132,9 +132,10 @@ impl IgtlSource {
         let counters = Arc::new(IgtlCounters::default());
         let stop = Arc::new(AtomicBool::new(false));
         let (c, s, drain) = (counters.clone(), stop.clone(), rx.clone());
-        let thread = std::thread::Builder::new()
-            .name("igtl-reader".into())
-            .spawn(move || run(&config, clock, &tx, &drain, poses.as_ref(), &c, &s))?;
+        let thread = std::thread::Builder::new().name("igtl-reader".into()).spawn(move || {
+            Link { config: &config, clock, frames: &tx, drain: &drain, poses: poses.as_ref(), counters: &c, stop: &s }
+                .run()
+        })?;
         Ok(IgtlSource { frames: rx, counters, stop, thread: Some(thread) })
     }
 }
@@ -180,151 +181,153 @@ enum End {
     Wire(WireError),
 }
 
-/// Connect, read until the connection ends, back off, again; until `stop`.
-fn run(
-    config: &IgtlConfig,
+/// What the reader thread works with.
+struct Link<'a> {
+    config: &'a IgtlConfig,
     clock: Clock,
-    frames: &Sender<Frame>,
-    drain: &Receiver<Frame>,
-    poses: Option<&Sender<PoseSample>>,
-    counters: &IgtlCounters,
-    stop: &AtomicBool,
-) {
-    let mut backoff = Duration::from_millis(50);
-    let mut connections = 0u64;
-    let mut last_problem: Option<String> = None;
-    let mut time = TimeBase { offset_secs: None };
-    let mut number = 0u64;
-    while !stop.load(Ordering::Relaxed) {
-        let stream = resolve(&config.address).and_then(|a| TcpStream::connect_timeout(&a, config.connect_timeout));
-        let mut stream = match stream {
-            Ok(s) => s,
-            Err(e) => {
-                let problem = format!("OpenIGTLink {}: {e}", config.address);
-                if last_problem.as_deref() != Some(&problem) {
-                    tracing::warn!("{problem}; retrying");
-                    last_problem = Some(problem);
-                }
-                crate::arm::sleep_unless(stop, backoff);
-                backoff = (backoff * 2).min(config.max_backoff);
-                continue;
-            }
-        };
-        connections += 1;
-        if connections > 1 {
-            counters.reconnects.fetch_add(1, Ordering::Relaxed);
-        }
-        tracing::info!("OpenIGTLink: connected to {}", config.address);
-        counters.connected.store(true, Ordering::Relaxed);
-        last_problem = None;
-        backoff = Duration::from_millis(50);
-        let _ = stream.set_read_timeout(Some(Duration::from_millis(100)));
-        let _ = stream.set_nodelay(true);
-        let end =
-            read_messages(&mut stream, config, clock, frames, drain, poses, counters, stop, &mut time, &mut number);
-        counters.connected.store(false, Ordering::Relaxed);
-        match end {
-            End::Stopped => return,
-            End::Io(e) => tracing::warn!("OpenIGTLink: connection to {} lost ({e}); reconnecting", config.address),
-            End::Wire(e) => tracing::warn!("OpenIGTLink: {e}; resetting the connection to {}", config.address),
-        }
-        crate::arm::sleep_unless(stop, backoff);
-    }
+    /// Where frames go, and the same queue's other end (to drop the oldest when full).
+    frames: &'a Sender<Frame>,
+    drain: &'a Receiver<Frame>,
+    poses: Option<&'a Sender<PoseSample>>,
+    counters: &'a IgtlCounters,
+    stop: &'a AtomicBool,
 }
 
-/// Reads exactly `buf.len()` bytes, retrying read timeouts until `stop`.
-fn read_full(stream: &mut TcpStream, buf: &mut [u8], stop: &AtomicBool, counters: &IgtlCounters) -> Result<(), End> {
-    let mut got = 0;
-    while got < buf.len() {
-        if stop.load(Ordering::Relaxed) {
-            return Err(End::Stopped);
-        }
-        match stream.read(&mut buf[got..]) {
-            Ok(0) => return Err(End::Io(std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "server closed"))),
-            Ok(n) => {
-                got += n;
-                counters.bytes.fetch_add(n as u64, Ordering::Relaxed);
+impl Link<'_> {
+    /// Connect, read until the connection ends, back off, again; until `stop`.
+    fn run(&self) {
+        let Link { config, stop, counters, .. } = *self;
+        let mut backoff = Duration::from_millis(50);
+        let mut connections = 0u64;
+        let mut last_problem: Option<String> = None;
+        let mut time = TimeBase { offset_secs: None };
+        let mut number = 0u64;
+        while !stop.load(Ordering::Relaxed) {
+            let stream = resolve(&config.address).and_then(|a| TcpStream::connect_timeout(&a, config.connect_timeout));
+            let mut stream = match stream {
+                Ok(s) => s,
+                Err(e) => {
+                    let problem = format!("OpenIGTLink {}: {e}", config.address);
+                    if last_problem.as_deref() != Some(&problem) {
+                        tracing::warn!("{problem}; retrying");
+                        last_problem = Some(problem);
+                    }
+                    crate::arm::sleep_unless(stop, backoff);
+                    backoff = (backoff * 2).min(config.max_backoff);
+                    continue;
+                }
+            };
+            connections += 1;
+            if connections > 1 {
+                counters.reconnects.fetch_add(1, Ordering::Relaxed);
             }
-            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(End::Io(e)),
+            tracing::info!("OpenIGTLink: connected to {}", config.address);
+            counters.connected.store(true, Ordering::Relaxed);
+            last_problem = None;
+            backoff = Duration::from_millis(50);
+            let _ = stream.set_read_timeout(Some(Duration::from_millis(100)));
+            let _ = stream.set_nodelay(true);
+            let end = self.read_messages(&mut stream, &mut time, &mut number);
+            counters.connected.store(false, Ordering::Relaxed);
+            match end {
+                End::Stopped => return,
+                End::Io(e) => tracing::warn!("OpenIGTLink: connection to {} lost ({e}); reconnecting", config.address),
+                End::Wire(e) => tracing::warn!("OpenIGTLink: {e}; resetting the connection to {}", config.address),
+            }
+            crate::arm::sleep_unless(stop, backoff);
         }
     }
-    Ok(())
-}
 
-#[allow(clippy::too_many_arguments)]
-fn read_messages(
-    stream: &mut TcpStream,
-    config: &IgtlConfig,
-    clock: Clock,
-    frames: &Sender<Frame>,
-    drain: &Receiver<Frame>,
-    poses: Option<&Sender<PoseSample>>,
-    counters: &IgtlCounters,
-    stop: &AtomicBool,
-    time: &mut TimeBase,
-    number: &mut u64,
-) -> End {
-    let mut head = [0u8; HEADER_SIZE];
-    let mut body = Vec::new();
-    loop {
-        if let Err(e) = read_full(stream, &mut head, stop, counters) {
-            return e;
-        }
-        let h = match parse_header(&head, config.max_message_bytes) {
-            Ok(h) => h,
-            Err(e) => {
-                counters.malformed.fetch_add(1, Ordering::Relaxed);
-                return End::Wire(e);
+    /// Reads exactly `buf.len()` bytes, retrying read timeouts until `stop`.
+    fn read_full(
+        stream: &mut TcpStream,
+        buf: &mut [u8],
+        stop: &AtomicBool,
+        counters: &IgtlCounters,
+    ) -> Result<(), End> {
+        let mut got = 0;
+        while got < buf.len() {
+            if stop.load(Ordering::Relaxed) {
+                return Err(End::Stopped);
             }
-        };
-        // The size is within the limit: safe to allocate.
-        body.resize(h.body_size as usize, 0);
-        if let Err(e) = read_full(stream, &mut body, stop, counters) {
-            return e;
-        }
-        counters.messages.fetch_add(1, Ordering::Relaxed);
-        let parsed = match parse_body(&h, &body) {
-            Ok(b) => b,
-            Err(e) => {
-                let c = if matches!(e, WireError::Crc { .. }) { &counters.bad_crc } else { &counters.malformed };
-                c.fetch_add(1, Ordering::Relaxed);
-                return End::Wire(e);
-            }
-        };
-        let t = time.session_secs(h.timestamp_secs, &clock);
-        match parsed {
-            Body::Image(im) if config.image_device.as_deref().is_none_or(|d| d == h.device) => {
-                counters.images.fetch_add(1, Ordering::Relaxed);
-                let frame = Frame {
-                    number: *number,
-                    time_secs: t,
-                    width: im.width,
-                    height: im.height,
-                    pixels: im.pixels,
-                    // With a pose device, sync finds the pose at the frame's time.
-                    reference_from_image: config.transform_device.is_none().then_some(im.reference_from_image),
-                };
-                *number += 1;
-                offer(frames, drain, frame, counters);
-            }
-            Body::Transform(m) | Body::Position(m) if config.transform_device.as_deref() == Some(h.device.as_str()) => {
-                counters.transforms.fetch_add(1, Ordering::Relaxed);
-                if let Some(p) = poses {
-                    let _ = p.try_send(PoseSample { time_secs: t, tracker_from_probe: m });
+            match stream.read(&mut buf[got..]) {
+                Ok(0) => return Err(End::Io(std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "server closed"))),
+                Ok(n) => {
+                    got += n;
+                    counters.bytes.fetch_add(n as u64, Ordering::Relaxed);
                 }
+                Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(End::Io(e)),
             }
-            Body::Status { code, name, message, .. } => {
-                counters.statuses.fetch_add(1, Ordering::Relaxed);
-                if code == 1 {
-                    tracing::debug!("OpenIGTLink STATUS from {}: OK {message}", h.device);
-                } else {
-                    tracing::info!("OpenIGTLink STATUS from {}: code {code} {name}: {message}", h.device);
+        }
+        Ok(())
+    }
+
+    fn read_messages(&self, stream: &mut TcpStream, time: &mut TimeBase, number: &mut u64) -> End {
+        let Link { config, clock, frames, drain, poses, counters, stop } = *self;
+        let mut head = [0u8; HEADER_SIZE];
+        let mut body = Vec::new();
+        loop {
+            if let Err(e) = Self::read_full(stream, &mut head, stop, counters) {
+                return e;
+            }
+            let h = match parse_header(&head, config.max_message_bytes) {
+                Ok(h) => h,
+                Err(e) => {
+                    counters.malformed.fetch_add(1, Ordering::Relaxed);
+                    return End::Wire(e);
                 }
+            };
+            // The size is within the limit: safe to allocate.
+            body.resize(h.body_size as usize, 0);
+            if let Err(e) = Self::read_full(stream, &mut body, stop, counters) {
+                return e;
             }
-            _ => {
-                counters.skipped.fetch_add(1, Ordering::Relaxed);
+            counters.messages.fetch_add(1, Ordering::Relaxed);
+            let parsed = match parse_body(&h, &body) {
+                Ok(b) => b,
+                Err(e) => {
+                    let c = if matches!(e, WireError::Crc { .. }) { &counters.bad_crc } else { &counters.malformed };
+                    c.fetch_add(1, Ordering::Relaxed);
+                    return End::Wire(e);
+                }
+            };
+            let t = time.session_secs(h.timestamp_secs, &clock);
+            match parsed {
+                Body::Image(im) if config.image_device.as_deref().is_none_or(|d| d == h.device) => {
+                    counters.images.fetch_add(1, Ordering::Relaxed);
+                    let frame = Frame {
+                        number: *number,
+                        time_secs: t,
+                        width: im.width,
+                        height: im.height,
+                        pixels: im.pixels,
+                        // With a pose device, sync finds the pose at the frame's time.
+                        reference_from_image: config.transform_device.is_none().then_some(im.reference_from_image),
+                    };
+                    *number += 1;
+                    offer(frames, drain, frame, counters);
+                }
+                Body::Transform(m) | Body::Position(m)
+                    if config.transform_device.as_deref() == Some(h.device.as_str()) =>
+                {
+                    counters.transforms.fetch_add(1, Ordering::Relaxed);
+                    if let Some(p) = poses {
+                        let _ = p.try_send(PoseSample { time_secs: t, tracker_from_probe: m });
+                    }
+                }
+                Body::Status { code, name, message, .. } => {
+                    counters.statuses.fetch_add(1, Ordering::Relaxed);
+                    if code == 1 {
+                        tracing::debug!("OpenIGTLink STATUS from {}: OK {message}", h.device);
+                    } else {
+                        tracing::info!("OpenIGTLink STATUS from {}: code {code} {name}: {message}", h.device);
+                    }
+                }
+                _ => {
+                    counters.skipped.fetch_add(1, Ordering::Relaxed);
+                }
             }
         }
     }
