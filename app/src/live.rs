@@ -58,8 +58,8 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
                 "pose_samples": m.pose_samples, "full_render_ms": m.full_render_ms, "coverage": m.coverage,
                 "refresh_ms": m.refresh_ms, "overlay": o.overlay,
                 "elapsed_s": t0.elapsed().as_secs_f64(), "grid": vol_dims,
-                "igtl": guard.igtl().map(igtl_json),
-                "reader": guard.reader().map(reader_json),
+                "igtl": guard.igtl().map(|c| c.snapshot()),
+                "reader": guard.reader().map(|r| r.snapshot()),
                 "latency_ms": {"p50": percentile(&lat, 0.5), "p99": percentile(&lat, 0.99), "max": lat.last().copied().unwrap_or(0.0)},
             })
         );
@@ -79,16 +79,15 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
     // A pipeline thread that died fails the run (after the summary of what it did).
     result?;
     // A tracked source that never gave one valid sample: say so, and fail.
-    if let Some(r) = guard.reader() {
-        let n = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
-        if m.acquired > 0 && n(&r.good) == 0 {
+    if let Some(r) = guard.reader().map(|r| r.snapshot()) {
+        if m.acquired > 0 && r.good == 0 {
             anyhow::bail!(
                 "{}: no valid tracker sample in the run ({} bad lines, {} bad checksums, {} polls unanswered, {} reconnects): is it the tracking arm?",
                 o.source,
-                n(&r.bad_lines),
-                n(&r.bad_checksum),
-                n(&r.timeouts),
-                n(&r.reconnects)
+                r.bad_lines,
+                r.bad_checksum,
+                r.timeouts,
+                r.reconnects
             );
         }
     }
@@ -111,27 +110,4 @@ pub fn arm_sim(link: Option<&std::path::Path>, seconds: Option<f64>, faults: acq
     );
     arm.run(seconds, &stop)?;
     Ok(())
-}
-
-/// The OpenIGTLink client's counters for the summary line.
-fn igtl_json(c: &acquire::igtl::IgtlCounters) -> serde_json::Value {
-    let n = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
-    serde_json::json!({
-        "connected": c.connected.load(std::sync::atomic::Ordering::Relaxed),
-        "messages": n(&c.messages), "images": n(&c.images), "transforms": n(&c.transforms),
-        "statuses": n(&c.statuses), "skipped": n(&c.skipped), "bad_crc": n(&c.bad_crc),
-        "malformed": n(&c.malformed), "dropped": n(&c.dropped), "reconnects": n(&c.reconnects),
-        "bytes": n(&c.bytes),
-    })
-}
-
-/// The tracking arm reader's counters for the summary line (docs/protocol.md).
-fn reader_json(r: &acquire::ReaderCounters) -> serde_json::Value {
-    let n = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
-    serde_json::json!({
-        "good": n(&r.good), "bad_checksum": n(&r.bad_checksum), "bad_lines": n(&r.bad_lines),
-        "out_of_order": n(&r.out_of_order), "missing": n(&r.missing), "timeouts": n(&r.timeouts),
-        "reconnects": n(&r.reconnects), "board_errors": n(&r.board_errors), "overflow": n(&r.overflow),
-        "bytes": n(&r.bytes), "lines": n(&r.lines),
-    })
 }

@@ -221,34 +221,32 @@ impl EchoApp {
                 m.refresh_ms
             ));
             ui.end_row();
-            if let Some(r) = self.guard.as_ref().and_then(|g| g.reader()) {
-                let n = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
+            if let Some(r) = self.guard.as_ref().and_then(|g| g.reader()).map(|r| r.snapshot()) {
                 ui.label("tracker");
-                ui.label(format!("{} samples, {} reconnects", n(&r.good), n(&r.reconnects))).on_hover_text(format!(
+                ui.label(format!("{} samples, {} reconnects", r.good, r.reconnects)).on_hover_text(format!(
                     "{} bad checksums, {} bad lines, {} unanswered polls, {} out of order, {} missing, {} board errors",
-                    n(&r.bad_checksum),
-                    n(&r.bad_lines),
-                    n(&r.timeouts),
-                    n(&r.out_of_order),
-                    n(&r.missing),
-                    n(&r.board_errors)
+                    r.bad_checksum,
+                    r.bad_lines,
+                    r.timeouts,
+                    r.out_of_order,
+                    r.missing,
+                    r.board_errors
                 ));
                 ui.end_row();
             }
-            if let Some(c) = self.guard.as_ref().and_then(|g| g.igtl()) {
-                let n = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
+            if let Some(c) = self.guard.as_ref().and_then(|g| g.igtl()).map(|c| c.snapshot()) {
                 ui.label("OpenIGTLink");
-                let state = if c.connected.load(std::sync::atomic::Ordering::Relaxed) { "connected" } else { "connecting..." };
-                ui.label(format!("{state}, {} images, {} transforms", n(&c.images), n(&c.transforms))).on_hover_text(
+                let state = if c.connected { "connected" } else { "connecting..." };
+                ui.label(format!("{state}, {} images, {} transforms", c.images, c.transforms)).on_hover_text(
                     format!(
                         "{} messages, {} skipped, {} bad CRC, {} malformed, {} dropped (engine behind), {} reconnects, {:.1} MB",
-                        n(&c.messages),
-                        n(&c.skipped),
-                        n(&c.bad_crc),
-                        n(&c.malformed),
-                        n(&c.dropped),
-                        n(&c.reconnects),
-                        n(&c.bytes) as f64 / 1e6
+                        c.messages,
+                        c.skipped,
+                        c.bad_crc,
+                        c.malformed,
+                        c.dropped,
+                        c.reconnects,
+                        c.bytes as f64 / 1e6
                     ),
                 );
                 ui.end_row();

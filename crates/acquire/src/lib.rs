@@ -7,6 +7,7 @@
 
 pub mod arm;
 pub mod calibration;
+mod counters;
 mod frame;
 pub mod igtl;
 pub mod phantom;
@@ -20,7 +21,7 @@ pub mod v4l2;
 pub use arm::{default_sweep, Clock, Faults, Trajectory, VirtualArm};
 pub use calibration::ArmCalibration;
 pub use frame::Frame;
-pub use reader::{spawn_reader, PortOpener, ReaderConfig, ReaderCounters};
+pub use reader::{spawn_reader, PortOpener, ReaderConfig, ReaderCounters, ReaderStats};
 pub use scanner::{FrameSource, ReplaySource, ScannerModel, SimScanner};
 pub use sync::{MotionGate, PoseBuffer, PoseSample};
 

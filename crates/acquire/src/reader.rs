@@ -4,7 +4,7 @@
 //! ProbeToTracker and sends it on. It reopens the port when the device disappears.
 
 use std::io::{Read, Write};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -18,31 +18,36 @@ use crate::sync::PoseSample;
 /// Opens (or reopens) the port.
 pub type PortOpener = Box<dyn FnMut() -> std::io::Result<Box<dyn serialport::SerialPort>> + Send>;
 
-/// What the reader saw.
-#[derive(Debug, Default)]
-pub struct ReaderCounters {
-    /// Valid samples forwarded.
-    pub good: AtomicU64,
-    /// Lines with a bad checksum.
-    pub bad_checksum: AtomicU64,
-    /// Lines that were not frames or had bad fields (garbage).
-    pub bad_lines: AtomicU64,
-    /// Samples with a sequence number at or before the last one (dropped).
-    pub out_of_order: AtomicU64,
-    /// Sequence numbers skipped (samples the board sent that never arrived intact).
-    pub missing: AtomicU64,
-    /// Polls with no reply in time.
-    pub timeouts: AtomicU64,
-    /// Times the port was reopened after failing.
-    pub reconnects: AtomicU64,
-    /// Error messages from the board.
-    pub board_errors: AtomicU64,
-    /// Samples the consumer had no room for (never expected).
-    pub overflow: AtomicU64,
-    /// Bytes read from the port.
-    pub bytes: AtomicU64,
-    /// Lines framed (`$...*CS`), valid or not.
-    pub lines: AtomicU64,
+crate::counters::counters! {
+    /// What the reader saw.
+    ReaderCounters => ReaderStats {
+        flags {
+        }
+        counts {
+            /// Valid samples forwarded.
+            good,
+            /// Lines with a bad checksum.
+            bad_checksum,
+            /// Lines that were not frames or had bad fields (garbage).
+            bad_lines,
+            /// Samples with a sequence number at or before the last one (dropped).
+            out_of_order,
+            /// Sequence numbers skipped (samples the board sent that never arrived intact).
+            missing,
+            /// Polls with no reply in time.
+            timeouts,
+            /// Times the port was reopened after failing.
+            reconnects,
+            /// Error messages from the board.
+            board_errors,
+            /// Samples the consumer had no room for (never expected).
+            overflow,
+            /// Bytes read from the port.
+            bytes,
+            /// Lines framed (`$...*CS`), valid or not.
+            lines,
+        }
+    }
 }
 
 /// Reader settings.

@@ -21,6 +21,25 @@ fn take_from(slot: Arc<Mutex<Option<serialport::TTYPort>>>) -> PortOpener {
     })
 }
 
+/// Runs the reader on `opener` for `time` with default settings; what it forwarded and
+/// counted.
+fn read_for(
+    opener: PortOpener,
+    cal: ArmCalibration,
+    clock: Clock,
+    time: Duration,
+) -> (Vec<PoseSample>, Arc<ReaderCounters>) {
+    let (tx, rx) = crossbeam_channel::bounded(100_000);
+    let counters = Arc::new(ReaderCounters::default());
+    let stop = Arc::new(AtomicBool::new(false));
+    let reader =
+        spawn_reader(opener, ReaderConfig::default(), cal, clock, tx, counters.clone(), stop.clone()).expect("reader");
+    std::thread::sleep(time);
+    stop.store(true, Ordering::Relaxed);
+    reader.join().expect("reader joins");
+    (rx.try_iter().collect(), counters)
+}
+
 fn pair() -> (serialport::TTYPort, serialport::TTYPort) {
     let (mut master, slave) = serialport::TTYPort::pair().expect("pty pair");
     master.set_timeout(Duration::from_millis(5)).expect("timeout");
@@ -101,19 +120,10 @@ fn disconnect_and_reconnect_mid_sweep() {
             }
         })
         .expect("arm thread");
-    let opener = take_from(slot);
-    let (tx, rx) = crossbeam_channel::bounded(100_000);
-    let counters = Arc::new(ReaderCounters::default());
-    let stop = Arc::new(AtomicBool::new(false));
     let t_start = clock.now_secs();
-    let reader =
-        spawn_reader(opener, ReaderConfig::default(), cal, clock, tx, counters.clone(), stop.clone()).expect("reader");
-    std::thread::sleep(Duration::from_millis(1200));
-    stop.store(true, Ordering::Relaxed);
-    reader.join().expect("reader joins");
+    let (samples, counters) = read_for(take_from(slot), cal, clock, Duration::from_millis(1200));
     stop_arm.store(true, Ordering::Relaxed);
     arm_thread.join().expect("arm joins");
-    let samples: Vec<PoseSample> = rx.try_iter().collect();
     assert!(counters.reconnects.load(Ordering::Relaxed) >= 1, "{counters:?}");
     assert_eq!(samples.len() as u64, counters.good.load(Ordering::Relaxed));
     assert!(samples.iter().any(|s| s.time_secs > t_start + 0.6), "samples resume after the reconnect");
@@ -158,19 +168,10 @@ fn a_silent_port_is_reopened_within_a_second() {
             drop(first);
         })
         .expect("arm thread");
-    let opener = take_from(slot);
-    let (tx, rx) = crossbeam_channel::bounded(100_000);
-    let counters = Arc::new(ReaderCounters::default());
-    let stop = Arc::new(AtomicBool::new(false));
     let t_start = clock.now_secs();
-    let reader =
-        spawn_reader(opener, ReaderConfig::default(), cal, clock, tx, counters.clone(), stop.clone()).expect("reader");
-    std::thread::sleep(Duration::from_millis(2300));
-    stop.store(true, Ordering::Relaxed);
-    reader.join().expect("reader joins");
+    let (samples, counters) = read_for(take_from(slot), cal, clock, Duration::from_millis(2300));
     stop_arm.store(true, Ordering::Relaxed);
     arm_thread.join().expect("arm joins");
-    let samples: Vec<PoseSample> = rx.try_iter().collect();
     assert_eq!(counters.reconnects.load(Ordering::Relaxed), 1, "{counters:?}");
     let resumed = samples.iter().map(|s| s.time_secs - t_start).find(|&t| t > 0.8);
     assert!(resumed.is_some_and(|t| t < 1.8), "samples resume within a second of the port coming back: {resumed:?}");
@@ -194,19 +195,11 @@ fn a_port_sending_only_garbage_forwards_nothing_and_counts_it() {
         })
         .expect("noise");
     let slot = Arc::new(Mutex::new(Some(slave)));
-    let opener = take_from(slot);
-    let (tx, rx) = crossbeam_channel::bounded(1000);
-    let counters = Arc::new(ReaderCounters::default());
-    let stop = Arc::new(AtomicBool::new(false));
-    let cal = ArmCalibration::default_arm();
-    let reader = spawn_reader(opener, ReaderConfig::default(), cal, Clock::new(), tx, counters.clone(), stop.clone())
-        .expect("reader");
-    std::thread::sleep(Duration::from_millis(900));
-    stop.store(true, Ordering::Relaxed);
-    reader.join().expect("reader");
+    let (samples, counters) =
+        read_for(take_from(slot), ArmCalibration::default_arm(), Clock::new(), Duration::from_millis(900));
     stop_noise.store(true, Ordering::Relaxed);
     noise.join().expect("noise");
-    assert_eq!(rx.try_iter().count(), 0);
+    assert!(samples.is_empty());
     assert_eq!(counters.good.load(Ordering::Relaxed), 0);
     assert!(
         counters.bad_lines.load(Ordering::Relaxed) + counters.bad_checksum.load(Ordering::Relaxed) > 10,

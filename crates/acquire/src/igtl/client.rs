@@ -11,7 +11,7 @@
 
 use std::io::Read;
 use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
@@ -64,31 +64,36 @@ impl IgtlConfig {
     }
 }
 
-/// What the client saw.
-#[derive(Debug, Default)]
-pub struct IgtlCounters {
-    /// True while connected.
-    pub connected: AtomicBool,
-    /// Messages read whole (any type).
-    pub messages: AtomicU64,
-    /// IMAGE messages turned into frames.
-    pub images: AtomicU64,
-    /// TRANSFORM / POSITION messages of the pose device turned into tracker samples.
-    pub transforms: AtomicU64,
-    /// STATUS messages.
-    pub statuses: AtomicU64,
-    /// Messages of types (or devices) not read.
-    pub skipped: AtomicU64,
-    /// Messages with a bad CRC.
-    pub bad_crc: AtomicU64,
-    /// Messages with bad fields or sizes (over the limit included).
-    pub malformed: AtomicU64,
-    /// Frames dropped because the engine was behind (oldest first).
-    pub dropped: AtomicU64,
-    /// Connections made after the first.
-    pub reconnects: AtomicU64,
-    /// Bytes read.
-    pub bytes: AtomicU64,
+crate::counters::counters! {
+    /// What the client saw.
+    IgtlCounters => IgtlStats {
+        flags {
+            /// True while connected.
+            connected,
+        }
+        counts {
+            /// Messages read whole (any type).
+            messages,
+            /// IMAGE messages turned into frames.
+            images,
+            /// TRANSFORM / POSITION messages of the pose device turned into tracker samples.
+            transforms,
+            /// STATUS messages.
+            statuses,
+            /// Messages of types (or devices) not read.
+            skipped,
+            /// Messages with a bad CRC.
+            bad_crc,
+            /// Messages with bad fields or sizes (over the limit included).
+            malformed,
+            /// Frames dropped because the engine was behind (oldest first).
+            dropped,
+            /// Connections made after the first.
+            reconnects,
+            /// Bytes read.
+            bytes,
+        }
+    }
 }
 
 /// Frames from an OpenIGTLink server.

@@ -5,7 +5,7 @@
 pub mod client;
 pub mod wire;
 
-pub use client::{IgtlConfig, IgtlCounters, IgtlSource, TestServer, DEFAULT_MAX_MESSAGE_BYTES, FRAME_QUEUE};
+pub use client::{IgtlConfig, IgtlCounters, IgtlSource, IgtlStats, TestServer, DEFAULT_MAX_MESSAGE_BYTES, FRAME_QUEUE};
 pub use wire::{Body, Header, Image, WireError};
 
 #[cfg(test)]
