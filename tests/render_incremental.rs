@@ -10,7 +10,8 @@ use recon::{
     Reconstructor, UpdatePolicy,
 };
 use render::{
-    render_direct, CacheKind, Camera, Clipping, CompositeMode, Material, RenderSettings, Shading, TransferFunction,
+    render_direct, CacheKind, Camera, Clipping, CompositeMode, Material, RenderSettings, Sampling, Shading,
+    TransferFunction,
 };
 
 fn pose(origin: Vec3, x: Vec3, y: Vec3, pitch: f64) -> Mat4 {
@@ -75,7 +76,13 @@ fn incremental_equals_full_render() {
                 CacheKind::Hierarchical { arity: 5 },
                 CacheKind::Hierarchical { arity: 16 },
             ] {
-                for clipping in [Clipping::DBuffer, Clipping::CyrusBeck, Clipping::None] {
+                for (clipping, sampling) in [
+                    (Clipping::DBuffer, Sampling::Scalar),
+                    (Clipping::CyrusBeck, Sampling::Scalar),
+                    (Clipping::None, Sampling::Scalar),
+                    (Clipping::DBuffer, Sampling::Shaded),
+                    (Clipping::None, Sampling::Shaded),
+                ] {
                     let params =
                         ReconParams { method, mask: ImageMask::default(), policy: UpdatePolicy::default(), threads: 2 };
                     let rec = Reconstructor::<u8>::new(grid, params).expect("rec");
@@ -84,8 +91,16 @@ fn incremental_equals_full_render() {
                         camera.projection = render::Projection::Orthographic { height_mm: 40.0 };
                     }
                     let shading = if mi == 2 { Shading::Phong(Material::default()) } else { Shading::Value };
-                    let settings =
-                        RenderSettings { camera, tf: tf.clone(), shading, mode, step_voxels: 0.7, clipping, cache };
+                    let settings = RenderSettings {
+                        camera,
+                        tf: tf.clone(),
+                        shading,
+                        mode,
+                        step_voxels: 0.7,
+                        clipping,
+                        cache,
+                        sampling,
+                    };
                     let mut core = Incremental::new(rec, settings.clone());
                     core.full();
                     for (n, p) in sequence().into_iter().enumerate() {
@@ -105,7 +120,7 @@ fn incremental_equals_full_render() {
                                 worst = worst.max(e);
                                 assert!(
                                     e <= 1e-4,
-                                    "{method:?} {mode:?} {cache:?} {clipping:?} slice {n}: {a:?} vs {b:?}"
+                                    "{method:?} {mode:?} {cache:?} {clipping:?} {sampling:?} slice {n}: {a:?} vs {b:?}"
                                 );
                             }
                         }

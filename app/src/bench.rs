@@ -55,14 +55,6 @@ pub fn recon(json: bool, min_secs: f64) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn thread_pool(threads: usize) -> anyhow::Result<rayon::ThreadPool> {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .thread_name(|i| format!("bench-worker-{i}"))
-        .build()
-        .context("building the benchmark thread pool")
-}
-
 /// `bench table1`: the paper's Table 1 (workload W1). 36 slices of 256 x 256 pixels about
 /// 5 mm apart through the analytic doll, reconstructed by backward mapping into 128^3
 /// voxels (1.5625 mm), Phong shading, over compositing, 256 x 256 images; the first two
@@ -104,6 +96,7 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
                 step_voxels: 1.0,
                 clipping,
                 cache,
+                sampling: Default::default(),
             };
             let mut core = Incremental::new(rec, settings);
             core.full();
@@ -160,152 +153,6 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
         "dbuffer_clip_share_pct": 100.0 * rows[3][2] / rows[3][5],
     });
     println!("{summary}");
-    Ok(())
-}
-
-/// Voxels per axis of the benchmarks' doll volume (over 200 mm).
-const DOLL_N: usize = 256;
-
-/// The analytic doll sampled on `DOLL_N`^3 voxels over 200 mm.
-fn doll_volume() -> Vec<u8> {
-    let s = 200.0 / DOLL_N as f64;
-    let scene = acquire::phantom::Scene::doll(geom::Vec3::new(100.0, 100.0, 100.0));
-    scene.volume([DOLL_N; 3], geom::Vec3::ZERO, geom::Vec3::new(s, s, s))
-}
-
-/// The renderer's view of [`doll_volume`]'s values.
-fn doll_view(data: &[u8]) -> anyhow::Result<render::VolumeView<'_>> {
-    let s = 200.0 / DOLL_N as f64;
-    let grid = geom::Grid::new(geom::Vec3::ZERO, geom::Vec3::new(s, s, s), [DOLL_N; 3])?;
-    Ok(render::VolumeView { grid, data: render::Scalars::U8(data) })
-}
-
-/// `bench full-render`: a full render (shade every voxel, cast every ray, no cache) of the
-/// analytic doll sampled on 256^3 voxels, to 256^2 and 512^2, 1 and 2 threads, over and
-/// MIP, value and Phong shading.
-pub fn full_render(json: bool) -> anyhow::Result<()> {
-    use render::{
-        render_direct_timed, Camera, Clipping, CompositeMode, Material, RenderSettings, Shading, TransferFunction,
-    };
-
-    let data = doll_volume();
-    let vol = doll_view(&data)?;
-    let n = DOLL_N;
-    for size in [256usize, 512] {
-        for threads in [1usize, 2] {
-            for mode in [CompositeMode::Over, CompositeMode::Mip] {
-                for shading in [Shading::Value, Shading::Phong(Material::default())] {
-                    let settings = RenderSettings {
-                        camera: Camera::framing(&vol.grid.bounds(), size, size),
-                        tf: TransferFunction::default(),
-                        shading,
-                        mode,
-                        step_voxels: 1.0,
-                        clipping: Clipping::DBuffer,
-                        cache: render::CacheKind::Linear,
-                    };
-                    let pool = thread_pool(threads)?;
-                    let mut best = (f64::MAX, 0.0, 0.0);
-                    for _ in 0..2 {
-                        let (_, shade_ms, cast_ms) = pool.install(|| render_direct_timed(&settings, &vol));
-                        if shade_ms + cast_ms < best.0 {
-                            best = (shade_ms + cast_ms, shade_ms, cast_ms);
-                        }
-                    }
-                    let line = serde_json::json!({
-                        "bench": "full-render", "volume": [n, n, n], "image": [size, size], "threads": threads,
-                        "mode": format!("{mode:?}"), "shading": if matches!(shading, Shading::Value) { "value" } else { "phong" },
-                        "step_voxels": 1.0, "total_ms": best.0, "shade_ms": best.1, "raycast_ms": best.2,
-                    });
-                    if json {
-                        println!("{line}");
-                    } else {
-                        println!(
-                            "{size}^2 threads={threads} {mode:?} {:?}: total {:.1} ms (shade {:.1}, raycast {:.1})",
-                            line["shading"], best.0, best.1, best.2
-                        );
-                    }
-                }
-            }
-        }
-    }
-    Ok(())
-}
-
-/// `bench view-change`: what a view change in the GUI costs on the 256^3 doll — a new
-/// renderer with a full render (shade every voxel + cast every ray) against
-/// `IncrementalRenderer::reconfigure` (keeps the shade buffer; value shading, or Phong
-/// when the view direction stays, as in a zoom), best of 3, all cores, with progress
-/// reporting on as in the engine.
-pub fn view_change(json: bool) -> anyhow::Result<()> {
-    use render::{
-        Camera, Clipping, CompositeMode, IncrementalRenderer, Material, RenderSettings, Shading, TransferFunction,
-    };
-    use std::time::Instant;
-
-    let data = doll_volume();
-    let vol = doll_view(&data)?;
-    let n = DOLL_N;
-    for size in [256usize, 512] {
-        for (shading, change) in [
-            (Shading::Value, "orbit"),
-            (Shading::Phong(Material::default()), "orbit"),
-            (Shading::Phong(Material::default()), "zoom"),
-        ] {
-            let base = RenderSettings {
-                camera: Camera::framing(&vol.grid.bounds(), size, size),
-                tf: TransferFunction::default(),
-                shading,
-                mode: CompositeMode::Over,
-                step_voxels: 1.0,
-                clipping: Clipping::DBuffer,
-                cache: render::CacheKind::Hierarchical { arity: 4 },
-            };
-            let mut moved = base.clone();
-            let c = &mut moved.camera;
-            match change {
-                "orbit" => {
-                    let r = geom::Mat4::rotation(c.up, 10f64.to_radians());
-                    c.eye = c.target + r.transform_vector(c.eye - c.target);
-                }
-                _ => c.eye = c.target + (c.eye - c.target) * 0.9,
-            }
-            let (mut full_ms, mut reconf_ms, mut kept) = (f64::MAX, f64::MAX, false);
-            // As the engine's worker does: progress reported for the UI's bar.
-            let progress = std::sync::Arc::new(render::Progress::default());
-            for _ in 0..3 {
-                let t0 = Instant::now();
-                let mut r = IncrementalRenderer::new(moved.clone(), &vol);
-                r.set_progress(progress.clone());
-                r.full(&vol);
-                full_ms = full_ms.min(t0.elapsed().as_secs_f64() * 1e3);
-                let mut r = IncrementalRenderer::new(base.clone(), &vol);
-                r.set_progress(progress.clone());
-                r.full(&vol);
-                let t0 = Instant::now();
-                kept = r.reconfigure(&moved, &vol).is_some();
-                if !kept {
-                    r = IncrementalRenderer::new(moved.clone(), &vol);
-                    r.set_progress(progress.clone());
-                    r.full(&vol);
-                }
-                reconf_ms = reconf_ms.min(t0.elapsed().as_secs_f64() * 1e3);
-            }
-            let shading_name = if matches!(shading, Shading::Value) { "value" } else { "phong" };
-            let line = serde_json::json!({
-                "bench": "view-change", "volume": [n, n, n], "image": [size, size], "shading": shading_name,
-                "change": change, "new_renderer_ms": full_ms, "reconfigure_ms": reconf_ms, "shade_kept": kept,
-                "threads": rayon::current_num_threads(),
-            });
-            if json {
-                println!("{line}");
-            } else {
-                println!(
-                    "{size}^2 {shading_name} {change}: new renderer {full_ms:.1} ms, reconfigure {reconf_ms:.1} ms (shade kept: {kept})"
-                );
-            }
-        }
-    }
     Ok(())
 }
 

@@ -2,6 +2,7 @@
 //! (`main.rs`) only parses arguments, installs logging and calls [`run`].
 
 pub mod bench;
+pub mod bench_render;
 pub mod data;
 pub mod gui;
 pub mod live;
@@ -178,7 +179,9 @@ pub enum Command {
         /// Minimum seconds per case.
         #[arg(long, default_value_t = 1.0)]
         min_secs: f64,
-        /// Run only the cases whose name contains this.
+        /// Run only the cases whose name contains this (table1: the configuration; full-render:
+        /// "SCENE SIZE MODE SHADING STEP PATH", e.g. "speckle 512 over value 0.5"; view-change:
+        /// "SCENE SIZE STEP SHADING").
         #[arg(long)]
         only: Option<String>,
     },
@@ -312,8 +315,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Bench { name, json, min_secs, only }) => match name.as_str() {
             "recon" => bench::recon(json, min_secs),
             "table1" => bench::table1(json, only.as_deref()),
-            "full-render" => bench::full_render(json),
-            "view-change" => bench::view_change(json),
+            "full-render" => bench_render::full_render(json, only.as_deref()),
+            "view-change" => bench_render::view_change(json, only.as_deref()),
             "igtl" => bench::igtl(json),
             other => {
                 anyhow::bail!("unknown benchmark `{other}` (available: recon, table1, full-render, view-change, igtl)")

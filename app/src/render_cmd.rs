@@ -10,8 +10,8 @@ use formats::{ElementType, PlusConfig, RawImage};
 use geom::{Grid, Vec3};
 use recon::{MethodKind, Reconstructor};
 use render::{
-    render_direct, CacheKind, Camera, Clipping, CompositeMode, Projection, RenderSettings, Rgba, Scalars, Shading,
-    TransferFunction, VolumeView,
+    render_direct, CacheKind, Camera, Clipping, CompositeMode, Projection, RenderSettings, Rgba, Sampling, Scalars,
+    Shading, TransferFunction, VolumeView,
 };
 
 fn parse_vec3(s: &str) -> Result<Vec3, String> {
@@ -66,6 +66,10 @@ pub struct ViewArgs {
     /// Ray cache arity (0 = linear cache, 2..16 hierarchical).
     #[arg(long, default_value_t = CacheKind::default().arity())]
     pub arity: usize,
+    /// Sampling: scalar (post-classified u8 samples, empty blocks skipped; value shading
+    /// of u8 volumes) or shaded (the shade buffer; always used for Phong and float volumes).
+    #[arg(long, default_value_t = Sampling::default())]
+    pub sampling: Sampling,
 }
 
 impl ViewArgs {
@@ -144,6 +148,7 @@ impl ViewArgs {
             step_voxels: self.step,
             clipping: self.clipping,
             cache,
+            sampling: self.sampling,
         })
     }
 }

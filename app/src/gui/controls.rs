@@ -5,7 +5,7 @@
 use eframe::egui;
 use engine::Command;
 use recon::{Method, MethodKind, UpdatePolicy};
-use render::{CacheKind, Clipping, CompositeMode, Material, Shading, TransferFunction};
+use render::{CacheKind, Clipping, CompositeMode, Material, Sampling, Shading, TransferFunction};
 
 use super::files::Purpose;
 use super::{EchoApp, PRESETS};
@@ -277,6 +277,15 @@ impl EchoApp {
             if ui.selectable_label(matches!(s.shading, Shading::Phong(_)), "Phong").clicked() {
                 s.shading = Shading::Phong(Material::default());
             }
+        });
+        ui.horizontal(|ui| {
+            ui.label("Sampling").on_hover_text(
+                "Scalar: samples of the volume classified by the transfer function, empty blocks \
+                 skipped (fast; transfer-function edits need no reshading). Shade buffer: colour \
+                 and opacity per voxel, interpolated (the paper's pre-classification).",
+            );
+            ui.selectable_value(&mut s.sampling, Sampling::Scalar, "Scalar");
+            ui.selectable_value(&mut s.sampling, Sampling::Shaded, "Shade buffer");
         });
         // Render sliders apply as they move: a new view is sent whenever the worker has
         // finished the last one.

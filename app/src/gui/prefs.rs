@@ -4,7 +4,7 @@
 //! it depends on the grid of the source the next run opens.
 
 use recon::{Method, MethodKind, OctahedralKernel, ReconParams, UpdatePolicy};
-use render::{CacheKind, Clipping, CompositeMode, RenderSettings, Shading, TransferFunction};
+use render::{CacheKind, Clipping, CompositeMode, RenderSettings, Sampling, Shading, TransferFunction};
 use serde::{Deserialize, Serialize};
 
 /// The storage key.
@@ -22,6 +22,8 @@ pub struct Prefs {
     pub cache: CacheKind,
     /// Ray clipping.
     pub clipping: Clipping,
+    /// Where ray samples come from.
+    pub sampling: Sampling,
     /// Ray step, voxels.
     pub step_voxels: f64,
     /// Image width and height, pixels.
@@ -53,6 +55,7 @@ impl Default for Prefs {
             shading: Shading::default(),
             cache: CacheKind::default(),
             clipping: Clipping::default(),
+            sampling: Sampling::default(),
             step_voxels: RenderSettings::DEFAULT_STEP_VOXELS,
             image_px: [256, 256],
             tf: TransferFunction::default(),
@@ -96,6 +99,7 @@ impl Prefs {
         self.shading = s.shading;
         self.cache = s.cache;
         self.clipping = s.clipping;
+        self.sampling = s.sampling;
         self.step_voxels = s.step_voxels;
         self.image_px = [s.camera.width, s.camera.height];
         self.tf = s.tf.clone();
@@ -109,6 +113,7 @@ impl Prefs {
         out.shading = self.shading;
         out.cache = CacheKind::from_arity(self.cache.arity()).unwrap_or_default();
         out.clipping = self.clipping;
+        out.sampling = self.sampling;
         if self.step_voxels.is_finite() && self.step_voxels > 0.0 {
             out.step_voxels = self.step_voxels.clamp(0.1, 8.0);
         }

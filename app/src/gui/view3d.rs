@@ -226,6 +226,11 @@ pub fn volume_view(ui: &mut egui::Ui, tex: &mut ViewTextures, out: &Output, opts
             }
         }
     }
+    if out.preview && !opts.rendering {
+        let text = format!("preview ({:.0} ms) · refining", out.metrics.preview_ms);
+        let pos = rect.left_top() + egui::vec2(8.0, 8.0);
+        painter.text(pos, egui::Align2::LEFT_TOP, text, egui::FontId::proportional(13.0), egui::Color32::LIGHT_GRAY);
+    }
     if opts.rendering {
         let last = out.metrics.full_render_ms;
         let stage = match opts.progress {

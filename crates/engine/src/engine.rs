@@ -26,6 +26,9 @@ pub(crate) fn lock(output: &Mutex<Output>) -> MutexGuard<'_, Output> {
 pub(crate) struct Shared {
     /// The worker's full renders report here.
     pub(crate) progress: Arc<render::Progress>,
+    /// Set when new render settings are sent: the worker's full render in flight (a
+    /// refinement of a preview) stops and publishes nothing.
+    pub(crate) cancel: Arc<AtomicBool>,
     pub(crate) source_finished: AtomicBool,
     pub(crate) acquired: AtomicU64,
     pub(crate) overflow: AtomicU64,
@@ -152,6 +155,11 @@ impl Engine {
     /// already wait (the worker is in a long full render) the command is refused with
     /// [`SendError::Busy`], so the UI thread never blocks on the worker.
     pub fn send(&self, c: Command) -> Result<(), SendError> {
+        if matches!(c, Command::Render(_)) {
+            // Before the send: a worker that clears the flag after this still finds the
+            // command waiting and renders it next.
+            self.shared.cancel.store(true, Ordering::Relaxed);
+        }
         self.commands.try_send(c).map_err(|e| match e {
             TrySendError::Full(_) => SendError::Busy(self.commands.len()),
             TrySendError::Disconnected(_) => SendError::Stopped,

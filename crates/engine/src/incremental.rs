@@ -47,6 +47,7 @@ pub struct Incremental {
     recon: Reconstructor<u8>,
     renderer: IncrementalRenderer,
     progress: Option<Arc<Progress>>,
+    cancel: Option<Arc<std::sync::atomic::AtomicBool>>,
 }
 
 impl Incremental {
@@ -54,7 +55,7 @@ impl Incremental {
     /// call [`full`](Self::full)).
     pub fn new(recon: Reconstructor<u8>, settings: RenderSettings) -> Self {
         let renderer = IncrementalRenderer::new(settings, &volume_view(recon.buffer()));
-        Incremental { recon, renderer, progress: None }
+        Incremental { recon, renderer, progress: None, cancel: None }
     }
 
     /// Full renders (and reconfigurations) report their progress into `p` from now on.
@@ -83,6 +84,18 @@ impl Incremental {
         self.recon
     }
 
+    /// Full renders stop once `flag` is set (see [`IncrementalRenderer::set_cancel`]).
+    pub fn set_cancel(&mut self, flag: Arc<std::sync::atomic::AtomicBool>) {
+        self.renderer.set_cancel(flag.clone());
+        self.cancel = Some(flag);
+    }
+
+    /// A direct render of `settings` with the current renderer's block tables (see
+    /// [`IncrementalRenderer::preview`]); nothing changes.
+    pub fn preview(&self, settings: &RenderSettings) -> Option<Vec<render::Rgba>> {
+        self.renderer.preview(settings, &volume_view(self.recon.buffer()))
+    }
+
     /// Renders everything anew: shade every voxel, sample every ray.
     pub fn full(&mut self) -> StageTimings {
         self.renderer.full(&volume_view(self.recon.buffer()))
@@ -93,6 +106,9 @@ impl Incremental {
         self.renderer = IncrementalRenderer::new(settings, &volume_view(self.recon.buffer()));
         if let Some(p) = &self.progress {
             self.renderer.set_progress(p.clone());
+        }
+        if let Some(c) = &self.cancel {
+            self.renderer.set_cancel(c.clone());
         }
         self.full()
     }
@@ -186,6 +202,7 @@ mod tests {
             step_voxels: 0.8,
             clipping: Default::default(),
             cache: Default::default(),
+            sampling: Default::default(),
         };
         let mut core = Incremental::new(rec, settings.clone());
         core.full();

@@ -41,6 +41,7 @@ fn config(cal: &ArmCalibration, scanner: &ScannerModel, delay: Duration) -> Engi
             step_voxels: 1.0,
             clipping: Clipping::DBuffer,
             cache: CacheKind::Hierarchical { arity: 4 },
+            sampling: Default::default(),
         },
         probe_from_image: cal.probe_from_image(),
         reference_from_tracker: geom::Mat4::IDENTITY,
@@ -225,6 +226,54 @@ fn undersampling_overlay_extremes() {
 
 /// A worker busy for seconds (here: a deliberately slow update) must not block the
 /// caller of `send` (the UI thread): once the queue is full, commands are refused.
+/// New views on a large image are previewed at half resolution, then refined; views
+/// sent faster than they render cancel the stale ones. What stays is the newest view at
+/// full quality, equal to a direct render of the volume — no preview, no partial image.
+#[test]
+fn previews_are_refined_and_stale_views_cancelled() {
+    let (engine, _rig) = start_small(Duration::ZERO);
+    let t0 = Instant::now();
+    while engine.output().metrics.inserted < 20 && t0.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Paused: frames are dropped, the volume stays as it is.
+    engine.send(Command::Pause(true)).expect("queued");
+    while !engine.output().paused {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let base = engine.output().settings.expect("settings");
+    let mut last = base.clone();
+    for n in 0..6 {
+        let mut s = base.clone();
+        s.camera.width = 320;
+        s.camera.height = 256;
+        let r = geom::Mat4::rotation(s.camera.up, (7.0 * n as f64).to_radians());
+        s.camera.eye = s.camera.target + r.transform_vector(s.camera.eye - s.camera.target);
+        engine.send(Command::Render(Box::new(s.clone()))).expect("queued");
+        last = s;
+        std::thread::sleep(Duration::from_millis(3));
+    }
+    let t0 = Instant::now();
+    let out = loop {
+        let o = engine.output();
+        if o.settings.as_ref() == Some(&last) && !o.preview && !o.rendering {
+            break o;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(20), "the last view was never refined");
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    assert!(out.metrics.preview_ms > 0.0, "a preview was shown first");
+    assert_eq!((out.width, out.height), (320, 256));
+    let (tx, rx) = crossbeam_channel::bounded(1);
+    engine.send(Command::Snapshot(tx)).expect("queued");
+    let snap = rx.recv_timeout(Duration::from_secs(20)).expect("snapshot");
+    let vol = render::VolumeView { grid: snap.grid, data: render::Scalars::U8(&snap.values) };
+    let direct: Vec<u8> =
+        render::render_direct(&last, &vol).iter().flat_map(|p| render::composite::to_rgba8(*p)).collect();
+    assert!(out.image == direct, "the published image is the direct render of the newest view");
+    let _ = engine.stop();
+}
+
 #[test]
 fn send_never_blocks_on_a_busy_worker() {
     let (engine, _rig) = start_small(Duration::from_secs(3));
@@ -332,6 +381,7 @@ fn igtl_source_poses_frames_by_the_named_transform_and_the_configs_calibration()
         step_voxels: 1.0,
         clipping: Clipping::DBuffer,
         cache: CacheKind::Linear,
+        sampling: Default::default(),
     };
     let (engine, guard) = opened.start(render, Box::new(|| {})).expect("engine");
     let t0 = Instant::now();

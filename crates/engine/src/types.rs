@@ -161,6 +161,8 @@ pub struct Metrics {
     pub last_recon_ms: f64,
     /// Time of the last full render, ms.
     pub full_render_ms: f64,
+    /// Time of the last half-resolution preview, ms.
+    pub preview_ms: f64,
     /// Fraction of voxels reached.
     pub coverage: f64,
     /// Time of the last refresh of coverage, histogram and (when on) overlay, ms (done
@@ -218,6 +220,9 @@ pub struct Output {
     /// True while the worker is doing a full render for new settings (this image is the
     /// previous one).
     pub rendering: bool,
+    /// True when this image is a reduced-resolution preview of `settings` (shown while
+    /// the user drags; the full-quality image follows unless newer settings arrive).
+    pub preview: bool,
     /// Frames inserted while paused are dropped; true while paused.
     pub paused: bool,
     /// The last command the worker could not carry out, and why.

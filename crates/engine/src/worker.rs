@@ -21,6 +21,20 @@ use crate::types::{
 /// Coverage, histogram and overlay are refreshed every this many updates.
 const REFRESH_EVERY: u64 = 8;
 
+/// Images of at least this many pixels get a half-resolution preview before the
+/// full-quality render of new settings (smaller ones render at once).
+const PREVIEW_MIN_PIXELS: usize = 256 * 256;
+
+/// What a publish shows.
+enum Shown {
+    /// The renderer's image.
+    Image,
+    /// The image already out (a full render is under way).
+    Previous,
+    /// A preview of the renderer's coming settings: RGBA8, width, height.
+    Preview(Vec<u8>, usize, usize, Box<render::RenderSettings>),
+}
+
 /// Everything the worker owns.
 struct Worker {
     core: Incremental,
@@ -54,15 +68,31 @@ impl Worker {
     }
 
     fn publish(&mut self, rendering: bool) {
+        self.show(if rendering { Shown::Previous } else { Shown::Image });
+    }
+
+    fn show(&mut self, shown: Shown) {
         self.version += 1;
         {
             let mut o = lock(&self.out);
             let r = self.core.renderer();
-            if !rendering {
-                o.image = r.image_rgba8();
-                o.width = r.settings().camera.width;
-                o.height = r.settings().camera.height;
-                o.settings = Some(r.settings().clone());
+            let rendering = matches!(shown, Shown::Previous);
+            match shown {
+                Shown::Image => {
+                    o.image = r.image_rgba8();
+                    o.width = r.settings().camera.width;
+                    o.height = r.settings().camera.height;
+                    o.settings = Some(r.settings().clone());
+                    o.preview = false;
+                }
+                Shown::Previous => {}
+                Shown::Preview(image, w, h, s) => {
+                    o.image = image;
+                    o.width = w;
+                    o.height = h;
+                    o.settings = Some(*s);
+                    o.preview = true;
+                }
             }
             o.metrics = self.metrics.clone();
             o.recon = Some(*self.core.recon().params());
@@ -79,16 +109,42 @@ impl Worker {
     }
 
     /// Runs `render` (a full render or a reconfiguration), telling the UI first so it can
-    /// show that a full render is under way, then publishes the new image.
-    fn full_render(&mut self, refresh: bool, render: impl FnOnce(&mut Incremental)) {
-        self.publish(true);
+    /// show that a full render is under way (unless a preview of it is out), then
+    /// publishes the new image. A render cancelled by newer settings publishes nothing
+    /// and returns false.
+    fn full_render(&mut self, previewed: bool, refresh: bool, render: impl FnOnce(&mut Incremental)) -> bool {
+        if !previewed {
+            self.publish(true);
+        }
         let t0 = Instant::now();
         render(&mut self.core);
+        if !self.core.renderer().is_complete() {
+            return false;
+        }
         self.metrics.full_render_ms = t0.elapsed().as_secs_f64() * 1e3;
         if refresh {
             self.refresh();
         }
         self.publish(false);
+        true
+    }
+
+    /// Publishes a half-resolution preview of `s` when the renderer can make one (the
+    /// scalar path, a large image); says whether it did.
+    fn preview(&mut self, s: &render::RenderSettings) -> bool {
+        let (w, h) = (s.camera.width, s.camera.height);
+        if w * h < PREVIEW_MIN_PIXELS {
+            return false;
+        }
+        let mut half = s.clone();
+        half.camera.width = w.div_ceil(2);
+        half.camera.height = h.div_ceil(2);
+        let t0 = Instant::now();
+        let Some(img) = self.core.preview(&half) else { return false };
+        self.metrics.preview_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let rgba = img.iter().flat_map(|p| render::composite::to_rgba8(*p)).collect();
+        self.show(Shown::Preview(rgba, half.camera.width, half.camera.height, Box::new(s.clone())));
+        true
     }
 
     /// A new, empty volume (other settings or grid), or the error why not.
@@ -189,6 +245,7 @@ pub(crate) fn worker_loop(
     let mut settings = cfg.render.clone();
     let mut core = Incremental::new(recon, settings.clone());
     core.set_progress(sh.progress.clone());
+    core.set_cancel(sh.cancel.clone());
     let mut w = Worker {
         core,
         metrics: Metrics::default(),
@@ -204,25 +261,47 @@ pub(crate) fn worker_loop(
     };
     let mut bad_pose = 0u64;
     let mut source_ended = false;
-    w.full_render(true, |c| {
+    sh.cancel.store(false, Ordering::Relaxed);
+    w.full_render(false, true, |c| {
         c.full();
     });
     let _ = ready.try_send(());
+    // The last full render was cancelled: render the settings again even when no newer
+    // command waits (a cancel can outrun its command).
+    let mut redo_cancelled = None;
     loop {
-        match w.commands(&commands, &mut settings) {
+        let redo = match (w.commands(&commands, &mut settings), redo_cancelled.take()) {
+            (Redo::Nothing, Some(r)) => r,
+            (r, _) => r,
+        };
+        match redo {
             Redo::Nothing => {}
             Redo::Settings => {
+                sh.cancel.store(false, Ordering::Relaxed);
                 let refresh = w.overlay_on;
                 let s = settings.clone();
-                w.full_render(refresh, |c| {
+                let previewed = w.preview(&s);
+                if previewed && !commands.is_empty() {
+                    // Newer settings wait: skip this refinement.
+                    redo_cancelled = Some(Redo::Settings);
+                    continue;
+                }
+                if !w.full_render(previewed, refresh, |c| {
                     c.reconfigure(s);
-                });
+                }) {
+                    redo_cancelled = Some(Redo::Settings);
+                    continue;
+                }
             }
             Redo::Volume => {
+                sh.cancel.store(false, Ordering::Relaxed);
                 let s = settings.clone();
-                w.full_render(true, |c| {
+                if !w.full_render(false, true, |c| {
                     c.rebuild(s);
-                });
+                }) {
+                    redo_cancelled = Some(Redo::Settings);
+                    continue;
+                }
             }
         }
         if source_ended {

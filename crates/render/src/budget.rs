@@ -5,10 +5,10 @@
 
 use geom::Grid;
 
-use crate::cache::{tree_nodes, CacheKind};
+use crate::cache::{index_group, tree_nodes, CacheKind};
 use crate::shade::Rgba;
 use crate::spans::ray_box;
-use crate::{RenderError, RenderSettings};
+use crate::{RenderError, RenderSettings, Sampling, Shading};
 
 /// Bytes a renderer for `settings` over `grid` holds: with the ray cache when `cached`
 /// (the incremental renderer), without it for the direct full render.
@@ -17,27 +17,36 @@ pub fn estimate_bytes(settings: &RenderSettings, grid: &Grid) -> (u64, u64) {
     let (w, h) = (cam.width as u64, cam.height as u64);
     let px = w * h;
     let rgba = std::mem::size_of::<Rgba>() as u64;
-    // Shade buffer, image, spans (ray, entry, count, offset) and per-pixel clip ranges.
-    let fixed = grid.voxel_count() as u64 * rgba + px * (rgba + 48 + 8 + 4 + 8 + 16 + 32);
+    // The scalar path (value shading of a u8 volume, assumed) keeps block tables instead
+    // of a shade buffer, and table indices in its cache.
+    let scalar = settings.sampling == Sampling::Scalar && matches!(settings.shading, Shading::Value);
+    let volume_state = if scalar { grid.voxel_count() as u64 / 16 } else { grid.voxel_count() as u64 * rgba };
+    // Shade buffer or blocks, image, spans (ray, entry, count, offset) and per-pixel clip
+    // ranges.
+    let fixed = volume_state + px * (rgba + 48 + 8 + 4 + 8 + 16 + 32);
     let step_mm = settings.step_voxels.max(1e-3) * grid.min_spacing_mm();
     let bounds = grid.bounds();
-    // Samples over a sub-grid of pixels, scaled to all of them.
+    // Samples and cache bytes over a sub-grid of pixels, scaled to all of them.
+    let per_ray = |n: usize| -> u64 {
+        let nodes = |n: usize, k: usize| tree_nodes(n, k.clamp(2, 16)) as u64 * rgba;
+        match (settings.cache, scalar) {
+            (CacheKind::Linear, false) => n as u64 * rgba,
+            (CacheKind::Linear, true) => n as u64 * 2,
+            (CacheKind::Hierarchical { arity }, false) => nodes(n, arity),
+            (CacheKind::Hierarchical { arity }, true) => n as u64 * 2 + nodes(n.div_ceil(index_group(arity)), arity),
+        }
+    };
     let stride = ((px as f64 / 65_536.0).sqrt().ceil() as usize).max(1);
-    let (mut samples, mut traced) = (0f64, 0u64);
+    let (mut cache, mut traced) = (0f64, 0u64);
     for py in (0..cam.height).step_by(stride) {
         for px_i in (0..cam.width).step_by(stride) {
             traced += 1;
             if let Some((t0, t1)) = ray_box(&cam.ray(px_i, py), &bounds) {
-                samples += ((t1 - t0) / step_mm).floor() + 1.0;
+                cache += per_ray(((t1 - t0) / step_mm).floor() as usize + 1) as f64;
             }
         }
     }
-    let samples = (samples * px as f64 / traced.max(1) as f64) as u64;
-    let per_ray = samples / px.max(1) + 1;
-    let cache = match settings.cache {
-        CacheKind::Linear => samples * rgba,
-        CacheKind::Hierarchical { arity } => px * tree_nodes(per_ray as usize, arity.max(2)) as u64 * rgba,
-    };
+    let cache = (cache * px as f64 / traced.max(1) as f64) as u64;
     (fixed, fixed + cache)
 }
 
@@ -76,15 +85,32 @@ mod tests {
             step_voxels: 0.5,
             clipping: Default::default(),
             cache: CacheKind::Linear,
+            // The shaded path makes its cache in the full render.
+            sampling: crate::Sampling::Shaded,
         };
         let data = vec![0u8; grid.voxel_count()];
         let vol = crate::VolumeView { grid, data: crate::Scalars::U8(&data) };
-        let r = crate::IncrementalRenderer::new(s.clone(), &vol);
-        let (_, est) = estimate_bytes(&s, &grid);
-        let (direct, _) = estimate_bytes(&s, &grid);
+        let mut r = crate::IncrementalRenderer::new(s.clone(), &vol);
+        r.full(&vol);
+        let (direct, est) = estimate_bytes(&s, &grid);
         let real = r.cache_bytes() as u64;
         let est_cache = est - direct;
         assert!((est_cache as f64 - real as f64).abs() <= 0.05 * real as f64, "estimate {est_cache} vs {real}");
+        // The scalar path's cache (made by the first update), linear and hierarchical.
+        for cache in [CacheKind::Linear, CacheKind::default()] {
+            let scalar = RenderSettings { sampling: crate::Sampling::Scalar, cache, ..s.clone() };
+            let mut r = crate::IncrementalRenderer::new(scalar.clone(), &vol);
+            r.full(&vol);
+            let change =
+                crate::VolumeChange { voxels: geom::VoxelBox::whole(grid.dims), slabs: Vec::new(), reach_mm: 0.0 };
+            r.update(&vol, &change);
+            let (direct, est) = estimate_bytes(&scalar, &grid);
+            let (real, est_cache) = (r.cache_bytes() as u64, est - direct);
+            assert!(real > 0);
+            assert!((est_cache as f64 - real as f64).abs() <= 0.05 * real as f64, "{cache:?}: {est_cache} vs {real}");
+            let samples = r.spans().total_samples() as u64;
+            assert!(real <= 4 * samples, "{cache:?}: {real} B for {samples} samples");
+        }
         s.camera.width = 8192;
         s.camera.height = 8192;
         let big = Grid::new(Vec3::ZERO, Vec3::new(0.5, 0.5, 0.5), [512, 512, 512]).expect("grid");

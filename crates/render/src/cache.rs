@@ -4,7 +4,9 @@
 //! then each coarser level, the root (the pixel) last. Node i of level l is the in-order
 //! composite of nodes k*i .. k*i+k-1 of level l-1 (the last node of a level may have fewer
 //! children, which is the same as padding with the identity). Updating leaves [lo, hi]
-//! recomputes only their ancestors.
+//! recomputes only their ancestors. On the scalar path the leaves are u16 table indices
+//! kept apart from the tree ([`Leaves::Index`]), classified when composited, and the tree
+//! starts at groups of samples: 2 B per sample plus at most 2 B of tree.
 
 use rayon::prelude::*;
 
@@ -39,15 +41,44 @@ pub fn tree_nodes(n: usize, k: usize) -> usize {
     total
 }
 
+/// What a cache keeps per sample.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Leaves {
+    /// The classified sample (premultiplied RGBA f32, 16 B): the shaded path.
+    Rgba,
+    /// The sample's classification-table index (u16, 2 B), classified when composited:
+    /// the scalar path. The hierarchical tree then starts at groups of `k^s` samples
+    /// (see [`index_group`]), so the whole cache stays within 4 B per sample.
+    Index,
+}
+
+/// Samples per bottom node of a hierarchical cache over index leaves: the smallest power
+/// `k^s` (s >= 1) that keeps the f32 tree above it within 2 B per sample
+/// (16 B / (G (k - 1) / k) <= 2).
+pub fn index_group(arity: usize) -> usize {
+    let k = arity.clamp(2, 16);
+    let mut g = k;
+    while g * (k - 1) < 8 * k {
+        g *= k;
+    }
+    g
+}
+
 /// A ray cache over fixed spans.
 #[derive(Clone, Debug)]
 pub struct RayCache {
     /// Kind.
     pub kind: CacheKind,
+    /// What it keeps per sample.
+    pub leaves: Leaves,
     /// Per-pixel start of its nodes in `data` (len = pixels + 1).
     pub node_offset: Vec<usize>,
-    /// Samples (LRC) or tree nodes (HRC).
+    /// Samples and tree nodes (RGBA leaves), or tree nodes only (index leaves).
     pub data: Vec<Rgba>,
+    /// Per-pixel start of its index leaves in `index` (len = pixels + 1; index leaves).
+    pub index_offset: Vec<usize>,
+    /// The index leaves.
+    pub index: Vec<u16>,
     /// Leaves per pixel.
     pub count: Vec<u32>,
 }
@@ -56,26 +87,75 @@ pub struct RayCache {
 pub struct PixelCache<'a> {
     kind: CacheKind,
     nodes: &'a mut [Rgba],
+    index: &'a mut [u16],
+    /// Leaves per bottom tree node (1 for RGBA leaves).
+    group: usize,
     n: usize,
 }
 
 impl PixelCache<'_> {
-    /// The samples.
+    /// The samples (RGBA leaves; empty for an index cache).
     #[inline]
     pub fn leaves(&mut self) -> &mut [Rgba] {
-        &mut self.nodes[..self.n]
+        if self.index.is_empty() {
+            &mut self.nodes[..self.n]
+        } else {
+            &mut []
+        }
     }
 
-    /// Recomposites after leaves `[lo, hi]` changed and returns the pixel.
+    /// The samples' table indices (index leaves; empty for an RGBA cache).
+    #[inline]
+    pub fn indices(&mut self) -> &mut [u16] {
+        self.index
+    }
+
+    /// Number of leaves (samples).
+    #[inline]
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    /// True when the ray has no samples.
+    #[inline]
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// Recomposites after leaves `[lo, hi]` changed and returns the pixel (RGBA leaves).
     pub fn refresh(&mut self, mode: CompositeMode, lo: usize, hi: usize) -> Rgba {
+        self.refresh_with(mode, lo, hi, |_| [0.0; 4])
+    }
+
+    /// [`PixelCache::refresh`] for either leaf kind; `leaf` classifies an index leaf.
+    pub fn refresh_with(&mut self, mode: CompositeMode, lo: usize, hi: usize, leaf: impl Fn(u16) -> Rgba) -> Rgba {
         if self.n == 0 {
             return [0.0; 4];
         }
+        let indexed = !self.index.is_empty();
         match self.kind {
+            CacheKind::Linear if indexed => {
+                let acc = self.index.iter().fold([0f64; 4], |acc, &i| mode.combine(acc, leaf(i).map(f64::from)));
+                acc.map(|v| v as f32)
+            }
             CacheKind::Linear => mode.fold(&self.nodes[..self.n]),
             CacheKind::Hierarchical { arity: k } => {
                 let (mut start, mut len) = (0usize, self.n);
                 let (mut lo, mut hi) = (lo.min(len - 1), hi.min(len - 1));
+                if indexed {
+                    // The bottom level: each node the composite of its group of leaves.
+                    let g = self.group;
+                    len = self.n.div_ceil(g);
+                    for node in lo / g..=hi / g {
+                        let leaves = &self.index[node * g..((node + 1) * g).min(self.n)];
+                        let mut acc = leaf(leaves[0]);
+                        for &i in &leaves[1..] {
+                            acc = mode.combine_f32(acc, leaf(i));
+                        }
+                        self.nodes[node] = acc;
+                    }
+                    (lo, hi) = (lo / g, hi / g);
+                }
                 while len > 1 {
                     let next_len = len.div_ceil(k);
                     let next_start = start + len;
@@ -101,15 +181,19 @@ impl PixelCache<'_> {
 }
 
 impl RayCache {
-    /// An empty (all identity) cache for `spans`.
-    pub fn new(kind: CacheKind, spans: &RaySpans) -> Self {
-        let per = |n: u32| match kind {
-            CacheKind::Linear => n as usize,
-            CacheKind::Hierarchical { arity } => tree_nodes(n as usize, arity.clamp(2, 16)),
-        };
+    /// An empty (all identity) cache for `spans` keeping `leaves`.
+    pub fn new(kind: CacheKind, spans: &RaySpans, leaves: Leaves) -> Self {
         let kind = match kind {
             CacheKind::Hierarchical { arity } => CacheKind::Hierarchical { arity: arity.clamp(2, 16) },
             k => k,
+        };
+        let per = |n: u32| match (kind, leaves) {
+            (CacheKind::Linear, Leaves::Rgba) => n as usize,
+            (CacheKind::Linear, Leaves::Index) => 0,
+            (CacheKind::Hierarchical { arity }, Leaves::Rgba) => tree_nodes(n as usize, arity),
+            (CacheKind::Hierarchical { arity }, Leaves::Index) => {
+                tree_nodes((n as usize).div_ceil(index_group(arity)), arity)
+            }
         };
         let mut node_offset = Vec::with_capacity(spans.count.len() + 1);
         let mut acc = 0usize;
@@ -118,17 +202,39 @@ impl RayCache {
             acc += per(n);
             node_offset.push(acc);
         }
-        RayCache { kind, node_offset, data: vec![[0.0; 4]; acc], count: spans.count.clone() }
+        let (index_offset, index) = match leaves {
+            Leaves::Rgba => (Vec::new(), Vec::new()),
+            Leaves::Index => (spans.offset.clone(), vec![0u16; spans.total_samples()]),
+        };
+        RayCache {
+            kind,
+            leaves,
+            node_offset,
+            data: vec![[0.0; 4]; acc],
+            index_offset,
+            index,
+            count: spans.count.clone(),
+        }
     }
 
     /// Bytes held.
     pub fn bytes(&self) -> usize {
-        self.data.len() * std::mem::size_of::<Rgba>()
+        self.data.len() * std::mem::size_of::<Rgba>() + self.index.len() * 2
     }
 }
 
-/// One busy row's work: row index, its pixels, its cache nodes, its image row.
-type RowJob<'a> = (usize, &'a [u32], &'a mut [Rgba], &'a mut [Rgba]);
+/// One busy row's work: row index, its pixels, its cache nodes, its index leaves, its
+/// image row.
+type RowJob<'a> = (usize, &'a [u32], &'a mut [Rgba], &'a mut [u16], &'a mut [Rgba]);
+
+/// Splits `rest` (which starts at `*pos`) at `start..end` and returns that part.
+fn take<'a, T>(rest: &mut &'a mut [T], pos: &mut usize, start: usize, end: usize) -> &'a mut [T] {
+    let (_, tail) = std::mem::take(rest).split_at_mut(start - *pos);
+    let (part, tail) = tail.split_at_mut(end - start);
+    *rest = tail;
+    *pos = end;
+    part
+}
 
 impl RayCache {
     /// Runs `f(pixel_index, PixelCache)` for each of `pixels` (ascending indices), rows in
@@ -141,11 +247,17 @@ impl RayCache {
             return;
         }
         let kind = self.kind;
+        let indexed = self.leaves == Leaves::Index;
+        let group = match kind {
+            CacheKind::Hierarchical { arity } if indexed => index_group(arity),
+            _ => 1,
+        };
         // Group the pixels by row and hand each busy row its slices of the cache and image.
         let mut jobs: Vec<RowJob<'_>> = Vec::new();
         let mut rest: &mut [Rgba] = &mut self.data;
+        let mut index_rest: &mut [u16] = &mut self.index;
         let mut img_rest: &mut [Rgba] = image;
-        let (mut data_pos, mut img_pos) = (0usize, 0usize);
+        let (mut data_pos, mut index_pos, mut img_pos) = (0usize, 0usize, 0usize);
         let mut i = 0;
         while i < pixels.len() {
             let r = pixels[i] as usize / width;
@@ -153,32 +265,33 @@ impl RayCache {
             while j < pixels.len() && pixels[j] as usize / width == r {
                 j += 1;
             }
-            let (d0, d1) = (self.node_offset[r * width], self.node_offset[(r + 1) * width]);
-            let (_, tail) = std::mem::take(&mut rest).split_at_mut(d0 - data_pos);
-            let (row, tail) = tail.split_at_mut(d1 - d0);
-            rest = tail;
-            data_pos = d1;
-            let (_, itail) = std::mem::take(&mut img_rest).split_at_mut(r * width - img_pos);
-            let (img_row, itail) = itail.split_at_mut(width);
-            img_rest = itail;
-            img_pos = (r + 1) * width;
-            jobs.push((r, &pixels[i..j], row, img_row));
+            let (a, b) = (r * width, (r + 1) * width);
+            let row = take(&mut rest, &mut data_pos, self.node_offset[a], self.node_offset[b]);
+            let index_row = if indexed {
+                take(&mut index_rest, &mut index_pos, self.index_offset[a], self.index_offset[b])
+            } else {
+                &mut []
+            };
+            let img_row = take(&mut img_rest, &mut img_pos, a, b);
+            jobs.push((r, &pixels[i..j], row, index_row, img_row));
             i = j;
         }
-        let offsets = &self.node_offset;
+        let (offsets, index_offsets) = (&self.node_offset, &self.index_offset);
         let count = &self.count;
-        jobs.into_par_iter().for_each(|(r, px, row, img_row)| {
-            let base = offsets[r * width];
+        jobs.into_par_iter().for_each(|(r, px, row, index_row, img_row)| {
             let mut tail: &mut [Rgba] = row;
-            let mut pos = base;
+            let mut index_tail: &mut [u16] = index_row;
+            let mut pos = offsets[r * width];
+            let mut index_pos = if indexed { index_offsets[r * width] } else { 0 };
             for &p in px {
                 let p = p as usize;
-                let (start, end) = (offsets[p], offsets[p + 1]);
-                let (_, t) = std::mem::take(&mut tail).split_at_mut(start - pos);
-                let (nodes, t) = t.split_at_mut(end - start);
-                tail = t;
-                pos = end;
-                let mut pc = PixelCache { kind, nodes, n: count[p] as usize };
+                let nodes = take(&mut tail, &mut pos, offsets[p], offsets[p + 1]);
+                let index = if indexed {
+                    take(&mut index_tail, &mut index_pos, index_offsets[p], index_offsets[p + 1])
+                } else {
+                    &mut []
+                };
+                let mut pc = PixelCache { kind, nodes, index, group, n: count[p] as usize };
                 if let Some(v) = f(p, &mut pc) {
                     img_row[p - r * width] = v;
                 }
@@ -214,7 +327,7 @@ mod tests {
                         let s = samples(n, a, (n * 31 + arity) as u32);
                         let kind = CacheKind::Hierarchical { arity };
                         let mut nodes = vec![[0.0f32; 4]; tree_nodes(n, arity)];
-                        let mut pc = PixelCache { kind, nodes: &mut nodes, n };
+                        let mut pc = PixelCache { kind, nodes: &mut nodes, index: &mut [], group: 1, n };
                         pc.leaves().copy_from_slice(&s);
                         pc.refresh(mode, 0, n - 1);
                         // A partial update of a middle span.
@@ -236,6 +349,50 @@ mod tests {
             }
         }
         eprintln!("HRC vs linear worst relative difference: {worst:e}");
+    }
+
+    /// Index leaves (the scalar path): the hierarchical root, with its bottom level over
+    /// groups of samples, equals linear compositing of the classified leaves within 1e-5
+    /// relative, after random partial updates; every arity stays within 4 B per sample.
+    #[test]
+    fn index_leaves_hrc_root_equals_linear() {
+        let table: Vec<Rgba> = samples(300, 0.3, 5);
+        let leaf = |i: u16| table[i as usize];
+        let mut s = 17u32;
+        let mut rnd = move || {
+            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+            (s >> 8) as usize
+        };
+        for mode in [CompositeMode::Over, CompositeMode::Additive, CompositeMode::Mip] {
+            for &n in &[1usize, 2, 15, 16, 17, 100, 1000, 4097] {
+                for arity in 2..=16 {
+                    let g = index_group(arity);
+                    let nodes_len = tree_nodes(n.div_ceil(g), arity);
+                    // 2 B per sample, give or take the rounding of partial groups and levels.
+                    assert!(16 * nodes_len <= 2 * n + n / 10 + 16 * 16, "arity {arity}: {nodes_len} nodes for {n}");
+                    let mut nodes = vec![[0.0f32; 4]; nodes_len];
+                    let mut index: Vec<u16> = (0..n).map(|_| (rnd() % 300) as u16).collect();
+                    let kind = CacheKind::Hierarchical { arity };
+                    let mut pc = PixelCache { kind, nodes: &mut nodes, index: &mut index, group: g, n };
+                    pc.refresh_with(mode, 0, n - 1, leaf);
+                    let (lo, hi) = (n / 3, (n / 2).max(n / 3));
+                    for i in lo..=hi {
+                        pc.indices()[i] = (rnd() % 300) as u16;
+                    }
+                    let root = pc.refresh_with(mode, lo, hi, leaf);
+                    let classified: Vec<Rgba> = pc.indices().iter().map(|&i| leaf(i)).collect();
+                    let reference = mode.fold(&classified);
+                    let mut linear_index = pc.indices().to_vec();
+                    let mut lrc =
+                        PixelCache { kind: CacheKind::Linear, nodes: &mut [], index: &mut linear_index, group: 1, n };
+                    assert_eq!(lrc.refresh_with(mode, lo, hi, leaf), reference);
+                    for c in 0..4 {
+                        let (r, l) = (root[c] as f64, reference[c] as f64);
+                        assert!((r - l).abs() <= 1e-5 * l.abs() + 1e-12, "{mode:?} n={n} k={arity}: {r} vs {l}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -52,6 +52,37 @@ impl Ray {
     }
 }
 
+/// Makes a camera's pixel rays (see [`Camera::rays`]).
+#[derive(Clone, Copy, Debug)]
+pub struct RayMaker {
+    eye: Vec3,
+    f: Vec3,
+    r: Vec3,
+    u: Vec3,
+    w: f64,
+    h: f64,
+    /// tan(fov / 2) for perspective, half the view height for orthographic.
+    scale: f64,
+    perspective: bool,
+}
+
+impl RayMaker {
+    /// The ray through the centre of pixel (px, py), row 0 at the top.
+    #[inline]
+    pub fn ray(&self, px: usize, py: usize) -> Ray {
+        let (w, h) = (self.w, self.h);
+        let sx = (px as f64 + 0.5) / w * 2.0 - 1.0;
+        let sy = 1.0 - (py as f64 + 0.5) / h * 2.0;
+        let aspect = w / h;
+        let (f, r, u, t) = (self.f, self.r, self.u, self.scale);
+        if self.perspective {
+            Ray { origin: self.eye, dir: (f + r * (sx * t * aspect) + u * (sy * t)).normalized() }
+        } else {
+            Ray { origin: self.eye + r * (sx * t * aspect) + u * (sy * t), dir: f }
+        }
+    }
+}
+
 impl Camera {
     /// A perspective camera (30 degrees vertical) that frames the whole `bounds`, looking
     /// at its centre from the -y side and a little above.
@@ -117,20 +148,27 @@ impl Camera {
 
     /// The ray through the centre of pixel (px, py), row 0 at the top.
     pub fn ray(&self, px: usize, py: usize) -> Ray {
+        self.rays().ray(px, py)
+    }
+
+    /// The camera's basis and projection constants, made once for many rays (the rays it
+    /// makes equal [`Camera::ray`]'s bit for bit).
+    pub fn rays(&self) -> RayMaker {
         let (f, r, u) = self.basis();
         let (w, h) = (self.width as f64, self.height as f64);
-        let sx = (px as f64 + 0.5) / w * 2.0 - 1.0;
-        let sy = 1.0 - (py as f64 + 0.5) / h * 2.0;
-        let aspect = w / h;
-        match self.projection {
-            Projection::Perspective { fov_deg } => {
-                let t = (fov_deg.to_radians() * 0.5).tan();
-                Ray { origin: self.eye, dir: (f + r * (sx * t * aspect) + u * (sy * t)).normalized() }
-            }
-            Projection::Orthographic { height_mm } => {
-                let half = height_mm * 0.5;
-                Ray { origin: self.eye + r * (sx * half * aspect) + u * (sy * half), dir: f }
-            }
+        let scale = match self.projection {
+            Projection::Perspective { fov_deg } => (fov_deg.to_radians() * 0.5).tan(),
+            Projection::Orthographic { height_mm } => height_mm * 0.5,
+        };
+        RayMaker {
+            eye: self.eye,
+            f,
+            r,
+            u,
+            w,
+            h,
+            scale,
+            perspective: matches!(self.projection, Projection::Perspective { .. }),
         }
     }
 

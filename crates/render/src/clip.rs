@@ -368,6 +368,11 @@ impl DBuffer {
         DBuffer { width, lists: vec![[0.0; 4]; width * height], n: vec![0; width * height], touched: Vec::new() }
     }
 
+    /// True when this buffer is for `width x height` pixels.
+    pub fn fits(&self, width: usize, height: usize) -> bool {
+        self.width == width && self.n.len() == width * height
+    }
+
     /// Clears the pixels the last scan touched.
     pub fn clear(&mut self) {
         for &p in &self.touched {

@@ -1,6 +1,7 @@
 //! CPU volume rendering for incremental 3D ultrasound (paper sections 2.2 and 3): Levoy
 //! front-to-back ray casting with classification LUTs and opacity correction ([`tf`]),
-//! value or Phong shading into a shade buffer ([`shade`]), fixed per-pixel ray spans
+//! post-classified fixed-point sampling of u8 volumes with min/max empty-block skipping
+//! (the fast default, [`scalar`]), value or Phong shading into a shade buffer ([`shade`]), fixed per-pixel ray spans
 //! ([`spans`]), linear and hierarchical ray caches ([`cache`]), Cyrus-Beck and D-buffer
 //! ray clipping ([`clip`]), over / additive / MIP compositing ([`composite`]), and the
 //! incremental renderer that ties them ([`renderer`]). No UI, no files.
@@ -8,27 +9,34 @@
 pub mod budget;
 pub mod cache;
 pub mod camera;
+mod cast;
 pub mod clip;
 pub mod composite;
 mod error;
 mod names;
+pub mod normals;
+pub mod phantom;
 pub mod renderer;
+pub mod scalar;
 pub mod shade;
 pub mod spans;
 pub mod tf;
 mod volume;
 
 pub use cache::CacheKind;
-pub use camera::{Camera, Projection, Ray};
+pub use camera::{Camera, Projection, Ray, RayMaker};
+pub use cast::render_scalar_reference;
 pub use composite::CompositeMode;
 pub use error::RenderError;
 pub use renderer::{
-    render_direct, render_direct_timed, Clipping, IncrementalRenderer, Progress, RenderSettings, StageTimings,
-    VolumeChange,
+    render_direct, render_direct_timed, uses_scalar_path, Clipping, IncrementalRenderer, Progress, RenderSettings,
+    Sampling, StageTimings, VolumeChange,
 };
 pub use shade::{Material, Rgba, Shading};
 pub use tf::{corrected_opacity, Classifier, TransferFunction};
 pub use volume::{Scalars, VolumeView};
 
+#[cfg(test)]
+mod scalar_tests;
 #[cfg(test)]
 mod tests;

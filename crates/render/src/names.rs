@@ -5,7 +5,7 @@
 use std::fmt;
 use std::str::FromStr;
 
-use crate::{CacheKind, Clipping, CompositeMode, Material, Shading};
+use crate::{CacheKind, Clipping, CompositeMode, Material, Sampling, Shading};
 
 impl Default for CacheKind {
     fn default() -> Self {
@@ -68,6 +68,19 @@ impl Clipping {
     }
 }
 
+impl Sampling {
+    /// Every sampling.
+    pub const ALL: [Sampling; 2] = [Sampling::Scalar, Sampling::Shaded];
+
+    /// The name on the command line and in stored settings.
+    pub fn name(self) -> &'static str {
+        match self {
+            Sampling::Scalar => "scalar",
+            Sampling::Shaded => "shaded",
+        }
+    }
+}
+
 impl Shading {
     /// The name on the command line (`none` or `phong`; the material is not named).
     pub fn name(&self) -> &'static str {
@@ -98,6 +111,7 @@ macro_rules! text {
 text!(CompositeMode, "compositing mode", CompositeMode::ALL,);
 // `dbuffer` is how earlier releases spelled it on the command line.
 text!(Clipping, "clipping", Clipping::ALL, "dbuffer" => Clipping::DBuffer);
+text!(Sampling, "sampling", Sampling::ALL,);
 text!(Shading, "shading", [Shading::Value, Shading::Phong(Material::default())],);
 
 #[cfg(test)]
@@ -115,6 +129,10 @@ mod tests {
             assert_eq!(serde_json::to_string(&c).expect("json"), format!("\"{c}\""));
         }
         assert_eq!("dbuffer".parse::<Clipping>(), Ok(Clipping::DBuffer));
+        for s in Sampling::ALL {
+            assert_eq!(s.to_string().parse::<Sampling>(), Ok(s));
+            assert_eq!(serde_json::to_string(&s).expect("json"), format!("\"{s}\""));
+        }
         for s in [Shading::Value, Shading::Phong(Material::default())] {
             assert_eq!(s.to_string().parse::<Shading>(), Ok(s));
             let json = serde_json::to_string(&s).expect("json");

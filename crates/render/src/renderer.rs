@@ -8,7 +8,7 @@
 //! neighbours may include a reshaded voxel; reshaded voxels are the dirty box grown by one;
 //! the dirty region's `reach_mm` bounds how far from the slab a changed voxel can lie.
 
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -16,10 +16,16 @@ use geom::{Aabb, Grid, Slab, Vec3, VoxelBox};
 
 use rayon::prelude::*;
 
-use crate::cache::{CacheKind, RayCache};
+use crate::cache::{CacheKind, Leaves, RayCache};
 use crate::camera::Camera;
+use crate::cast::{cast_image, fixed_ray, voxel_ray, ScalarScene};
 use crate::clip::{merge, ConvexRegion, DBuffer, ResampleRegion};
 use crate::composite::{to_rgba8, CompositeMode};
+use crate::normals::{NormalBuffer, PhongTable};
+use crate::scalar::{
+    march_all, march_visible, table_index, update_visibility, visibility, BlockRanges, Sampler, ScalarTable,
+    Visibility, SKIPPED,
+};
 use crate::shade::{Rgba, ShadeBuffer, Shading};
 use crate::spans::RaySpans;
 use crate::tf::{Classifier, TransferFunction};
@@ -41,6 +47,21 @@ pub enum Clipping {
     /// D-buffer scan conversion.
     #[default]
     DBuffer,
+}
+
+/// Where ray samples come from (`scalar` or `shaded`; the default is `scalar`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Sampling {
+    /// Post-classification: trilinear samples of the u8 scalar volume classified by a
+    /// table of the transfer function, empty blocks skipped; MIP of the scalar (the fast
+    /// path; used for value shading of u8 volumes, otherwise `shaded` is used).
+    #[default]
+    Scalar,
+    /// Pre-classification: trilinear samples of the shade buffer (colour and opacity per
+    /// voxel, paper section 2.2); MIP per channel of the classified samples. The
+    /// reference path, and the one Phong shading and float volumes use.
+    Shaded,
 }
 
 /// How far a full render is, for a progress bar on another thread: `done` of `total`
@@ -78,6 +99,8 @@ pub struct RenderSettings {
     pub clipping: Clipping,
     /// Ray cache.
     pub cache: CacheKind,
+    /// Where samples come from.
+    pub sampling: Sampling,
 }
 
 impl RenderSettings {
@@ -121,14 +144,87 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
+/// The scalar path's per-volume and per-transfer-function state.
+struct ScalarState {
+    table: ScalarTable,
+    ranges: BlockRanges,
+    visible: Visibility,
+    /// Phong only: the normal codes (per volume) and the factor table (per light).
+    normals: Option<NormalBuffer>,
+    phong: Option<PhongTable>,
+}
+
+impl ScalarState {
+    /// Everything for `settings` over the whole volume.
+    fn new(settings: &RenderSettings, vol: &VolumeView<'_>, light: Vec3) -> Self {
+        let data = u8_data(vol);
+        let table = ScalarTable::new(&settings.tf, step_mm(settings, &vol.grid), vol.grid.min_spacing_mm());
+        let ranges = BlockRanges::new(data, vol.grid.dims);
+        let visible = visibility(&ranges, &table);
+        let mut st = ScalarState { table, ranges, visible, normals: None, phong: None };
+        st.set_shading(settings.shading, vol, light);
+        st
+    }
+
+    /// Makes the normals and the factor table `shading` needs (dropped for value
+    /// shading); the normals are kept across lights and materials.
+    fn set_shading(&mut self, shading: Shading, vol: &VolumeView<'_>, light: Vec3) {
+        match shading {
+            Shading::Value => (self.normals, self.phong) = (None, None),
+            Shading::Phong(m) => {
+                if self.normals.is_none() {
+                    self.normals = Some(NormalBuffer::new(u8_data(vol), vol.grid.dims, vol.grid.spacing_mm));
+                }
+                let l = [light.x as f32, light.y as f32, light.z as f32];
+                if self.phong.as_ref().is_none_or(|p| p.material != m || p.light != l) {
+                    self.phong = Some(PhongTable::new(light, m));
+                }
+            }
+        }
+    }
+
+    /// The scene a cast samples.
+    fn scene<'a>(&'a self, sampler: Sampler<'a>) -> ScalarScene<'a> {
+        let phong = match (&self.normals, &self.phong) {
+            (Some(n), Some(p)) => Some((&n.code[..], p)),
+            _ => None,
+        };
+        ScalarScene { sampler, table: &self.table, visible: &self.visible, ranges: &self.ranges, phong }
+    }
+}
+
+/// True when `settings` render `vol` on the scalar path (scalar sampling of a u8 volume
+/// of at least 2 voxels an axis).
+pub fn uses_scalar_path(settings: &RenderSettings, vol: &VolumeView<'_>) -> bool {
+    settings.sampling == Sampling::Scalar && matches!(vol.data, Scalars::U8(_)) && vol.grid.dims.iter().all(|&d| d >= 2)
+}
+
+fn step_mm(settings: &RenderSettings, grid: &Grid) -> f64 {
+    settings.step_voxels.max(1e-3) * grid.min_spacing_mm()
+}
+
+fn u8_data<'a>(vol: &VolumeView<'a>) -> &'a [u8] {
+    match vol.data {
+        Scalars::U8(d) => d,
+        Scalars::F32(_) => &[],
+    }
+}
+
 /// An incremental renderer for one view of one volume grid.
 pub struct IncrementalRenderer {
     settings: RenderSettings,
     classifier: Classifier,
     light: Vec3,
     spans: RaySpans,
-    shade: ShadeBuffer,
-    cache: RayCache,
+    /// The shade buffer (shaded path only; made on first use).
+    shade: Option<ShadeBuffer>,
+    /// Whether this renderer samples the scalar volume.
+    scalar_path: bool,
+    /// The scalar path's tables and blocks (made by the first full render or update).
+    scalar: Option<ScalarState>,
+    /// The ray cache, made by the first update after a full render (a view or transfer
+    /// function change renders directly on the scalar path and leaves it unmade).
+    cache: Option<RayCache>,
     /// One D-buffer per convex piece of the resample region.
     dbuffers: [DBuffer; 2],
     /// Per pixel up to two sample-index ranges to resample (empty = (1, 0)).
@@ -139,26 +235,14 @@ pub struct IncrementalRenderer {
     /// pixels in ascending order without sorting them.
     marks: Vec<u64>,
     image: Vec<Rgba>,
+    /// False after a cancelled full render: the image is not of the current settings.
+    complete: bool,
     /// The geometry of the volumes this renderer takes.
     grid: Grid,
     /// Reported during full renders, when set.
     progress: Option<Arc<Progress>>,
-}
-
-/// A ray's first sample and per-sample step in continuous voxel coordinates (both the
-/// incremental and the direct path sample at `u0 + k * du`, bit for bit the same points).
-#[inline]
-fn voxel_ray(
-    ray: &crate::camera::Ray,
-    t_enter: f64,
-    step_mm: f64,
-    origin: Vec3,
-    inv_s: [f64; 3],
-) -> ([f64; 3], [f64; 3]) {
-    let o = ray.at(t_enter);
-    let u0 = [(o.x - origin.x) * inv_s[0], (o.y - origin.y) * inv_s[1], (o.z - origin.z) * inv_s[2]];
-    let du = [ray.dir.x * step_mm * inv_s[0], ray.dir.y * step_mm * inv_s[1], ray.dir.z * step_mm * inv_s[2]];
-    (u0, du)
+    /// When set (by another thread), a direct full render stops and publishes nothing.
+    cancel: Option<Arc<AtomicBool>>,
 }
 
 fn inv(s: Vec3) -> [f64; 3] {
@@ -168,33 +252,42 @@ fn inv(s: Vec3) -> [f64; 3] {
 impl IncrementalRenderer {
     /// A renderer for volumes of `vol`'s geometry (nothing is rendered yet).
     pub fn new(settings: RenderSettings, vol: &VolumeView<'_>) -> Self {
-        let step_mm = settings.step_voxels.max(1e-3) * vol.grid.min_spacing_mm();
+        let step_mm = step_mm(&settings, &vol.grid);
         let classifier =
             Classifier::new(&settings.tf, step_mm, vol.grid.min_spacing_mm(), matches!(vol.data, Scalars::U8(_)));
         let spans = RaySpans::new(&settings.camera, &vol.grid.bounds(), step_mm);
-        let cache = RayCache::new(settings.cache, &spans);
         let (f, _, _) = settings.camera.basis();
         let (w, h) = (settings.camera.width, settings.camera.height);
         IncrementalRenderer {
             classifier,
             light: -f,
-            shade: ShadeBuffer::new(vol.grid.dims),
-            cache,
+            shade: None,
+            scalar_path: uses_scalar_path(&settings, vol),
+            scalar: None,
+            cache: None,
             dbuffers: [DBuffer::new(w, h), DBuffer::new(w, h)],
             ranges: vec![[(1, 0); 2]; w * h],
             live: Vec::new(),
             marks: Vec::new(),
             image: vec![[0.0; 4]; w * h],
+            complete: true,
             spans,
             grid: vol.grid,
             settings,
             progress: None,
+            cancel: None,
         }
     }
 
     /// Reports the progress of full renders (and reconfigurations) into `p`.
     pub fn set_progress(&mut self, p: Arc<Progress>) {
         self.progress = Some(p);
+    }
+
+    /// Full renders on the scalar path stop, leaving the image as it was, once `flag` is
+    /// set (by another thread); the caller clears it before the next render.
+    pub fn set_cancel(&mut self, flag: Arc<AtomicBool>) {
+        self.cancel = Some(flag);
     }
 
     /// The settings.
@@ -207,9 +300,26 @@ impl IncrementalRenderer {
         &self.spans
     }
 
-    /// Bytes held by the ray cache.
+    /// True when this renderer samples the scalar volume (see [`Sampling`]).
+    pub fn is_scalar_path(&self) -> bool {
+        self.scalar_path
+    }
+
+    /// False when the last full render was cancelled: the image is not of the settings.
+    pub fn is_complete(&self) -> bool {
+        self.complete
+    }
+
+    /// Bytes held by the ray cache (0 until an update made it).
     pub fn cache_bytes(&self) -> usize {
-        self.cache.bytes()
+        self.cache.as_ref().map_or(0, RayCache::bytes)
+    }
+
+    /// Bytes held by the shade buffer, or on the scalar path by its block tables.
+    pub fn volume_state_bytes(&self) -> usize {
+        let shade = self.shade.as_ref().map_or(0, |s| s.data.len() * std::mem::size_of::<Rgba>());
+        let scalar = self.scalar.as_ref().map_or(0, |s| s.ranges.range.len() * 3);
+        shade + scalar
     }
 
     /// The current image (premultiplied RGBA, row 0 at the top).
@@ -222,54 +332,167 @@ impl IncrementalRenderer {
         self.image.iter().flat_map(|p| to_rgba8(*p)).collect()
     }
 
-    /// Renders everything: shade all voxels, sample every ray, composite every pixel.
-    pub fn full(&mut self, vol: &VolumeView<'_>) -> StageTimings {
-        let mut t = StageTimings::default();
+    fn reset_progress(&self) {
         if let Some(p) = &self.progress {
             p.total.store(0, Ordering::Relaxed);
             p.done.store(0, Ordering::Relaxed);
         }
+    }
+
+    /// Renders everything: on the scalar path, block ranges of the whole volume and a
+    /// direct cast of every ray (the ray cache is made by the next update); on the shaded
+    /// path, shade all voxels, sample every ray into the cache, composite every pixel.
+    pub fn full(&mut self, vol: &VolumeView<'_>) -> StageTimings {
+        let mut t = StageTimings::default();
+        self.reset_progress();
         let s0 = Instant::now();
-        self.shade.clear_occupancy();
-        self.shade.update(vol, &self.classifier, self.settings.shading, self.light, &VoxelBox::whole(self.grid.dims));
+        if self.scalar_path {
+            self.scalar = Some(ScalarState::new(&self.settings, vol, self.light));
+            self.cache = None;
+            t.shade_ms = ms(s0);
+            self.cast_direct(vol, &mut t);
+            return t;
+        }
+        let dims = self.grid.dims;
+        let shade = self.shade.get_or_insert_with(|| ShadeBuffer::new(dims));
+        shade.clear_occupancy();
+        shade.update(vol, &self.classifier, self.settings.shading, self.light, &VoxelBox::whole(dims));
         t.shade_ms = ms(s0);
-        self.resample(None, &mut t);
+        self.resample(vol, None, &mut t);
         t
     }
 
-    /// Takes new `settings` without re-shading when only what lies after the shade buffer
-    /// changed (camera, compositing, clipping, cache): the transfer function, the ray step
-    /// and the shading must be equal, and for Phong also the light (the headlight follows
-    /// the view direction, so an orbit re-shades; a pan or zoom does not). Re-samples and
-    /// re-composites every ray; the image equals a new renderer's full render (bit for bit
-    /// with value shading; Phong keeps a light within 1e-12 of the new one). `None`, and
-    /// nothing changed, when the shade buffer would change: build a new renderer.
+    /// The scalar path's direct cast of every ray into the image (kept as it was, and
+    /// marked incomplete, when cancelled).
+    fn cast_direct(&mut self, vol: &VolumeView<'_>, t: &mut StageTimings) {
+        let s0 = Instant::now();
+        let (Some(st), Some(sampler)) = (&self.scalar, Sampler::new(u8_data(vol), self.grid.dims)) else {
+            return;
+        };
+        let scene = st.scene(sampler);
+        let img = cast_image(
+            &scene,
+            &self.spans,
+            &self.grid,
+            self.settings.mode,
+            self.cancel.as_deref(),
+            self.progress.as_deref(),
+        );
+        self.complete = img.is_some();
+        if let Some(img) = img {
+            self.image = img;
+        }
+        t.sample_ms = ms(s0);
+        t.rays = self.spans.count.iter().filter(|&&n| n > 0).count();
+        t.samples = self.spans.total_samples();
+    }
+
+    /// A direct render of `settings` (another view, image size, step or transfer
+    /// function of the same volume) on the scalar path, with this renderer's block ranges
+    /// and nothing of its state changed: the preview shown while the user drags. `None`
+    /// off the scalar path, before the first full render, or when cancelled.
+    pub fn preview(&self, settings: &RenderSettings, vol: &VolumeView<'_>) -> Option<Vec<Rgba>> {
+        let st = self.scalar.as_ref().filter(|_| uses_scalar_path(settings, vol) && vol.grid == self.grid)?;
+        let sampler = Sampler::new(u8_data(vol), self.grid.dims)?;
+        let step_mm = step_mm(settings, &self.grid);
+        let spans = RaySpans::new(&settings.camera, &self.grid.bounds(), step_mm);
+        let same_table = settings.tf == self.settings.tf && step_mm == self.spans.step_mm;
+        let (table, visible) = if same_table {
+            (st.table.clone(), st.visible.clone())
+        } else {
+            let table = ScalarTable::new(&settings.tf, step_mm, self.grid.min_spacing_mm());
+            let visible = visibility(&st.ranges, &table);
+            (table, visible)
+        };
+        let (f, _, _) = settings.camera.basis();
+        let phong = match settings.shading {
+            Shading::Value => None,
+            Shading::Phong(m) => {
+                let normals = st.normals.as_ref()?;
+                let l = [-f.x as f32, -f.y as f32, -f.z as f32];
+                let table = match &st.phong {
+                    Some(p) if p.material == m && p.light == l => p.clone(),
+                    _ => PhongTable::new(-f, m),
+                };
+                Some((&normals.code[..], table))
+            }
+        };
+        let phong_ref = phong.as_ref().map(|(c, t)| (*c, t));
+        let scene = ScalarScene { sampler, table: &table, visible: &visible, ranges: &st.ranges, phong: phong_ref };
+        cast_image(&scene, &spans, &self.grid, settings.mode, self.cancel.as_deref(), None)
+    }
+
+    /// Takes new `settings` without redoing what they leave valid. On the scalar path
+    /// any change but the volume's geometry or the path itself is taken: the block ranges
+    /// stay (a transfer-function edit only rebuilds a table and re-tests the blocks) and
+    /// every ray is cast again directly. On the shaded path the shade buffer stays when
+    /// only what lies after it changed (camera, compositing, clipping, cache): the transfer
+    /// function, the ray step and the shading must be equal, and for Phong also the light
+    /// (the headlight follows the view direction, so an orbit re-shades; a pan or zoom
+    /// does not); every ray is re-sampled and re-composited. The image equals a new
+    /// renderer's full render (bit for bit on the scalar path and with value shading;
+    /// Phong keeps a light within 1e-12 of the new one). `None`, and nothing changed, when
+    /// the kept state would be wrong: build a new renderer.
     pub fn reconfigure(&mut self, settings: &RenderSettings, vol: &VolumeView<'_>) -> Option<StageTimings> {
+        let scalar_now = uses_scalar_path(settings, vol);
+        if scalar_now != self.scalar_path || vol.grid != self.grid {
+            return None;
+        }
         let (f, _, _) = settings.camera.basis();
         let light = -f;
+        let step_mm = step_mm(settings, &vol.grid);
+        if scalar_now {
+            self.reset_progress();
+            let st = self.scalar.as_mut()?;
+            let mut t = StageTimings::default();
+            let s0 = Instant::now();
+            if settings.tf != self.settings.tf || step_mm != self.spans.step_mm {
+                st.table = ScalarTable::new(&settings.tf, step_mm, self.grid.min_spacing_mm());
+                st.visible = visibility(&st.ranges, &st.table);
+            }
+            st.set_shading(settings.shading, vol, light);
+            t.shade_ms = ms(s0);
+            self.classifier =
+                Classifier::new(&settings.tf, step_mm, vol.grid.min_spacing_mm(), matches!(vol.data, Scalars::U8(_)));
+            self.light = light;
+            self.reset_view(settings, vol);
+            self.cache = None;
+            self.cast_direct(vol, &mut t);
+            return Some(t);
+        }
         let keeps_shade = settings.tf == self.settings.tf
             && settings.step_voxels == self.settings.step_voxels
             && settings.shading == self.settings.shading
-            && (matches!(settings.shading, Shading::Value) || (light - self.light).length() < LIGHT_TOLERANCE)
-            && vol.grid == self.grid;
-        if !keeps_shade {
+            && (matches!(settings.shading, Shading::Value) || (light - self.light).length() < LIGHT_TOLERANCE);
+        if !keeps_shade || self.shade.is_none() {
             return None;
         }
-        let step_mm = settings.step_voxels.max(1e-3) * vol.grid.min_spacing_mm();
-        let (w, h) = (settings.camera.width, settings.camera.height);
-        self.spans = RaySpans::new(&settings.camera, &vol.grid.bounds(), step_mm);
-        self.cache = RayCache::new(settings.cache, &self.spans);
-        self.dbuffers = [DBuffer::new(w, h), DBuffer::new(w, h)];
-        self.ranges = vec![[(1, 0); 2]; w * h];
-        self.live.clear();
-        self.image = vec![[0.0; 4]; w * h];
-        self.settings = settings.clone();
+        self.reset_view(settings, vol);
+        self.image = vec![[0.0; 4]; settings.camera.width * settings.camera.height];
+        self.cache = None;
         let mut t = StageTimings::default();
-        self.resample(None, &mut t);
+        self.resample(vol, None, &mut t);
         Some(t)
     }
 
-    /// Applies one volume change incrementally.
+    /// New spans, clip buffers and image for `settings`' camera.
+    fn reset_view(&mut self, settings: &RenderSettings, vol: &VolumeView<'_>) {
+        let step_mm = step_mm(settings, &vol.grid);
+        let (w, h) = (settings.camera.width, settings.camera.height);
+        self.spans.remake(&settings.camera, &vol.grid.bounds(), step_mm);
+        if self.dbuffers[0].fits(w, h) {
+            self.dbuffers.iter_mut().for_each(DBuffer::clear);
+        } else {
+            self.dbuffers = [DBuffer::new(w, h), DBuffer::new(w, h)];
+        }
+        self.ranges.clear();
+        self.ranges.resize(w * h, [(1, 0); 2]);
+        self.live.clear();
+        self.settings = settings.clone();
+    }
+
+    /// Applies one volume change incrementally (the first update after a full render on
+    /// the scalar path samples every ray into the new cache).
     pub fn update(&mut self, vol: &VolumeView<'_>, change: &VolumeChange) -> StageTimings {
         let mut t = StageTimings::default();
         if change.voxels.is_empty() {
@@ -277,8 +500,28 @@ impl IncrementalRenderer {
         }
         let s0 = Instant::now();
         let reshade = change.voxels.dilate_within(1, self.grid.dims);
-        self.shade.update(vol, &self.classifier, self.settings.shading, self.light, &reshade);
+        if self.scalar_path {
+            match &mut self.scalar {
+                Some(st) => {
+                    st.ranges.update(u8_data(vol), &change.voxels);
+                    update_visibility(&mut st.visible, &st.ranges, &st.table, &change.voxels);
+                    if let Some(n) = &mut st.normals {
+                        n.update(u8_data(vol), &reshade);
+                    }
+                }
+                None => self.scalar = Some(ScalarState::new(&self.settings, vol, self.light)),
+            }
+        } else {
+            let dims = self.grid.dims;
+            let shade = self.shade.get_or_insert_with(|| ShadeBuffer::new(dims));
+            shade.update(vol, &self.classifier, self.settings.shading, self.light, &reshade);
+        }
         t.shade_ms = ms(s0);
+        if self.cache.is_none() {
+            // No cache since the last full render: sample everything into a new one.
+            self.resample(vol, None, &mut t);
+            return t;
+        }
         // Samples whose trilinear cell touches a reshaded voxel.
         let (origin_mm, spacing_mm) = (self.grid.origin_mm, self.grid.spacing_mm);
         let lo = Vec3::from_array([0, 1, 2].map(|a| origin_mm.get(a) + (reshade.lo[a] - 1) as f64 * spacing_mm.get(a)));
@@ -297,12 +540,12 @@ impl IncrementalRenderer {
             }
             _ => ResampleRegion { pieces: vec![ConvexRegion::from_box(&bounds)] },
         };
-        self.resample(Some(&region), &mut t);
+        self.resample(vol, Some(&region), &mut t);
         t
     }
 
     /// Resamples inside `region` (everything when `None`) and recomposites touched rays.
-    fn resample(&mut self, region: Option<&ResampleRegion>, t: &mut StageTimings) {
+    fn resample(&mut self, vol: &VolumeView<'_>, region: Option<&ResampleRegion>, t: &mut StageTimings) {
         let w = self.spans.width;
         let n = w * self.spans.height;
         // Clip: per pixel up to two sample-index ranges.
@@ -389,27 +632,85 @@ impl IncrementalRenderer {
         // Sample, then composite, per pixel; rows in parallel. Stage times are summed
         // over threads and scaled to wall time.
         let mode = self.settings.mode;
-        let shade = &self.shade;
-        let (origin, inv_s) = (self.grid.origin_mm, inv(self.grid.spacing_mm));
+        let shade = self.shade.as_ref();
+        let grid = self.grid;
+        let (origin, inv_s) = (grid.origin_mm, inv(grid.spacing_mm));
         let step = spans.step_mm;
         let ranges_ref = &ranges[..];
+        let scalar = match (&self.scalar, Sampler::new(u8_data(vol), grid.dims)) {
+            (Some(st), Some(sampler)) if self.scalar_path => Some((st, sampler)),
+            _ => None,
+        };
+        let mip_scalar = scalar.is_some() && mode == CompositeMode::Mip;
+        // Value shading keeps table indices; Phong's shaded samples depend on the light.
+        let phong_scalar = scalar.is_some_and(|(st, _)| st.phong.is_some());
+        let leaves = if scalar.is_some() && !phong_scalar { Leaves::Index } else { Leaves::Rgba };
+        let cache = self.cache.get_or_insert_with(|| RayCache::new(self.settings.cache, spans, leaves));
         // Pass 1: sample into the cache leaves. Pass 2: recomposite touched rays.
         let s0 = Instant::now();
-        self.cache.par_pixels(w, &live, &mut self.image, |p, pc| {
+        cache.par_pixels(w, &live, &mut self.image, |p, pc| {
             let r = ranges_ref[p];
-            let (u0, du) = voxel_ray(&spans.rays[p], spans.t_enter[p], step, origin, inv_s);
             let leaves = pc.leaves();
-            for &(a, b) in &r {
-                if a <= b {
-                    shade.march(u0, du, a, b, true, |k, v| leaves[k as usize] = v);
+            match (scalar, shade) {
+                (Some((st, sampler)), _) if phong_scalar && !mip_scalar => {
+                    let ray = fixed_ray(spans, p, &grid);
+                    let scene = st.scene(sampler);
+                    let leaves = pc.leaves();
+                    for &(a, b) in &r {
+                        if a <= b {
+                            leaves[a as usize..=b as usize].fill([0.0; 4]);
+                            march_visible(&sampler, &st.visible, &ray, a, b, |k, v, l| {
+                                leaves[k as usize] = scene.sample(v, l);
+                                true
+                            });
+                        }
+                    }
                 }
+                (Some((_, sampler)), _) if phong_scalar => {
+                    // MIP with Phong settings: RGBA leaves holding the table index.
+                    let ray = fixed_ray(spans, p, &grid);
+                    let leaves = pc.leaves();
+                    for &(a, b) in &r {
+                        march_all(&sampler, &ray, a, b, |k, v| {
+                            leaves[k as usize] = [table_index(v) as f32, 0.0, 0.0, 0.0];
+                        });
+                    }
+                }
+                (Some((st, sampler)), _) => {
+                    let ray = fixed_ray(spans, p, &grid);
+                    let index = pc.indices();
+                    for &(a, b) in &r {
+                        if a > b {
+                            continue;
+                        }
+                        if mip_scalar {
+                            // MIP keeps every sample; the root's largest index is classified.
+                            march_all(&sampler, &ray, a, b, |k, v| index[k as usize] = table_index(v) as u16);
+                        } else {
+                            index[a as usize..=b as usize].fill(SKIPPED);
+                            march_visible(&sampler, &st.visible, &ray, a, b, |k, v, _| {
+                                index[k as usize] = table_index(v) as u16;
+                                true
+                            });
+                        }
+                    }
+                }
+                (None, Some(shade)) => {
+                    let (u0, du) = voxel_ray(&spans.rays[p], spans.t_enter[p], step, origin, inv_s);
+                    for &(a, b) in &r {
+                        if a <= b {
+                            shade.march(u0, du, a, b, true, |k, v| leaves[k as usize] = v);
+                        }
+                    }
+                }
+                (None, None) => {}
             }
             tick(p);
             None
         });
         t.sample_ms = ms(s0);
         let c0 = Instant::now();
-        self.cache.par_pixels(w, &live, &mut self.image, |p, pc| {
+        cache.par_pixels(w, &live, &mut self.image, |p, pc| {
             let r = ranges_ref[p];
             tick(p);
             let (lo, hi) = match (r[0].0 <= r[0].1, r[1].0 <= r[1].1) {
@@ -418,8 +719,20 @@ impl IncrementalRenderer {
                 (false, true) => r[1],
                 (false, false) => return None,
             };
-            Some(pc.refresh(mode, lo as usize, hi as usize))
+            match scalar {
+                Some((st, _)) if mip_scalar => {
+                    // Index leaves as [index, 0, 0, 0] (RGBA leaves already hold that).
+                    let root = pc.refresh_with(mode, lo as usize, hi as usize, |i| [i as f32, 0.0, 0.0, 0.0]);
+                    Some(if pc.is_empty() { [0.0; 4] } else { st.table.mip_at(root[0] as usize) })
+                }
+                Some(_) if phong_scalar => Some(pc.refresh(mode, lo as usize, hi as usize)),
+                Some((st, _)) => {
+                    Some(pc.refresh_with(mode, lo as usize, hi as usize, |i| st.table.over_at(i as usize)))
+                }
+                None => Some(pc.refresh(mode, lo as usize, hi as usize)),
+            }
         });
+        self.complete = true;
         t.composite_ms = ms(c0);
         if let Some(p) = progress {
             p.done.store(2 * live.len(), Ordering::Relaxed);
@@ -441,8 +754,10 @@ impl IncrementalRenderer {
 /// pixel by at most 1e-5 per channel, ten times below the incremental == full tolerance.
 pub const EARLY_TERMINATION_ALPHA: f64 = 1.0 - 1e-5;
 
-/// Renders `vol` with no cache: every ray sampled and composited front to back (f64
-/// accumulation; "over" rays stop at [`EARLY_TERMINATION_ALPHA`]): the reference full render.
+/// Renders `vol` with no cache: every ray sampled and composited front to back ("over"
+/// rays stop at [`EARLY_TERMINATION_ALPHA`]). On the scalar path this is the direct cast
+/// the incremental renderer's full render does; on the shaded path a fresh shade buffer
+/// and f64 accumulation (the reference the incremental path is tested against).
 pub fn render_direct(settings: &RenderSettings, vol: &VolumeView<'_>) -> Vec<Rgba> {
     render_direct_timed(settings, vol).0
 }
@@ -450,7 +765,19 @@ pub fn render_direct(settings: &RenderSettings, vol: &VolumeView<'_>) -> Vec<Rgb
 /// [`render_direct`] with the time spent shading and ray casting (ms).
 pub fn render_direct_timed(settings: &RenderSettings, vol: &VolumeView<'_>) -> (Vec<Rgba>, f64, f64) {
     let t0 = Instant::now();
-    let step_mm = settings.step_voxels.max(1e-3) * vol.grid.min_spacing_mm();
+    let step_mm = step_mm(settings, &vol.grid);
+    if uses_scalar_path(settings, vol) {
+        // The scalar path: block ranges + table (+ normals), then a direct cast.
+        let (f, _, _) = settings.camera.basis();
+        let st = ScalarState::new(settings, vol, -f);
+        let shade_ms = ms(t0);
+        let t1 = Instant::now();
+        let spans = RaySpans::new(&settings.camera, &vol.grid.bounds(), step_mm);
+        let img = Sampler::new(u8_data(vol), vol.grid.dims)
+            .and_then(|sampler| cast_image(&st.scene(sampler), &spans, &vol.grid, settings.mode, None, None));
+        let n = settings.camera.width * settings.camera.height;
+        return (img.unwrap_or_else(|| vec![[0.0; 4]; n]), shade_ms, ms(t1));
+    }
     let classifier =
         Classifier::new(&settings.tf, step_mm, vol.grid.min_spacing_mm(), matches!(vol.data, Scalars::U8(_)));
     let mut shade = ShadeBuffer::new(vol.grid.dims);

@@ -4,6 +4,8 @@
 
 use geom::Aabb;
 
+use rayon::prelude::*;
+
 use crate::camera::{Camera, Ray};
 
 /// Ray spans for every pixel of a camera, row-major, row 0 at the top.
@@ -51,30 +53,52 @@ pub fn ray_box(ray: &Ray, b: &Aabb) -> Option<(f64, f64)> {
 impl RaySpans {
     /// Spans of `camera`'s rays through `bounds` with samples `step_mm` apart.
     pub fn new(camera: &Camera, bounds: &Aabb, step_mm: f64) -> Self {
+        let mut s = RaySpans {
+            width: 0,
+            height: 0,
+            step_mm,
+            rays: Vec::new(),
+            t_enter: Vec::new(),
+            count: Vec::new(),
+            offset: Vec::new(),
+        };
+        s.remake(camera, bounds, step_mm);
+        s
+    }
+
+    /// Makes these the spans of `camera` (as [`RaySpans::new`] does), reusing the
+    /// allocations (a view change makes no new pages to fault in).
+    pub fn remake(&mut self, camera: &Camera, bounds: &Aabb, step_mm: f64) {
         let (w, h) = (camera.width, camera.height);
-        let mut rays = Vec::with_capacity(w * h);
-        let mut t_enter = Vec::with_capacity(w * h);
-        let mut count = Vec::with_capacity(w * h);
-        for py in 0..h {
-            for px in 0..w {
-                let ray = camera.ray(px, py);
-                let (t, n) = match ray_box(&ray, bounds) {
-                    Some((t0, t1)) => (t0, ((t1 - t0) / step_mm + 1e-9).floor() as u32 + 1),
-                    None => (0.0, 0),
-                };
-                rays.push(ray);
-                t_enter.push(t);
-                count.push(n);
-            }
+        let maker = camera.rays();
+        let none = Ray { origin: camera.eye, dir: camera.eye };
+        self.rays.resize(w * h, none);
+        self.t_enter.resize(w * h, 0.0);
+        self.count.resize(w * h, 0);
+        // Rows in parallel; each pixel's ray, entry and sample count.
+        if w > 0 {
+            let rows =
+                self.rays.par_chunks_mut(w).zip(self.t_enter.par_chunks_mut(w)).zip(self.count.par_chunks_mut(w));
+            rows.enumerate().for_each(|(py, ((rays, t_enter), count))| {
+                for px in 0..w {
+                    let ray = maker.ray(px, py);
+                    rays[px] = ray;
+                    (t_enter[px], count[px]) = match ray_box(&ray, bounds) {
+                        Some((t0, t1)) => (t0, ((t1 - t0) / step_mm + 1e-9).floor() as u32 + 1),
+                        None => (0.0, 0),
+                    };
+                }
+            });
         }
-        let mut offset = Vec::with_capacity(w * h + 1);
+        self.offset.clear();
+        self.offset.reserve(w * h + 1);
         let mut acc = 0usize;
-        offset.push(0);
-        for &n in &count {
+        self.offset.push(0);
+        for &n in &self.count {
             acc += n as usize;
-            offset.push(acc);
+            self.offset.push(acc);
         }
-        RaySpans { width: w, height: h, step_mm, rays, t_enter, count, offset }
+        (self.width, self.height, self.step_mm) = (w, h, step_mm);
     }
 
     /// Total samples over all rays.

@@ -133,7 +133,9 @@ fn homogeneous(dims: [usize; 3], value: u8) -> Vec<u8> {
 }
 
 /// (d) A homogeneous block seen orthographically along z: N samples of opacity a' give
-/// alpha = 1 - (1 - a)^(N step / unit), colour = c * alpha; MIP = c a'; additive = N c a'.
+/// alpha = 1 - (1 - a)^(N step / unit), colour = c * alpha; additive = N c a'; MIP = c a
+/// on the scalar path (the largest scalar classified once, opacity uncorrected) and c a'
+/// on the shaded path (the largest classified sample).
 #[test]
 fn homogeneous_block_known_answer() {
     let dims = [8, 8, 21];
@@ -158,7 +160,10 @@ fn homogeneous_block_known_answer() {
     let depth_mm = 10.0; // z from 0 to 10
     let n = (depth_mm / step_mm) as i32 + 1;
     let a1 = 1.0 - (1.0 - a as f64).powf(step_mm / 1.0);
-    for mode in [CompositeMode::Over, CompositeMode::Mip, CompositeMode::Additive] {
+    for (mode, sampling) in [CompositeMode::Over, CompositeMode::Mip, CompositeMode::Additive]
+        .into_iter()
+        .flat_map(|m| Sampling::ALL.map(|s| (m, s)))
+    {
         let settings = RenderSettings {
             camera,
             tf: tf.clone(),
@@ -167,15 +172,17 @@ fn homogeneous_block_known_answer() {
             step_voxels,
             clipping: Clipping::DBuffer,
             cache: CacheKind::Hierarchical { arity: 4 },
+            sampling,
         };
         let img = render_direct(&settings, &vol);
         let alpha = match mode {
             CompositeMode::Over => 1.0 - (1.0 - a as f64).powf(n as f64 * step_mm),
+            CompositeMode::Mip if sampling == Sampling::Scalar => a as f64,
             CompositeMode::Mip => a1,
             CompositeMode::Additive => n as f64 * a1,
         };
         for px in &img {
-            assert!((px[3] as f64 - alpha).abs() < 1e-5, "{mode:?}: {} vs {alpha}", px[3]);
+            assert!((px[3] as f64 - alpha).abs() < 1e-5, "{mode:?} {sampling:?}: {} vs {alpha}", px[3]);
             for ch in 0..3 {
                 assert!((px[ch] as f64 - c[ch] as f64 * alpha).abs() < 1e-5, "{mode:?} ch {ch}");
             }
@@ -207,6 +214,7 @@ fn reconfigure_equals_a_new_renderer() {
         step_voxels: 1.0,
         clipping: Clipping::DBuffer,
         cache: CacheKind::Hierarchical { arity: 4 },
+        sampling: Sampling::Shaded,
     };
     let mut r = IncrementalRenderer::new(base.clone(), &v);
     let progress = std::sync::Arc::new(Progress::default());

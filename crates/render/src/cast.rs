@@ -1,0 +1,243 @@
+//! Direct (uncached) casting on the scalar path: every ray sampled and composited in
+//! one pass, the image in bands of 8 rows walked in 8 x 8 tiles (neighbouring rays share
+//! cache lines of the volume), over / additive with empty-block skipping and early ray
+//! termination, MIP as the largest scalar classified once. Also the f64 reference the
+//! scalar path is measured against. A render can be cancelled between bands; a cancelled
+//! render returns nothing.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use geom::{Grid, Vec3};
+use rayon::prelude::*;
+
+use crate::composite::CompositeMode;
+use crate::normals::PhongTable;
+use crate::renderer::{Progress, EARLY_TERMINATION_ALPHA};
+use crate::scalar::{march_max, march_visible, BlockRanges, FixedRay, Located, Sampler, ScalarTable, Visibility};
+use crate::shade::Material;
+use crate::shade::Rgba;
+use crate::spans::RaySpans;
+use crate::tf::{corrected_opacity, TransferFunction};
+
+/// Rows per band (and the tile side).
+const TILE: usize = 8;
+
+/// What a scalar-path ray needs besides its span.
+#[derive(Clone, Copy)]
+pub(crate) struct ScalarScene<'a> {
+    pub sampler: Sampler<'a>,
+    pub table: &'a ScalarTable,
+    pub visible: &'a Visibility,
+    pub ranges: &'a BlockRanges,
+    /// Phong: the normal codes per voxel and the factors per code.
+    pub phong: Option<(&'a [u16], &'a PhongTable)>,
+}
+
+impl ScalarScene<'_> {
+    /// The classified (and, with Phong, shaded) premultiplied sample of value `v` at `l`.
+    #[inline(always)]
+    pub fn sample(&self, v: u32, l: &Located) -> Rgba {
+        match self.phong {
+            None => self.table.over(v),
+            Some((codes, pt)) => {
+                let (c, a) = self.table.color_alpha(v);
+                if a == 0.0 {
+                    return [0.0; 4];
+                }
+                let [d, sp] = self.sampler.interpolate2(l, |i| pt.factors[codes[i] as usize]);
+                let m = pt.material;
+                let shade = m.ambient + m.diffuse * d;
+                let ch = |c: f32| (c * shade + m.specular * sp).min(1.0) * a;
+                [ch(c[0]), ch(c[1]), ch(c[2]), a]
+            }
+        }
+    }
+}
+
+/// A ray's first sample and per-sample step in continuous voxel coordinates (every path
+/// samples at `u0 + k * du`).
+#[inline]
+pub(crate) fn voxel_ray(
+    ray: &crate::camera::Ray,
+    t_enter: f64,
+    step_mm: f64,
+    origin: Vec3,
+    inv_s: [f64; 3],
+) -> ([f64; 3], [f64; 3]) {
+    let o = ray.at(t_enter);
+    let u0 = [(o.x - origin.x) * inv_s[0], (o.y - origin.y) * inv_s[1], (o.z - origin.z) * inv_s[2]];
+    let du = [ray.dir.x * step_mm * inv_s[0], ray.dir.y * step_mm * inv_s[1], ray.dir.z * step_mm * inv_s[2]];
+    (u0, du)
+}
+
+/// The fixed-point ray of pixel `p`.
+#[inline]
+pub(crate) fn fixed_ray(spans: &RaySpans, p: usize, grid: &Grid) -> FixedRay {
+    let s = grid.spacing_mm;
+    let (u0, du) =
+        voxel_ray(&spans.rays[p], spans.t_enter[p], spans.step_mm, grid.origin_mm, [1.0 / s.x, 1.0 / s.y, 1.0 / s.z]);
+    FixedRay::new(u0, du)
+}
+
+/// One pixel of the scalar path, direct.
+#[inline]
+pub(crate) fn cast_pixel(scene: &ScalarScene<'_>, mode: CompositeMode, ray: &FixedRay, n: u32) -> Rgba {
+    if n == 0 {
+        return [0.0; 4];
+    }
+    match mode {
+        CompositeMode::Mip => scene.table.mip(march_max(&scene.sampler, scene.ranges, ray, 0, n - 1)),
+        CompositeMode::Additive => {
+            let mut acc = [0f32; 4];
+            march_visible(&scene.sampler, scene.visible, ray, 0, n - 1, |_, v, l| {
+                let x = scene.sample(v, l);
+                for c in 0..4 {
+                    acc[c] += x[c];
+                }
+                true
+            });
+            acc
+        }
+        CompositeMode::Over => {
+            let mut acc = [0f32; 4];
+            let stop = EARLY_TERMINATION_ALPHA as f32;
+            march_visible(&scene.sampler, scene.visible, ray, 0, n - 1, |_, v, l| {
+                let x = scene.sample(v, l);
+                let t = 1.0 - acc[3];
+                for c in 0..4 {
+                    acc[c] += t * x[c];
+                }
+                acc[3] < stop
+            });
+            acc
+        }
+    }
+}
+
+/// Casts every ray of `spans`; `None` when `cancel` was set before the last band.
+pub(crate) fn cast_image(
+    scene: &ScalarScene<'_>,
+    spans: &RaySpans,
+    grid: &Grid,
+    mode: CompositeMode,
+    cancel: Option<&AtomicBool>,
+    progress: Option<&Progress>,
+) -> Option<Vec<Rgba>> {
+    let (w, h) = (spans.width, spans.height);
+    let mut image = vec![[0f32; 4]; w * h];
+    if let Some(p) = progress {
+        p.done.store(0, Ordering::Relaxed);
+        p.total.store(w * h, Ordering::Relaxed);
+    }
+    let cancelled = AtomicBool::new(false);
+    image.par_chunks_mut(w * TILE).enumerate().for_each(|(band, rows)| {
+        if cancelled.load(Ordering::Relaxed) || cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            cancelled.store(true, Ordering::Relaxed);
+            return;
+        }
+        let y0 = band * TILE;
+        let band_h = rows.len() / w;
+        for x0 in (0..w).step_by(TILE) {
+            for dy in 0..band_h {
+                for x in x0..(x0 + TILE).min(w) {
+                    let p = (y0 + dy) * w + x;
+                    rows[dy * w + x] = cast_pixel(scene, mode, &fixed_ray(spans, p, grid), spans.count[p]);
+                }
+            }
+        }
+        if let Some(pr) = progress {
+            pr.done.fetch_add(rows.len(), Ordering::Relaxed);
+        }
+    });
+    (!cancelled.load(Ordering::Relaxed)).then_some(image)
+}
+
+/// The f64 reference of the scalar path: f64 trilinear scalar samples at the same points
+/// (`u0 + k * du`), the transfer function evaluated exactly at each sample (opacity
+/// corrected for the step), f64 compositing, no skipping, no early termination; MIP
+/// classifies the largest sample with the uncorrected opacity. With `phong` (material,
+/// unit vector towards the light), each sample's diffuse and specular factors are the
+/// trilinear interpolation of its cell's voxels' exact factors (unquantised normals) and
+/// shade the sample's colour before it is premultiplied (MIP is not shaded).
+pub fn render_scalar_reference(
+    data: &[u8],
+    grid: &Grid,
+    spans: &RaySpans,
+    tf: &TransferFunction,
+    mode: CompositeMode,
+    phong: Option<(Material, Vec3)>,
+) -> Vec<Rgba> {
+    let d = grid.dims;
+    let unit = tf.opacity_unit_mm.unwrap_or(grid.min_spacing_mm());
+    let s = grid.spacing_mm;
+    let inv_s = [1.0 / s.x, 1.0 / s.y, 1.0 / s.z];
+    // Trilinear interpolation of `at` (a function of the corner offsets) at `u`.
+    let trilinear = |u: [f64; 3], at: &dyn Fn([usize; 3]) -> f64| -> f64 {
+        let mut i0 = [0usize; 3];
+        let mut f = [0f64; 3];
+        for a in 0..3 {
+            let c = u[a].clamp(0.0, (d[a] - 1) as f64);
+            i0[a] = (c as usize).min(d[a] - 2);
+            f[a] = c - i0[a] as f64;
+        }
+        let at = |i: usize, j: usize, k: usize| at([i0[0] + i, i0[1] + j, i0[2] + k]);
+        let lx = |j, k| at(0, j, k) + (at(1, j, k) - at(0, j, k)) * f[0];
+        let ly = |k| lx(0, k) + (lx(1, k) - lx(0, k)) * f[1];
+        ly(0) + (ly(1) - ly(0)) * f[2]
+    };
+    let value = |u: [f64; 3]| trilinear(u, &|c| data[grid.index(c[0], c[1], c[2])] as f64);
+    let factor = |c: [usize; 3], which: usize| -> f64 {
+        let Some((m, light)) = phong else { return 0.0 };
+        let g = crate::normals::gradient(data, d, s, c[0], c[1], c[2]);
+        let len = ((g[0] * g[0] + g[1] * g[1] + g[2] * g[2]) as f64).sqrt();
+        if len <= 1e-6 {
+            return if which == 0 { 1.0 } else { 0.0 };
+        }
+        let dot = ((g[0] as f64 * light.x + g[1] as f64 * light.y + g[2] as f64 * light.z) / len).abs();
+        if which == 0 {
+            dot
+        } else {
+            dot.powf(m.power as f64)
+        }
+    };
+    let classify = |v: f64, step: Option<f64>| -> [f64; 4] {
+        let c = tf.color_at(v as f32);
+        let a0 = tf.opacity_at(v as f32).clamp(0.0, 1.0);
+        let a = match step {
+            Some(st) => corrected_opacity(a0, st, unit) as f64,
+            None => a0 as f64,
+        };
+        [c[0] as f64 * a, c[1] as f64 * a, c[2] as f64 * a, a]
+    };
+    (0..spans.rays.len())
+        .into_par_iter()
+        .map(|p| {
+            let n = spans.count[p];
+            if n == 0 {
+                return [0.0; 4];
+            }
+            let (u0, du) = voxel_ray(&spans.rays[p], spans.t_enter[p], spans.step_mm, grid.origin_mm, inv_s);
+            let point = |k: u32| {
+                let k = k as f64;
+                [u0[0] + k * du[0], u0[1] + k * du[1], u0[2] + k * du[2]]
+            };
+            let shaded = |k: u32| -> [f64; 4] {
+                let u = point(k);
+                let c = classify(value(u), Some(spans.step_mm));
+                let Some((m, _)) = phong else { return c };
+                if c[3] == 0.0 {
+                    return [0.0; 4];
+                }
+                let (dif, spec) = (trilinear(u, &|c| factor(c, 0)), trilinear(u, &|c| factor(c, 1)));
+                let shade = m.ambient as f64 + m.diffuse as f64 * dif;
+                let ch = |x: f64| (x / c[3] * shade + m.specular as f64 * spec).min(1.0) * c[3];
+                [ch(c[0]), ch(c[1]), ch(c[2]), c[3]]
+            };
+            let acc = match mode {
+                CompositeMode::Mip => classify((0..n).map(|k| value(point(k))).fold(0.0, f64::max), None),
+                _ => (0..n).fold([0f64; 4], |acc, k| mode.combine(acc, shaded(k))),
+            };
+            acc.map(|v| v as f32)
+        })
+        .collect()
+}

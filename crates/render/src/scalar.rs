@@ -1,0 +1,593 @@
+//! Post-classified sampling of u8 volumes (the fast path and the default): rays sample the
+//! scalar volume itself by fixed-point trilinear interpolation and classify each sample
+//! with a table built from the current transfer function (as VTK's FixedPoint caster
+//! does), so value shading needs no shade buffer and a transfer-function edit needs no
+//! reshading. Empty space is skipped with min/max blocks tested against the current table;
+//! MIP takes the maximum *scalar* along the ray and classifies it once.
+//!
+//! Fixed point: positions carry [`POS_FRAC`] fractional bits (sample k of a ray is
+//! `p0 + k * dp`, exact in integers, so every path that samples index k gets the same
+//! value bit for bit); trilinear weights carry 10 bits; an interpolated value is 8.10
+//! fixed ([`VALUE_ONE`] per scalar unit) and is classified at 1/16 of a scalar unit.
+
+use geom::VoxelBox;
+use rayon::prelude::*;
+
+use crate::shade::Rgba;
+use crate::tf::{corrected_opacity, TransferFunction};
+
+/// Cells per side of a min/max block (the fine skip: a sample in an invisible block is
+/// not computed).
+pub const BLOCK: usize = 4;
+/// Blocks per side of a coarse block (the leap: a ray jumps over an invisible coarse
+/// block, 16 cells a side, in one step).
+pub const COARSE: usize = 4;
+const COARSE_CELLS: usize = BLOCK * COARSE;
+/// Coarse blocks per side of a top block (64 cells a side: long leaps through wide
+/// empty space).
+const TOP_CELLS: usize = COARSE_CELLS * COARSE;
+/// Fractional bits of sample positions.
+pub const POS_FRAC: u32 = 20;
+const WEIGHT_BITS: u32 = 10;
+/// One scalar unit in interpolated values (8.10 fixed point).
+pub const VALUE_ONE: u32 = 1 << WEIGHT_BITS;
+/// Classification steps per scalar unit.
+pub const TABLE_STEPS: usize = 16;
+const TABLE_SHIFT: u32 = WEIGHT_BITS - 4;
+/// Entries of a classification table: values 0, 1/16, .., 255.
+pub const TABLE_LEN: usize = 255 * TABLE_STEPS + 1;
+
+/// The table index a cache stores for a sample not computed (in an invisible block):
+/// classifies as transparent.
+pub const SKIPPED: u16 = TABLE_LEN as u16;
+
+/// Table index of an interpolated value (rounded to the nearest 1/16).
+#[inline(always)]
+pub fn table_index(v: u32) -> usize {
+    ((v + (1 << (TABLE_SHIFT - 1))) >> TABLE_SHIFT) as usize
+}
+
+/// The classification of interpolated values for one transfer function and ray step:
+/// premultiplied, opacity-corrected RGBA for over / additive; premultiplied RGBA with the
+/// uncorrected opacity for MIP (one sample per ray, not a length of ray).
+#[derive(Clone, Debug)]
+pub struct ScalarTable {
+    over: Vec<Rgba>,
+    /// The unpremultiplied colour (for Phong, which shades it before premultiplying).
+    color: Vec<[f32; 3]>,
+    mip: Vec<Rgba>,
+    /// Prefix counts of `over` entries with a non-zero opacity (len TABLE_LEN + 1).
+    visible_prefix: Vec<u32>,
+}
+
+impl ScalarTable {
+    /// The table for samples `step_mm` apart; `default_unit_mm` is the opacity unit when
+    /// the TF names none (the smallest voxel spacing).
+    pub fn new(tf: &TransferFunction, step_mm: f64, default_unit_mm: f64) -> Self {
+        let unit = tf.opacity_unit_mm.unwrap_or(default_unit_mm);
+        let mut over = Vec::with_capacity(TABLE_LEN);
+        let mut color = Vec::with_capacity(TABLE_LEN + 1);
+        let mut mip = Vec::with_capacity(TABLE_LEN);
+        for i in 0..TABLE_LEN {
+            let x = i as f32 / TABLE_STEPS as f32;
+            let c = tf.color_at(x);
+            let a0 = tf.opacity_at(x).clamp(0.0, 1.0);
+            let a = corrected_opacity(a0, step_mm, unit);
+            over.push([c[0] * a, c[1] * a, c[2] * a, a]);
+            color.push(c);
+            mip.push([c[0] * a0, c[1] * a0, c[2] * a0, a0]);
+        }
+        let mut visible_prefix = Vec::with_capacity(TABLE_LEN + 1);
+        let mut n = 0u32;
+        visible_prefix.push(0);
+        for e in &over {
+            n += u32::from(e[3] > 0.0);
+            visible_prefix.push(n);
+        }
+        // SKIPPED: transparent.
+        over.push([0.0; 4]);
+        mip.push([0.0; 4]);
+        color.push([0.0; 3]);
+        ScalarTable { over, color, mip, visible_prefix }
+    }
+
+    /// Classified sample of interpolated value `v` (8.10 fixed) for over / additive.
+    #[inline(always)]
+    pub fn over(&self, v: u32) -> Rgba {
+        self.over[table_index(v).min(TABLE_LEN - 1)]
+    }
+
+    /// Colour (not premultiplied) and corrected opacity of interpolated value `v`.
+    #[inline(always)]
+    pub fn color_alpha(&self, v: u32) -> ([f32; 3], f32) {
+        let i = table_index(v).min(TABLE_LEN - 1);
+        (self.color[i], self.over[i][3])
+    }
+
+    /// Classified sample of table index `i` (`SKIPPED` is transparent).
+    #[inline(always)]
+    pub fn over_at(&self, i: usize) -> Rgba {
+        self.over[i.min(TABLE_LEN)]
+    }
+
+    /// The pixel of a MIP ray whose largest sample has table index `i`.
+    #[inline]
+    pub fn mip_at(&self, i: usize) -> Rgba {
+        self.mip[i.min(TABLE_LEN)]
+    }
+
+    /// The pixel of a MIP ray whose largest interpolated value is `v`.
+    #[inline]
+    pub fn mip(&self, v: u32) -> Rgba {
+        self.mip[table_index(v).min(TABLE_LEN - 1)]
+    }
+
+    /// True when some value in `[lo, hi]` gets a non-zero opacity.
+    #[inline]
+    pub fn any_visible(&self, lo: u8, hi: u8) -> bool {
+        let (a, b) = (lo as usize * TABLE_STEPS, hi as usize * TABLE_STEPS);
+        self.visible_prefix[b + 1] > self.visible_prefix[a]
+    }
+}
+
+/// Per block of 4^3 cells (voxels `[4b, 4b + 4]` per axis, clipped) the smallest and the
+/// largest voxel value: every trilinear sample in the block lies in that range.
+#[derive(Clone, Debug)]
+pub struct BlockRanges {
+    /// Voxels per axis.
+    pub dims: [usize; 3],
+    /// Blocks per axis.
+    pub block_dims: [usize; 3],
+    /// `[min, max]` per block, x fastest.
+    pub range: Vec<[u8; 2]>,
+    /// Coarse blocks per axis.
+    pub coarse_dims: [usize; 3],
+    /// Largest value per coarse block.
+    pub coarse_max: Vec<u8>,
+    /// Top blocks (4^3 coarse blocks) per axis.
+    pub top_dims: [usize; 3],
+    /// Largest value per top block.
+    pub top_max: Vec<u8>,
+}
+
+impl BlockRanges {
+    /// The ranges of a whole volume (`data` of `dims` voxels, each at least 2).
+    pub fn new(data: &[u8], dims: [usize; 3]) -> Self {
+        let block_dims = dims.map(|d| (d.max(2) - 1).div_ceil(BLOCK));
+        let coarse_dims = block_dims.map(|b| b.div_ceil(COARSE));
+        let top_dims = coarse_dims.map(|b| b.div_ceil(COARSE));
+        let mut r = BlockRanges {
+            dims,
+            block_dims,
+            range: vec![[0, 0]; block_dims.iter().product()],
+            coarse_dims,
+            coarse_max: vec![0; coarse_dims.iter().product()],
+            top_dims,
+            top_max: vec![0; top_dims.iter().product()],
+        };
+        r.update(data, &VoxelBox::whole(dims));
+        r
+    }
+
+    /// The blocks (inclusive, per axis) that hold a voxel of `v` (not empty, in the grid).
+    fn blocks_of(&self, v: &VoxelBox) -> ([usize; 3], [usize; 3]) {
+        let bd = self.block_dims;
+        // Voxel i lies in blocks (i - 1) / 4 ..= i / 4.
+        let lo = [0, 1, 2].map(|a| ((v.lo[a] as usize).saturating_sub(1) / BLOCK).min(bd[a] - 1));
+        let hi = [0, 1, 2].map(|a| (v.hi[a] as usize / BLOCK).min(bd[a] - 1));
+        (lo, hi)
+    }
+
+    /// Calls `f(coarse index, its fine block indices)` for each coarse block over the
+    /// blocks `[lo, hi]`.
+    fn each_coarse(&self, lo: [usize; 3], hi: [usize; 3], f: impl FnMut(usize, &[usize])) {
+        groups(lo, hi, self.block_dims, self.coarse_dims, f);
+    }
+
+    /// Calls `f(top index, its coarse block indices)` for each top block over the
+    /// blocks `[lo, hi]`.
+    fn each_top(&self, lo: [usize; 3], hi: [usize; 3], f: impl FnMut(usize, &[usize])) {
+        let c = |b: [usize; 3]| b.map(|v| v / COARSE);
+        groups(c(lo), c(hi), self.coarse_dims, self.top_dims, f);
+    }
+
+    /// Recomputes the blocks that hold a voxel of `voxels`.
+    pub fn update(&mut self, data: &[u8], voxels: &VoxelBox) {
+        let v = voxels.intersect(&VoxelBox::whole(self.dims));
+        if v.is_empty() {
+            return;
+        }
+        let bd = self.block_dims;
+        let (lo, hi) = self.blocks_of(&v);
+        let (d, plane) = (self.dims, bd[0] * bd[1]);
+        // Per row of blocks: the elementwise range of its 5 x 5 voxel rows (loops the
+        // compiler vectorises), then each block's 5 columns of that.
+        let last = |b: usize, a: usize| (b * BLOCK + BLOCK).min(d[a] - 1);
+        let (x0, x1) = (lo[0] * BLOCK, last(hi[0], 0));
+        self.range[lo[2] * plane..(hi[2] + 1) * plane].par_chunks_mut(plane).enumerate().for_each(|(dz, blocks)| {
+            let bz = lo[2] + dz;
+            let (mut mn, mut mx) = (vec![0u8; x1 - x0 + 1], vec![0u8; x1 - x0 + 1]);
+            for by in lo[1]..=hi[1] {
+                mn.fill(u8::MAX);
+                mx.fill(u8::MIN);
+                for k in bz * BLOCK..=last(bz, 2) {
+                    for j in by * BLOCK..=last(by, 1) {
+                        let row = (k * d[1] + j) * d[0];
+                        for ((a, b), &v) in mn.iter_mut().zip(mx.iter_mut()).zip(&data[row + x0..=row + x1]) {
+                            *a = (*a).min(v);
+                            *b = (*b).max(v);
+                        }
+                    }
+                }
+                for bx in lo[0]..=hi[0] {
+                    let (c0, c1) = (bx * BLOCK - x0, last(bx, 0) - x0);
+                    let lo_v = mn[c0..=c1].iter().copied().fold(u8::MAX, u8::min);
+                    let hi_v = mx[c0..=c1].iter().copied().fold(u8::MIN, u8::max);
+                    blocks[by * bd[0] + bx] = [lo_v, hi_v];
+                }
+            }
+        });
+        let mut coarse = std::mem::take(&mut self.coarse_max);
+        self.each_coarse(lo, hi, |c, blocks| coarse[c] = blocks.iter().map(|&b| self.range[b][1]).max().unwrap_or(0));
+        let mut top = std::mem::take(&mut self.top_max);
+        self.each_top(lo, hi, |t, cs| top[t] = cs.iter().map(|&c| coarse[c]).max().unwrap_or(0));
+        (self.coarse_max, self.top_max) = (coarse, top);
+    }
+}
+
+/// Calls `f(parent index, its child indices)` for each parent (4^3 children) over the
+/// children `[lo, hi]` of a grid of `child_dims` grouped into `parent_dims`.
+fn groups(
+    lo: [usize; 3],
+    hi: [usize; 3],
+    child_dims: [usize; 3],
+    parent_dims: [usize; 3],
+    mut f: impl FnMut(usize, &[usize]),
+) {
+    let (bd, cd) = (child_dims, parent_dims);
+    let mut children = [0usize; COARSE * COARSE * COARSE];
+    for cz in lo[2] / COARSE..=hi[2] / COARSE {
+        for cy in lo[1] / COARSE..=hi[1] / COARSE {
+            for cx in lo[0] / COARSE..=hi[0] / COARSE {
+                let span = |ci: usize, a: usize| ci * COARSE..((ci + 1) * COARSE).min(bd[a]);
+                let mut n = 0;
+                for bz in span(cz, 2) {
+                    for by in span(cy, 1) {
+                        for bx in span(cx, 0) {
+                            children[n] = (bz * bd[1] + by) * bd[0] + bx;
+                            n += 1;
+                        }
+                    }
+                }
+                f((cz * cd[1] + cy) * cd[0] + cx, &children[..n]);
+            }
+        }
+    }
+}
+
+/// Which blocks can hold a sample of non-zero opacity under a table: per fine block
+/// and per coarse block (1 = visible).
+#[derive(Clone, Debug)]
+pub struct Visibility {
+    /// Per fine block.
+    pub block: Vec<u8>,
+    /// Per coarse block: 1 when one of its fine blocks is visible.
+    pub coarse: Vec<u8>,
+    /// Per top block: 1 when one of its coarse blocks is visible.
+    pub top: Vec<u8>,
+}
+
+/// The visibility of every block of `ranges` under `table`.
+pub fn visibility(ranges: &BlockRanges, table: &ScalarTable) -> Visibility {
+    let block: Vec<u8> = ranges.range.par_iter().map(|r| u8::from(table.any_visible(r[0], r[1]))).collect();
+    let mut v = Visibility { block, coarse: vec![0; ranges.coarse_max.len()], top: vec![0; ranges.top_max.len()] };
+    let last = ranges.block_dims.map(|b| b - 1);
+    coarsen(&mut v, ranges, [0; 3], last);
+    v
+}
+
+fn coarsen(v: &mut Visibility, ranges: &BlockRanges, lo: [usize; 3], hi: [usize; 3]) {
+    let (block, coarse, top) = (&v.block, &mut v.coarse, &mut v.top);
+    ranges.each_coarse(lo, hi, |c, blocks| coarse[c] = u8::from(blocks.iter().any(|&b| block[b] != 0)));
+    ranges.each_top(lo, hi, |t, cs| top[t] = u8::from(cs.iter().any(|&c| coarse[c] != 0)));
+}
+
+/// Recomputes `visible` for the blocks of `ranges` that hold a voxel of `voxels`.
+pub fn update_visibility(visible: &mut Visibility, ranges: &BlockRanges, table: &ScalarTable, voxels: &VoxelBox) {
+    let v = voxels.intersect(&VoxelBox::whole(ranges.dims));
+    if v.is_empty() {
+        return;
+    }
+    let bd = ranges.block_dims;
+    let (lo, hi) = ranges.blocks_of(&v);
+    for bz in lo[2]..=hi[2] {
+        for by in lo[1]..=hi[1] {
+            for bx in lo[0]..=hi[0] {
+                let b = (bz * bd[1] + by) * bd[0] + bx;
+                let r = ranges.range[b];
+                visible.block[b] = u8::from(table.any_visible(r[0], r[1]));
+            }
+        }
+    }
+    coarsen(visible, ranges, lo, hi);
+}
+
+/// A ray in fixed point: sample k at `p0 + k * dp`.
+#[derive(Clone, Copy, Debug)]
+pub struct FixedRay {
+    /// First sample position, voxels << POS_FRAC.
+    pub p0: [i64; 3],
+    /// Step, voxels << POS_FRAC.
+    pub dp: [i64; 3],
+}
+
+impl FixedRay {
+    /// The fixed-point form of `u0 + k * du` (continuous voxel coordinates).
+    pub fn new(u0: [f64; 3], du: [f64; 3]) -> Self {
+        let s = (1u64 << POS_FRAC) as f64;
+        // Far outside positions saturate; the sampler clamps them to the volume.
+        // Truncation (`round` is a library call on the baseline target); every path
+        // makes its rays here, so all sample the same points.
+        let fix = |v: f64| (v * s).clamp(-1e15, 1e15) as i64;
+        FixedRay { p0: u0.map(fix), dp: du.map(fix) }
+    }
+
+    /// Position of sample `k`.
+    #[inline(always)]
+    pub fn at(&self, k: u32) -> [i64; 3] {
+        let k = k as i64;
+        [self.p0[0] + k * self.dp[0], self.p0[1] + k * self.dp[1], self.p0[2] + k * self.dp[2]]
+    }
+}
+
+/// Fixed-point trilinear sampling of a u8 volume (every axis at least 2 voxels).
+#[derive(Clone, Copy, Debug)]
+pub struct Sampler<'a> {
+    data: &'a [u8],
+    nx: usize,
+    nxy: usize,
+    max_pos: [i64; 3],
+    max_cell: [i64; 3],
+    bx: usize,
+    bxy: usize,
+    cx: usize,
+    cxy: usize,
+    tx: usize,
+    txy: usize,
+}
+
+/// Where a sample falls: its cell's first voxel (linear index), its block and its weights.
+#[derive(Clone, Copy, Debug)]
+pub struct Located {
+    /// Linear index of the cell's lowest corner.
+    pub voxel: usize,
+    /// Linear block index.
+    pub block: usize,
+    cell: [usize; 3],
+    w: [i32; 3],
+}
+
+impl<'a> Sampler<'a> {
+    /// A sampler of `data` (`dims` voxels, x fastest); `None` when an axis has fewer than
+    /// two voxels or `data` has the wrong length (the caller renders another way).
+    pub fn new(data: &'a [u8], dims: [usize; 3]) -> Option<Self> {
+        if dims.iter().any(|&d| !(2..=(1 << 30)).contains(&d)) || data.len() != dims.iter().product::<usize>() {
+            return None;
+        }
+        let bd = dims.map(|d| (d - 1).div_ceil(BLOCK));
+        let cd = bd.map(|b| b.div_ceil(COARSE));
+        let td = cd.map(|b| b.div_ceil(COARSE));
+        Some(Sampler {
+            data,
+            nx: dims[0],
+            nxy: dims[0] * dims[1],
+            max_pos: dims.map(|d| ((d - 1) as i64) << POS_FRAC),
+            max_cell: dims.map(|d| (d - 2) as i64),
+            bx: bd[0],
+            bxy: bd[0] * bd[1],
+            cx: cd[0],
+            cxy: cd[0] * cd[1],
+            tx: td[0],
+            txy: td[0] * td[1],
+        })
+    }
+
+    #[inline(always)]
+    fn finish(&self, c: [usize; 3], w: [i32; 3]) -> Located {
+        let shift = BLOCK.trailing_zeros();
+        Located {
+            voxel: c[0] + c[1] * self.nx + c[2] * self.nxy,
+            block: (c[0] >> shift) + (c[1] >> shift) * self.bx + (c[2] >> shift) * self.bxy,
+            cell: c,
+            w,
+        }
+    }
+
+    /// Clamps `p` into the volume and finds its cell, block and weights.
+    #[inline(always)]
+    pub fn locate(&self, p: [i64; 3]) -> Located {
+        let mut c = [0usize; 3];
+        let mut w = [0i32; 3];
+        for a in 0..3 {
+            let q = p[a].clamp(0, self.max_pos[a]);
+            let cell = (q >> POS_FRAC).min(self.max_cell[a]);
+            w[a] = ((q - (cell << POS_FRAC)) >> (POS_FRAC - WEIGHT_BITS)) as i32;
+            c[a] = cell as usize;
+        }
+        self.finish(c, w)
+    }
+
+    /// [`Sampler::locate`] for a `p` known to lie in `[0, max)` on every axis (no clamps).
+    #[inline(always)]
+    fn locate_inside(&self, p: [i64; 3]) -> Located {
+        let c = p.map(|v| (v >> POS_FRAC) as usize);
+        let w = p.map(|v| ((v & ((1 << POS_FRAC) - 1)) >> (POS_FRAC - WEIGHT_BITS)) as i32);
+        self.finish(c, w)
+    }
+
+    /// True when samples `a` and `b` of `ray` (so every sample between) lie strictly
+    /// inside the last cell's far face on every axis: no clamping is needed.
+    #[inline]
+    fn inside(&self, ray: &FixedRay, a: u32, b: u32) -> bool {
+        let (pa, pb) = (ray.at(a), ray.at(b));
+        (0..3).all(|x| pa[x] >= 0 && pb[x] >= 0 && pa[x] < self.max_pos[x] && pb[x] < self.max_pos[x])
+    }
+
+    /// Linear index of the coarse block of a located sample.
+    #[inline(always)]
+    fn coarse(&self, l: &Located) -> usize {
+        let shift = COARSE_CELLS.trailing_zeros();
+        (l.cell[0] >> shift) + (l.cell[1] >> shift) * self.cx + (l.cell[2] >> shift) * self.cxy
+    }
+
+    /// Linear index of the top block of a located sample.
+    #[inline(always)]
+    fn top(&self, l: &Located) -> usize {
+        let shift = TOP_CELLS.trailing_zeros();
+        (l.cell[0] >> shift) + (l.cell[1] >> shift) * self.tx + (l.cell[2] >> shift) * self.txy
+    }
+
+    /// The first sample index after `k` that may lie outside the block of `cells` cells a
+    /// side (16 or 64) that holds `l` (never beyond the first one that does; at least
+    /// `k + 1`).
+    #[inline]
+    fn leave(&self, ray: &FixedRay, inv_dp: &[f64; 3], k: u32, l: &Located, cells: usize) -> u32 {
+        let p = ray.at(k);
+        // Float to integer by truncation only (`floor` / `ceil` are library calls on the
+        // baseline x86-64 target): for x >= 0 truncation is floor; a negative x (a
+        // clamped position outside the volume) gives at most 1 step, as it must.
+        let mut steps = i64::MAX;
+        for a in 0..3 {
+            let d = ray.dp[a];
+            if d == 0 {
+                continue;
+            }
+            let c0 = (l.cell[a] / cells * cells) as i64;
+            // Samples while p + n d stays in [lo, hi) of this axis; margins of 1e-9
+            // samples keep rounding from ever stepping past the first sample outside.
+            let n = if d > 0 {
+                // The first n with p + n d >= hi: ceil(x).
+                let x = (((c0 + cells as i64) << POS_FRAC) - p[a]) as f64 * inv_dp[a] - 1e-9;
+                let t = x as i64;
+                t + i64::from((t as f64) < x)
+            } else {
+                // The first n with p + n d < lo: floor(x) + 1.
+                let x = (p[a] - (c0 << POS_FRAC)) as f64 * -inv_dp[a] - 1e-9;
+                x as i64 + 1
+            };
+            steps = steps.min(n);
+        }
+        k.saturating_add(steps.clamp(1, u32::MAX as i64) as u32)
+    }
+
+    /// The trilinear interpolation, with the sample's weights, of `f` at its cell's eight
+    /// voxels (by linear voxel index).
+    #[inline(always)]
+    pub fn interpolate2(&self, l: &Located, f: impl Fn(usize) -> [f32; 2]) -> [f32; 2] {
+        let (b, nx, nxy) = (l.voxel, self.nx, self.nxy);
+        let w = l.w.map(|w| w as f32 / VALUE_ONE as f32);
+        let lerp = |a: [f32; 2], c: [f32; 2], t: f32| [a[0] + (c[0] - a[0]) * t, a[1] + (c[1] - a[1]) * t];
+        let x = |i: usize| lerp(f(i), f(i + 1), w[0]);
+        let y0 = lerp(x(b), x(b + nx), w[1]);
+        let y1 = lerp(x(b + nxy), x(b + nxy + nx), w[1]);
+        lerp(y0, y1, w[2])
+    }
+
+    /// The interpolated value (8.10 fixed) at a located sample; always within the
+    /// smallest and largest of the cell's eight voxels.
+    #[inline(always)]
+    pub fn value(&self, l: &Located) -> u32 {
+        let d = self.data;
+        let (b, nx, nxy) = (l.voxel, self.nx, self.nxy);
+        let [wx, wy, wz] = l.w;
+        let x = |i: usize| -> i32 {
+            // One bounds check for the pair.
+            let pair = &d[i..i + 2];
+            let (a, c) = (pair[0] as i32, pair[1] as i32);
+            (a << WEIGHT_BITS) + (c - a) * wx
+        };
+        let lerp = |a: i32, c: i32, t: i32| a + (((c - a) * t) >> WEIGHT_BITS);
+        let y0 = lerp(x(b), x(b + nx), wy);
+        let y1 = lerp(x(b + nxy), x(b + nxy + nx), wy);
+        lerp(y0, y1, wz) as u32
+    }
+}
+
+/// Calls `f(k, value, where)` for the samples `k` in `[a, b]` whose block is visible;
+/// stops when `f` returns false. Samples in invisible blocks are transparent under the table
+/// `visible` was made for and are not computed; invisible coarse and top blocks are leapt over.
+#[inline(always)]
+pub fn march_visible(
+    s: &Sampler<'_>,
+    visible: &Visibility,
+    ray: &FixedRay,
+    a: u32,
+    b: u32,
+    mut f: impl FnMut(u32, u32, &Located) -> bool,
+) {
+    if a > b {
+        return;
+    }
+    let inv_dp = ray.dp.map(|d| if d == 0 { 0.0 } else { 1.0 / d as f64 });
+    let inside = s.inside(ray, a, b);
+    let dp = ray.dp;
+    let mut k = a;
+    let mut p = ray.at(a);
+    while k <= b {
+        let l = if inside { s.locate_inside(p) } else { s.locate(p) };
+        if visible.block[l.block] == 0 && visible.coarse[s.coarse(&l)] == 0 {
+            let cells = if visible.top[s.top(&l)] == 0 { TOP_CELLS } else { COARSE_CELLS };
+            k = s.leave(ray, &inv_dp, k, &l, cells);
+            p = ray.at(k);
+            continue;
+        }
+        if visible.block[l.block] != 0 && !f(k, s.value(&l), &l) {
+            return;
+        }
+        k += 1;
+        p = [p[0] + dp[0], p[1] + dp[1], p[2] + dp[2]];
+    }
+}
+
+/// Calls `f(k, value)` for every sample `k` in `[a, b]`.
+#[inline(always)]
+pub fn march_all(s: &Sampler<'_>, ray: &FixedRay, a: u32, b: u32, mut f: impl FnMut(u32, u32)) {
+    if a > b {
+        return;
+    }
+    let inside = s.inside(ray, a, b);
+    let mut p = ray.at(a);
+    for k in a..=b {
+        let l = if inside { s.locate_inside(p) } else { s.locate(p) };
+        f(k, s.value(&l));
+        p = [p[0] + ray.dp[0], p[1] + ray.dp[1], p[2] + ray.dp[2]];
+    }
+}
+
+/// The largest interpolated value of samples `[a, b]` (0 when none), skipping blocks
+/// whose largest voxel cannot raise the maximum so far and leaping over such coarse
+/// blocks.
+#[inline]
+pub fn march_max(s: &Sampler<'_>, ranges: &BlockRanges, ray: &FixedRay, a: u32, b: u32) -> u32 {
+    let mut best = 0u32;
+    if a > b {
+        return best;
+    }
+    let inv_dp = ray.dp.map(|d| if d == 0 { 0.0 } else { 1.0 / d as f64 });
+    let inside = s.inside(ray, a, b);
+    let mut k = a;
+    while k <= b {
+        let p = ray.at(k);
+        let l = if inside { s.locate_inside(p) } else { s.locate(p) };
+        if (ranges.range[l.block][1] as u32) * VALUE_ONE > best {
+            best = best.max(s.value(&l));
+            k += 1;
+        } else if (ranges.coarse_max[s.coarse(&l)] as u32) * VALUE_ONE <= best {
+            let cells = if (ranges.top_max[s.top(&l)] as u32) * VALUE_ONE <= best { TOP_CELLS } else { COARSE_CELLS };
+            k = s.leave(ray, &inv_dp, k, &l, cells);
+        } else {
+            k += 1;
+        }
+    }
+    best
+}

@@ -1,0 +1,295 @@
+//! The scalar path against its f64 reference (speckle and a smooth volume with empty
+//! space; over, additive, MIP; two steps), empty-block skipping against sampling every
+//! sample, transfer-function edits, previews and cancellation.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use geom::{Grid, Vec3};
+
+use crate::cast::{cast_image, ScalarScene};
+use crate::phantom::speckle_volume;
+use crate::scalar::{march_all, visibility, BlockRanges, FixedRay, Sampler, ScalarTable, Visibility, VALUE_ONE};
+use crate::spans::RaySpans;
+use crate::*;
+
+/// A smooth blob in empty space (values 0 outside), like the doll's organs.
+fn smooth_volume(d: [usize; 3]) -> Vec<u8> {
+    let mut v = Vec::with_capacity(d[0] * d[1] * d[2]);
+    for k in 0..d[2] {
+        for j in 0..d[1] {
+            for i in 0..d[0] {
+                let c = |i: usize, n: usize| (i as f64 + 0.5) / n as f64 * 2.0 - 1.0;
+                let r2 = c(i, d[0]).powi(2) / 0.7 + c(j, d[1]).powi(2) / 0.5 + c(k, d[2]).powi(2) / 0.6;
+                v.push((255.0 * (1.0 - r2)).clamp(0.0, 255.0) as u8);
+            }
+        }
+    }
+    v
+}
+
+fn settings(grid: &Grid, mode: CompositeMode, step_voxels: f64, w: usize, h: usize) -> RenderSettings {
+    RenderSettings {
+        camera: Camera::framing(&grid.bounds(), w, h),
+        tf: TransferFunction::default(),
+        shading: Shading::Value,
+        mode,
+        step_voxels,
+        clipping: Clipping::DBuffer,
+        cache: CacheKind::default(),
+        sampling: Sampling::Scalar,
+    }
+}
+
+/// (max channel difference, PSNR in dB over RGB in 0..1).
+fn error(a: &[Rgba], b: &[Rgba]) -> (f64, f64) {
+    let (mut worst, mut se, mut n) = (0f64, 0f64, 0usize);
+    for (p, q) in a.iter().zip(b) {
+        for c in 0..3 {
+            let e = (p[c] as f64 - q[c] as f64).abs();
+            worst = worst.max(e);
+            se += e * e;
+            n += 1;
+        }
+        worst = worst.max((p[3] as f64 - q[3] as f64).abs());
+    }
+    let mse = se / n.max(1) as f64;
+    (worst, if mse == 0.0 { f64::INFINITY } else { 10.0 * (1.0 / mse).log10() })
+}
+
+/// Every scalar-path render within its stated bound of the f64 reference: value shading
+/// at least 70 dB PSNR and no channel off by more than 2e-3 (the 1/16-unit
+/// classification table, 10-bit weights, f32 compositing); Phong at least 50 dB and
+/// 2/255 (normals quantised to 16-bit octahedral codes); docs/performance.md.
+#[test]
+fn scalar_path_matches_the_f64_reference() {
+    let dims = [40, 36, 32];
+    let grid = Grid::new(Vec3::new(-5.0, 2.0, 1.0), Vec3::new(1.0, 0.9, 1.1), dims).expect("grid");
+    for (scene, data) in [("speckle", speckle_volume(dims, 7)), ("smooth", smooth_volume(dims))] {
+        let vol = VolumeView { grid, data: Scalars::U8(&data) };
+        let cases = CompositeMode::ALL
+            .into_iter()
+            .flat_map(|m| [(m, Shading::Value), (m, Shading::Phong(Material::default()))])
+            .filter(|&(m, s)| m != CompositeMode::Mip || s == Shading::Value);
+        for (mode, shading) in cases {
+            for step in [0.5, 1.0] {
+                let s = RenderSettings { shading, ..settings(&grid, mode, step, 48, 40) };
+                let fast = render_direct(&s, &vol);
+                let spans = RaySpans::new(&s.camera, &grid.bounds(), step * grid.min_spacing_mm());
+                let phong = match shading {
+                    Shading::Phong(m) => Some((m, -s.camera.basis().0)),
+                    Shading::Value => None,
+                };
+                let reference = render_scalar_reference(&data, &grid, &spans, &s.tf, mode, phong);
+                let (worst, psnr) = error(&fast, &reference);
+                let name = shading.name();
+                eprintln!("{scene} {mode:?} {name} step {step}: max {worst:.2e}, PSNR {psnr:.1} dB");
+                let (min_psnr, max_err) = match shading {
+                    Shading::Value => (70.0, 2e-3),
+                    Shading::Phong(_) => (50.0, 2.0 / 255.0),
+                };
+                assert!(psnr >= min_psnr && worst <= max_err, "{scene} {mode:?} {name} step {step}: {worst} {psnr}");
+                // The incremental renderer's full render is the same cast.
+                let mut r = IncrementalRenderer::new(s.clone(), &vol);
+                r.full(&vol);
+                assert_eq!(r.image(), &fast[..]);
+            }
+        }
+    }
+}
+
+/// Skipping blocks never changes the image: bit for bit the render with every block
+/// visible, for transfer functions whose first opacity lies exactly at a block's largest
+/// value (just visible), one scalar unit above it (just invisible), one that straddles a
+/// block's range, and one with a narrow band of opacity.
+#[test]
+fn empty_block_skipping_changes_nothing() {
+    let dims = [33, 29, 26];
+    let grid = Grid::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), dims).expect("grid");
+    let data = speckle_volume(dims, 3);
+    let ranges = BlockRanges::new(&data, dims);
+    let sampler = Sampler::new(&data, dims).expect("sampler");
+    let some_max = ranges.range[ranges.range.len() / 2][1] as f32;
+    let ramp = |x0: f32, a: f32| TransferFunction {
+        opacity: vec![[0.0, 0.0], [x0 - 1e-3, 0.0], [x0, a], [255.0, a]],
+        color: vec![[0.0, 1.0, 0.5, 0.2]],
+        opacity_unit_mm: None,
+    };
+    let band = TransferFunction {
+        opacity: vec![[0.0, 0.0], [59.0, 0.0], [60.0, 0.3], [61.0, 0.0]],
+        color: vec![[0.0, 0.2, 0.9, 0.4]],
+        opacity_unit_mm: None,
+    };
+    let tfs = [ramp(some_max, 1e-6), ramp(some_max + 1.0, 0.5), ramp(30.0, 0.02), band];
+    for (n, tf) in tfs.iter().enumerate() {
+        for mode in CompositeMode::ALL {
+            let s = RenderSettings { tf: tf.clone(), ..settings(&grid, mode, 0.6, 36, 30) };
+            let spans = RaySpans::new(&s.camera, &grid.bounds(), 0.6);
+            let table = ScalarTable::new(tf, 0.6, 1.0);
+            let visible = visibility(&ranges, &table);
+            let skipped = visible.block.iter().filter(|&&v| v == 0).count();
+            let all = Visibility {
+                block: vec![1; visible.block.len()],
+                coarse: vec![1; visible.coarse.len()],
+                top: vec![1; visible.top.len()],
+            };
+            // Every block's largest value is its maximum over samples: no range is empty.
+            let flat = BlockRanges {
+                range: vec![[0, 255]; ranges.range.len()],
+                coarse_max: vec![255; ranges.coarse_max.len()],
+                top_max: vec![255; ranges.top_max.len()],
+                ..ranges.clone()
+            };
+            let leap = ScalarScene { sampler, table: &table, visible: &visible, ranges: &ranges, phong: None };
+            let every = ScalarScene { sampler, table: &table, visible: &all, ranges: &flat, phong: None };
+            let a = cast_image(&leap, &spans, &grid, mode, None, None).expect("not cancelled");
+            let b = cast_image(&every, &spans, &grid, mode, None, None).expect("not cancelled");
+            assert!(a == b, "TF {n} {mode:?}: skipping {skipped} blocks changed the image");
+        }
+    }
+    // A sample's value lies within its block's range (what makes the skip exact).
+    let ray = FixedRay::new([0.3, 0.2, 0.1], [0.71, 0.52, 0.33]);
+    let mut visited = Vec::new();
+    march_all(&sampler, &ray, 0, 30, |k, v| {
+        assert_eq!(v, sampler.value(&sampler.locate(ray.at(k))), "a march samples where `at` says");
+        visited.push(k);
+    });
+    assert_eq!(visited, (0..=30).collect::<Vec<_>>());
+    for k in 0..40u32 {
+        let l = sampler.locate(ray.at(k));
+        let [lo, hi] = ranges.range[l.block];
+        let v = sampler.value(&l);
+        assert!(lo as u32 * VALUE_ONE <= v && v <= hi as u32 * VALUE_ONE, "sample {k}: {v} outside {lo}..{hi}");
+    }
+}
+
+/// A transfer-function edit takes the cheap path (no reshade, the blocks kept) and gives
+/// what a new renderer gives; so do a view change, a step change and a MIP switch. A
+/// preview of any of them equals the refined render of the same settings.
+#[test]
+fn cheap_changes_equal_a_new_renderer() {
+    let dims = [30, 28, 24];
+    let grid = Grid::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), dims).expect("grid");
+    let data = speckle_volume(dims, 11);
+    let vol = VolumeView { grid, data: Scalars::U8(&data) };
+    let base = settings(&grid, CompositeMode::Over, 1.0, 32, 28);
+    let mut r = IncrementalRenderer::new(base.clone(), &vol);
+    r.full(&vol);
+    let mut tf = base.tf.clone();
+    tf.opacity[1] = [20.0, 0.0];
+    tf.opacity[2][1] = 0.2;
+    let mut orbit = base.camera;
+    orbit.eye = orbit.target + (orbit.eye - orbit.target).cross(Vec3::new(0.0, 0.0, 1.0));
+    let phong = RenderSettings { shading: Shading::Phong(Material::default()), ..base.clone() };
+    let changes = [
+        RenderSettings { tf: tf.clone(), ..base.clone() },
+        RenderSettings { camera: orbit, ..base.clone() },
+        RenderSettings { step_voxels: 0.5, ..base.clone() },
+        RenderSettings { mode: CompositeMode::Mip, tf: tf.clone(), ..base.clone() },
+        // Phong: normals made once, the light's table per orbit, the TF edit free.
+        phong.clone(),
+        RenderSettings { camera: orbit, ..phong.clone() },
+        RenderSettings { camera: orbit, tf, ..phong.clone() },
+    ];
+    for (n, s) in changes.iter().enumerate() {
+        // The first Phong settings need normals, which a preview does not make.
+        let preview = r.preview(s, &vol);
+        assert_eq!(preview.is_none(), n == 4, "change {n}");
+        assert!(r.reconfigure(s, &vol).is_some(), "{s:?}");
+        let mut fresh = IncrementalRenderer::new(s.clone(), &vol);
+        fresh.full(&vol);
+        assert_eq!(r.image(), fresh.image());
+        if let Some(p) = preview {
+            assert_eq!(p, r.image());
+        }
+        assert_eq!(r.cache_bytes(), 0, "no cache until an update needs one");
+    }
+    // Leaving the scalar path needs a new renderer.
+    let shaded = RenderSettings { sampling: Sampling::Shaded, ..base.clone() };
+    assert!(r.reconfigure(&shaded, &vol).is_none());
+    assert!(r.preview(&shaded, &vol).is_none());
+}
+
+/// A cancelled full render leaves the image as it was and says it is incomplete; the
+/// next render completes.
+#[test]
+fn a_cancelled_render_publishes_nothing() {
+    let dims = [20, 20, 20];
+    let grid = Grid::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), dims).expect("grid");
+    let data = speckle_volume(dims, 5);
+    let vol = VolumeView { grid, data: Scalars::U8(&data) };
+    let base = settings(&grid, CompositeMode::Over, 1.0, 24, 24);
+    let mut r = IncrementalRenderer::new(base.clone(), &vol);
+    r.full(&vol);
+    let before = r.image().to_vec();
+    let cancel = Arc::new(AtomicBool::new(true));
+    r.set_cancel(cancel.clone());
+    let mut orbit = base.camera;
+    orbit.eye = orbit.target + (orbit.eye - orbit.target).cross(Vec3::new(0.0, 0.0, 1.0));
+    let moved = RenderSettings { camera: orbit, ..base.clone() };
+    assert!(r.reconfigure(&moved, &vol).is_some());
+    assert!(!r.is_complete());
+    assert_eq!(r.image(), &before[..], "nothing of the cancelled render shows");
+    cancel.store(false, Ordering::Relaxed);
+    assert!(r.reconfigure(&moved, &vol).is_some());
+    assert!(r.is_complete());
+    let mut fresh = IncrementalRenderer::new(moved, &vol);
+    fresh.full(&vol);
+    assert_eq!(r.image(), fresh.image());
+}
+
+/// Block ranges, made whole and updated in part, are each block's smallest and largest
+/// voxel (voxels `[4b, 4b + 4]`), and the coarse maxima their blocks' largest.
+#[test]
+fn block_ranges_are_exact_after_partial_updates() {
+    let dims = [37, 22, 19];
+    let mut data = speckle_volume(dims, 9);
+    let mut ranges = BlockRanges::new(&data, dims);
+    let check = |data: &[u8], r: &BlockRanges| {
+        let bd = r.block_dims;
+        for bz in 0..bd[2] {
+            for by in 0..bd[1] {
+                for bx in 0..bd[0] {
+                    let (mut lo, mut hi) = (255u8, 0u8);
+                    for k in bz * 4..=(bz * 4 + 4).min(dims[2] - 1) {
+                        for j in by * 4..=(by * 4 + 4).min(dims[1] - 1) {
+                            for i in bx * 4..=(bx * 4 + 4).min(dims[0] - 1) {
+                                let v = data[(k * dims[1] + j) * dims[0] + i];
+                                (lo, hi) = (lo.min(v), hi.max(v));
+                            }
+                        }
+                    }
+                    assert_eq!(r.range[(bz * bd[1] + by) * bd[0] + bx], [lo, hi], "block {bx} {by} {bz}");
+                }
+            }
+        }
+        let cd = r.coarse_dims;
+        for cz in 0..cd[2] {
+            for cy in 0..cd[1] {
+                for cx in 0..cd[0] {
+                    let mut want = 0u8;
+                    for bz in cz * 4..(cz * 4 + 4).min(bd[2]) {
+                        for by in cy * 4..(cy * 4 + 4).min(bd[1]) {
+                            for bx in cx * 4..(cx * 4 + 4).min(bd[0]) {
+                                want = want.max(r.range[(bz * bd[1] + by) * bd[0] + bx][1]);
+                            }
+                        }
+                    }
+                    assert_eq!(r.coarse_max[(cz * cd[1] + cy) * cd[0] + cx], want);
+                }
+            }
+        }
+    };
+    check(&data, &ranges);
+    // Change a box (its edges on and off block boundaries) and update only it.
+    let changed = geom::VoxelBox { lo: [4, 7, 3], hi: [20, 8, 12] };
+    for k in 3..=12 {
+        for j in 7..=8 {
+            for i in 4..=20 {
+                data[(k * dims[1] + j) * dims[0] + i] = if (i + j + k) % 3 == 0 { 255 } else { 0 };
+            }
+        }
+    }
+    ranges.update(&data, &changed);
+    check(&data, &ranges);
+}
