@@ -92,7 +92,7 @@ impl Incremental {
 
     /// A direct render of `settings` with the current renderer's block tables (see
     /// [`IncrementalRenderer::preview`]); nothing changes.
-    pub fn preview(&self, settings: &RenderSettings) -> Option<Vec<render::Rgba>> {
+    pub fn preview(&mut self, settings: &RenderSettings) -> Option<Vec<render::Rgba>> {
         self.renderer.preview(settings, &volume_view(self.recon.buffer()))
     }
 

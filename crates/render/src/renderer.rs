@@ -162,19 +162,20 @@ impl ScalarState {
         let ranges = BlockRanges::new(data, vol.grid.dims);
         let visible = visibility(&ranges, &table);
         let mut st = ScalarState { table, ranges, visible, normals: None, phong: None };
-        st.set_shading(settings.shading, vol, light);
+        st.set_shading(settings, vol, light);
         st
     }
 
-    /// Makes the normals and the factor table `shading` needs (dropped for value
-    /// shading); the normals are kept across lights and materials.
-    fn set_shading(&mut self, shading: Shading, vol: &VolumeView<'_>, light: Vec3) {
-        match shading {
+    /// Makes the normals and the factor table `settings`' shading needs (dropped for
+    /// value shading; MIP is not shaded); the normals are kept across lights and
+    /// materials.
+    fn set_shading(&mut self, settings: &RenderSettings, vol: &VolumeView<'_>, light: Vec3) {
+        match settings.shading {
+            Shading::Phong(_) if settings.mode == CompositeMode::Mip => self.phong = None,
             Shading::Value => (self.normals, self.phong) = (None, None),
             Shading::Phong(m) => {
-                if self.normals.is_none() {
-                    self.normals = Some(NormalBuffer::new(u8_data(vol), vol.grid.dims, vol.grid.spacing_mm));
-                }
+                let normals = self.normals.get_or_insert_with(|| NormalBuffer::new(vol.grid.dims, vol.grid.spacing_mm));
+                normals.ensure(u8_data(vol), &self.visible.block, None);
                 let l = [light.x as f32, light.y as f32, light.z as f32];
                 if self.phong.as_ref().is_none_or(|p| p.material != m || p.light != l) {
                     self.phong = Some(PhongTable::new(light, m));
@@ -389,10 +390,12 @@ impl IncrementalRenderer {
 
     /// A direct render of `settings` (another view, image size, step or transfer
     /// function of the same volume) on the scalar path, with this renderer's block ranges
-    /// and nothing of its state changed: the preview shown while the user drags. `None`
-    /// off the scalar path, before the first full render, or when cancelled.
-    pub fn preview(&self, settings: &RenderSettings, vol: &VolumeView<'_>) -> Option<Vec<Rgba>> {
-        let st = self.scalar.as_ref().filter(|_| uses_scalar_path(settings, vol) && vol.grid == self.grid)?;
+    /// and nothing of its state changed but the normals it extends to the blocks
+    /// `settings` shows: the preview shown while the user drags. `None` off the scalar
+    /// path, before the first full render, for Phong before the first Phong render, or when
+    /// cancelled.
+    pub fn preview(&mut self, settings: &RenderSettings, vol: &VolumeView<'_>) -> Option<Vec<Rgba>> {
+        let st = self.scalar.as_mut().filter(|_| uses_scalar_path(settings, vol) && vol.grid == self.grid)?;
         let sampler = Sampler::new(u8_data(vol), self.grid.dims)?;
         let step_mm = step_mm(settings, &self.grid);
         let spans = RaySpans::new(&settings.camera, &self.grid.bounds(), step_mm);
@@ -405,7 +408,14 @@ impl IncrementalRenderer {
             (table, visible)
         };
         let (f, _, _) = settings.camera.basis();
+        if let (Shading::Phong(_), Some(normals)) = (settings.shading, &mut st.normals) {
+            // The normals are a cache: extending them to the blocks this TF shows is free
+            // for the refinement that follows.
+            normals.ensure(u8_data(vol), &visible.block, None);
+        }
+        let st = &*st;
         let phong = match settings.shading {
+            Shading::Phong(_) if settings.mode == CompositeMode::Mip => None,
             Shading::Value => None,
             Shading::Phong(m) => {
                 let normals = st.normals.as_ref()?;
@@ -450,7 +460,7 @@ impl IncrementalRenderer {
                 st.table = ScalarTable::new(&settings.tf, step_mm, self.grid.min_spacing_mm());
                 st.visible = visibility(&st.ranges, &st.table);
             }
-            st.set_shading(settings.shading, vol, light);
+            st.set_shading(settings, vol, light);
             t.shade_ms = ms(s0);
             self.classifier =
                 Classifier::new(&settings.tf, step_mm, vol.grid.min_spacing_mm(), matches!(vol.data, Scalars::U8(_)));
@@ -506,7 +516,8 @@ impl IncrementalRenderer {
                     st.ranges.update(u8_data(vol), &change.voxels);
                     update_visibility(&mut st.visible, &st.ranges, &st.table, &change.voxels);
                     if let Some(n) = &mut st.normals {
-                        n.update(u8_data(vol), &reshade);
+                        n.invalidate(&reshade);
+                        n.ensure(u8_data(vol), &st.visible.block, Some(&reshade));
                     }
                 }
                 None => self.scalar = Some(ScalarState::new(&self.settings, vol, self.light)),

@@ -198,7 +198,8 @@ fn cheap_changes_equal_a_new_renderer() {
         assert!(r.reconfigure(s, &vol).is_some(), "{s:?}");
         let mut fresh = IncrementalRenderer::new(s.clone(), &vol);
         fresh.full(&vol);
-        assert_eq!(r.image(), fresh.image());
+        let worst = error(r.image(), fresh.image()).0;
+        assert!(r.image() == fresh.image(), "change {n}: differs from a new renderer by {worst}");
         if let Some(p) = preview {
             assert_eq!(p, r.image());
         }
