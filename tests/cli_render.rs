@@ -73,6 +73,46 @@ fn render_of_replay_volume_reproduces_the_last_replay_image() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `--tf auto` fits the B-mode preset to a real PLUS volume (PLUS's own reconstruction of
+/// the spine phantom): the transparent range ends at the median of the non-zero voxels and
+/// the ramp reaches its top at the 99.5th percentile, both computed here from the file's
+/// bytes; the fitted function is reported and changes the picture.
+#[test]
+fn tf_auto_fits_a_real_volume() {
+    let dir = std::env::temp_dir().join(format!("echo3d-tfauto-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let volume = echo3d::data::data_dir().expect("data").join("plus/ref/SpinePhantom_NN_MEAN.mha");
+    // The uncompressed MetaImage's voxels follow its `ElementDataFile = LOCAL` line.
+    let bytes = std::fs::read(&volume).expect("volume");
+    let key = b"ElementDataFile = LOCAL\n";
+    let at = bytes.windows(key.len()).position(|w| w == key).expect("LOCAL data") + key.len();
+    let mut nonzero: Vec<u8> = bytes[at..].iter().copied().filter(|&v| v > 0).collect();
+    nonzero.sort_unstable();
+    let q = |f: f64| nonzero[((f * nonzero.len() as f64).ceil() as usize).clamp(1, nonzero.len()) - 1] as f64;
+    let (median, top) = (q(0.5), q(0.995));
+    let run = |tf: Option<&str>, name: &str| {
+        let out_png = dir.join(name);
+        let mut cmd = echo3d();
+        cmd.arg("render").arg("--volume").arg(&volume).arg("--out").arg(&out_png);
+        cmd.args(["--width", "96", "--height", "96", "--json"]);
+        if let Some(tf) = tf {
+            cmd.args(["--tf", tf]);
+        }
+        let out = cmd.output().expect("render");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let line: serde_json::Value = serde_json::from_slice(&out.stdout).expect("json");
+        (png(&out_png), line)
+    };
+    let (preset, _) = run(None, "preset.png");
+    let (auto, line) = run(Some("auto"), "auto.png");
+    let opacity = line["settings"]["tf"]["opacity"].as_array().expect("the fitted function is reported").clone();
+    let x = |i: usize| opacity[i][0].as_f64().expect("x");
+    assert!((x(1) - median).abs() <= 1.0, "transparent up to {} vs median {median}", x(1));
+    assert!((x(3) - top).abs() <= 1.0, "ramp top at {} vs 99.5th percentile {top}", x(3));
+    assert_ne!(auto, preset, "the fitted function changes the picture");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn render_rejects_a_bad_transfer_function_naming_the_file() {
     let dir = std::env::temp_dir().join(format!("echo3d-tf-{}", std::process::id()));

@@ -54,7 +54,10 @@ pub struct ViewArgs {
     /// Sample step, in voxels of the smallest spacing.
     #[arg(long, default_value_t = RenderSettings::DEFAULT_STEP_VOXELS)]
     pub step: f64,
-    /// Transfer function JSON (default: the B-mode preset, assets/tf/bmode.json).
+    /// Transfer function JSON (default: the B-mode preset, assets/tf/bmode.json), or
+    /// `auto`: the B-mode preset fitted to the data (its ramp from the median to the 99.5th
+    /// percentile of the non-zero values: of the volume for `render`, of the frames for
+    /// `replay`; the preset as is where there is no data yet, as in `acquire`).
     #[arg(long)]
     pub tf: Option<PathBuf>,
     /// Shading: none (colour from the transfer function) or phong (gradient normals).
@@ -81,6 +84,11 @@ impl ViewArgs {
             view: ViewArgs,
         }
         <Only as clap::Parser>::parse_from(["echo3d"]).view
+    }
+
+    /// True for `--tf auto` (the caller fits the function to its data).
+    pub fn tf_is_auto(&self) -> bool {
+        self.tf.as_deref() == Some(Path::new("auto"))
     }
 
     /// [`settings`](Self::settings), checked against the memory budget for the
@@ -134,6 +142,7 @@ impl ViewArgs {
             None => Projection::Perspective { fov_deg: self.fov },
         };
         let tf = match &self.tf {
+            Some(_) if self.tf_is_auto() => TransferFunction::default(),
             Some(p) => {
                 let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
                 TransferFunction::from_json(&text, &p.display().to_string())?
@@ -235,7 +244,8 @@ fn settings_json(s: &RenderSettings) -> serde_json::Value {
         "eye": c.eye.to_array(), "target": c.target.to_array(), "up": c.up.to_array(),
         "projection": match c.projection { Projection::Perspective { fov_deg } => format!("perspective fov {fov_deg}"), Projection::Orthographic { height_mm } => format!("orthographic {height_mm} mm") },
         "mode": s.mode.to_string(), "step_voxels": s.step_voxels, "shading": format!("{:?}", s.shading),
-        "clipping": s.clipping.to_string(), "cache": format!("{:?}", s.cache),
+        "clipping": s.clipping.to_string(), "cache": format!("{:?}", s.cache), "sampling": s.sampling.to_string(),
+        "tf": s.tf,
     })
 }
 
@@ -245,7 +255,10 @@ pub fn render_file(volume: &Path, out: &Path, view: &ViewArgs, repeat: usize, js
     formats::check_not_input(out, &[volume])?;
     let vol = LoadedVolume::read(volume)?;
     let v = vol.view();
-    let settings = view.settings_within_budget(&v.grid, false)?;
+    let mut settings = view.settings_within_budget(&v.grid, false)?;
+    if view.tf_is_auto() {
+        settings.tf = TransferFunction::auto_for(&v.data);
+    }
     let mut times = Vec::new();
     let mut img = Vec::new();
     for _ in 0..repeat.max(1) {
@@ -303,7 +316,11 @@ pub fn replay(o: &ReplayOptions<'_>) -> anyhow::Result<()> {
     }
     let grid = plus::output_grid(&config, seq.width, seq.height, &poses)?;
     let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    let settings = o.view.settings_within_budget(&grid, true)?;
+    let mut settings = o.view.settings_within_budget(&grid, true)?;
+    if o.view.tf_is_auto() {
+        // The volume is made of the frames' values: fit to them.
+        settings.tf = TransferFunction::auto_for(&Scalars::U8(&seq.pixels));
+    }
     let mut core =
         Incremental::new(Reconstructor::new(grid, plus::recon_params(&config, o.method, threads))?, settings);
     let t0 = Instant::now();

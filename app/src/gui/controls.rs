@@ -336,11 +336,22 @@ impl EchoApp {
         ui.heading("Transfer function");
         let mut preset = self.preset;
         let name = preset.map(|i| PRESETS[i].0).unwrap_or("custom");
+        let mut fit = false;
         egui::ComboBox::from_label("preset").selected_text(name).show_ui(ui, |ui| {
             for (i, (name, _)) in PRESETS.iter().enumerate() {
                 ui.selectable_value(&mut preset, Some(i), *name);
             }
+            fit = ui
+                .selectable_label(false, "Fit to data")
+                .on_hover_text(
+                    "The B-mode preset with its ramp from the median to the 99.5th percentile of the reached voxels",
+                )
+                .clicked();
         });
+        if fit {
+            s.tf = TransferFunction::auto(&self.output.histogram);
+            preset = None;
+        }
         if preset != self.preset {
             if let Some(i) = preset {
                 match TransferFunction::from_json(PRESETS[i].1, PRESETS[i].0) {

@@ -110,6 +110,82 @@ impl TransferFunction {
         o
     }
 
+    /// The B-mode preset fitted to data whose values of interest run from `lo` to `hi`:
+    /// its transparent range ends at `lo`, its opacity and colour ramps are stretched
+    /// over `lo..hi` (`--tf auto`).
+    pub fn fitted(lo: f32, hi: f32) -> Self {
+        let d = TransferFunction::default();
+        // The preset's ramp: from its last transparent point (40) to its end (255).
+        let (r0, r1) = (40.0f32, 255.0f32);
+        // A monotone map of x, so the points stay ascending.
+        let lo = if lo.is_finite() { lo.max(0.0) } else { 0.0 };
+        let hi = if hi.is_finite() && hi > lo { hi } else { lo + 1.0 };
+        let map = |x: f32| if x <= r0 { x / r0 * lo } else { lo + (x - r0) / (r1 - r0) * (hi - lo) };
+        TransferFunction {
+            opacity: d.opacity.iter().map(|p| [map(p[0]), p[1]]).collect(),
+            color: d.color.iter().map(|p| [map(p[0]), p[1], p[2], p[3]]).collect(),
+            opacity_unit_mm: None,
+        }
+    }
+
+    /// [`TransferFunction::fitted`] to a histogram of reached voxels (bin i counts value
+    /// i of a 0..255 scale, bin 0 — unreached or background — ignored): the ramp runs
+    /// from the median to the 99.5th percentile. The default preset when nothing was
+    /// reached.
+    pub fn auto(histogram: &[u64]) -> Self {
+        let counts = histogram.get(1..).unwrap_or(&[]);
+        let total: u64 = counts.iter().sum();
+        if total == 0 {
+            return TransferFunction::default();
+        }
+        let at = |q: f64| -> f32 {
+            let want = (q * total as f64).ceil().max(1.0) as u64;
+            let mut acc = 0u64;
+            for (i, &c) in counts.iter().enumerate() {
+                acc += c;
+                if acc >= want {
+                    return (i + 1) as f32;
+                }
+            }
+            counts.len() as f32
+        };
+        let scale = 255.0 / (histogram.len().max(2) - 1) as f32;
+        TransferFunction::fitted(at(0.5) * scale, at(0.995) * scale)
+    }
+
+    /// [`TransferFunction::auto`] for a volume: u8 values by their histogram; float
+    /// values by a 256-bin histogram over their finite range (values at the minimum
+    /// ignored as background).
+    pub fn auto_for(data: &crate::Scalars<'_>) -> Self {
+        match data {
+            crate::Scalars::U8(d) => {
+                let mut h = vec![0u64; 256];
+                for &v in d.iter() {
+                    h[v as usize] += 1;
+                }
+                TransferFunction::auto(&h)
+            }
+            crate::Scalars::F32(d) => {
+                let finite = d.iter().copied().filter(|v| v.is_finite());
+                let (lo, hi) = finite.clone().fold((f32::MAX, f32::MIN), |(a, b), v| (a.min(v), b.max(v)));
+                if hi <= lo {
+                    return TransferFunction::default();
+                }
+                let mut h = vec![0u64; 256];
+                for v in finite {
+                    h[(((v - lo) / (hi - lo)) * 255.0).round().clamp(0.0, 255.0) as usize] += 1;
+                }
+                let fit = TransferFunction::auto(&h);
+                let back = |x: f32| lo + x / 255.0 * (hi - lo);
+                TransferFunction {
+                    opacity: fit.opacity.iter().map(|p| [back(p[0]), p[1]]).collect(),
+                    color: fit.color.iter().map(|p| [back(p[0]), p[1], p[2], p[3]]).collect(),
+                    opacity_unit_mm: None,
+                }
+            }
+        }
+    }
+
     /// The x range the points span.
     pub fn range(&self) -> (f32, f32) {
         let xs = self.opacity.iter().map(|p| p[0]).chain(self.color.iter().map(|p| p[0]));
@@ -209,6 +285,35 @@ mod tests {
         assert!(e.to_string().contains("bad.json") && e.to_string().contains("opacity point 0"), "{e}");
         let e = TransferFunction::from_json("{", "x.json").unwrap_err();
         assert!(e.to_string().contains("x.json"));
+    }
+
+    /// The auto preset puts its transparent range below the median of the reached voxels
+    /// and its ramp up to the 99.5th percentile, ignores bin 0, and stays a valid function
+    /// for empty and one-value histograms.
+    #[test]
+    fn auto_fits_the_histogram() {
+        let mut h = vec![0u64; 256];
+        h[0] = 1_000_000; // unreached voxels
+        for v in 20..=60 {
+            h[v] = 100;
+        }
+        h[200] = 5;
+        let tf = TransferFunction::auto(&h);
+        assert!(tf.validate().is_ok());
+        assert_eq!(tf.opacity_at(35.0), 0.0, "below the median: transparent");
+        assert!(tf.opacity_at(45.0) > 0.0);
+        assert!((tf.opacity_at(60.0) - 0.4).abs() < 1e-6, "the 99.5th percentile is opaque as the preset's top");
+        assert!(
+            TransferFunction::default().opacity_at(45.0) > 0.0 && TransferFunction::default().opacity_at(60.0) < 0.05
+        );
+        for h in [vec![0u64; 256], vec![5u64; 1], {
+            let mut h = vec![0u64; 256];
+            h[77] = 9;
+            h
+        }] {
+            let tf = TransferFunction::auto(&h);
+            assert!(tf.validate().is_ok(), "{h:?}");
+        }
     }
 
     #[test]
