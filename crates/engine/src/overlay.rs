@@ -14,13 +14,30 @@ pub const WEAK_WEIGHT: f32 = 0.25;
 
 /// 256-bin histogram of the values of voxels some frame reached.
 pub fn histogram(buffer: &ReconBuffer<u8>) -> Vec<u64> {
-    let mut h = vec![0u64; 256];
-    for (v, a) in buffer.values.iter().zip(&buffer.acc) {
-        if *a != 0 {
-            h[*v as usize] += 1;
-        }
-    }
-    h
+    // One pass over slabs in parallel (the histogram's sum is the coverage).
+    const SLAB: usize = 1 << 20;
+    buffer
+        .values
+        .par_chunks(SLAB)
+        .zip(buffer.acc.par_chunks(SLAB))
+        .fold(
+            || vec![0u64; 256],
+            |mut h, (vs, acc)| {
+                for (v, a) in vs.iter().zip(acc) {
+                    h[*v as usize] += u64::from(*a != 0);
+                }
+                h
+            },
+        )
+        .reduce(
+            || vec![0u64; 256],
+            |mut a, b| {
+                for (x, y) in a.iter_mut().zip(&b) {
+                    *x += y;
+                }
+                a
+            },
+        )
 }
 
 /// True when voxel `i` is undersampled: never reached, or (with `weak_weight`, for the

@@ -59,8 +59,10 @@ impl Worker {
     fn refresh(&mut self) {
         let t0 = Instant::now();
         let buffer = self.core.recon().buffer();
-        self.metrics.coverage = buffer.coverage().fraction();
-        self.histogram = Arc::new(histogram(buffer));
+        let h = histogram(buffer);
+        // The histogram counts the reached voxels: its sum is the coverage.
+        self.metrics.coverage = h.iter().sum::<u64>() as f64 / buffer.values.len().max(1) as f64;
+        self.histogram = Arc::new(h);
         self.overlay = self
             .overlay_on
             .then(|| Arc::new(undersampling(&self.core.renderer().settings().camera, buffer, self.weak_weight(), 2)));
@@ -79,7 +81,8 @@ impl Worker {
             let rendering = matches!(shown, Shown::Previous);
             match shown {
                 Shown::Image => {
-                    o.image = r.image_rgba8();
+                    // Into the buffer already out: no allocation per update.
+                    r.write_rgba8(&mut o.image);
                     o.width = r.settings().camera.width;
                     o.height = r.settings().camera.height;
                     o.settings = Some(r.settings().clone());

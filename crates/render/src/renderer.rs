@@ -330,7 +330,19 @@ impl IncrementalRenderer {
 
     /// The current image as 8-bit RGBA.
     pub fn image_rgba8(&self) -> Vec<u8> {
-        self.image.iter().flat_map(|p| to_rgba8(*p)).collect()
+        let mut out = Vec::new();
+        self.write_rgba8(&mut out);
+        out
+    }
+
+    /// The current image as 8-bit RGBA into `out` (resized; its allocation reused).
+    pub fn write_rgba8(&self, out: &mut Vec<u8>) {
+        out.resize(self.image.len() * 4, 0);
+        out.par_chunks_mut(4 * 4096).zip(self.image.par_chunks(4096)).for_each(|(o, px)| {
+            for (o, p) in o.chunks_exact_mut(4).zip(px) {
+                o.copy_from_slice(&to_rgba8(*p));
+            }
+        });
     }
 
     fn reset_progress(&self) {
