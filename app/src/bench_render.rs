@@ -179,8 +179,10 @@ fn middle_slab(grid: &geom::Grid) -> VolumeChange {
 /// half resolution, shown while the mouse moves), `orbit-refined` (the full-quality image
 /// when it stops), `tf-edit` (a transfer-function edit at full resolution) and
 /// `tf-edit-preview`, `first-update` (the first frame after a view change: fills the ray
-/// cache), `update` (a frame after that); plus the shaded path's orbit (Phong) for
-/// comparison.
+/// cache), `update` (a frame after that), `tf-edit-sweep` (a TF edit with the cache in
+/// place, as during a sweep: recomposited from the cache when the edit shows no skipped
+/// block), `prepare-cache` (what an idle worker does after a view change) and
+/// `tf-edit-idle` (a TF edit after it); Phong included.
 pub fn view_change(json: bool, only: Option<&str>) -> anyhow::Result<()> {
     let pool = pool()?;
     for scene in scenes()? {
@@ -205,11 +207,20 @@ pub fn view_change(json: bool, only: Option<&str>) -> anyhow::Result<()> {
                     let mut edited_preview = edited.clone();
                     edited_preview.camera = preview.camera;
                     let change = middle_slab(&scene.grid);
-                    let mut times: Vec<(&str, Vec<f64>)> =
-                        ["orbit-preview", "orbit-refined", "tf-edit", "tf-edit-preview", "first-update", "update"]
-                            .into_iter()
-                            .map(|n| (n, Vec::new()))
-                            .collect();
+                    let mut times: Vec<(&str, Vec<f64>)> = [
+                        "orbit-preview",
+                        "orbit-refined",
+                        "tf-edit",
+                        "tf-edit-preview",
+                        "first-update",
+                        "update",
+                        "tf-edit-sweep",
+                        "prepare-cache",
+                        "tf-edit-idle",
+                    ]
+                    .into_iter()
+                    .map(|n| (n, Vec::new()))
+                    .collect();
                     let mut cache_bytes = 0usize;
                     let scalar = render::uses_scalar_path(&base, &vol);
                     pool.install(|| {
@@ -242,6 +253,24 @@ pub fn view_change(json: bool, only: Option<&str>) -> anyhow::Result<()> {
                             r.update(&vol, &change);
                             times[5].1.push(t0.elapsed().as_secs_f64() * 1e3);
                             cache_bytes = r.cache_bytes();
+                            if scalar {
+                                // A TF edit with the cache in place (during a sweep).
+                                let back = RenderSettings { tf: base.tf.clone(), ..r.settings().clone() };
+                                let t0 = Instant::now();
+                                let _ = r.reconfigure(&back, &vol);
+                                times[6].1.push(t0.elapsed().as_secs_f64() * 1e3);
+                            }
+                            if scalar {
+                                // An idle worker makes the cache after a view change; the
+                                // next TF edit recomposites.
+                                let _ = r.reconfigure(&moved, &vol);
+                                let t0 = Instant::now();
+                                r.prepare_cache(&vol);
+                                times[7].1.push(t0.elapsed().as_secs_f64() * 1e3);
+                                let t0 = Instant::now();
+                                let _ = r.reconfigure(&RenderSettings { tf: edited.tf.clone(), ..moved.clone() }, &vol);
+                                times[8].1.push(t0.elapsed().as_secs_f64() * 1e3);
+                            }
                             // Back to the start for the next run.
                             if r.reconfigure(&base, &vol).is_none() {
                                 r = IncrementalRenderer::new(base.clone(), &vol);

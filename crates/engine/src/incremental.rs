@@ -96,6 +96,11 @@ impl Incremental {
         self.renderer.preview(settings, &volume_view(self.recon.buffer()))
     }
 
+    /// Makes the ray cache ahead of need (see [`IncrementalRenderer::prepare_cache`]).
+    pub fn prepare_cache(&mut self) -> bool {
+        self.renderer.prepare_cache(&volume_view(self.recon.buffer()))
+    }
+
     /// Renders everything anew: shade every voxel, sample every ray.
     pub fn full(&mut self) -> StageTimings {
         self.renderer.full(&volume_view(self.recon.buffer()))

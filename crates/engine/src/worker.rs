@@ -307,6 +307,14 @@ pub(crate) fn worker_loop(
                 }
             }
         }
+        if source_ended || w.paused {
+            // Nothing arrives to insert: make the ray cache while idle, so that the next
+            // transfer-function edit recomposites instead of casting (a newer command
+            // stops it).
+            if commands.is_empty() {
+                w.core.prepare_cache();
+            }
+        }
         if source_ended {
             // Nothing more will arrive: keep serving commands (a finished replay can
             // still be viewed and re-rendered) until the engine stops.

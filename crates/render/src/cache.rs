@@ -11,6 +11,7 @@
 use rayon::prelude::*;
 
 use crate::composite::CompositeMode;
+use crate::scalar::SKIPPED;
 use crate::shade::Rgba;
 use crate::spans::RaySpans;
 
@@ -134,8 +135,13 @@ impl PixelCache<'_> {
         }
         let indexed = !self.index.is_empty();
         match self.kind {
+            // A skipped sample is transparent, the identity of every mode: not classified.
             CacheKind::Linear if indexed => {
-                let acc = self.index.iter().fold([0f64; 4], |acc, &i| mode.combine(acc, leaf(i).map(f64::from)));
+                let acc = self
+                    .index
+                    .iter()
+                    .filter(|&&i| i != SKIPPED)
+                    .fold([0f64; 4], |acc, &i| mode.combine(acc, leaf(i).map(f64::from)));
                 acc.map(|v| v as f32)
             }
             CacheKind::Linear => mode.fold(&self.nodes[..self.n]),
@@ -148,8 +154,8 @@ impl PixelCache<'_> {
                     len = self.n.div_ceil(g);
                     for node in lo / g..=hi / g {
                         let leaves = &self.index[node * g..((node + 1) * g).min(self.n)];
-                        let mut acc = leaf(leaves[0]);
-                        for &i in &leaves[1..] {
+                        let mut acc = [0.0; 4];
+                        for &i in leaves.iter().filter(|&&i| i != SKIPPED) {
                             acc = mode.combine_f32(acc, leaf(i));
                         }
                         self.nodes[node] = acc;

@@ -244,6 +244,10 @@ pub struct IncrementalRenderer {
     progress: Option<Arc<Progress>>,
     /// When set (by another thread), a direct full render stops and publishes nothing.
     cancel: Option<Arc<AtomicBool>>,
+    /// True while [`IncrementalRenderer::prepare_cache`] runs (the cancel flag stops it).
+    filling_ahead: bool,
+    /// `prepare_cache` ran since the last direct cast.
+    ahead_tried: bool,
 }
 
 fn inv(s: Vec3) -> [f64; 3] {
@@ -277,6 +281,8 @@ impl IncrementalRenderer {
             settings,
             progress: None,
             cancel: None,
+            filling_ahead: false,
+            ahead_tried: false,
         }
     }
 
@@ -392,6 +398,7 @@ impl IncrementalRenderer {
             self.progress.as_deref(),
         );
         self.complete = img.is_some();
+        self.ahead_tried = false;
         if let Some(img) = img {
             self.image = img;
         }
@@ -465,6 +472,9 @@ impl IncrementalRenderer {
         let step_mm = step_mm(settings, &vol.grid);
         if scalar_now {
             self.reset_progress();
+            if let Some(t) = self.recomposite_for_tf(settings, vol) {
+                return Some(t);
+            }
             let st = self.scalar.as_mut()?;
             let mut t = StageTimings::default();
             let s0 = Instant::now();
@@ -495,6 +505,78 @@ impl IncrementalRenderer {
         let mut t = StageTimings::default();
         self.resample(vol, None, &mut t);
         Some(t)
+    }
+
+    /// A transfer-function edit with the ray cache in place (a sweep under way): when the
+    /// cache keeps table indices and no block the new function shows was skipped under
+    /// the old one (its visible blocks are a subset; always for MIP, whose cache keeps
+    /// every sample), every ray is recomposited from the cache with the new table — no
+    /// sample is taken again and the cache stays for the next update. `None` (nothing
+    /// changed) otherwise.
+    fn recomposite_for_tf(&mut self, settings: &RenderSettings, vol: &VolumeView<'_>) -> Option<StageTimings> {
+        let only_tf = settings.tf != self.settings.tf
+            && RenderSettings { tf: settings.tf.clone(), ..self.settings.clone() } == *settings;
+        let cache = self.cache.as_mut().filter(|c| only_tf && c.leaves == Leaves::Index)?;
+        let st = self.scalar.as_mut().filter(|st| st.phong.is_none())?;
+        let mut t = StageTimings::default();
+        let s0 = Instant::now();
+        let table = ScalarTable::new(&settings.tf, self.spans.step_mm, self.grid.min_spacing_mm());
+        let visible = visibility(&st.ranges, &table);
+        let mip = settings.mode == CompositeMode::Mip;
+        if !mip && visible.block.iter().zip(&st.visible.block).any(|(new, old)| *new > *old) {
+            return None;
+        }
+        (st.table, st.visible) = (table, visible);
+        t.shade_ms = ms(s0);
+        let c0 = Instant::now();
+        let spans = &self.spans;
+        let all: Vec<u32> = (0..spans.count.len() as u32).filter(|&p| spans.count[p as usize] > 0).collect();
+        let (table, mode) = (&st.table, settings.mode);
+        cache.par_pixels(spans.width, &all, &mut self.image, |_, pc| {
+            let n = pc.len();
+            Some(if mip {
+                let root = pc.refresh_with(mode, 0, n - 1, |i| [i as f32, 0.0, 0.0, 0.0]);
+                table.mip_at(root[0] as usize)
+            } else {
+                pc.refresh_with(mode, 0, n - 1, |i| table.over_at(i as usize))
+            })
+        });
+        t.composite_ms = ms(c0);
+        t.rays = all.len();
+        self.classifier = Classifier::new(
+            &settings.tf,
+            self.spans.step_mm,
+            vol.grid.min_spacing_mm(),
+            matches!(vol.data, Scalars::U8(_)),
+        );
+        self.settings = settings.clone();
+        self.complete = true;
+        Some(t)
+    }
+
+    /// Makes the ray cache now if the scalar path has none (after a view change), so that
+    /// the next transfer-function edit recomposites instead of casting; for a worker with
+    /// nothing else to do. Stops, making nothing, once the cancel flag is set. True when a
+    /// cache was made.
+    pub fn prepare_cache(&mut self, vol: &VolumeView<'_>) -> bool {
+        let cancelled = self.cancel.as_ref().is_some_and(|c| c.load(Ordering::Relaxed));
+        if !self.scalar_path || self.cache.is_some() || self.scalar.is_none() || !self.complete || cancelled {
+            return false;
+        }
+        if std::mem::replace(&mut self.ahead_tried, true) {
+            // Tried since the last full render (and stopped): wait for the next one.
+            return false;
+        }
+        let mut t = StageTimings::default();
+        self.filling_ahead = true;
+        self.resample(vol, None, &mut t);
+        self.filling_ahead = false;
+        if self.cancel.as_ref().is_some_and(|c| c.load(Ordering::Relaxed)) {
+            // Possibly partial: forget it (the image is still the last full one's).
+            self.cache = None;
+            return false;
+        }
+        true
     }
 
     /// New spans, clip buffers and image for `settings`' camera.
@@ -669,9 +751,15 @@ impl IncrementalRenderer {
         let phong_scalar = scalar.is_some_and(|(st, _)| st.phong.is_some());
         let leaves = if scalar.is_some() && !phong_scalar { Leaves::Index } else { Leaves::Rgba };
         let cache = self.cache.get_or_insert_with(|| RayCache::new(self.settings.cache, spans, leaves));
+        // Only a cache made ahead of need stops for a newer render.
+        let stop = self.cancel.as_deref().filter(|_| self.filling_ahead);
+        let stopped = || stop.is_some_and(|c| c.load(Ordering::Relaxed));
         // Pass 1: sample into the cache leaves. Pass 2: recomposite touched rays.
         let s0 = Instant::now();
         cache.par_pixels(w, &live, &mut self.image, |p, pc| {
+            if stopped() {
+                return None;
+            }
             let r = ranges_ref[p];
             let leaves = pc.leaves();
             match (scalar, shade) {
@@ -734,6 +822,9 @@ impl IncrementalRenderer {
         t.sample_ms = ms(s0);
         let c0 = Instant::now();
         cache.par_pixels(w, &live, &mut self.image, |p, pc| {
+            if stopped() {
+                return None;
+            }
             let r = ranges_ref[p];
             tick(p);
             let (lo, hi) = match (r[0].0 <= r[0].1, r[1].0 <= r[1].1) {

@@ -294,3 +294,87 @@ fn block_ranges_are_exact_after_partial_updates() {
     ranges.update(&data, &changed);
     check(&data, &ranges);
 }
+
+/// A transfer-function edit during a sweep (the ray cache in place) recomposites from the
+/// cache when the new function shows no block the old one skipped, keeps the cache, and
+/// equals a from-scratch render with the new function (within the incremental == full
+/// tolerance); an edit that shows more falls back to a direct cast.
+#[test]
+fn tf_edit_during_a_sweep_recomposites_from_the_cache() {
+    let dims = [30, 26, 22];
+    let grid = Grid::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), dims).expect("grid");
+    let data = speckle_volume(dims, 4);
+    let vol = VolumeView { grid, data: Scalars::U8(&data) };
+    for (mode, cache) in [
+        (CompositeMode::Over, CacheKind::default()),
+        (CompositeMode::Over, CacheKind::Linear),
+        (CompositeMode::Additive, CacheKind::Hierarchical { arity: 3 }),
+        (CompositeMode::Mip, CacheKind::default()),
+    ] {
+        let base = RenderSettings { cache, ..settings(&grid, mode, 0.7, 32, 28) };
+        let mut r = IncrementalRenderer::new(base.clone(), &vol);
+        r.full(&vol);
+        // An update makes the cache (a sweep under way).
+        let change = VolumeChange { voxels: geom::VoxelBox::whole(dims), slabs: Vec::new(), reach_mm: 0.0 };
+        r.update(&vol, &change);
+        let bytes = r.cache_bytes();
+        assert!(bytes > 0);
+        // Same zero-opacity range, other opacities and colours: the cheap path.
+        let mut tf = base.tf.clone();
+        tf.opacity[2][1] = 0.12;
+        tf.opacity[3][1] = 0.9;
+        tf.color[2] = [160.0, 0.2, 0.9, 0.4];
+        let edited = RenderSettings { tf, ..base.clone() };
+        let t = r.reconfigure(&edited, &vol).expect("taken");
+        assert_eq!((t.sample_ms, r.cache_bytes()), (0.0, bytes), "{mode:?}: no resample, the cache kept");
+        let mut fresh = IncrementalRenderer::new(edited.clone(), &vol);
+        fresh.full(&vol);
+        let (worst, _) = error(r.image(), fresh.image());
+        assert!(worst <= 1e-4, "{mode:?} {cache:?}: recomposited vs from scratch {worst}");
+        // Showing more (the transparent range ends lower): a direct cast, the cache dropped.
+        let mut more = edited.tf.clone();
+        more.opacity[1] = [10.0, 0.0];
+        let shown = RenderSettings { tf: more, ..edited.clone() };
+        r.reconfigure(&shown, &vol).expect("taken");
+        let mut fresh = IncrementalRenderer::new(shown.clone(), &vol);
+        fresh.full(&vol);
+        if mode == CompositeMode::Mip {
+            assert!(error(r.image(), fresh.image()).0 <= 1e-4, "MIP keeps every sample");
+        } else {
+            assert_eq!(r.cache_bytes(), 0);
+            assert!(r.image() == fresh.image());
+        }
+    }
+}
+
+/// The cache made ahead of need (an idle worker) gives the image a full render gives and
+/// lets a TF edit recomposite; a set cancel flag stops it, making nothing, and it is not
+/// retried until the next full render.
+#[test]
+fn a_cache_made_ahead_serves_tf_edits_and_stops_when_cancelled() {
+    let dims = [24, 22, 20];
+    let grid = Grid::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), dims).expect("grid");
+    let data = speckle_volume(dims, 8);
+    let vol = VolumeView { grid, data: Scalars::U8(&data) };
+    let base = settings(&grid, CompositeMode::Over, 0.8, 30, 26);
+    let mut r = IncrementalRenderer::new(base.clone(), &vol);
+    let cancel = Arc::new(AtomicBool::new(true));
+    r.set_cancel(cancel.clone());
+    cancel.store(false, Ordering::Relaxed);
+    r.full(&vol);
+    let direct = r.image().to_vec();
+    cancel.store(true, Ordering::Relaxed);
+    assert!(!r.prepare_cache(&vol) && r.cache_bytes() == 0, "a set flag stops it");
+    cancel.store(false, Ordering::Relaxed);
+    assert!(r.prepare_cache(&vol) && r.cache_bytes() > 0);
+    assert!(error(r.image(), &direct).0 <= 1e-4);
+    assert!(!r.prepare_cache(&vol), "made once");
+    let mut tf = base.tf.clone();
+    tf.opacity[3][1] = 0.8;
+    let edited = RenderSettings { tf, ..base.clone() };
+    let t = r.reconfigure(&edited, &vol).expect("taken");
+    assert_eq!(t.sample_ms, 0.0, "recomposited, not cast");
+    let mut fresh = IncrementalRenderer::new(edited, &vol);
+    fresh.full(&vol);
+    assert!(error(r.image(), fresh.image()).0 <= 1e-4);
+}
