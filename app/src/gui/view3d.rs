@@ -197,8 +197,10 @@ pub fn volume_view(ui: &mut egui::Ui, tex: &mut ViewTextures, out: &Output, opts
     if opts.overlay {
         if let Some(ov) = &out.overlay {
             let oid = tex.overlay_texture(ui.ctx(), ov);
-            // The overlay covers ceil(w / 2) x ceil(h / 2) samples of 2 x 2 pixels.
-            let (ow, oh) = (ov.width as f32 * 2.0 / w, ov.height as f32 * 2.0 / h);
+            // The overlay covers ceil(w / 2) x ceil(h / 2) samples of 2 x 2 pixels of the
+            // camera's image (a half-resolution preview texture spans the same rect).
+            let (cw, ch) = out.settings.as_ref().map_or((w, h), |s| (s.camera.width as f32, s.camera.height as f32));
+            let (ow, oh) = (ov.width as f32 * 2.0 / cw, ov.height as f32 * 2.0 / ch);
             let r = egui::Rect::from_min_size(rect.min, egui::vec2(rect.width() * ow, rect.height() * oh));
             painter.image(oid, r, uv, egui::Color32::WHITE);
         }
