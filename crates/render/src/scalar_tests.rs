@@ -378,3 +378,69 @@ fn a_cache_made_ahead_serves_tf_edits_and_stops_when_cancelled() {
     fresh.full(&vol);
     assert!(error(r.image(), fresh.image()).0 <= 1e-4);
 }
+
+/// The scalar path at the extremes, each against the f64 reference within the value
+/// bound: the eye inside the volume, axis-aligned orthographic rays (parallel to every
+/// block face; leaps along one axis only), a transfer function with opacities exactly 0
+/// and 1, the smallest volume the path takes (2 voxels an axis); a 1-voxel axis falls
+/// back to the shaded path and still renders.
+#[test]
+fn scalar_path_extremes() {
+    // (min PSNR dB, max channel error): a TF edge steeper than the table's 1/16-unit steps
+    // shows the step (the value is rounded to 1/32 of a unit; opacity there moves 1.4 a unit).
+    let (smooth, steep) = ((70.0, 2e-3), (60.0, 0.02));
+    let check = |name: &str, data: &[u8], grid: Grid, s: &RenderSettings, (min_db, max_err): (f64, f64)| {
+        let vol = VolumeView { grid, data: Scalars::U8(data) };
+        assert!(uses_scalar_path(s, &vol), "{name}");
+        let fast = render_direct(s, &vol);
+        let spans = RaySpans::new(&s.camera, &grid.bounds(), s.step_voxels * grid.min_spacing_mm());
+        let reference = render_scalar_reference(data, &grid, &spans, &s.tf, s.mode, None);
+        let (worst, psnr) = error(&fast, &reference);
+        assert!(psnr >= min_db && worst <= max_err, "{name}: max {worst}, {psnr} dB");
+        let mut r = IncrementalRenderer::new(s.clone(), &vol);
+        r.full(&vol);
+        assert!(r.image() == &fast[..], "{name}: the renderer's full render is the same cast");
+    };
+    let dims = [34, 30, 26];
+    let grid = Grid::new(Vec3::new(-2.0, 1.0, 0.5), Vec3::new(1.0, 1.0, 1.0), dims).expect("grid");
+    let data = speckle_volume(dims, 21);
+    for mode in CompositeMode::ALL {
+        // The eye inside the volume, looking through most of it.
+        let mut inside = settings(&grid, mode, 0.6, 40, 30);
+        let c = (grid.bounds().min + grid.bounds().max) * 0.5;
+        inside.camera.eye = c - Vec3::new(0.0, 6.0, 0.0);
+        inside.camera.target = c;
+        inside.camera.up = Vec3::new(0.0, 0.0, 1.0);
+        check("eye inside", &data, grid, &inside, smooth);
+        // Orthographic along +x: every ray parallel to the y and z block faces.
+        let mut ortho = settings(&grid, mode, 1.0, 32, 28);
+        ortho.camera = Camera {
+            eye: c - Vec3::new(100.0, 0.0, 0.0),
+            target: c,
+            up: Vec3::new(0.0, 0.0, 1.0),
+            projection: Projection::Orthographic { height_mm: 30.0 },
+            width: 32,
+            height: 28,
+        };
+        check("axis-aligned orthographic", &data, grid, &ortho, smooth);
+        // Opacity exactly 0 below 100 and exactly 1 above 200.
+        let hard = TransferFunction {
+            opacity: vec![[0.0, 0.0], [100.0, 0.0], [100.5, 0.3], [200.0, 0.3], [200.5, 1.0]],
+            color: vec![[0.0, 0.3, 0.6, 0.9]],
+            opacity_unit_mm: None,
+        };
+        let s = RenderSettings { tf: hard, ..settings(&grid, mode, 0.5, 36, 30) };
+        check("opacities 0 and 1", &data, grid, &s, steep);
+    }
+    // The smallest volume the scalar path takes.
+    let tiny = Grid::new(Vec3::ZERO, Vec3::new(2.0, 1.0, 0.5), [2, 2, 2]).expect("grid");
+    let s = settings(&tiny, CompositeMode::Over, 0.5, 12, 10);
+    check("2 x 2 x 2", &[10, 250, 40, 90, 200, 0, 120, 255], tiny, &s, smooth);
+    // A flat volume (one slice) renders on the shaded path.
+    let flat = Grid::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), [8, 6, 1]).expect("grid");
+    let pixels: Vec<u8> = (0..48).map(|i| (i * 5) as u8).collect();
+    let vol = VolumeView { grid: flat, data: Scalars::U8(&pixels) };
+    let s = settings(&flat, CompositeMode::Mip, 1.0, 10, 8);
+    assert!(!uses_scalar_path(&s, &vol));
+    assert_eq!(render_direct(&s, &vol).len(), 80);
+}
