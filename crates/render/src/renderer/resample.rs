@@ -1,0 +1,297 @@
+//! Sampling into the ray cache and compositing from it: the resample of an update (or of
+//! every ray), a transfer-function edit recomposited from the cache, and the cache made
+//! ahead of need.
+
+use super::*;
+
+impl IncrementalRenderer {
+    /// A transfer-function edit with the ray cache in place (a sweep under way): when the
+    /// cache keeps table indices and no block the new function shows was skipped under
+    /// the old one (its visible blocks are a subset; always for MIP, whose cache keeps
+    /// every sample), every ray is recomposited from the cache with the new table — no
+    /// sample is taken again and the cache stays for the next update. `None` (nothing
+    /// changed) otherwise.
+    pub(super) fn recomposite_for_tf(
+        &mut self,
+        settings: &RenderSettings,
+        vol: &VolumeView<'_>,
+    ) -> Option<StageTimings> {
+        let only_tf = settings.tf != self.settings.tf
+            && RenderSettings { tf: settings.tf.clone(), ..self.settings.clone() } == *settings;
+        let cache = self.cache.as_mut().filter(|c| only_tf && c.leaves == Leaves::Index)?;
+        let st = self.scalar.as_mut().filter(|st| st.phong.is_none())?;
+        let mut t = StageTimings::default();
+        let s0 = Instant::now();
+        let table = ScalarTable::new(&settings.tf, self.spans.step_mm, self.grid.min_spacing_mm());
+        let visible = visibility(&st.ranges, &table);
+        let mip = settings.mode == CompositeMode::Mip;
+        if !mip && visible.block.iter().zip(&st.visible.block).any(|(new, old)| *new > *old) {
+            return None;
+        }
+        (st.table, st.visible) = (table, visible);
+        t.shade_ms = ms(s0);
+        let c0 = Instant::now();
+        let spans = &self.spans;
+        let all: Vec<u32> = (0..spans.count.len() as u32).filter(|&p| spans.count[p as usize] > 0).collect();
+        let (table, mode) = (&st.table, settings.mode);
+        cache.par_pixels(spans.width, &all, &mut self.image, |_, pc| {
+            let n = pc.len();
+            Some(if mip {
+                let root = pc.refresh_with(mode, 0, n - 1, |i| [i as f32, 0.0, 0.0, 0.0]);
+                table.mip_at(root[0] as usize)
+            } else {
+                pc.refresh_with(mode, 0, n - 1, |i| table.over_at(i as usize))
+            })
+        });
+        t.composite_ms = ms(c0);
+        t.rays = all.len();
+        self.classifier = Classifier::new(
+            &settings.tf,
+            self.spans.step_mm,
+            vol.grid.min_spacing_mm(),
+            matches!(vol.data, Scalars::U8(_)),
+        );
+        self.settings = settings.clone();
+        self.complete = true;
+        Some(t)
+    }
+
+    /// Makes the ray cache now if the scalar path has none (after a view change), so that
+    /// the next transfer-function edit recomposites instead of casting; for a worker with
+    /// nothing else to do. Stops, making nothing, once the cancel flag is set. True when a
+    /// cache was made.
+    pub fn prepare_cache(&mut self, vol: &VolumeView<'_>) -> bool {
+        let cancelled = self.cancel.as_ref().is_some_and(|c| c.load(Ordering::Relaxed));
+        if !self.scalar_path || self.cache.is_some() || self.scalar.is_none() || !self.complete || cancelled {
+            return false;
+        }
+        if std::mem::replace(&mut self.ahead_tried, true) {
+            // Tried since the last full render (and stopped): wait for the next one.
+            return false;
+        }
+        let mut t = StageTimings::default();
+        self.filling_ahead = true;
+        self.resample(vol, None, &mut t);
+        self.filling_ahead = false;
+        if self.cancel.as_ref().is_some_and(|c| c.load(Ordering::Relaxed)) {
+            // Possibly partial: forget it (the image is still the last full one's).
+            self.cache = None;
+            return false;
+        }
+        true
+    }
+
+    /// Resamples inside `region` (everything when `None`) and recomposites touched rays.
+    pub(super) fn resample(&mut self, vol: &VolumeView<'_>, region: Option<&ResampleRegion>, t: &mut StageTimings) {
+        let w = self.spans.width;
+        let n = w * self.spans.height;
+        // Clip: per pixel up to two sample-index ranges.
+        let c0 = Instant::now();
+        const EMPTY: [(u32, u32); 2] = [(1, 0), (1, 0)];
+        let mut ranges = std::mem::take(&mut self.ranges);
+        ranges.resize(n, EMPTY);
+        let spans = &self.spans;
+        let to_idx = |p: usize, iv: (f64, f64)| spans.index_range(p, iv.0, iv.1).unwrap_or((1, 0));
+        match (region, self.settings.clipping) {
+            (None, _) | (Some(_), Clipping::None) => {
+                ranges.par_iter_mut().enumerate().for_each(|(p, r)| {
+                    if spans.count[p] > 0 {
+                        r[0] = (0, spans.count[p] - 1);
+                    }
+                });
+            }
+            (Some(reg), Clipping::CyrusBeck) => {
+                let cam = &self.settings.camera;
+                ranges.par_iter_mut().enumerate().for_each(|(p, r)| {
+                    let iv = reg.cyrus_beck(&spans.rays[p], Some(cam));
+                    *r = [to_idx(p, iv[0]), to_idx(p, iv[1])];
+                });
+            }
+            (Some(reg), Clipping::DBuffer) => {
+                // Only the pixels set last time can hold stale ranges.
+                for &p in &self.live {
+                    ranges[p as usize] = EMPTY;
+                }
+                for (db, piece) in
+                    self.dbuffers.iter_mut().zip(reg.pieces.iter().map(Some).chain(std::iter::repeat(None)))
+                {
+                    match piece {
+                        Some(piece) => db.scan(piece, &self.settings.camera, spans),
+                        None => db.clear(),
+                    }
+                }
+                let [d0, d1] = &self.dbuffers;
+                for &p in d0.touched().iter().chain(d1.touched()) {
+                    let p = p as usize;
+                    let iv = merge([d0.intervals(p)[0], d1.intervals(p)[0]]);
+                    ranges[p] = [to_idx(p, iv[0]), to_idx(p, iv[1])];
+                }
+            }
+        }
+        self.live.clear();
+        match (region, self.settings.clipping) {
+            (Some(_), Clipping::DBuffer) => {
+                // The touched pixels of both pieces, in ascending order and each once: set
+                // their bits, then read the words back (cost ~ touched + span / 64).
+                let [d0, d1] = &self.dbuffers;
+                self.marks.resize(n.div_ceil(64), 0);
+                let (mut lo, mut hi) = (usize::MAX, 0usize);
+                for &p in d0.touched().iter().chain(d1.touched()) {
+                    if ranges[p as usize] != EMPTY {
+                        let w = p as usize / 64;
+                        self.marks[w] |= 1 << (p % 64);
+                        (lo, hi) = (lo.min(w), hi.max(w));
+                    }
+                }
+                for w in lo..=hi.min(self.marks.len().saturating_sub(1)) {
+                    let mut bits = std::mem::take(&mut self.marks[w]);
+                    while bits != 0 {
+                        self.live.push((w * 64) as u32 + bits.trailing_zeros());
+                        bits &= bits - 1;
+                    }
+                }
+            }
+            _ => self.live.extend((0..n as u32).filter(|&p| ranges[p as usize] != EMPTY)),
+        }
+        t.clip_ms = ms(c0);
+        let live = std::mem::take(&mut self.live);
+        let progress = if region.is_none() { self.progress.as_deref() } else { None };
+        if let Some(p) = progress {
+            p.done.store(0, Ordering::Relaxed);
+            p.total.store(2 * live.len(), Ordering::Relaxed);
+        }
+        // One shared counter update per 64 pixels keeps the threads off one cache line.
+        let tick = |pixel: usize| {
+            if let Some(p) = progress.filter(|_| pixel.is_multiple_of(64)) {
+                p.done.fetch_add(64, Ordering::Relaxed);
+            }
+        };
+        // Sample, then composite, per pixel; rows in parallel. Stage times are summed
+        // over threads and scaled to wall time.
+        let mode = self.settings.mode;
+        let shade = self.shade.as_ref();
+        let grid = self.grid;
+        let (origin, inv_s) = (grid.origin_mm, inv(grid.spacing_mm));
+        let step = spans.step_mm;
+        let ranges_ref = &ranges[..];
+        let scalar = match (&self.scalar, Sampler::new(u8_data(vol), grid.dims)) {
+            (Some(st), Some(sampler)) if self.scalar_path => Some((st, sampler)),
+            _ => None,
+        };
+        let mip_scalar = scalar.is_some() && mode == CompositeMode::Mip;
+        // Value shading keeps table indices; Phong's shaded samples depend on the light.
+        let phong_scalar = scalar.is_some_and(|(st, _)| st.phong.is_some());
+        let leaves = if scalar.is_some() && !phong_scalar { Leaves::Index } else { Leaves::Rgba };
+        let cache = self.cache.get_or_insert_with(|| RayCache::new(self.settings.cache, spans, leaves));
+        // Only a cache made ahead of need stops for a newer render.
+        let stop = self.cancel.as_deref().filter(|_| self.filling_ahead);
+        let stopped = || stop.is_some_and(|c| c.load(Ordering::Relaxed));
+        // Pass 1: sample into the cache leaves. Pass 2: recomposite touched rays.
+        let s0 = Instant::now();
+        cache.par_pixels(w, &live, &mut self.image, |p, pc| {
+            if stopped() {
+                return None;
+            }
+            let r = ranges_ref[p];
+            let leaves = pc.leaves();
+            match (scalar, shade) {
+                (Some((st, sampler)), _) if phong_scalar && !mip_scalar => {
+                    let ray = fixed_ray(spans, p, &grid);
+                    let scene = st.scene(sampler);
+                    let leaves = pc.leaves();
+                    for &(a, b) in &r {
+                        if a <= b {
+                            leaves[a as usize..=b as usize].fill([0.0; 4]);
+                            march_visible(&sampler, &st.visible, &ray, a, b, |k, v, l| {
+                                leaves[k as usize] = scene.sample(v, l);
+                                true
+                            });
+                        }
+                    }
+                }
+                (Some((_, sampler)), _) if phong_scalar => {
+                    // MIP with Phong settings: RGBA leaves holding the table index.
+                    let ray = fixed_ray(spans, p, &grid);
+                    let leaves = pc.leaves();
+                    for &(a, b) in &r {
+                        march_all(&sampler, &ray, a, b, |k, v| {
+                            leaves[k as usize] = [table_index(v) as f32, 0.0, 0.0, 0.0];
+                        });
+                    }
+                }
+                (Some((st, sampler)), _) => {
+                    let ray = fixed_ray(spans, p, &grid);
+                    let index = pc.indices();
+                    for &(a, b) in &r {
+                        if a > b {
+                            continue;
+                        }
+                        if mip_scalar {
+                            // MIP keeps every sample; the root's largest index is classified.
+                            march_all(&sampler, &ray, a, b, |k, v| index[k as usize] = table_index(v) as u16);
+                        } else {
+                            index[a as usize..=b as usize].fill(SKIPPED);
+                            march_visible(&sampler, &st.visible, &ray, a, b, |k, v, _| {
+                                index[k as usize] = table_index(v) as u16;
+                                true
+                            });
+                        }
+                    }
+                }
+                (None, Some(shade)) => {
+                    let (u0, du) = voxel_ray(&spans.rays[p], spans.t_enter[p], step, origin, inv_s);
+                    for &(a, b) in &r {
+                        if a <= b {
+                            shade.march(u0, du, a, b, true, |k, v| leaves[k as usize] = v);
+                        }
+                    }
+                }
+                (None, None) => {}
+            }
+            tick(p);
+            None
+        });
+        t.sample_ms = ms(s0);
+        let c0 = Instant::now();
+        cache.par_pixels(w, &live, &mut self.image, |p, pc| {
+            if stopped() {
+                return None;
+            }
+            let r = ranges_ref[p];
+            tick(p);
+            let (lo, hi) = match (r[0].0 <= r[0].1, r[1].0 <= r[1].1) {
+                (true, true) => (r[0].0.min(r[1].0), r[0].1.max(r[1].1)),
+                (true, false) => r[0],
+                (false, true) => r[1],
+                (false, false) => return None,
+            };
+            match scalar {
+                Some((st, _)) if mip_scalar => {
+                    // Index leaves as [index, 0, 0, 0] (RGBA leaves already hold that).
+                    let root = pc.refresh_with(mode, lo as usize, hi as usize, |i| [i as f32, 0.0, 0.0, 0.0]);
+                    Some(if pc.is_empty() { [0.0; 4] } else { st.table.mip_at(root[0] as usize) })
+                }
+                Some(_) if phong_scalar => Some(pc.refresh(mode, lo as usize, hi as usize)),
+                Some((st, _)) => {
+                    Some(pc.refresh_with(mode, lo as usize, hi as usize, |i| st.table.over_at(i as usize)))
+                }
+                None => Some(pc.refresh(mode, lo as usize, hi as usize)),
+            }
+        });
+        self.complete = true;
+        t.composite_ms = ms(c0);
+        if let Some(p) = progress {
+            p.done.store(2 * live.len(), Ordering::Relaxed);
+        }
+        self.live = live;
+        t.rays = self.live.len();
+        t.samples = self
+            .live
+            .iter()
+            .map(|&p| {
+                ranges[p as usize].iter().map(|&(a, b)| if a <= b { (b - a + 1) as usize } else { 0 }).sum::<usize>()
+            })
+            .sum();
+        self.ranges = ranges;
+    }
+}
