@@ -283,7 +283,13 @@ pub(crate) fn worker_loop(
                 sh.cancel.store(false, Ordering::Relaxed);
                 let refresh = w.overlay_on;
                 let s = settings.clone();
-                let previewed = w.preview(&s);
+                // A transfer-function edit with the ray cache in place recomposites from it
+                // (faster than a preview and the refinement together): no preview then.
+                let r = w.core.renderer();
+                let tf_only = r.is_scalar_path()
+                    && r.cache_bytes() > 0
+                    && render::RenderSettings { tf: s.tf.clone(), ..r.settings().clone() } == s;
+                let previewed = !tf_only && w.preview(&s);
                 if previewed && !commands.is_empty() {
                     // Newer settings wait: skip this refinement.
                     redo_cancelled = Some(Redo::Settings);
