@@ -10,6 +10,7 @@
 //! neighbours may include a reshaded voxel; reshaded voxels are the dirty box grown by one;
 //! the dirty region's `reach_mm` bounds how far from the slab a changed voxel can lie.
 
+use std::borrow::Cow;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
@@ -362,12 +363,13 @@ impl IncrementalRenderer {
         let step_mm = step_mm(settings, &self.grid);
         let spans = RaySpans::new(&settings.camera, &self.grid.bounds(), step_mm);
         let same_table = settings.tf == self.settings.tf && step_mm == self.spans.step_mm;
+        // The renderer's own tables when they fit (borrowed: a drag previews many times).
         let (table, visible) = if same_table {
-            (st.table.clone(), st.visible.clone())
+            (Cow::Borrowed(&st.table), Cow::Borrowed(&st.visible))
         } else {
             let table = ScalarTable::new(&settings.tf, step_mm, self.grid.min_spacing_mm());
             let visible = visibility(&st.ranges, &table);
-            (table, visible)
+            (Cow::Owned(table), Cow::Owned(visible))
         };
         let (f, _, _) = settings.camera.basis();
         if let (Shading::Phong(_), Some(normals)) = (settings.shading, &mut st.normals) {
@@ -383,13 +385,13 @@ impl IncrementalRenderer {
                 let normals = st.normals.as_ref()?;
                 let l = [-f.x as f32, -f.y as f32, -f.z as f32];
                 let table = match &st.phong {
-                    Some(p) if p.material == m && p.light == l => p.clone(),
-                    _ => PhongTable::new(-f, m),
+                    Some(p) if p.material == m && p.light == l => Cow::Borrowed(p),
+                    _ => Cow::Owned(PhongTable::new(-f, m)),
                 };
                 Some((&normals.code[..], table))
             }
         };
-        let phong_ref = phong.as_ref().map(|(c, t)| (*c, t));
+        let phong_ref = phong.as_ref().map(|(c, t)| (*c, &**t));
         let scene = ScalarScene { sampler, table: &table, visible: &visible, ranges: &st.ranges, phong: phong_ref };
         cast_image(&scene, &spans, &self.grid, settings.mode, self.cancel.as_deref(), None)
     }
