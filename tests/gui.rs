@@ -235,6 +235,7 @@ fn replay_of_real_data_ends_in_a_fixed_window() {
         config: Some(data("plus/SpinePhantom_NN_MEAN.xml")),
         view,
         use_stored: false,
+        record: None,
     };
     let mut h = Harness::builder()
         .with_size([1000.0, 680.0])
@@ -358,4 +359,46 @@ fn app_takes_an_openigtlink_stream_and_shows_its_counters() {
     assert!(h.query_by_label_contains("connected,").is_some(), "the connection state and counters");
     drop(h);
     let _ = script.join();
+}
+
+/// Record / Stop in the status panel writes a session; opened again, it replays with a
+/// timeline whose Pause holds the replay and whose slider seeks.
+#[test]
+fn record_button_writes_a_session_that_replays_with_a_timeline() {
+    let dir = std::env::temp_dir().join(format!("echo3d-gui-record-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let mut h = sim_app([1100.0, 800.0]);
+    assert!(wait_until(&mut h, 60.0, |a| a.output().version >= 1), "the first image");
+    h.state_mut().set_folder(dir.clone());
+    h.get_by_label("Record session").click();
+    assert!(wait_until(&mut h, 10.0, |a| a.recording().is_some()), "recording started");
+    assert!(wait_until(&mut h, 60.0, |a| a.recording().is_some_and(|r| r.frames >= 20)), "frames recorded");
+    h.get_by_label("Stop recording").click();
+    assert!(
+        wait_until(&mut h, 30.0, |a| a.recording().is_none()
+            && a.message().is_some_and(|m| m.0.starts_with("recorded"))),
+        "the recording is finished and reported: {:?}",
+        h.state().message()
+    );
+    let file = std::fs::read_dir(&dir)
+        .expect("dir")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .find(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .expect("a session file in the folder");
+    let s = formats::session::read_session(&file).expect("session");
+    assert!(s.recovery.complete && s.frames.len() >= 20, "{:?}, {} frames", s.recovery, s.frames.len());
+
+    let ctx = h.ctx.clone();
+    h.state_mut().open_source(&ctx, SourceSpec::Replay(file.clone()), None);
+    assert!(wait_until(&mut h, 60.0, |a| a.replay_control().is_some_and(|c| c.position() >= 3)), "the session replays");
+    h.get_by_label("Pause replay").click();
+    h.step();
+    assert!(h.state().replay_control().is_some_and(|c| c.paused()));
+    let at = h.state().replay_control().map(|c| c.position()).unwrap_or(0);
+    std::thread::sleep(Duration::from_millis(600));
+    h.step();
+    // At most the frame already waiting for its time slips through.
+    assert!(h.state().replay_control().is_some_and(|c| c.position() <= at + 1), "paused replay holds");
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -8,3 +8,4 @@ mod gui_window;
 mod igtl_interop;
 mod plus_reference;
 mod render_incremental;
+mod sessions;

@@ -2,16 +2,19 @@
 //! (`main.rs`) only parses arguments, installs logging and calls [`run`].
 
 pub mod bench;
+pub mod bench_record;
 pub mod bench_render;
 pub mod data;
 pub mod gui;
 pub mod live;
 pub mod render_cmd;
+pub mod session_cmd;
 
 use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
 use engine::{SourceOptions, SourceSpec};
+use formats::session::SessionCompression;
 use recon::MethodKind;
 
 /// echo3d: live 3D freehand ultrasound.
@@ -44,6 +47,9 @@ pub enum Command {
         /// Slices to wait for before the screenshot.
         #[arg(long, default_value_t = 30)]
         after_frames: u64,
+        /// Record the session to this new file (.mcap) from the first frame.
+        #[arg(long)]
+        record: Option<PathBuf>,
         /// Camera and renderer settings.
         #[command(flatten)]
         view: render_cmd::ViewArgs,
@@ -88,13 +94,26 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Replay a PLUS sequence through the incremental pipeline (reconstruct + render).
+    /// Replay a PLUS sequence or a recorded session through the incremental pipeline
+    /// (reconstruct + render).
     Replay {
-        /// The sequence (.igs.mha, .igs.nrrd).
+        /// The sequence (.igs.mha, .igs.nrrd, with --config) or a session (.mcap).
         seq: PathBuf,
-        /// The PLUS config.
+        /// The PLUS config (for a sequence).
         #[arg(long)]
-        config: PathBuf,
+        config: Option<PathBuf>,
+        /// Session: render with the camera/TF flags instead of the recorded settings.
+        #[arg(long)]
+        own_view: bool,
+        /// Session: recorded speed times this (0 = as fast as possible).
+        #[arg(long, default_value_t = 0.0)]
+        speed: f64,
+        /// Session: start at this frame number (everything before is merged into one update).
+        #[arg(long)]
+        from_frame: Option<u64>,
+        /// Session: start this many seconds into the recording.
+        #[arg(long, value_parser = parse_seconds)]
+        from_secs: Option<f64>,
         /// Reconstruction method (nn, linear, octahedral, backward; default: the config's).
         #[arg(long)]
         method: Option<MethodKind>,
@@ -144,12 +163,41 @@ pub enum Command {
         /// Keep the undersampling overlay up to date (its cost is `refresh_ms`).
         #[arg(long)]
         overlay: bool,
+        /// Record the session to this new file (.mcap) from the first frame.
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// Chunk compression of the recording: zstd or none.
+        #[arg(long, default_value = "zstd")]
+        record_compression: SessionCompression,
+        /// Write the final volume here (.mha, .nrrd).
+        #[arg(long)]
+        out_volume: Option<PathBuf>,
         /// Camera and renderer settings.
         #[command(flatten)]
         view: render_cmd::ViewArgs,
         /// One JSON line per update and a summary line.
         #[arg(long)]
         json: bool,
+    },
+    /// Convert between a session (.mcap) and a PLUS sequence (.igs.mha / .igs.nrrd).
+    Export {
+        /// A session or a PLUS sequence.
+        input: PathBuf,
+        /// The output: a PLUS sequence (from a session) or a session.
+        #[arg(long)]
+        to: PathBuf,
+        /// PLUS config: written with an exported sequence; read for an imported one.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Chunk compression of a session written: zstd or none.
+        #[arg(long, default_value = "zstd")]
+        compression: SessionCompression,
+    },
+    /// Recorded sessions.
+    Session {
+        /// What to do.
+        #[command(subcommand)]
+        command: SessionCommand,
     },
     /// A virtual tracking arm serving the board protocol on a pseudo-terminal.
     ArmSim {
@@ -169,14 +217,14 @@ pub enum Command {
         #[arg(long, default_value_t = 0)]
         drop_every: u64,
     },
-    /// Benchmarks: `recon`, `table1`, `full-render`, `view-change`, `igtl`.
+    /// Benchmarks: `recon`, `table1`, `full-render`, `view-change`, `igtl`, `record`.
     Bench {
         /// Which benchmark.
         name: String,
         /// Print JSON lines.
         #[arg(long)]
         json: bool,
-        /// Minimum seconds per case.
+        /// Minimum seconds per case (`record`: seconds per run, at least 5).
         #[arg(long, default_value_t = 1.0)]
         min_secs: f64,
         /// Run only the cases whose name contains this (table1: the configuration; full-render:
@@ -184,6 +232,19 @@ pub enum Command {
         /// "SCENE SIZE STEP SHADING").
         #[arg(long)]
         only: Option<String>,
+    },
+}
+
+/// `echo3d session ...`.
+#[derive(Debug, Subcommand)]
+pub enum SessionCommand {
+    /// Duration, frames, tracker samples, settings, gaps, and what a recovery lost.
+    Info {
+        /// The session (.mcap).
+        file: PathBuf,
+        /// One JSON line.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -239,12 +300,16 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             };
             gui::run(start, None)
         }
-        Some(Command::Gui { source, config, igtl, screenshot, after_frames, view }) => {
+        Some(Command::Gui { source, config, igtl, screenshot, after_frames, record, view }) => {
             let source = igtl.apply(source)?;
-            if !source.is_live() && config.is_none() {
+            let session = matches!(&source, SourceSpec::Replay(p) if engine::sources::is_session(p));
+            if !source.is_live() && !session && config.is_none() {
                 anyhow::bail!("gui --source replay:FILE needs --config CFG.xml (the PLUS calibration)");
             }
-            let start = gui::StartOptions { source, config, view, use_stored: false };
+            if let Some(r) = &record {
+                formats::check_output(r)?;
+            }
+            let start = gui::StartOptions { source, config, view, use_stored: false, record };
             gui::run(start, screenshot.map(|p| gui::Screenshot::new(p, after_frames)))
         }
         Some(Command::Reconstruct { config, seq, out, method, threads, json }) => {
@@ -274,7 +339,44 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Render { volume, out, view, repeat, json }) => {
             render_cmd::render_file(&volume, &out, &view, repeat, json)
         }
-        Some(Command::Replay { seq, config, method, out_dir, every, out_volume, view, json }) => {
+        Some(Command::Replay {
+            seq,
+            config,
+            own_view,
+            speed,
+            from_frame,
+            from_secs,
+            method,
+            out_dir,
+            every,
+            out_volume,
+            view,
+            json,
+        }) => {
+            if engine::sources::is_session(&seq) {
+                if config.is_some() || method.is_some() {
+                    anyhow::bail!(
+                        "replay of a session uses its recorded calibration and method: drop --config/--method"
+                    );
+                }
+                return session_cmd::replay(&session_cmd::SessionReplay {
+                    path: &seq,
+                    out_dir: out_dir.as_deref(),
+                    every,
+                    out_volume: out_volume.as_deref(),
+                    own_view: own_view.then_some(&view),
+                    speed,
+                    from_frame,
+                    from_secs,
+                    json,
+                });
+            }
+            if own_view || speed != 0.0 || from_frame.is_some() || from_secs.is_some() {
+                anyhow::bail!("--own-view, --speed, --from-frame and --from-secs are for sessions (.mcap)");
+            }
+            let config = config.ok_or_else(|| {
+                anyhow::anyhow!("replay of {} needs --config CFG.xml (the PLUS calibration)", seq.display())
+            })?;
             render_cmd::replay(&render_cmd::ReplayOptions {
                 seq: &seq,
                 config: &config,
@@ -296,17 +398,26 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             spacing,
             max_speed,
             overlay,
+            record,
+            record_compression,
+            out_volume,
             view,
             json,
         }) => live::acquire(&live::AcquireOptions {
             source: igtl.apply(source)?,
-            open: SourceOptions { config, spacing_mm: spacing, method, max_speed },
+            open: SourceOptions { config, spacing_mm: spacing, method, max_speed, start_at: 0 },
             frames,
             seconds,
             view: &view,
             overlay,
+            record: record.map(|p| (p, record_compression)),
+            out_volume: out_volume.as_deref(),
             json,
         }),
+        Some(Command::Export { input, to, config, compression }) => {
+            session_cmd::export(&input, &to, config.as_deref(), compression)
+        }
+        Some(Command::Session { command: SessionCommand::Info { file, json } }) => session_cmd::info(&file, json),
         Some(Command::ArmSim { link, seconds, garbage, bad_checksum_every, drop_every }) => live::arm_sim(
             link.as_deref(),
             seconds,
@@ -318,8 +429,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             "full-render" => bench_render::full_render(json, only.as_deref()),
             "view-change" => bench_render::view_change(json, only.as_deref()),
             "igtl" => bench::igtl(json),
+            "record" => bench_record::record(json, only.as_deref(), min_secs.max(5.0)),
             other => {
-                anyhow::bail!("unknown benchmark `{other}` (available: recon, table1, full-render, view-change, igtl)")
+                anyhow::bail!(
+                    "unknown benchmark `{other}` (available: recon, table1, full-render, view-change, igtl, record)"
+                )
             }
         },
     }

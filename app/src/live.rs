@@ -21,13 +21,27 @@ pub struct AcquireOptions<'a> {
     pub view: &'a ViewArgs,
     /// Keep the undersampling overlay up to date (as the GUI does when it is shown).
     pub overlay: bool,
+    /// Record the session to this new file, with this compression.
+    pub record: Option<(std::path::PathBuf, formats::session::SessionCompression)>,
+    /// Write the final volume here.
+    pub out_volume: Option<&'a std::path::Path>,
     /// JSON lines.
     pub json: bool,
 }
 
 /// `echo3d acquire`.
 pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
-    let opened = sources::open(&o.source, &o.open)?;
+    if let Some(v) = o.out_volume {
+        formats::check_output(v)?;
+    }
+    if let Some((r, _)) = &o.record {
+        formats::check_output(r)?;
+        if r.exists() {
+            anyhow::bail!("{}: exists; a recording never replaces a file (choose another name)", r.display());
+        }
+    }
+    let mut opened = sources::open(&o.source, &o.open)?;
+    opened.record = o.record.clone();
     let render = o.view.settings_within_budget(&opened.grid, true)?;
     let vol_dims = opened.grid.dims;
     let (engine, guard) = opened.start(render, Box::new(|| {}))?;
@@ -36,7 +50,21 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
     }
     let t0 = Instant::now();
     engine.wait(o.frames, o.seconds);
-    let (out, result) = engine.stop();
+    let (out, result, recording) = engine.stop_all();
+    let recording = recording.map(|r| {
+        serde_json::json!({"path": r.path.display().to_string(), "frames": r.frames, "written": r.written,
+            "dropped": r.dropped, "bytes": r.bytes, "error": r.error, "elapsed_s": r.elapsed_secs})
+    });
+    if let (Some(v), Ok(w)) = (o.out_volume, result.as_ref()) {
+        let g = w.recon.grid();
+        let image = formats::RawImage::from_u8_volume(
+            g.dims,
+            g.spacing_mm.to_array(),
+            g.origin_mm.to_array(),
+            w.recon.buffer().values.clone(),
+        );
+        formats::write_image(v, &image)?;
+    }
     let m = out.metrics;
     let records = result.as_ref().map(|r| r.records.clone()).unwrap_or_default();
     let mut lat: Vec<f64> = records.iter().flat_map(|r| r.latency_ms.iter().copied()).collect();
@@ -60,6 +88,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
                 "elapsed_s": t0.elapsed().as_secs_f64(), "grid": vol_dims,
                 "igtl": guard.igtl().map(|c| c.snapshot()),
                 "reader": guard.reader().map(|r| r.snapshot()),
+                "recording": recording,
                 "latency_ms": {"p50": percentile(&lat, 0.5), "p99": percentile(&lat, 0.99), "max": lat.last().copied().unwrap_or(0.0)},
             })
         );

@@ -32,6 +32,35 @@ impl EchoApp {
         }
     }
 
+    /// Starts recording the session to a new, dated file in the last folder used, or
+    /// stops the recording under way (finished in the background).
+    pub fn toggle_recording(&mut self) {
+        let Some(engine) = &self.engine else {
+            self.message = Some(("record: no source is running".into(), true));
+            return;
+        };
+        if let Some(rx) = engine.stop_recording_in_background() {
+            self.finishing = Some(rx);
+            self.message = Some(("finishing the recording...".into(), false));
+            return;
+        }
+        let path = self.folder().join(session_file_name(std::time::SystemTime::now()));
+        match engine.start_recording(&path, formats::session::SessionCompression::default()) {
+            Ok(()) => self.message = Some((format!("recording to {}", path.display()), false)),
+            Err(e) => self.message = Some((format!("record: {e}"), true)),
+        }
+    }
+
+    /// Restarts the replay at frame `index` of its timeline: the frames before it are
+    /// inserted at once, then it goes on at its pace (the volume is what it was there).
+    pub(super) fn seek(&mut self, ctx: &egui::Context, index: usize) {
+        if let SourceSpec::Replay(p) = self.start.source.clone() {
+            self.start_at = index;
+            let config = self.start.config.clone();
+            self.open(ctx, SourceSpec::Replay(p), config);
+        }
+    }
+
     pub(super) fn toggle_overlay(&mut self) {
         self.prefs.overlay = !self.prefs.overlay;
         self.send(Command::Overlay(self.prefs.overlay));
@@ -77,6 +106,11 @@ impl EchoApp {
             self.prefs.folder = Some(dir.to_path_buf());
         }
         match purpose {
+            Purpose::ReplaySequence if engine::sources::is_session(&path) => {
+                // A session carries its calibration and settings: no config to ask for.
+                self.message = Some((format!("replaying session {}", path.display()), false));
+                self.open(ctx, SourceSpec::Replay(path), None);
+            }
             Purpose::ReplaySequence => {
                 self.replay_seq = Some(path);
                 self.open_dialog(Purpose::ReplayConfig);
@@ -121,6 +155,9 @@ impl EchoApp {
         }
         if pressed(Modifiers::COMMAND, Key::O) {
             self.open_dialog(Purpose::ReplaySequence);
+        }
+        if pressed(Modifiers::COMMAND, Key::R) {
+            self.toggle_recording();
         }
         if typing {
             return;
@@ -191,4 +228,21 @@ impl EchoApp {
             self.set_render(s);
         }
     }
+}
+
+/// `echo3d-session-YYYYMMDD-HHMMSS.mcap` (UTC) for a recording started at `t`.
+pub(super) fn session_file_name(t: std::time::SystemTime) -> String {
+    let secs = t.duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()) as i64;
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!("echo3d-session-{year:04}{month:02}{day:02}-{:02}{:02}{:02}.mcap", rem / 3600, (rem % 3600) / 60, rem % 60)
 }

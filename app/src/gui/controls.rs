@@ -30,7 +30,12 @@ impl EchoApp {
         let ctx = ui.ctx().clone();
         ui.horizontal(|ui| {
             ui.menu_button("File", |ui| {
-                if ui.button("Replay a PLUS sequence...  (Ctrl+O)").clicked() {
+                let recording = self.engine.as_ref().is_some_and(|e| e.recording().is_some());
+                if ui.button(if recording { "Stop recording  (Ctrl+R)" } else { "Record  (Ctrl+R)" }).clicked() {
+                    self.toggle_recording();
+                    ui.close();
+                }
+                if ui.button("Replay a PLUS sequence or session...  (Ctrl+O)").clicked() {
                     self.open_dialog(Purpose::ReplaySequence);
                     ui.close();
                 }
@@ -109,7 +114,7 @@ impl EchoApp {
                     ui.close();
                 }
                 ui.separator();
-                if ui.button("Replay a PLUS sequence...").clicked() {
+                if ui.button("Replay a PLUS sequence or session (.mcap)...").clicked() {
                     self.open_dialog(Purpose::ReplaySequence);
                     ui.close();
                 }
@@ -129,7 +134,7 @@ impl EchoApp {
                 ui.label("Space: pause / resume    R: reset volume");
                 ui.label("1 / 2 / 3: over / additive / MIP");
                 ui.label("H: home view    U: undersampling    L: slice");
-                ui.label("Ctrl+S: PNG    Ctrl+E: export volume    Ctrl+O: replay");
+                ui.label("Ctrl+S: PNG    Ctrl+E: export volume    Ctrl+O: replay    Ctrl+R: record");
                 ui.label("3-D view: drag orbit, right/shift-drag pan, wheel zoom");
             });
             ui.separator();
@@ -260,6 +265,83 @@ impl EchoApp {
                 self.reset_volume();
             }
         });
+        self.recording_row(ui);
+        self.timeline(ui);
+    }
+
+    /// Record / Stop with the recording's elapsed time, frames, size, drops and error.
+    fn recording_row(&mut self, ui: &mut egui::Ui) {
+        let status = self.engine.as_ref().and_then(|e| e.recording());
+        ui.horizontal(|ui| {
+            let label = if status.is_some() { "Stop recording" } else { "Record session" };
+            if ui.add_enabled(self.engine.is_some(), egui::Button::new(label)).on_hover_text("Ctrl+R").clicked() {
+                self.toggle_recording();
+            }
+            if let Some(r) = &status {
+                ui.colored_label(egui::Color32::LIGHT_RED, "REC");
+                ui.label(format!(
+                    "{:.1} s \u{b7} {} frames \u{b7} {:.1} MB",
+                    r.elapsed_secs,
+                    r.frames,
+                    r.bytes as f64 / 1e6
+                ))
+                .on_hover_text(r.path.display().to_string());
+            }
+        });
+        if let Some(r) = &status {
+            if r.dropped > 0 {
+                ui.colored_label(
+                    egui::Color32::LIGHT_RED,
+                    format!("{} records dropped: the disk is too slow", r.dropped),
+                );
+            }
+            if let Some(e) = &r.error {
+                ui.colored_label(
+                    egui::Color32::LIGHT_RED,
+                    format!("recording stopped: {e} (what was written is kept)"),
+                );
+            }
+        }
+    }
+
+    /// The replay's timeline: play / pause, speed, position (dragging it seeks).
+    fn timeline(&mut self, ui: &mut egui::Ui) {
+        let Some(c) = self.guard.as_ref().and_then(|g| g.replay()) else { return };
+        let (total, position, paused, speed) = (c.total(), c.position(), c.paused(), c.speed());
+        let duration = c.duration_secs();
+        ui.separator();
+        ui.label("Replay");
+        let mut seek = None;
+        ui.horizontal(|ui| {
+            if ui.button(if paused { "Play replay" } else { "Pause replay" }).clicked() {
+                c.set_paused(!paused);
+            }
+            egui::ComboBox::from_id_salt("replay-speed")
+                .selected_text(if speed == 0.0 { "max".to_string() } else { format!("{speed}x") })
+                .show_ui(ui, |ui| {
+                    for s in [0.25, 0.5, 1.0, 2.0, 4.0, 0.0] {
+                        let name = if s == 0.0 { "max".to_string() } else { format!("{s}x") };
+                        if ui.selectable_label(speed == s, name).clicked() {
+                            c.set_speed(s);
+                        }
+                    }
+                });
+        });
+        let mut at = self.seek_drag.unwrap_or(position).min(total);
+        // `at` frames delivered: the last one shown is frame `at - 1` of the timeline.
+        let secs = if total > 1 { duration * at.saturating_sub(1) as f64 / (total - 1) as f64 } else { 0.0 };
+        let r = ui
+            .add(egui::Slider::new(&mut at, 0..=total).text(format!("frame ({secs:.1} / {duration:.1} s)")).integer());
+        if r.dragged() || r.changed() {
+            self.seek_drag = Some(at);
+        }
+        if r.drag_stopped() || (r.changed() && !r.dragged()) {
+            seek = self.seek_drag.take();
+        }
+        if let Some(i) = seek {
+            let ctx = ui.ctx().clone();
+            self.seek(&ctx, i);
+        }
     }
 
     pub(super) fn render_controls(&mut self, ui: &mut egui::Ui) {

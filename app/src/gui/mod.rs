@@ -50,12 +50,14 @@ pub struct StartOptions {
     /// Apply the settings stored by the last run (plain `echo3d`; `echo3d gui` starts from
     /// its flags).
     pub use_stored: bool,
+    /// Record the first source's session to this new file from its first frame.
+    pub record: Option<PathBuf>,
 }
 
 impl StartOptions {
     /// The simulated rig with `view`.
     pub fn sim(view: &ViewArgs) -> Self {
-        StartOptions { source: SourceSpec::Sim, config: None, view: view.clone(), use_stored: false }
+        StartOptions { source: SourceSpec::Sim, config: None, view: view.clone(), use_stored: false, record: None }
     }
 }
 
@@ -95,6 +97,12 @@ pub struct EchoApp {
     serial_ports: Option<Vec<String>>,
     rate: VecDeque<(Instant, u64, u64)>,
     screenshot: Option<Screenshot>,
+    /// A recording being finished in the background, and what it reports.
+    finishing: Option<Receiver<engine::recorder::RecordingStatus>>,
+    /// The next replay opens at this frame (a seek on the timeline).
+    start_at: usize,
+    /// The timeline position while the user drags it.
+    seek_drag: Option<usize>,
 }
 
 /// `--screenshot OUT.png --after-frames N`: save the window after N inserted slices, exit.
@@ -160,6 +168,9 @@ impl EchoApp {
             serial_ports: None,
             rate: VecDeque::new(),
             screenshot: None,
+            finishing: None,
+            start_at: 0,
+            seek_drag: None,
         };
         app.open(ctx, start.source, start.config);
         app
@@ -179,6 +190,21 @@ impl EchoApp {
     /// The render settings the UI wants (after the engine's first image).
     pub fn applied_settings(&self) -> Option<&RenderSettings> {
         self.render.as_ref()
+    }
+
+    /// The folder file dialogs and recordings start in.
+    pub fn set_folder(&mut self, dir: PathBuf) {
+        self.prefs.folder = Some(dir);
+    }
+
+    /// The recording under way, if any.
+    pub fn recording(&self) -> Option<engine::recorder::RecordingStatus> {
+        self.engine.as_ref().and_then(|e| e.recording())
+    }
+
+    /// The replay's timeline (pause, speed, position), for a replayed sequence or session.
+    pub fn replay_control(&self) -> Option<&acquire::ReplayControl> {
+        self.guard.as_ref().and_then(|g| g.replay())
     }
 
     /// The last status line (`true` = an error).
@@ -232,9 +258,15 @@ impl EchoApp {
                 ..SourceOptions::default()
             }
         } else {
-            SourceOptions { config: config.clone(), ..SourceOptions::default() }
+            SourceOptions {
+                config: config.clone(),
+                start_at: std::mem::take(&mut self.start_at),
+                ..SourceOptions::default()
+            }
         };
         let view = self.start.view.clone();
+        // `--record` applies to the source the app starts on.
+        let record = self.start.record.take().map(|p| (p, formats::session::SessionCompression::default()));
         self.start.source = source.clone();
         self.start.config = config.clone();
         let (tx, rx) = bounded(1);
@@ -243,7 +275,8 @@ impl EchoApp {
             drop(old);
             let wake = repaint.clone();
             let started = (|| -> Started {
-                let opened = engine::sources::open(&source, &options)?;
+                let mut opened = engine::sources::open(&source, &options)?;
+                opened.record = record;
                 let render = view.settings_within_budget(&opened.grid, true)?;
                 Ok(opened.start(render, Box::new(move || wake.request_repaint()))?)
             })();
@@ -277,6 +310,9 @@ impl EchoApp {
         if let Some(rx) = &self.starting {
             match rx.try_recv() {
                 Ok(Ok((engine, guard))) => {
+                    if let Some(n) = guard.notice() {
+                        self.message = Some((n.to_string(), true));
+                    }
                     self.engine = Some(engine);
                     self.guard = Some(guard);
                     self.error = None;
@@ -303,6 +339,33 @@ impl EchoApp {
             }
         }
         self.pending = waiting;
+        if let Some(rx) = &self.finishing {
+            match rx.try_recv() {
+                Ok(r) => {
+                    self.message = Some(match &r.error {
+                        Some(e) => (format!("recording {} stopped with an error: {e}", r.path.display()), true),
+                        None => (
+                            format!(
+                                "recorded {} frames ({:.1} MB, {:.1} s) to {}{}",
+                                r.frames,
+                                r.bytes as f64 / 1e6,
+                                r.elapsed_secs,
+                                r.path.display(),
+                                if r.dropped > 0 {
+                                    format!("; {} records dropped (disk too slow)", r.dropped)
+                                } else {
+                                    String::new()
+                                }
+                            ),
+                            r.dropped > 0,
+                        ),
+                    });
+                    self.finishing = None;
+                }
+                Err(crossbeam_channel::TryRecvError::Disconnected) => self.finishing = None,
+                Err(crossbeam_channel::TryRecvError::Empty) => {}
+            }
+        }
         if let Some((path, rx)) = &self.snapshot {
             match rx.try_recv() {
                 Ok(snap) => {

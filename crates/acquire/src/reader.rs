@@ -181,6 +181,7 @@ pub fn spawn_reader(
                                     let sample = PoseSample {
                                         time_secs: 0.5 * (t_poll + t_reply),
                                         tracker_from_probe: calibration.tracker_from_probe(counts),
+                                        raw_counts: Some(counts),
                                     };
                                     if out.try_send(sample).is_ok() {
                                         counters.good.fetch_add(1, Ordering::Relaxed);

@@ -3,7 +3,7 @@
 //! probe pose of the shared trajectory; the pose it reports is the tracker's, found later
 //! by synchronisation — so the whole tracking path is exercised.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -127,19 +127,102 @@ impl FrameSource for SimScanner {
     }
 }
 
-/// Replays frames that carry their own poses, at recorded speed (`realtime`) or as fast
-/// as they are taken.
+/// What the user controls of a replay while it runs (the timeline): pause, speed, and
+/// where it is. Shared between the replay source and the UI; every field is atomic.
+#[derive(Debug)]
+pub struct ReplayControl {
+    paused: AtomicBool,
+    /// Speed factor x 1000 (0 = as fast as frames are taken).
+    speed_milli: AtomicU64,
+    /// Frames delivered so far.
+    position: AtomicUsize,
+    /// Frames in the replay.
+    total: usize,
+    /// Recorded time of the last frame, seconds from the first.
+    duration_secs: f64,
+}
+
+impl ReplayControl {
+    /// Pauses (true) or resumes the replay.
+    pub fn set_paused(&self, paused: bool) {
+        self.paused.store(paused, Ordering::Relaxed);
+    }
+
+    /// True while paused.
+    pub fn paused(&self) -> bool {
+        self.paused.load(Ordering::Relaxed)
+    }
+
+    /// Recorded speed times `factor` (0 or less: as fast as frames are taken).
+    pub fn set_speed(&self, factor: f64) {
+        let milli = if factor.is_finite() && factor > 0.0 { (factor * 1000.0).round().max(1.0) as u64 } else { 0 };
+        self.speed_milli.store(milli, Ordering::Relaxed);
+    }
+
+    /// The speed factor (0: as fast as possible).
+    pub fn speed(&self) -> f64 {
+        self.speed_milli.load(Ordering::Relaxed) as f64 / 1000.0
+    }
+
+    /// Frames delivered so far.
+    pub fn position(&self) -> usize {
+        self.position.load(Ordering::Relaxed)
+    }
+
+    /// Frames in the replay.
+    pub fn total(&self) -> usize {
+        self.total
+    }
+
+    /// Recorded duration, seconds.
+    pub fn duration_secs(&self) -> f64 {
+        self.duration_secs
+    }
+}
+
+/// Replays frames that carry their own poses, at recorded speed times a factor, or as
+/// fast as they are taken; pausable (see [`ReplayControl`]). Frames before `start_at`
+/// are delivered at once (a seek: the volume is built up to there, then the replay runs
+/// at its pace).
 pub struct ReplaySource {
     frames: std::vec::IntoIter<Frame>,
     clock: Clock,
-    realtime: bool,
-    start_offset: Option<f64>,
+    control: Arc<ReplayControl>,
+    start_at: usize,
+    /// (session clock, recorded time) the pace is measured from; reset after a pause, a
+    /// speed change or the seek.
+    anchor: Option<(f64, f64)>,
+    anchor_speed: f64,
 }
 
 impl ReplaySource {
-    /// Replays `frames` (their `time_secs` are the recorded times).
+    /// Replays `frames` (their `time_secs` are the recorded times) at recorded speed
+    /// (`realtime`) or as fast as they are taken.
     pub fn new(frames: Vec<Frame>, clock: Clock, realtime: bool) -> Self {
-        ReplaySource { frames: frames.into_iter(), clock, realtime, start_offset: None }
+        Self::starting_at(frames, clock, if realtime { 1.0 } else { 0.0 }, 0)
+    }
+
+    /// Replays `frames` at `speed` times recorded speed (0: as fast as taken), delivering
+    /// the first `start_at` at once.
+    pub fn starting_at(frames: Vec<Frame>, clock: Clock, speed: f64, start_at: usize) -> Self {
+        let duration_secs = match (frames.first(), frames.last()) {
+            (Some(a), Some(b)) => (b.time_secs - a.time_secs).max(0.0),
+            _ => 0.0,
+        };
+        let control = Arc::new(ReplayControl {
+            paused: AtomicBool::new(false),
+            speed_milli: AtomicU64::new(0),
+            position: AtomicUsize::new(0),
+            total: frames.len(),
+            duration_secs,
+        });
+        control.set_speed(speed);
+        ReplaySource { frames: frames.into_iter(), clock, control, start_at, anchor: None, anchor_speed: 0.0 }
+    }
+
+    /// The control the UI holds.
+    pub fn control(&self) -> Arc<ReplayControl> {
+        self.control.clone()
     }
 }
 
@@ -150,19 +233,33 @@ impl FrameSource for ReplaySource {
 
     fn next_frame(&mut self, stop: &AtomicBool) -> Option<Frame> {
         let mut f = self.frames.next()?;
-        let now = self.clock.now_secs();
-        let offset = *self.start_offset.get_or_insert(now - f.time_secs);
-        if self.realtime {
-            let due = f.time_secs + offset;
-            if due > now {
-                // Recorded times are checked where a replay is built; never panic here.
-                sleep_unless(stop, Duration::try_from_secs_f64(due - now).unwrap_or_default());
+        let position = self.control.position();
+        if position >= self.start_at {
+            // Paused: wait, and measure the pace anew afterwards.
+            while self.control.paused() && !stop.load(Ordering::Relaxed) {
+                self.anchor = None;
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            let speed = self.control.speed();
+            if speed != self.anchor_speed {
+                self.anchor = None;
+                self.anchor_speed = speed;
+            }
+            let now = self.clock.now_secs();
+            let (wall0, media0) = *self.anchor.get_or_insert((now, f.time_secs));
+            if speed > 0.0 {
+                let due = wall0 + (f.time_secs - media0) / speed;
+                if due > now {
+                    // Recorded times are checked where a replay is built; never panic here.
+                    sleep_unless(stop, Duration::try_from_secs_f64(due - now).unwrap_or_default());
+                }
             }
         }
         if stop.load(Ordering::Relaxed) {
             return None;
         }
         f.time_secs = self.clock.now_secs();
+        self.control.position.store(position + 1, Ordering::Relaxed);
         Some(f)
     }
 }

@@ -16,6 +16,8 @@ pub struct PoseSample {
     pub time_secs: f64,
     /// ProbeToTracker.
     pub tracker_from_probe: Mat4,
+    /// The arm's raw encoder counts this pose came from (`None` for other trackers).
+    pub raw_counts: Option<[u16; 3]>,
 }
 
 fn to_quat(m: &Mat4) -> (DQuat, DVec3) {
@@ -145,7 +147,7 @@ mod tests {
         let latency = 0.030;
         for i in 0..200 {
             let t = i as f64 * 0.01;
-            b.push(PoseSample { time_secs: t, tracker_from_probe: pose(t) });
+            b.push(PoseSample { time_secs: t, tracker_from_probe: pose(t), raw_counts: None });
         }
         let mut worst = (0f64, 0f64);
         for k in 10..150 {
@@ -165,15 +167,15 @@ mod tests {
     #[test]
     fn gaps_reject_and_out_of_order_samples_sort() {
         let mut b = PoseBuffer::new(10);
-        b.push(PoseSample { time_secs: 0.0, tracker_from_probe: pose(0.0) });
-        b.push(PoseSample { time_secs: 1.0, tracker_from_probe: pose(1.0) });
+        b.push(PoseSample { time_secs: 0.0, tracker_from_probe: pose(0.0), raw_counts: None });
+        b.push(PoseSample { time_secs: 1.0, tracker_from_probe: pose(1.0), raw_counts: None });
         assert!(b.at(0.5, 0.1).is_none(), "a 1 s gap is not interpolated across");
-        b.push(PoseSample { time_secs: 0.45, tracker_from_probe: pose(0.45) });
-        b.push(PoseSample { time_secs: 0.40, tracker_from_probe: pose(0.40) });
+        b.push(PoseSample { time_secs: 0.45, tracker_from_probe: pose(0.45), raw_counts: None });
+        b.push(PoseSample { time_secs: 0.40, tracker_from_probe: pose(0.40), raw_counts: None });
         assert!(b.at(0.42, 0.1).is_some(), "out-of-order samples are sorted in");
         assert!(b.at(0.7, 0.1).is_none());
         for i in 0..20 {
-            b.push(PoseSample { time_secs: 2.0 + i as f64, tracker_from_probe: pose(0.0) });
+            b.push(PoseSample { time_secs: 2.0 + i as f64, tracker_from_probe: pose(0.0), raw_counts: None });
         }
         assert_eq!(b.len(), 10);
     }

@@ -1,6 +1,7 @@
 //! The running pipeline: starts the named threads (`worker`, `frame-source`, `sync`) on
 //! bounded channels, hands commands to the worker and the latest output to the UI.
 
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -8,7 +9,9 @@ use std::time::Duration;
 
 use acquire::{Clock, Frame};
 use crossbeam_channel::{bounded, SendTimeoutError, Sender, TrySendError};
+use formats::session::SessionCompression;
 
+use crate::recorder::{Item, RecordError, Recording, RecordingStatus, SessionHeader, Tap};
 use crate::sync::{sync_loop, Queued};
 use crate::types::{
     Command, EngineConfig, EngineError, Metrics, Output, SendError, Sources, WorkerResult, COMMAND_QUEUE,
@@ -36,9 +39,24 @@ pub(crate) struct Shared {
     pub(crate) gated: AtomicU64,
     pub(crate) rejected: AtomicU64,
     pub(crate) pose_samples: AtomicU64,
+    /// The recording's tap while one runs (sync and the worker offer it records).
+    pub(crate) recorder: Mutex<Option<Tap>>,
 }
 
 impl Shared {
+    /// Offers the recording a record made by `make` (only called while one runs).
+    pub(crate) fn record(&self, make: impl FnOnce() -> Item) {
+        let tap = self.recorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        if let Some(t) = tap.as_ref() {
+            t.offer(make());
+        }
+    }
+
+    /// True while a recording runs.
+    pub(crate) fn recording(&self) -> bool {
+        self.recorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner).is_some()
+    }
+
     /// Copies the acquisition-side counters into `m` (`bad_pose`: frames the
     /// reconstruction refused, counted as rejected too).
     pub(crate) fn fill(&self, m: &mut Metrics, bad_pose: u64) {
@@ -59,6 +77,9 @@ pub struct Engine {
     threads: Vec<(&'static str, JoinHandle<()>)>,
     worker: Option<JoinHandle<WorkerResult>>,
     shared: Arc<Shared>,
+    config: EngineConfig,
+    clock: Clock,
+    recording: Mutex<Option<Recording>>,
 }
 
 fn spawn(name: &'static str, f: impl FnOnce() + Send + 'static) -> Result<(&'static str, JoinHandle<()>), EngineError> {
@@ -110,11 +131,27 @@ impl Engine {
         let recon = recon::Reconstructor::<u8>::new(config.grid, config.recon)?;
         let sh = shared.clone();
         let worker_cfg = config.clone();
+        let engine_cfg = config.clone();
         let worker = std::thread::Builder::new()
             .name("worker".into())
             .spawn(move || worker_loop(worker_cfg, recon, work_rx, cmd_rx, out, &s, &sh, clock, on_update, ready_tx))
             .map_err(|source| EngineError::Thread { name: "worker", source })?;
         let _ = ready_rx.recv_timeout(Duration::from_secs(60));
+        let mut engine = Engine {
+            stop: stop.clone(),
+            commands: cmd_tx,
+            output,
+            threads: Vec::new(),
+            worker: Some(worker),
+            shared: shared.clone(),
+            config: engine_cfg,
+            clock,
+            recording: Mutex::new(None),
+        };
+        // Recording starts before the first frame, so the session holds the whole volume.
+        if let Some((path, compression)) = &config.record {
+            engine.start_recording(path, *compression)?;
+        }
 
         let (s, sh) = (stop.clone(), shared.clone());
         let mut frames = sources.frames;
@@ -148,7 +185,73 @@ impl Engine {
         let (s, sh) = (stop.clone(), shared.clone());
         let poses = sources.poses;
         threads.push(spawn("sync", move || sync_loop(clock, config, raw_rx, poses, work_tx, &s, &sh))?);
-        Ok(Engine { stop, commands: cmd_tx, output, threads, worker: Some(worker), shared })
+        engine.threads = threads;
+        Ok(engine)
+    }
+
+    /// Starts recording the session to `path` (a new file): the header holds the settings
+    /// in effect now; from now on every frame, tracker sample, settings change and merge
+    /// boundary is appended by the `recorder` thread, which never blocks the pipeline.
+    pub fn start_recording(&self, path: &Path, compression: SessionCompression) -> Result<(), RecordError> {
+        let mut slot = self.recording.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        if let Some(r) = slot.as_ref() {
+            return Err(RecordError::Busy(r.status().path));
+        }
+        let o = self.output();
+        let c = &self.config;
+        let header = SessionHeader {
+            format_version: 0,
+            source: c.source.clone(),
+            created_unix_secs: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64()),
+            started_secs: self.clock.now_secs(),
+            inserted_before: o.metrics.inserted,
+            grid: o.grid.unwrap_or(c.grid),
+            recon: o.recon.unwrap_or(c.recon),
+            render: o.settings.unwrap_or_else(|| c.render.clone()),
+            probe_from_image: c.probe_from_image,
+            reference_from_tracker: c.reference_from_tracker,
+            latency_secs: c.latency_secs,
+            pose_tolerance_secs: c.pose_tolerance_secs,
+            gate_mm: c.gate_mm,
+            gate_deg: c.gate_deg,
+        };
+        let (recording, tap) = Recording::start(path, &header, compression, self.clock)?;
+        *self.shared.recorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = Some(tap);
+        *slot = Some(recording);
+        tracing::info!("recording to {}", path.display());
+        Ok(())
+    }
+
+    /// Stops the recording under way (its file is finished and synced) and returns its
+    /// final counters; `None` when none runs.
+    pub fn stop_recording(&self) -> Option<RecordingStatus> {
+        let recording = self.recording.lock().unwrap_or_else(std::sync::PoisonError::into_inner).take()?;
+        // Dropping the tap disconnects the queue: the recorder writes what waits and ends.
+        self.shared.recorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner).take();
+        Some(recording.finish())
+    }
+
+    /// [`stop_recording`](Self::stop_recording) without waiting: the file is finished on
+    /// a `recording-finish` thread, whose final counters arrive on the channel (the UI
+    /// thread never waits on the disk).
+    pub fn stop_recording_in_background(&self) -> Option<crossbeam_channel::Receiver<RecordingStatus>> {
+        let recording = self.recording.lock().unwrap_or_else(std::sync::PoisonError::into_inner).take()?;
+        self.shared.recorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner).take();
+        let (tx, rx) = bounded(1);
+        let spawned = std::thread::Builder::new().name("recording-finish".into()).spawn(move || {
+            let _ = tx.send(recording.finish());
+        });
+        if let Err(e) = spawned {
+            tracing::error!("starting thread recording-finish: {e}");
+        }
+        Some(rx)
+    }
+
+    /// The recording under way, if any: elapsed time, frames, bytes, drops, error.
+    pub fn recording(&self) -> Option<RecordingStatus> {
+        self.recording.lock().unwrap_or_else(std::sync::PoisonError::into_inner).as_ref().map(Recording::status)
     }
 
     /// Queues a command for the worker without waiting: when [`COMMAND_QUEUE`] commands
@@ -226,8 +329,20 @@ impl Engine {
     /// Stops every thread (the worker first finishes every accepted frame) and returns
     /// the final output and what the worker leaves.
     /// A thread that died (panicked) is an error naming it and its panic message.
-    pub fn stop(mut self) -> (Output, Result<WorkerResult, EngineError>) {
+    pub fn stop(self) -> (Output, Result<WorkerResult, EngineError>) {
+        let (o, r, _) = self.stop_all();
+        (o, r)
+    }
+
+    /// [`stop`](Self::stop), and the recording's final counters when one ran (it is
+    /// finished after the threads, so it holds every frame they handled).
+    pub fn stop_all(mut self) -> (Output, Result<WorkerResult, EngineError>, Option<RecordingStatus>) {
         self.stop.store(true, Ordering::Relaxed);
+        self.finish_threads()
+    }
+
+    /// Joins every thread, then finishes the recording (it has every record by then).
+    fn finish_threads(&mut self) -> (Output, Result<WorkerResult, EngineError>, Option<RecordingStatus>) {
         let mut died = None;
         for (name, t) in self.threads.drain(..) {
             if let Err(p) = t.join() {
@@ -241,11 +356,15 @@ impl Engine {
             Some(Err(p)) => Err(EngineError::Died { name: "worker", message: panic_message(p.as_ref()) }),
             None => Err(EngineError::Died { name: "worker", message: "already stopped".into() }),
         };
+        let recording = self.stop_recording();
+        if let Some(r) = &recording {
+            tracing::info!("recorded {} frames ({} bytes) to {}", r.frames, r.bytes, r.path.display());
+        }
         let result = match died {
             Some(e) => Err(e),
             None => worker,
         };
-        (self.output(), result)
+        (self.output(), result, recording)
     }
 }
 
@@ -258,5 +377,6 @@ impl Drop for Engine {
         if let Some(w) = self.worker.take() {
             let _ = w.join();
         }
+        let _ = self.stop_recording();
     }
 }

@@ -7,6 +7,7 @@
 //! ```text
 //! frame-source --Frame (bounded 64, try_send)-------+
 //! arm-reader  --PoseSample (bounded 8192, try_send)-+--> sync --Frame + pose (bounded 256)--> worker
+//!        (sync and worker, while recording: records --bounded 512, try_send--> recorder --> .mcap)
 //!                                                      (pose at t - latency, gate)          |
 //!   UI <-- Output {RGBA image, Metrics, Arc<Frame>} (mutex, replaced per update) <-- on_update()
 //!   UI --Command (bounded 64, try_send: refused when full, never blocks)--> worker
@@ -21,11 +22,15 @@
 //!
 //! Modules: [`types`] (settings, commands, output, errors), `engine` (the threads),
 //! `sync`, `worker`, [`overlay`] (histogram and undersampling), [`incremental`] (the core),
-//! [`sources`] (opening sim, serial, V4L2 and replay sources).
+//! [`sources`] (opening sim, serial, V4L2 and replay sources), [`recorder`] (the
+//! `recorder` thread appending the session to an MCAP file) and [`session`] (reading a
+//! session back: replay plans, PLUS export and import).
 
 mod engine;
 pub mod incremental;
 pub mod overlay;
+pub mod recorder;
+pub mod session;
 pub mod sources;
 mod sync;
 pub mod types;

@@ -8,8 +8,10 @@ use std::time::Duration;
 
 use acquire::{Clock, Frame, MotionGate, PoseBuffer, PoseSample};
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender};
+use formats::session::{FrameMeta, FrameOutcome, RecordedTransform, TrackerRecord};
 
 use crate::engine::Shared;
+use crate::recorder::Item;
 use crate::types::EngineConfig;
 
 /// A frame with its pose (`reference_from_image` is set), waiting for the worker.
@@ -37,7 +39,17 @@ pub(crate) fn sync_loop(
     let mut source_done = false;
     loop {
         if let Some(p) = &poses {
+            let recording = sh.recording();
             for s in p.try_iter() {
+                if recording {
+                    sh.record(|| {
+                        Item::Tracker(TrackerRecord {
+                            time_secs: s.time_secs,
+                            tracker_from_probe: s.tracker_from_probe,
+                            raw_counts: s.raw_counts,
+                        })
+                    });
+                }
                 buffer.push(s);
                 sh.pose_samples.fetch_add(1, Ordering::Relaxed);
             }
@@ -50,6 +62,7 @@ pub(crate) fn sync_loop(
         // Resolve frames whose pose time the tracker has passed (or that carry a pose).
         while let Some((f, _)) = waiting.front() {
             let t = f.time_secs - cfg.latency_secs;
+            let mut tracker_pose = None;
             let pose = match (f.reference_from_image, &poses) {
                 (Some(m), _) => Some(m),
                 (None, None) => None,
@@ -60,23 +73,50 @@ pub(crate) fn sync_loop(
                         break; // wait for the tracker to catch up
                     }
                     buffer.at(t, cfg.pose_tolerance_secs).map(|tracker_from_probe| {
+                        tracker_pose = Some(tracker_from_probe);
                         cfg.reference_from_tracker.mul_mat(&tracker_from_probe).mul_mat(&cfg.probe_from_image)
                     })
                 }
             };
             let Some((mut f, arrived_secs)) = waiting.pop_front() else { break };
-            match pose {
-                None => {
-                    sh.rejected.fetch_add(1, Ordering::Relaxed);
+            let outcome = match pose {
+                None => FrameOutcome::Rejected,
+                Some(m) if gate.accept(&m) => FrameOutcome::Accepted,
+                Some(_) => FrameOutcome::Gated,
+            };
+            sh.record(|| {
+                let meta = FrameMeta {
+                    number: f.number,
+                    acquired_secs: f.time_secs,
+                    received_secs: arrived_secs,
+                    width: f.width,
+                    height: f.height,
+                    outcome,
+                    reference_from_image: pose,
+                    transforms: tracker_pose
+                        .map(|m| RecordedTransform {
+                            name: "ProbeToTracker".into(),
+                            matrix: m.to_row_major(),
+                            status: Some("OK".into()),
+                        })
+                        .into_iter()
+                        .collect(),
+                    image_ok: true,
+                    fields: Vec::new(),
+                };
+                Item::Frame(Box::new(meta), f.pixels.clone())
+            });
+            match (outcome, pose) {
+                (FrameOutcome::Accepted, Some(m)) => {
+                    sh.accepted.fetch_add(1, Ordering::Relaxed);
+                    f.reference_from_image = Some(m);
+                    backlog.push_back(Queued { frame: f, arrived_secs });
                 }
-                Some(m) => {
-                    if gate.accept(&m) {
-                        sh.accepted.fetch_add(1, Ordering::Relaxed);
-                        f.reference_from_image = Some(m);
-                        backlog.push_back(Queued { frame: f, arrived_secs });
-                    } else {
-                        sh.gated.fetch_add(1, Ordering::Relaxed);
-                    }
+                (FrameOutcome::Gated, _) => {
+                    sh.gated.fetch_add(1, Ordering::Relaxed);
+                }
+                _ => {
+                    sh.rejected.fetch_add(1, Ordering::Relaxed);
                 }
             }
         }

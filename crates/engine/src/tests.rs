@@ -50,6 +50,8 @@ fn config(cal: &ArmCalibration, scanner: &ScannerModel, delay: Duration) -> Engi
         gate_mm: 1.0,
         gate_deg: 1.0,
         worker_delay: delay,
+        source: Default::default(),
+        record: None,
     }
 }
 

@@ -2,14 +2,18 @@
 //! publishes (image, metrics, the last frame, histogram, overlay), and its errors.
 
 use std::collections::VecDeque;
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
 use acquire::{Frame, FrameSource, PoseSample};
 use crossbeam_channel::{Receiver, Sender};
+use formats::session::SessionCompression;
 use geom::Mat4;
 use recon::{Grid, ReconParams, Reconstructor};
 use render::{RenderSettings, StageTimings};
+
+use crate::recorder::{RecordError, SourceInfo};
 
 /// Commands the worker can have waiting; [`Engine::send`](crate::Engine::send) refuses
 /// more instead of blocking the caller (the UI thread).
@@ -29,6 +33,9 @@ pub enum EngineError {
         /// Its panic message.
         message: String,
     },
+    /// The recording asked for could not start.
+    #[error("recording: {0}")]
+    Record(#[from] RecordError),
     /// A thread could not be started.
     #[error("starting thread {name}: {source}")]
     Thread {
@@ -85,6 +92,10 @@ pub struct EngineConfig {
     pub gate_deg: f64,
     /// Test hook: extra time the worker spends per update (a deliberately slow worker).
     pub worker_delay: Duration,
+    /// Where the frames come from (for a session's header).
+    pub source: SourceInfo,
+    /// Record the session to this file from the first frame on, with this compression.
+    pub record: Option<(PathBuf, SessionCompression)>,
 }
 
 /// Commands to the worker.

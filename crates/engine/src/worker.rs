@@ -8,11 +8,13 @@ use std::time::{Duration, Instant};
 
 use acquire::{Clock, Frame};
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender};
+use formats::session::{SettingsRecord, UpdateBoundary};
 use recon::{Method, Reconstructor};
 
 use crate::engine::{lock, Shared};
 use crate::incremental::Incremental;
 use crate::overlay::{histogram, undersampling, WEAK_WEIGHT};
+use crate::recorder::{Item, SettingsChange};
 use crate::sync::Queued;
 use crate::types::{
     Command, CommandError, EngineConfig, Metrics, Output, Overlay, UpdateRecord, VolumeSnapshot, WorkerResult,
@@ -48,9 +50,26 @@ struct Worker {
     overlay: Option<Arc<Overlay>>,
     paused: bool,
     error: Option<CommandError>,
+    /// Frames handed to the reconstruction so far (inserted or refused): where a
+    /// recorded settings change took effect.
+    processed: u64,
 }
 
 impl Worker {
+    /// Offers a recording (when one runs) the change just applied.
+    fn record_change(&self, sh: &Shared, clock: &Clock, change: impl FnOnce() -> SettingsChange) {
+        if sh.recording() {
+            let (after_frames, time_secs) = (self.processed, clock.now_secs());
+            sh.record(|| {
+                Item::Settings(SettingsRecord {
+                    after_frames,
+                    time_secs,
+                    change: serde_json::to_value(change()).unwrap_or(serde_json::Value::Null),
+                })
+            });
+        }
+    }
+
     fn weak_weight(&self) -> Option<f32> {
         matches!(self.core.recon().params().method, Method::Octahedral(_)).then_some(WEAK_WEIGHT)
     }
@@ -168,28 +187,45 @@ impl Worker {
     }
 
     /// Applies the waiting commands; says what must be rendered again.
-    fn commands(&mut self, commands: &Receiver<Command>, settings: &mut render::RenderSettings) -> Redo {
+    fn commands(
+        &mut self,
+        commands: &Receiver<Command>,
+        settings: &mut render::RenderSettings,
+        sh: &Shared,
+        clock: &Clock,
+    ) -> Redo {
         let mut redo = Redo::Nothing;
         let mut rebuild = false;
         for c in commands.try_iter() {
             match c {
                 Command::Render(s) => {
+                    self.record_change(sh, clock, || SettingsChange::Render(s.clone()));
                     *settings = *s;
                     redo = Redo::Settings;
                 }
                 Command::Recon(p) => {
                     let made = Reconstructor::new(*self.core.recon().grid(), *p).map_err(CommandError::Recon);
-                    rebuild |= self.new_volume(made);
+                    let made = self.new_volume(made);
+                    if made {
+                        self.record_change(sh, clock, || SettingsChange::Recon(p));
+                    }
+                    rebuild |= made;
                 }
                 Command::Regrid(g) => {
                     let made = Reconstructor::new(*g, *self.core.recon().params()).map_err(CommandError::Grid);
-                    rebuild |= self.new_volume(made);
+                    let made = self.new_volume(made);
+                    if made {
+                        self.record_change(sh, clock, || SettingsChange::Regrid(g));
+                    }
+                    rebuild |= made;
                 }
                 Command::Pause(p) => {
+                    self.record_change(sh, clock, || SettingsChange::Pause(p));
                     self.paused = p;
                     self.publish(false);
                 }
                 Command::Reset => {
+                    self.record_change(sh, clock, || SettingsChange::Reset);
                     self.core.reset_unrendered();
                     self.frame = None;
                     rebuild = true;
@@ -261,6 +297,7 @@ pub(crate) fn worker_loop(
         overlay: None,
         paused: false,
         error: None,
+        processed: 0,
     };
     let mut bad_pose = 0u64;
     let mut source_ended = false;
@@ -273,7 +310,7 @@ pub(crate) fn worker_loop(
     // command waits (a cancel can outrun its command).
     let mut redo_cancelled = None;
     loop {
-        let redo = match (w.commands(&commands, &mut settings), redo_cancelled.take()) {
+        let redo = match (w.commands(&commands, &mut settings, sh, &clock), redo_cancelled.take()) {
             (Redo::Nothing, Some(r)) => r,
             (r, _) => r,
         };
@@ -366,6 +403,7 @@ pub(crate) fn worker_loop(
         bad_pose += (batch.len() - views.len()) as u64;
         let outcome = w.core.insert_all(&views);
         drop(views);
+        w.processed += batch.len() as u64;
         for (number, e) in &outcome.rejected {
             tracing::warn!("frame {number}: {e}");
         }
@@ -398,6 +436,9 @@ pub(crate) fn worker_loop(
                 latency_ms: latency,
             });
         }
+        sh.record(|| {
+            Item::Update(UpdateBoundary { time_secs: now, frames: batch.iter().map(|q| q.frame.number).collect() })
+        });
         if let Some(q) = batch.into_iter().rev().find(|q| !refused(q)) {
             w.frame = Some(Arc::new(q.frame));
         }

@@ -1,7 +1,8 @@
 //! File formats of the freehand-ultrasound ecosystem, read from bytes into typed values
 //! and written back: MetaImage (`.mha`, `.mhd` + raw), NRRD (raw, gzip), PLUS tracked-frame
 //! sequences (`.igs.mha`, `.igs.nrrd`), PLUS configuration XML, and PLUS's transform
-//! repository (ImageToReference from per-frame and configured transforms).
+//! repository (ImageToReference from per-frame and configured transforms), and echo3d's
+//! own session files (`.mcap`, [`session`]).
 //!
 //! Every parser takes bytes plus a source name and returns a [`FormatError`] naming the
 //! file and the field or line at fault; no parser panics on malformed input.
@@ -12,6 +13,7 @@ mod image;
 mod metaimage;
 mod nrrd;
 mod sequence;
+pub mod session;
 mod transforms;
 
 #[cfg(test)]

@@ -19,7 +19,7 @@ pub const MAX_SPACING_MM: f64 = 1e6;
 pub struct GridError(pub String);
 
 /// A regular grid of voxels in the reference frame.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Grid {
     /// Centre of voxel (0, 0, 0), mm.
     pub origin_mm: Vec3,

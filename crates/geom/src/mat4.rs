@@ -7,7 +7,7 @@
 use std::ops::{Add, Mul, Neg, Sub};
 
 /// A 3-vector in millimetres (or voxel units where a name says so).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Vec3 {
     /// x component.
     pub x: f64,
@@ -125,7 +125,7 @@ pub enum PoseError {
 }
 
 /// A 4x4 homogeneous matrix, row-major: `m[row][col]`.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Mat4 {
     /// Elements, `m[row][col]`.
     pub m: [[f64; 4]; 4],

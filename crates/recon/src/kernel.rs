@@ -38,7 +38,7 @@ impl Default for UpdatePolicy {
 
 /// The octahedral kernel: `w = 1 - |u|/a - |v|/b - |e|/c` for offsets (u, v, e) along the
 /// slice's lateral, axial and elevation axes, with half-widths a, b, c.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct OctahedralKernel {
     /// Full widths (lateral, axial, elevation), mm. The paper: about 3 x 3 x 6.
     pub size_mm: [f64; 3],

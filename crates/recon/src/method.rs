@@ -11,7 +11,8 @@ use crate::kernel::{OctahedralKernel, UpdatePolicy};
 use crate::plus::{ImageMask, Interpolation, PlusPaste};
 
 /// A reconstruction method.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Method {
     /// PLUS's nearest-neighbour / trilinear paste, bit-exact with PLUS.
     Plus(PlusPaste),
@@ -117,7 +118,7 @@ impl FromStr for MethodKind {
 }
 
 /// All reconstruction settings.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ReconParams {
     /// Method.
     pub method: Method,

@@ -15,7 +15,7 @@ use crate::sample::{plus_ceil, plus_floor, plus_round};
 use crate::{DirtyRegion, Frame, ReconBuffer, ReconError, Sample};
 
 /// How a pixel is spread over voxels.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Interpolation {
     /// The nearest voxel gets the whole pixel.
     NearestNeighbor,
@@ -24,7 +24,7 @@ pub enum Interpolation {
 }
 
 /// PLUS's arithmetic.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Optimization {
     /// f64, every pixel checked.
     None,
@@ -35,7 +35,7 @@ pub enum Optimization {
 }
 
 /// How a new pixel combines with the voxel's value.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Compounding {
     /// The newest pixel wins.
     Latest,
@@ -46,7 +46,7 @@ pub enum Compounding {
 }
 
 /// The fan-shaped mask of a curvilinear probe, in pixels of the MF-oriented frame.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FanMask {
     /// Angles from +y towards +x, degrees.
     pub angles_deg: [f64; 2],
@@ -117,7 +117,7 @@ impl FanMask {
 
 /// Which pixels of a frame carry image: PLUS's clip rectangle and fan mask. Used by every
 /// reconstruction method, not only PLUS's.
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct ImageMask {
     /// `ClipRectangleOrigin` (pixels).
     pub clip_origin: [i64; 2],
@@ -153,7 +153,7 @@ impl ImageMask {
 }
 
 /// Everything PLUS's paste needs besides the frame.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PlusPaste {
     /// Interpolation.
     pub interpolation: Interpolation,

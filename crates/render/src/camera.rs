@@ -4,7 +4,7 @@
 use geom::{Aabb, Vec3};
 
 /// Projection.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Projection {
     /// Perspective with a vertical view angle.
     Perspective {
@@ -19,7 +19,7 @@ pub enum Projection {
 }
 
 /// A camera and its image size.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Camera {
     /// Eye position, mm.
     pub eye: Vec3,

@@ -94,7 +94,7 @@ impl Progress {
 }
 
 /// Everything that defines an image (changing any of it means a full render).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RenderSettings {
     /// The camera and image size.
     pub camera: Camera,

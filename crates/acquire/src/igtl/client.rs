@@ -319,7 +319,7 @@ impl Link<'_> {
                 {
                     counters.transforms.fetch_add(1, Ordering::Relaxed);
                     if let Some(p) = poses {
-                        let _ = p.try_send(PoseSample { time_secs: t, tracker_from_probe: m });
+                        let _ = p.try_send(PoseSample { time_secs: t, tracker_from_probe: m, raw_counts: None });
                     }
                 }
                 Body::Status { code, name, message, .. } => {

@@ -14,7 +14,7 @@ use std::str::FromStr;
 use std::sync::Arc;
 use std::time::Duration;
 
-use acquire::{default_sweep, ArmCalibration, Clock, Frame, ReplaySource, ScannerModel, SimScanner};
+use acquire::{default_sweep, ArmCalibration, Clock, Frame, ReplayControl, ReplaySource, ScannerModel, SimScanner};
 use formats::PlusConfig;
 use geom::{Aabb, Grid, Mat4, Vec3};
 use recon::{Method, MethodKind, ReconParams};
@@ -23,6 +23,7 @@ use render::RenderSettings;
 use sim::{read_arm_at, Helpers};
 pub use sim::{start_sim, ArmSim, SimConfig, SimRig};
 
+use crate::recorder::{SimSweep, SourceInfo};
 use crate::{Engine, EngineConfig, EngineError, Sources};
 
 /// Tracker samples the reader can have waiting for sync.
@@ -58,9 +59,17 @@ pub enum SourceError {
     #[cfg(feature = "v4l2")]
     #[error(transparent)]
     V4l2(#[from] acquire::v4l2::V4l2Error),
+    /// A session file could not be used.
+    #[error(transparent)]
+    Session(Box<crate::session::SessionError>),
     /// The source cannot be used as asked.
     #[error("{0}")]
     Unsupported(String),
+}
+
+/// True for a session file (`.mcap`), false for a PLUS sequence.
+pub fn is_session(path: &std::path::Path) -> bool {
+    path.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
 }
 
 fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> SourceError {
@@ -75,7 +84,7 @@ pub enum SourceSpec {
     Sim,
     /// A tracking arm (real or `echo3d arm-sim --link PATH`) at PATH, with the simulated scanner.
     Serial(PathBuf),
-    /// A PLUS sequence, replayed with its config.
+    /// A PLUS sequence replayed with its config, or a recorded session (`.mcap`).
     Replay(PathBuf),
     /// A V4L2 capture device (feature `v4l2`) with the tracking arm at the serial path.
     V4l2 {
@@ -165,11 +174,14 @@ pub struct SourceOptions {
     pub method: Option<MethodKind>,
     /// Replay as fast as frames are taken instead of at recorded speed.
     pub max_speed: bool,
+    /// Replay: deliver the first this many frames at once, then go on at the replay's pace
+    /// (a seek on the timeline).
+    pub start_at: usize,
 }
 
 impl Default for SourceOptions {
     fn default() -> Self {
-        SourceOptions { config: None, spacing_mm: 1.0, method: None, max_speed: false }
+        SourceOptions { config: None, spacing_mm: 1.0, method: None, max_speed: false, start_at: 0 }
     }
 }
 
@@ -193,6 +205,8 @@ pub struct SourceGuard {
     _serial: Option<Helpers>,
     reader: Option<Arc<acquire::ReaderCounters>>,
     igtl: Option<Arc<acquire::igtl::IgtlCounters>>,
+    replay: Option<Arc<ReplayControl>>,
+    notice: Option<String>,
 }
 
 impl SourceGuard {
@@ -204,6 +218,17 @@ impl SourceGuard {
     /// The OpenIGTLink client's counters, for an OpenIGTLink source.
     pub fn igtl(&self) -> Option<&acquire::igtl::IgtlCounters> {
         self.igtl.as_deref()
+    }
+
+    /// A replay's timeline (pause, speed, position), for a replayed sequence or session.
+    pub fn replay(&self) -> Option<&ReplayControl> {
+        self.replay.as_deref()
+    }
+
+    /// What the user should be told about the source once (a session recovered from a
+    /// truncated file, and what it lost).
+    pub fn notice(&self) -> Option<&str> {
+        self.notice.as_deref()
     }
 }
 
@@ -223,6 +248,10 @@ pub struct OpenedSource {
     pub clock: Clock,
     /// Keeps the source's helper threads running.
     pub guard: SourceGuard,
+    /// What a session header says of the source.
+    pub source: SourceInfo,
+    /// Record the session to this new file from the first frame (set before `start`).
+    pub record: Option<(PathBuf, formats::session::SessionCompression)>,
 }
 
 impl OpenedSource {
@@ -241,6 +270,8 @@ impl OpenedSource {
             gate_mm,
             gate_deg,
             worker_delay: Duration::ZERO,
+            source: self.source.clone(),
+            record: self.record.clone(),
         }
     }
 
@@ -282,14 +313,25 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
             gate: Some(LIVE_GATE),
             clock,
             guard,
+            source: SourceInfo {
+                name: spec.to_string(),
+                arm_calibration: Some(cal.clone()),
+                plus_config_xml: None,
+                sim_sweep: None,
+            },
+            record: None,
         })
     };
     match spec {
         SourceSpec::Sim => {
             let g = grid()?;
-            let (sources, rig) = start_sim(&cal, &SimConfig::default(), clock)?;
+            let config = SimConfig::default();
+            let (sources, rig) = start_sim(&cal, &config, clock)?;
             let reader = Some(rig.reader.clone());
-            live(sources, SourceGuard { _rig: Some(rig), reader, ..Default::default() }, g)
+            let sweep = SimSweep { period_secs: config.sweep_period_secs, start_secs: rig.sweep_start_secs };
+            let mut o = live(sources, SourceGuard { _rig: Some(rig), reader, ..Default::default() }, g)?;
+            o.source.sim_sweep = Some(sweep);
+            Ok(o)
         }
         SourceSpec::Serial(path) => {
             let g = grid()?;
@@ -332,6 +374,37 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
                 gate: Some(LIVE_GATE),
                 clock,
                 guard: SourceGuard { igtl: Some(o.counters), ..Default::default() },
+                source: SourceInfo { name: format!("igtl:{}", spec.address), ..Default::default() },
+                record: None,
+            })
+        }
+        SourceSpec::Replay(file) if is_session(file) => {
+            let s = crate::session::open_session(file).map_err(|e| SourceError::Session(Box::new(e)))?;
+            let notice = s.session.recovery.is_partial().then(|| {
+                format!(
+                    "{}: recovered {}",
+                    file.display(),
+                    s.session.recovery.describe(s.session.frames.len(), s.session.duration_secs())
+                )
+            });
+            if let Some(n) = &notice {
+                tracing::warn!("{n}");
+            }
+            let source = replay_source(s.replay_frames(), clock, options);
+            let replay = Some(source.control());
+            Ok(OpenedSource {
+                sources: Sources { frames: Box::new(source), poses: None },
+                grid: s.header.grid,
+                recon: match options.method {
+                    Some(k) => live_recon_params(Some(k), threads),
+                    None => s.recon_params(threads),
+                },
+                probe_from_image: Mat4::IDENTITY,
+                gate: None,
+                clock,
+                guard: SourceGuard { replay, notice, ..Default::default() },
+                source: SourceInfo { name: spec.to_string(), ..s.header.source.clone() },
+                record: None,
             })
         }
         SourceSpec::Replay(file) => {
@@ -347,20 +420,33 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
                 )));
             }
             let (frames, grid) = replay_frames(&config, &seq)?;
+            let source = replay_source(frames, clock, options);
+            let replay = Some(source.control());
             Ok(OpenedSource {
-                sources: Sources {
-                    frames: Box::new(ReplaySource::new(frames, clock, !options.max_speed)),
-                    poses: None,
-                },
+                sources: Sources { frames: Box::new(source), poses: None },
                 grid,
                 recon: plus::recon_params(&config, options.method, threads),
                 probe_from_image: Mat4::IDENTITY,
                 gate: None,
                 clock,
-                guard: SourceGuard::default(),
+                guard: SourceGuard { replay, ..Default::default() },
+                source: SourceInfo {
+                    name: spec.to_string(),
+                    arm_calibration: None,
+                    plus_config_xml: std::fs::read_to_string(cfg_path).ok(),
+                    sim_sweep: None,
+                },
+                record: None,
             })
         }
     }
+}
+
+/// A replay source at the options' pace (recorded speed, or as fast as taken), starting
+/// at their seek position.
+fn replay_source(frames: Vec<Frame>, clock: Clock, options: &SourceOptions) -> ReplaySource {
+    let speed = if options.max_speed { 0.0 } else { 1.0 };
+    ReplaySource::starting_at(frames, clock, speed, options.start_at)
 }
 
 /// Largest gap between two consecutive recorded frames a replay waits out, seconds; a

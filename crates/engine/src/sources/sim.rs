@@ -80,6 +80,8 @@ pub struct SimRig {
     pub arm: Arc<acquire::arm::ArmStats>,
     /// The scene's ground truth.
     pub scene: acquire::phantom::Scene,
+    /// Session-clock time the sweep started (the trajectory is `default_sweep(period)(t - this)`).
+    pub sweep_start_secs: f64,
 }
 
 /// Settings of the simulated rig.
@@ -149,7 +151,7 @@ pub fn start_sim(cal: &ArmCalibration, config: &SimConfig, clock: Clock) -> Resu
     let scanner = SimScanner::new(scene.clone(), cal.clone(), trajectory, clock, config.scanner);
     Ok((
         Sources { frames: Box::new(scanner), poses: Some(rx) },
-        SimRig { _helpers: helpers, reader: counters, arm: arm_stats, scene },
+        SimRig { _helpers: helpers, reader: counters, arm: arm_stats, scene, sweep_start_secs: t0 },
     ))
 }
 
