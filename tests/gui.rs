@@ -389,7 +389,18 @@ fn record_button_writes_a_session_that_replays_with_a_timeline() {
     let s = formats::session::read_session(&file).expect("session");
     assert!(s.recovery.complete && s.frames.len() >= 20, "{:?}, {} frames", s.recovery, s.frames.len());
 
+    // A copy cut short (a crash) opens with a notice of what was recovered.
+    let cut = dir.join("cut.mcap");
+    let bytes = std::fs::read(&file).expect("read");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).expect("write");
     let ctx = h.ctx.clone();
+    h.state_mut().open_source(&ctx, SourceSpec::Replay(cut), None);
+    assert!(
+        wait_until(&mut h, 60.0, |a| a.message().is_some_and(|m| m.1 && m.0.contains("recovered"))),
+        "a recovered session is announced: {:?}",
+        h.state().message()
+    );
+
     h.state_mut().open_source(&ctx, SourceSpec::Replay(file.clone()), None);
     assert!(wait_until(&mut h, 60.0, |a| a.replay_control().is_some_and(|c| c.position() >= 3)), "the session replays");
     h.get_by_label("Pause replay").click();

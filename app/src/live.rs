@@ -56,14 +56,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
             "dropped": r.dropped, "bytes": r.bytes, "error": r.error, "elapsed_s": r.elapsed_secs})
     });
     if let (Some(v), Ok(w)) = (o.out_volume, result.as_ref()) {
-        let g = w.recon.grid();
-        let image = formats::RawImage::from_u8_volume(
-            g.dims,
-            g.spacing_mm.to_array(),
-            g.origin_mm.to_array(),
-            w.recon.buffer().values.clone(),
-        );
-        formats::write_image(v, &image)?;
+        crate::render_cmd::write_volume(v, &w.recon)?;
     }
     let m = out.metrics;
     let records = result.as_ref().map(|r| r.records.clone()).unwrap_or_default();

@@ -162,6 +162,16 @@ impl ViewArgs {
     }
 }
 
+/// Writes a reconstruction's voxels (as rendered: no hole filling) with its grid as
+/// `.mha` / `.nrrd`.
+pub fn write_volume(path: &Path, recon: &Reconstructor<u8>) -> anyhow::Result<()> {
+    let g = recon.grid();
+    let image =
+        RawImage::from_u8_volume(g.dims, g.spacing_mm.to_array(), g.origin_mm.to_array(), recon.buffer().values.clone());
+    formats::write_image(path, &image)?;
+    Ok(())
+}
+
 /// Writes an image (row 0 at the top, black background) as PNG.
 pub fn write_png(path: &Path, width: usize, height: usize, pixels: &[Rgba]) -> anyhow::Result<()> {
     check_png_output(path)?;
@@ -369,14 +379,7 @@ pub fn replay(o: &ReplayOptions<'_>) -> anyhow::Result<()> {
     }
     if let Some(v) = o.out_volume {
         // The rendered (live) buffer, before any hole filling, so `render` reproduces it.
-        let g = core.recon().grid();
-        let image = RawImage::from_u8_volume(
-            g.dims,
-            g.spacing_mm.to_array(),
-            g.origin_mm.to_array(),
-            core.recon().buffer().values.clone(),
-        );
-        formats::write_image(v, &image)?;
+        write_volume(v, core.recon())?;
     }
     latencies.sort_by(f64::total_cmp);
     let summary = serde_json::json!({

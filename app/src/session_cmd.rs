@@ -10,10 +10,9 @@ use engine::session::{open_session, LoadedSession, Step};
 use engine::sources::is_session;
 use engine::Incremental;
 use formats::session::{FrameOutcome, SessionCompression};
-use formats::RawImage;
 use recon::Reconstructor;
 
-use crate::render_cmd::{percentile, write_png, ViewArgs};
+use crate::render_cmd::{percentile, write_png, write_volume, ViewArgs};
 
 /// Gaps in a session: time jumps over twice the median frame interval, and frame numbers
 /// that skip (frames the source numbered but the recording lacks).
@@ -336,14 +335,7 @@ pub fn replay(o: &SessionReplay<'_>) -> anyhow::Result<()> {
         }
     }
     if let Some(v) = o.out_volume {
-        let g = core.recon().grid();
-        let image = RawImage::from_u8_volume(
-            g.dims,
-            g.spacing_mm.to_array(),
-            g.origin_mm.to_array(),
-            core.recon().buffer().values.clone(),
-        );
-        formats::write_image(v, &image)?;
+        write_volume(v, core.recon())?;
     }
     latencies.sort_by(f64::total_cmp);
     let inserted = frames_replayed - rejected;

@@ -186,6 +186,21 @@ fn to_frame(f: &SessionFrame) -> Frame {
     }
 }
 
+/// The default render settings for `grid`: the camera framing it at `width` x `height`,
+/// every other setting its default (what a session gets that recorded none).
+pub fn default_render(grid: &Grid, width: usize, height: usize) -> RenderSettings {
+    RenderSettings {
+        camera: Camera::framing(&grid.bounds(), width, height),
+        tf: Default::default(),
+        shading: Default::default(),
+        mode: Default::default(),
+        step_voxels: RenderSettings::DEFAULT_STEP_VOXELS,
+        clipping: Default::default(),
+        cache: Default::default(),
+        sampling: Default::default(),
+    }
+}
+
 /// Formats a matrix as PLUS writes one (16 numbers, row-major; shortest exact form).
 fn matrix_text(m: &Mat4) -> String {
     m.to_row_major().iter().map(|v| v.to_string()).collect::<Vec<_>>().join(" ")
@@ -345,16 +360,7 @@ pub fn import_sequence(
         inserted_before: 0,
         grid,
         recon: plus::recon_params(&config, None, threads),
-        render: RenderSettings {
-            camera: Camera::framing(&grid.bounds(), 256, 256),
-            tf: Default::default(),
-            shading: Default::default(),
-            mode: Default::default(),
-            step_voxels: RenderSettings::DEFAULT_STEP_VOXELS,
-            clipping: Default::default(),
-            cache: Default::default(),
-            sampling: Default::default(),
-        },
+        render: default_render(&grid, 256, 256),
         probe_from_image: Mat4::IDENTITY,
         reference_from_tracker: Mat4::IDENTITY,
         latency_secs: 0.0,

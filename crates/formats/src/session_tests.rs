@@ -183,3 +183,42 @@ proptest! {
         }
     }
 }
+
+/// Found by fuzzing: a record whose string claims 4 GiB made the MCAP crate's record
+/// parser reserve that much before reading it. We parse the records we read ourselves.
+#[test]
+fn a_string_length_beyond_its_record_allocates_nothing() {
+    let mut b = MAGIC.to_vec();
+    for opcode in [0x01u8, 0x04] {
+        b.push(opcode);
+        b.extend_from_slice(&12u64.to_le_bytes());
+        b.extend_from_slice(&[0, 0, 0, 0]);
+        b.extend_from_slice(&0xFFFF_FFF0u32.to_le_bytes());
+        b.extend_from_slice(b"abcd");
+    }
+    let e = read_session_bytes(&b, Path::new("huge.mcap")).unwrap_err().to_string();
+    assert!(e.contains("huge.mcap") && e.contains("header"), "{e}");
+}
+
+/// Found by fuzzing: an uncompressed chunk whose inner record runs past the chunk made the
+/// MCAP crate's reader overflow; such a chunk now ends the readable part, named.
+#[test]
+fn a_chunk_whose_records_overrun_it_ends_reading() {
+    let p = temp("overrun");
+    write_small(&p, 3, SessionCompression::None, true, false);
+    let mut b = std::fs::read(&p).expect("read");
+    // The chunk of the last frame (the very last holds the settings change): make its
+    // first inner record's length one larger.
+    let chunks: Vec<(usize, usize)> =
+        record_ends(&b, MAGIC.len()).filter(|(op, _, _)| *op == 0x06).map(|(_, s, e)| (s, e)).collect();
+    let (start, _) = chunks[chunks.len() - 2];
+    let body = start + 9;
+    let compression_len = u32::from_le_bytes(b[body + 28..body + 32].try_into().expect("4")) as usize;
+    let first = body + 32 + compression_len + 8;
+    let len = u64::from_le_bytes(b[first + 1..first + 9].try_into().expect("8"));
+    b[first + 1..first + 9].copy_from_slice(&(len + 1).to_le_bytes());
+    let s = read_session_bytes(&b, &p).expect("the prefix");
+    assert!(s.recovery.error.as_deref().is_some_and(|e| e.contains("malformed")), "{:?}", s.recovery);
+    assert_eq!(s.frames.len(), 2, "the chunks before the bad one");
+    let _ = std::fs::remove_dir_all(p.parent().expect("dir"));
+}
