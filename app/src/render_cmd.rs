@@ -166,8 +166,12 @@ impl ViewArgs {
 /// `.mha` / `.nrrd`.
 pub fn write_volume(path: &Path, recon: &Reconstructor<u8>) -> anyhow::Result<()> {
     let g = recon.grid();
-    let image =
-        RawImage::from_u8_volume(g.dims, g.spacing_mm.to_array(), g.origin_mm.to_array(), recon.buffer().values.clone());
+    let image = RawImage::from_u8_volume(
+        g.dims,
+        g.spacing_mm.to_array(),
+        g.origin_mm.to_array(),
+        recon.buffer().values.clone(),
+    );
     formats::write_image(path, &image)?;
     Ok(())
 }

@@ -569,9 +569,7 @@ const OP_MESSAGE: u8 = 0x05;
 
 /// A little-endian integer of `N` bytes at `at`, or an error naming `what`.
 fn le<const N: usize>(data: &[u8], at: usize, what: &str) -> Result<[u8; N], String> {
-    data.get(at..at + N)
-        .and_then(|b| b.try_into().ok())
-        .ok_or_else(|| format!("{what}: record too short"))
+    data.get(at..at + N).and_then(|b| b.try_into().ok()).ok_or_else(|| format!("{what}: record too short"))
 }
 
 /// An MCAP Channel record: its id and topic (a `u32` length-prefixed string, checked
