@@ -1,7 +1,8 @@
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use proptest::prelude::*;
 
+use super::read::{record_ends, MAGIC};
 use super::*;
 
 fn temp(name: &str) -> PathBuf {
