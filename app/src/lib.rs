@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod bench_record;
 pub mod bench_render;
+pub mod bench_tradeoff;
 pub mod data;
 pub mod gui;
 pub mod live;
@@ -217,7 +218,7 @@ pub enum Command {
         #[arg(long, default_value_t = 0)]
         drop_every: u64,
     },
-    /// Benchmarks: `recon`, `table1`, `full-render`, `view-change`, `igtl`, `record`.
+    /// Benchmarks: `recon`, `table1`, `full-render`, `view-change`, `igtl`, `record`, `tradeoff`.
     Bench {
         /// Which benchmark.
         name: String,
@@ -430,9 +431,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             "view-change" => bench_render::view_change(json, only.as_deref()),
             "igtl" => bench::igtl(json),
             "record" => bench_record::record(json, only.as_deref(), min_secs.max(5.0)),
+            "tradeoff" => bench_tradeoff::tradeoff(json, only.as_deref()),
             other => {
                 anyhow::bail!(
-                    "unknown benchmark `{other}` (available: recon, table1, full-render, view-change, igtl, record)"
+                    "unknown benchmark `{other}` (available: recon, table1, full-render, view-change, igtl, record, tradeoff)"
                 )
             }
         },
