@@ -59,7 +59,7 @@ fn psnr_db(a: &[Rgba], b: &[Rgba]) -> f64 {
 }
 
 /// `bench tradeoff [--json] [--only KNOB]`.
-pub fn tradeoff(json: bool, only: Option<&str>) -> anyhow::Result<()> {
+pub fn tradeoff(json: bool, only: Option<&str>, plots: Option<&std::path::Path>) -> anyhow::Result<()> {
     let t_all = Instant::now();
     let scene = Scene::doll(Vec3::new(100.0, 100.0, 100.0));
     let cube = Aabb { min: Vec3::new(50.0, 50.0, 50.0), max: Vec3::new(150.0, 150.0, 150.0) };
@@ -157,6 +157,7 @@ pub fn tradeoff(json: bool, only: Option<&str>) -> anyhow::Result<()> {
         r
     };
 
+    let mut measured = Vec::new();
     for p in points {
         if only.is_some_and(|o| !p.knob.contains(o)) {
             continue;
@@ -222,6 +223,12 @@ pub fn tradeoff(json: bool, only: Option<&str>) -> anyhow::Result<()> {
             "coverage": coverage, "bytes": bytes,
             "grid": grid.dims, "slices": inserted, "image": [p.settings.camera.width, p.settings.camera.height],
         });
+        measured.push(crate::bench_plot::PlotPoint {
+            knob: p.knob.to_string(),
+            value: p.value.clone(),
+            ms_per_slice,
+            psnr_db: psnr,
+        });
         if json {
             println!("{line}");
         } else {
@@ -237,6 +244,11 @@ pub fn tradeoff(json: bool, only: Option<&str>) -> anyhow::Result<()> {
                 100.0 * coverage,
                 bytes as f64 / 1e6
             );
+        }
+    }
+    if let Some(dir) = plots {
+        for f in crate::bench_plot::plot_knobs(&measured, dir)? {
+            eprintln!("wrote {}", f.display());
         }
     }
     if !json {

@@ -2,6 +2,7 @@
 //! (`main.rs`) only parses arguments, installs logging and calls [`run`].
 
 pub mod bench;
+pub mod bench_plot;
 pub mod bench_record;
 pub mod bench_render;
 pub mod bench_tradeoff;
@@ -233,6 +234,10 @@ pub enum Command {
         /// "SCENE SIZE STEP SHADING").
         #[arg(long)]
         only: Option<String>,
+        /// `tradeoff`: also write one plot per knob (error against time, Pareto front
+        /// marked) into this folder.
+        #[arg(long)]
+        plots: Option<PathBuf>,
     },
 }
 
@@ -424,14 +429,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             seconds,
             acquire::Faults { garbage_bytes_per_reply: garbage as usize, bad_checksum_every, drop_every },
         ),
-        Some(Command::Bench { name, json, min_secs, only }) => match name.as_str() {
+        Some(Command::Bench { name, json, min_secs, only, plots }) => match name.as_str() {
             "recon" => bench::recon(json, min_secs),
             "table1" => bench::table1(json, only.as_deref()),
             "full-render" => bench_render::full_render(json, only.as_deref()),
             "view-change" => bench_render::view_change(json, only.as_deref()),
             "igtl" => bench::igtl(json),
             "record" => bench_record::record(json, only.as_deref(), min_secs.max(5.0)),
-            "tradeoff" => bench_tradeoff::tradeoff(json, only.as_deref()),
+            "tradeoff" => bench_tradeoff::tradeoff(json, only.as_deref(), plots.as_deref()),
             other => {
                 anyhow::bail!(
                     "unknown benchmark `{other}` (available: recon, table1, full-render, view-change, igtl, record, tradeoff)"
