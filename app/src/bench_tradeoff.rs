@@ -70,16 +70,7 @@ pub fn tradeoff(json: bool, only: Option<&str>, plots: Option<&std::path::Path>)
     // Opacity per mm, not per voxel: images at every spacing are comparable.
     let tf = TransferFunction { opacity_unit_mm: Some(1.0), ..TransferFunction::default() };
     let camera = |px: usize| Camera::framing(&cube, px, px);
-    let defaults = RenderSettings {
-        camera: camera(256),
-        tf: tf.clone(),
-        shading: Default::default(),
-        mode: Default::default(),
-        step_voxels: RenderSettings::DEFAULT_STEP_VOXELS,
-        clipping: Default::default(),
-        cache: Default::default(),
-        sampling: Default::default(),
-    };
+    let defaults = RenderSettings { tf: tf.clone(), ..engine::session::default_render(&cube, 256, 256) };
     let recon_default = ReconParams::with_method(Method::BACKWARD, threads);
     let plus = |k: recon::MethodKind| ReconParams::with_method(k.with_defaults(recon::PlusPaste::default()), threads);
     let kernel = |size_mm: [f64; 3]| {

@@ -358,7 +358,7 @@ mod tests {
             inserted_before: 0,
             grid,
             recon: ReconParams::with_method(recon::Method::BACKWARD, 1),
-            render: crate::session::default_render(&grid, 8, 8),
+            render: crate::session::default_render(&grid.bounds(), 8, 8),
             probe_from_image: Mat4::IDENTITY,
             reference_from_tracker: Mat4::IDENTITY,
             latency_secs: 0.0,

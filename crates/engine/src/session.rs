@@ -186,11 +186,12 @@ fn to_frame(f: &SessionFrame) -> Frame {
     }
 }
 
-/// The default render settings for `grid`: the camera framing it at `width` x `height`,
-/// every other setting its default (what a session gets that recorded none).
-pub fn default_render(grid: &Grid, width: usize, height: usize) -> RenderSettings {
+/// The default render settings for a volume in `bounds`: the camera framing them at
+/// `width` x `height`, every other setting its default (what a session gets that
+/// recorded none).
+pub fn default_render(bounds: &geom::Aabb, width: usize, height: usize) -> RenderSettings {
     RenderSettings {
-        camera: Camera::framing(&grid.bounds(), width, height),
+        camera: Camera::framing(bounds, width, height),
         tf: Default::default(),
         shading: Default::default(),
         mode: Default::default(),
@@ -360,7 +361,7 @@ pub fn import_sequence(
         inserted_before: 0,
         grid,
         recon: plus::recon_params(&config, None, threads),
-        render: default_render(&grid, 256, 256),
+        render: default_render(&grid.bounds(), 256, 256),
         probe_from_image: Mat4::IDENTITY,
         reference_from_tracker: Mat4::IDENTITY,
         latency_secs: 0.0,
