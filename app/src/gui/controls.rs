@@ -8,6 +8,7 @@ use recon::{Method, MethodKind, UpdatePolicy};
 use render::{CacheKind, Clipping, CompositeMode, Material, Sampling, Shading, TransferFunction};
 
 use super::files::Purpose;
+use super::measured;
 use super::{EchoApp, PRESETS};
 use engine::SourceSpec;
 
@@ -366,8 +367,14 @@ impl EchoApp {
                  skipped (fast; transfer-function edits need no reshading). Shade buffer: colour \
                  and opacity per voxel, interpolated (the paper's pre-classification).",
             );
-            ui.selectable_value(&mut s.sampling, Sampling::Scalar, "Scalar");
-            ui.selectable_value(&mut s.sampling, Sampling::Shaded, "Shade buffer");
+            ui.selectable_value(&mut s.sampling, Sampling::Scalar, "Scalar")
+                .on_hover_text(measured::long("sampling", "scalar"));
+            ui.selectable_value(&mut s.sampling, Sampling::Shaded, "Shade buffer")
+                .on_hover_text(measured::long("sampling", "shaded"));
+            let v = if s.sampling == Sampling::Shaded { "shaded" } else { "scalar" };
+            if let Some(m) = measured::short("sampling", v) {
+                ui.weak(m);
+            }
         });
         // Render sliders apply as they move: a new view is sent whenever the worker has
         // finished the last one.
@@ -383,13 +390,15 @@ impl EchoApp {
         }
         ui.horizontal(|ui| {
             ui.label("Ray cache");
-            ui.selectable_value(&mut s.cache, CacheKind::Linear, "Linear");
+            ui.selectable_value(&mut s.cache, CacheKind::Linear, "Linear")
+                .on_hover_text(measured::long("hrc_arity", "linear"));
             if ui.selectable_label(matches!(s.cache, CacheKind::Hierarchical { .. }), "Hierarchical").clicked() {
                 s.cache = CacheKind::default();
             }
         });
         if let CacheKind::Hierarchical { arity } = &mut s.cache {
-            ui.add(egui::Slider::new(arity, 2..=16).text("arity"));
+            let a = arity.to_string();
+            ui.add(egui::Slider::new(arity, 2..=16).text("arity")).on_hover_text(measured::long("hrc_arity", &a));
         }
         ui.horizontal(|ui| {
             ui.label("Clipping");
@@ -397,12 +406,21 @@ impl EchoApp {
             ui.selectable_value(&mut s.clipping, Clipping::CyrusBeck, "Cyrus-Beck");
             ui.selectable_value(&mut s.clipping, Clipping::DBuffer, "D-buffer");
         });
-        ui.add(egui::Slider::new(&mut s.step_voxels, 0.25..=4.0).logarithmic(true).text("ray step (voxels)"));
+        let step = s.step_voxels.to_string();
+        ui.add(egui::Slider::new(&mut s.step_voxels, 0.25..=4.0).logarithmic(true).text("ray step (voxels)"))
+            .on_hover_text(measured::long("step_voxels", &step));
+        if let Some(m) = measured::short("step_voxels", &step) {
+            ui.weak(format!("step {step}: {m}"));
+        }
         let (w, h) = (s.camera.width, s.camera.height);
         let long = w.max(h);
         egui::ComboBox::from_label("image size").selected_text(format!("{w} x {h}")).show_ui(ui, |ui| {
             for n in IMAGE_PX {
-                if ui.selectable_label(long == n, format!("{n} px")).clicked() && n != long {
+                let label = match measured::short("image_px", &n.to_string()) {
+                    Some(m) => format!("{n} px  ({m})"),
+                    None => format!("{n} px"),
+                };
+                if ui.selectable_label(long == n, label).clicked() && n != long {
                     s.camera.width = (w * n).div_ceil(long).max(1);
                     s.camera.height = (h * n).div_ceil(long).max(1);
                 }
@@ -470,11 +488,17 @@ impl EchoApp {
         let current = p.method.kind();
         egui::ComboBox::from_label("method").selected_text(current.label()).show_ui(ui, |ui| {
             for k in MethodKind::ALL {
-                if ui.selectable_label(current == k, k.label()).clicked() && current != k {
+                let r = ui
+                    .selectable_label(current == k, k.label())
+                    .on_hover_text(measured::long("method", measured::method_value(k)));
+                if r.clicked() && current != k {
                     p.method = k.with_defaults(plus);
                 }
             }
         });
+        if let Some(m) = measured::short("method", measured::method_value(current)) {
+            ui.weak(format!("{}: {m} (default parameters)", current.label()));
+        }
         match &mut p.method {
             Method::Backward { max_gap_mm } => {
                 held |= dragging(&ui.add(egui::Slider::new(max_gap_mm, 1.0..=40.0).text("max gap (mm)")));
@@ -533,9 +557,11 @@ impl EchoApp {
             let cur = g.spacing_mm.x;
             egui::ComboBox::from_label("spacing").selected_text(format!("{cur} mm")).show_ui(ui, |ui| {
                 for sp in SPACINGS_MM {
-                    if ui.selectable_label((cur - sp).abs() < 1e-9, format!("{sp} mm")).clicked()
-                        && (cur - sp).abs() > 1e-9
-                    {
+                    let label = match measured::short("spacing_mm", &sp.to_string()) {
+                        Some(m) => format!("{sp} mm  ({m})"),
+                        None => format!("{sp} mm"),
+                    };
+                    if ui.selectable_label((cur - sp).abs() < 1e-9, label).clicked() && (cur - sp).abs() > 1e-9 {
                         match g.respaced(sp) {
                             Ok(ng) => {
                                 self.send(Command::Regrid(Box::new(ng)));

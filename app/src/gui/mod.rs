@@ -9,6 +9,7 @@
 mod actions;
 mod controls;
 pub mod files;
+mod measured;
 pub mod prefs;
 pub mod tf_editor;
 pub mod view3d;
