@@ -413,3 +413,26 @@ fn record_button_writes_a_session_that_replays_with_a_timeline() {
     assert!(h.state().replay_control().is_some_and(|c| c.position() <= at + 1), "paused replay holds");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The Quality presets apply their measured combination: grid spacing, ray step, sampling.
+#[test]
+fn quality_presets_apply_their_settings() {
+    let mut h = sim_app([1100.0, 800.0]);
+    assert!(wait_until(&mut h, 60.0, |a| a.output().version >= 1 && a.output().grid.is_some()), "the first image");
+    h.get_by_label("Fast").click();
+    assert!(
+        wait_until(&mut h, 60.0, |a| {
+            a.output().grid.is_some_and(|g| g.spacing_mm.x == 2.0)
+                && settings(a).is_some_and(|s| s.step_voxels == 2.0 && s.sampling == render::Sampling::Scalar)
+        }),
+        "fast: 2 mm grid, step 2"
+    );
+    h.get_by_label("Best").click();
+    assert!(
+        wait_until(&mut h, 60.0, |a| {
+            a.output().grid.is_some_and(|g| g.spacing_mm.x == 0.5)
+                && settings(a).is_some_and(|s| s.step_voxels == 1.0 && s.sampling == render::Sampling::Shaded)
+        }),
+        "best: 0.5 mm grid, shade buffer"
+    );
+}

@@ -124,6 +124,13 @@ pub fn tradeoff(json: bool, only: Option<&str>, plots: Option<&std::path::Path>)
             ..point("sampling", name.into())
         });
     }
+    for pr in crate::presets::PRESETS {
+        points.push(Point {
+            spacing_mm: pr.spacing_mm,
+            settings: RenderSettings { step_voxels: pr.step_voxels, sampling: pr.sampling, ..defaults.clone() },
+            ..point("preset", pr.name.into())
+        });
+    }
     for (name, policy) in [
         ("weighted-average-64", UpdatePolicy::default()),
         ("weighted-average-inf", UpdatePolicy::WeightedAverage { half_life_frames: f32::INFINITY }),
@@ -235,6 +242,18 @@ pub fn tradeoff(json: bool, only: Option<&str>, plots: Option<&std::path::Path>)
                 100.0 * coverage,
                 bytes as f64 / 1e6
             );
+        }
+    }
+    // Where the presets land: on the Pareto front of everything measured, or not.
+    let front = crate::bench_plot::pareto_front(&measured);
+    for m in measured.iter().filter(|m| m.knob == "preset") {
+        let on = front.iter().any(|f| f.knob == m.knob && f.value == m.value);
+        let line = serde_json::json!({"bench": "tradeoff", "preset": m.value, "on_pareto_front": on,
+            "ms_per_slice": m.ms_per_slice, "psnr_db": m.psnr_db});
+        if json {
+            println!("{line}");
+        } else {
+            println!("preset {:>8}: {}on the Pareto front", m.value, if on { "" } else { "not " });
         }
     }
     if let Some(dir) = plots {

@@ -9,6 +9,7 @@ pub mod bench_tradeoff;
 pub mod data;
 pub mod gui;
 pub mod live;
+pub mod presets;
 pub mod render_cmd;
 pub mod session_cmd;
 

@@ -345,7 +345,59 @@ impl EchoApp {
         }
     }
 
+    /// Fast / balanced / best: each a measured combination of grid, step and sampling
+    /// (`presets::PRESETS`, figures from `bench tradeoff`), applied at once.
+    fn quality_presets(&mut self, ui: &mut egui::Ui) {
+        let Some(s) = self.render.clone() else { return };
+        ui.horizontal(|ui| {
+            ui.label("Quality");
+            for pr in crate::presets::PRESETS {
+                let active = self.output.grid.is_some_and(|g| (g.spacing_mm.x - pr.spacing_mm).abs() < 1e-9)
+                    && s.step_voxels == pr.step_voxels
+                    && s.sampling == pr.sampling;
+                let label = format!("{}{}", pr.name[..1].to_uppercase(), &pr.name[1..]);
+                let hover = format!(
+                    "{} mm grid, step {} voxels, {} sampling, backward mapping. {}",
+                    pr.spacing_mm,
+                    pr.step_voxels,
+                    if pr.sampling == Sampling::Shaded { "shade-buffer" } else { "scalar" },
+                    measured::long("preset", pr.name)
+                );
+                if ui.selectable_label(active, label).on_hover_text(hover).clicked() && !active {
+                    self.apply_preset(&pr);
+                }
+            }
+        });
+    }
+
+    fn apply_preset(&mut self, pr: &crate::presets::Preset) {
+        if let Some(mut s) = self.render.clone() {
+            s.step_voxels = pr.step_voxels;
+            s.sampling = pr.sampling;
+            self.set_render(s);
+        }
+        if let Some(mut p) = self.recon {
+            if p.method.kind() != MethodKind::Backward {
+                p.method = Method::BACKWARD;
+                self.recon = Some(p);
+            }
+        }
+        if let Some(g) = self.output.grid {
+            if (g.spacing_mm.x - pr.spacing_mm).abs() > 1e-9 {
+                match g.respaced(pr.spacing_mm) {
+                    Ok(ng) => {
+                        self.send(Command::Regrid(Box::new(ng)));
+                        self.prefs.spacing_mm = pr.spacing_mm;
+                    }
+                    Err(e) => self.message = Some((format!("preset {}: {e}", pr.name), true)),
+                }
+            }
+        }
+        self.message = Some((format!("quality preset: {}", pr.name), false));
+    }
+
     pub(super) fn render_controls(&mut self, ui: &mut egui::Ui) {
+        self.quality_presets(ui);
         let Some(mut s) = self.render.clone() else { return };
         ui.heading("Rendering");
         ui.horizontal(|ui| {

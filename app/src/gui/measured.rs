@@ -78,6 +78,7 @@ mod tests {
             ("hrc_arity", &["linear", "2", "4", "8", "16"]),
             ("image_px", &["256", "512"]),
             ("sampling", &["scalar", "shaded"]),
+            ("preset", &["fast", "balanced", "best"]),
         ] {
             for v in values {
                 assert!(short(knob, v).is_some(), "{knob} {v}");
