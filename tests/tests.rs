@@ -3,6 +3,7 @@
 mod cli_acquire;
 mod cli_hardening;
 mod cli_render;
+mod extremes;
 mod gui;
 mod gui_window;
 mod igtl_interop;

@@ -144,6 +144,15 @@ impl RawImage {
         im
     }
 
+    /// A 3-D u16 volume.
+    pub fn from_u16_volume(dims: [usize; 3], spacing_mm: [f64; 3], origin_mm: [f64; 3], data: &[u16]) -> Self {
+        let bytes = data.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let mut im = RawImage::new(dims.to_vec(), 1, ElementType::U16, bytes);
+        im.spacing_mm = spacing_mm.to_vec();
+        im.origin_mm = origin_mm.to_vec();
+        im
+    }
+
     /// A 3-D f32 volume.
     pub fn from_f32_volume(dims: [usize; 3], spacing_mm: [f64; 3], origin_mm: [f64; 3], data: &[f32]) -> Self {
         let bytes = data.iter().flat_map(|v| v.to_le_bytes()).collect();

@@ -36,7 +36,7 @@ pub enum PlusError {
     #[error("output grid: {0}")]
     Grid(String),
     /// The frames are of a pixel type we do not reconstruct.
-    #[error("frames of type {0} are not supported (MET_UCHAR and MET_FLOAT are)")]
+    #[error("frames of type {0} are not supported (MET_UCHAR, MET_USHORT and MET_FLOAT are)")]
     PixelType(&'static str),
 }
 

@@ -149,6 +149,11 @@ pub fn reconstruct(
             let values = run_typed::<u8>(config, seq, &px, params, &poses, grid, &mut report)?;
             RawImage::from_u8_volume(grid.dims, spacing, origin, values)
         }
+        ElementType::U16 => {
+            let px: Vec<u16> = first_channel(2).chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
+            let values = run_typed::<u16>(config, seq, &px, params, &poses, grid, &mut report)?;
+            RawImage::from_u16_volume(grid.dims, spacing, origin, &values)
+        }
         ElementType::F32 => {
             let px: Vec<f32> =
                 first_channel(4).chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();

@@ -71,6 +71,38 @@ impl Sample for u8 {
     }
 }
 
+impl Sample for u16 {
+    const INTEGER: bool = true;
+    const MAX_F64: f64 = 65535.0;
+    #[inline]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+    #[inline]
+    fn from_f64_trunc(x: f64) -> Self {
+        x as u16
+    }
+    #[inline]
+    fn from_f64_plus_round(x: f64) -> Self {
+        plus_round(x).clamp(0, 65535) as u16
+    }
+    #[inline]
+    fn from_f64_nearest(x: f64) -> Self {
+        x.round() as u16
+    }
+    #[inline]
+    fn from_i64(x: i64) -> Self {
+        x.clamp(0, 65535) as u16
+    }
+    /// In u64: PLUS's C++ computes `out * acc` in `int`, which overflows for 16-bit values
+    /// once the accumulator passes 32768 (undefined behaviour there); this is the exact
+    /// quotient it means.
+    #[inline]
+    fn nn_mean(input: Self, out: Self, acc: u32, n: u32) -> Self {
+        ((256 * input as u64 + out as u64 * acc as u64) / n as u64).min(65535) as u16
+    }
+}
+
 impl Sample for f32 {
     const INTEGER: bool = false;
     const MAX_F64: f64 = f32::MAX as f64;
