@@ -242,6 +242,32 @@ fn in_fan(fan: &FanMask, tl: f64, tr: f64, i: i64, j: i64) -> bool {
     !(d2 < fan.radius_start_pixel * fan.radius_start_pixel || d2 > fan.radius_stop_pixel * fan.radius_stop_pixel)
 }
 
+/// floor(a / b) for b != 0.
+#[inline]
+fn floor_div(a: i64, b: i64) -> i64 {
+    let q = a / b;
+    if a % b != 0 && ((a < 0) != (b < 0)) {
+        q - 1
+    } else {
+        q
+    }
+}
+
+/// The integers i with lo <= base + i d <= hi, as an inclusive range (empty: lo > hi).
+#[inline]
+fn affine_range(base: i64, d: i64, (lo, hi): (i64, i64)) -> (i64, i64) {
+    const ALL: (i64, i64) = (i64::MIN / 4, i64::MAX / 4);
+    if lo > hi {
+        return (0, -1);
+    }
+    match d.signum() {
+        0 if (lo..=hi).contains(&base) => ALL,
+        0 => (0, -1),
+        1 => (-floor_div(base - lo, d), floor_div(hi - base, d)),
+        _ => (-floor_div(hi - base, -d), floor_div(base - lo, -d)),
+    }
+}
+
 /// A z-range of the volume owned by one thread.
 struct Part<'a, T> {
     z0: i64,
@@ -265,6 +291,20 @@ struct Ctx<'a, T> {
 
 const ONE: i64 = 1 << 14;
 
+/// [`Compounding`] as const generic parameters.
+const LATEST: u8 = 0;
+const MEAN: u8 = 1;
+const MAXIMUM: u8 = 2;
+
+#[inline]
+const fn compounding(mode: u8) -> Compounding {
+    match mode {
+        LATEST => Compounding::Latest,
+        MEAN => Compounding::Mean,
+        _ => Compounding::Maximum,
+    }
+}
+
 #[inline]
 fn fixed_mul(a: i64, b: i64) -> i64 {
     (a * b + 8192) >> 14
@@ -276,8 +316,12 @@ impl<T: Sample> Ctx<'_, T> {
     }
 
     /// Walks pixels in PLUS's order (rows ascending, x ascending) and calls `f(i, j, v)`
-    /// with the continuous voxel coordinate `v` (f64, or fixed point in `vq`).
-    fn for_each_pixel(&self, mut f: impl FnMut(i64, i64, [f64; 3], [i64; 3])) {
+    /// with the continuous voxel coordinate `v` (f64, or fixed point in `vq`). FULL visits
+    /// only the pixels whose fixed-point coordinates lie within `lim` (inclusive, per
+    /// axis): each row's range is solved exactly from its affine coordinates, so the
+    /// pixels skipped are exactly those `f` would have refused, and a thread walks only
+    /// the pixels that reach its slab.
+    fn for_each_pixel(&self, lim: [(i64, i64); 3], mut f: impl FnMut(i64, i64, [f64; 3], [i64; 3])) {
         let m = &self.m;
         let q = &self.q;
         match self.p.optimization {
@@ -312,6 +356,11 @@ impl<T: Sample> Ctx<'_, T> {
                 for j in 0..self.height as i64 {
                     for (xs, xe) in row_segments(&self.p.mask, self.clip, self.width, j) {
                         let base = [0, 1, 2].map(|r| q[r][3] + j * q[r][1]);
+                        let (mut xs, mut xe) = (xs, xe);
+                        for r in 0..3 {
+                            let (a, b) = affine_range(base[r], q[r][0], lim[r]);
+                            (xs, xe) = (xs.max(a), xe.min(b));
+                        }
                         for i in xs..=xe {
                             let vq = [0, 1, 2].map(|r| base[r] + i * q[r][0]);
                             f(i, j, [0.0; 3], vq);
@@ -328,7 +377,17 @@ impl<T: Sample> Ctx<'_, T> {
         let none = self.p.optimization == Optimization::None;
         let mode = self.p.compounding;
         let w = self.width as i64;
-        self.for_each_pixel(|i, j, v, vq| {
+        // (vq + 8192) >> 14 in [lo, hi)  <=>  lo * ONE - 8192 <= vq <= hi * ONE - 8193.
+        let lim = [(0, nx), (0, ny), (part.z0, part.z1)].map(|(lo, hi)| (lo * ONE - 8192, hi * ONE - 8193));
+        if full {
+            match mode {
+                Compounding::Latest => self.paste_nn_full::<LATEST>(part, lim),
+                Compounding::Mean => self.paste_nn_full::<MEAN>(part, lim),
+                Compounding::Maximum => self.paste_nn_full::<MAXIMUM>(part, lim),
+            }
+            return;
+        }
+        self.for_each_pixel(lim, |i, j, v, vq| {
             let idx = if full { vq.map(|c| (c + 8192) >> 14) } else { v.map(plus_round) };
             if idx[2] < part.z0 || idx[2] >= part.z1 {
                 return;
@@ -341,26 +400,24 @@ impl<T: Sample> Ctx<'_, T> {
                 return;
             }
             let o = (((idx[2] - part.z0) * ny + idx[1]) * nx + idx[0]) as usize;
-            let out = &mut part.values[o];
-            let acc = &mut part.acc[o];
-            match mode {
-                Compounding::Mean => {
-                    let a = *acc as u32;
-                    if a <= 65279 {
-                        let n = a + 256;
-                        *out = T::nn_mean(input, *out, a, n);
-                        *acc = if n < 65535 { n as u16 } else { 65535 };
-                    } else {
-                        *out = T::from_f64_trunc(input.to_f64() / 256.0 + out.to_f64() * 255.0 / 256.0);
-                    }
-                }
-                Compounding::Latest | Compounding::Maximum => {
-                    if mode == Compounding::Latest || input > *out {
-                        *out = input;
-                    }
-                    *acc = if none { acc.saturating_add(256) } else { 256 };
-                }
+            nn_update(mode, none, input, &mut part.values[o], &mut part.acc[o]);
+        });
+    }
+
+    /// FULL nearest neighbour: every pixel walked lies inside this thread's part (the
+    /// ranges are exact); one copy per compounding mode.
+    fn paste_nn_full<const MODE: u8>(&self, part: &mut Part<'_, T>, lim: [(i64, i64); 3]) {
+        let [nx, ny, _] = self.dims;
+        let mode = compounding(MODE);
+        let w = self.width as i64;
+        self.for_each_pixel(lim, |i, j, _, vq| {
+            let input = self.pixels[(j * w + i) as usize];
+            if self.rejected(input) {
+                return;
             }
+            let idx = vq.map(|c| (c + 8192) >> 14);
+            let o = (((idx[2] - part.z0) * ny + idx[1]) * nx + idx[0]) as usize;
+            nn_update(mode, false, input, &mut part.values[o], &mut part.acc[o]);
         });
     }
 
@@ -369,7 +426,23 @@ impl<T: Sample> Ctx<'_, T> {
         let full = self.p.optimization == Optimization::Full;
         let mode = self.p.compounding;
         let w = self.width as i64;
-        self.for_each_pixel(|i, j, v, vq| {
+        // The cell's corners i0 = vq >> 14 >= 0 and i1 = ceil(vq / ONE) < n:
+        // 0 <= vq <= (n - 1) ONE; in z also i1 >= z0 and i0 < z1.
+        let lim = [
+            (0, (nx - 1) * ONE),
+            (0, (ny - 1) * ONE),
+            (((part.z0 - 1) * ONE + 1).max(0), ((nz - 1) * ONE).min(part.z1 * ONE - 1)),
+        ];
+        if full {
+            // One copy of the loop per compounding mode, so the update has no branch on it.
+            match self.p.compounding {
+                Compounding::Latest => self.paste_linear_full::<LATEST>(part, lim),
+                Compounding::Mean => self.paste_linear_full::<MEAN>(part, lim),
+                Compounding::Maximum => self.paste_linear_full::<MAXIMUM>(part, lim),
+            }
+            return;
+        }
+        self.for_each_pixel(lim, |i, j, v, vq| {
             // Cell corner, fraction (f64 or fixed) per axis.
             let (i0, ff, fq) = if full {
                 (vq.map(|c| c >> 14), [0.0; 3], vq.map(|c| c & (ONE - 1)))
@@ -418,6 +491,45 @@ impl<T: Sample> Ctx<'_, T> {
         });
     }
 
+    /// FULL trilinear splat: every pixel walked has its whole cell inside the grid and
+    /// part of it in this thread's slab (the ranges are exact); the corner weights are
+    /// PLUS's, fixed_mul(x, fixed_mul(y, z)), with the y-z products made once per pixel.
+    fn paste_linear_full<const MODE: u8>(&self, part: &mut Part<'_, T>, lim: [(i64, i64); 3]) {
+        let [nx, ny, _] = self.dims;
+        let mode = compounding(MODE);
+        let w = self.width as i64;
+        let plane = nx * ny;
+        self.for_each_pixel(lim, |i, j, _, vq| {
+            let input = self.pixels[(j * w + i) as usize];
+            if self.rejected(input) {
+                return;
+            }
+            let i0 = vq.map(|c| c >> 14);
+            let f = vq.map(|c| c & (ONE - 1));
+            let (fx, fy, fz) = ([ONE - f[0], f[0]], [ONE - f[1], f[1]], [ONE - f[2], f[2]]);
+            let base = ((i0[2] - part.z0) * ny + i0[1]) * nx + i0[0];
+            // PLUS's corner order (z fastest, descending) does not matter: the corners are
+            // distinct voxels.
+            for bz in 0..2 {
+                let z = i0[2] + bz as i64;
+                if fz[bz] == 0 || z < part.z0 || z >= part.z1 {
+                    continue;
+                }
+                for by in 0..2 {
+                    let yz = fixed_mul(fy[by], fz[bz]);
+                    for bx in 0..2 {
+                        let wq = fixed_mul(fx[bx], yz);
+                        if wq == 0 {
+                            continue;
+                        }
+                        let o = (base + bz as i64 * plane + by as i64 * nx + bx as i64) as usize;
+                        self.update_linear_fixed(mode, input, wq, &mut part.values[o], &mut part.acc[o]);
+                    }
+                }
+            }
+        });
+    }
+
     #[inline]
     fn update_linear_fixed(&self, mode: Compounding, input: T, wq: i64, out: &mut T, acc: &mut u16) {
         match mode {
@@ -442,6 +554,30 @@ impl<T: Sample> Ctx<'_, T> {
                 }
                 *acc = (a + ((wq + 32) >> 6)).min(65535) as u16;
             }
+        }
+    }
+}
+
+/// PLUS's nearest-neighbour update of one voxel (`none`: NONE's saturating counter for
+/// LATEST / MAXIMUM).
+#[inline]
+fn nn_update<T: Sample>(mode: Compounding, none: bool, input: T, out: &mut T, acc: &mut u16) {
+    match mode {
+        Compounding::Mean => {
+            let a = *acc as u32;
+            if a <= 65279 {
+                let n = a + 256;
+                *out = T::nn_mean(input, *out, a, n);
+                *acc = if n < 65535 { n as u16 } else { 65535 };
+            } else {
+                *out = T::from_f64_trunc(input.to_f64() / 256.0 + out.to_f64() * 255.0 / 256.0);
+            }
+        }
+        Compounding::Latest | Compounding::Maximum => {
+            if mode == Compounding::Latest || input > *out {
+                *out = input;
+            }
+            *acc = if none { acc.saturating_add(256) } else { 256 };
         }
     }
 }
@@ -532,6 +668,35 @@ pub fn paste_frame<T: Sample>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The exact row ranges FULL walks equal a brute-force test of every i.
+    #[test]
+    fn affine_ranges_equal_brute_force() {
+        let mut s = 99u64;
+        let mut rnd = |m: i64| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 33) as i64 % (2 * m + 1)) - m
+        };
+        for _ in 0..20_000 {
+            let (base, d) = (rnd(100_000), rnd(3_000));
+            let (lo, hi) = {
+                let (a, b) = (rnd(200_000), rnd(200_000));
+                if rnd(10) == 0 {
+                    (b, a)
+                } else {
+                    (a.min(b), a.max(b))
+                }
+            };
+            let (a, b) = affine_range(base, d, (lo, hi));
+            for i in -400..=400i64 {
+                let inside = (lo..=hi).contains(&(base + i * d));
+                assert_eq!(inside, a <= i && i <= b, "base {base} d {d} [{lo}, {hi}] i {i}: got [{a}, {b}]");
+            }
+        }
+        assert_eq!(floor_div(-7, 2), -4);
+        assert_eq!(floor_div(7, -2), -4);
+        assert_eq!(floor_div(-8, 2), -4);
+    }
 
     #[test]
     fn row_segments_clip_and_fan() {
