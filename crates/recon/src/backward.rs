@@ -161,7 +161,7 @@ pub(crate) fn backward_frame<T: Sample>(
     threads: usize,
     row_ranges: bool,
 ) -> (VoxelBox, f64) {
-    buffer.ensure_kernel_buffers();
+    debug_assert_eq!(buffer.sum.len(), buffer.grid.voxel_count(), "the reconstructor allocates them");
     let grid = buffer.grid;
     let Some(cur) = Projector::new(&frame.reference_from_image, frame.width, frame.height, frame.pixels, mask) else {
         return (VoxelBox::EMPTY, 0.0);

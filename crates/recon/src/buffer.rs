@@ -74,14 +74,19 @@ impl<T: Sample> ReconBuffer<T> {
         })
     }
 
-    /// Allocates the kernel accumulators on first use.
-    pub(crate) fn ensure_kernel_buffers(&mut self) {
+    /// Allocates the kernel accumulators (the kernel methods' reconstructors do at
+    /// creation). They are written, not calloc'ed: a calloc'ed page is the shared zero
+    /// page until its first write, and the kernels read a voxel before they write it, so
+    /// each page would fault twice during the sweep, the second time copying and flushing
+    /// every core's TLB (measured at W2: 16% of the worker's time in `do_wp_page`).
+    pub(crate) fn ensure_kernel_buffers(&mut self) -> Result<(), ReconError> {
         let n = self.grid.voxel_count();
         if self.sum.len() != n {
-            self.sum = vec![0.0; n];
-            self.weight = vec![0.0; n];
-            self.age = vec![0; n];
+            self.sum = filled(n, 0.0)?;
+            self.weight = filled(n, 0.0)?;
+            self.age = filled(n, 0)?;
         }
+        Ok(())
     }
 
     /// Clears everything (the grid stays).

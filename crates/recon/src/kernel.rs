@@ -177,7 +177,7 @@ pub(crate) fn splat_frame<T: Sample>(
     policy: UpdatePolicy,
     threads: usize,
 ) -> VoxelBox {
-    buffer.ensure_kernel_buffers();
+    debug_assert_eq!(buffer.sum.len(), buffer.grid.voxel_count(), "the reconstructor allocates them");
     let grid: Grid = buffer.grid;
     let pose = frame.reference_from_image;
     let axes = slice_axes(&pose);

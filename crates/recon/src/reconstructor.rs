@@ -39,14 +39,11 @@ impl<T: Sample> Reconstructor<T> {
                 });
             }
         }
-        Ok(Reconstructor {
-            buffer: ReconBuffer::new(grid)?,
-            params,
-            prev_quad: None,
-            prev_frame: None,
-            inserted: 0,
-            missed: 0,
-        })
+        let mut buffer = ReconBuffer::new(grid)?;
+        if matches!(params.method, Method::Octahedral(_) | Method::Backward { .. }) {
+            buffer.ensure_kernel_buffers()?;
+        }
+        Ok(Reconstructor { buffer, params, prev_quad: None, prev_frame: None, inserted: 0, missed: 0 })
     }
 
     /// The buffer (values, accumulators).
@@ -101,6 +98,10 @@ impl<T: Sample> Reconstructor<T> {
             Method::Octahedral(k) => 0.5 * k.size_mm.iter().cloned().fold(0.0, f64::max),
             Method::Backward { .. } => 0.0,
         };
+        if !matches!(p.method, Method::Plus(_)) {
+            // Made by `new`; again only after a `reset` of a kind that dropped them.
+            self.buffer.ensure_kernel_buffers()?;
+        }
         let voxels = match p.method {
             Method::Plus(pp) => paste_frame(&mut self.buffer, frame, &pp, p.threads)?.map(|d| d.voxels),
             Method::Octahedral(k) => Some(splat_frame(&mut self.buffer, frame, &k, &mask, p.policy, p.threads)),

@@ -332,6 +332,8 @@ fn backward_row_ranges_equal_the_full_box() {
     for sweep in 0..24 {
         let mut a = ReconBuffer::<u8>::new(g).expect("buffer");
         let mut b = ReconBuffer::<u8>::new(g).expect("buffer");
+        a.ensure_kernel_buffers().expect("kernel buffers");
+        b.ensure_kernel_buffers().expect("kernel buffers");
         let mut prev: Option<KeptFrame<u8>> = None;
         let gap = [2.0, 10.0, 40.0][sweep % 3];
         for n in 0..8u64 {
