@@ -405,10 +405,15 @@ impl DBuffer {
             let Some(pts) = poly.iter().map(|v| camera.project(*v)).collect::<Option<Vec<(f64, f64)>>>() else {
                 continue;
             };
+            // Perspective rays all start at the eye: the numerator is the face's, made once
+            // (the same f64 operations, so the same distances).
+            let from_eye = near.is_some().then(|| plane.d - plane.n.dot(camera.eye));
             self.raster(&pts, camera.height, |px, py| {
                 let ray = &spans.rays[py * spans.width + px];
                 let denom = plane.n.dot(ray.dir);
-                (denom != 0.0).then(|| (plane.d - plane.n.dot(ray.origin)) / denom)
+                debug_assert!(from_eye.is_none() || ray.origin == camera.eye, "spans of another camera");
+                let num = from_eye.unwrap_or_else(|| plane.d - plane.n.dot(ray.origin));
+                (denom != 0.0).then(|| num / denom)
             });
         }
     }
@@ -507,6 +512,18 @@ impl DBuffer {
     pub fn intervals(&self, p: usize) -> [(f64, f64); 2] {
         const NONE: (f64, f64) = (1.0, 0.0);
         let k = (self.n[p] as usize).min(4);
+        // The common cases (a ray through the region: entry and exit; the eye inside it:
+        // exit only) without the sort.
+        match k {
+            0 => return [NONE; 2],
+            1 => return [(0.0, self.lists[p][0]), NONE],
+            2 => {
+                let [a, b, ..] = self.lists[p];
+                let (lo, hi) = if b.total_cmp(&a).is_lt() { (b, a) } else { (a, b) };
+                return [(lo.max(0.0), hi), NONE];
+            }
+            _ => {}
+        }
         let mut l = [0f64; 5];
         // An odd count (eye inside the region) starts at 0.
         let start = k % 2;
