@@ -329,6 +329,53 @@ fn slices_edge_on_crossing_repeated_and_rays_through_voxel_corners() {
     eprintln!("edge-on / crossing / repeated slices: {cases} updates, worst incremental vs full {worst:.2e}");
 }
 
+/// The eye inside the volume with slices through it: the resample region contains the
+/// eye (the D-buffer's faces are cut by the near plane and a ray's first distance is its
+/// exit), a slice whose plane passes exactly through the eye, and one just behind it.
+/// Incremental == full (1e-4) for the D-buffer, Cyrus-Beck and no clipping, both caches.
+#[test]
+fn eye_inside_the_volume_on_the_plane_of_a_slice() {
+    let eye = Vec3::new(9.5, 9.0, 6.0);
+    let x = Vec3::new(1.0, 0.0, 0.0);
+    let z = Vec3::new(0.0, 0.0, 1.0);
+    let slices = [
+        // Through the eye (its plane is y = 9), then just behind, then oblique across it.
+        pose(Vec3::new(0.0, 9.0, 0.0), x, z, 0.5),
+        pose(Vec3::new(0.0, 8.5, 0.0), x, z, 0.5),
+        pose(Vec3::new(0.0, 12.0, 0.0), Vec3::new(1.0, -0.3, 0.0), z, 0.5),
+    ];
+    let tf = TransferFunction {
+        opacity: vec![[0.0, 0.0], [30.0, 0.0], [255.0, 0.4]],
+        color: vec![[0.0, 0.1, 0.2, 0.9], [255.0, 1.0, 0.9, 0.3]],
+        opacity_unit_mm: None,
+    };
+    let cam = Camera {
+        eye,
+        target: eye + Vec3::new(0.0, 5.0, 0.0),
+        up: z,
+        projection: Projection::Perspective { fov_deg: 70.0 },
+        width: 30,
+        height: 24,
+    };
+    let mut worst = 0f64;
+    for sampling in [Sampling::Scalar, Sampling::Shaded] {
+        for cache in [CacheKind::Linear, CacheKind::Hierarchical { arity: 4 }] {
+            for clipping in [Clipping::DBuffer, Clipping::CyrusBeck, Clipping::None] {
+                let s =
+                    RenderSettings { sampling, cache, clipping, ..settings(cam, tf.clone(), CompositeMode::Over, 0.5) };
+                for k in 1..=slices.len() {
+                    let core = core_after(&s, &slices[..k]);
+                    let (e, _) = error(core.renderer().image(), &render_direct(&s, &core.view()));
+                    worst = worst.max(e);
+                    assert!(e <= 1e-4, "{sampling:?} {cache:?} {clipping:?} after {k}: {e}");
+                    assert!(core.renderer().image().iter().any(|p| p[3] > 0.05), "the slices show");
+                }
+            }
+        }
+    }
+    eprintln!("eye inside, slice through the eye: worst incremental vs full {worst:.2e}");
+}
+
 /// A grid 30,000 voxels long and 2 wide, viewed along its length (59,999 samples a ray
 /// at step 0.5: positions, sample counts and cache offsets far past 16 bits): the scalar
 /// path equals the f64 reference (2e-3), and an update through the hierarchical cache
