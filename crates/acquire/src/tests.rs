@@ -81,11 +81,18 @@ fn faults_garbage_and_bad_checksums_keep_every_valid_sample() {
     let timeouts = counters.timeouts.load(Ordering::Relaxed);
     assert_eq!(received, good, "every forwarded sample arrives");
     assert!(stats.good_samples.load(Ordering::Relaxed) - good <= timeouts, "every valid sample sent was kept");
-    assert_eq!(counters.bad_checksum.load(Ordering::Relaxed), stats.bad_samples.load(Ordering::Relaxed));
+    // Every bad reply sent is seen, but for a reply the reader stopped waiting for.
+    let bad_sent = stats.bad_samples.load(Ordering::Relaxed);
+    let bad_seen = counters.bad_checksum.load(Ordering::Relaxed);
+    assert!(bad_seen <= bad_sent && bad_sent - bad_seen <= timeouts, "bad sent {bad_sent}, seen {bad_seen}");
     assert!(stats.garbage_bytes.load(Ordering::Relaxed) >= 100_000);
     assert_eq!(counters.overflow.load(Ordering::Relaxed), 0);
-    // A bad checksum is a gap in the sequence: counted as missing, exactly.
-    assert_eq!(counters.missing.load(Ordering::Relaxed), counters.bad_checksum.load(Ordering::Relaxed));
+    // A bad checksum is a gap in the sequence, counted as missing once the next good sample
+    // shows it: exactly, except that the reader may stop right after a bad reply (every
+    // 100th reply is bad, so at most one such reply ends the run unrevealed).
+    let missing = counters.missing.load(Ordering::Relaxed);
+    let bad = counters.bad_checksum.load(Ordering::Relaxed);
+    assert!(missing <= bad && bad - missing <= 1, "missing {missing}, bad checksums {bad}");
 }
 
 #[test]
