@@ -436,3 +436,23 @@ fn quality_presets_apply_their_settings() {
         "best: 0.5 mm grid, shade buffer"
     );
 }
+
+/// The cutaway tool: a box cut away changes the picture; switched off, the picture is the
+/// volume's own again (the stream paused so that the volume holds still).
+#[test]
+fn cutaway_tool_cuts_and_switches_back() {
+    let mut h = sim_app([1100.0, 1000.0]);
+    assert!(wait_until(&mut h, 60.0, |a| a.output().metrics.inserted >= 30), "frames reach the volume");
+    h.get_by_label("Pause").click();
+    assert!(wait_until(&mut h, 30.0, |a| a.output().paused));
+    h.run_steps(4);
+    let before = h.state().output().image.clone();
+    assert!(before.iter().any(|&v| v > 40), "the volume shows");
+    h.get_by_label("+ Cutaway box").click();
+    assert!(wait_until(&mut h, 30.0, |a| a.output().image != before), "the cutaway shows");
+    assert_eq!(h.state().objects().objects.len(), 1);
+    h.get_by_label("cutaway 1").click();
+    assert!(wait_until(&mut h, 30.0, |a| a.output().image == before), "off again: the picture as before");
+    h.get_by_label("Probe slice at its depth").click();
+    assert!(wait_until(&mut h, 30.0, |a| a.output().image != before), "the slice drawn at its depth");
+}

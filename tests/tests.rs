@@ -1,6 +1,7 @@
 //! Cross-crate integration tests, one binary (real data from ../shared/data).
 
 mod cli_acquire;
+mod cli_geometry;
 mod cli_hardening;
 mod cli_render;
 mod extremes;

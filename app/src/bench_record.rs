@@ -121,6 +121,7 @@ fn start(
         worker_delay: Duration::ZERO,
         source: Default::default(),
         record,
+        geometry: Default::default(),
     };
     let source = ReplaySource::starting_at(frames, clock, 1.0, 0);
     let e = Engine::start(config, Sources { frames: Box::new(source), poses: None }, clock, Box::new(|| {}))?;

@@ -12,22 +12,22 @@ use render::{
 };
 
 /// Voxels per axis of both scenes.
-const N: usize = 256;
+pub(crate) const N: usize = 256;
 
 /// A benchmark volume.
-struct Scene {
-    name: &'static str,
-    data: Vec<u8>,
-    grid: geom::Grid,
+pub(crate) struct Scene {
+    pub(crate) name: &'static str,
+    pub(crate) data: Vec<u8>,
+    pub(crate) grid: geom::Grid,
 }
 
 impl Scene {
-    fn view(&self) -> VolumeView<'_> {
+    pub(crate) fn view(&self) -> VolumeView<'_> {
         VolumeView { grid: self.grid, data: Scalars::U8(&self.data) }
     }
 }
 
-fn scenes() -> anyhow::Result<Vec<Scene>> {
+pub(crate) fn scenes() -> anyhow::Result<Vec<Scene>> {
     let s = 200.0 / N as f64;
     let grid = geom::Grid::new(geom::Vec3::ZERO, geom::Vec3::new(s, s, s), [N; 3])?;
     let doll = acquire::phantom::Scene::doll(geom::Vec3::new(100.0, 100.0, 100.0));
@@ -37,7 +37,7 @@ fn scenes() -> anyhow::Result<Vec<Scene>> {
     ])
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+pub(crate) fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
@@ -61,7 +61,13 @@ fn shading_name(s: Shading) -> &'static str {
     }
 }
 
-fn settings(grid: &geom::Grid, size: usize, mode: CompositeMode, shading: Shading, step: f64) -> RenderSettings {
+pub(crate) fn settings(
+    grid: &geom::Grid,
+    size: usize,
+    mode: CompositeMode,
+    shading: Shading,
+    step: f64,
+) -> RenderSettings {
     RenderSettings {
         camera: Camera::framing(&grid.bounds(), size, size),
         tf: TransferFunction::default(),
@@ -74,7 +80,7 @@ fn settings(grid: &geom::Grid, size: usize, mode: CompositeMode, shading: Shadin
     }
 }
 
-fn pool() -> anyhow::Result<rayon::ThreadPool> {
+pub(crate) fn pool() -> anyhow::Result<rayon::ThreadPool> {
     rayon::ThreadPoolBuilder::new()
         .num_threads(2)
         .thread_name(|i| format!("bench-worker-{i}"))

@@ -5,6 +5,7 @@ pub mod bench;
 pub mod bench_plot;
 pub mod bench_record;
 pub mod bench_render;
+pub mod bench_spans;
 pub mod bench_tradeoff;
 pub mod data;
 pub mod gui;
@@ -166,6 +167,10 @@ pub enum Command {
         /// Keep the undersampling overlay up to date (its cost is `refresh_ms`).
         #[arg(long)]
         overlay: bool,
+        /// Draw the probe's current slice as a translucent polygon at its depth (as the
+        /// GUI's "slice at depth"; its cost is in the clip and composite stages).
+        #[arg(long)]
+        slice_at_depth: bool,
         /// Record the session to this new file (.mcap) from the first frame.
         #[arg(long)]
         record: Option<PathBuf>,
@@ -220,7 +225,8 @@ pub enum Command {
         #[arg(long, default_value_t = 0)]
         drop_every: u64,
     },
-    /// Benchmarks: `recon`, `table1`, `full-render`, `view-change`, `igtl`, `record`, `tradeoff`.
+    /// Benchmarks: `recon`, `table1`, `full-render`, `view-change`, `igtl`, `record`, `tradeoff`,
+    /// `spans`.
     Bench {
         /// Which benchmark.
         name: String,
@@ -372,6 +378,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     every,
                     out_volume: out_volume.as_deref(),
                     own_view: own_view.then_some(&view),
+                    geometry: view.geometry()?,
                     speed,
                     from_frame,
                     from_secs,
@@ -405,6 +412,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             spacing,
             max_speed,
             overlay,
+            slice_at_depth,
             record,
             record_compression,
             out_volume,
@@ -417,6 +425,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             seconds,
             view: &view,
             overlay,
+            slice_at_depth,
             record: record.map(|p| (p, record_compression)),
             out_volume: out_volume.as_deref(),
             json,
@@ -438,9 +447,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             "igtl" => bench::igtl(json),
             "record" => bench_record::record(json, only.as_deref(), min_secs.max(5.0)),
             "tradeoff" => bench_tradeoff::tradeoff(json, only.as_deref(), plots.as_deref()),
+            "spans" => bench_spans::spans(json, only.as_deref()),
             other => {
                 anyhow::bail!(
-                    "unknown benchmark `{other}` (available: recon, table1, full-render, view-change, igtl, record, tradeoff)"
+                    "unknown benchmark `{other}` (available: recon, table1, full-render, view-change, igtl, record, tradeoff, spans)"
                 )
             }
         },

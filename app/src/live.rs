@@ -21,6 +21,8 @@ pub struct AcquireOptions<'a> {
     pub view: &'a ViewArgs,
     /// Keep the undersampling overlay up to date (as the GUI does when it is shown).
     pub overlay: bool,
+    /// Draw the probe's slice at its depth (as the GUI does when asked).
+    pub slice_at_depth: bool,
     /// Record the session to this new file, with this compression.
     pub record: Option<(std::path::PathBuf, formats::session::SessionCompression)>,
     /// Write the final volume here.
@@ -42,11 +44,15 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
     }
     let mut opened = sources::open(&o.source, &o.open)?;
     opened.record = o.record.clone();
+    opened.geometry = o.view.geometry()?;
     let render = o.view.settings_within_budget(&opened.grid, true)?;
     let vol_dims = opened.grid.dims;
     let (engine, guard) = opened.start(render, Box::new(|| {}))?;
     if o.overlay {
         engine.send(engine::Command::Overlay(true))?;
+    }
+    if o.slice_at_depth {
+        engine.send(engine::Command::SlicePolygon(Some(engine::SLICE_RGBA)))?;
     }
     let t0 = Instant::now();
     engine.wait(o.frames, o.seconds);

@@ -9,9 +9,10 @@ use engine::Incremental;
 use formats::{ElementType, PlusConfig, RawImage};
 use geom::{Grid, Vec3};
 use recon::{MethodKind, Reconstructor};
+use render::geometry::{Geometry, Object};
 use render::{
-    render_direct, CacheKind, Camera, Clipping, CompositeMode, Projection, RenderSettings, Rgba, Sampling, Scalars,
-    Shading, TransferFunction, VolumeView,
+    render_direct, CacheKind, Camera, Clipping, CompositeMode, IncrementalRenderer, Projection, RenderSettings, Rgba,
+    Sampling, Scalars, Shading, TransferFunction, VolumeView,
 };
 
 fn parse_vec3(s: &str) -> Result<Vec3, String> {
@@ -73,6 +74,26 @@ pub struct ViewArgs {
     /// of u8 volumes) or shaded (the shade buffer; always used for Phong and float volumes).
     #[arg(long, default_value_t = Sampling::default())]
     pub sampling: Sampling,
+    /// Cut the volume away inside a box: box:X0,Y0,Z0,X1,Y1,Z1 (two opposite corners, mm,
+    /// reference frame). Repeatable; a sample on the box's faces is cut.
+    #[arg(long, value_parser = parse_cutaway)]
+    pub cutaway: Vec<Object>,
+    /// Highlight the volume inside a box: box:X0,Y0,Z0,X1,Y1,Z1:R,G,B,A (colour times the
+    /// tint R,G,B in 0..1; optical depth times A >= 0). Repeatable; applied before the
+    /// cutaways, so a cutaway wins where both hold.
+    #[arg(long, value_parser = parse_highlight)]
+    pub highlight: Vec<Object>,
+    /// Polygons composited at their depth: a JSON file (docs/formats.md, "Polygons").
+    #[arg(long)]
+    pub polygons: Option<PathBuf>,
+}
+
+fn parse_cutaway(s: &str) -> Result<Object, String> {
+    Geometry::parse_cutaway(s).map_err(|e| e.to_string())
+}
+
+fn parse_highlight(s: &str) -> Result<Object, String> {
+    Geometry::parse_highlight(s).map_err(|e| e.to_string())
 }
 
 impl ViewArgs {
@@ -84,6 +105,17 @@ impl ViewArgs {
             view: ViewArgs,
         }
         <Only as clap::Parser>::parse_from(["echo3d"]).view
+    }
+
+    /// The objects drawn with the volume: highlights, then cutaways, then the polygons
+    /// file's polygons (a later object wins where polyhedra overlap).
+    pub fn geometry(&self) -> anyhow::Result<Geometry> {
+        let mut objects: Vec<Object> = self.highlight.iter().chain(&self.cutaway).cloned().collect();
+        if let Some(p) = &self.polygons {
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading --polygons {}", p.display()))?;
+            objects.extend(Geometry::parse_polygons(&text, &p.display().to_string())?);
+        }
+        Ok(Geometry { objects })
     }
 
     /// True for `--tf auto` (the caller fits the function to its data).
@@ -273,11 +305,20 @@ pub fn render_file(volume: &Path, out: &Path, view: &ViewArgs, repeat: usize, js
     if view.tf_is_auto() {
         settings.tf = TransferFunction::auto_for(&v.data);
     }
+    let geometry = view.geometry()?;
     let mut times = Vec::new();
     let mut img = Vec::new();
     for _ in 0..repeat.max(1) {
         let t0 = Instant::now();
-        img = render_direct(&settings, &v);
+        img = if geometry.is_empty() {
+            render_direct(&settings, &v)
+        } else {
+            // Objects need the incremental renderer's ray cache and span cells.
+            let mut r = IncrementalRenderer::new(settings.clone(), &v);
+            r.keep_geometry(geometry.clone());
+            r.full(&v);
+            r.image().to_vec()
+        };
         times.push(t0.elapsed().as_secs_f64() * 1e3);
     }
     write_png(out, settings.camera.width, settings.camera.height, &img)?;
@@ -337,6 +378,7 @@ pub fn replay(o: &ReplayOptions<'_>) -> anyhow::Result<()> {
     }
     let mut core =
         Incremental::new(Reconstructor::new(grid, plus::recon_params(&config, o.method, threads))?, settings);
+    core.keep_geometry(o.view.geometry()?);
     let t0 = Instant::now();
     core.full();
     let full_ms = t0.elapsed().as_secs_f64() * 1e3;

@@ -169,6 +169,8 @@ pub struct SessionReplay<'a> {
     pub out_volume: Option<&'a Path>,
     /// Use these camera/TF flags instead of the recorded render settings.
     pub own_view: Option<&'a ViewArgs>,
+    /// Cutaways, highlights and polygons drawn with the volume.
+    pub geometry: render::geometry::Geometry,
     /// Recorded speed times this (0: as fast as possible).
     pub speed: f64,
     /// Start here: the steps before it are merged into one update (a seek).
@@ -198,6 +200,7 @@ pub fn replay(o: &SessionReplay<'_>) -> anyhow::Result<()> {
     };
     render::budget::check_budget(&settings, &grid, true)?;
     let mut core = Incremental::new(Reconstructor::new(grid, s.recon_params(threads))?, settings.clone());
+    core.keep_geometry(o.geometry.clone());
     let t0 = Instant::now();
     core.full();
     let full_ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -248,16 +251,19 @@ pub fn replay(o: &SessionReplay<'_>) -> anyhow::Result<()> {
                         let p = recon::ReconParams { threads, ..**p };
                         let g = *core.recon().grid();
                         core = Incremental::new(Reconstructor::new(g, p)?, settings.clone());
+                        core.keep_geometry(o.geometry.clone());
                         core.full();
                     }
                     SettingsChange::Regrid(g) => {
                         let p = *core.recon().params();
                         core = Incremental::new(Reconstructor::new(**g, p)?, settings.clone());
+                        core.keep_geometry(o.geometry.clone());
                         core.full();
                     }
                     SettingsChange::Reset => {
                         let (g, p) = (*core.recon().grid(), *core.recon().params());
                         core = Incremental::new(Reconstructor::new(g, p)?, settings.clone());
+                        core.keep_geometry(o.geometry.clone());
                         core.full();
                     }
                 }

@@ -10,6 +10,7 @@ mod actions;
 mod controls;
 pub mod files;
 mod measured;
+mod objects;
 pub mod prefs;
 pub mod tf_editor;
 pub mod view3d;
@@ -98,6 +99,11 @@ pub struct EchoApp {
     serial_ports: Option<Vec<String>>,
     rate: VecDeque<(Instant, u64, u64)>,
     screenshot: Option<Screenshot>,
+    /// Cutaways and highlights (the `--cutaway`/`--highlight`/`--polygons` flags' to begin
+    /// with), kept across source changes.
+    objects: render::geometry::Geometry,
+    /// The probe's slice composited at its depth.
+    slice_at_depth: bool,
     /// A recording being finished in the background, and what it reports.
     finishing: Option<Receiver<engine::recorder::RecordingStatus>>,
     /// The next replay opens at this frame (a seek on the timeline).
@@ -172,7 +178,13 @@ impl EchoApp {
             finishing: None,
             start_at: 0,
             seek_drag: None,
+            objects: Default::default(),
+            slice_at_depth: false,
         };
+        match start.view.geometry() {
+            Ok(g) => app.objects = g,
+            Err(e) => app.error = Some(format!("{e:#}")),
+        }
         app.open(ctx, start.source, start.config);
         app
     }
@@ -266,6 +278,7 @@ impl EchoApp {
             }
         };
         let view = self.start.view.clone();
+        let objects = self.objects.clone();
         // `--record` applies to the source the app starts on.
         let record = self.start.record.take().map(|p| (p, formats::session::SessionCompression::default()));
         self.start.source = source.clone();
@@ -278,6 +291,7 @@ impl EchoApp {
             let started = (|| -> Started {
                 let mut opened = engine::sources::open(&source, &options)?;
                 opened.record = record;
+                opened.geometry = objects;
                 let render = view.settings_within_budget(&opened.grid, true)?;
                 Ok(opened.start(render, Box::new(move || wake.request_repaint()))?)
             })();
@@ -318,6 +332,9 @@ impl EchoApp {
                     self.guard = Some(guard);
                     self.error = None;
                     self.starting = None;
+                    if self.slice_at_depth {
+                        self.send(engine::Command::SlicePolygon(Some(engine::SLICE_RGBA)));
+                    }
                 }
                 Ok(Err(e)) => {
                     self.error = Some(format!("{e:#}"));
@@ -484,6 +501,8 @@ impl eframe::App for EchoApp {
                 self.render_controls(ui);
                 ui.separator();
                 self.recon_controls(ui);
+                ui.separator();
+                self.objects_panel(ui);
             });
         });
         egui::Panel::right("frame").default_size(300.0).show(ui, |ui| {

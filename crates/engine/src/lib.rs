@@ -41,7 +41,7 @@ pub use incremental::{volume_change, volume_view, BatchOutcome, Incremental, Upd
 pub use sources::{IgtlSpec, OpenedSource, SourceError, SourceGuard, SourceOptions, SourceSpec};
 pub use types::{
     Command, CommandError, EngineConfig, EngineError, Metrics, Output, Overlay, SendError, Sources, UpdateRecord,
-    VolumeSnapshot, WorkerResult, COMMAND_QUEUE,
+    VolumeSnapshot, WorkerResult, COMMAND_QUEUE, SLICE_RGBA,
 };
 
 #[cfg(test)]

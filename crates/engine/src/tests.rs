@@ -52,6 +52,7 @@ fn config(cal: &ArmCalibration, scanner: &ScannerModel, delay: Duration) -> Engi
         worker_delay: delay,
         source: Default::default(),
         record: None,
+        geometry: Default::default(),
     }
 }
 

@@ -96,7 +96,12 @@ pub struct EngineConfig {
     pub source: SourceInfo,
     /// Record the session to this file from the first frame on, with this compression.
     pub record: Option<(PathBuf, SessionCompression)>,
+    /// Cutaways, highlights and polygons drawn with the volume from the start.
+    pub geometry: render::geometry::Geometry,
 }
+
+/// The probe's slice drawn at its depth: the outline's amber, a quarter opaque.
+pub const SLICE_RGBA: [f32; 4] = [1.0, 0.82, 0.0, 0.25];
 
 /// Commands to the worker.
 #[derive(Clone, Debug)]
@@ -115,6 +120,12 @@ pub enum Command {
     Overlay(bool),
     /// Send a copy of the volume (for export) on this channel.
     Snapshot(Sender<VolumeSnapshot>),
+    /// New cutaways, highlights and polygons: only the pixels they change are
+    /// recomposited (from the ray cache; no full render).
+    Geometry(Box<render::geometry::Geometry>),
+    /// Draw the probe's current slice as a polygon of this straight colour and opacity
+    /// at its depth in the volume (redrawn with every inserted frame), or stop (`None`).
+    SlicePolygon(Option<[f32; 4]>),
 }
 
 /// A copy of the volume as it is now.

@@ -53,9 +53,34 @@ struct Worker {
     /// Frames handed to the reconstruction so far (inserted or refused): where a
     /// recorded settings change took effect.
     processed: u64,
+    /// The objects asked for (the probe's slice is added to them when drawn).
+    objects: render::geometry::Geometry,
+    /// Colour and opacity of the probe's slice drawn at its depth, when it is.
+    slice_rgba: Option<[f32; 4]>,
 }
 
 impl Worker {
+    /// The objects, and the probe's current slice as a polygon when asked for, to the
+    /// renderer: only the pixels they change are recomposited (its cost goes into the
+    /// last update's clip and composite stages).
+    fn apply_geometry(&mut self) {
+        let corners = self.frame.as_ref().and_then(|f| f.corners_mm());
+        self.apply_geometry_at(corners);
+    }
+
+    /// [`Worker::apply_geometry`] with the slice at `corners` (the newest frame's).
+    fn apply_geometry_at(&mut self, corners: Option<[geom::Vec3; 4]>) {
+        let mut g = self.objects.clone();
+        if let (Some(rgba), Some(corners)) = (self.slice_rgba, corners) {
+            let mut slice = render::geometry::Object::polygon(corners.to_vec(), rgba);
+            slice.name = "probe slice".into();
+            g.objects.push(slice);
+        }
+        let t = self.core.set_geometry(g);
+        self.metrics.last.clip_ms += t.clip_ms;
+        self.metrics.last.composite_ms += t.composite_ms;
+    }
+
     /// Offers a recording (when one runs) the change just applied.
     fn record_change(&self, sh: &Shared, clock: &Clock, change: impl FnOnce() -> SettingsChange) {
         if sh.recording() {
@@ -238,6 +263,16 @@ impl Worker {
                 Command::Snapshot(reply) => {
                     let _ = reply.try_send(snapshot(self.core.recon()));
                 }
+                Command::Geometry(g) => {
+                    self.objects = *g;
+                    self.apply_geometry();
+                    self.publish(false);
+                }
+                Command::SlicePolygon(rgba) => {
+                    self.slice_rgba = rgba;
+                    self.apply_geometry();
+                    self.publish(false);
+                }
             }
         }
         if rebuild {
@@ -283,6 +318,7 @@ pub(crate) fn worker_loop(
     let mut records: Vec<UpdateRecord> = Vec::new();
     let mut settings = cfg.render.clone();
     let mut core = Incremental::new(recon, settings.clone());
+    core.keep_geometry(cfg.geometry.clone());
     core.set_progress(sh.progress.clone());
     core.set_cancel(sh.cancel.clone());
     let mut w = Worker {
@@ -298,6 +334,8 @@ pub(crate) fn worker_loop(
         paused: false,
         error: None,
         processed: 0,
+        objects: cfg.geometry.clone(),
+        slice_rgba: None,
     };
     let mut bad_pose = 0u64;
     let mut source_ended = false;
@@ -412,14 +450,24 @@ pub(crate) fn worker_loop(
         w.metrics.merged += batch.len().saturating_sub(1) as u64;
         w.metrics.last_recon_ms = outcome.timings.recon_ms;
         w.metrics.last = outcome.timings.stages;
+        let refused = |q: &Queued| {
+            q.frame.reference_from_image.is_none() || outcome.rejected.iter().any(|(n, _)| *n == q.frame.number)
+        };
+        let mut slice_ms = 0.0;
+        if w.slice_rgba.is_some() {
+            // The probe's slice moves with every frame: redrawn before the latency is taken.
+            let corners = batch.iter().rev().find(|q| !refused(q)).and_then(|q| q.frame.corners_mm());
+            if corners.is_some() {
+                let t0 = std::time::Instant::now();
+                w.apply_geometry_at(corners);
+                slice_ms = t0.elapsed().as_secs_f64() * 1e3;
+            }
+        }
         if !cfg.worker_delay.is_zero() {
             std::thread::sleep(cfg.worker_delay);
         }
         w.metrics.updates += 1;
         let now = clock.now_secs();
-        let refused = |q: &Queued| {
-            q.frame.reference_from_image.is_none() || outcome.rejected.iter().any(|(n, _)| *n == q.frame.number)
-        };
         let latency: Vec<f64> = batch.iter().filter(|q| !refused(q)).map(|q| (now - q.arrived_secs) * 1e3).collect();
         for l in &latency {
             if w.metrics.recent_latency_ms.len() == 256 {
@@ -431,8 +479,8 @@ pub(crate) fn worker_loop(
             records.push(UpdateRecord {
                 frames: batch.iter().map(|q| q.frame.number).collect(),
                 recon_ms: outcome.timings.recon_ms,
-                stages: outcome.timings.stages,
-                total_ms: outcome.timings.total_ms + cfg.worker_delay.as_secs_f64() * 1e3,
+                stages: w.metrics.last,
+                total_ms: outcome.timings.total_ms + slice_ms + cfg.worker_delay.as_secs_f64() * 1e3,
                 latency_ms: latency,
             });
         }

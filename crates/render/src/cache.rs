@@ -186,6 +186,143 @@ impl PixelCache<'_> {
     }
 }
 
+impl PixelCache<'_> {
+    /// Leaf `k` as a sample: an RGBA leaf as stored, an index leaf classified by `leaf`
+    /// (a skipped sample is the identity).
+    #[inline]
+    pub fn leaf_at(&self, k: usize, leaf: impl Fn(u16) -> Rgba) -> Rgba {
+        if self.index.is_empty() {
+            self.nodes[k]
+        } else {
+            match self.index[k] {
+                SKIPPED => [0.0; 4],
+                i => leaf(i),
+            }
+        }
+    }
+
+    /// The composite of leaves `[lo, hi]` (clamped to the ray) from the tree: whole nodes
+    /// where the range covers them, leaves only at its ragged ends, O(k log n) combines
+    /// for the hierarchical cache; every leaf for the linear one. Needs the tree up to
+    /// date ([`PixelCache::refresh_with`] after the last change).
+    pub fn range_with(&self, mode: CompositeMode, lo: usize, hi: usize, leaf: impl Fn(u16) -> Rgba) -> Rgba {
+        const ID: Rgba = [0.0; 4];
+        if self.n == 0 || lo > hi || lo >= self.n {
+            return ID;
+        }
+        let hi = hi.min(self.n - 1);
+        let indexed = !self.index.is_empty();
+        let CacheKind::Hierarchical { arity: k } = self.kind else {
+            // In f64, as the linear cache's refresh.
+            let acc = (lo..=hi).fold([0f64; 4], |acc, i| mode.combine(acc, self.leaf_at(i, &leaf).map(f64::from)));
+            return acc.map(|v| v as f32);
+        };
+        if self.n == 1 {
+            return self.leaf_at(0, &leaf);
+        }
+        // Composite of leaves a..b (exclusive end).
+        let leaves = |a: usize, b: usize| -> Rgba {
+            if indexed {
+                self.index[a..b].iter().filter(|&&i| i != SKIPPED).fold(ID, |acc, &i| mode.combine_f32(acc, leaf(i)))
+            } else {
+                self.nodes[a..b].iter().fold(ID, |acc, &x| mode.combine_f32(acc, x))
+            }
+        };
+        // The leaf level: children per bottom node are a group of index leaves, or k.
+        let first = Divisor::new(if indexed { self.group } else { k });
+        let (mut left, mut right) = (ID, ID);
+        let (mut l, mut r) = (lo, hi);
+        if first.rem(l) != 0 {
+            let end = (first.mul(first.div(l) + 1)).min(r + 1);
+            left = leaves(l, end);
+            l = end;
+            if l > r {
+                return left;
+            }
+        }
+        if first.rem(r + 1) != 0 && r + 1 != self.n {
+            let from = first.mul(first.div(r)).max(l);
+            right = leaves(from, r + 1);
+            if from == l {
+                return mode.combine_f32(left, right);
+            }
+            r = from - 1;
+        }
+        // The tree's levels above, each a run of nodes.
+        let div = Divisor::new(k);
+        let mut len = self.n.div_ceil(first.d);
+        let mut start = if indexed { 0 } else { self.n };
+        (l, r) = (first.div(l), first.div(r));
+        loop {
+            let level = &self.nodes[start..start + len];
+            if len == 1 {
+                left = mode.combine_f32(left, level[0]);
+                break;
+            }
+            if div.rem(l) != 0 {
+                let end = (div.mul(div.div(l) + 1)).min(r + 1);
+                left = level[l..end].iter().fold(left, |acc, &x| mode.combine_f32(acc, x));
+                l = end;
+                if l > r {
+                    break;
+                }
+            }
+            if div.rem(r + 1) != 0 && r + 1 != len {
+                let from = div.mul(div.div(r)).max(l);
+                let acc = level[from..=r].iter().fold(ID, |acc, &x| mode.combine_f32(acc, x));
+                right = mode.combine_f32(acc, right);
+                if from == l {
+                    break;
+                }
+                r = from - 1;
+            }
+            (l, r) = (div.div(l), div.div(r));
+            start += len;
+            len = len.div_ceil(k);
+        }
+        mode.combine_f32(left, right)
+    }
+}
+
+/// Division by a tree's fan-out: shifts for powers of two (the usual arities and
+/// groups), else the hardware divide.
+#[derive(Clone, Copy)]
+struct Divisor {
+    d: usize,
+    shift: Option<u32>,
+}
+
+impl Divisor {
+    #[inline]
+    fn new(d: usize) -> Self {
+        Divisor { d, shift: d.is_power_of_two().then(|| d.trailing_zeros()) }
+    }
+
+    #[inline]
+    fn div(self, x: usize) -> usize {
+        match self.shift {
+            Some(s) => x >> s,
+            None => x / self.d,
+        }
+    }
+
+    #[inline]
+    fn rem(self, x: usize) -> usize {
+        match self.shift {
+            Some(_) => x & (self.d - 1),
+            None => x % self.d,
+        }
+    }
+
+    #[inline]
+    fn mul(self, x: usize) -> usize {
+        match self.shift {
+            Some(s) => x << s,
+            None => x * self.d,
+        }
+    }
+}
+
 impl RayCache {
     /// An empty (all identity) cache for `spans` keeping `leaves`.
     pub fn new(kind: CacheKind, spans: &RaySpans, leaves: Leaves) -> Self {
@@ -307,105 +444,5 @@ impl RayCache {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn samples(n: usize, a: f32, seed: u32) -> Vec<Rgba> {
-        let mut s = seed;
-        (0..n)
-            .map(|_| {
-                s = s.wrapping_mul(1664525).wrapping_add(1013904223);
-                let c = (s >> 8) as f32 / (1u32 << 24) as f32;
-                [c * a, (1.0 - c) * a, 0.5 * a, a]
-            })
-            .collect()
-    }
-
-    /// (b) HRC root == linear compositing within 1e-5 relative, 1..4096 samples, arities
-    /// 2..16, opacities {0, 1e-7, 0.5, 1 - 1e-7, 1}, after random partial updates.
-    #[test]
-    fn hrc_root_equals_linear() {
-        let mut worst = 0f64;
-        for mode in [CompositeMode::Over, CompositeMode::Additive, CompositeMode::Mip] {
-            for &n in &[1usize, 2, 3, 7, 16, 17, 100, 1000, 4095, 4096] {
-                for arity in 2..=16 {
-                    for &a in &[0.0f32, 1e-7, 0.5, 1.0 - 1e-7, 1.0] {
-                        let s = samples(n, a, (n * 31 + arity) as u32);
-                        let kind = CacheKind::Hierarchical { arity };
-                        let mut nodes = vec![[0.0f32; 4]; tree_nodes(n, arity)];
-                        let mut pc = PixelCache { kind, nodes: &mut nodes, index: &mut [], group: 1, n };
-                        pc.leaves().copy_from_slice(&s);
-                        pc.refresh(mode, 0, n - 1);
-                        // A partial update of a middle span.
-                        let (lo, hi) = (n / 3, (n / 2).max(n / 3));
-                        let fresh = samples(hi - lo + 1, a, 7);
-                        pc.leaves()[lo..=hi].copy_from_slice(&fresh);
-                        let root = pc.refresh(mode, lo, hi);
-                        let reference = mode.fold(pc.leaves());
-                        for c in 0..4 {
-                            let (r, l) = (root[c] as f64, reference[c] as f64);
-                            let rel = (r - l).abs() / l.abs().max(1e-30);
-                            if l != 0.0 {
-                                worst = worst.max(rel);
-                            }
-                            assert!(rel <= 1e-5 || (r - l).abs() < 1e-12, "{mode:?} n={n} k={arity} a={a}: {r} vs {l}");
-                        }
-                    }
-                }
-            }
-        }
-        eprintln!("HRC vs linear worst relative difference: {worst:e}");
-    }
-
-    /// Index leaves (the scalar path): the hierarchical root, with its bottom level over
-    /// groups of samples, equals linear compositing of the classified leaves within 1e-5
-    /// relative, after random partial updates; every arity stays within 4 B per sample.
-    #[test]
-    fn index_leaves_hrc_root_equals_linear() {
-        let table: Vec<Rgba> = samples(300, 0.3, 5);
-        let leaf = |i: u16| table[i as usize];
-        let mut s = 17u32;
-        let mut rnd = move || {
-            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
-            (s >> 8) as usize
-        };
-        for mode in [CompositeMode::Over, CompositeMode::Additive, CompositeMode::Mip] {
-            for &n in &[1usize, 2, 15, 16, 17, 100, 1000, 4097] {
-                for arity in 2..=16 {
-                    let g = index_group(arity);
-                    let nodes_len = tree_nodes(n.div_ceil(g), arity);
-                    // 2 B per sample, give or take the rounding of partial groups and levels.
-                    assert!(16 * nodes_len <= 2 * n + n / 10 + 16 * 16, "arity {arity}: {nodes_len} nodes for {n}");
-                    let mut nodes = vec![[0.0f32; 4]; nodes_len];
-                    let mut index: Vec<u16> = (0..n).map(|_| (rnd() % 300) as u16).collect();
-                    let kind = CacheKind::Hierarchical { arity };
-                    let mut pc = PixelCache { kind, nodes: &mut nodes, index: &mut index, group: g, n };
-                    pc.refresh_with(mode, 0, n - 1, leaf);
-                    let (lo, hi) = (n / 3, (n / 2).max(n / 3));
-                    for i in lo..=hi {
-                        pc.indices()[i] = (rnd() % 300) as u16;
-                    }
-                    let root = pc.refresh_with(mode, lo, hi, leaf);
-                    let classified: Vec<Rgba> = pc.indices().iter().map(|&i| leaf(i)).collect();
-                    let reference = mode.fold(&classified);
-                    let mut linear_index = pc.indices().to_vec();
-                    let mut lrc =
-                        PixelCache { kind: CacheKind::Linear, nodes: &mut [], index: &mut linear_index, group: 1, n };
-                    assert_eq!(lrc.refresh_with(mode, lo, hi, leaf), reference);
-                    for c in 0..4 {
-                        let (r, l) = (root[c] as f64, reference[c] as f64);
-                        assert!((r - l).abs() <= 1e-5 * l.abs() + 1e-12, "{mode:?} n={n} k={arity}: {r} vs {l}");
-                    }
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn tree_sizes() {
-        assert_eq!(tree_nodes(0, 2), 0);
-        assert_eq!(tree_nodes(1, 4), 1);
-        assert_eq!(tree_nodes(32, 4), 32 + 8 + 2 + 1);
-        assert_eq!(tree_nodes(5, 2), 5 + 3 + 2 + 1);
-    }
-}
+#[path = "cache_tests.rs"]
+mod tests;

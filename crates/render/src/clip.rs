@@ -346,6 +346,16 @@ fn order_cap(points: &[Vec3], n: Vec3, eps: f64) -> Option<Vec<Vec3>> {
     Some(pts)
 }
 
+/// The plane just in front of a perspective eye that faces are clipped to (none for an
+/// orthographic view).
+fn near_plane(camera: &Camera) -> Option<Plane> {
+    let (f, _, _) = camera.basis();
+    match camera.projection {
+        Projection::Perspective { .. } => Some(Plane { n: -f, d: -(f.dot(camera.eye) + 1e-6) }),
+        Projection::Orthographic { .. } => None,
+    }
+}
+
 /// A projected polygon edge: start, end, and whether pixel centres exactly on it belong to
 /// the polygon.
 type ScreenEdge = ((f64, f64), (f64, f64), bool);
@@ -385,37 +395,44 @@ impl DBuffer {
     /// the distance along its ray (`spans.rays`) to the face plane.
     pub fn scan(&mut self, region: &ConvexRegion, camera: &Camera, spans: &RaySpans) {
         self.clear();
-        let (f, _, _) = camera.basis();
-        let near = match camera.projection {
-            Projection::Perspective { .. } => Some(Plane { n: -f, d: -(f.dot(camera.eye) + 1e-6) }),
-            Projection::Orthographic { .. } => None,
-        };
+        let near = near_plane(camera);
         for (pi, poly) in region.faces() {
-            let plane = region.planes[pi];
-            let poly = match &near {
-                Some(nearp) => {
-                    let mut cap = Vec::new();
-                    clip_polygon(&poly, nearp, 0.0, &mut cap)
-                }
-                None => poly,
-            };
-            if poly.len() < 3 {
-                continue;
-            }
-            let Some(pts) = poly.iter().map(|v| camera.project(*v)).collect::<Option<Vec<(f64, f64)>>>() else {
-                continue;
-            };
-            // Perspective rays all start at the eye: the numerator is the face's, made once
-            // (the same f64 operations, so the same distances).
-            let from_eye = near.is_some().then(|| plane.d - plane.n.dot(camera.eye));
-            self.raster(&pts, camera.height, |px, py| {
-                let ray = &spans.rays[py * spans.width + px];
-                let denom = plane.n.dot(ray.dir);
-                debug_assert!(from_eye.is_none() || ray.origin == camera.eye, "spans of another camera");
-                let num = from_eye.unwrap_or_else(|| plane.d - plane.n.dot(ray.origin));
-                (denom != 0.0).then(|| num / denom)
-            });
+            self.scan_face(poly, region.planes[pi], camera, spans, near.as_ref());
         }
+    }
+
+    /// Scan-converts one planar convex polygon (`plane` its unit normal and offset),
+    /// recording for each covered pixel the distance along its ray to the polygon.
+    pub fn scan_polygon(&mut self, poly: &[Vec3], plane: Plane, camera: &Camera, spans: &RaySpans) {
+        self.clear();
+        let near = near_plane(camera);
+        self.scan_face(poly.to_vec(), plane, camera, spans, near.as_ref());
+    }
+
+    fn scan_face(&mut self, poly: Vec<Vec3>, plane: Plane, camera: &Camera, spans: &RaySpans, near: Option<&Plane>) {
+        let poly = match near {
+            Some(nearp) => {
+                let mut cap = Vec::new();
+                clip_polygon(&poly, nearp, 0.0, &mut cap)
+            }
+            None => poly,
+        };
+        if poly.len() < 3 {
+            return;
+        }
+        let Some(pts) = poly.iter().map(|v| camera.project(*v)).collect::<Option<Vec<(f64, f64)>>>() else {
+            return;
+        };
+        // Perspective rays all start at the eye: the numerator is the face's, made once
+        // (the same f64 operations, so the same distances).
+        let from_eye = near.is_some().then(|| plane.d - plane.n.dot(camera.eye));
+        self.raster(&pts, camera.height, |px, py| {
+            let ray = &spans.rays[py * spans.width + px];
+            let denom = plane.n.dot(ray.dir);
+            debug_assert!(from_eye.is_none() || ray.origin == camera.eye, "spans of another camera");
+            let num = from_eye.unwrap_or_else(|| plane.d - plane.n.dot(ray.origin));
+            (denom != 0.0).then(|| num / denom)
+        });
     }
 
     fn raster(&mut self, pts: &[(f64, f64)], height: usize, mut t_at: impl FnMut(usize, usize) -> Option<f64>) {
@@ -500,6 +517,11 @@ impl DBuffer {
     /// Raw number of distances recorded for pixel `p`.
     pub fn count(&self, p: usize) -> usize {
         self.n[p] as usize
+    }
+
+    /// The first distance recorded for pixel `p` (one polygon: its only one).
+    pub fn distance(&self, p: usize) -> Option<f64> {
+        (self.n[p] > 0).then(|| self.lists[p][0])
     }
 
     /// Pixels with entries.

@@ -14,4 +14,7 @@ pub enum RenderError {
         /// What is wrong.
         message: String,
     },
+    /// A cutaway, highlight or polygon is malformed (names the option, file or object).
+    #[error("geometry {0}")]
+    Geometry(String),
 }

@@ -3,16 +3,20 @@
 //! post-classified fixed-point sampling of u8 volumes with min/max empty-block skipping
 //! (the fast default, [`scalar`]), value or Phong shading into a shade buffer ([`shade`]), fixed per-pixel ray spans
 //! ([`spans`]), linear and hierarchical ray caches ([`cache`]), Cyrus-Beck and D-buffer
-//! ray clipping ([`clip`]), over / additive / MIP compositing ([`composite`]), and the
-//! incremental renderer that ties them ([`renderer`]). No UI, no files.
+//! ray clipping ([`clip`]), over / additive / MIP compositing ([`composite`]), cutaways,
+//! highlights and polygons drawn with the volume through per-pixel span cells
+//! ([`geometry`], `cells`; paper section 4), and the incremental renderer that ties them
+//! ([`renderer`]). No UI, no files.
 
 pub mod budget;
 pub mod cache;
 pub mod camera;
 mod cast;
+mod cells;
 pub mod clip;
 pub mod composite;
 mod error;
+pub mod geometry;
 mod names;
 pub mod normals;
 pub mod phantom;

@@ -22,8 +22,10 @@ use rayon::prelude::*;
 use crate::cache::{CacheKind, Leaves, RayCache};
 use crate::camera::Camera;
 use crate::cast::{cast_image, fixed_ray, voxel_ray, ScalarScene};
+use crate::cells::SpanCells;
 use crate::clip::{merge, ConvexRegion, DBuffer, ResampleRegion};
 use crate::composite::{to_rgba8, CompositeMode};
+use crate::geometry::Geometry;
 use crate::normals::{NormalBuffer, PhongTable};
 use crate::scalar::{
     march_all, march_visible, table_index, update_visibility, visibility, BlockRanges, Sampler, ScalarTable,
@@ -35,6 +37,7 @@ use crate::tf::{Classifier, TransferFunction};
 use crate::volume::{Scalars, VolumeView};
 
 mod direct;
+mod objects;
 mod resample;
 mod state;
 
@@ -192,6 +195,20 @@ pub struct IncrementalRenderer {
     filling_ahead: bool,
     /// `prepare_cache` ran since the last direct cast.
     ahead_tried: bool,
+    /// Objects drawn with the volume (see [`crate::geometry`]).
+    geometry: Geometry,
+    /// The geometry's span cells for this view (`None` without enabled objects).
+    cells: Option<SpanCells>,
+    /// The image with the geometry (valid while `cells` is set; `image` stays the
+    /// volume's own, so removing every object gives it back bit for bit).
+    shown: Vec<Rgba>,
+    /// Scratch D-buffer the objects are scan-converted in (made on first use).
+    cell_db: Option<DBuffer>,
+    /// Cells no longer shown, kept for their allocations.
+    spare_cells: Option<SpanCells>,
+    /// `shown` equals `image` at every pixel without cells (all pixels when there are
+    /// none): a toggle then rewrites only the pixels whose cells change.
+    shown_synced: bool,
 }
 
 fn inv(s: Vec3) -> [f64; 3] {
@@ -227,6 +244,12 @@ impl IncrementalRenderer {
             cancel: None,
             filling_ahead: false,
             ahead_tried: false,
+            geometry: Geometry::default(),
+            cells: None,
+            shown: Vec::new(),
+            cell_db: None,
+            spare_cells: None,
+            shown_synced: false,
         }
     }
 
@@ -273,9 +296,13 @@ impl IncrementalRenderer {
         shade + scalar
     }
 
-    /// The current image (premultiplied RGBA, row 0 at the top).
+    /// The current image (premultiplied RGBA, row 0 at the top), with the geometry.
     pub fn image(&self) -> &[Rgba] {
-        &self.image
+        if self.cells.is_some() {
+            &self.shown
+        } else {
+            &self.image
+        }
     }
 
     /// The current image as 8-bit RGBA.
@@ -287,8 +314,9 @@ impl IncrementalRenderer {
 
     /// The current image as 8-bit RGBA into `out` (resized; its allocation reused).
     pub fn write_rgba8(&self, out: &mut Vec<u8>) {
-        out.resize(self.image.len() * 4, 0);
-        out.par_chunks_mut(4 * 4096).zip(self.image.par_chunks(4096)).for_each(|(o, px)| {
+        let image = self.image();
+        out.resize(image.len() * 4, 0);
+        out.par_chunks_mut(4 * 4096).zip(image.par_chunks(4096)).for_each(|(o, px)| {
             for (o, p) in o.chunks_exact_mut(4).zip(px) {
                 o.copy_from_slice(&to_rgba8(*p));
             }
@@ -306,6 +334,7 @@ impl IncrementalRenderer {
     /// direct cast of every ray (the ray cache is made by the next update); on the shaded
     /// path, shade all voxels, sample every ray into the cache, composite every pixel.
     pub fn full(&mut self, vol: &VolumeView<'_>) -> StageTimings {
+        self.shown_synced = false;
         let mut t = StageTimings::default();
         self.reset_progress();
         let s0 = Instant::now();
@@ -314,6 +343,7 @@ impl IncrementalRenderer {
             self.cache = None;
             t.shade_ms = ms(s0);
             self.cast_direct(vol, &mut t);
+            self.redraw_objects(vol, &mut t);
             return t;
         }
         let dims = self.grid.dims;
@@ -322,6 +352,7 @@ impl IncrementalRenderer {
         shade.update(vol, &self.classifier, self.settings.shading, self.light, &VoxelBox::whole(dims));
         t.shade_ms = ms(s0);
         self.resample(vol, None, &mut t);
+        self.redraw_objects(vol, &mut t);
         t
     }
 
@@ -408,6 +439,14 @@ impl IncrementalRenderer {
     /// Phong keeps a light within 1e-12 of the new one). `None`, and nothing changed, when
     /// the kept state would be wrong: build a new renderer.
     pub fn reconfigure(&mut self, settings: &RenderSettings, vol: &VolumeView<'_>) -> Option<StageTimings> {
+        let mut t = self.reconfigure_volume(settings, vol)?;
+        self.redraw_objects(vol, &mut t);
+        Some(t)
+    }
+
+    /// [`IncrementalRenderer::reconfigure`] of the volume's own image.
+    fn reconfigure_volume(&mut self, settings: &RenderSettings, vol: &VolumeView<'_>) -> Option<StageTimings> {
+        self.shown_synced = false;
         let scalar_now = uses_scalar_path(settings, vol);
         if scalar_now != self.scalar_path || vol.grid != self.grid {
             return None;
@@ -475,6 +514,10 @@ impl IncrementalRenderer {
         if change.voxels.is_empty() {
             return t;
         }
+        if self.cells.is_none() {
+            // The volume image changes and nothing keeps the shown one in step.
+            self.shown_synced = false;
+        }
         let s0 = Instant::now();
         let reshade = change.voxels.dilate_within(1, self.grid.dims);
         if self.scalar_path {
@@ -498,6 +541,7 @@ impl IncrementalRenderer {
         if self.cache.is_none() {
             // No cache since the last full render: sample everything into a new one.
             self.resample(vol, None, &mut t);
+            self.redraw_live_objects(&mut t);
             return t;
         }
         // Samples whose trilinear cell touches a reshaded voxel.
@@ -519,6 +563,10 @@ impl IncrementalRenderer {
             _ => ResampleRegion { pieces: vec![ConvexRegion::from_box(&bounds)] },
         };
         self.resample(vol, Some(&region), &mut t);
+        self.redraw_live_objects(&mut t);
         t
     }
 }
+
+#[cfg(test)]
+mod objects_tests;

@@ -252,6 +252,8 @@ pub struct OpenedSource {
     pub source: SourceInfo,
     /// Record the session to this new file from the first frame (set before `start`).
     pub record: Option<(PathBuf, formats::session::SessionCompression)>,
+    /// Cutaways, highlights and polygons drawn with the volume from the start.
+    pub geometry: render::geometry::Geometry,
 }
 
 impl OpenedSource {
@@ -272,6 +274,7 @@ impl OpenedSource {
             worker_delay: Duration::ZERO,
             source: self.source.clone(),
             record: self.record.clone(),
+            geometry: self.geometry.clone(),
         }
     }
 
@@ -320,6 +323,7 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
                 sim_sweep: None,
             },
             record: None,
+            geometry: Default::default(),
         })
     };
     match spec {
@@ -376,6 +380,7 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
                 guard: SourceGuard { igtl: Some(o.counters), ..Default::default() },
                 source: SourceInfo { name: format!("igtl:{}", spec.address), ..Default::default() },
                 record: None,
+                geometry: Default::default(),
             })
         }
         SourceSpec::Replay(file) if is_session(file) => {
@@ -405,6 +410,7 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
                 guard: SourceGuard { replay, notice, ..Default::default() },
                 source: SourceInfo { name: spec.to_string(), ..s.header.source.clone() },
                 record: None,
+                geometry: Default::default(),
             })
         }
         SourceSpec::Replay(file) => {
@@ -437,6 +443,7 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
                     sim_sweep: None,
                 },
                 record: None,
+                geometry: Default::default(),
             })
         }
     }

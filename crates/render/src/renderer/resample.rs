@@ -70,6 +70,7 @@ impl IncrementalRenderer {
             return false;
         }
         let mut t = StageTimings::default();
+        self.shown_synced = false;
         self.filling_ahead = true;
         self.resample(vol, None, &mut t);
         self.filling_ahead = false;
