@@ -456,3 +456,53 @@ fn cutaway_tool_cuts_and_switches_back() {
     h.get_by_label("Probe slice at its depth").click();
     assert!(wait_until(&mut h, 30.0, |a| a.output().image != before), "the slice drawn at its depth");
 }
+
+fn first_box(a: &EchoApp) -> Option<([f64; 3], [f64; 3])> {
+    match a.objects().objects.first().map(|o| &o.item) {
+        Some(render::geometry::Item::Polyhedron { shape: render::geometry::Shape::Box { min_mm, max_mm }, .. }) => {
+            Some((*min_mm, *max_mm))
+        }
+        _ => None,
+    }
+}
+
+/// Dragging a box's face handle in the 3-D view moves that face (and only it) and the
+/// worker draws the new box; the view does not orbit meanwhile.
+#[test]
+fn box_handles_move_faces_in_the_view() {
+    let mut h = sim_app([1100.0, 1000.0]);
+    // The sweep past the middle of the doll, where the highlight box sits.
+    assert!(wait_until(&mut h, 60.0, |a| a.output().metrics.inserted >= 120), "frames reach the volume");
+    h.get_by_label("Pause").click();
+    assert!(wait_until(&mut h, 30.0, |a| a.output().paused));
+    h.run_steps(4);
+    let plain = h.state().output().image.clone();
+    h.get_by_label("+ Highlight box").click();
+    assert!(wait_until(&mut h, 10.0, |a| a.box_handle_positions().len() == 6), "six face handles");
+    assert!(wait_until(&mut h, 30.0, |a| a.output().image != plain), "the highlight shows");
+    let (min0, max0) = first_box(h.state()).expect("a box");
+    let cam0 = h.state().output().settings.as_ref().expect("settings").camera;
+    h.run_steps(4);
+    let image = h.state().output().image.clone();
+    // The axis the screen shows longest: its min face dragged halfway to its max face.
+    let handles = h.state().box_handle_positions().to_vec();
+    let at = |axis: usize, max_side: bool| {
+        handles.iter().find(|&&(_, a, m, _)| a == axis && m == max_side).map(|&(.., p)| p).expect("handle")
+    };
+    let axis = (0..3)
+        .max_by(|&a, &b| (at(a, true) - at(a, false)).length().total_cmp(&(at(b, true) - at(b, false)).length()))
+        .expect("axis");
+    let (p, q) = (at(axis, false), at(axis, true));
+    let max_side = false;
+    drag(&mut h, p, (q - p) * 0.5);
+    assert!(wait_until(&mut h, 10.0, |a| first_box(a) != Some((min0, max0))), "the face moved");
+    let (min1, max1) = first_box(h.state()).expect("a box");
+    for a in 0..3 {
+        let moved = if max_side { max1[a] != max0[a] } else { min1[a] != min0[a] };
+        assert_eq!(moved, a == axis, "axis {a}: {min0:?} {max0:?} -> {min1:?} {max1:?}");
+        assert_eq!(if max_side { min1[a] } else { max1[a] }, if max_side { min0[a] } else { max0[a] });
+    }
+    assert!(wait_until(&mut h, 30.0, |a| a.output().image != image), "the worker draws the new box");
+    let cam1 = h.state().output().settings.as_ref().expect("settings").camera;
+    assert_eq!(cam1.eye, cam0.eye, "a handle drag is not an orbit");
+}

@@ -104,6 +104,8 @@ pub struct EchoApp {
     objects: render::geometry::Geometry,
     /// The probe's slice composited at its depth.
     slice_at_depth: bool,
+    /// The box handles drawn last frame: (object, axis, max side, screen position).
+    handles: Vec<(usize, usize, bool, egui::Pos2)>,
     /// A recording being finished in the background, and what it reports.
     finishing: Option<Receiver<engine::recorder::RecordingStatus>>,
     /// The next replay opens at this frame (a seek on the timeline).
@@ -180,6 +182,7 @@ impl EchoApp {
             seek_drag: None,
             objects: Default::default(),
             slice_at_depth: false,
+            handles: Vec::new(),
         };
         match start.view.geometry() {
             Ok(g) => app.objects = g,
@@ -530,6 +533,9 @@ impl eframe::App for EchoApp {
                 });
                 view3d::ViewInput { zoom: 1.0, ..Default::default() }
             };
+            if let Some(rect) = input.image_rect {
+                self.box_handles(ui, rect);
+            }
             self.view_input(input);
         });
         if let Some(mut d) = self.dialog.take() {

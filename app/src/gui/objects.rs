@@ -107,3 +107,97 @@ impl EchoApp {
         }
     }
 }
+
+/// Screen radius of a face handle, points.
+const HANDLE_RADIUS: f32 = 5.0;
+
+impl EchoApp {
+    /// Where the box handles were drawn last frame: (object, axis, max side, position).
+    pub fn box_handle_positions(&self) -> &[(usize, usize, bool, egui::Pos2)] {
+        &self.handles
+    }
+
+    /// Each enabled box's edges over the 3-D view and a handle at the centre of each face:
+    /// dragging a handle moves that face along its axis (the drag's component along the
+    /// axis as the screen shows it), live.
+    pub(super) fn box_handles(&mut self, ui: &mut egui::Ui, rect: egui::Rect) {
+        self.handles.clear();
+        let Some(cam) = self.output.settings.as_ref().map(|s| s.camera) else { return };
+        let to_screen = |p: Vec3| {
+            cam.project(p).map(|(x, y)| {
+                rect.min
+                    + egui::vec2(
+                        x as f32 / cam.width as f32 * rect.width(),
+                        y as f32 / cam.height as f32 * rect.height(),
+                    )
+            })
+        };
+        let painter = ui.painter_at(rect);
+        let mut changed = false;
+        for (i, o) in self.objects.objects.iter_mut().enumerate() {
+            if !o.enabled {
+                continue;
+            }
+            let Item::Polyhedron { shape: Shape::Box { min_mm, max_mm }, effect } = &mut o.item else { continue };
+            let colour = match effect {
+                Effect::Cutaway => egui::Color32::from_rgb(120, 200, 255),
+                Effect::Highlight { rgb, .. } => {
+                    egui::Color32::from_rgb((rgb[0] * 255.0) as u8, (rgb[1] * 255.0) as u8, (rgb[2] * 255.0) as u8)
+                }
+            };
+            let (lo, hi) = (Vec3::from_array(*min_mm), Vec3::from_array(*max_mm));
+            let corner = |k: usize| {
+                Vec3::new(
+                    if k & 1 == 0 { lo.x } else { hi.x },
+                    if k & 2 == 0 { lo.y } else { hi.y },
+                    if k & 4 == 0 { lo.z } else { hi.z },
+                )
+            };
+            let stroke = egui::Stroke::new(1.0, colour);
+            for a in 0..8usize {
+                for bit in [1usize, 2, 4] {
+                    if a & bit == 0 {
+                        if let (Some(p), Some(q)) = (to_screen(corner(a)), to_screen(corner(a | bit))) {
+                            painter.line_segment([p, q], stroke);
+                        }
+                    }
+                }
+            }
+            let centre = (lo + hi) * 0.5;
+            for axis in 0..3 {
+                for max_side in [false, true] {
+                    let mut f = centre.to_array();
+                    f[axis] = if max_side { hi.get(axis) } else { lo.get(axis) };
+                    let face = Vec3::from_array(f);
+                    let mut step = [0.0; 3];
+                    step[axis] = 1.0;
+                    let (Some(p), Some(q)) = (to_screen(face), to_screen(face + Vec3::from_array(step))) else {
+                        continue;
+                    };
+                    self.handles.push((i, axis, max_side, p));
+                    let id = ui.scope_id().with(("box handle", i, axis, max_side));
+                    let r = egui::Rect::from_center_size(p, egui::vec2(2.0, 2.0) * (HANDLE_RADIUS + 2.0));
+                    let response = ui.interact(r, id, egui::Sense::drag());
+                    let hot = response.hovered() || response.dragged();
+                    painter.circle_filled(p, if hot { HANDLE_RADIUS + 1.5 } else { HANDLE_RADIUS }, colour);
+                    // Points per mm along the axis as drawn; the drag's component along it.
+                    let dir = q - p;
+                    let len2 = dir.length_sq();
+                    if response.dragged() && len2 > 1e-6 {
+                        let mm = (response.drag_delta().dot(dir) / len2) as f64;
+                        let (lo_a, hi_a) = (min_mm[axis], max_mm[axis]);
+                        if max_side {
+                            max_mm[axis] = (hi_a + mm).max(lo_a + 0.5);
+                        } else {
+                            min_mm[axis] = (lo_a + mm).min(hi_a - 0.5);
+                        }
+                        changed |= mm != 0.0;
+                    }
+                }
+            }
+        }
+        if changed {
+            self.send(Command::Geometry(Box::new(self.objects.clone())));
+        }
+    }
+}

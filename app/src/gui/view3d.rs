@@ -104,6 +104,8 @@ pub struct ViewInput {
     pub home: bool,
     /// A drag ended (send the final view now).
     pub released: bool,
+    /// Where the image is drawn (for tools drawn over it).
+    pub image_rect: Option<egui::Rect>,
 }
 
 impl ViewTextures {
@@ -182,6 +184,7 @@ pub fn volume_view(ui: &mut egui::Ui, tex: &mut ViewTextures, out: &Output, opts
     let [w, h] = t.size().map(|v| v as f32);
     let scale = (avail.width() / w).min(avail.height() / h).max(0.05);
     let rect = egui::Rect::from_center_size(avail.center(), egui::vec2(w * scale, h * scale));
+    input.image_rect = Some(rect);
     let id = t.id();
     let response = ui.allocate_rect(avail, egui::Sense::click_and_drag());
     let painter = ui.painter_at(avail);

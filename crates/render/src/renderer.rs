@@ -386,9 +386,13 @@ impl IncrementalRenderer {
     /// function of the same volume) on the scalar path, with this renderer's block ranges
     /// and nothing of its state changed but the normals it extends to the blocks
     /// `settings` shows: the preview shown while the user drags. `None` off the scalar
-    /// path, before the first full render, for Phong before the first Phong render, or when
-    /// cancelled.
+    /// path, before the first full render, for Phong before the first Phong render, when
+    /// cancelled, or while objects are drawn (a direct cast cannot show them, and a preview
+    /// without the cutaway would show what the user cut away: the refinement comes next).
     pub fn preview(&mut self, settings: &RenderSettings, vol: &VolumeView<'_>) -> Option<Vec<Rgba>> {
+        if self.cells.is_some() {
+            return None;
+        }
         let st = self.scalar.as_mut().filter(|_| uses_scalar_path(settings, vol) && vol.grid == self.grid)?;
         let sampler = Sampler::new(u8_data(vol), self.grid.dims)?;
         let step_mm = step_mm(settings, &self.grid);

@@ -173,6 +173,61 @@ fn a_highlight_modifies_exactly_the_samples_inside_it() {
     }
 }
 
+/// An oriented box and a convex set of half-spaces cut exactly the samples inside them
+/// (closed); two objects together cut their union (a concave cut as convex parts).
+#[test]
+fn oriented_boxes_and_half_spaces_cut_what_they_contain() {
+    use crate::geometry::{Effect, HalfSpace, Item, Shape};
+    let dims = [24, 20, 18];
+    let grid = Grid::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), dims).expect("grid");
+    let data = speckle_volume(dims, 9);
+    let vol = VolumeView { grid, data: Scalars::U8(&data) };
+    let (c, h) = (Vec3::new(12.0, 9.0, 8.0), [7.0, 4.0, 5.0]);
+    let axes =
+        [Vec3::new(1.0, 1.0, 0.0).normalized(), Vec3::new(-1.0, 1.0, 0.0).normalized(), Vec3::new(0.0, 0.0, 1.0)];
+    let oriented = Object {
+        name: "tilted".into(),
+        enabled: true,
+        item: Item::Polyhedron {
+            shape: Shape::OrientedBox { centre_mm: c.to_array(), axes: axes.map(|a| (a * 3.0).to_array()), half_mm: h },
+            effect: Effect::Cutaway,
+        },
+    };
+    // A wedge: x + z <= 22 and y >= 8 (normals not unit length).
+    let wedge = Object {
+        name: "wedge".into(),
+        enabled: true,
+        item: Item::Polyhedron {
+            shape: Shape::Planes {
+                planes: vec![
+                    HalfSpace { normal: [2.0, 0.0, 2.0], offset_mm: 44.0 },
+                    HalfSpace { normal: [0.0, -1.0, 0.0], offset_mm: -8.0 },
+                ],
+            },
+            effect: Effect::Cutaway,
+        },
+    };
+    oriented.validate().expect("valid");
+    wedge.validate().expect("valid");
+    let in_oriented = |p: Vec3| (0..3).all(|a| (p - c).dot(axes[a]).abs() <= h[a] + 1e-9);
+    let in_wedge = |p: Vec3| p.x + p.z <= 22.0 + 1e-9 && p.y >= 8.0 - 1e-9;
+    for (sampling, cache) in cases() {
+        let mut r = IncrementalRenderer::new(settings(&grid, sampling, cache, 40, 36), &vol);
+        r.full(&vol);
+        for (objects, inside) in [
+            (vec![oriented.clone()], &in_oriented as &(dyn Fn(Vec3) -> bool + Sync)),
+            (vec![wedge.clone()], &in_wedge),
+            (vec![oriented.clone(), wedge.clone()], &|p| in_oriented(p) || in_wedge(p)),
+        ] {
+            let n = objects.len();
+            r.set_geometry(Geometry { objects }, &vol);
+            let want = reference(&mut r, |pos, s| (!inside(pos)).then_some(s));
+            let d = max_diff(r.image(), &want);
+            assert!(d <= 2e-5, "{sampling:?} {cache:?} {n} objects: off by {d}");
+        }
+    }
+}
+
 /// Straight colour and opacity of a premultiplied sample.
 fn over_f64(acc: [f64; 4], s: [f64; 4]) -> [f64; 4] {
     CompositeMode::Over.combine(acc, s)
@@ -340,6 +395,8 @@ fn objects_survive_view_changes_and_updates() {
         // A view change (an orbit) keeps the objects.
         let mut moved = s.clone();
         moved.camera.eye = moved.camera.eye + Vec3::new(15.0, -8.0, 6.0);
+        // No preview while objects are drawn: a direct cast would show what was cut away.
+        assert!(r.preview(&moved, &v1).is_none());
         match r.reconfigure(&moved, &v1) {
             Some(_) => {
                 let mut other = IncrementalRenderer::new(moved.clone(), &v1);
