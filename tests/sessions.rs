@@ -324,7 +324,10 @@ fn settings_changed_while_recording_replay_to_the_same_volume() {
     engine.send(Command::Pause(true)).expect("send");
     std::thread::sleep(Duration::from_millis(300));
     engine.send(Command::Pause(false)).expect("send");
-    wait_inserted(20);
+    wait_inserted(10);
+    let cut = render::geometry::Geometry::parse_cutaway("box:0,0,0,100,100,100").expect("cutaway");
+    engine.send(Command::Geometry(Box::new(render::geometry::Geometry { objects: vec![cut] }))).expect("send");
+    wait_inserted(10);
     let (_, result, recording) = engine.stop_all();
     let live = result.expect("worker").recon;
     assert_eq!(recording.expect("recorded").dropped, 0);
@@ -334,6 +337,44 @@ fn settings_changed_while_recording_replay_to_the_same_volume() {
     assert_eq!(b.dims, live.grid().dims.to_vec(), "the regridded volume");
     assert_eq!(b.data, live.buffer().values, "replay == live after method, reset, grid and pause changes");
     let s = open_session(&session).expect("session");
-    assert!(s.changes().len() >= 5, "{:?}", s.changes());
+    assert!(s.changes().len() >= 6, "{:?}", s.changes());
+    assert!(s.changes().iter().any(|(_, c)| matches!(c, engine::recorder::SettingsChange::Geometry(_))), "the cutaway");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn pngs(dir: &Path) -> Vec<Vec<u8>> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir).expect("dir").map(|e| e.expect("entry").path()).collect();
+    paths.sort();
+    paths.iter().map(|p| image::open(p).expect("png").to_rgb8().into_raw()).collect()
+}
+
+/// Objects drawn while recording belong to the session: the header holds those in effect
+/// when recording began, each change is a settings record, and a replay draws them (a
+/// cutaway of everything: every image black) unless it is given objects of its own.
+#[test]
+fn objects_drawn_while_recording_replay_with_the_session() {
+    let dir = temp_dir("objects");
+    let session = dir.join("objects.mcap");
+    let everything = "box:-1e4,-1e4,-1e4,1e4,1e4,1e4";
+    run_ok(
+        echo3d()
+            .args(["acquire", "--source", "sim", "--frames", "90", "--width", "32", "--height", "24"])
+            .args(["--cutaway", everything, "--record"])
+            .arg(&session),
+    );
+    let s = open_session(&session).expect("session");
+    assert_eq!(s.header.geometry.objects.len(), 1, "{:?}", s.header.geometry);
+    let info: serde_json::Value =
+        serde_json::from_str(&run_ok(echo3d().args(["session", "info", "--json"]).arg(&session))).expect("json");
+    assert_eq!(info["objects"], serde_json::json!(["cutaway"]), "{info}");
+    run_ok(echo3d().arg("replay").arg(&session).arg("--out-dir").arg(dir.join("cut")).args(["--every", "30"]));
+    let cut = pngs(&dir.join("cut"));
+    assert!(cut.len() >= 3 && cut.iter().all(|img| img.iter().all(|&v| v == 0)), "the recorded cutaway");
+    let own = ["--highlight", &format!("{everything}:1,0,0,1")];
+    run_ok(
+        echo3d().arg("replay").arg(&session).arg("--out-dir").arg(dir.join("own")).args(["--every", "30"]).args(own),
+    );
+    let last = pngs(&dir.join("own")).pop().expect("an image");
+    assert!(last.chunks(3).any(|p| p[0] > 30) && last.chunks(3).all(|p| p[1] == 0 && p[2] == 0), "its own highlight");
     let _ = std::fs::remove_dir_all(&dir);
 }

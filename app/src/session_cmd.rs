@@ -66,6 +66,7 @@ pub fn info(path: &Path, json: bool) -> anyhow::Result<()> {
         "method": h.recon.method.name(),
         "render": {"width": h.render.camera.width, "height": h.render.camera.height, "mode": h.render.mode.to_string(),
             "shading": h.render.shading.to_string(), "step_voxels": h.render.step_voxels},
+        "objects": h.geometry.objects.iter().map(|o| o.name.clone()).collect::<Vec<_>>(),
         "gaps": gap_list,
         "frame_numbers_missing": missing_numbers,
         "recovery": r,
@@ -96,6 +97,10 @@ pub fn info(path: &Path, json: bool) -> anyhow::Result<()> {
     );
     if h.inserted_before > 0 {
         println!("  recording began with {} frames already in the volume", h.inserted_before);
+    }
+    if !h.geometry.objects.is_empty() {
+        let names: Vec<&str> = h.geometry.objects.iter().map(|o| o.name.as_str()).collect();
+        println!("  objects drawn when recording began: {}", names.join(", "));
     }
     println!("  gaps: {} ({} frame numbers missing)", v["gaps"].as_array().map_or(0, Vec::len), missing_numbers);
     if r.is_partial() {
@@ -200,7 +205,10 @@ pub fn replay(o: &SessionReplay<'_>) -> anyhow::Result<()> {
     };
     render::budget::check_budget(&settings, &grid, true)?;
     let mut core = Incremental::new(Reconstructor::new(grid, s.recon_params(threads))?, settings.clone());
-    core.keep_geometry(o.geometry.clone());
+    // The recorded objects (and their changes), unless the replay was given its own.
+    let own_objects = !o.geometry.objects.is_empty();
+    let mut geometry = if own_objects { o.geometry.clone() } else { s.header.geometry.clone() };
+    core.keep_geometry(geometry.clone());
     let t0 = Instant::now();
     core.full();
     let full_ms = t0.elapsed().as_secs_f64() * 1e3;
@@ -247,23 +255,30 @@ pub fn replay(o: &SessionReplay<'_>) -> anyhow::Result<()> {
                         core.reconfigure(settings.clone());
                     }
                     SettingsChange::Render(_) | SettingsChange::Pause(_) => {}
+                    // The probe's slice at its depth is not redrawn by a replay.
+                    SettingsChange::SlicePolygon(_) => {}
+                    SettingsChange::Geometry(g) if !own_objects => {
+                        geometry = (**g).clone();
+                        core.set_geometry(geometry.clone());
+                    }
+                    SettingsChange::Geometry(_) => {}
                     SettingsChange::Recon(p) => {
                         let p = recon::ReconParams { threads, ..**p };
                         let g = *core.recon().grid();
                         core = Incremental::new(Reconstructor::new(g, p)?, settings.clone());
-                        core.keep_geometry(o.geometry.clone());
+                        core.keep_geometry(geometry.clone());
                         core.full();
                     }
                     SettingsChange::Regrid(g) => {
                         let p = *core.recon().params();
                         core = Incremental::new(Reconstructor::new(**g, p)?, settings.clone());
-                        core.keep_geometry(o.geometry.clone());
+                        core.keep_geometry(geometry.clone());
                         core.full();
                     }
                     SettingsChange::Reset => {
                         let (g, p) = (*core.recon().grid(), *core.recon().params());
                         core = Incremental::new(Reconstructor::new(g, p)?, settings.clone());
-                        core.keep_geometry(o.geometry.clone());
+                        core.keep_geometry(geometry.clone());
                         core.full();
                     }
                 }

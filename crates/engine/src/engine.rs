@@ -216,6 +216,7 @@ impl Engine {
             pose_tolerance_secs: c.pose_tolerance_secs,
             gate_mm: c.gate_mm,
             gate_deg: c.gate_deg,
+            geometry: o.geometry.clone(),
         };
         let (recording, tap) = Recording::start(path, &header, compression, self.clock)?;
         *self.shared.recorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = Some(tap);

@@ -93,6 +93,9 @@ pub struct SessionHeader {
     pub gate_mm: f64,
     /// Motion gate, degrees (negative: off).
     pub gate_deg: f64,
+    /// Cutaways, highlights and polygons drawn when recording began (none in older files).
+    #[serde(default)]
+    pub geometry: render::geometry::Geometry,
 }
 
 /// A settings change as recorded (the engine's commands that change the volume or image).
@@ -109,6 +112,10 @@ pub enum SettingsChange {
     Pause(bool),
     /// The volume was cleared.
     Reset,
+    /// New cutaways, highlights and polygons (the image only; the volume is unchanged).
+    Geometry(Box<render::geometry::Geometry>),
+    /// The probe's slice drawn at its depth with this colour, or not (`None`).
+    SlicePolygon(Option<[f32; 4]>),
 }
 
 /// One record for the recorder.
@@ -365,6 +372,7 @@ mod tests {
             pose_tolerance_secs: 0.05,
             gate_mm: 0.5,
             gate_deg: 0.5,
+            geometry: Default::default(),
         };
         let (rec, tap) = Recording::start(&path, &header, SessionCompression::None, Clock::new()).expect("start");
         for k in 0..5u64 {

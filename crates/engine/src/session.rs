@@ -368,6 +368,7 @@ pub fn import_sequence(
         pose_tolerance_secs: 0.0,
         gate_mm: -1.0,
         gate_deg: -1.0,
+        geometry: Default::default(),
     };
     let value = serde_json::to_value(&header)
         .map_err(|e| SessionError::Header { path: out.to_path_buf(), message: e.to_string() })?;

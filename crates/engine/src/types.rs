@@ -228,6 +228,8 @@ pub struct Output {
     pub metrics: Metrics,
     /// The render settings this image was made with.
     pub settings: Option<RenderSettings>,
+    /// The cutaways, highlights and polygons asked for (without the probe's slice).
+    pub geometry: render::geometry::Geometry,
     /// The reconstruction settings in effect.
     pub recon: Option<ReconParams>,
     /// The reconstruction grid in effect.

@@ -264,11 +264,14 @@ impl Worker {
                     let _ = reply.try_send(snapshot(self.core.recon()));
                 }
                 Command::Geometry(g) => {
+                    self.record_change(sh, clock, || SettingsChange::Geometry(g.clone()));
                     self.objects = *g;
+                    lock(&self.out).geometry = self.objects.clone();
                     self.apply_geometry();
                     self.publish(false);
                 }
                 Command::SlicePolygon(rgba) => {
+                    self.record_change(sh, clock, || SettingsChange::SlicePolygon(rgba));
                     self.slice_rgba = rgba;
                     self.apply_geometry();
                     self.publish(false);
@@ -337,6 +340,7 @@ pub(crate) fn worker_loop(
         objects: cfg.geometry.clone(),
         slice_rgba: None,
     };
+    lock(&w.out).geometry = cfg.geometry.clone();
     let mut bad_pose = 0u64;
     let mut source_ended = false;
     sh.cancel.store(false, Ordering::Relaxed);
