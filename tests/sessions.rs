@@ -317,6 +317,9 @@ fn settings_changed_while_recording_replay_to_the_same_volume() {
     p.method = recon::MethodKind::Nn.with_defaults(recon::PlusPaste::default());
     engine.send(Command::Recon(Box::new(p))).expect("send");
     wait_inserted(15);
+    // A cutaway of everything, kept through the reset and the new grid below.
+    let cut = render::geometry::Geometry::parse_cutaway("box:-1e4,-1e4,-1e4,1e4,1e4,1e4").expect("cutaway");
+    engine.send(Command::Geometry(Box::new(render::geometry::Geometry { objects: vec![cut] }))).expect("send");
     engine.send(Command::Reset).expect("send");
     wait_inserted(10);
     engine.send(Command::Regrid(Box::new(grid.respaced(3.0).expect("grid")))).expect("send");
@@ -324,10 +327,10 @@ fn settings_changed_while_recording_replay_to_the_same_volume() {
     engine.send(Command::Pause(true)).expect("send");
     std::thread::sleep(Duration::from_millis(300));
     engine.send(Command::Pause(false)).expect("send");
-    wait_inserted(10);
-    let cut = render::geometry::Geometry::parse_cutaway("box:0,0,0,100,100,100").expect("cutaway");
-    engine.send(Command::Geometry(Box::new(render::geometry::Geometry { objects: vec![cut] }))).expect("send");
-    wait_inserted(10);
+    wait_inserted(20);
+    let shown = engine.output();
+    assert!(shown.metrics.inserted > 0 && shown.geometry.objects.len() == 1);
+    assert!(shown.image.chunks(4).all(|p| p[..3] == [0, 0, 0]), "the cutaway survives the reset and the regrid");
     let (_, result, recording) = engine.stop_all();
     let live = result.expect("worker").recon;
     assert_eq!(recording.expect("recorded").dropped, 0);

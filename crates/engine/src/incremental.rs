@@ -47,8 +47,6 @@ pub struct BatchOutcome {
 pub struct Incremental {
     recon: Reconstructor<u8>,
     renderer: IncrementalRenderer,
-    /// Objects drawn with the volume (kept through rebuilds).
-    geometry: Geometry,
     progress: Option<Arc<Progress>>,
     cancel: Option<Arc<std::sync::atomic::AtomicBool>>,
 }
@@ -58,26 +56,24 @@ impl Incremental {
     /// call [`full`](Self::full)).
     pub fn new(recon: Reconstructor<u8>, settings: RenderSettings) -> Self {
         let renderer = IncrementalRenderer::new(settings, &volume_view(recon.buffer()));
-        Incremental { recon, renderer, geometry: Geometry::default(), progress: None, cancel: None }
+        Incremental { recon, renderer, progress: None, cancel: None }
     }
 
     /// Draws `geometry` (cutaways, highlights, polygons) with the volume from now on,
     /// recompositing only the pixels it changes (see
     /// [`IncrementalRenderer::set_geometry`]).
     pub fn set_geometry(&mut self, geometry: Geometry) -> StageTimings {
-        self.geometry = geometry.clone();
         self.renderer.set_geometry(geometry, &volume_view(self.recon.buffer()))
     }
 
     /// Takes `geometry` without drawing it: it shows from the next full render on.
     pub fn keep_geometry(&mut self, geometry: Geometry) {
-        self.geometry = geometry.clone();
         self.renderer.keep_geometry(geometry);
     }
 
     /// The objects drawn with the volume.
     pub fn geometry(&self) -> &Geometry {
-        &self.geometry
+        self.renderer.geometry()
     }
 
     /// Full renders (and reconfigurations) report their progress into `p` from now on.
@@ -130,8 +126,9 @@ impl Incremental {
 
     /// A new renderer for `settings` and a full render.
     pub fn rebuild(&mut self, settings: RenderSettings) -> StageTimings {
+        let geometry = self.renderer.geometry().clone();
         self.renderer = IncrementalRenderer::new(settings, &volume_view(self.recon.buffer()));
-        self.renderer.keep_geometry(self.geometry.clone());
+        self.renderer.keep_geometry(geometry);
         if let Some(p) = &self.progress {
             self.renderer.set_progress(p.clone());
         }

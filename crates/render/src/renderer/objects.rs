@@ -19,9 +19,7 @@ impl IncrementalRenderer {
     /// reconfiguration on (for a renderer about to render everything).
     pub fn keep_geometry(&mut self, geometry: Geometry) {
         self.geometry = geometry;
-        if let Some(old) = self.cells.take() {
-            self.spare_cells = Some(old);
-        }
+        self.retire_cells();
     }
 
     /// Pixels with span cells (0 without objects).
@@ -47,49 +45,48 @@ impl IncrementalRenderer {
         }
         self.geometry = geometry;
         // The old cells' pixels back to the volume image.
-        if let Some(old) = self.cells.take() {
-            if self.shown_synced {
-                for &p in &old.pixels {
-                    self.shown[p as usize] = self.image[p as usize];
-                }
+        if let (Some(old), true) = (&self.cells, self.shown_synced) {
+            for &p in &old.pixels {
+                self.shown[p as usize] = self.image[p as usize];
             }
-            self.spare_cells = Some(old);
         }
-        if self.geometry.is_empty() || !self.complete {
-            return t;
-        }
-        let c0 = Instant::now();
-        self.build_cells();
-        t.clip_ms = ms(c0);
-        self.ensure_cache(vol, &mut t);
-        if !self.shown_synced {
-            self.shown.clone_from(&self.image);
-            self.shown_synced = true;
-        }
-        let c0 = Instant::now();
-        t.rays = self.composite_all_cells();
-        t.composite_ms = ms(c0);
+        t.rays = self.draw_objects(vol, &mut t);
         t
     }
 
     /// After a full render or a reconfiguration: the objects scan-converted for the
     /// view and every pixel with cells composited into the shown image.
     pub(super) fn redraw_objects(&mut self, vol: &VolumeView<'_>, t: &mut StageTimings) {
-        if let Some(old) = self.cells.take() {
-            self.spare_cells = Some(old);
-        }
+        self.shown_synced = false;
+        self.draw_objects(vol, t);
+    }
+
+    /// The current objects scan-converted and every pixel with cells composited (the
+    /// shown image first made equal to the volume's where it is not); how many pixels.
+    fn draw_objects(&mut self, vol: &VolumeView<'_>, t: &mut StageTimings) -> usize {
+        self.retire_cells();
         if self.geometry.is_empty() || !self.complete {
-            return;
+            return 0;
         }
         let c0 = Instant::now();
         self.build_cells();
         t.clip_ms += ms(c0);
         self.ensure_cache(vol, t);
-        self.shown.clone_from(&self.image);
-        self.shown_synced = true;
+        if !self.shown_synced {
+            self.shown.clone_from(&self.image);
+            self.shown_synced = true;
+        }
         let c0 = Instant::now();
-        self.composite_all_cells();
+        let n = self.composite_all_cells();
         t.composite_ms += ms(c0);
+        n
+    }
+
+    /// No cells shown any more (kept for their allocations).
+    fn retire_cells(&mut self) {
+        if let Some(old) = self.cells.take() {
+            self.spare_cells = Some(old);
+        }
     }
 
     /// After an update: the touched rays (`live`) into the shown image, those with cells
