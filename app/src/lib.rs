@@ -48,9 +48,14 @@ pub enum Command {
         /// Save the window as PNG after `--after-frames` slices, then exit.
         #[arg(long)]
         screenshot: Option<PathBuf>,
-        /// Slices to wait for before the screenshot.
+        /// Slices to wait for before the screenshot or the latency report.
         #[arg(long, default_value_t = 30)]
         after_frames: u64,
+        /// After `--after-frames` slices, print the live latency with the window open (p50,
+        /// p99 of the last 256 frames; window frames drawn; image pixels uploaded) as one
+        /// JSON line, then exit.
+        #[arg(long)]
+        latency_json: bool,
         /// Record the session to this new file (.mcap) from the first frame.
         #[arg(long)]
         record: Option<PathBuf>,
@@ -311,9 +316,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 use_stored: true,
                 ..gui::StartOptions::sim(&render_cmd::ViewArgs::parse_defaults())
             };
-            gui::run(start, None)
+            gui::run(start, None, None)
         }
-        Some(Command::Gui { source, config, igtl, screenshot, after_frames, record, view }) => {
+        Some(Command::Gui { source, config, igtl, screenshot, after_frames, latency_json, record, view }) => {
             let source = igtl.apply(source)?;
             let session = matches!(&source, SourceSpec::Replay(p) if engine::sources::is_session(p));
             if !source.is_live() && !session && config.is_none() {
@@ -323,7 +328,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 formats::check_output(r)?;
             }
             let start = gui::StartOptions { source, config, view, use_stored: false, record };
-            gui::run(start, screenshot.map(|p| gui::Screenshot::new(p, after_frames)))
+            gui::run(
+                start,
+                screenshot.map(|p| gui::Screenshot::new(p, after_frames)),
+                latency_json.then(|| gui::LatencyReport::new(after_frames)),
+            )
         }
         Some(Command::Reconstruct { config, seq, out, method, threads, json }) => {
             let threads =

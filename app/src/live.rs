@@ -74,7 +74,8 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
             println!(
                 "{}",
                 serde_json::json!({"slices": r.frames, "recon_ms": r.recon_ms, "shade_ms": s.shade_ms, "clip_ms": s.clip_ms,
-                    "sample_ms": s.sample_ms, "composite_ms": s.composite_ms, "total_ms": r.total_ms, "latency_ms": r.latency_ms})
+                    "sample_ms": s.sample_ms, "composite_ms": s.composite_ms, "total_ms": r.total_ms, "latency_ms": r.latency_ms,
+                    "sync_ms": r.sync_ms, "queue_ms": r.queue_ms, "update_ms": r.update_ms})
             );
         }
         println!(
@@ -87,8 +88,11 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
                 "elapsed_s": t0.elapsed().as_secs_f64(), "grid": vol_dims,
                 "igtl": guard.igtl().map(|c| c.snapshot()),
                 "reader": guard.reader().map(|r| r.snapshot()),
+                "scanner": guard.scanner().map(|c| serde_json::json!({"frames": c.frames(), "ms_per_frame": c.ms_per_frame(),
+                    "share_of_elapsed": c.total_secs() / t0.elapsed().as_secs_f64().max(1e-9)})),
                 "recording": recording,
                 "latency_ms": {"p50": percentile(&lat, 0.5), "p99": percentile(&lat, 0.99), "max": lat.last().copied().unwrap_or(0.0)},
+                "latency_split_ms": latency_split(&records),
             })
         );
     } else {
@@ -138,4 +142,19 @@ pub fn arm_sim(link: Option<&std::path::Path>, seconds: Option<f64>, faults: acq
     );
     arm.run(seconds, &stop)?;
     Ok(())
+}
+
+/// Medians and 99th percentiles of the latency's parts over every frame: waiting for the
+/// tracker (`sync`), queued behind earlier updates (`queue`), the update itself (`update`).
+fn latency_split(records: &[engine::UpdateRecord]) -> serde_json::Value {
+    let sorted = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        serde_json::json!({"p50": percentile(&v, 0.5), "p99": percentile(&v, 0.99)})
+    };
+    let per_frame = |f: &dyn Fn(&engine::UpdateRecord) -> Vec<f64>| records.iter().flat_map(f).collect::<Vec<f64>>();
+    serde_json::json!({
+        "sync": sorted(per_frame(&|r| r.sync_ms.clone())),
+        "queue": sorted(per_frame(&|r| r.queue_ms.clone())),
+        "update": sorted(per_frame(&|r| vec![r.update_ms; r.latency_ms.len()])),
+    })
 }

@@ -207,6 +207,35 @@ impl EchoApp {
         });
     }
 
+    /// With `--latency-json`: once enough slices are in, prints the latency of the last
+    /// 256 frames (as the status bar shows it), the updates, the window frames drawn and
+    /// the rendered-image pixels uploaded, as one JSON line; then closes the window.
+    pub(super) fn latency_report(&mut self, ctx: &egui::Context) {
+        let m = &self.output.metrics;
+        let Some(r) = &mut self.report else { return };
+        if r.printed || m.inserted < r.after_frames {
+            return;
+        }
+        r.printed = true;
+        let mut lat: Vec<f64> = m.recent_latency_ms.iter().copied().collect();
+        lat.sort_by(f64::total_cmp);
+        let pick = |q: f64| lat.get(((lat.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(0.0);
+        let secs = r.started.elapsed().as_secs_f64();
+        let (width, height) = (self.output.width, self.output.height);
+        println!(
+            "{}",
+            serde_json::json!({
+                "window": true, "inserted": m.inserted, "merged": m.merged, "updates": m.updates,
+                "latency_ms": {"p50": pick(0.5), "p99": pick(0.99), "max": lat.last().copied().unwrap_or(0.0), "frames": lat.len()},
+                "elapsed_s": secs, "window_frames": self.painted - r.painted_at_start,
+                "window_frames_per_s": (self.painted - r.painted_at_start) as f64 / secs.max(1e-9),
+                "uploaded_px_per_update": self.tex.uploaded_px as f64 / m.updates.max(1) as f64,
+                "image_px": width * height,
+            })
+        );
+        ctx.send_viewport_cmd(egui::ViewportCommand::Close);
+    }
+
     pub(super) fn view_input(&mut self, input: view3d::ViewInput) {
         let Some(mut s) = self.render.clone() else { return };
         if input.home {

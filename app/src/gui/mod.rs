@@ -99,6 +99,9 @@ pub struct EchoApp {
     serial_ports: Option<Vec<String>>,
     rate: VecDeque<(Instant, u64, u64)>,
     screenshot: Option<Screenshot>,
+    report: Option<LatencyReport>,
+    /// Window frames drawn so far.
+    painted: u64,
     /// Cutaways and highlights (the `--cutaway`/`--highlight`/`--polygons` flags' to begin
     /// with), kept across source changes.
     objects: render::geometry::Geometry,
@@ -128,6 +131,24 @@ impl Screenshot {
     /// A screenshot request.
     pub fn new(path: PathBuf, after_frames: u64) -> Self {
         Screenshot { path, after_frames, requested: false }
+    }
+}
+
+/// `--latency-json --after-frames N`: after N inserted slices, print the live latency
+/// with the window open (one JSON line), then exit.
+#[derive(Clone, Debug)]
+pub struct LatencyReport {
+    /// Slices to wait for.
+    pub after_frames: u64,
+    started: Instant,
+    painted_at_start: u64,
+    printed: bool,
+}
+
+impl LatencyReport {
+    /// A report after `after_frames` inserted slices.
+    pub fn new(after_frames: u64) -> Self {
+        LatencyReport { after_frames, started: Instant::now(), painted_at_start: 0, printed: false }
     }
 }
 
@@ -177,6 +198,8 @@ impl EchoApp {
             serial_ports: None,
             rate: VecDeque::new(),
             screenshot: None,
+            report: None,
+            painted: 0,
             finishing: None,
             start_at: 0,
             seek_drag: None,
@@ -190,6 +213,13 @@ impl EchoApp {
         }
         app.open(ctx, start.source, start.config);
         app
+    }
+
+    /// Asks for the latency report after `after_frames` inserted slices (then the app
+    /// closes).
+    pub fn with_latency_report(mut self, report: Option<LatencyReport>) -> Self {
+        self.report = report.map(|r| LatencyReport { started: Instant::now(), painted_at_start: self.painted, ..r });
+        self
     }
 
     /// Asks for a screenshot after `after_frames` inserted slices (then the app closes).
@@ -402,7 +432,7 @@ impl EchoApp {
         }
         let Some(engine) = &self.engine else { return };
         // Clone the output only when the worker published a new one.
-        let Some(out) = engine.output_if_newer(self.output.version) else { return };
+        let Some(out) = engine.take_output_if_newer(self.output.version) else { return };
         if out.width > 0 && out.version != 0 && !out.image.is_empty() {
             self.tex.set_volume(ctx, &out);
         }
@@ -489,7 +519,9 @@ impl eframe::App for EchoApp {
         let ctx = ui.ctx().clone();
         self.drain(&ctx);
         self.shortcuts(&ctx);
+        self.painted += 1;
         self.take_screenshot(&ctx);
+        self.latency_report(&ctx);
         egui::Panel::top("menu").show(ui, |ui| self.menu_bar(ui));
         egui::Panel::bottom("status").show(ui, |ui| self.status_bar(ui));
         egui::Panel::left("controls").default_size(290.0).show(ui, |ui| {
@@ -572,7 +604,7 @@ impl eframe::App for EchoApp {
 }
 
 /// Runs the GUI until the window is closed (or the screenshot is taken).
-pub fn run(start: StartOptions, screenshot: Option<Screenshot>) -> anyhow::Result<()> {
+pub fn run(start: StartOptions, screenshot: Option<Screenshot>, report: Option<LatencyReport>) -> anyhow::Result<()> {
     let options = eframe::NativeOptions {
         viewport: egui::ViewportBuilder::default().with_inner_size([1240.0, 780.0]).with_title("echo3d"),
         ..Default::default()
@@ -581,7 +613,11 @@ pub fn run(start: StartOptions, screenshot: Option<Screenshot>) -> anyhow::Resul
         "echo3d",
         options,
         Box::new(move |cc| {
-            Ok(Box::new(EchoApp::with_options(&cc.egui_ctx, start, cc.storage).with_screenshot(screenshot)))
+            Ok(Box::new(
+                EchoApp::with_options(&cc.egui_ctx, start, cc.storage)
+                    .with_screenshot(screenshot)
+                    .with_latency_report(report),
+            ))
         }),
     )
     .map_err(|e| anyhow::anyhow!("the window could not be opened: {e}"))

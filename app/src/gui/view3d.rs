@@ -89,6 +89,8 @@ pub struct ViewTextures {
     pub volume: Option<egui::TextureHandle>,
     overlay: Option<(Arc<Overlay>, egui::TextureHandle)>,
     frame: Option<(Arc<Frame>, egui::TextureHandle)>,
+    /// Rendered-image pixels uploaded so far (only the changed ones once the texture is up).
+    pub uploaded_px: u64,
 }
 
 /// What the user did in the 3-D view this frame.
@@ -111,6 +113,22 @@ pub struct ViewInput {
 impl ViewTextures {
     /// Takes a new rendered image.
     pub fn set_volume(&mut self, ctx: &egui::Context, out: &Output) {
+        // Only the pixels that changed when the texture has the image's size.
+        if let (Some(t), Some([x0, y0, x1, y1])) = (&mut self.volume, out.changed) {
+            if t.size() == [out.width, out.height] && x1 <= out.width && y1 <= out.height {
+                if x0 < x1 && y0 < y1 {
+                    let mut part = Vec::with_capacity((x1 - x0) * (y1 - y0) * 4);
+                    for row in out.image.chunks_exact(out.width * 4).skip(y0).take(y1 - y0) {
+                        part.extend_from_slice(&row[x0 * 4..x1 * 4]);
+                    }
+                    let image = egui::ColorImage::from_rgba_unmultiplied([x1 - x0, y1 - y0], &part);
+                    t.set_partial([x0, y0], image, egui::TextureOptions::LINEAR);
+                    self.uploaded_px += ((x1 - x0) * (y1 - y0)) as u64;
+                }
+                return;
+            }
+        }
+        self.uploaded_px += (out.width * out.height) as u64;
         let image = egui::ColorImage::from_rgba_unmultiplied([out.width, out.height], &out.image);
         match &mut self.volume {
             Some(t) => t.set(image, egui::TextureOptions::LINEAR),

@@ -22,7 +22,7 @@ pub use arm::{default_sweep, Clock, Faults, Trajectory, VirtualArm};
 pub use calibration::ArmCalibration;
 pub use frame::Frame;
 pub use reader::{spawn_reader, PortOpener, ReaderConfig, ReaderCounters, ReaderStats};
-pub use scanner::{FrameSource, ReplayControl, ReplaySource, ScannerModel, SimScanner};
+pub use scanner::{FormationCost, FrameSource, ReplayControl, ReplaySource, ScannerModel, SimScanner};
 pub use sync::{MotionGate, PoseBuffer, PoseSample};
 
 #[cfg(test)]

@@ -38,12 +38,81 @@ pub struct Scene {
     pub water_level: f32,
 }
 
-fn hash(i: i64, j: i64, k: i64) -> f32 {
+/// The speckle cell of integer cell coordinates: 16 hashed bits.
+#[inline]
+fn cell_hash(i: i64, j: i64, k: i64) -> usize {
     let mut h = (i.wrapping_mul(73856093) ^ j.wrapping_mul(19349663) ^ k.wrapping_mul(83492791)) as u64;
     h ^= h >> 33;
     h = h.wrapping_mul(0xff51afd7ed558ccd);
     h ^= h >> 33;
-    (h & 0xffff) as f32 / 65535.0
+    (h & 0xffff) as usize
+}
+
+/// The speckle factor of each of the 65536 hash values, computed once: the Rayleigh
+/// transform of the uniform `u = hash / 65535` (a `ln` and two `sqrt` per echo otherwise).
+fn speckle_table() -> &'static [f32] {
+    static TABLE: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        (0..=0xffffu32)
+            .map(|h| {
+                let u = (h as f32 / 65535.0).max(1e-4);
+                // Rayleigh(sigma) has mean sigma * sqrt(pi / 2); sigma = sqrt(2 / pi) gives mean 1.
+                (2.0 / std::f32::consts::PI).sqrt() * (-2.0 * u.ln()).sqrt()
+            })
+            .collect()
+    })
+}
+
+/// `x.floor() as i64` without the library call, for the coordinates a scene is sampled at
+/// (finite, far inside the i64 range; the same result there).
+#[inline]
+fn floor_i64(x: f64) -> i64 {
+    let t = x as i64;
+    t - i64::from((t as f64) > x)
+}
+
+/// Margin, relative, by which a point must lie outside a shape's bounding box to be
+/// skipped without the exact test (far above rounding, so the skip changes no result).
+const CULL_MARGIN: f64 = 1e-9;
+
+impl Shape {
+    /// Its bounding box, grown by more than rounding can bridge.
+    fn padded_bounds(&self) -> geom::Aabb {
+        let (lo, hi) = match *self {
+            Shape::Ellipsoid { centre, radii, .. } => (centre - radii, centre + radii),
+            Shape::Capsule { a, b, radius, .. } => {
+                let r = Vec3::new(radius, radius, radius);
+                (
+                    Vec3::new(a.x.min(b.x), a.y.min(b.y), a.z.min(b.z)) - r,
+                    Vec3::new(a.x.max(b.x), a.y.max(b.y), a.z.max(b.z)) + r,
+                )
+            }
+        };
+        let pad = Vec3::new(1e-3, 1e-3, 1e-3);
+        geom::Aabb { min: lo - pad, max: hi + pad }
+    }
+
+    /// False only where `p` is certainly outside the shape (outside its bounding box by
+    /// more than rounding can bridge): the exact test is skipped there.
+    #[inline]
+    fn may_contain(&self, p: Vec3) -> bool {
+        match *self {
+            Shape::Ellipsoid { centre, radii, .. } => {
+                let d = p - centre;
+                let m = 1.0 + CULL_MARGIN;
+                d.x.abs() <= radii.x * m && d.y.abs() <= radii.y * m && d.z.abs() <= radii.z * m
+            }
+            Shape::Capsule { a, b, radius, .. } => {
+                let r = radius * (1.0 + CULL_MARGIN) + 1e-6;
+                p.x >= a.x.min(b.x) - r
+                    && p.x <= a.x.max(b.x) + r
+                    && p.y >= a.y.min(b.y) - r
+                    && p.y <= a.y.max(b.y) + r
+                    && p.z >= a.z.min(b.z) - r
+                    && p.z <= a.z.max(b.z) + r
+            }
+        }
+    }
 }
 
 impl Scene {
@@ -89,11 +158,29 @@ impl Scene {
         Scene { shapes, water_level: 4.0 }
     }
 
+    /// The scene with only the shapes that may reach into `bounds` (the rest cannot
+    /// contain any point there, so echoes inside `bounds` are unchanged).
+    pub fn within(&self, bounds: &geom::Aabb) -> Scene {
+        let overlaps = |b: geom::Aabb| {
+            b.min.x <= bounds.max.x
+                && b.max.x >= bounds.min.x
+                && b.min.y <= bounds.max.y
+                && b.max.y >= bounds.min.y
+                && b.min.z <= bounds.max.z
+                && b.max.z >= bounds.min.z
+        };
+        Scene {
+            shapes: self.shapes.iter().copied().filter(|s| overlaps(s.padded_bounds())).collect(),
+            water_level: self.water_level,
+        }
+    }
+
     /// Echo level at `p` without speckle: the brightest shape containing it (ellipsoids
     /// brighter in a 10% shell), water elsewhere. The ground truth.
     pub fn reflectivity(&self, p: Vec3) -> f32 {
         let mut v = self.water_level;
-        for s in &self.shapes {
+        // Skipping a shape that cannot hold `p` leaves the maximum as it is.
+        for s in self.shapes.iter().filter(|s| s.may_contain(p)) {
             match *s {
                 Shape::Ellipsoid { centre, radii, level } => {
                     let d = p - centre;
@@ -117,10 +204,8 @@ impl Scene {
     /// Speckled echo at `p`: the reflectivity times a speckle pattern fixed in space
     /// (Rayleigh distributed with mean 1, one cell per 0.5 mm).
     pub fn echo(&self, p: Vec3) -> f32 {
-        let u = hash((p.x * 2.0).floor() as i64, (p.y * 2.0).floor() as i64, (p.z * 2.0).floor() as i64).max(1e-4);
-        // Rayleigh(sigma) has mean sigma * sqrt(pi / 2); sigma = sqrt(2 / pi) gives mean 1.
-        let speckle = (2.0 / std::f32::consts::PI).sqrt() * (-2.0 * u.ln()).sqrt();
-        (self.reflectivity(p) * speckle).min(255.0)
+        let h = cell_hash(floor_i64(p.x * 2.0), floor_i64(p.y * 2.0), floor_i64(p.z * 2.0));
+        (self.reflectivity(p) * speckle_table()[h]).min(255.0)
     }
 
     /// The scene sampled on a grid (speckled), for benchmarks.
@@ -185,5 +270,78 @@ mod tests {
         }
         let mean = sum / n as f64;
         assert!((mean - 100.0).abs() < 6.0, "speckle mean {mean} vs level 100");
+    }
+    /// The echo as first written (a `ln` per echo, every shape tested): the table, the
+    /// inline floor and the bounding-box skip must give the same bits everywhere,
+    /// including on shape boundaries and speckle-cell edges.
+    fn echo_reference(scene: &Scene, p: Vec3) -> f32 {
+        let u = (cell_hash((p.x * 2.0).floor() as i64, (p.y * 2.0).floor() as i64, (p.z * 2.0).floor() as i64) as f32
+            / 65535.0)
+            .max(1e-4);
+        let speckle = (2.0 / std::f32::consts::PI).sqrt() * (-2.0 * u.ln()).sqrt();
+        let mut v = scene.water_level;
+        for s in &scene.shapes {
+            match *s {
+                Shape::Ellipsoid { centre, radii, level } => {
+                    let d = p - centre;
+                    let r = ((d.x / radii.x).powi(2) + (d.y / radii.y).powi(2) + (d.z / radii.z).powi(2)).sqrt();
+                    if r <= 1.0 {
+                        v = v.max(level + if r > 0.9 { 80.0 } else { 0.0 });
+                    }
+                }
+                Shape::Capsule { a, b, radius, level } => {
+                    let ab = b - a;
+                    let t = if ab.dot(ab) > 0.0 { ((p - a).dot(ab) / ab.dot(ab)).clamp(0.0, 1.0) } else { 0.0 };
+                    if (p - (a + ab * t)).length() <= radius {
+                        v = v.max(level);
+                    }
+                }
+            }
+        }
+        (v.min(255.0) * speckle).min(255.0)
+    }
+
+    #[test]
+    fn fast_echo_is_bit_identical_to_the_reference() {
+        let scenes =
+            [crate::scanner::live_scene(), Scene::doll(Vec3::new(100.0, 100.0, 100.0)), Scene::wires(Vec3::ZERO)];
+        let mut state = 0x9e3779b97f4a7c15u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for scene in &scenes {
+            // Points on and just beside every shape's extremes (where the skip decides),
+            // on half-millimetre cell edges, and at random.
+            let mut points = Vec::new();
+            for s in &scene.shapes {
+                let (c, r) = match *s {
+                    Shape::Ellipsoid { centre, radii, .. } => (centre, radii),
+                    Shape::Capsule { a, radius, .. } => (a, Vec3::new(radius, radius, radius)),
+                };
+                for k in 0..3 {
+                    for sign in [-1.0, 1.0] {
+                        for eps in [0.0, 1e-12, -1e-12, 1e-7, -1e-7] {
+                            let mut d = [0.0; 3];
+                            d[k] = sign * (r.get(k) + eps);
+                            points.push(c + Vec3::new(d[0], d[1], d[2]));
+                        }
+                    }
+                }
+            }
+            for _ in 0..200_000 {
+                points.push(Vec3::new(next() * 400.0 - 50.0, next() * 300.0 - 50.0, next() * 300.0 - 50.0));
+            }
+            for i in -40..40 {
+                let x = i as f64 * 0.5;
+                points.push(Vec3::new(x, -x, x + 0.25));
+                points.push(Vec3::new(x - 1e-13, x + 1e-13, -x));
+            }
+            for p in points {
+                assert_eq!(scene.echo(p).to_bits(), echo_reference(scene, p).to_bits(), "echo at {p:?}");
+            }
+        }
     }
 }

@@ -47,6 +47,42 @@ impl Default for ScannerModel {
     }
 }
 
+/// What forming the simulated images has cost so far: wall time inside
+/// [`SimScanner::image`] on the scanner's thread, shared with whoever reports it (the
+/// scanner competes with the worker for the same cores, so its cost is reported apart).
+#[derive(Debug, Default)]
+pub struct FormationCost {
+    nanos: AtomicU64,
+    frames: AtomicU64,
+}
+
+impl FormationCost {
+    fn add(&self, d: Duration) {
+        self.nanos.fetch_add(u64::try_from(d.as_nanos()).unwrap_or(u64::MAX), Ordering::Relaxed);
+        self.frames.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Frames formed.
+    pub fn frames(&self) -> u64 {
+        self.frames.load(Ordering::Relaxed)
+    }
+
+    /// Time spent forming them, seconds.
+    pub fn total_secs(&self) -> f64 {
+        self.nanos.load(Ordering::Relaxed) as f64 * 1e-9
+    }
+
+    /// Mean time per frame, ms (0 before the first).
+    pub fn ms_per_frame(&self) -> f64 {
+        let n = self.frames();
+        if n == 0 {
+            0.0
+        } else {
+            self.total_secs() * 1e3 / n as f64
+        }
+    }
+}
+
 /// The simulated B-mode scanner.
 pub struct SimScanner {
     /// The scene, in the tracker frame.
@@ -59,6 +95,9 @@ pub struct SimScanner {
     pub clock: Clock,
     /// Image formation.
     pub model: ScannerModel,
+    /// What image formation has cost (shared: clone the `Arc` before the scanner moves to
+    /// its thread).
+    pub cost: Arc<FormationCost>,
     index: u64,
     next_secs: f64,
 }
@@ -72,7 +111,16 @@ impl SimScanner {
         clock: Clock,
         model: ScannerModel,
     ) -> Self {
-        SimScanner { scene, calibration, trajectory, clock, model, index: 0, next_secs: clock.now_secs() }
+        SimScanner {
+            scene,
+            calibration,
+            trajectory,
+            clock,
+            model,
+            cost: Arc::default(),
+            index: 0,
+            next_secs: clock.now_secs(),
+        }
     }
 
     /// ImageToTracker at time `t` (the truth).
@@ -90,12 +138,21 @@ impl SimScanner {
         let normal = tracker_from_image.column(2).normalized();
         let offsets = [-0.4, 0.0, 0.4].map(|f| normal * (f * self.model.elevation_mm));
         let net_db = self.model.tgc_db_per_mm - self.model.attenuation_db_per_mm;
+        // Only the shapes the image (and its elevation offsets) can reach; a millimetre of
+        // margin covers the rounding of the per-pixel transform.
+        let corners = [(0.0, 0.0), ((w - 1) as f64, 0.0), (0.0, (h - 1) as f64), ((w - 1) as f64, (h - 1) as f64)];
+        let reached = geom::Aabb::from_points(corners.iter().flat_map(|&(i, j)| {
+            let p = tracker_from_image.transform_point(Vec3::new(i, j, 0.0));
+            offsets.iter().map(move |o| p + *o)
+        }));
+        let one = Vec3::new(1.0, 1.0, 1.0);
+        let scene = self.scene.within(&geom::Aabb { min: reached.min - one, max: reached.max + one });
         let mut out = Vec::with_capacity(w * h);
         for j in 0..h {
             let gain = 10f64.powf(net_db * (j as f64 * pitch + self.calibration.image.depth_offset_mm) / 20.0) as f32;
             for i in 0..w {
                 let p = tracker_from_image.transform_point(Vec3::new(i as f64, j as f64, 0.0));
-                let e: f32 = offsets.iter().map(|o| self.scene.echo(p + *o)).sum::<f32>() / offsets.len() as f32;
+                let e: f32 = offsets.iter().map(|o| scene.echo(p + *o)).sum::<f32>() / offsets.len() as f32;
                 out.push((e * gain).clamp(0.0, 255.0) as u8);
             }
         }
@@ -114,7 +171,9 @@ impl FrameSource for SimScanner {
         }
         let t = self.clock.now_secs();
         self.next_secs = self.next_secs.max(t - 1.0) + 1.0 / self.model.fps;
+        let formed = std::time::Instant::now();
         let pixels = self.image(&self.tracker_from_image_at(t));
+        self.cost.add(formed.elapsed());
         self.index += 1;
         Some(Frame {
             number: self.index - 1,

@@ -217,3 +217,44 @@ fn a_port_sending_only_garbage_forwards_nothing_and_counts_it() {
         "{counters:?}"
     );
 }
+
+/// The scanner images only the shapes its frame can reach; the image must be the one the
+/// whole scene gives, pixel for pixel, at poses across the sweep (shapes entering and
+/// leaving the frame).
+#[test]
+fn scanner_images_equal_the_whole_scenes() {
+    let cal = ArmCalibration::default_arm();
+    let scanner = SimScanner::new(
+        crate::scanner::live_scene(),
+        cal.clone(),
+        default_sweep(12.0),
+        Clock::new(),
+        ScannerModel { height: 120, ..ScannerModel::default() },
+    );
+    let mut culled = 0;
+    for n in 0..24 {
+        let m = scanner.tracker_from_image_at(n as f64 * 0.5);
+        let fast = scanner.image(&m);
+        // The reference: every shape, for every pixel.
+        let (w, h) = (cal.image.width, scanner.model.height);
+        let pitch = cal.image.pixel_mm[1];
+        let normal = m.column(2).normalized();
+        let offsets = [-0.4, 0.0, 0.4].map(|f| normal * (f * scanner.model.elevation_mm));
+        let net_db = scanner.model.tgc_db_per_mm - scanner.model.attenuation_db_per_mm;
+        let mut reference = Vec::with_capacity(w * h);
+        for j in 0..h {
+            let gain = 10f64.powf(net_db * (j as f64 * pitch + cal.image.depth_offset_mm) / 20.0) as f32;
+            for i in 0..w {
+                let p = m.transform_point(geom::Vec3::new(i as f64, j as f64, 0.0));
+                let e: f32 = offsets.iter().map(|o| scanner.scene.echo(p + *o)).sum::<f32>() / 3.0;
+                reference.push((e * gain).clamp(0.0, 255.0) as u8);
+            }
+        }
+        assert!(fast == reference, "frame {n}: the culled scene images differently");
+        let corners = [(0.0, 0.0), (w as f64, 0.0), (0.0, h as f64), (w as f64, h as f64)];
+        let frame = geom::Aabb::from_points(corners.map(|(i, j)| m.transform_point(geom::Vec3::new(i, j, 0.0))));
+        let kept = scanner.scene.within(&frame).shapes.len();
+        culled += usize::from(kept > 0 && kept < scanner.scene.shapes.len());
+    }
+    assert!(culled > 4, "only {culled} of 24 frames image part of the scene: the test does not exercise the culling");
+}

@@ -284,6 +284,17 @@ impl Engine {
         (o.version != version).then(|| o.clone())
     }
 
+    /// [`output_if_newer`](Self::output_if_newer) for the one consumer that uploads what
+    /// changed (the UI): the output's `changed` rect then counts from this call on.
+    pub fn take_output_if_newer(&self, version: u64) -> Option<Output> {
+        let mut o = lock(&self.output);
+        let out = (o.version != version).then(|| o.clone());
+        if out.is_some() {
+            o.changed = Some([0; 4]);
+        }
+        out
+    }
+
     /// Waits until `frames` frames were inserted, `seconds` passed, or the source ended
     /// and every frame it delivered was counted (whichever comes first; with neither
     /// limit, 10 s at most).

@@ -41,6 +41,8 @@ pub struct BatchOutcome {
     pub rejected: Vec<(u64, ReconError)>,
     /// Its cost.
     pub timings: UpdateTimings,
+    /// Every voxel the frames may have changed (empty when none was inserted).
+    pub voxels: VoxelBox,
 }
 
 /// A reconstruction and its incremental rendering.
@@ -191,6 +193,7 @@ impl Incremental {
             }
         }
         out.timings.recon_ms = t0.elapsed().as_secs_f64() * 1e3;
+        out.voxels = change.voxels;
         if !change.slabs.is_empty() {
             out.timings.stages = self.renderer.update(&volume_view(self.recon.buffer()), &change);
         }

@@ -40,6 +40,112 @@ pub fn histogram(buffer: &ReconBuffer<u8>) -> Vec<u64> {
         )
 }
 
+/// Edge of a histogram brick, voxels (a brick's counts fit in `u16`: 16^3 = 4096).
+const BRICK: usize = 16;
+
+/// The histogram of reached voxels kept per 16^3-voxel brick, so that a refresh reads
+/// only the bricks some update changed (a full pass over a 25 M-voxel grid takes ~15 ms;
+/// a live update changes a thin slab of it). The total is exactly [`histogram`]'s as
+/// long as every changed voxel lies in a box passed to [`mark`](Self::mark).
+pub struct BrickHistogram {
+    dims: [usize; 3],
+    bricks: [usize; 3],
+    /// Per brick, 256 bins.
+    counts: Vec<[u16; 256]>,
+    dirty: Vec<bool>,
+    any_dirty: bool,
+    total: Vec<u64>,
+}
+
+impl BrickHistogram {
+    /// An empty histogram for a grid of `dims` voxels, every brick to be read.
+    pub fn new(dims: [usize; 3]) -> Self {
+        let bricks = dims.map(|d| d.div_ceil(BRICK));
+        let n = bricks.iter().product();
+        BrickHistogram {
+            dims,
+            bricks,
+            counts: vec![[0; 256]; n],
+            dirty: vec![true; n],
+            any_dirty: true,
+            total: vec![0; 256],
+        }
+    }
+
+    /// The grid size it was made for.
+    pub fn dims(&self) -> [usize; 3] {
+        self.dims
+    }
+
+    /// Every brick is read again at the next refresh (the volume changed wholesale).
+    pub fn mark_all(&mut self) {
+        self.dirty.fill(true);
+        self.any_dirty = true;
+    }
+
+    /// The bricks overlapping `voxels` are read again at the next refresh.
+    pub fn mark(&mut self, voxels: &geom::VoxelBox) {
+        let b = voxels.intersect(&geom::VoxelBox::whole(self.dims));
+        if b.is_empty() {
+            return;
+        }
+        let lo = b.lo.map(|v| v as usize / BRICK);
+        let hi = b.hi.map(|v| v as usize / BRICK);
+        for k in lo[2]..=hi[2] {
+            for j in lo[1]..=hi[1] {
+                let row = (k * self.bricks[1] + j) * self.bricks[0];
+                self.dirty[row + lo[0]..=row + hi[0]].fill(true);
+            }
+        }
+        self.any_dirty = true;
+    }
+
+    /// Reads the marked bricks of `buffer` (in parallel) and returns the histogram of the
+    /// whole grid, with how many voxels were read.
+    pub fn refresh(&mut self, buffer: &ReconBuffer<u8>) -> (&[u64], u64) {
+        if buffer.grid.dims != self.dims {
+            *self = BrickHistogram::new(buffer.grid.dims);
+        }
+        if !std::mem::replace(&mut self.any_dirty, false) {
+            return (&self.total, 0);
+        }
+        let marked: Vec<usize> = (0..self.dirty.len()).filter(|&b| self.dirty[b]).collect();
+        let (dims, bricks) = (self.dims, self.bricks);
+        let fresh: Vec<[u16; 256]> = marked
+            .par_iter()
+            .map(|&b| {
+                let (bx, by, bz) = (b % bricks[0], (b / bricks[0]) % bricks[1], b / (bricks[0] * bricks[1]));
+                let x0 = bx * BRICK;
+                let x1 = (x0 + BRICK).min(dims[0]);
+                let mut h = [0u16; 256];
+                for z in bz * BRICK..((bz + 1) * BRICK).min(dims[2]) {
+                    for y in by * BRICK..((by + 1) * BRICK).min(dims[1]) {
+                        let row = (z * dims[1] + y) * dims[0];
+                        for (v, a) in buffer.values[row + x0..row + x1].iter().zip(&buffer.acc[row + x0..row + x1]) {
+                            h[*v as usize] += u16::from(*a != 0);
+                        }
+                    }
+                }
+                h
+            })
+            .collect();
+        let mut read = 0u64;
+        for (&b, new) in marked.iter().zip(&fresh) {
+            for ((t, old), new) in self.total.iter_mut().zip(&self.counts[b]).zip(new) {
+                *t = *t - u64::from(*old) + u64::from(*new);
+            }
+            self.counts[b] = *new;
+            self.dirty[b] = false;
+            let (bx, by, bz) = (b % bricks[0], (b / bricks[0]) % bricks[1], b / (bricks[0] * bricks[1]));
+            read += [(bx, 0), (by, 1), (bz, 2)]
+                .iter()
+                .map(|&(i, a)| (((i + 1) * BRICK).min(dims[a]) - i * BRICK) as u64)
+                .product::<u64>();
+        }
+        (&self.total, read)
+    }
+}
+
 /// True when voxel `i` is undersampled: never reached, or (with `weak_weight`, for the
 /// kernel method) its summed kernel weight is below it.
 #[inline]

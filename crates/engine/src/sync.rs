@@ -20,6 +20,8 @@ pub(crate) struct Queued {
     pub(crate) frame: Frame,
     /// When the frame reached the engine (latency is measured from here).
     pub(crate) arrived_secs: f64,
+    /// When its pose was resolved (the tracker had passed its time) and it was accepted.
+    pub(crate) resolved_secs: f64,
 }
 
 pub(crate) fn sync_loop(
@@ -110,7 +112,7 @@ pub(crate) fn sync_loop(
                 (FrameOutcome::Accepted, Some(m)) => {
                     sh.accepted.fetch_add(1, Ordering::Relaxed);
                     f.reference_from_image = Some(m);
-                    backlog.push_back(Queued { frame: f, arrived_secs });
+                    backlog.push_back(Queued { frame: f, arrived_secs, resolved_secs: clock.now_secs() });
                 }
                 (FrameOutcome::Gated, _) => {
                     sh.gated.fetch_add(1, Ordering::Relaxed);

@@ -445,3 +445,132 @@ fn a_dying_frame_source_is_reported_not_waited_for() {
         other => panic!("expected the frame source's death, got {:?}", other.map(|r| r.records.len())),
     }
 }
+
+/// The brick histogram, read again only where updates changed the volume, equals a full
+/// pass over the volume after every update, for every method, on a grid whose size is no
+/// multiple of the brick; after a reset (every brick marked) it is empty again.
+#[test]
+fn brick_histogram_follows_updates_exactly() {
+    use geom::Mat4;
+    let grid = Grid::new(Vec3::ZERO, Vec3::new(0.5, 0.5, 0.5), [37, 21, 45]).expect("grid");
+    let px: Vec<u8> = (0..40 * 40).map(|i| ((i * 37) % 251 + 3) as u8).collect();
+    for kind in recon::MethodKind::ALL {
+        let rec = recon::Reconstructor::new(grid, ReconParams::with_method(kind.with_defaults(Default::default()), 2))
+            .expect("recon");
+        let settings = RenderSettings {
+            camera: Camera::framing(&grid.bounds(), 24, 20),
+            tf: TransferFunction::default(),
+            shading: Default::default(),
+            mode: Default::default(),
+            step_voxels: 1.0,
+            clipping: Default::default(),
+            cache: Default::default(),
+            sampling: Default::default(),
+        };
+        let mut core = Incremental::new(rec, settings);
+        core.full();
+        let mut bricks = crate::overlay::BrickHistogram::new(grid.dims);
+        for n in 0..12u64 {
+            // Slices sweeping along y, tilting, one repeated.
+            let y = 1.0 + (n.min(10) as f64) * 0.8;
+            let t = 0.3 * ((n as f64) * 0.9).sin();
+            let x = Vec3::new(0.5, 0.0, t * 0.5);
+            let yv = Vec3::new(0.0, t * 0.2, 0.5);
+            let m = Mat4::from_axes(x, yv, x.cross(yv).normalized() * 0.5, Vec3::new(0.5, y, 0.5));
+            let f = recon::Frame { number: n, width: 40, height: 40, pixels: &px, reference_from_image: m };
+            let out = core.insert_all(std::slice::from_ref(&f));
+            bricks.mark(&out.voxels);
+            let full = crate::overlay::histogram(core.recon().buffer());
+            let (h, _) = bricks.refresh(core.recon().buffer());
+            assert_eq!(h, &full[..], "{} after frame {n}", kind.name());
+        }
+        assert!(bricks.refresh(core.recon().buffer()).0.iter().sum::<u64>() > 0, "{}: something reached", kind.name());
+        core.reset_unrendered();
+        bricks.mark_all();
+        assert_eq!(bricks.refresh(core.recon().buffer()).0.iter().sum::<u64>(), 0, "{} after a reset", kind.name());
+    }
+}
+
+/// A consumer that copies only the `changed` rect of each output it takes (as the UI's
+/// texture upload does) holds the worker's image exactly, through a live sweep and a view
+/// change (a new size: the whole image).
+#[test]
+fn changed_rects_cover_every_changed_pixel() {
+    let (engine, _rig) = start_small(Duration::ZERO);
+    let (mut copy, mut size, mut version) = (Vec::<u8>::new(), (0, 0), 0);
+    let (mut partial, mut updates) = (0, 0);
+    let t0 = Instant::now();
+    let mut resized = false;
+    while t0.elapsed().as_secs_f64() < 4.0 {
+        std::thread::sleep(Duration::from_millis(15));
+        if !resized && t0.elapsed().as_secs_f64() > 2.0 {
+            resized = true;
+            let mut s = engine.output().settings.expect("settings");
+            s.camera = Camera::framing(&engine.output().grid.expect("grid").bounds(), 80, 60);
+            engine.send(Command::Render(Box::new(s))).expect("sent");
+        }
+        let Some(out) = engine.take_output_if_newer(version) else { continue };
+        version = out.version;
+        match out.changed {
+            Some([x0, y0, x1, y1]) if (out.width, out.height) == size && !out.preview => {
+                for y in y0..y1 {
+                    let r = (y * out.width + x0) * 4..(y * out.width + x1) * 4;
+                    copy[r.clone()].copy_from_slice(&out.image[r]);
+                }
+                partial += 1;
+            }
+            _ => {
+                copy = out.image.clone();
+                size = (out.width, out.height);
+            }
+        }
+        updates += 1;
+        assert!(copy == out.image, "version {}: the copied rects miss changed pixels", out.version);
+    }
+    let _ = engine.stop();
+    assert!(partial > 10 && updates > partial, "partial uploads {partial} of {updates}");
+    assert_eq!(size, (80, 60), "the view change arrived");
+}
+
+#[test]
+fn changed_rect_and_union() {
+    let a = vec![0u8; 5 * 3 * 4];
+    let mut b = a.clone();
+    assert_eq!(crate::types::changed_rect(&a, &b, 5), [0; 4]);
+    b[(5 + 3) * 4 + 2] = 9; // pixel (3, 1): row 1 of 5 pixels
+    b[(2 * 5 + 1) * 4] = 9; // pixel (1, 2)
+    assert_eq!(crate::types::changed_rect(&a, &b, 5), [1, 1, 4, 3]);
+    use crate::types::union_rect;
+    assert_eq!(union_rect(Some([0; 4]), Some([1, 1, 4, 3])), Some([1, 1, 4, 3]));
+    assert_eq!(union_rect(Some([2, 0, 3, 1]), Some([1, 1, 4, 3])), Some([1, 0, 4, 3]));
+    assert_eq!(union_rect(None, Some([1, 1, 4, 3])), None);
+    assert_eq!(union_rect(Some([1, 1, 4, 3]), None), None);
+}
+
+/// A live run's timings add up: per frame, waiting for the tracker + queued + the update
+/// is its latency; per update, the reconstruction and render stages fit in its total,
+/// which fits in the update's span; and every accepted frame has its latency (none lost),
+/// with a worker slow enough to merge.
+#[test]
+fn live_timings_add_up_and_no_accepted_frame_is_lost() {
+    let (engine, _rig) = start_small(Duration::from_millis(120));
+    std::thread::sleep(Duration::from_secs(3));
+    let (out, result) = engine.stop();
+    let records = result.expect("worker result").records;
+    let m = out.metrics;
+    assert!(m.merged > 0, "the slowed worker merged");
+    let timed: usize = records.iter().map(|r| r.latency_ms.len()).sum();
+    assert_eq!(timed as u64, m.inserted, "every inserted frame has a latency");
+    assert_eq!(m.inserted, m.accepted, "every accepted frame was inserted");
+    for r in &records {
+        let s = r.stages;
+        let stages = r.recon_ms + s.shade_ms + s.clip_ms + s.sample_ms + s.composite_ms;
+        assert!(stages <= r.total_ms + 1e-6, "stages {stages} > total {}", r.total_ms);
+        assert!(r.total_ms <= r.update_ms + 1e-6, "total {} > update span {}", r.total_ms, r.update_ms);
+        assert_eq!((r.sync_ms.len(), r.queue_ms.len()), (r.latency_ms.len(), r.latency_ms.len()));
+        for ((l, sy), q) in r.latency_ms.iter().zip(&r.sync_ms).zip(&r.queue_ms) {
+            assert!(*sy >= 0.0 && *q >= 0.0, "sync {sy}, queue {q}");
+            assert!((sy + q + r.update_ms - l).abs() < 1e-6, "{sy} + {q} + {} != {l}", r.update_ms);
+        }
+    }
+}

@@ -203,8 +203,17 @@ pub struct UpdateRecord {
     pub stages: StageTimings,
     /// Whole update, ms.
     pub total_ms: f64,
-    /// Arrival at the engine -> image ready, per frame, ms.
+    /// Arrival at the engine -> image ready, per frame, ms: the sum of `sync_ms`,
+    /// `queue_ms` and `update_ms`.
     pub latency_ms: Vec<f64>,
+    /// Per frame: arrival -> pose resolved (waiting for the tracker to pass the frame's
+    /// time), ms.
+    pub sync_ms: Vec<f64>,
+    /// Per frame: pose resolved -> this update began (queued behind earlier updates), ms.
+    pub queue_ms: Vec<f64>,
+    /// This update began -> its image was ready, ms (`total_ms` and the worker's own
+    /// bookkeeping).
+    pub update_ms: f64,
 }
 
 /// What the worker leaves when it stops.
@@ -253,6 +262,42 @@ pub struct Output {
     pub error: Option<CommandError>,
     /// Increases with every new image.
     pub version: u64,
+    /// The pixels that changed since the output was last taken with
+    /// [`Engine::take_output_if_newer`](crate::Engine::take_output_if_newer), as columns
+    /// `x0..x1` and rows `y0..y1` (`[x0, y0, x1, y1]`; empty when nothing changed), so that
+    /// the UI uploads only those; `None`: all of it (a new size, a preview, the first).
+    pub changed: Option<[usize; 4]>,
+}
+
+/// Columns `x0..x1` and rows `y0..y1` (`[x0, y0, x1, y1]`) of the RGBA8 pixels in which
+/// `old` and `new`, both `width` pixels wide, differ (an empty rect when none does).
+pub fn changed_rect(old: &[u8], new: &[u8], width: usize) -> [usize; 4] {
+    let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+    let row_bytes = width * 4;
+    for (y, (a, b)) in old.chunks_exact(row_bytes.max(1)).zip(new.chunks_exact(row_bytes.max(1))).enumerate() {
+        if a == b {
+            continue;
+        }
+        let first = a.chunks_exact(4).zip(b.chunks_exact(4)).position(|(p, q)| p != q).unwrap_or(0);
+        let last = a.chunks_exact(4).zip(b.chunks_exact(4)).rposition(|(p, q)| p != q).unwrap_or(0);
+        (x0, x1) = (x0.min(first), x1.max(last + 1));
+        (y0, y1) = (y0.min(y), y + 1);
+    }
+    if y0 == usize::MAX {
+        [0, 0, 0, 0]
+    } else {
+        [x0, y0, x1, y1]
+    }
+}
+
+/// The smallest rect holding both (`None`, all pixels, holds everything).
+pub fn union_rect(a: Option<[usize; 4]>, b: Option<[usize; 4]>) -> Option<[usize; 4]> {
+    let empty = |r: &[usize; 4]| r[0] >= r[2] || r[1] >= r[3];
+    match (a?, b?) {
+        (a, b) if empty(&a) => Some(b),
+        (a, b) if empty(&b) => Some(a),
+        (a, b) => Some([a[0].min(b[0]), a[1].min(b[1]), a[2].max(b[2]), a[3].max(b[3])]),
+    }
 }
 
 /// Where frames and poses come from.

@@ -13,14 +13,15 @@ use recon::{Method, Reconstructor};
 
 use crate::engine::{lock, Shared};
 use crate::incremental::Incremental;
-use crate::overlay::{histogram, undersampling, WEAK_WEIGHT};
+use crate::overlay::{undersampling, BrickHistogram, WEAK_WEIGHT};
 use crate::recorder::{Item, SettingsChange};
 use crate::sync::Queued;
 use crate::types::{
     Command, CommandError, EngineConfig, Metrics, Output, Overlay, UpdateRecord, VolumeSnapshot, WorkerResult,
 };
 
-/// Coverage, histogram and overlay are refreshed every this many updates.
+/// Coverage, histogram and overlay are refreshed every this many updates (the histogram
+/// reads only the bricks the updates since the last refresh changed).
 const REFRESH_EVERY: u64 = 8;
 
 /// Images of at least this many pixels get a half-resolution preview before the
@@ -46,6 +47,10 @@ struct Worker {
     version: u64,
     frame: Option<Arc<Frame>>,
     histogram: Arc<Vec<u64>>,
+    /// The histogram per brick, read again where updates changed the volume.
+    bricks: BrickHistogram,
+    /// The image before the last publish (swapped with the one out).
+    scratch: Vec<u8>,
     overlay_on: bool,
     overlay: Option<Arc<Overlay>>,
     paused: bool,
@@ -103,10 +108,10 @@ impl Worker {
     fn refresh(&mut self) {
         let t0 = Instant::now();
         let buffer = self.core.recon().buffer();
-        let h = histogram(buffer);
+        let (h, _) = self.bricks.refresh(buffer);
         // The histogram counts the reached voxels: its sum is the coverage.
         self.metrics.coverage = h.iter().sum::<u64>() as f64 / buffer.values.len().max(1) as f64;
-        self.histogram = Arc::new(h);
+        self.histogram = Arc::new(h.to_vec());
         self.overlay = self
             .overlay_on
             .then(|| Arc::new(undersampling(&self.core.renderer().settings().camera, buffer, self.weak_weight(), 2)));
@@ -125,16 +130,23 @@ impl Worker {
             let rendering = matches!(shown, Shown::Previous);
             match shown {
                 Shown::Image => {
-                    // Into the buffer already out: no allocation per update.
-                    r.write_rgba8(&mut o.image);
-                    o.width = r.settings().camera.width;
-                    o.height = r.settings().camera.height;
+                    let (w, h) = (r.settings().camera.width, r.settings().camera.height);
+                    // The same size and not a preview: say which pixels changed.
+                    let same = o.width == w && o.height == h && !o.preview && o.image.len() == w * h * 4;
+                    r.write_rgba8(&mut self.scratch);
+                    let rect = same.then(|| crate::types::changed_rect(&o.image, &self.scratch, w));
+                    o.changed = crate::types::union_rect(o.changed, rect);
+                    // Swap buffers: no allocation per update.
+                    std::mem::swap(&mut o.image, &mut self.scratch);
+                    o.width = w;
+                    o.height = h;
                     o.settings = Some(r.settings().clone());
                     o.preview = false;
                 }
                 Shown::Previous => {}
                 Shown::Preview(image, w, h, s) => {
                     o.image = image;
+                    o.changed = None;
                     o.width = w;
                     o.height = h;
                     o.settings = Some(*s);
@@ -201,6 +213,7 @@ impl Worker {
                 self.frame = None;
                 self.error = None;
                 self.core.set_recon_unrendered(r);
+                self.bricks.mark_all();
                 true
             }
             Err(e) => {
@@ -252,6 +265,7 @@ impl Worker {
                 Command::Reset => {
                     self.record_change(sh, clock, || SettingsChange::Reset);
                     self.core.reset_unrendered();
+                    self.bricks.mark_all();
                     self.frame = None;
                     rebuild = true;
                 }
@@ -320,6 +334,7 @@ pub(crate) fn worker_loop(
 ) -> WorkerResult {
     let mut records: Vec<UpdateRecord> = Vec::new();
     let mut settings = cfg.render.clone();
+    let cfg_dims = recon.grid().dims;
     let mut core = Incremental::new(recon, settings.clone());
     core.keep_geometry(cfg.geometry.clone());
     core.set_progress(sh.progress.clone());
@@ -332,6 +347,8 @@ pub(crate) fn worker_loop(
         version: 0,
         frame: None,
         histogram: Arc::new(vec![0; 256]),
+        bricks: BrickHistogram::new(cfg_dims),
+        scratch: Vec::new(),
         overlay_on: false,
         overlay: None,
         paused: false,
@@ -383,6 +400,7 @@ pub(crate) fn worker_loop(
             }
             Redo::Volume => {
                 sh.cancel.store(false, Ordering::Relaxed);
+                w.bricks.mark_all();
                 let s = settings.clone();
                 if !w.full_render(false, true, |c| {
                     c.rebuild(s);
@@ -425,6 +443,8 @@ pub(crate) fn worker_loop(
         // Take everything that waits: one merged update.
         let mut batch = vec![first];
         batch.extend(work.try_iter());
+        // Every frame of the batch was resolved (and sent) before this.
+        let began_secs = clock.now_secs();
         if w.paused {
             continue;
         }
@@ -451,6 +471,7 @@ pub(crate) fn worker_loop(
         }
         bad_pose += outcome.rejected.len() as u64;
         w.metrics.inserted += outcome.inserted as u64;
+        w.bricks.mark(&outcome.voxels);
         w.metrics.merged += batch.len().saturating_sub(1) as u64;
         w.metrics.last_recon_ms = outcome.timings.recon_ms;
         w.metrics.last = outcome.timings.stages;
@@ -472,7 +493,10 @@ pub(crate) fn worker_loop(
         }
         w.metrics.updates += 1;
         let now = clock.now_secs();
-        let latency: Vec<f64> = batch.iter().filter(|q| !refused(q)).map(|q| (now - q.arrived_secs) * 1e3).collect();
+        let kept = || batch.iter().filter(|q| !refused(q));
+        let latency: Vec<f64> = kept().map(|q| (now - q.arrived_secs) * 1e3).collect();
+        let sync_ms: Vec<f64> = kept().map(|q| (q.resolved_secs - q.arrived_secs) * 1e3).collect();
+        let queue_ms: Vec<f64> = kept().map(|q| (began_secs - q.resolved_secs) * 1e3).collect();
         for l in &latency {
             if w.metrics.recent_latency_ms.len() == 256 {
                 w.metrics.recent_latency_ms.pop_front();
@@ -486,6 +510,9 @@ pub(crate) fn worker_loop(
                 stages: w.metrics.last,
                 total_ms: outcome.timings.total_ms + slice_ms + cfg.worker_delay.as_secs_f64() * 1e3,
                 latency_ms: latency,
+                sync_ms,
+                queue_ms,
+                update_ms: (now - began_secs) * 1e3,
             });
         }
         sh.record(|| {

@@ -49,6 +49,13 @@ pub struct VoxelBox {
     pub hi: [i64; 3],
 }
 
+impl Default for VoxelBox {
+    /// The empty box.
+    fn default() -> Self {
+        VoxelBox::EMPTY
+    }
+}
+
 impl VoxelBox {
     /// The empty box (the identity of `union`).
     pub const EMPTY: VoxelBox = VoxelBox { lo: [i64::MAX; 3], hi: [i64::MIN; 3] };

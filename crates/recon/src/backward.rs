@@ -264,6 +264,6 @@ pub(crate) fn backward_frame<T: Sample>(
         }
     });
     let (touched, reach) = touched.into_inner().unwrap_or((VoxelBox::EMPTY, 0.0));
-    normalise(buffer, &touched);
+    normalise(buffer, &touched, threads);
     (touched, reach)
 }

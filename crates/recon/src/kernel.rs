@@ -95,25 +95,38 @@ pub(crate) fn accumulate(
 /// Below this accumulated weight a voxel keeps its previous value (no division by ~0).
 pub const MIN_WEIGHT: f32 = 1e-20;
 
-/// Writes `sum / weight` into `values` over `region`.
-pub(crate) fn normalise<T: Sample>(buffer: &mut ReconBuffer<T>, region: &VoxelBox) {
+/// Recomputes the values of `region` from the accumulators (`sum / weight`, rounded),
+/// its z-planes split into up to `threads` slabs done in parallel.
+pub(crate) fn normalise<T: Sample>(buffer: &mut ReconBuffer<T>, region: &VoxelBox, threads: usize) {
     if region.is_empty() {
         return;
     }
     let g = buffer.grid;
     let (nx, ny) = (g.dims[0], g.dims[1]);
-    for k in region.lo[2]..=region.hi[2] {
-        for j in region.lo[1]..=region.hi[1] {
-            let row = (k as usize * ny + j as usize) * nx;
-            for i in region.lo[0] as usize..=region.hi[0] as usize {
-                let o = row + i;
-                let w = buffer.weight[o];
-                if w > MIN_WEIGHT {
-                    let v = (buffer.sum[o] / w) as f64;
-                    buffer.values[o] = T::from_f64_nearest(v.clamp(0.0, T::MAX_F64));
+    let plane = nx * ny;
+    let (zlo, zhi) = (region.lo[2] as usize, region.hi[2] as usize + 1);
+    let step = (zhi - zlo).div_ceil(threads.max(1)) * plane;
+    let r = zlo * plane..zhi * plane;
+    let (sum, weight) = (&buffer.sum[r.clone()], &buffer.weight[r.clone()]);
+    let slab = |(values, (sum, weight)): (&mut [T], (&[f32], &[f32]))| {
+        for k in 0..values.len() / plane {
+            for j in region.lo[1] as usize..=region.hi[1] as usize {
+                let row = k * plane + j * nx;
+                for o in row + region.lo[0] as usize..=row + region.hi[0] as usize {
+                    let w = weight[o];
+                    if w > MIN_WEIGHT {
+                        let v = (sum[o] / w) as f64;
+                        values[o] = T::from_f64_nearest(v.clamp(0.0, T::MAX_F64));
+                    }
                 }
             }
         }
+    };
+    let parts: Vec<_> = buffer.values[r].chunks_mut(step).zip(sum.chunks(step).zip(weight.chunks(step))).collect();
+    if parts.len() == 1 {
+        parts.into_iter().for_each(slab);
+    } else {
+        parts.into_par_iter().for_each(slab);
     }
 }
 
@@ -275,7 +288,7 @@ pub(crate) fn splat_frame<T: Sample>(
             }
         }
     });
-    normalise(buffer, &touched);
+    normalise(buffer, &touched, threads);
     touched
 }
 

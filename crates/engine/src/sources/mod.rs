@@ -206,6 +206,7 @@ pub struct SourceGuard {
     reader: Option<Arc<acquire::ReaderCounters>>,
     igtl: Option<Arc<acquire::igtl::IgtlCounters>>,
     replay: Option<Arc<ReplayControl>>,
+    scanner: Option<Arc<acquire::FormationCost>>,
     notice: Option<String>,
 }
 
@@ -218,6 +219,11 @@ impl SourceGuard {
     /// The OpenIGTLink client's counters, for an OpenIGTLink source.
     pub fn igtl(&self) -> Option<&acquire::igtl::IgtlCounters> {
         self.igtl.as_deref()
+    }
+
+    /// What forming the simulated images costs, for a simulated scanner (sim, serial).
+    pub fn scanner(&self) -> Option<&acquire::FormationCost> {
+        self.scanner.as_deref()
     }
 
     /// A replay's timeline (pause, speed, position), for a replayed sequence or session.
@@ -332,8 +338,9 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
             let config = SimConfig::default();
             let (sources, rig) = start_sim(&cal, &config, clock)?;
             let reader = Some(rig.reader.clone());
+            let scanner = Some(rig.scanner.clone());
             let sweep = SimSweep { period_secs: config.sweep_period_secs, start_secs: rig.sweep_start_secs };
-            let mut o = live(sources, SourceGuard { _rig: Some(rig), reader, ..Default::default() }, g)?;
+            let mut o = live(sources, SourceGuard { _rig: Some(rig), reader, scanner, ..Default::default() }, g)?;
             o.source.sim_sweep = Some(sweep);
             Ok(o)
         }
@@ -342,9 +349,10 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
             let (poses, serial, reader) = read_arm_at(path, &cal, clock)?;
             let frames =
                 SimScanner::new(acquire::scanner::live_scene(), cal.clone(), default_sweep(12.0), clock, scanner);
+            let scanner = Some(frames.cost.clone());
             live(
                 Sources { frames: Box::new(frames), poses: Some(poses) },
-                SourceGuard { _serial: Some(serial), reader: Some(reader), ..Default::default() },
+                SourceGuard { _serial: Some(serial), reader: Some(reader), scanner, ..Default::default() },
                 g,
             )
         }

@@ -80,6 +80,8 @@ pub struct SimRig {
     pub arm: Arc<acquire::arm::ArmStats>,
     /// The scene's ground truth.
     pub scene: acquire::phantom::Scene,
+    /// What the simulated scanner's image formation costs.
+    pub scanner: Arc<acquire::FormationCost>,
     /// Session-clock time the sweep started (the trajectory is `default_sweep(period)(t - this)`).
     pub sweep_start_secs: f64,
 }
@@ -149,9 +151,10 @@ pub fn start_sim(cal: &ArmCalibration, config: &SimConfig, clock: Clock) -> Resu
     let (rx, counters) = start_reader(opener, config.reader, cal, clock, &mut helpers)?;
     let scene = acquire::scanner::live_scene();
     let scanner = SimScanner::new(scene.clone(), cal.clone(), trajectory, clock, config.scanner);
+    let cost = scanner.cost.clone();
     Ok((
         Sources { frames: Box::new(scanner), poses: Some(rx) },
-        SimRig { _helpers: helpers, reader: counters, arm: arm_stats, scene, sweep_start_secs: t0 },
+        SimRig { _helpers: helpers, reader: counters, arm: arm_stats, scene, scanner: cost, sweep_start_secs: t0 },
     ))
 }
 
