@@ -163,3 +163,32 @@ fn bad_inputs_give_errors_that_name_the_file() {
     assert!(!dir.join("x.mha").exists(), "nothing written on error");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// FNV-1a (64-bit) of a byte string: a fingerprint of a whole volume.
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3))
+}
+
+/// The paper's methods on the spine sweep give, voxel for voxel, the volumes they gave
+/// before the speed-ups of issue 11 (backward values normalised as they are written,
+/// cast-based rounding): fingerprints and reached-voxel counts of
+/// `echo3d reconstruct --method M` at commit 6786eee, at 1 and 2 threads.
+#[test]
+fn paper_methods_on_the_spine_are_unchanged_by_the_speed_ups() {
+    let cfg = PlusConfig::read(&plus_file("SpinePhantom_NN_MEAN.xml").expect("data")).expect("config");
+    let seq = formats::read_sequence(&plus_file("SpinePhantomFreehand.igs.mha").expect("data")).expect("sequence");
+    for (method, fingerprint, nonzero) in [
+        (recon::MethodKind::Octahedral, 0x5be3_871f_be5d_354a_u64, 560_323),
+        (recon::MethodKind::Backward, 0xcd4f_109c_0f9e_16da, 450_201),
+    ] {
+        for threads in [1, 2] {
+            let (vol, _) = reconstruct(&cfg, &seq, Some(method), threads).expect("reconstruct");
+            let reached = vol.data.iter().filter(|&&v| v != 0).count();
+            assert_eq!(
+                (fnv1a(&vol.data), reached),
+                (fingerprint, nonzero),
+                "{method:?}, {threads} threads: the volume changed"
+            );
+        }
+    }
+}

@@ -85,6 +85,7 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
         // Three runs; per stage the smallest mean (the machine is noisy, the work is not).
         let mut best = [f64::MAX; 6];
         let (mut rays, mut samples, mut timed, mut cache_bytes) = (0usize, 0usize, 0usize, 0usize);
+        let (mut nodes, mut moved) = (0usize, 0usize);
         for _run in 0..3 {
             let rec = Reconstructor::<u8>::new(grid, ReconParams::with_method(Method::BACKWARD, 2))?;
             let camera = Camera::framing(&grid.bounds(), 256, 256);
@@ -101,7 +102,7 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
             let mut core = Incremental::new(rec, settings);
             core.full();
             let mut sum = [0f64; 6];
-            (rays, samples, timed) = (0, 0, 0);
+            (rays, samples, timed, nodes, moved) = (0, 0, 0, 0, 0);
             for (n, (pose, px)) in poses.iter().zip(&images).enumerate() {
                 let frame =
                     Frame { number: n as u64, width: size, height: size, pixels: px, reference_from_image: *pose };
@@ -115,6 +116,8 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
                     }
                     rays += st.rays;
                     samples += st.samples;
+                    nodes += st.nodes;
+                    moved += st.composite_bytes;
                     timed += 1;
                 }
             }
@@ -131,6 +134,8 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
             "ms_per_frame": {"reconstruction": per[0], "shading": per[1], "ray_clipping": per[2], "ray_sampling": per[3], "ray_compositing": per[4], "total": per[5]},
             "share_pct": {"reconstruction": share(per[0]), "shading": share(per[1]), "ray_clipping": share(per[2]), "ray_sampling": share(per[3]), "ray_compositing": share(per[4])},
             "rays_per_frame": rays / timed, "samples_per_frame": samples / timed, "cache_mb": cache_bytes as f64 / 1048576.0, "runs": 3,
+            "leaves_touched_per_ray": samples as f64 / rays.max(1) as f64, "nodes_rewritten_per_frame": nodes / timed,
+            "composite_bytes_per_frame": moved / timed,
         });
         if json {
             println!("{line}");

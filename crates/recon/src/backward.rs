@@ -4,7 +4,7 @@
 
 use geom::{Mat4, Vec3, VoxelBox};
 
-use crate::kernel::{accumulate, for_each_part, normalise, slice_axes, UpdatePolicy};
+use crate::kernel::{accumulate, for_each_part, normalised, slice_axes, UpdatePolicy};
 use crate::plus::{ImageMask, PreparedMask};
 use crate::{Frame, ReconBuffer, Sample};
 
@@ -203,6 +203,8 @@ pub(crate) fn backward_frame<T: Sample>(
                     i0 = i0.max(lo.floor() as i64);
                     i1 = i1.min(hi.ceil() as i64);
                 }
+                // The row's first and last written voxel (i only grows).
+                let (mut first, mut last) = (i64::MAX, i64::MIN);
                 for i in i0..=i1 {
                     let x = grid.voxel_centre(i as usize, j as usize, k as usize);
                     // Cheap rejection by the signed distances before any projection.
@@ -255,7 +257,18 @@ pub(crate) fn backward_frame<T: Sample>(
                         &mut part.age[o],
                         &mut part.acc[o],
                     );
-                    local.include([i, j, k]);
+                    // Each voxel is written once per frame: its value is final now (what a
+                    // pass over the touched box afterwards would give, without reading
+                    // the voxels this frame left alone).
+                    if let Some(v) = normalised(part.sum[o], part.weight[o]) {
+                        part.values[o] = v;
+                    }
+                    first = first.min(i);
+                    last = i;
+                }
+                if first <= last {
+                    local.include([first, j, k]);
+                    local.include([last, j, k]);
                 }
             }
         }
@@ -263,7 +276,5 @@ pub(crate) fn backward_frame<T: Sample>(
             *t = (t.0.union(&local), t.1.max(reach));
         }
     });
-    let (touched, reach) = touched.into_inner().unwrap_or((VoxelBox::EMPTY, 0.0));
-    normalise(buffer, &touched, threads);
-    (touched, reach)
+    touched.into_inner().unwrap_or((VoxelBox::EMPTY, 0.0))
 }

@@ -95,6 +95,13 @@ pub(crate) fn accumulate(
 /// Below this accumulated weight a voxel keeps its previous value (no division by ~0).
 pub const MIN_WEIGHT: f32 = 1e-20;
 
+/// A voxel's value from its accumulators (`sum / weight`, rounded), or `None` below
+/// [`MIN_WEIGHT`] (the voxel keeps its value).
+#[inline]
+pub(crate) fn normalised<T: Sample>(sum: f32, weight: f32) -> Option<T> {
+    (weight > MIN_WEIGHT).then(|| T::from_f64_nearest(((sum / weight) as f64).clamp(0.0, T::MAX_F64)))
+}
+
 /// Recomputes the values of `region` from the accumulators (`sum / weight`, rounded),
 /// its z-planes split into up to `threads` slabs done in parallel.
 pub(crate) fn normalise<T: Sample>(buffer: &mut ReconBuffer<T>, region: &VoxelBox, threads: usize) {
@@ -113,10 +120,8 @@ pub(crate) fn normalise<T: Sample>(buffer: &mut ReconBuffer<T>, region: &VoxelBo
             for j in region.lo[1] as usize..=region.hi[1] as usize {
                 let row = k * plane + j * nx;
                 for o in row + region.lo[0] as usize..=row + region.hi[0] as usize {
-                    let w = weight[o];
-                    if w > MIN_WEIGHT {
-                        let v = (sum[o] / w) as f64;
-                        values[o] = T::from_f64_nearest(v.clamp(0.0, T::MAX_F64));
+                    if let Some(v) = normalised(sum[o], weight[o]) {
+                        values[o] = v;
                     }
                 }
             }
@@ -130,10 +135,11 @@ pub(crate) fn normalise<T: Sample>(buffer: &mut ReconBuffer<T>, region: &VoxelBo
     }
 }
 
-/// Mutable z-slab of the kernel accumulators, owned by one thread.
-pub(crate) struct KernelPart<'a> {
+/// Mutable z-slab of the kernel accumulators and values, owned by one thread.
+pub(crate) struct KernelPart<'a, T> {
     pub z0: i64,
     pub z1: i64,
+    pub values: &'a mut [T],
     pub sum: &'a mut [f32],
     pub weight: &'a mut [f32],
     pub age: &'a mut [u32],
@@ -147,7 +153,7 @@ pub(crate) fn for_each_part<T: Sample>(
     zlo: usize,
     zhi: usize,
     threads: usize,
-    f: impl Fn(&mut KernelPart<'_>) + Sync,
+    f: impl Fn(&mut KernelPart<'_, T>) + Sync,
 ) {
     if zhi <= zlo {
         return;
@@ -155,15 +161,16 @@ pub(crate) fn for_each_part<T: Sample>(
     let plane = buffer.grid.dims[0] * buffer.grid.dims[1];
     let step = (zhi - zlo).div_ceil(threads.max(1)) * plane;
     let r = zlo * plane..zhi * plane;
-    let mut parts: Vec<KernelPart<'_>> = buffer.sum[r.clone()]
+    let mut parts: Vec<KernelPart<'_, T>> = buffer.sum[r.clone()]
         .chunks_mut(step)
         .zip(buffer.weight[r.clone()].chunks_mut(step))
         .zip(buffer.age[r.clone()].chunks_mut(step))
-        .zip(buffer.acc[r].chunks_mut(step))
+        .zip(buffer.acc[r.clone()].chunks_mut(step))
+        .zip(buffer.values[r].chunks_mut(step))
         .enumerate()
-        .map(|(n, (((sum, weight), age), acc))| {
+        .map(|(n, ((((sum, weight), age), acc), values))| {
             let z0 = (zlo + n * step / plane) as i64;
-            KernelPart { z0, z1: z0 + (sum.len() / plane) as i64, sum, weight, age, acc }
+            KernelPart { z0, z1: z0 + (sum.len() / plane) as i64, values, sum, weight, age, acc }
         })
         .collect();
     if parts.len() == 1 {

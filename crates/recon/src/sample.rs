@@ -21,6 +21,19 @@ pub fn plus_ceil(x: f64) -> i64 {
     -plus_floor(-x)
 }
 
+/// `x.round()` (half away from zero) for `x > 0`, and 0 for anything else (negative, NaN),
+/// saturating: what `x.round() as u8` / `as u16` give after clamping, without the library
+/// call (`round` is not an instruction on the baseline x86-64). `x - trunc(x)` is exact, so
+/// the half is decided on the true fraction.
+#[inline]
+pub fn round_non_negative(x: f64) -> i64 {
+    if !(x > 0.0) {
+        return 0;
+    }
+    let t = x as i64;
+    t.saturating_add(i64::from(x - t as f64 >= 0.5))
+}
+
 /// A voxel / pixel sample type.
 pub trait Sample: Copy + Default + PartialOrd + Send + Sync + std::fmt::Debug + 'static {
     /// True for integer types (PLUS truncates and rounds them).
@@ -59,7 +72,7 @@ impl Sample for u8 {
     }
     #[inline]
     fn from_f64_nearest(x: f64) -> Self {
-        x.round() as u8
+        round_non_negative(x).min(255) as u8
     }
     #[inline]
     fn from_i64(x: i64) -> Self {
@@ -88,7 +101,7 @@ impl Sample for u16 {
     }
     #[inline]
     fn from_f64_nearest(x: f64) -> Self {
-        x.round() as u16
+        round_non_negative(x).min(65535) as u16
     }
     #[inline]
     fn from_i64(x: i64) -> Self {
@@ -154,5 +167,35 @@ mod tests {
         // After k hits the value is floor((in + k*out)/(k+1)).
         assert_eq!(u8::nn_mean(10, 5, 256, 512), 7);
         assert_eq!(u8::nn_mean(255, 255, 65279, 65535), 255);
+    }
+    /// The cast-based rounding equals `f64::round` then a saturating cast, for u8 and u16,
+    /// at ties, just below and above them, at the type limits, for huge, negative and
+    /// non-finite values and a million random ones.
+    #[test]
+    fn nearest_equals_round_then_cast() {
+        let mut xs = vec![0.0, -0.0, 0.5, 1.5, 2.5, 254.5, 255.5, 256.0, 65534.5, 65535.5, 1e300, -1e300, -0.5, -0.4];
+        xs.extend([f64::NAN, f64::INFINITY, f64::NEG_INFINITY, f64::MIN_POSITIVE, 9.3e18, 1.9e19]);
+        for k in 0..70000 {
+            let h = k as f64 + 0.5;
+            xs.extend([
+                h,
+                h.next_up(),
+                h.next_down(),
+                k as f64,
+                (k as f64).next_down(),
+                0.49999999999999994 + k as f64,
+            ]);
+        }
+        let mut state = 0x2545f4914f6cdd1du64;
+        for _ in 0..1_000_000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            xs.push((state >> 11) as f64 / (1u64 << 53) as f64 * 70000.0 - 5.0);
+        }
+        for x in xs {
+            assert_eq!(<u8 as Sample>::from_f64_nearest(x), x.round() as u8, "u8 at {x:e}");
+            assert_eq!(<u16 as Sample>::from_f64_nearest(x), x.round() as u16, "u16 at {x:e}");
+        }
     }
 }

@@ -146,28 +146,31 @@ impl PixelCache<'_> {
             }
             CacheKind::Linear => mode.fold(&self.nodes[..self.n]),
             CacheKind::Hierarchical { arity: k } => {
+                // Shifts instead of divides for the usual power-of-two arities and groups
+                // (a divide per level and bound cost more than the combines).
+                let kd = Divisor::new(k);
                 let (mut start, mut len) = (0usize, self.n);
                 let (mut lo, mut hi) = (lo.min(len - 1), hi.min(len - 1));
                 if indexed {
                     // The bottom level: each node the composite of its group of leaves.
-                    let g = self.group;
-                    len = self.n.div_ceil(g);
-                    for node in lo / g..=hi / g {
-                        let leaves = &self.index[node * g..((node + 1) * g).min(self.n)];
+                    let g = Divisor::new(self.group);
+                    len = self.n.div_ceil(self.group);
+                    for node in g.div(lo)..=g.div(hi) {
+                        let leaves = &self.index[g.mul(node)..g.mul(node + 1).min(self.n)];
                         let mut acc = [0.0; 4];
                         for &i in leaves.iter().filter(|&&i| i != SKIPPED) {
                             acc = mode.combine_f32(acc, leaf(i));
                         }
                         self.nodes[node] = acc;
                     }
-                    (lo, hi) = (lo / g, hi / g);
+                    (lo, hi) = (g.div(lo), g.div(hi));
                 }
                 while len > 1 {
-                    let next_len = len.div_ceil(k);
+                    let next_len = kd.div(len + k - 1);
                     let next_start = start + len;
-                    let (plo, phi) = (lo / k, hi / k);
+                    let (plo, phi) = (kd.div(lo), kd.div(hi));
                     for parent in plo..=phi {
-                        let c0 = start + parent * k;
+                        let c0 = start + kd.mul(parent);
                         let c1 = (c0 + k).min(start + len);
                         let mut acc = self.nodes[c0];
                         for c in c0 + 1..c1 {
@@ -358,6 +361,41 @@ impl RayCache {
             index,
             count: spans.count.clone(),
         }
+    }
+
+    /// What recompositing pixel `p` after its leaves `[lo, hi]` changed does, as
+    /// [`PixelCache::refresh_with`] does it: (tree nodes rewritten, bytes read and written:
+    /// the leaves and children read, the nodes written). The linear cache rewrites no node
+    /// and reads every leaf.
+    pub fn refresh_cost(&self, p: usize, lo: usize, hi: usize) -> (usize, usize) {
+        let n = self.count[p] as usize;
+        if n == 0 {
+            return (0, 0);
+        }
+        let leaf_bytes = match self.leaves {
+            Leaves::Rgba => std::mem::size_of::<Rgba>(),
+            Leaves::Index => 2,
+        };
+        const NODE: usize = std::mem::size_of::<Rgba>();
+        let CacheKind::Hierarchical { arity: k } = self.kind else { return (0, n * leaf_bytes) };
+        let (mut lo, mut hi, mut len) = (lo.min(n - 1), hi.min(n - 1), n);
+        let (mut nodes, mut bytes) = (0, 0);
+        if self.leaves == Leaves::Index {
+            let g = index_group(k);
+            let (glo, ghi) = (lo / g, hi / g);
+            nodes += ghi - glo + 1;
+            bytes += (((ghi + 1) * g).min(n) - glo * g) * leaf_bytes + (ghi - glo + 1) * NODE;
+            (lo, hi, len) = (glo, ghi, n.div_ceil(g));
+        }
+        while len > 1 {
+            let (plo, phi) = (lo / k, hi / k);
+            let children = ((phi + 1) * k).min(len) - plo * k;
+            let child_bytes = if nodes == 0 && self.leaves == Leaves::Rgba { leaf_bytes } else { NODE };
+            nodes += phi - plo + 1;
+            bytes += children * child_bytes + (phi - plo + 1) * NODE;
+            (lo, hi, len) = (plo, phi, len.div_ceil(k));
+        }
+        (nodes, bytes)
     }
 
     /// Bytes held.

@@ -164,3 +164,50 @@ fn tree_sizes() {
     assert_eq!(tree_nodes(32, 4), 32 + 8 + 2 + 1);
     assert_eq!(tree_nodes(5, 2), 5 + 3 + 2 + 1);
 }
+
+/// `refresh_cost` counts exactly the tree nodes `refresh` rewrites (nodes above the leaves
+/// start as a sentinel; those no longer equal to it were written), for RGBA and index
+/// leaves, arities 2..16 and ranges at the edges of groups and levels.
+#[test]
+fn refresh_cost_counts_the_nodes_rewritten() {
+    const SENTINEL: Rgba = [-7.0; 4];
+    let table: Vec<Rgba> = samples(300, 0.3, 5);
+    for leaves in [Leaves::Rgba, Leaves::Index] {
+        for arity in 2..=16 {
+            for &n in &[1usize, 2, 5, 16, 17, 64, 100, 257] {
+                for &(lo, hi) in
+                    &[(0, 0), (0, n - 1), (n / 2, n / 2), (n / 3, n / 2), (n - 1, n - 1), (1.min(n - 1), n - 1)]
+                {
+                    let kind = CacheKind::Hierarchical { arity };
+                    let group = if leaves == Leaves::Index { index_group(arity) } else { 1 };
+                    let tree = match leaves {
+                        Leaves::Rgba => tree_nodes(n, arity),
+                        Leaves::Index => tree_nodes(n.div_ceil(group), arity),
+                    };
+                    let mut data = vec![SENTINEL; tree];
+                    let mut index: Vec<u16> = (0..n).map(|i| (i * 37 % 300) as u16).collect();
+                    if leaves == Leaves::Rgba {
+                        data[..n].copy_from_slice(&samples(n, 0.4, 3));
+                        index.clear();
+                    }
+                    let first_node = if leaves == Leaves::Rgba { n } else { 0 };
+                    let cache = RayCache {
+                        kind,
+                        leaves,
+                        node_offset: vec![0, tree],
+                        data: data.clone(),
+                        index_offset: vec![0, index.len()],
+                        index: index.clone(),
+                        count: vec![n as u32],
+                    };
+                    let mut pc = PixelCache { kind, nodes: &mut data, index: &mut index, group, n };
+                    pc.refresh_with(CompositeMode::Over, lo, hi, |i| table[i as usize]);
+                    let written = data[first_node..].iter().filter(|v| **v != SENTINEL).count();
+                    let (nodes, bytes) = cache.refresh_cost(0, lo, hi);
+                    assert_eq!(nodes, written, "{leaves:?} k={arity} n={n} [{lo}, {hi}]");
+                    assert!(bytes >= nodes * 16, "{leaves:?} k={arity} n={n}: {bytes} bytes");
+                }
+            }
+        }
+    }
+}

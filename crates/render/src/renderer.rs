@@ -152,6 +152,11 @@ pub struct StageTimings {
     pub rays: usize,
     /// Samples taken.
     pub samples: usize,
+    /// Ray-cache tree nodes rewritten by the compositing (0 for the linear cache).
+    pub nodes: usize,
+    /// Bytes the compositing read and wrote in the ray cache (leaves and children read,
+    /// nodes written; for the linear cache every leaf of every touched ray).
+    pub composite_bytes: usize,
 }
 
 fn ms(t: Instant) -> f64 {
