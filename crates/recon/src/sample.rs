@@ -27,7 +27,8 @@ pub fn plus_ceil(x: f64) -> i64 {
 /// the half is decided on the true fraction.
 #[inline]
 pub fn round_non_negative(x: f64) -> i64 {
-    if !(x > 0.0) {
+    // Negative, zero and NaN all give 0.
+    if x.is_nan() || x <= 0.0 {
         return 0;
     }
     let t = x as i64;
