@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use acquire::{Clock, Frame, MotionGate, PoseBuffer, PoseSample};
-use crossbeam_channel::{Receiver, RecvTimeoutError, Sender};
+use crossbeam_channel::{Receiver, Select, Sender};
 use formats::session::{FrameMeta, FrameOutcome, RecordedTransform, TrackerRecord};
 
 use crate::engine::Shared;
@@ -39,27 +39,43 @@ pub(crate) fn sync_loop(
     let mut waiting: VecDeque<(Frame, f64)> = VecDeque::new();
     let mut backlog: VecDeque<Queued> = VecDeque::new();
     let mut source_done = false;
+    let mut poses_open = poses.is_some();
+    let take_pose = |buffer: &mut PoseBuffer, s: PoseSample| {
+        if sh.recording() {
+            sh.record(|| {
+                Item::Tracker(TrackerRecord {
+                    time_secs: s.time_secs,
+                    tracker_from_probe: s.tracker_from_probe,
+                    raw_counts: s.raw_counts,
+                })
+            });
+        }
+        buffer.push(s);
+        sh.pose_samples.fetch_add(1, Ordering::Relaxed);
+    };
     loop {
         if let Some(p) = &poses {
-            let recording = sh.recording();
             for s in p.try_iter() {
-                if recording {
-                    sh.record(|| {
-                        Item::Tracker(TrackerRecord {
-                            time_secs: s.time_secs,
-                            tracker_from_probe: s.tracker_from_probe,
-                            raw_counts: s.raw_counts,
-                        })
-                    });
-                }
-                buffer.push(s);
-                sh.pose_samples.fetch_add(1, Ordering::Relaxed);
+                take_pose(&mut buffer, s);
             }
         }
-        match raw.recv_timeout(Duration::from_millis(2)) {
-            Ok(f) => waiting.push_back((f, clock.now_secs())),
-            Err(RecvTimeoutError::Disconnected) => source_done = true,
-            Err(RecvTimeoutError::Timeout) => {}
+        // Wake for a frame, or for a pose sample when a frame waits for one (the sample
+        // that passes its time resolves it at once, not at the next 2 ms tick).
+        let mut sel = Select::new();
+        let raw_op = (!source_done).then(|| sel.recv(&raw));
+        if let Some(p) = poses.as_ref().filter(|_| poses_open && !waiting.is_empty()) {
+            sel.recv(p);
+        }
+        match sel.select_timeout(Duration::from_millis(2)) {
+            Ok(op) if Some(op.index()) == raw_op => match op.recv(&raw) {
+                Ok(f) => waiting.push_back((f, clock.now_secs())),
+                Err(_) => source_done = true,
+            },
+            Ok(op) => match poses.as_ref().map(|p| op.recv(p)) {
+                Some(Ok(s)) => take_pose(&mut buffer, s),
+                _ => poses_open = false,
+            },
+            Err(_) => {}
         }
         // Resolve frames whose pose time the tracker has passed (or that carry a pose).
         while let Some((f, _)) = waiting.front() {
