@@ -100,6 +100,7 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
                 sampling: Default::default(),
             };
             let mut core = Incremental::new(rec, settings);
+            core.count_cache_costs(true);
             core.full();
             let mut sum = [0f64; 6];
             (rays, samples, timed, nodes, moved) = (0, 0, 0, 0, 0);

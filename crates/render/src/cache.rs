@@ -146,31 +146,28 @@ impl PixelCache<'_> {
             }
             CacheKind::Linear => mode.fold(&self.nodes[..self.n]),
             CacheKind::Hierarchical { arity: k } => {
-                // Shifts instead of divides for the usual power-of-two arities and groups
-                // (a divide per level and bound cost more than the combines).
-                let kd = Divisor::new(k);
                 let (mut start, mut len) = (0usize, self.n);
                 let (mut lo, mut hi) = (lo.min(len - 1), hi.min(len - 1));
                 if indexed {
                     // The bottom level: each node the composite of its group of leaves.
-                    let g = Divisor::new(self.group);
-                    len = self.n.div_ceil(self.group);
-                    for node in g.div(lo)..=g.div(hi) {
-                        let leaves = &self.index[g.mul(node)..g.mul(node + 1).min(self.n)];
+                    let g = self.group;
+                    len = self.n.div_ceil(g);
+                    for node in lo / g..=hi / g {
+                        let leaves = &self.index[node * g..((node + 1) * g).min(self.n)];
                         let mut acc = [0.0; 4];
                         for &i in leaves.iter().filter(|&&i| i != SKIPPED) {
                             acc = mode.combine_f32(acc, leaf(i));
                         }
                         self.nodes[node] = acc;
                     }
-                    (lo, hi) = (g.div(lo), g.div(hi));
+                    (lo, hi) = (lo / g, hi / g);
                 }
                 while len > 1 {
-                    let next_len = kd.div(len + k - 1);
+                    let next_len = len.div_ceil(k);
                     let next_start = start + len;
-                    let (plo, phi) = (kd.div(lo), kd.div(hi));
+                    let (plo, phi) = (lo / k, hi / k);
                     for parent in plo..=phi {
-                        let c0 = start + kd.mul(parent);
+                        let c0 = start + parent * k;
                         let c1 = (c0 + k).min(start + len);
                         let mut acc = self.nodes[c0];
                         for c in c0 + 1..c1 {

@@ -293,7 +293,7 @@ impl IncrementalRenderer {
                 ranges[p as usize].iter().map(|&(a, b)| if a <= b { (b - a + 1) as usize } else { 0 }).sum::<usize>()
             })
             .sum();
-        let cache = self.cache.as_ref();
+        let cache = self.cache.as_ref().filter(|_| self.count_costs);
         (t.nodes, t.composite_bytes) = self
             .live
             .iter()
