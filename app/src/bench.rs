@@ -100,7 +100,6 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
                 sampling: Default::default(),
             };
             let mut core = Incremental::new(rec, settings);
-            core.count_cache_costs(true);
             core.full();
             let mut sum = [0f64; 6];
             (rays, samples, timed, nodes, moved) = (0, 0, 0, 0, 0);
@@ -117,8 +116,10 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
                     }
                     rays += st.rays;
                     samples += st.samples;
-                    nodes += st.nodes;
-                    moved += st.composite_bytes;
+                    // Counted from the update's touched rays, after its timing.
+                    let (n, b) = core.renderer().last_cache_costs();
+                    nodes += n;
+                    moved += b;
                     timed += 1;
                 }
             }

@@ -54,12 +54,6 @@ pub struct Incremental {
 }
 
 impl Incremental {
-    /// Counts the ray-cache work of each update (see
-    /// [`IncrementalRenderer::count_cache_costs`]).
-    pub fn count_cache_costs(&mut self, on: bool) {
-        self.renderer.count_cache_costs(on);
-    }
-
     /// The core for `recon`'s volume rendered with `settings` (nothing is rendered yet:
     /// call [`full`](Self::full)).
     pub fn new(recon: Reconstructor<u8>, settings: RenderSettings) -> Self {

@@ -152,11 +152,6 @@ pub struct StageTimings {
     pub rays: usize,
     /// Samples taken.
     pub samples: usize,
-    /// Ray-cache tree nodes rewritten by the compositing (0 for the linear cache).
-    pub nodes: usize,
-    /// Bytes the compositing read and wrote in the ray cache (leaves and children read,
-    /// nodes written; for the linear cache every leaf of every touched ray).
-    pub composite_bytes: usize,
 }
 
 fn ms(t: Instant) -> f64 {
@@ -194,8 +189,6 @@ pub struct IncrementalRenderer {
     grid: Grid,
     /// Reported during full renders, when set.
     progress: Option<Arc<Progress>>,
-    /// Count the ray-cache work of each compositing (`StageTimings::nodes`, `composite_bytes`).
-    count_costs: bool,
     /// When set (by another thread), a direct full render stops and publishes nothing.
     cancel: Option<Arc<AtomicBool>>,
     /// True while [`IncrementalRenderer::prepare_cache`] runs (the cancel flag stops it).
@@ -248,7 +241,6 @@ impl IncrementalRenderer {
             grid: vol.grid,
             settings,
             progress: None,
-            count_costs: false,
             cancel: None,
             filling_ahead: false,
             ahead_tried: false,
@@ -259,13 +251,6 @@ impl IncrementalRenderer {
             spare_cells: None,
             shown_synced: false,
         }
-    }
-
-    /// Counts, from now on, the tree nodes each compositing rewrites and the bytes it moves
-    /// in the ray cache (`StageTimings::nodes`, `composite_bytes`; off by default: a pass
-    /// over the touched rays that benchmarks ask for).
-    pub fn count_cache_costs(&mut self, on: bool) {
-        self.count_costs = on;
     }
 
     /// Reports the progress of full renders (and reconfigurations) into `p`.

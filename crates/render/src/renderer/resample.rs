@@ -293,21 +293,26 @@ impl IncrementalRenderer {
                 ranges[p as usize].iter().map(|&(a, b)| if a <= b { (b - a + 1) as usize } else { 0 }).sum::<usize>()
             })
             .sum();
-        let cache = self.cache.as_ref().filter(|_| self.count_costs);
-        (t.nodes, t.composite_bytes) = self
-            .live
+        self.ranges = ranges;
+    }
+
+    /// What the last resample's compositing did in the ray cache: (tree nodes rewritten,
+    /// bytes read and written), counted from its touched rays and ranges as
+    /// [`RayCache::refresh_cost`] says (for benchmarks: outside the timed update).
+    pub fn last_cache_costs(&self) -> (usize, usize) {
+        let Some(cache) = self.cache.as_ref() else { return (0, 0) };
+        self.live
             .iter()
             .filter_map(|&p| {
-                let r = ranges[p as usize];
+                let r = *self.ranges.get(p as usize)?;
                 let (lo, hi) = match (r[0].0 <= r[0].1, r[1].0 <= r[1].1) {
                     (true, true) => (r[0].0.min(r[1].0), r[0].1.max(r[1].1)),
                     (true, false) => r[0],
                     (false, true) => r[1],
                     (false, false) => return None,
                 };
-                cache.map(|c| c.refresh_cost(p as usize, lo as usize, hi as usize))
+                Some(cache.refresh_cost(p as usize, lo as usize, hi as usize))
             })
-            .fold((0, 0), |(a, b), (n, by)| (a + n, b + by));
-        self.ranges = ranges;
+            .fold((0, 0), |(a, b), (n, by)| (a + n, b + by))
     }
 }
