@@ -260,12 +260,7 @@ impl IncrementalRenderer {
             }
             let r = ranges_ref[p];
             tick(p);
-            let (lo, hi) = match (r[0].0 <= r[0].1, r[1].0 <= r[1].1) {
-                (true, true) => (r[0].0.min(r[1].0), r[0].1.max(r[1].1)),
-                (true, false) => r[0],
-                (false, true) => r[1],
-                (false, false) => return None,
-            };
+            let (lo, hi) = touched_span(r)?;
             match scalar {
                 Some((st, _)) if mip_scalar => {
                     // Index leaves as [index, 0, 0, 0] (RGBA leaves already hold that).
@@ -304,15 +299,20 @@ impl IncrementalRenderer {
         self.live
             .iter()
             .filter_map(|&p| {
-                let r = *self.ranges.get(p as usize)?;
-                let (lo, hi) = match (r[0].0 <= r[0].1, r[1].0 <= r[1].1) {
-                    (true, true) => (r[0].0.min(r[1].0), r[0].1.max(r[1].1)),
-                    (true, false) => r[0],
-                    (false, true) => r[1],
-                    (false, false) => return None,
-                };
+                let (lo, hi) = touched_span(*self.ranges.get(p as usize)?)?;
                 Some(cache.refresh_cost(p as usize, lo as usize, hi as usize))
             })
             .fold((0, 0), |(a, b), (n, by)| (a + n, b + by))
+    }
+}
+
+/// The leaves a pixel's compositing recomputes: the hull of its (up to two) sample-index
+/// ranges, `None` when both are empty.
+fn touched_span(r: [(u32, u32); 2]) -> Option<(u32, u32)> {
+    match (r[0].0 <= r[0].1, r[1].0 <= r[1].1) {
+        (true, true) => Some((r[0].0.min(r[1].0), r[0].1.max(r[1].1))),
+        (true, false) => Some(r[0]),
+        (false, true) => Some(r[1]),
+        (false, false) => None,
     }
 }
