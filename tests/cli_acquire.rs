@@ -52,6 +52,13 @@ fn acquire_sim_runs_the_live_pipeline_headless() {
     let s = summary(&out.stdout);
     check_counts(&s, 20);
     assert!(s["pose_samples"].as_u64().is_some_and(|v| v > 20), "{s}");
+    // The latency's parts and the simulated scanner's cost, reported apart.
+    for part in ["sync", "queue", "update"] {
+        assert!(s["latency_split_ms"][part]["p50"].as_f64().is_some_and(|v| v >= 0.0), "{part}: {s}");
+    }
+    assert!(s["latency_split_ms"]["update"]["p50"].as_f64().is_some_and(|v| v > 0.0), "{s}");
+    assert!(s["scanner"]["frames"].as_u64().is_some_and(|n| n >= 20), "{s}");
+    assert!(s["scanner"]["ms_per_frame"].as_f64().is_some_and(|v| v > 0.0), "{s}");
 }
 
 #[test]

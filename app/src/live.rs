@@ -147,14 +147,12 @@ pub fn arm_sim(link: Option<&std::path::Path>, seconds: Option<f64>, faults: acq
 /// Medians and 99th percentiles of the latency's parts over every frame: waiting for the
 /// tracker (`sync`), queued behind earlier updates (`queue`), the update itself (`update`).
 fn latency_split(records: &[engine::UpdateRecord]) -> serde_json::Value {
-    let sorted = |mut v: Vec<f64>| {
+    let quantiles = |mut v: Vec<f64>| {
         v.sort_by(f64::total_cmp);
         serde_json::json!({"p50": percentile(&v, 0.5), "p99": percentile(&v, 0.99)})
     };
-    let per_frame = |f: &dyn Fn(&engine::UpdateRecord) -> Vec<f64>| records.iter().flat_map(f).collect::<Vec<f64>>();
-    serde_json::json!({
-        "sync": sorted(per_frame(&|r| r.sync_ms.clone())),
-        "queue": sorted(per_frame(&|r| r.queue_ms.clone())),
-        "update": sorted(per_frame(&|r| vec![r.update_ms; r.latency_ms.len()])),
-    })
+    let sync = records.iter().flat_map(|r| r.sync_ms.iter().copied()).collect();
+    let queue = records.iter().flat_map(|r| r.queue_ms.iter().copied()).collect();
+    let update = records.iter().flat_map(|r| std::iter::repeat_n(r.update_ms, r.latency_ms.len())).collect();
+    serde_json::json!({"sync": quantiles(sync), "queue": quantiles(queue), "update": quantiles(update)})
 }

@@ -71,12 +71,9 @@ fn floor_i64(x: f64) -> i64 {
     t - i64::from((t as f64) > x)
 }
 
-/// Margin, relative, by which a point must lie outside a shape's bounding box to be
-/// skipped without the exact test (far above rounding, so the skip changes no result).
-const CULL_MARGIN: f64 = 1e-9;
-
 impl Shape {
-    /// Its bounding box, grown by more than rounding can bridge.
+    /// Its bounding box, grown by 1e-3 mm: far more than rounding can bridge, so a point
+    /// outside it is certainly outside the shape.
     fn padded_bounds(&self) -> geom::Aabb {
         let (lo, hi) = match *self {
             Shape::Ellipsoid { centre, radii, .. } => (centre - radii, centre + radii),
@@ -92,26 +89,12 @@ impl Shape {
         geom::Aabb { min: lo - pad, max: hi + pad }
     }
 
-    /// False only where `p` is certainly outside the shape (outside its bounding box by
-    /// more than rounding can bridge): the exact test is skipped there.
+    /// False only where `p` is certainly outside the shape (outside its padded bounding
+    /// box, so far outside that rounding cannot bring it in): the exact test is skipped there.
     #[inline]
     fn may_contain(&self, p: Vec3) -> bool {
-        match *self {
-            Shape::Ellipsoid { centre, radii, .. } => {
-                let d = p - centre;
-                let m = 1.0 + CULL_MARGIN;
-                d.x.abs() <= radii.x * m && d.y.abs() <= radii.y * m && d.z.abs() <= radii.z * m
-            }
-            Shape::Capsule { a, b, radius, .. } => {
-                let r = radius * (1.0 + CULL_MARGIN) + 1e-6;
-                p.x >= a.x.min(b.x) - r
-                    && p.x <= a.x.max(b.x) + r
-                    && p.y >= a.y.min(b.y) - r
-                    && p.y <= a.y.max(b.y) + r
-                    && p.z >= a.z.min(b.z) - r
-                    && p.z <= a.z.max(b.z) + r
-            }
-        }
+        let b = self.padded_bounds();
+        (b.min.x..=b.max.x).contains(&p.x) && (b.min.y..=b.max.y).contains(&p.y) && (b.min.z..=b.max.z).contains(&p.z)
     }
 }
 

@@ -72,11 +72,6 @@ impl BrickHistogram {
         }
     }
 
-    /// The grid size it was made for.
-    pub fn dims(&self) -> [usize; 3] {
-        self.dims
-    }
-
     /// Every brick is read again at the next refresh (the volume changed wholesale).
     pub fn mark_all(&mut self) {
         self.dirty.fill(true);
@@ -101,13 +96,13 @@ impl BrickHistogram {
     }
 
     /// Reads the marked bricks of `buffer` (in parallel) and returns the histogram of the
-    /// whole grid, with how many voxels were read.
-    pub fn refresh(&mut self, buffer: &ReconBuffer<u8>) -> (&[u64], u64) {
+    /// whole grid.
+    pub fn refresh(&mut self, buffer: &ReconBuffer<u8>) -> &[u64] {
         if buffer.grid.dims != self.dims {
             *self = BrickHistogram::new(buffer.grid.dims);
         }
         if !std::mem::replace(&mut self.any_dirty, false) {
-            return (&self.total, 0);
+            return &self.total;
         }
         let marked: Vec<usize> = (0..self.dirty.len()).filter(|&b| self.dirty[b]).collect();
         let (dims, bricks) = (self.dims, self.bricks);
@@ -129,20 +124,14 @@ impl BrickHistogram {
                 h
             })
             .collect();
-        let mut read = 0u64;
         for (&b, new) in marked.iter().zip(&fresh) {
             for ((t, old), new) in self.total.iter_mut().zip(&self.counts[b]).zip(new) {
                 *t = *t - u64::from(*old) + u64::from(*new);
             }
             self.counts[b] = *new;
             self.dirty[b] = false;
-            let (bx, by, bz) = (b % bricks[0], (b / bricks[0]) % bricks[1], b / (bricks[0] * bricks[1]));
-            read += [(bx, 0), (by, 1), (bz, 2)]
-                .iter()
-                .map(|&(i, a)| (((i + 1) * BRICK).min(dims[a]) - i * BRICK) as u64)
-                .product::<u64>();
         }
-        (&self.total, read)
+        &self.total
     }
 }
 

@@ -481,13 +481,13 @@ fn brick_histogram_follows_updates_exactly() {
             let out = core.insert_all(std::slice::from_ref(&f));
             bricks.mark(&out.voxels);
             let full = crate::overlay::histogram(core.recon().buffer());
-            let (h, _) = bricks.refresh(core.recon().buffer());
+            let h = bricks.refresh(core.recon().buffer());
             assert_eq!(h, &full[..], "{} after frame {n}", kind.name());
         }
-        assert!(bricks.refresh(core.recon().buffer()).0.iter().sum::<u64>() > 0, "{}: something reached", kind.name());
+        assert!(bricks.refresh(core.recon().buffer()).iter().sum::<u64>() > 0, "{}: something reached", kind.name());
         core.reset_unrendered();
         bricks.mark_all();
-        assert_eq!(bricks.refresh(core.recon().buffer()).0.iter().sum::<u64>(), 0, "{} after a reset", kind.name());
+        assert_eq!(bricks.refresh(core.recon().buffer()).iter().sum::<u64>(), 0, "{} after a reset", kind.name());
     }
 }
 

@@ -108,7 +108,7 @@ impl Worker {
     fn refresh(&mut self) {
         let t0 = Instant::now();
         let buffer = self.core.recon().buffer();
-        let (h, _) = self.bricks.refresh(buffer);
+        let h = self.bricks.refresh(buffer);
         // The histogram counts the reached voxels: its sum is the coverage.
         self.metrics.coverage = h.iter().sum::<u64>() as f64 / buffer.values.len().max(1) as f64;
         self.histogram = Arc::new(h.to_vec());
