@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 use formats::PlusConfig;
+use geom::Mat4;
 
 use engine::Incremental;
 use recon::MethodKind;
@@ -12,8 +13,10 @@ use recon::MethodKind;
 use crate::data::plus_file;
 
 /// `bench recon`: frames/s of each method on SpinePhantomFreehand (820x616, 0.5 mm), one
-/// and two threads. Insert time only (file reading and hole filling excluded).
-pub fn recon(json: bool, min_secs: f64) -> anyhow::Result<()> {
+/// and two threads, then at W2 ([`recon_w2`]). Insert time only (file reading and hole
+/// filling excluded). `only`: the cases whose "SET METHOD" ("spine nn", "w2 backward")
+/// contains it.
+pub fn recon(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()> {
     let seq_path = plus_file("SpinePhantomFreehand.igs.mha")?;
     let seq = formats::read_sequence(&seq_path)?;
     let cases = [
@@ -24,6 +27,9 @@ pub fn recon(json: bool, min_secs: f64) -> anyhow::Result<()> {
     ];
     for (method, cfg) in cases {
         let name = method.name();
+        if only.is_some_and(|o| !format!("spine {name}").contains(o)) {
+            continue;
+        }
         let config = PlusConfig::read(&plus_file(cfg)?).with_context(|| format!("reading {cfg}"))?;
         for threads in [1usize, 2] {
             let (mut frames, mut ms, mut runs) = (0usize, 0f64, 0usize);
@@ -50,6 +56,75 @@ pub fn recon(json: bool, min_secs: f64) -> anyhow::Result<()> {
                     ms / frames as f64
                 );
             }
+        }
+    }
+    recon_w2(json, min_secs, only)
+}
+
+/// The W2 part of `bench recon`: 300 frames of the simulated scanner (256 x 256) along the
+/// default sweep at 30 frames/s, merged into the live grid at 0.5 mm (what `acquire
+/// --spacing 0.5` reconstructs), by each method with two threads. Insert time only.
+fn recon_w2(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()> {
+    use acquire::calibration::ArmCalibration;
+    use acquire::scanner::{live_scene, ScannerModel, SimScanner};
+    use recon::{Frame, ReconParams, Reconstructor};
+
+    let cal = ArmCalibration::default_arm();
+    let model = ScannerModel::default();
+    let scanner =
+        SimScanner::new(live_scene(), cal.clone(), acquire::arm::default_sweep(12.0), Default::default(), model);
+    let grid = engine::sources::live_grid(&cal, &model, 0.5)?;
+    let frames: Vec<(Mat4, Vec<u8>)> = (0..300)
+        .map(|k| {
+            let pose = scanner.tracker_from_image_at(k as f64 / 30.0);
+            (pose, scanner.image(&pose))
+        })
+        .collect();
+    let (width, height) = (cal.image.width, model.height);
+    for method in MethodKind::ALL {
+        let name = method.name();
+        if only.is_some_and(|o| !format!("w2 {name}").contains(o)) {
+            continue;
+        }
+        let threads = 2;
+        let (mut n, mut ms, mut runs, mut voxels, mut fnv) = (0usize, 0f64, 0usize, 0u64, 0u64);
+        let t0 = Instant::now();
+        while runs < 2 || t0.elapsed().as_secs_f64() < min_secs {
+            let params = ReconParams::with_method(method.with_defaults(recon::PlusPaste::default()), threads);
+            let mut rec = Reconstructor::<u8>::new(grid, params)?;
+            for (i, (pose, pixels)) in frames.iter().enumerate() {
+                let frame = Frame { number: i as u64, width, height, pixels, reference_from_image: *pose };
+                let t = Instant::now();
+                let out = rec.insert(&frame)?;
+                ms += t.elapsed().as_secs_f64() * 1e3;
+                n += 1;
+                voxels += out.dirty.map_or(0, |d| d.voxels.voxel_count());
+            }
+            // FNV-1a of the volume: equal across builds iff the reconstruction is.
+            fnv = rec
+                .buffer()
+                .values
+                .iter()
+                .fold(0xcbf29ce484222325u64, |h, v| (h ^ *v as u64).wrapping_mul(0x100000001b3));
+            runs += 1;
+        }
+        let per_frame = ms / n as f64;
+        let box_voxels = voxels as f64 / n as f64;
+        if json {
+            println!(
+                "{}",
+                serde_json::json!({
+                    "bench": "recon", "method": name, "config": "w2", "threads": threads,
+                    "frame_size": [width, height], "grid": grid.dims, "spacing_mm": 0.5, "frames": n,
+                    "runs": runs, "insert_ms": ms, "ms_per_frame": per_frame, "frames_per_s": 1e3 / per_frame,
+                    "touched_box_voxels_per_frame": box_voxels, "volume_fnv": format!("{fnv:016x}"),
+                })
+            );
+        } else {
+            println!(
+                "recon w2 {name:>10} threads={threads}: {:8.1} frames/s ({per_frame:.2} ms/frame, touched box {box_voxels:.0} voxels, {runs} runs, volume {fnv:016x})",
+                1e3 / per_frame
+            );
         }
     }
     Ok(())

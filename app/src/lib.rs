@@ -241,7 +241,8 @@ pub enum Command {
         /// Minimum seconds per case (`record`: seconds per run, at least 5).
         #[arg(long, default_value_t = 1.0)]
         min_secs: f64,
-        /// Run only the cases whose name contains this (table1: the configuration; full-render:
+        /// Run only the cases whose name contains this (recon: "SET METHOD", e.g. "w2 backward";
+        /// table1: the configuration; full-render:
         /// "SCENE SIZE MODE SHADING STEP PATH", e.g. "speckle 512 over value 0.5"; view-change:
         /// "SCENE SIZE STEP SHADING").
         #[arg(long)]
@@ -449,7 +450,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             acquire::Faults { garbage_bytes_per_reply: garbage as usize, bad_checksum_every, drop_every },
         ),
         Some(Command::Bench { name, json, min_secs, only, plots }) => match name.as_str() {
-            "recon" => bench::recon(json, min_secs),
+            "recon" => bench::recon(json, min_secs, only.as_deref()),
             "table1" => bench::table1(json, only.as_deref()),
             "full-render" => bench_render::full_render(json, only.as_deref()),
             "view-change" => bench_render::view_change(json, only.as_deref()),

@@ -4,7 +4,7 @@
 
 use geom::{Mat4, Vec3, VoxelBox};
 
-use crate::kernel::{accumulate, for_each_part, normalised, slice_axes, UpdatePolicy};
+use crate::kernel::{accumulate, for_each_part, normalised, slice_axes, Decay, UpdatePolicy};
 use crate::plus::{ImageMask, PreparedMask};
 use crate::{Frame, ReconBuffer, Sample};
 
@@ -39,6 +39,12 @@ struct Projector<'a, T> {
     image_from_reference: Mat4,
     width: usize,
     height: usize,
+    /// The last pixel's coordinates, `(width - 1, height - 1)` as floats.
+    last_xy: [f64; 2],
+    /// The mask's clip extent `[x0, x1 + 1, y0, y1 + 1]` as floats.
+    clip: [f64; 4],
+    /// Whether the mask has a fan.
+    fan: bool,
     pixels: &'a [T],
     mask: PreparedMask,
 }
@@ -53,13 +59,64 @@ impl<T: Sample> Projector<'_, T> {
     ) -> Option<Projector<'a, T>> {
         let n = slice_axes(pose)[2];
         let m = Mat4::from_axes(pose.column(0), pose.column(1), n, pose.column(3));
+        let mask = PreparedMask::new(mask, width, height);
+        let c = mask.clip();
         Some(Projector {
             image_from_reference: m.inverse()?,
             width,
             height,
+            last_xy: [(width - 1) as f64, (height - 1) as f64],
+            clip: [c[0] as f64, (c[1] + 1) as f64, c[2] as f64, (c[3] + 1) as f64],
+            fan: mask.has_fan(),
             pixels,
-            mask: PreparedMask::new(mask, width, height),
+            mask,
         })
+    }
+
+    /// `m[r][0] * x` for each voxel column's centre x (mm) and each output r (pixel x,
+    /// pixel y, elevation): the first product of each sum in [`at`], once per frame
+    /// instead of once per voxel.
+    fn columns(&self, grid: &crate::Grid) -> [Vec<f64>; 3] {
+        let m = &self.image_from_reference.m;
+        let xs: Vec<f64> = (0..grid.dims[0]).map(|i| grid.voxel_centre(i, 0, 0).x).collect();
+        [0, 1, 2].map(|r| xs.iter().map(|x| m[r][0] * x).collect())
+    }
+
+    /// The row constants `(m[r][1] * y, m[r][2] * z, m[r][3])` of a grid row's centre.
+    #[inline]
+    fn row(&self, p: Vec3) -> [(f64, f64, f64); 3] {
+        let m = &self.image_from_reference.m;
+        [0, 1, 2].map(|r| (m[r][1] * p.y, m[r][2] * p.z, m[r][3]))
+    }
+
+    /// The bilinear sample at image coordinates (x, y), when they fall inside the image
+    /// and its mask (the pixel nearest to them is valid). The clip rectangle is tested on
+    /// `x + 0.5` as floats: for `v >= 0`, `floor(v) >= c0` iff `v >= c0` and
+    /// `floor(v) <= c1` iff `v < c1 + 1`, so this is the integer test without the casts
+    /// (float to integer casts saturate, several instructions each).
+    #[inline(always)]
+    fn sample_xy(&self, x: f64, y: f64) -> Option<f32> {
+        if !(x >= 0.0 && y >= 0.0 && x <= self.last_xy[0] && y <= self.last_xy[1]) {
+            return None;
+        }
+        let (xr, yr) = (x + 0.5, y + 0.5);
+        let c = &self.clip;
+        if !(xr >= c[0] && xr < c[1] && yr >= c[2] && yr < c[3]) {
+            return None;
+        }
+        if self.fan && !self.mask.in_fan(xr as i64, yr as i64) {
+            return None;
+        }
+        // x, y >= 0: truncation floors.
+        let (xi, yi) = (x as i64, y as i64);
+        let (x0, y0) = (xi as usize, yi as usize);
+        let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
+        let (fx, fy) = ((x - xi as f64) as f32, (y - yi as f64) as f32);
+        let (r0, r1) = (&self.pixels[y0 * self.width..], &self.pixels[y1 * self.width..]);
+        let px = |row: &[T], i: usize| row[i].to_f64() as f32;
+        let top = px(r0, x0) * (1.0 - fx) + px(r0, x1) * fx;
+        let bottom = px(r1, x0) * (1.0 - fx) + px(r1, x1) * fx;
+        Some(top * (1.0 - fy) + bottom * fy)
     }
 
     /// Change of the elevation distance per `dx_mm` along the reference x axis.
@@ -73,29 +130,15 @@ impl<T: Sample> Projector<'_, T> {
         let m = &self.image_from_reference.m;
         m[2][0] * p.x + m[2][1] * p.y + m[2][2] * p.z + m[2][3]
     }
+}
 
-    /// (value, elevation distance) of a reference point, when it projects inside the mask.
-    #[inline]
-    fn sample(&self, p: Vec3) -> Option<(f32, f64)> {
-        let m = &self.image_from_reference.m;
-        let x = m[0][0] * p.x + m[0][1] * p.y + m[0][2] * p.z + m[0][3];
-        let y = m[1][0] * p.x + m[1][1] * p.y + m[1][2] * p.z + m[1][3];
-        let q = Vec3::new(x, y, self.elevation(p));
-        if !(x >= 0.0 && y >= 0.0 && x <= (self.width - 1) as f64 && y <= (self.height - 1) as f64) {
-            return None;
-        }
-        // x, y >= 0 here, so `+ 0.5` truncated rounds and a plain cast floors.
-        if !self.mask.contains((x + 0.5) as i64, (y + 0.5) as i64) {
-            return None;
-        }
-        let (x0, y0) = (x as usize, y as usize);
-        let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
-        let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
-        let px = |i: usize, j: usize| self.pixels[j * self.width + i].to_f64() as f32;
-        let top = px(x0, y0) * (1.0 - fx) + px(x1, y0) * fx;
-        let bottom = px(x0, y1) * (1.0 - fx) + px(x1, y1) * fx;
-        Some((top * (1.0 - fy) + bottom * fy, q.z))
-    }
+/// Output `r` (pixel x, pixel y, elevation mm) of a projector at voxel column `i` of a
+/// row, from its [`Projector::columns`] and [`Projector::row`] constants: the affine map
+/// `((m[r][0] x + m[r][1] y) + m[r][2] z) + m[r][3]` summed in this one order wherever it
+/// is evaluated (the order decides the last bit, and so which voxels pass the tests).
+#[inline]
+fn at(cols: &[Vec<f64>; 3], row: &[(f64, f64, f64); 3], r: usize, i: usize) -> f64 {
+    ((cols[r][i] + row[r].0) + row[r].1) + row[r].2
 }
 
 /// Real i with |a + b i| <= t (a closed interval; unbounded when b is ~0 and |a| <= t).
@@ -185,7 +228,10 @@ pub(crate) fn backward_frame<T: Sample>(
         return (region, 0.0);
     }
     let tag = crate::buffer::age_tag(frame.number);
+    let decay = Decay::new(policy);
     let (nx, ny) = (grid.dims[0], grid.dims[1]);
+    let cur_cols = cur.columns(&grid);
+    let prev = prev_proj.as_ref().map(|pp| (pp, pp.columns(&grid)));
     let touched = std::sync::Mutex::new((VoxelBox::EMPTY, 0f64));
     for_each_part(buffer, region.lo[2] as usize, region.hi[2] as usize + 1, threads, |part| {
         let mut local = VoxelBox::EMPTY;
@@ -193,42 +239,43 @@ pub(crate) fn backward_frame<T: Sample>(
         for k in region.lo[2].max(part.z0)..=region.hi[2].min(part.z1 - 1) {
             for j in region.lo[1]..=region.hi[1] {
                 let (mut i0, mut i1) = (region.lo[0], region.hi[0]);
+                let x0 = grid.voxel_centre(0, j as usize, k as usize);
                 if row_ranges {
-                    let x0 = grid.voxel_centre(0, j as usize, k as usize);
                     let cur_row = (cur.elevation(x0), cur.elevation_per_x(grid.spacing_mm.x));
                     let prev_row =
-                        prev_proj.as_ref().map(|pp| (pp.elevation(x0), pp.elevation_per_x(grid.spacing_mm.x)));
+                        prev.as_ref().map(|(pp, _)| (pp.elevation(x0), pp.elevation_per_x(grid.spacing_mm.x)));
                     let Some((lo, hi)) = row_candidates(cur_row, prev_row, half_voxel, max_gap_mm) else { continue };
                     // Saturating casts: an unbounded side keeps the box's limit.
                     i0 = i0.max(lo.floor() as i64);
                     i1 = i1.min(hi.ceil() as i64);
                 }
+                let cur_at = cur.row(x0);
+                let prev_at = prev.as_ref().map(|(pp, cols)| (*pp, cols, pp.row(x0)));
+                let row = ((k - part.z0) as usize * ny + j as usize) * nx;
                 // The row's first and last written voxel (i only grows).
                 let (mut first, mut last) = (i64::MAX, i64::MIN);
                 for i in i0..=i1 {
-                    let x = grid.voxel_centre(i as usize, j as usize, k as usize);
+                    let iu = i as usize;
                     // Cheap rejection by the signed distances before any projection.
-                    let dc0 = cur.elevation(x);
-                    match &prev_proj {
-                        None if dc0.abs() > half_voxel => continue,
-                        Some(pp) if dc0.abs() > half_voxel => {
-                            let dp0 = pp.elevation(x);
-                            if dp0 * dc0 > 0.0 || dp0.abs() + dc0.abs() > max_gap_mm {
-                                continue;
-                            }
+                    let dc = at(&cur_cols, &cur_at, 2, iu);
+                    let dp = prev_at.as_ref().map(|(_, cols, r)| at(cols, r, 2, iu));
+                    match dp {
+                        None if dc.abs() > half_voxel => continue,
+                        Some(dp) if dc.abs() > half_voxel && (dp * dc > 0.0 || dp.abs() + dc.abs() > max_gap_mm) => {
+                            continue
                         }
                         _ => {}
                     }
-                    let Some((vc, dc)) = cur.sample(x) else { continue };
-                    let (value, near) = match &prev_proj {
-                        None => {
-                            if dc.abs() > half_voxel {
-                                continue;
-                            }
-                            (vc, dc.abs())
-                        }
-                        Some(pp) => {
-                            let prev_sample = pp.sample(x).filter(|(_, dp)| dp.abs() + dc.abs() <= max_gap_mm);
+                    let Some(vc) = cur.sample_xy(at(&cur_cols, &cur_at, 0, iu), at(&cur_cols, &cur_at, 1, iu)) else {
+                        continue;
+                    };
+                    let (value, near) = match (&prev_at, dp) {
+                        (Some((pp, cols, r)), Some(dp)) => {
+                            let prev_sample = if dp.abs() + dc.abs() <= max_gap_mm {
+                                pp.sample_xy(at(cols, r, 0, iu), at(cols, r, 1, iu)).map(|vp| (vp, dp))
+                            } else {
+                                None
+                            };
                             let Some((vp, dp)) =
                                 prev_sample.or(if dc.abs() <= half_voxel { Some((vc, dc)) } else { None })
                             else {
@@ -244,11 +291,17 @@ pub(crate) fn backward_frame<T: Sample>(
                                 (((ac * vp as f64 + ap * vc as f64) / (ap + ac)) as f32, ap.min(ac))
                             }
                         }
+                        _ => {
+                            if dc.abs() > half_voxel {
+                                continue;
+                            }
+                            (vc, dc.abs())
+                        }
                     };
                     reach = reach.max(near);
-                    let o = ((k - part.z0) as usize * ny + j as usize) * nx + i as usize;
+                    let o = row + iu;
                     accumulate(
-                        policy,
+                        &decay,
                         tag,
                         value,
                         1.0,

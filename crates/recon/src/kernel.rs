@@ -53,11 +53,63 @@ impl Default for OctahedralKernel {
     }
 }
 
+/// The update policy, ready per frame: the weighted average's decay `2^(-dt / half_life)`
+/// tabled for the ages a sweep meets (the same `exp2` of the same operands, so the same
+/// bits), computed beyond them.
+pub(crate) struct Decay {
+    /// Clear data older than this many frames ("complete replace").
+    stale_after_frames: Option<u32>,
+    /// The weighted average's half-life, when finite and positive (else no decay).
+    half_life_frames: Option<f32>,
+    table: Vec<f32>,
+}
+
+/// Ages (frames) whose decay [`Decay`] tables.
+const DECAY_TABLE_FRAMES: u32 = 1024;
+
+impl Decay {
+    /// The policy, tabled.
+    pub(crate) fn new(policy: UpdatePolicy) -> Self {
+        let (stale_after_frames, half_life_frames) = match policy {
+            UpdatePolicy::CompleteReplace { stale_after_frames } => (Some(stale_after_frames), None),
+            UpdatePolicy::WeightedAverage { half_life_frames } => {
+                (None, (half_life_frames.is_finite() && half_life_frames > 0.0).then_some(half_life_frames))
+            }
+        };
+        let table =
+            half_life_frames.map_or(Vec::new(), |h| (0..DECAY_TABLE_FRAMES).map(|dt| Self::factor(dt, h)).collect());
+        Decay { stale_after_frames, half_life_frames, table }
+    }
+
+    #[inline]
+    fn factor(dt: u32, half_life_frames: f32) -> f32 {
+        (-(dt as f32) / half_life_frames).exp2()
+    }
+
+    /// Ages the accumulators of a voxel last written `dt` frames ago.
+    #[inline]
+    fn apply(&self, dt: u32, sum: &mut f32, weight: &mut f32) {
+        if let Some(stale) = self.stale_after_frames {
+            if dt > stale {
+                *sum = 0.0;
+                *weight = 0.0;
+            }
+        } else if let Some(h) = self.half_life_frames {
+            let f = match self.table.get(dt as usize) {
+                Some(f) => *f,
+                None => Self::factor(dt, h),
+            };
+            *sum *= f;
+            *weight *= f;
+        }
+    }
+}
+
 /// Adds `w * value` to a voxel, applying the update policy on the first touch by frame
 /// `tag` (= frame number + 1; 0 means never written).
 #[inline]
 pub(crate) fn accumulate(
-    policy: UpdatePolicy,
+    decay: &Decay,
     tag: u32,
     value: f32,
     w: f32,
@@ -68,22 +120,7 @@ pub(crate) fn accumulate(
 ) {
     if *age != tag {
         if *age != 0 {
-            let dt = tag.saturating_sub(*age);
-            match policy {
-                UpdatePolicy::CompleteReplace { stale_after_frames } => {
-                    if dt > stale_after_frames {
-                        *sum = 0.0;
-                        *weight = 0.0;
-                    }
-                }
-                UpdatePolicy::WeightedAverage { half_life_frames } => {
-                    if half_life_frames.is_finite() && half_life_frames > 0.0 {
-                        let f = (-(dt as f32) / half_life_frames).exp2();
-                        *sum *= f;
-                        *weight *= f;
-                    }
-                }
-            }
+            decay.apply(tag.saturating_sub(*age), sum, weight);
         }
         *age = tag;
         *acc = acc.saturating_add(1);
@@ -99,7 +136,7 @@ pub const MIN_WEIGHT: f32 = 1e-20;
 /// [`MIN_WEIGHT`] (the voxel keeps its value).
 #[inline]
 pub(crate) fn normalised<T: Sample>(sum: f32, weight: f32) -> Option<T> {
-    (weight > MIN_WEIGHT).then(|| T::from_f64_nearest(((sum / weight) as f64).clamp(0.0, T::MAX_F64)))
+    (weight > MIN_WEIGHT).then(|| T::from_f32_nearest(sum / weight))
 }
 
 /// Recomputes the values of `region` from the accumulators (`sum / weight`, rounded),
@@ -254,6 +291,7 @@ pub(crate) fn splat_frame<T: Sample>(
         return touched;
     }
     let tag = crate::buffer::age_tag(frame.number);
+    let decay = Decay::new(policy);
     let (nx, ny) = (grid.dims[0], grid.dims[1]);
     let (zlo, zhi) = (touched.lo[2] as usize, touched.hi[2] as usize + 1);
     for_each_part(buffer, zlo, zhi, threads, |part| {
@@ -277,7 +315,7 @@ pub(crate) fn splat_frame<T: Sample>(
                         if w > 0.0 {
                             let o = row + i as usize;
                             accumulate(
-                                policy,
+                                &decay,
                                 tag,
                                 *value,
                                 w,
@@ -306,18 +344,37 @@ mod tests {
     #[test]
     fn policies() {
         let (mut s, mut w, mut age, mut acc) = (0f32, 0f32, 0u32, 0u16);
-        let replace = UpdatePolicy::CompleteReplace { stale_after_frames: 5 };
+        let replace = &Decay::new(UpdatePolicy::CompleteReplace { stale_after_frames: 5 });
         accumulate(replace, 1, 100.0, 1.0, &mut s, &mut w, &mut age, &mut acc);
         accumulate(replace, 2, 50.0, 1.0, &mut s, &mut w, &mut age, &mut acc);
         assert_eq!(s / w, 75.0, "recent frames average");
         accumulate(replace, 20, 10.0, 0.5, &mut s, &mut w, &mut age, &mut acc);
         assert_eq!(s / w, 10.0, "stale data replaced");
         assert_eq!(acc, 3);
-        let avg = UpdatePolicy::WeightedAverage { half_life_frames: 1.0 };
+        let avg = &Decay::new(UpdatePolicy::WeightedAverage { half_life_frames: 1.0 });
         let (mut s, mut w, mut age, mut acc) = (0f32, 0f32, 0u32, 0u16);
         accumulate(avg, 1, 100.0, 1.0, &mut s, &mut w, &mut age, &mut acc);
         accumulate(avg, 2, 40.0, 1.0, &mut s, &mut w, &mut age, &mut acc);
         // Old weight halves: (50 + 40) / 1.5 = 60.
         assert!((s / w - 60.0).abs() < 1e-4);
+    }
+
+    /// The tabled decay is the formula's, bit for bit, inside the table and beyond it.
+    #[test]
+    fn tabled_decay_equals_the_formula() {
+        for half_life_frames in [0.7f32, 1.0, 64.0, 1e6] {
+            let d = Decay::new(UpdatePolicy::WeightedAverage { half_life_frames });
+            for dt in (0..3000).chain([u32::MAX - 1, u32::MAX]) {
+                let (mut s, mut w) = (3.25f32, 1.5f32);
+                d.apply(dt, &mut s, &mut w);
+                let f = (-(dt as f32) / half_life_frames).exp2();
+                assert_eq!((s.to_bits(), w.to_bits()), ((3.25 * f).to_bits(), (1.5 * f).to_bits()), "dt {dt}");
+            }
+        }
+        for half_life_frames in [f32::INFINITY, 0.0, -1.0, f32::NAN] {
+            let (mut s, mut w) = (3.25f32, 1.5f32);
+            Decay::new(UpdatePolicy::WeightedAverage { half_life_frames }).apply(77, &mut s, &mut w);
+            assert_eq!((s, w), (3.25, 1.5), "no decay for a half-life of {half_life_frames}");
+        }
     }
 }

@@ -87,6 +87,15 @@ impl PreparedMask {
         self.fan.is_some()
     }
 
+    /// The fan part of [`PreparedMask::contains`] (true when no fan is on).
+    #[inline]
+    pub fn in_fan(&self, i: i64, j: i64) -> bool {
+        match &self.fan {
+            None => true,
+            Some((f, tl, tr)) => in_fan(f, *tl, *tr, i, j),
+        }
+    }
+
     /// PLUS's per-pixel (NONE) test: inside the clip rectangle and the fan.
     #[inline]
     pub fn contains(&self, i: i64, j: i64) -> bool {

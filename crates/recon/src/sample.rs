@@ -49,6 +49,12 @@ pub trait Sample: Copy + Default + PartialOrd + Send + Sync + std::fmt::Debug + 
     fn from_f64_plus_round(x: f64) -> Self;
     /// Nearest value, saturating (our own methods).
     fn from_f64_nearest(x: f64) -> Self;
+    /// [`Sample::from_f64_nearest`] of `q` widened and clamped to `[0, MAX_F64]` (a
+    /// voxel's `sum / weight`).
+    #[inline]
+    fn from_f32_nearest(q: f32) -> Self {
+        Self::from_f64_nearest((q as f64).clamp(0.0, Self::MAX_F64))
+    }
     /// From a non-negative integer (saturating).
     fn from_i64(x: i64) -> Self;
     /// PLUS nearest-neighbour MEAN step, `(256 * in + out * acc) / n` (integer division for
@@ -74,6 +80,13 @@ impl Sample for u8 {
     #[inline]
     fn from_f64_nearest(x: f64) -> Self {
         round_non_negative(x).min(255) as u8
+    }
+    /// An f32 widened is exact in f64 with room to spare, so `x + 0.5` is exact and its
+    /// truncation (x >= 0) is `round` half away from zero; NaN casts to 0, as
+    /// [`round_non_negative`] gives.
+    #[inline]
+    fn from_f32_nearest(q: f32) -> Self {
+        ((q as f64).clamp(0.0, 255.0) + 0.5) as u8
     }
     #[inline]
     fn from_i64(x: i64) -> Self {
@@ -103,6 +116,13 @@ impl Sample for u16 {
     #[inline]
     fn from_f64_nearest(x: f64) -> Self {
         round_non_negative(x).min(65535) as u16
+    }
+    /// An f32 widened is exact in f64 with room to spare, so `x + 0.5` is exact and its
+    /// truncation (x >= 0) is `round` half away from zero; NaN casts to 0, as
+    /// [`round_non_negative`] gives.
+    #[inline]
+    fn from_f32_nearest(q: f32) -> Self {
+        ((q as f64).clamp(0.0, 65535.0) + 0.5) as u16
     }
     #[inline]
     fn from_i64(x: i64) -> Self {
@@ -197,6 +217,38 @@ mod tests {
         for x in xs {
             assert_eq!(<u8 as Sample>::from_f64_nearest(x), x.round() as u8, "u8 at {x:e}");
             assert_eq!(<u16 as Sample>::from_f64_nearest(x), x.round() as u16, "u16 at {x:e}");
+        }
+    }
+
+    /// The f32 shortcut equals the f64 path on what a voxel's `sum / weight` can be: every
+    /// tie and its neighbours up to 65 536, the limits, non-finite values, and a million
+    /// random bit patterns.
+    #[test]
+    fn f32_nearest_equals_the_f64_path() {
+        let mut qs = vec![0.0f32, -0.0, f32::NAN, f32::INFINITY, f32::NEG_INFINITY, f32::MIN_POSITIVE, f32::MAX, -1.0];
+        for k in 0..65537 {
+            let h = k as f32 + 0.5;
+            qs.extend([h, h.next_up(), h.next_down(), k as f32, (k as f32).next_down(), (k as f32).next_up()]);
+        }
+        let mut state = 0x9e3779b97f4a7c15u64;
+        for _ in 0..1_000_000 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            qs.push(f32::from_bits((state >> 32) as u32));
+        }
+        for q in qs {
+            let x = q as f64;
+            assert_eq!(
+                <u8 as Sample>::from_f32_nearest(q),
+                <u8 as Sample>::from_f64_nearest(x.clamp(0.0, 255.0)),
+                "u8 at {q:e}"
+            );
+            assert_eq!(
+                <u16 as Sample>::from_f32_nearest(q),
+                <u16 as Sample>::from_f64_nearest(x.clamp(0.0, 65535.0)),
+                "u16 at {q:e}"
+            );
         }
     }
 }

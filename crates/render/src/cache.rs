@@ -8,6 +8,8 @@
 //! kept apart from the tree ([`Leaves::Index`]), classified when composited, and the tree
 //! starts at groups of samples: 2 B per sample plus at most 2 B of tree.
 
+use std::time::Instant;
+
 use rayon::prelude::*;
 
 use crate::composite::CompositeMode;
@@ -414,6 +416,37 @@ fn take<'a, T>(rest: &mut &'a mut [T], pos: &mut usize, start: usize, end: usize
     part
 }
 
+/// Groups `pixels` (ascending indices) by image row and hands each busy row its slices of
+/// the cache's nodes (`data`), index leaves (`index`, when `indexed`) and of `image`.
+fn row_jobs<'a>(
+    cache: (&'a mut [Rgba], &'a mut [u16], &[usize], &[usize]),
+    indexed: bool,
+    width: usize,
+    pixels: &'a [u32],
+    image: &'a mut [Rgba],
+) -> Vec<RowJob<'a>> {
+    let (mut rest, mut index_rest, node_offset, index_offset) = cache;
+    let mut jobs: Vec<RowJob<'_>> = Vec::new();
+    let mut img_rest: &mut [Rgba] = image;
+    let (mut data_pos, mut index_pos, mut img_pos) = (0usize, 0usize, 0usize);
+    let mut i = 0;
+    while i < pixels.len() {
+        let r = pixels[i] as usize / width;
+        let mut j = i;
+        while j < pixels.len() && pixels[j] as usize / width == r {
+            j += 1;
+        }
+        let (a, b) = (r * width, (r + 1) * width);
+        let row = take(&mut rest, &mut data_pos, node_offset[a], node_offset[b]);
+        let index_row =
+            if indexed { take(&mut index_rest, &mut index_pos, index_offset[a], index_offset[b]) } else { &mut [] };
+        let img_row = take(&mut img_rest, &mut img_pos, a, b);
+        jobs.push((r, &pixels[i..j], row, index_row, img_row));
+        i = j;
+    }
+    jobs
+}
+
 impl RayCache {
     /// Runs `f(pixel_index, PixelCache)` for each of `pixels` (ascending indices), rows in
     /// parallel, and stores each `Some` result into `image[pixel_index]`.
@@ -421,8 +454,28 @@ impl RayCache {
     where
         F: Fn(usize, &mut PixelCache<'_>) -> Option<Rgba> + Sync,
     {
+        self.par_pixels_in_two(width, pixels, image, |_, _| {}, f);
+    }
+
+    /// [`RayCache::par_pixels`] with two passes per row: `first` on each of the row's
+    /// pixels, then `second` on each (its `Some` results stored into `image`). What
+    /// `first` writes into a row's leaves is still in cache when `second` reads it back
+    /// (two passes over the whole image would read it back from memory). Returns the
+    /// seconds each pass took, summed over the threads.
+    pub fn par_pixels_in_two<F1, F2>(
+        &mut self,
+        width: usize,
+        pixels: &[u32],
+        image: &mut [Rgba],
+        first: F1,
+        second: F2,
+    ) -> [f64; 2]
+    where
+        F1: Fn(usize, &mut PixelCache<'_>) + Sync,
+        F2: Fn(usize, &mut PixelCache<'_>) -> Option<Rgba> + Sync,
+    {
         if width == 0 || pixels.is_empty() {
-            return;
+            return [0.0; 2];
         }
         let kind = self.kind;
         let indexed = self.leaves == Leaves::Index;
@@ -430,51 +483,39 @@ impl RayCache {
             CacheKind::Hierarchical { arity } if indexed => index_group(arity),
             _ => 1,
         };
-        // Group the pixels by row and hand each busy row its slices of the cache and image.
-        let mut jobs: Vec<RowJob<'_>> = Vec::new();
-        let mut rest: &mut [Rgba] = &mut self.data;
-        let mut index_rest: &mut [u16] = &mut self.index;
-        let mut img_rest: &mut [Rgba] = image;
-        let (mut data_pos, mut index_pos, mut img_pos) = (0usize, 0usize, 0usize);
-        let mut i = 0;
-        while i < pixels.len() {
-            let r = pixels[i] as usize / width;
-            let mut j = i;
-            while j < pixels.len() && pixels[j] as usize / width == r {
-                j += 1;
-            }
-            let (a, b) = (r * width, (r + 1) * width);
-            let row = take(&mut rest, &mut data_pos, self.node_offset[a], self.node_offset[b]);
-            let index_row = if indexed {
-                take(&mut index_rest, &mut index_pos, self.index_offset[a], self.index_offset[b])
-            } else {
-                &mut []
-            };
-            let img_row = take(&mut img_rest, &mut img_pos, a, b);
-            jobs.push((r, &pixels[i..j], row, index_row, img_row));
-            i = j;
-        }
-        let (offsets, index_offsets) = (&self.node_offset, &self.index_offset);
-        let count = &self.count;
-        jobs.into_par_iter().for_each(|(r, px, row, index_row, img_row)| {
-            let mut tail: &mut [Rgba] = row;
-            let mut index_tail: &mut [u16] = index_row;
-            let mut pos = offsets[r * width];
-            let mut index_pos = if indexed { index_offsets[r * width] } else { 0 };
-            for &p in px {
-                let p = p as usize;
-                let nodes = take(&mut tail, &mut pos, offsets[p], offsets[p + 1]);
-                let index = if indexed {
-                    take(&mut index_tail, &mut index_pos, index_offsets[p], index_offsets[p + 1])
-                } else {
-                    &mut []
-                };
-                let mut pc = PixelCache { kind, nodes, index, group, n: count[p] as usize };
-                if let Some(v) = f(p, &mut pc) {
-                    img_row[p - r * width] = v;
+        let RayCache { data, index, node_offset: offsets, index_offset: index_offsets, count, .. } = self;
+        let jobs = row_jobs((data, index, offsets, index_offsets), indexed, width, pixels, image);
+        let (offsets, index_offsets, count) = (&*offsets, &*index_offsets, &*count);
+        jobs.into_par_iter()
+            .map(|(r, px, row, index_row, img_row)| {
+                let mut tail: &mut [Rgba] = row;
+                let mut index_tail: &mut [u16] = index_row;
+                let mut pos = offsets[r * width];
+                let mut index_pos = if indexed { index_offsets[r * width] } else { 0 };
+                let mut caches = Vec::with_capacity(px.len());
+                for &p in px {
+                    let p = p as usize;
+                    let nodes = take(&mut tail, &mut pos, offsets[p], offsets[p + 1]);
+                    let index = if indexed {
+                        take(&mut index_tail, &mut index_pos, index_offsets[p], index_offsets[p + 1])
+                    } else {
+                        &mut []
+                    };
+                    caches.push((p, PixelCache { kind, nodes, index, group, n: count[p] as usize }));
                 }
-            }
-        });
+                let t0 = Instant::now();
+                for (p, pc) in &mut caches {
+                    first(*p, pc);
+                }
+                let t1 = Instant::now();
+                for (p, pc) in &mut caches {
+                    if let Some(v) = second(*p, pc) {
+                        img_row[*p - r * width] = v;
+                    }
+                }
+                [(t1 - t0).as_secs_f64(), t1.elapsed().as_secs_f64()]
+            })
+            .reduce(|| [0.0; 2], |a, b| [a[0] + b[0], a[1] + b[1]])
     }
 }
 

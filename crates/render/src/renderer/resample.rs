@@ -3,6 +3,7 @@
 //! ahead of need.
 
 use super::*;
+use crate::cache::PixelCache;
 
 impl IncrementalRenderer {
     /// A transfer-function edit with the ray cache in place (a sweep under way): when the
@@ -187,11 +188,13 @@ impl IncrementalRenderer {
         // Only a cache made ahead of need stops for a newer render.
         let stop = self.cancel.as_deref().filter(|_| self.filling_ahead);
         let stopped = || stop.is_some_and(|c| c.load(Ordering::Relaxed));
-        // Pass 1: sample into the cache leaves. Pass 2: recomposite touched rays.
+        // Pass 1: sample into the cache leaves. Pass 2: recomposite touched rays. Both per
+        // image row (the leaves pass 1 wrote are still in cache for pass 2); the wall time
+        // is split between the stages as their times summed over threads.
         let s0 = Instant::now();
-        cache.par_pixels(w, &live, &mut self.image, |p, pc| {
+        let sample = |p: usize, pc: &mut PixelCache<'_>| {
             if stopped() {
-                return None;
+                return;
             }
             let r = ranges_ref[p];
             let leaves = pc.leaves();
@@ -250,11 +253,8 @@ impl IncrementalRenderer {
                 (None, None) => {}
             }
             tick(p);
-            None
-        });
-        t.sample_ms = ms(s0);
-        let c0 = Instant::now();
-        cache.par_pixels(w, &live, &mut self.image, |p, pc| {
+        };
+        let composite = |p: usize, pc: &mut PixelCache<'_>| {
             if stopped() {
                 return None;
             }
@@ -273,9 +273,13 @@ impl IncrementalRenderer {
                 }
                 None => Some(pc.refresh(mode, lo as usize, hi as usize)),
             }
-        });
+        };
+        let [sample_secs, composite_secs] = cache.par_pixels_in_two(w, &live, &mut self.image, sample, composite);
+        let wall_ms = ms(s0);
+        let share = if sample_secs + composite_secs > 0.0 { sample_secs / (sample_secs + composite_secs) } else { 0.5 };
+        t.sample_ms = wall_ms * share;
+        t.composite_ms = wall_ms - t.sample_ms;
         self.complete = true;
-        t.composite_ms = ms(c0);
         if let Some(p) = progress {
             p.done.store(2 * live.len(), Ordering::Relaxed);
         }
