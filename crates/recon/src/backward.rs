@@ -110,12 +110,16 @@ impl<T: Sample> Projector<'_, T> {
         // x, y >= 0: truncation floors.
         let (xi, yi) = (x as i64, y as i64);
         let (x0, y0) = (xi as usize, yi as usize);
-        let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
         let (fx, fy) = ((x - xi as f64) as f32, (y - yi as f64) as f32);
-        let (r0, r1) = (&self.pixels[y0 * self.width..], &self.pixels[y1 * self.width..]);
-        let px = |row: &[T], i: usize| row[i].to_f64() as f32;
-        let top = px(r0, x0) * (1.0 - fx) + px(r0, x1) * fx;
-        let bottom = px(r1, x0) * (1.0 - fx) + px(r1, x1) * fx;
+        // The four neighbours from one slice (one bounds check): the next column and row,
+        // or the same ones on the last column and row.
+        let dx = usize::from(x0 + 1 < self.width);
+        let dy = if y0 + 1 < self.height { self.width } else { 0 };
+        let o = y0 * self.width + x0;
+        let q = &self.pixels[o..=o + dy + dx];
+        let px = |i: usize| q[i].to_f64() as f32;
+        let top = px(0) * (1.0 - fx) + px(dx) * fx;
+        let bottom = px(dy) * (1.0 - fx) + px(dy + dx) * fx;
         Some(top * (1.0 - fy) + bottom * fy)
     }
 

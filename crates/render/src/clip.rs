@@ -14,6 +14,8 @@ use geom::{Aabb, Slab, Vec3};
 use crate::camera::{Camera, Projection, Ray};
 use crate::spans::RaySpans;
 
+use rayon::prelude::*;
+
 /// A half-space `n . x <= d` (n unit length).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Plane {
@@ -360,6 +362,134 @@ fn near_plane(camera: &Camera) -> Option<Plane> {
 /// the polygon.
 type ScreenEdge = ((f64, f64), (f64, f64), bool);
 
+/// From this many pixels up the D-buffer scans bands of rows in parallel (one per thread);
+/// below, a thread's start costs more than it saves.
+const PARALLEL_SCAN_PIXELS: usize = 256 * 256;
+
+/// One face made ready for scan conversion: clipped to the near plane, projected.
+struct ScreenFace {
+    pts: Vec<(f64, f64)>,
+    plane: Plane,
+    /// Perspective rays all start at the eye: the numerator is the face's, made once (the
+    /// same f64 operations, so the same distances).
+    from_eye: Option<f64>,
+}
+
+impl ScreenFace {
+    fn new(poly: &[Vec3], plane: Plane, camera: &Camera, near: Option<&Plane>) -> Option<Self> {
+        let mut cap = Vec::new();
+        let poly = match near {
+            Some(nearp) => clip_polygon(poly, nearp, 0.0, &mut cap),
+            None => poly.to_vec(),
+        };
+        if poly.len() < 3 {
+            return None;
+        }
+        let pts = poly.iter().map(|v| camera.project(*v)).collect::<Option<Vec<(f64, f64)>>>()?;
+        let from_eye = near.is_some().then(|| plane.d - plane.n.dot(camera.eye));
+        Some(ScreenFace { pts, plane, from_eye })
+    }
+}
+
+/// The D-buffer's rows from `row0` (as many as `n` holds), owned by one scanning thread.
+struct Band<'a> {
+    row0: usize,
+    width: usize,
+    lists: &'a mut [[f64; 4]],
+    n: &'a mut [u8],
+    touched: Vec<u32>,
+}
+
+impl Band<'_> {
+    /// Rasterises one projected convex polygon over this band's rows, calling `t_at(px,
+    /// py)` for each covered pixel (pixel centres, top-left rule on the edges).
+    fn raster(&mut self, pts: &[(f64, f64)], height: usize, mut t_at: impl FnMut(usize, usize) -> Option<f64>) {
+        let n = pts.len();
+        let mut area = 0.0;
+        for i in 0..n {
+            let (a, b) = (pts[i], pts[(i + 1) % n]);
+            area += a.0 * b.1 - b.0 * a.1;
+        }
+        if area.abs() < 1e-12 {
+            return;
+        }
+        let ordered: Vec<(f64, f64)> = if area > 0.0 { pts.to_vec() } else { pts.iter().rev().copied().collect() };
+        // Edge i from ordered[i] to ordered[i+1]; inside when e(p) = cross(b-a, p-a) > 0
+        // (positive area), or e == 0 on an edge going down the screen (the polygon's right
+        // boundary) or going left (its bottom boundary). Reversed edges get the opposite.
+        let edges: Vec<ScreenEdge> = (0..n)
+            .map(|i| {
+                let (a, b) = (ordered[i], ordered[(i + 1) % n]);
+                let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+                let owns = (dy == 0.0 && dx < 0.0) || dy > 0.0;
+                (a, b, owns)
+            })
+            .collect();
+        let inside = |x: f64, y: f64| {
+            edges.iter().all(|&(a, b, tl)| {
+                let e = (b.0 - a.0) * (y - a.1) - (b.1 - a.1) * (x - a.0);
+                e > 0.0 || (e == 0.0 && tl)
+            })
+        };
+        let (ymin, ymax) = ordered.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| (lo.min(p.1), hi.max(p.1)));
+        let row0 = ((ymin - 0.5).floor().max(0.0)) as usize;
+        let row1 = ((ymax - 0.5).ceil().min(height as f64 - 1.0)).max(-1.0);
+        if row1 < 0.0 {
+            return;
+        }
+        // This band's rows only.
+        let band_end = self.row0 + self.n.len() / self.width.max(1);
+        let (row0, row1) = (row0.max(self.row0), (row1 as usize).min(band_end.saturating_sub(1)));
+        if band_end == 0 || row0 > row1 {
+            return;
+        }
+        let w = self.width as i64;
+        for py in row0..=row1 {
+            let y = py as f64 + 0.5;
+            // Analytic x-range of the convex polygon on this scanline.
+            let (mut xl, mut xr) = (f64::MIN, f64::MAX);
+            for &(a, b, _) in &edges {
+                let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+                if dy == 0.0 {
+                    continue;
+                }
+                let xc = a.0 + dx * (y - a.1) / dy;
+                if dy > 0.0 {
+                    xr = xr.min(xc);
+                } else {
+                    xl = xl.max(xc);
+                }
+            }
+            if xl > xr + 1.0 {
+                continue;
+            }
+            let mut x0 = ((xl - 0.5).floor() as i64).clamp(0, w - 1);
+            let mut x1 = ((xr - 0.5).ceil() as i64).clamp(0, w - 1);
+            // Exact per-pixel test at the ends.
+            while x0 <= x1 && !inside(x0 as f64 + 0.5, y) {
+                x0 += 1;
+            }
+            while x1 >= x0 && !inside(x1 as f64 + 0.5, y) {
+                x1 -= 1;
+            }
+            for px in x0..=x1 {
+                if let Some(t) = t_at(px as usize, py) {
+                    let p = py * self.width + px as usize;
+                    let q = p - self.row0 * self.width;
+                    let k = self.n[q] as usize;
+                    if k == 0 {
+                        self.touched.push(p as u32);
+                    }
+                    if k < 4 {
+                        self.lists[q][k] = t;
+                    }
+                    self.n[q] = self.n[q].saturating_add(1);
+                }
+            }
+        }
+    }
+}
+
 /// Per-pixel intersection distances with the region's faces.
 #[derive(Clone, Debug)]
 pub struct DBuffer {
@@ -396,9 +526,27 @@ impl DBuffer {
     pub fn scan(&mut self, region: &ConvexRegion, camera: &Camera, spans: &RaySpans) {
         self.clear();
         let near = near_plane(camera);
-        for (pi, poly) in region.faces() {
-            self.scan_face(poly, region.planes[pi], camera, spans, near.as_ref());
-        }
+        let faces: Vec<ScreenFace> = region
+            .faces()
+            .into_iter()
+            .filter_map(|(pi, poly)| ScreenFace::new(&poly, region.planes[pi], camera, near.as_ref()))
+            .collect();
+        let bands = if self.n.len() >= PARALLEL_SCAN_PIXELS { rayon::current_num_threads().clamp(1, 8) } else { 1 };
+        self.raster_faces(&faces, camera, spans, bands);
+    }
+
+    /// [`DBuffer::scan`] in `bands` bands of rows (for the tests: any count gives the
+    /// same buffer).
+    #[cfg(test)]
+    pub(crate) fn scan_in_bands(&mut self, region: &ConvexRegion, camera: &Camera, spans: &RaySpans, bands: usize) {
+        self.clear();
+        let near = near_plane(camera);
+        let faces: Vec<ScreenFace> = region
+            .faces()
+            .into_iter()
+            .filter_map(|(pi, poly)| ScreenFace::new(&poly, region.planes[pi], camera, near.as_ref()))
+            .collect();
+        self.raster_faces(&faces, camera, spans, bands);
     }
 
     /// Scan-converts one planar convex polygon (`plane` its unit normal and offset),
@@ -406,117 +554,54 @@ impl DBuffer {
     pub fn scan_polygon(&mut self, poly: &[Vec3], plane: Plane, camera: &Camera, spans: &RaySpans) {
         self.clear();
         let near = near_plane(camera);
-        self.scan_face(poly.to_vec(), plane, camera, spans, near.as_ref());
+        let faces: Vec<ScreenFace> = ScreenFace::new(poly, plane, camera, near.as_ref()).into_iter().collect();
+        self.raster_faces(&faces, camera, spans, 1);
     }
 
-    fn scan_face(&mut self, poly: Vec<Vec3>, plane: Plane, camera: &Camera, spans: &RaySpans, near: Option<&Plane>) {
-        let poly = match near {
-            Some(nearp) => {
-                let mut cap = Vec::new();
-                clip_polygon(&poly, nearp, 0.0, &mut cap)
+    /// Rasterises `faces` in `bands` bands of image rows, in parallel (each band owns its
+    /// rows' lists; a pixel's distances keep the faces' order).
+    fn raster_faces(&mut self, faces: &[ScreenFace], camera: &Camera, spans: &RaySpans, bands: usize) {
+        if faces.is_empty() || self.width == 0 {
+            return;
+        }
+        let (width, height) = (self.width, self.n.len() / self.width);
+        let band_rows = height.div_ceil(bands).max(1);
+        let chunk = band_rows * width;
+        let eye = camera.eye;
+        let scan_band = |(b, (lists, n)): (usize, (&mut [[f64; 4]], &mut [u8]))| {
+            let mut band = Band { row0: b * band_rows, width, lists, n, touched: Vec::new() };
+            for f in faces {
+                band.raster(&f.pts, camera.height, |px, py| {
+                    let ray = &spans.rays[py * spans.width + px];
+                    let denom = f.plane.n.dot(ray.dir);
+                    debug_assert!(f.from_eye.is_none() || ray.origin == eye, "spans of another camera");
+                    let num = f.from_eye.unwrap_or_else(|| f.plane.d - f.plane.n.dot(ray.origin));
+                    (denom != 0.0).then(|| num / denom)
+                });
             }
-            None => poly,
+            band.touched
         };
-        if poly.len() < 3 {
-            return;
-        }
-        let Some(pts) = poly.iter().map(|v| camera.project(*v)).collect::<Option<Vec<(f64, f64)>>>() else {
-            return;
+        let parts = self.lists.chunks_mut(chunk).zip(self.n.chunks_mut(chunk)).enumerate();
+        let touched: Vec<Vec<u32>> = if bands > 1 && height > 1 {
+            parts.collect::<Vec<_>>().into_par_iter().map(scan_band).collect()
+        } else {
+            parts.map(scan_band).collect()
         };
-        // Perspective rays all start at the eye: the numerator is the face's, made once
-        // (the same f64 operations, so the same distances).
-        let from_eye = near.is_some().then(|| plane.d - plane.n.dot(camera.eye));
-        self.raster(&pts, camera.height, |px, py| {
-            let ray = &spans.rays[py * spans.width + px];
-            let denom = plane.n.dot(ray.dir);
-            debug_assert!(from_eye.is_none() || ray.origin == camera.eye, "spans of another camera");
-            let num = from_eye.unwrap_or_else(|| plane.d - plane.n.dot(ray.origin));
-            (denom != 0.0).then(|| num / denom)
-        });
-    }
-
-    fn raster(&mut self, pts: &[(f64, f64)], height: usize, mut t_at: impl FnMut(usize, usize) -> Option<f64>) {
-        let n = pts.len();
-        let mut area = 0.0;
-        for i in 0..n {
-            let (a, b) = (pts[i], pts[(i + 1) % n]);
-            area += a.0 * b.1 - b.0 * a.1;
-        }
-        if area.abs() < 1e-12 {
-            return;
-        }
-        let ordered: Vec<(f64, f64)> = if area > 0.0 { pts.to_vec() } else { pts.iter().rev().copied().collect() };
-        // Edge i from ordered[i] to ordered[i+1]; inside when e(p) = cross(b-a, p-a) > 0
-        // (positive area), or e == 0 on an edge going down the screen (the polygon's right
-        // boundary) or going left (its bottom boundary). Reversed edges get the opposite.
-        let edges: Vec<ScreenEdge> = (0..n)
-            .map(|i| {
-                let (a, b) = (ordered[i], ordered[(i + 1) % n]);
-                let (dx, dy) = (b.0 - a.0, b.1 - a.1);
-                let owns = (dy == 0.0 && dx < 0.0) || dy > 0.0;
-                (a, b, owns)
-            })
-            .collect();
-        let inside = |x: f64, y: f64| {
-            edges.iter().all(|&(a, b, tl)| {
-                let e = (b.0 - a.0) * (y - a.1) - (b.1 - a.1) * (x - a.0);
-                e > 0.0 || (e == 0.0 && tl)
-            })
-        };
-        let (ymin, ymax) = ordered.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| (lo.min(p.1), hi.max(p.1)));
-        let row0 = ((ymin - 0.5).floor().max(0.0)) as usize;
-        let row1 = ((ymax - 0.5).ceil().min(height as f64 - 1.0)).max(-1.0);
-        if row1 < 0.0 {
-            return;
-        }
-        let w = self.width as i64;
-        for py in row0..=row1 as usize {
-            let y = py as f64 + 0.5;
-            // Analytic x-range of the convex polygon on this scanline.
-            let (mut xl, mut xr) = (f64::MIN, f64::MAX);
-            for &(a, b, _) in &edges {
-                let (dx, dy) = (b.0 - a.0, b.1 - a.1);
-                if dy == 0.0 {
-                    continue;
-                }
-                let xc = a.0 + dx * (y - a.1) / dy;
-                if dy > 0.0 {
-                    xr = xr.min(xc);
-                } else {
-                    xl = xl.max(xc);
-                }
-            }
-            if xl > xr + 1.0 {
-                continue;
-            }
-            let mut x0 = ((xl - 0.5).floor() as i64).clamp(0, w - 1);
-            let mut x1 = ((xr - 0.5).ceil() as i64).clamp(0, w - 1);
-            // Exact per-pixel test at the ends.
-            while x0 <= x1 && !inside(x0 as f64 + 0.5, y) {
-                x0 += 1;
-            }
-            while x1 >= x0 && !inside(x1 as f64 + 0.5, y) {
-                x1 -= 1;
-            }
-            for px in x0..=x1 {
-                if let Some(t) = t_at(px as usize, py) {
-                    let p = py * self.width + px as usize;
-                    let k = self.n[p] as usize;
-                    if k == 0 {
-                        self.touched.push(p as u32);
-                    }
-                    if k < 4 {
-                        self.lists[p][k] = t;
-                    }
-                    self.n[p] = self.n[p].saturating_add(1);
-                }
-            }
+        for t in touched {
+            self.touched.extend_from_slice(&t);
         }
     }
 
     /// Raw number of distances recorded for pixel `p`.
     pub fn count(&self, p: usize) -> usize {
         self.n[p] as usize
+    }
+
+    /// The (up to four) distances recorded for pixel `p`, in scan order; the first
+    /// `count(p).min(4)` are set.
+    #[cfg(test)]
+    pub(crate) fn distances(&self, p: usize) -> [f64; 4] {
+        self.lists[p]
     }
 
     /// The first distance recorded for pixel `p` (one polygon: its only one).

@@ -98,6 +98,56 @@ fn dbuffer_equals_cyrus_beck_on_random_slabs() {
     eprintln!("D-buffer vs Cyrus-Beck over {rays} rays: worst {worst:e} voxel");
 }
 
+/// The D-buffer scanned in bands of rows (in parallel) is the one-band buffer: the same
+/// counts and distances (bit for bit, in face order) at every pixel and the same touched
+/// pixels, for random slabs (crossing ones too) on an image whose rows do not split evenly.
+#[test]
+fn dbuffer_in_bands_equals_one_band() {
+    let mut rng = Lcg(4242);
+    let bounds = Aabb { min: Vec3::ZERO, max: Vec3::new(64.0, 64.0, 64.0) };
+    for case in 0..8 {
+        let c = rng.vec(10.0, 54.0);
+        let u = rng.vec(-15.0, 15.0);
+        let v = u.cross(rng.vec(-1.0, 1.0)).normalized() * rng.range(5.0, 20.0);
+        let prev = quad(c, u, v);
+        let curr = if case % 2 == 0 {
+            Quad { corners: prev.corners.map(|p| p + u.cross(v).normalized() * rng.range(0.5, 6.0)) }
+        } else {
+            quad(c, u, v.cross(u).normalized() * v.length())
+        };
+        let region = ResampleRegion::around_slab(&Slab { prev, curr }, rng.range(0.0, 3.0), &bounds);
+        let mut cam = Camera::framing(&bounds, 301, 263);
+        cam.eye = Vec3::new(32.0, 32.0, 32.0) + rng.vec(-1.0, 1.0).normalized() * rng.range(90.0, 200.0);
+        if case % 3 == 0 {
+            cam.projection = Projection::Orthographic { height_mm: 110.0 };
+        }
+        let spans = spans::RaySpans::new(&cam, &bounds, 1.0);
+        for piece in &region.pieces {
+            let mut one = DBuffer::new(cam.width, cam.height);
+            one.scan_in_bands(piece, &cam, &spans, 1);
+            assert!(!one.touched().is_empty(), "case {case}: the slab is in view");
+            let mut sorted_one = one.touched().to_vec();
+            sorted_one.sort_unstable();
+            for bands in [2, 3, 7, 400] {
+                let mut db = DBuffer::new(cam.width, cam.height);
+                db.scan_in_bands(piece, &cam, &spans, bands);
+                let mut sorted = db.touched().to_vec();
+                sorted.sort_unstable();
+                assert_eq!(sorted, sorted_one, "case {case}, {bands} bands: touched pixels");
+                for p in 0..cam.width * cam.height {
+                    assert_eq!(db.count(p), one.count(p), "case {case}, {bands} bands, pixel {p}");
+                    let k = one.count(p).min(4);
+                    let (a, b) = (db.distances(p), one.distances(p));
+                    assert_eq!(
+                        a[..k].iter().map(|t| t.to_bits()).collect::<Vec<_>>(),
+                        b[..k].iter().map(|t| t.to_bits()).collect::<Vec<_>>()
+                    );
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn dbuffer_equals_cyrus_beck_through_vertices_and_edges() {
     // Odd image sizes: the centre pixel's ray passes through the camera target exactly, so
