@@ -192,3 +192,23 @@ fn paper_methods_on_the_spine_are_unchanged_by_the_speed_ups() {
         }
     }
 }
+
+/// The backward mapping at W2 (the `bench recon` W2 frames: 300 simulated 256 x 256 frames
+/// into the live grid at 0.5 mm, whole-image mask) gives, voxel for voxel, the volume of
+/// commit 0a4d245 (before the session-9 speed-ups: coordinates summed per column and row,
+/// clip tested as floats, tabled decay, f32 rounding), at 1 and 2 threads.
+#[test]
+fn backward_mapping_at_w2_is_unchanged_by_the_speed_ups() {
+    use recon::{Frame, Method, ReconParams, Reconstructor};
+    let w2 = echo3d::bench::w2_frames().expect("frames");
+    for threads in [1, 2] {
+        let mut rec =
+            Reconstructor::<u8>::new(w2.grid, ReconParams::with_method(Method::BACKWARD, threads)).expect("grid");
+        for (i, (pose, pixels)) in w2.frames.iter().enumerate() {
+            let frame =
+                Frame { number: i as u64, width: w2.width, height: w2.height, pixels, reference_from_image: *pose };
+            rec.insert(&frame).expect("insert");
+        }
+        assert_eq!(fnv1a(&rec.buffer().values), 0x8c26_b483_66d5_4985, "{threads} threads: the volume changed");
+    }
+}

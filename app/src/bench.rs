@@ -61,26 +61,45 @@ pub fn recon(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()
     recon_w2(json, min_secs, only)
 }
 
-/// The W2 part of `bench recon`: 300 frames of the simulated scanner (256 x 256) along the
-/// default sweep at 30 frames/s, merged into the live grid at 0.5 mm (what `acquire
-/// --spacing 0.5` reconstructs), by each method with two threads. Insert time only.
-fn recon_w2(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()> {
+/// The frames of the W2 reconstruction benchmark: the simulated scanner's 256 x 256
+/// images along the default sweep at 30 frames/s, and the live grid at 0.5 mm.
+pub struct W2Frames {
+    /// The live grid at 0.5 mm.
+    pub grid: recon::Grid,
+    /// Image width, pixels.
+    pub width: usize,
+    /// Image height, pixels.
+    pub height: usize,
+    /// ImageToTracker and pixels of each frame.
+    pub frames: Vec<(Mat4, Vec<u8>)>,
+}
+
+/// Makes [`W2Frames`] (300 frames, 10 s of the sweep).
+pub fn w2_frames() -> anyhow::Result<W2Frames> {
     use acquire::calibration::ArmCalibration;
     use acquire::scanner::{live_scene, ScannerModel, SimScanner};
-    use recon::{Frame, ReconParams, Reconstructor};
 
     let cal = ArmCalibration::default_arm();
     let model = ScannerModel::default();
     let scanner =
         SimScanner::new(live_scene(), cal.clone(), acquire::arm::default_sweep(12.0), Default::default(), model);
     let grid = engine::sources::live_grid(&cal, &model, 0.5)?;
-    let frames: Vec<(Mat4, Vec<u8>)> = (0..300)
+    let frames = (0..300)
         .map(|k| {
             let pose = scanner.tracker_from_image_at(k as f64 / 30.0);
             (pose, scanner.image(&pose))
         })
         .collect();
-    let (width, height) = (cal.image.width, model.height);
+    Ok(W2Frames { grid, width: cal.image.width, height: model.height, frames })
+}
+
+/// The W2 part of `bench recon`: 300 frames of the simulated scanner (256 x 256) along the
+/// default sweep at 30 frames/s, merged into the live grid at 0.5 mm (what `acquire
+/// --spacing 0.5` reconstructs), by each method with two threads. Insert time only.
+fn recon_w2(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()> {
+    use recon::{Frame, ReconParams, Reconstructor};
+
+    let W2Frames { grid, width, height, frames } = w2_frames()?;
     for method in MethodKind::ALL {
         let name = method.name();
         if only.is_some_and(|o| !format!("w2 {name}").contains(o)) {

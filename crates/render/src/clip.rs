@@ -364,7 +364,7 @@ type ScreenEdge = ((f64, f64), (f64, f64), bool);
 
 /// From this many pixels up the D-buffer scans bands of rows in parallel (one per thread);
 /// below, a thread's start costs more than it saves.
-const PARALLEL_SCAN_PIXELS: usize = 256 * 256;
+const PARALLEL_SCAN_PIXELS: usize = 512 * 256;
 
 /// One face made ready for scan conversion: clipped to the near plane, projected.
 struct ScreenFace {
