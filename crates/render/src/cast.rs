@@ -70,12 +70,11 @@ pub(crate) fn voxel_ray(
     (u0, du)
 }
 
-/// The fixed-point ray of pixel `p`.
+/// The fixed-point ray of pixel `p`, from the grid's origin and reciprocal spacing
+/// (`1 / mm` per axis, made once for many rays).
 #[inline]
-pub(crate) fn fixed_ray(spans: &RaySpans, p: usize, grid: &Grid) -> FixedRay {
-    let s = grid.spacing_mm;
-    let (u0, du) =
-        voxel_ray(&spans.rays[p], spans.t_enter[p], spans.step_mm, grid.origin_mm, [1.0 / s.x, 1.0 / s.y, 1.0 / s.z]);
+pub(crate) fn fixed_ray_with(spans: &RaySpans, p: usize, origin: Vec3, inv_s: [f64; 3]) -> FixedRay {
+    let (u0, du) = voxel_ray(&spans.rays[p], spans.t_enter[p], spans.step_mm, origin, inv_s);
     FixedRay::new(u0, du)
 }
 
@@ -130,6 +129,8 @@ pub(crate) fn cast_image(
         p.total.store(w * h, Ordering::Relaxed);
     }
     let cancelled = AtomicBool::new(false);
+    let s = grid.spacing_mm;
+    let inv_s = [1.0 / s.x, 1.0 / s.y, 1.0 / s.z];
     image.par_chunks_mut(w * TILE).enumerate().for_each(|(band, rows)| {
         if cancelled.load(Ordering::Relaxed) || cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
             cancelled.store(true, Ordering::Relaxed);
@@ -141,7 +142,8 @@ pub(crate) fn cast_image(
             for dy in 0..band_h {
                 for x in x0..(x0 + TILE).min(w) {
                     let p = (y0 + dy) * w + x;
-                    rows[dy * w + x] = cast_pixel(scene, mode, &fixed_ray(spans, p, grid), spans.count[p]);
+                    let ray = fixed_ray_with(spans, p, grid.origin_mm, inv_s);
+                    rows[dy * w + x] = cast_pixel(scene, mode, &ray, spans.count[p]);
                 }
             }
         }

@@ -21,7 +21,7 @@ use rayon::prelude::*;
 
 use crate::cache::{CacheKind, Leaves, RayCache};
 use crate::camera::Camera;
-use crate::cast::{cast_image, fixed_ray, voxel_ray, ScalarScene};
+use crate::cast::{cast_image, voxel_ray, ScalarScene};
 use crate::cells::SpanCells;
 use crate::clip::{merge, ConvexRegion, DBuffer, ResampleRegion};
 use crate::composite::{to_rgba8, CompositeMode};

@@ -528,7 +528,8 @@ pub fn march_visible(
     if a > b {
         return;
     }
-    let inv_dp = ray.dp.map(|d| if d == 0 { 0.0 } else { 1.0 / d as f64 });
+    // Made at the first leap only (most rays of an update take a few samples and none).
+    let mut inv_dp: Option<[f64; 3]> = None;
     let inside = s.inside(ray, a, b);
     let dp = ray.dp;
     let mut k = a;
@@ -537,7 +538,8 @@ pub fn march_visible(
         let l = if inside { s.locate_inside(p) } else { s.locate(p) };
         if visible.block[l.block] == 0 && visible.coarse[s.coarse(&l)] == 0 {
             let cells = if visible.top[s.top(&l)] == 0 { TOP_CELLS } else { COARSE_CELLS };
-            k = s.leave(ray, &inv_dp, k, &l, cells);
+            let inv = inv_dp.get_or_insert_with(|| ray.dp.map(|d| if d == 0 { 0.0 } else { 1.0 / d as f64 }));
+            k = s.leave(ray, inv, k, &l, cells);
             p = ray.at(k);
             continue;
         }
@@ -573,7 +575,8 @@ pub fn march_max(s: &Sampler<'_>, ranges: &BlockRanges, ray: &FixedRay, a: u32, 
     if a > b {
         return best;
     }
-    let inv_dp = ray.dp.map(|d| if d == 0 { 0.0 } else { 1.0 / d as f64 });
+    // Made at the first leap only (most rays of an update take a few samples and none).
+    let mut inv_dp: Option<[f64; 3]> = None;
     let inside = s.inside(ray, a, b);
     let mut k = a;
     while k <= b {
@@ -584,7 +587,8 @@ pub fn march_max(s: &Sampler<'_>, ranges: &BlockRanges, ray: &FixedRay, a: u32, 
             k += 1;
         } else if (ranges.coarse_max[s.coarse(&l)] as u32) * VALUE_ONE <= best {
             let cells = if (ranges.top_max[s.top(&l)] as u32) * VALUE_ONE <= best { TOP_CELLS } else { COARSE_CELLS };
-            k = s.leave(ray, &inv_dp, k, &l, cells);
+            let inv = inv_dp.get_or_insert_with(|| ray.dp.map(|d| if d == 0 { 0.0 } else { 1.0 / d as f64 }));
+            k = s.leave(ray, inv, k, &l, cells);
         } else {
             k += 1;
         }

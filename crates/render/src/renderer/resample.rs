@@ -4,6 +4,7 @@
 
 use super::*;
 use crate::cache::PixelCache;
+use crate::cast::fixed_ray_with;
 
 impl IncrementalRenderer {
     /// A transfer-function edit with the ray cache in place (a sweep under way): when the
@@ -200,7 +201,7 @@ impl IncrementalRenderer {
             let leaves = pc.leaves();
             match (scalar, shade) {
                 (Some((st, sampler)), _) if phong_scalar && !mip_scalar => {
-                    let ray = fixed_ray(spans, p, &grid);
+                    let ray = fixed_ray_with(spans, p, origin, inv_s);
                     let scene = st.scene(sampler);
                     let leaves = pc.leaves();
                     for &(a, b) in &r {
@@ -215,7 +216,7 @@ impl IncrementalRenderer {
                 }
                 (Some((_, sampler)), _) if phong_scalar => {
                     // MIP with Phong settings: RGBA leaves holding the table index.
-                    let ray = fixed_ray(spans, p, &grid);
+                    let ray = fixed_ray_with(spans, p, origin, inv_s);
                     let leaves = pc.leaves();
                     for &(a, b) in &r {
                         march_all(&sampler, &ray, a, b, |k, v| {
@@ -224,7 +225,7 @@ impl IncrementalRenderer {
                     }
                 }
                 (Some((st, sampler)), _) => {
-                    let ray = fixed_ray(spans, p, &grid);
+                    let ray = fixed_ray_with(spans, p, origin, inv_s);
                     let index = pc.indices();
                     for &(a, b) in &r {
                         if a > b {
