@@ -524,20 +524,12 @@ impl DBuffer {
     /// Scan-converts every face of `region` for `camera`, recording for each covered pixel
     /// the distance along its ray (`spans.rays`) to the face plane.
     pub fn scan(&mut self, region: &ConvexRegion, camera: &Camera, spans: &RaySpans) {
-        self.clear();
-        let near = near_plane(camera);
-        let faces: Vec<ScreenFace> = region
-            .faces()
-            .into_iter()
-            .filter_map(|(pi, poly)| ScreenFace::new(&poly, region.planes[pi], camera, near.as_ref()))
-            .collect();
         let bands = if self.n.len() >= PARALLEL_SCAN_PIXELS { rayon::current_num_threads().clamp(1, 8) } else { 1 };
-        self.raster_faces(&faces, camera, spans, bands);
+        self.scan_in_bands(region, camera, spans, bands);
     }
 
-    /// [`DBuffer::scan`] in `bands` bands of rows (for the tests: any count gives the
-    /// same buffer).
-    #[cfg(test)]
+    /// [`DBuffer::scan`] in `bands` bands of rows, scanned in parallel (any count gives
+    /// the same buffer).
     pub(crate) fn scan_in_bands(&mut self, region: &ConvexRegion, camera: &Camera, spans: &RaySpans, bands: usize) {
         self.clear();
         let near = near_plane(camera);
