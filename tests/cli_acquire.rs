@@ -59,6 +59,20 @@ fn acquire_sim_runs_the_live_pipeline_headless() {
     assert!(s["latency_split_ms"]["update"]["p50"].as_f64().is_some_and(|v| v > 0.0), "{s}");
     assert!(s["scanner"]["frames"].as_u64().is_some_and(|n| n >= 20), "{s}");
     assert!(s["scanner"]["ms_per_frame"].as_f64().is_some_and(|v| v > 0.0), "{s}");
+    // Each update line says how much it resampled; the sweep resamples something.
+    let updates: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["summary"].is_null())
+        .collect();
+    assert!(!updates.is_empty());
+    for u in &updates {
+        assert!(u["rays"].as_u64().is_some() && u["samples"].as_u64().is_some(), "{u}");
+    }
+    assert!(
+        updates.iter().any(|u| u["rays"].as_u64() > Some(0) && u["samples"].as_u64() > Some(0)),
+        "no update resampled"
+    );
 }
 
 #[test]

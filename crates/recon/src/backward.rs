@@ -4,7 +4,7 @@
 
 use geom::{Mat4, Vec3, VoxelBox};
 
-use crate::kernel::{accumulate, for_each_part, normalised, slice_axes, Decay, UpdatePolicy};
+use crate::kernel::{accumulate, for_each_part, normalised, slice_axes, Decay};
 use crate::plus::{ImageMask, PreparedMask};
 use crate::{Frame, ReconBuffer, Sample};
 
@@ -203,7 +203,7 @@ pub(crate) fn backward_frame<T: Sample>(
     prev: Option<&KeptFrame<T>>,
     frame: &Frame<'_, T>,
     mask: &ImageMask,
-    policy: UpdatePolicy,
+    decay: &Decay,
     max_gap_mm: f64,
     threads: usize,
     row_ranges: bool,
@@ -232,7 +232,6 @@ pub(crate) fn backward_frame<T: Sample>(
         return (region, 0.0);
     }
     let tag = crate::buffer::age_tag(frame.number);
-    let decay = Decay::new(policy);
     let (nx, ny) = (grid.dims[0], grid.dims[1]);
     let cur_cols = cur.columns(&grid);
     let prev = prev_proj.as_ref().map(|pp| (pp, pp.columns(&grid)));
@@ -305,7 +304,7 @@ pub(crate) fn backward_frame<T: Sample>(
                     reach = reach.max(near);
                     let o = row + iu;
                     accumulate(
-                        &decay,
+                        decay,
                         tag,
                         value,
                         1.0,

@@ -56,6 +56,7 @@ impl Default for OctahedralKernel {
 /// The update policy, ready per frame: the weighted average's decay `2^(-dt / half_life)`
 /// tabled for the ages a sweep meets (the same `exp2` of the same operands, so the same
 /// bits), computed beyond them.
+#[derive(Debug)]
 pub(crate) struct Decay {
     /// Clear data older than this many frames ("complete replace").
     stale_after_frames: Option<u32>,
@@ -231,7 +232,7 @@ pub(crate) fn splat_frame<T: Sample>(
     frame: &Frame<'_, T>,
     kernel: &OctahedralKernel,
     mask: &ImageMask,
-    policy: UpdatePolicy,
+    decay: &Decay,
     threads: usize,
 ) -> VoxelBox {
     debug_assert_eq!(buffer.sum.len(), buffer.grid.voxel_count(), "the reconstructor allocates them");
@@ -291,7 +292,6 @@ pub(crate) fn splat_frame<T: Sample>(
         return touched;
     }
     let tag = crate::buffer::age_tag(frame.number);
-    let decay = Decay::new(policy);
     let (nx, ny) = (grid.dims[0], grid.dims[1]);
     let (zlo, zhi) = (touched.lo[2] as usize, touched.hi[2] as usize + 1);
     for_each_part(buffer, zlo, zhi, threads, |part| {
@@ -315,7 +315,7 @@ pub(crate) fn splat_frame<T: Sample>(
                         if w > 0.0 {
                             let o = row + i as usize;
                             accumulate(
-                                &decay,
+                                decay,
                                 tag,
                                 *value,
                                 w,

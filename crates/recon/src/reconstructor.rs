@@ -6,7 +6,7 @@ use geom::{Quad, Slab};
 
 use crate::backward::{backward_frame, KeptFrame};
 use crate::fill::{fill_holes, HoleFill};
-use crate::kernel::splat_frame;
+use crate::kernel::{splat_frame, Decay};
 use crate::plus::paste_frame;
 use crate::{DirtyRegion, Frame, Grid, Method, ReconBuffer, ReconError, ReconParams, Sample};
 
@@ -22,6 +22,8 @@ pub struct InsertOutcome {
 pub struct Reconstructor<T> {
     buffer: ReconBuffer<T>,
     params: ReconParams,
+    /// `params.policy`, tabled once.
+    decay: Decay,
     prev_quad: Option<Quad>,
     prev_frame: Option<KeptFrame<T>>,
     inserted: u64,
@@ -43,7 +45,15 @@ impl<T: Sample> Reconstructor<T> {
         if matches!(params.method, Method::Octahedral(_) | Method::Backward { .. }) {
             buffer.ensure_kernel_buffers()?;
         }
-        Ok(Reconstructor { buffer, params, prev_quad: None, prev_frame: None, inserted: 0, missed: 0 })
+        Ok(Reconstructor {
+            buffer,
+            params,
+            decay: Decay::new(params.policy),
+            prev_quad: None,
+            prev_frame: None,
+            inserted: 0,
+            missed: 0,
+        })
     }
 
     /// The buffer (values, accumulators).
@@ -104,14 +114,14 @@ impl<T: Sample> Reconstructor<T> {
         }
         let voxels = match p.method {
             Method::Plus(pp) => paste_frame(&mut self.buffer, frame, &pp, p.threads)?.map(|d| d.voxels),
-            Method::Octahedral(k) => Some(splat_frame(&mut self.buffer, frame, &k, &mask, p.policy, p.threads)),
+            Method::Octahedral(k) => Some(splat_frame(&mut self.buffer, frame, &k, &mask, &self.decay, p.threads)),
             Method::Backward { max_gap_mm } => {
                 let (v, reach) = backward_frame(
                     &mut self.buffer,
                     self.prev_frame.as_ref(),
                     frame,
                     &mask,
-                    p.policy,
+                    &self.decay,
                     max_gap_mm,
                     p.threads,
                     true,

@@ -357,9 +357,9 @@ fn backward_row_ranges_equal_the_full_box() {
             let px: Vec<u8> = (0..w * h).map(|_| (rnd() * 255.0) as u8).collect();
             let f = frame(n, w, h, &px, m);
             let mask = ImageMask::default();
-            let policy = UpdatePolicy::default();
-            let ra = backward_frame(&mut a, prev.as_ref(), &f, &mask, policy, gap, 2, true);
-            let rb = backward_frame(&mut b, prev.as_ref(), &f, &mask, policy, gap, 2, false);
+            let decay = crate::kernel::Decay::new(UpdatePolicy::default());
+            let ra = backward_frame(&mut a, prev.as_ref(), &f, &mask, &decay, gap, 2, true);
+            let rb = backward_frame(&mut b, prev.as_ref(), &f, &mask, &decay, gap, 2, false);
             assert_eq!(ra, rb, "sweep {sweep} frame {n}: touched box and reach");
             assert_eq!(a.values, b.values, "sweep {sweep} frame {n}");
             assert_eq!((&a.acc, &a.age), (&b.acc, &b.age));
