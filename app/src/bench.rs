@@ -152,9 +152,11 @@ fn recon_w2(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()>
 /// `bench table1`: the paper's Table 1 (workload W1). 36 slices of 256 x 256 pixels about
 /// 5 mm apart through the analytic doll, reconstructed by backward mapping into 128^3
 /// voxels (1.5625 mm), Phong shading, over compositing, 256 x 256 images; the first two
-/// slices warm up, the next 34 are timed (three runs, smallest mean per stage). Four configurations: no clipping, Cyrus-Beck and
-/// D-buffer with the linear cache, D-buffer with the hierarchical cache.
-pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
+/// slices warm up, the next 34 are timed. At least three runs and `min_secs`, the
+/// configurations taking turns within each run; per stage the smallest mean. Four
+/// configurations: no clipping, Cyrus-Beck and D-buffer with the linear cache, D-buffer
+/// with the hierarchical cache.
+pub fn table1(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()> {
     use geom::Vec3;
     use recon::{Frame, Grid, Method, ReconParams, Reconstructor};
     use render::{CacheKind, Camera, Clipping, CompositeMode, Material, RenderSettings, Shading, TransferFunction};
@@ -171,16 +173,27 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
         ("d-buffer", Clipping::DBuffer, CacheKind::Linear),
         ("d-buffer + hrc", Clipping::DBuffer, CacheKind::Hierarchical { arity: 4 }),
     ];
-    let mut rows = Vec::new();
-    for (name, clipping, cache) in configs {
-        if only.is_some_and(|o| !name.contains(o)) {
-            continue;
-        }
-        // Three runs; per stage the smallest mean (the machine is noisy, the work is not).
-        let mut best = [f64::MAX; 6];
-        let (mut rays, mut samples, mut timed, mut cache_bytes) = (0usize, 0usize, 0usize, 0usize);
-        let (mut nodes, mut moved) = (0usize, 0usize);
-        for _run in 0..3 {
+    let configs: Vec<_> = configs.into_iter().filter(|(name, ..)| only.is_none_or(|o| name.contains(o))).collect();
+    // Per configuration and stage the smallest mean over the runs (the machine is noisy, the
+    // work is not); the configurations take turns within each run, so a slow minute of the
+    // machine falls on all of them and their ratios hold.
+    #[derive(Default)]
+    struct Tally {
+        best: [f64; 6],
+        rays: usize,
+        recomposited: usize,
+        samples: usize,
+        timed: usize,
+        nodes: usize,
+        moved: usize,
+        cache_bytes: usize,
+    }
+    let mut tallies: Vec<Tally> = configs.iter().map(|_| Tally { best: [f64::MAX; 6], ..Tally::default() }).collect();
+    let t0 = std::time::Instant::now();
+    let mut runs = 0;
+    while runs < 3 || t0.elapsed().as_secs_f64() < min_secs {
+        runs += 1;
+        for (&(_, clipping, cache), tally) in configs.iter().zip(&mut tallies) {
             let rec = Reconstructor::<u8>::new(grid, ReconParams::with_method(Method::BACKWARD, 2))?;
             let camera = Camera::framing(&grid.bounds(), 256, 256);
             let settings = RenderSettings {
@@ -196,7 +209,7 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
             let mut core = Incremental::new(rec, settings);
             core.full();
             let mut sum = [0f64; 6];
-            (rays, samples, timed, nodes, moved) = (0, 0, 0, 0, 0);
+            let (mut rays, mut recomposited, mut samples, mut timed, mut nodes, mut moved) = (0, 0, 0, 0, 0, 0);
             for (n, (pose, px)) in poses.iter().zip(&images).enumerate() {
                 let frame =
                     Frame { number: n as u64, width: size, height: size, pixels: px, reference_from_image: *pose };
@@ -209,6 +222,7 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
                         *s += v;
                     }
                     rays += st.rays;
+                    recomposited += st.recomposited;
                     samples += st.samples;
                     // Counted from the update's touched rays, after its timing.
                     let (n, b) = core.renderer().last_cache_costs();
@@ -217,11 +231,17 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
                     timed += 1;
                 }
             }
-            for (b, s) in best.iter_mut().zip(sum) {
+            for (b, s) in tally.best.iter_mut().zip(sum) {
                 *b = b.min(s / timed as f64);
             }
-            cache_bytes = core.renderer().cache_bytes();
+            (tally.rays, tally.recomposited, tally.samples, tally.timed) = (rays, recomposited, samples, timed);
+            (tally.nodes, tally.moved) = (nodes, moved);
+            tally.cache_bytes = core.renderer().cache_bytes();
         }
+    }
+    let mut rows = Vec::new();
+    for (&(name, clipping, cache), tally) in configs.iter().zip(&tallies) {
+        let Tally { best, rays, recomposited, samples, timed, nodes, moved, cache_bytes } = *tally;
         let per: Vec<f64> = best.to_vec();
         let share = |v: f64| 100.0 * v / per[5];
         let line = serde_json::json!({
@@ -229,7 +249,7 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
             "frames": timed, "image": [256, 256], "grid": grid.dims, "slices": poses.len(),
             "ms_per_frame": {"reconstruction": per[0], "shading": per[1], "ray_clipping": per[2], "ray_sampling": per[3], "ray_compositing": per[4], "total": per[5]},
             "share_pct": {"reconstruction": share(per[0]), "shading": share(per[1]), "ray_clipping": share(per[2]), "ray_sampling": share(per[3]), "ray_compositing": share(per[4])},
-            "rays_per_frame": rays / timed, "samples_per_frame": samples / timed, "cache_mb": cache_bytes as f64 / 1048576.0, "runs": 3,
+            "rays_per_frame": rays / timed, "recomposited_per_frame": recomposited / timed, "samples_per_frame": samples / timed, "cache_mb": cache_bytes as f64 / 1048576.0, "runs": runs,
             "leaves_touched_per_ray": samples as f64 / rays.max(1) as f64, "nodes_rewritten_per_frame": nodes / timed,
             "composite_bytes_per_frame": moved / timed,
         });
@@ -237,7 +257,7 @@ pub fn table1(json: bool, only: Option<&str>) -> anyhow::Result<()> {
             println!("{line}");
         } else {
             println!(
-                "{name:>15}: recon {:6.2}  shade {:6.2}  clip {:6.2}  sample {:7.2}  composite {:6.2}  total {:7.2} ms/frame",
+                "{name:>15}: recon {:6.2}  shade {:6.2}  clip {:6.2}  sample {:7.2}  composite {:6.2}  total {:7.2} ms/frame ({runs} runs)",
                 per[0], per[1], per[2], per[3], per[4], per[5]
             );
         }

@@ -7,6 +7,7 @@ pub mod bench_record;
 pub mod bench_render;
 pub mod bench_spans;
 pub mod bench_tradeoff;
+pub mod bench_w2;
 pub mod data;
 pub mod gui;
 pub mod live;
@@ -230,8 +231,8 @@ pub enum Command {
         #[arg(long, default_value_t = 0)]
         drop_every: u64,
     },
-    /// Benchmarks: `recon`, `table1`, `full-render`, `view-change`, `igtl`, `record`, `tradeoff`,
-    /// `spans`.
+    /// Benchmarks: `recon`, `table1`, `w2`, `full-render`, `view-change`, `igtl`, `record`,
+    /// `tradeoff`, `spans`.
     Bench {
         /// Which benchmark.
         name: String,
@@ -242,7 +243,7 @@ pub enum Command {
         #[arg(long, default_value_t = 1.0)]
         min_secs: f64,
         /// Run only the cases whose name contains this (recon: "SET METHOD", e.g. "w2 backward";
-        /// table1: the configuration; full-render:
+        /// table1: the configuration; w2: "hrc" or "lrc"; full-render:
         /// "SCENE SIZE MODE SHADING STEP PATH", e.g. "speckle 512 over value 0.5"; view-change:
         /// "SCENE SIZE STEP SHADING").
         #[arg(long)]
@@ -451,7 +452,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         ),
         Some(Command::Bench { name, json, min_secs, only, plots }) => match name.as_str() {
             "recon" => bench::recon(json, min_secs, only.as_deref()),
-            "table1" => bench::table1(json, only.as_deref()),
+            "table1" => bench::table1(json, min_secs, only.as_deref()),
+            "w2" => bench_w2::w2(json, min_secs, only.as_deref()),
             "full-render" => bench_render::full_render(json, only.as_deref()),
             "view-change" => bench_render::view_change(json, only.as_deref()),
             "igtl" => bench::igtl(json),
@@ -460,7 +462,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             "spans" => bench_spans::spans(json, only.as_deref()),
             other => {
                 anyhow::bail!(
-                    "unknown benchmark `{other}` (available: recon, table1, full-render, view-change, igtl, record, tradeoff, spans)"
+                    "unknown benchmark `{other}` (available: recon, table1, w2, full-render, view-change, igtl, record, tradeoff, spans)"
                 )
             }
         },

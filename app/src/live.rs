@@ -76,7 +76,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
                 serde_json::json!({"slices": r.frames, "recon_ms": r.recon_ms, "shade_ms": s.shade_ms, "clip_ms": s.clip_ms,
                     "sample_ms": s.sample_ms, "composite_ms": s.composite_ms, "total_ms": r.total_ms, "latency_ms": r.latency_ms,
                     "sync_ms": r.sync_ms, "queue_ms": r.queue_ms, "update_ms": r.update_ms,
-                    "rays": s.rays, "samples": s.samples})
+                    "rays": s.rays, "recomposited": s.recomposited, "samples": s.samples})
             );
         }
         println!(

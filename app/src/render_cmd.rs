@@ -406,7 +406,7 @@ pub fn replay(o: &ReplayOptions<'_>) -> anyhow::Result<()> {
                 "{}",
                 serde_json::json!({"slice": frame.number, "recon_ms": t.recon_ms, "shade_ms": st.shade_ms, "clip_ms": st.clip_ms,
                     "sample_ms": st.sample_ms, "composite_ms": st.composite_ms, "total_ms": t.total_ms,
-                    "rays": st.rays, "samples": st.samples})
+                    "rays": st.rays, "recomposited": st.recomposited, "samples": st.samples})
             );
         }
         if let Some(d) = o.out_dir {

@@ -43,6 +43,9 @@ struct Projector<'a, T> {
     last_xy: [f64; 2],
     /// The mask's clip extent `[x0, x1 + 1, y0, y1 + 1]` as floats.
     clip: [f64; 4],
+    /// Whether the clip rectangle leaves out part of the image (else every (x, y) inside
+    /// the image passes it, and the test is skipped).
+    clipped: bool,
     /// Whether the mask has a fan.
     fan: bool,
     pixels: &'a [T],
@@ -67,6 +70,7 @@ impl<T: Sample> Projector<'_, T> {
             height,
             last_xy: [(width - 1) as f64, (height - 1) as f64],
             clip: [c[0] as f64, (c[1] + 1) as f64, c[2] as f64, (c[3] + 1) as f64],
+            clipped: c[0] > 0 || c[1] < width as i64 - 1 || c[2] > 0 || c[3] < height as i64 - 1,
             fan: mask.has_fan(),
             pixels,
             mask,
@@ -101,7 +105,9 @@ impl<T: Sample> Projector<'_, T> {
         }
         let (xr, yr) = (x + 0.5, y + 0.5);
         let c = &self.clip;
-        if !(xr >= c[0] && xr < c[1] && yr >= c[2] && yr < c[3]) {
+        // (x, y) in the image: x + 0.5 lies in [0.5, width - 0.5], inside a clip of the
+        // whole image.
+        if self.clipped && !(xr >= c[0] && xr < c[1] && yr >= c[2] && yr < c[3]) {
             return None;
         }
         if self.fan && !self.mask.in_fan(xr as i64, yr as i64) {
@@ -117,7 +123,7 @@ impl<T: Sample> Projector<'_, T> {
         let dy = if y0 + 1 < self.height { self.width } else { 0 };
         let o = y0 * self.width + x0;
         let q = &self.pixels[o..=o + dy + dx];
-        let px = |i: usize| q[i].to_f64() as f32;
+        let px = |i: usize| q[i].to_f32();
         let top = px(0) * (1.0 - fx) + px(dx) * fx;
         let bottom = px(dy) * (1.0 - fx) + px(dy + dx) * fx;
         Some(top * (1.0 - fy) + bottom * fy)

@@ -559,7 +559,7 @@ impl<T: Sample> Ctx<'_, T> {
                     let wf = wq as f32 / ONE as f32;
                     let r = a as f32 / 256.0;
                     let s = wf + r;
-                    *out = T::from_f64_trunc(((wf * input.to_f64() as f32 + r * out.to_f64() as f32) / s) as f64);
+                    *out = T::from_f64_trunc(((wf * input.to_f32() + r * out.to_f32()) / s) as f64);
                 }
                 *acc = (a + ((wq + 32) >> 6)).min(65535) as u16;
             }

@@ -43,6 +43,12 @@ pub trait Sample: Copy + Default + PartialOrd + Send + Sync + std::fmt::Debug + 
     const MAX_F64: f64;
     /// Widening conversion.
     fn to_f64(self) -> f64;
+    /// `to_f64() as f32`, in one conversion where that is the same value (every u8 and
+    /// u16 is an f32 exactly).
+    #[inline]
+    fn to_f32(self) -> f32 {
+        self.to_f64() as f32
+    }
     /// C-style conversion: truncation toward zero for integers (saturating), plain for floats.
     fn from_f64_trunc(x: f64) -> Self;
     /// PLUS's Round for integers (saturating), plain for floats.
@@ -68,6 +74,10 @@ impl Sample for u8 {
     #[inline]
     fn to_f64(self) -> f64 {
         self as f64
+    }
+    #[inline]
+    fn to_f32(self) -> f32 {
+        self as f32
     }
     #[inline]
     fn from_f64_trunc(x: f64) -> Self {
@@ -104,6 +114,10 @@ impl Sample for u16 {
     #[inline]
     fn to_f64(self) -> f64 {
         self as f64
+    }
+    #[inline]
+    fn to_f32(self) -> f32 {
+        self as f32
     }
     #[inline]
     fn from_f64_trunc(x: f64) -> Self {
@@ -249,6 +263,17 @@ mod tests {
                 <u16 as Sample>::from_f64_nearest(x.clamp(0.0, 65535.0)),
                 "u16 at {q:e}"
             );
+        }
+    }
+
+    /// The one-step f32 widening of u8 and u16 is the two-step one, for every value.
+    #[test]
+    fn f32_widening_equals_the_f64_path() {
+        for v in 0..=u16::MAX {
+            assert_eq!(<u16 as Sample>::to_f32(v).to_bits(), (v.to_f64() as f32).to_bits(), "u16 {v}");
+        }
+        for v in 0..=u8::MAX {
+            assert_eq!(<u8 as Sample>::to_f32(v).to_bits(), (v.to_f64() as f32).to_bits(), "u8 {v}");
         }
     }
 }

@@ -148,43 +148,105 @@ impl PixelCache<'_> {
             }
             CacheKind::Linear => mode.fold(&self.nodes[..self.n]),
             CacheKind::Hierarchical { arity: k } => {
-                let (mut start, mut len) = (0usize, self.n);
-                let (mut lo, mut hi) = (lo.min(len - 1), hi.min(len - 1));
-                if indexed {
-                    // The bottom level: each node the composite of its group of leaves.
-                    let g = self.group;
-                    len = self.n.div_ceil(g);
-                    for node in lo / g..=hi / g {
-                        let leaves = &self.index[node * g..((node + 1) * g).min(self.n)];
-                        let mut acc = [0.0; 4];
-                        for &i in leaves.iter().filter(|&&i| i != SKIPPED) {
-                            acc = mode.combine_f32(acc, leaf(i));
-                        }
-                        self.nodes[node] = acc;
-                    }
-                    (lo, hi) = (lo / g, hi / g);
+                // Specialised for the usual arity (shifts for the divisions, a full node's
+                // children unrolled) and for "over" (folded as `Over` does: the same
+                // composite within f32 rounding, a shorter chain of dependent steps).
+                match (mode, k) {
+                    (CompositeMode::Over, 4) => self.refresh_tree::<4, _>(4, lo, hi, Over, leaf),
+                    (CompositeMode::Over, k) => self.refresh_tree::<0, _>(k, lo, hi, Over, leaf),
+                    (mode, 4) => self.refresh_tree::<4, _>(4, lo, hi, mode, leaf),
+                    (mode, k) => self.refresh_tree::<0, _>(k, lo, hi, mode, leaf),
                 }
-                while len > 1 {
-                    let next_len = len.div_ceil(k);
-                    let next_start = start + len;
-                    let (plo, phi) = (lo / k, hi / k);
-                    for parent in plo..=phi {
-                        let c0 = start + parent * k;
-                        let c1 = (c0 + k).min(start + len);
-                        let mut acc = self.nodes[c0];
-                        for c in c0 + 1..c1 {
-                            acc = mode.combine_f32(acc, self.nodes[c]);
-                        }
-                        self.nodes[next_start + parent] = acc;
-                    }
-                    start = next_start;
-                    len = next_len;
-                    lo = plo;
-                    hi = phi;
-                }
-                self.nodes[start]
             }
         }
+    }
+
+    /// The hierarchical refresh with fan-out `K` (0: the run-time `k`) and operator `op`.
+    #[inline(always)]
+    fn refresh_tree<const K: usize, O: Op>(
+        &mut self,
+        k: usize,
+        lo: usize,
+        hi: usize,
+        op: O,
+        leaf: impl Fn(u16) -> Rgba,
+    ) -> Rgba {
+        let k = if K == 0 { k } else { K };
+        let mut len = self.n;
+        let (mut lo, mut hi) = (lo.min(len - 1), hi.min(len - 1));
+        let mut nodes: &mut [Rgba] = self.nodes;
+        if !self.index.is_empty() {
+            // The bottom level: each node the composite of its group of leaves.
+            let g = self.group;
+            len = self.n.div_ceil(g);
+            for node in lo / g..hi / g + 1 {
+                let leaves = &self.index[node * g..((node + 1) * g).min(self.n)];
+                // A skipped leaf is the identity (transparent zero; folding it in changes
+                // nothing): selected, not branched over.
+                nodes[node] = op.fold(leaves.iter().map(|&i| {
+                    let v = leaf(if i == SKIPPED { 0 } else { i });
+                    if i == SKIPPED {
+                        [0.0; 4]
+                    } else {
+                        v
+                    }
+                }));
+            }
+            (lo, hi) = (lo / g, hi / g);
+        }
+        while len > 1 {
+            let (level, rest) = std::mem::take(&mut nodes).split_at_mut(len);
+            let (plo, phi) = (lo / k, hi / k);
+            for parent in plo..phi + 1 {
+                let c0 = parent * k;
+                let kids = &level[c0..(c0 + k).min(len)];
+                rest[parent] = match <&[Rgba; K]>::try_from(kids) {
+                    // A full node of the specialised arity: unrolled.
+                    Ok(full) if K > 0 => op.fold(full.iter().copied()),
+                    _ => op.fold(kids.iter().copied()),
+                };
+            }
+            nodes = rest;
+            len = len.div_ceil(k);
+            (lo, hi) = (plo, phi);
+        }
+        nodes[0]
+    }
+}
+
+/// A compositing operator as the hierarchical cache folds runs of nodes with it.
+trait Op: Copy {
+    /// The composite of `items` in order (the identity when empty).
+    fn fold(self, items: impl Iterator<Item = Rgba>) -> Rgba;
+}
+
+/// "Over" of premultiplied f32 samples.
+#[derive(Clone, Copy)]
+struct Over;
+
+impl Op for Over {
+    /// Front to back with the transmittance kept apart: `acc += T * s`, `T *= 1 - s.a`.
+    /// The same composite as folding [`CompositeMode::combine_f32`] (within f32 rounding),
+    /// but each step waits only on one multiply of `T` and one add of `acc`, not on the
+    /// previous step's whole combine; `T` as a product stays accurate where `1 - acc.a`
+    /// would cancel.
+    #[inline(always)]
+    fn fold(self, items: impl Iterator<Item = Rgba>) -> Rgba {
+        let (mut acc, mut t) = ([0f32; 4], 1f32);
+        for s in items {
+            for c in 0..4 {
+                acc[c] += t * s[c];
+            }
+            t *= 1.0 - s[3];
+        }
+        acc
+    }
+}
+
+impl Op for CompositeMode {
+    #[inline(always)]
+    fn fold(self, items: impl Iterator<Item = Rgba>) -> Rgba {
+        items.fold([0.0; 4], |acc, s| self.combine_f32(acc, s))
     }
 }
 
@@ -454,14 +516,15 @@ impl RayCache {
     where
         F: Fn(usize, &mut PixelCache<'_>) -> Option<Rgba> + Sync,
     {
-        self.par_pixels_in_two(width, pixels, image, |_, _| {}, f);
+        self.par_pixels_in_two(width, pixels, image, |_, _| true, f);
     }
 
     /// [`RayCache::par_pixels`] with two passes per row: `first` on each of the row's
-    /// pixels, then `second` on each (its `Some` results stored into `image`). What
-    /// `first` writes into a row's leaves is still in cache when `second` reads it back
-    /// (two passes over the whole image would read it back from memory). Returns the
-    /// seconds each pass took, summed over the threads.
+    /// pixels, then `second` on each for which `first` said true (its `Some` results
+    /// stored into `image`). What `first` writes into a row's leaves is still in cache
+    /// when `second` reads it back (two passes over the whole image would read it back
+    /// from memory). Returns the seconds each pass took, summed over the threads, and the
+    /// pixels `second` ran on (ascending).
     pub fn par_pixels_in_two<F1, F2>(
         &mut self,
         width: usize,
@@ -469,13 +532,13 @@ impl RayCache {
         image: &mut [Rgba],
         first: F1,
         second: F2,
-    ) -> [f64; 2]
+    ) -> ([f64; 2], Vec<u32>)
     where
-        F1: Fn(usize, &mut PixelCache<'_>) + Sync,
+        F1: Fn(usize, &mut PixelCache<'_>) -> bool + Sync,
         F2: Fn(usize, &mut PixelCache<'_>) -> Option<Rgba> + Sync,
     {
         if width == 0 || pixels.is_empty() {
-            return [0.0; 2];
+            return ([0.0; 2], Vec::new());
         }
         let kind = self.kind;
         let indexed = self.leaves == Leaves::Index;
@@ -486,7 +549,8 @@ impl RayCache {
         let RayCache { data, index, node_offset: offsets, index_offset: index_offsets, count, .. } = self;
         let jobs = row_jobs((data, index, offsets, index_offsets), indexed, width, pixels, image);
         let (offsets, index_offsets, count) = (&*offsets, &*index_offsets, &*count);
-        jobs.into_par_iter()
+        let rows: Vec<([f64; 2], Vec<u32>)> = jobs
+            .into_par_iter()
             .map(|(r, px, row, index_row, img_row)| {
                 let mut tail: &mut [Rgba] = row;
                 let mut index_tail: &mut [u16] = index_row;
@@ -504,19 +568,42 @@ impl RayCache {
                     caches.push((p, PixelCache { kind, nodes, index, group, n: count[p] as usize }));
                 }
                 let t0 = Instant::now();
-                for (p, pc) in &mut caches {
-                    first(*p, pc);
-                }
+                caches.retain_mut(|(p, pc)| first(*p, pc));
                 let t1 = Instant::now();
                 for (p, pc) in &mut caches {
                     if let Some(v) = second(*p, pc) {
                         img_row[*p - r * width] = v;
                     }
                 }
-                [(t1 - t0).as_secs_f64(), t1.elapsed().as_secs_f64()]
+                let ran = caches.iter().map(|&(p, _)| p as u32).collect();
+                ([(t1 - t0).as_secs_f64(), t1.elapsed().as_secs_f64()], ran)
             })
-            .reduce(|| [0.0; 2], |a, b| [a[0] + b[0], a[1] + b[1]])
+            .collect();
+        let secs = rows.iter().fold([0.0; 2], |a, (b, _)| [a[0] + b[0], a[1] + b[1]]);
+        (secs, rows.into_iter().flat_map(|(_, ran)| ran).collect())
     }
+}
+
+/// Runs `write` on `leaves` and says whether it changed any of `leaves[a..=b]` (bit for
+/// bit; the only leaves it may write). A range longer than `KEEP` leaves counts as
+/// changed without the comparison.
+#[inline(always)]
+pub(crate) fn changes_leaves<T: Copy + Default, const KEEP: usize>(
+    leaves: &mut [T],
+    a: usize,
+    b: usize,
+    same: impl Fn(&T, &T) -> bool,
+    write: impl FnOnce(&mut [T]),
+) -> bool {
+    let n = b + 1 - a;
+    if n > KEEP {
+        write(leaves);
+        return true;
+    }
+    let mut old = [T::default(); KEEP];
+    old[..n].copy_from_slice(&leaves[a..=b]);
+    write(leaves);
+    !old[..n].iter().zip(&leaves[a..=b]).all(|(x, y)| same(x, y))
 }
 
 #[cfg(test)]

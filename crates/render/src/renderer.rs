@@ -152,6 +152,9 @@ pub struct StageTimings {
     pub rays: usize,
     /// Samples taken.
     pub samples: usize,
+    /// Rays recomposited: the resampled rays whose leaves changed (the others keep their
+    /// tree and pixel).
+    pub recomposited: usize,
 }
 
 fn ms(t: Instant) -> f64 {
@@ -179,6 +182,8 @@ pub struct IncrementalRenderer {
     ranges: Vec<[(u32, u32); 2]>,
     /// Pixels whose `ranges` entry is not empty.
     live: Vec<u32>,
+    /// The pixels of `live` the last resample recomposited (whose leaves changed).
+    recomposited: Vec<u32>,
     /// One bit per pixel, all clear between updates: collects the D-buffer's touched
     /// pixels in ascending order without sorting them.
     marks: Vec<u64>,
@@ -234,6 +239,7 @@ impl IncrementalRenderer {
             dbuffers: [DBuffer::new(w, h), DBuffer::new(w, h)],
             ranges: vec![[(1, 0); 2]; w * h],
             live: Vec::new(),
+            recomposited: Vec::new(),
             marks: Vec::new(),
             image: vec![[0.0; 4]; w * h],
             complete: true,
@@ -508,6 +514,7 @@ impl IncrementalRenderer {
         self.ranges.clear();
         self.ranges.resize(w * h, [(1, 0); 2]);
         self.live.clear();
+        self.recomposited.clear();
         self.settings = settings.clone();
     }
 

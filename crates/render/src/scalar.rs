@@ -329,7 +329,8 @@ impl FixedRay {
         // Truncation (`round` is a library call on the baseline target); every path
         // makes its rays here, so all sample the same points.
         let fix = |v: f64| (v * s).clamp(-1e15, 1e15) as i64;
-        FixedRay { p0: u0.map(fix), dp: du.map(fix) }
+        // Element by element (`array::map` compiles to a guarded loop here).
+        FixedRay { p0: [fix(u0[0]), fix(u0[1]), fix(u0[2])], dp: [fix(du[0]), fix(du[1]), fix(du[2])] }
     }
 
     /// Position of sample `k`.
@@ -420,8 +421,10 @@ impl<'a> Sampler<'a> {
     /// [`Sampler::locate`] for a `p` known to lie in `[0, max)` on every axis (no clamps).
     #[inline(always)]
     fn locate_inside(&self, p: [i64; 3]) -> Located {
-        let c = p.map(|v| (v >> POS_FRAC) as usize);
-        let w = p.map(|v| ((v & ((1 << POS_FRAC) - 1)) >> (POS_FRAC - WEIGHT_BITS)) as i32);
+        let cell = |v: i64| (v >> POS_FRAC) as usize;
+        let weight = |v: i64| ((v & ((1 << POS_FRAC) - 1)) >> (POS_FRAC - WEIGHT_BITS)) as i32;
+        let c = [cell(p[0]), cell(p[1]), cell(p[2])];
+        let w = [weight(p[0]), weight(p[1]), weight(p[2])];
         self.finish(c, w)
     }
 
@@ -528,14 +531,25 @@ pub fn march_visible(
     if a > b {
         return;
     }
+    let inside = s.inside(ray, a, b);
+    let locate = |p: [i64; 3]| if inside { s.locate_inside(p) } else { s.locate(p) };
+    // Both ends in one hidden block (top, coarse or fine): so is every sample between (the
+    // samples lie on a segment, clamping keeps them between the ends per axis), and none
+    // is computed. Most rays of an update cross a thin slab through hidden space.
+    let (la, lb) = (locate(ray.at(a)), locate(ray.at(b)));
+    if (s.top(&la) == s.top(&lb) && visible.top[s.top(&la)] == 0)
+        || (s.coarse(&la) == s.coarse(&lb) && visible.coarse[s.coarse(&la)] == 0)
+        || (la.block == lb.block && visible.block[la.block] == 0)
+    {
+        return;
+    }
     // Made at the first leap only (most rays of an update take a few samples and none).
     let mut inv_dp: Option<[f64; 3]> = None;
-    let inside = s.inside(ray, a, b);
     let dp = ray.dp;
     let mut k = a;
     let mut p = ray.at(a);
     while k <= b {
-        let l = if inside { s.locate_inside(p) } else { s.locate(p) };
+        let l = locate(p);
         if visible.block[l.block] == 0 && visible.coarse[s.coarse(&l)] == 0 {
             let cells = if visible.top[s.top(&l)] == 0 { TOP_CELLS } else { COARSE_CELLS };
             let inv = inv_dp.get_or_insert_with(|| ray.dp.map(|d| if d == 0 { 0.0 } else { 1.0 / d as f64 }));

@@ -444,3 +444,56 @@ fn scalar_path_extremes() {
     assert!(!uses_scalar_path(&s, &vol));
     assert_eq!(render_direct(&s, &vol).len(), 80);
 }
+
+/// An update whose samples all stay as they were (a box of empty space rewritten with
+/// zeros) recomposites no ray and leaves the image bit for bit; one that brightens part of
+/// the blob recomposites only rays whose samples changed, and the image still equals a
+/// full render of the new volume; every mode, both caches, value and Phong shading.
+#[test]
+fn rays_whose_samples_stay_are_not_recomposited() {
+    let dims = [32, 28, 24];
+    let grid = Grid::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), dims).expect("grid");
+    let data = smooth_volume(dims);
+    let whole = VolumeChange { voxels: geom::VoxelBox::whole(dims), slabs: Vec::new(), reach_mm: 0.0 };
+    // A corner of empty space (the blob's values are 0 there).
+    let corner = geom::VoxelBox { lo: [0, 0, 0], hi: [5, 5, 23] };
+    assert!((0..=5).all(|i| (0..=5).all(|j| (0..24).all(|k| data[(k * 28 + j) * 32 + i] == 0))));
+    for (mode, cache, shading) in [
+        (CompositeMode::Over, CacheKind::default(), Shading::Value),
+        (CompositeMode::Over, CacheKind::Linear, Shading::Value),
+        (CompositeMode::Additive, CacheKind::Hierarchical { arity: 3 }, Shading::Value),
+        (CompositeMode::Mip, CacheKind::default(), Shading::Value),
+        (CompositeMode::Over, CacheKind::default(), Shading::Phong(Material::default())),
+    ] {
+        let s = RenderSettings { cache, shading, ..settings(&grid, mode, 0.7, 40, 34) };
+        let vol = VolumeView { grid, data: Scalars::U8(&data) };
+        let mut r = IncrementalRenderer::new(s.clone(), &vol);
+        r.full(&vol);
+        // The first update fills the cache: every ray composited.
+        let t = r.update(&vol, &whole);
+        assert_eq!(t.recomposited, t.rays, "{mode:?} {cache:?} {shading:?}: a new cache composites every ray");
+        let before = r.image().to_vec();
+        let t = r.update(&vol, &VolumeChange { voxels: corner, ..whole.clone() });
+        assert!(t.rays > 0, "the corner is resampled");
+        assert_eq!(t.recomposited, 0, "{mode:?} {cache:?} {shading:?}: nothing changed");
+        assert!(r.image().iter().zip(&before).all(|(a, b)| a.map(f32::to_bits) == b.map(f32::to_bits)));
+        // Brighten a slab through the blob's middle.
+        let mut brighter = data.clone();
+        let slab = geom::VoxelBox { lo: [0, 0, 10], hi: [31, 27, 12] };
+        for k in 10..=12 {
+            for j in 0..28 {
+                for i in 0..32 {
+                    let v = &mut brighter[(k * 28 + j) * 32 + i];
+                    *v = v.saturating_add(if *v > 0 { 40 } else { 0 });
+                }
+            }
+        }
+        let vol = VolumeView { grid, data: Scalars::U8(&brighter) };
+        let t = r.update(&vol, &VolumeChange { voxels: slab, ..whole.clone() });
+        assert!(t.recomposited > 0 && t.recomposited < t.rays, "{mode:?} {cache:?} {shading:?}: {t:?}");
+        let mut fresh = IncrementalRenderer::new(s.clone(), &vol);
+        fresh.full(&vol);
+        let (worst, _) = error(r.image(), fresh.image());
+        assert!(worst <= 1e-4, "{mode:?} {cache:?} {shading:?}: incremental vs full {worst}");
+    }
+}

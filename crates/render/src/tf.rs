@@ -344,9 +344,11 @@ mod fuzz_tests {
             if valid.is_char_boundary(i) {
                 valid.insert(i, c);
             }
-            let cut = cut.min(valid.len());
+            // At least one byte kept, and a cut only on a character boundary (an inserted
+            // multi-byte character may start at byte 0).
+            let cut = cut.min(valid.len()).max(1);
             if valid.is_char_boundary(cut) {
-                valid.truncate(cut.max(1));
+                valid.truncate(cut);
             }
             if let Ok(tf) = TransferFunction::from_json(&valid, "mutated.json") {
                 proptest::prop_assert!(tf.validate().is_ok());

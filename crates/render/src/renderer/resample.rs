@@ -3,8 +3,12 @@
 //! ahead of need.
 
 use super::*;
-use crate::cache::PixelCache;
+use crate::cache::{changes_leaves, PixelCache};
 use crate::cast::fixed_ray_with;
+
+/// Leaves per range compared before and after an update's sampling (longer ranges count
+/// as changed).
+const KEEP: usize = 64;
 
 impl IncrementalRenderer {
     /// A transfer-function edit with the ray cache in place (a sweep under way): when the
@@ -193,67 +197,82 @@ impl IncrementalRenderer {
         // image row (the leaves pass 1 wrote are still in cache for pass 2); the wall time
         // is split between the stages as their times summed over threads.
         let s0 = Instant::now();
-        let sample = |p: usize, pc: &mut PixelCache<'_>| {
+        // A ray whose leaves this update left bit for bit as they were keeps its tree
+        // and pixel: it is not recomposited. (At W2 nearly every touched ray crosses the
+        // slab only through blocks the transfer function hides: its leaves were skipped
+        // before and are again.) A cache filled from scratch composites every ray.
+        let fresh = region.is_none();
+        let same_rgba = |x: &Rgba, y: &Rgba| x.map(f32::to_bits) == y.map(f32::to_bits);
+        let sample = |p: usize, pc: &mut PixelCache<'_>| -> bool {
             if stopped() {
-                return;
+                return false;
             }
             let r = ranges_ref[p];
-            let leaves = pc.leaves();
+            let mut changed = fresh;
             match (scalar, shade) {
                 (Some((st, sampler)), _) if phong_scalar && !mip_scalar => {
                     let ray = fixed_ray_with(spans, p, origin, inv_s);
                     let scene = st.scene(sampler);
                     let leaves = pc.leaves();
-                    for &(a, b) in &r {
-                        if a <= b {
-                            leaves[a as usize..=b as usize].fill([0.0; 4]);
+                    for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
+                        let (au, bu) = (a as usize, b as usize);
+                        changed |= changes_leaves::<_, KEEP>(leaves, au, bu, same_rgba, |leaves| {
+                            leaves[au..=bu].fill([0.0; 4]);
                             march_visible(&sampler, &st.visible, &ray, a, b, |k, v, l| {
                                 leaves[k as usize] = scene.sample(v, l);
                                 true
                             });
-                        }
+                        });
                     }
                 }
                 (Some((_, sampler)), _) if phong_scalar => {
                     // MIP with Phong settings: RGBA leaves holding the table index.
                     let ray = fixed_ray_with(spans, p, origin, inv_s);
                     let leaves = pc.leaves();
-                    for &(a, b) in &r {
-                        march_all(&sampler, &ray, a, b, |k, v| {
-                            leaves[k as usize] = [table_index(v) as f32, 0.0, 0.0, 0.0];
+                    for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
+                        changed |= changes_leaves::<_, KEEP>(leaves, a as usize, b as usize, same_rgba, |leaves| {
+                            march_all(&sampler, &ray, a, b, |k, v| {
+                                leaves[k as usize] = [table_index(v) as f32, 0.0, 0.0, 0.0];
+                            });
                         });
                     }
                 }
                 (Some((st, sampler)), _) => {
                     let ray = fixed_ray_with(spans, p, origin, inv_s);
                     let index = pc.indices();
-                    for &(a, b) in &r {
-                        if a > b {
-                            continue;
-                        }
-                        if mip_scalar {
-                            // MIP keeps every sample; the root's largest index is classified.
-                            march_all(&sampler, &ray, a, b, |k, v| index[k as usize] = table_index(v) as u16);
-                        } else {
-                            index[a as usize..=b as usize].fill(SKIPPED);
-                            march_visible(&sampler, &st.visible, &ray, a, b, |k, v, _| {
-                                index[k as usize] = table_index(v) as u16;
-                                true
-                            });
-                        }
+                    for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
+                        let (au, bu) = (a as usize, b as usize);
+                        changed |= changes_leaves::<_, KEEP>(index, au, bu, u16::eq, |index| {
+                            if mip_scalar {
+                                // MIP keeps every sample; the root's largest index is classified.
+                                march_all(&sampler, &ray, a, b, |k, v| index[k as usize] = table_index(v) as u16);
+                            } else {
+                                index[au..=bu].fill(SKIPPED);
+                                march_visible(&sampler, &st.visible, &ray, a, b, |k, v, _| {
+                                    index[k as usize] = table_index(v) as u16;
+                                    true
+                                });
+                            }
+                        });
                     }
                 }
                 (None, Some(shade)) => {
                     let (u0, du) = voxel_ray(&spans.rays[p], spans.t_enter[p], step, origin, inv_s);
-                    for &(a, b) in &r {
-                        if a <= b {
+                    let leaves = pc.leaves();
+                    for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
+                        changed |= changes_leaves::<_, KEEP>(leaves, a as usize, b as usize, same_rgba, |leaves| {
                             shade.march(u0, du, a, b, true, |k, v| leaves[k as usize] = v);
-                        }
+                        });
                     }
                 }
-                (None, None) => {}
+                (None, None) => changed = true,
             }
             tick(p);
+            if !changed {
+                // Its compositing's share of the progress.
+                tick(p);
+            }
+            changed
         };
         let composite = |p: usize, pc: &mut PixelCache<'_>| {
             if stopped() {
@@ -275,7 +294,8 @@ impl IncrementalRenderer {
                 None => Some(pc.refresh(mode, lo as usize, hi as usize)),
             }
         };
-        let [sample_secs, composite_secs] = cache.par_pixels_in_two(w, &live, &mut self.image, sample, composite);
+        let ([sample_secs, composite_secs], recomposited) =
+            cache.par_pixels_in_two(w, &live, &mut self.image, sample, composite);
         let wall_ms = ms(s0);
         let share = if sample_secs + composite_secs > 0.0 { sample_secs / (sample_secs + composite_secs) } else { 0.5 };
         t.sample_ms = wall_ms * share;
@@ -286,6 +306,8 @@ impl IncrementalRenderer {
         }
         self.live = live;
         t.rays = self.live.len();
+        t.recomposited = recomposited.len();
+        self.recomposited = recomposited;
         t.samples = self
             .live
             .iter()
@@ -297,11 +319,11 @@ impl IncrementalRenderer {
     }
 
     /// What the last resample's compositing did in the ray cache: (tree nodes rewritten,
-    /// bytes read and written), counted from its touched rays and ranges as
+    /// bytes read and written), counted from its recomposited rays and ranges as
     /// [`RayCache::refresh_cost`] says (for benchmarks: outside the timed update).
     pub fn last_cache_costs(&self) -> (usize, usize) {
         let Some(cache) = self.cache.as_ref() else { return (0, 0) };
-        self.live
+        self.recomposited
             .iter()
             .filter_map(|&p| {
                 let (lo, hi) = touched_span(*self.ranges.get(p as usize)?)?;
