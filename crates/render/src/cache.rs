@@ -585,14 +585,14 @@ impl RayCache {
 }
 
 /// Runs `write` on `leaves` and says whether it changed any of `leaves[a..=b]` (bit for
-/// bit; the only leaves it may write). A range longer than `KEEP` leaves counts as
+/// bit; the only leaves it may write), from a copy of the old ones; for writers that do
+/// not go in order (else [`LeafWriter`]). A range longer than `KEEP` leaves counts as
 /// changed without the comparison.
 #[inline(always)]
-pub(crate) fn changes_leaves<T: Copy + Default, const KEEP: usize>(
+pub(crate) fn changes_leaves<T: SameBits + Default, const KEEP: usize>(
     leaves: &mut [T],
     a: usize,
     b: usize,
-    same: impl Fn(&T, &T) -> bool,
     write: impl FnOnce(&mut [T]),
 ) -> bool {
     let n = b + 1 - a;
@@ -603,7 +603,77 @@ pub(crate) fn changes_leaves<T: Copy + Default, const KEEP: usize>(
     let mut old = [T::default(); KEEP];
     old[..n].copy_from_slice(&leaves[a..=b]);
     write(leaves);
-    !old[..n].iter().zip(&leaves[a..=b]).all(|(x, y)| same(x, y))
+    !old[..n].iter().zip(&leaves[a..=b]).all(|(x, y)| x.same_bits(y))
+}
+
+/// Leaves compared bit for bit.
+pub(crate) trait SameBits: Copy {
+    /// True when `self` and `other` have the same bits.
+    fn same_bits(&self, other: &Self) -> bool;
+}
+
+impl SameBits for u16 {
+    #[inline(always)]
+    fn same_bits(&self, other: &Self) -> bool {
+        self == other
+    }
+}
+
+impl SameBits for Rgba {
+    #[inline(always)]
+    fn same_bits(&self, other: &Self) -> bool {
+        self.map(f32::to_bits) == other.map(f32::to_bits)
+    }
+}
+
+/// Writes one range of a ray's leaves in ascending order, each leaf once, storing a value
+/// only where it differs from the leaf's (bit for bit), and notes whether any did. The
+/// leaves a march passes over take `gap` (skipped samples). No copy of the old leaves, and
+/// a line of leaves that stays as it was is read, not dirtied.
+pub(crate) struct LeafWriter<'a, T> {
+    leaves: &'a mut [T],
+    next: usize,
+    gap: T,
+    changed: bool,
+}
+
+impl<'a, T: SameBits> LeafWriter<'a, T> {
+    /// A writer of `leaves` from leaf `a` on.
+    #[inline(always)]
+    pub(crate) fn new(leaves: &'a mut [T], a: usize, gap: T) -> Self {
+        LeafWriter { leaves, next: a, gap, changed: false }
+    }
+
+    #[inline(always)]
+    fn put(&mut self, i: usize, v: T) {
+        let leaf = &mut self.leaves[i];
+        if !leaf.same_bits(&v) {
+            *leaf = v;
+            self.changed = true;
+        }
+    }
+
+    /// Leaf `k` (past every leaf set so far) becomes `v`; those between take the gap.
+    #[inline(always)]
+    pub(crate) fn set(&mut self, k: usize, v: T) {
+        debug_assert!(k >= self.next, "leaves in ascending order");
+        while self.next < k {
+            self.put(self.next, self.gap);
+            self.next += 1;
+        }
+        self.put(k, v);
+        self.next = k + 1;
+    }
+
+    /// The leaves left up to `b` take the gap; whether any leaf changed.
+    #[inline(always)]
+    pub(crate) fn finish(mut self, b: usize) -> bool {
+        while self.next <= b {
+            self.put(self.next, self.gap);
+            self.next += 1;
+        }
+        self.changed
+    }
 }
 
 #[cfg(test)]

@@ -3,7 +3,7 @@
 //! ahead of need.
 
 use super::*;
-use crate::cache::{changes_leaves, PixelCache};
+use crate::cache::{changes_leaves, LeafWriter, PixelCache};
 use crate::cast::fixed_ray_with;
 
 /// Leaves per range compared before and after an update's sampling (longer ranges count
@@ -202,7 +202,6 @@ impl IncrementalRenderer {
         // slab only through blocks the transfer function hides: its leaves were skipped
         // before and are again.) A cache filled from scratch composites every ray.
         let fresh = region.is_none();
-        let same_rgba = |x: &Rgba, y: &Rgba| x.map(f32::to_bits) == y.map(f32::to_bits);
         let sample = |p: usize, pc: &mut PixelCache<'_>| -> bool {
             if stopped() {
                 return false;
@@ -215,14 +214,12 @@ impl IncrementalRenderer {
                     let scene = st.scene(sampler);
                     let leaves = pc.leaves();
                     for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
-                        let (au, bu) = (a as usize, b as usize);
-                        changed |= changes_leaves::<_, KEEP>(leaves, au, bu, same_rgba, |leaves| {
-                            leaves[au..=bu].fill([0.0; 4]);
-                            march_visible(&sampler, &st.visible, &ray, a, b, |k, v, l| {
-                                leaves[k as usize] = scene.sample(v, l);
-                                true
-                            });
+                        let mut w = LeafWriter::new(&mut *leaves, a as usize, [0.0; 4]);
+                        march_visible(&sampler, &st.visible, &ray, a, b, |k, v, l| {
+                            w.set(k as usize, scene.sample(v, l));
+                            true
                         });
+                        changed |= w.finish(b as usize);
                     }
                 }
                 (Some((_, sampler)), _) if phong_scalar => {
@@ -230,37 +227,35 @@ impl IncrementalRenderer {
                     let ray = fixed_ray_with(spans, p, origin, inv_s);
                     let leaves = pc.leaves();
                     for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
-                        changed |= changes_leaves::<_, KEEP>(leaves, a as usize, b as usize, same_rgba, |leaves| {
-                            march_all(&sampler, &ray, a, b, |k, v| {
-                                leaves[k as usize] = [table_index(v) as f32, 0.0, 0.0, 0.0];
-                            });
+                        let mut w = LeafWriter::new(&mut *leaves, a as usize, [0.0; 4]);
+                        march_all(&sampler, &ray, a, b, |k, v| {
+                            w.set(k as usize, [table_index(v) as f32, 0.0, 0.0, 0.0])
                         });
+                        changed |= w.finish(b as usize);
                     }
                 }
                 (Some((st, sampler)), _) => {
                     let ray = fixed_ray_with(spans, p, origin, inv_s);
                     let index = pc.indices();
                     for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
-                        let (au, bu) = (a as usize, b as usize);
-                        changed |= changes_leaves::<_, KEEP>(index, au, bu, u16::eq, |index| {
-                            if mip_scalar {
-                                // MIP keeps every sample; the root's largest index is classified.
-                                march_all(&sampler, &ray, a, b, |k, v| index[k as usize] = table_index(v) as u16);
-                            } else {
-                                index[au..=bu].fill(SKIPPED);
-                                march_visible(&sampler, &st.visible, &ray, a, b, |k, v, _| {
-                                    index[k as usize] = table_index(v) as u16;
-                                    true
-                                });
-                            }
-                        });
+                        let mut w = LeafWriter::new(&mut *index, a as usize, SKIPPED);
+                        if mip_scalar {
+                            // MIP keeps every sample; the root's largest index is classified.
+                            march_all(&sampler, &ray, a, b, |k, v| w.set(k as usize, table_index(v) as u16));
+                        } else {
+                            march_visible(&sampler, &st.visible, &ray, a, b, |k, v, _| {
+                                w.set(k as usize, table_index(v) as u16);
+                                true
+                            });
+                        }
+                        changed |= w.finish(b as usize);
                     }
                 }
                 (None, Some(shade)) => {
                     let (u0, du) = voxel_ray(&spans.rays[p], spans.t_enter[p], step, origin, inv_s);
                     let leaves = pc.leaves();
                     for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
-                        changed |= changes_leaves::<_, KEEP>(leaves, a as usize, b as usize, same_rgba, |leaves| {
+                        changed |= changes_leaves::<_, KEEP>(leaves, a as usize, b as usize, |leaves| {
                             shade.march(u0, du, a, b, true, |k, v| leaves[k as usize] = v);
                         });
                     }
