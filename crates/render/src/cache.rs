@@ -653,13 +653,24 @@ impl<'a, T: SameBits> LeafWriter<'a, T> {
         }
     }
 
+    /// Leaves `next..end` take the gap: compared as a run, filled as one where any differs
+    /// (a long leap, or a cache filled from scratch, stays a memset).
+    #[inline(always)]
+    fn gap_to(&mut self, end: usize) {
+        let (gap, run) = (self.gap, &mut self.leaves[self.next..end]);
+        if !run.iter().all(|x| x.same_bits(&gap)) {
+            run.fill(gap);
+            self.changed = true;
+        }
+        self.next = end;
+    }
+
     /// Leaf `k` (past every leaf set so far) becomes `v`; those between take the gap.
     #[inline(always)]
     pub(crate) fn set(&mut self, k: usize, v: T) {
         debug_assert!(k >= self.next, "leaves in ascending order");
-        while self.next < k {
-            self.put(self.next, self.gap);
-            self.next += 1;
+        if self.next < k {
+            self.gap_to(k);
         }
         self.put(k, v);
         self.next = k + 1;
@@ -668,9 +679,8 @@ impl<'a, T: SameBits> LeafWriter<'a, T> {
     /// The leaves left up to `b` take the gap; whether any leaf changed.
     #[inline(always)]
     pub(crate) fn finish(mut self, b: usize) -> bool {
-        while self.next <= b {
-            self.put(self.next, self.gap);
-            self.next += 1;
+        if self.next <= b {
+            self.gap_to(b + 1);
         }
         self.changed
     }
