@@ -373,7 +373,15 @@ fn record_button_writes_a_session_that_replays_with_a_timeline() {
     h.state_mut().set_folder(dir.clone());
     h.get_by_label("Record session").click();
     assert!(wait_until(&mut h, 10.0, |a| a.recording().is_some()), "recording started");
-    assert!(wait_until(&mut h, 60.0, |a| a.recording().is_some_and(|r| r.frames >= 20)), "frames recorded");
+    let accepted_before = h.state().output().metrics.accepted;
+    // Enough frames, and some of them accepted (posed, past the motion gate) to replay.
+    assert!(
+        wait_until(&mut h, 60.0, |a| a.recording().is_some_and(|r| r.frames >= 20)
+            && a.output().metrics.accepted >= accepted_before + 5),
+        "frames recorded: {:?}, metrics {:?}",
+        h.state().recording(),
+        h.state().output().metrics
+    );
     h.get_by_label("Stop recording").click();
     assert!(
         wait_until(&mut h, 30.0, |a| a.recording().is_none()
@@ -388,6 +396,8 @@ fn record_button_writes_a_session_that_replays_with_a_timeline() {
         .expect("a session file in the folder");
     let s = formats::session::read_session(&file).expect("session");
     assert!(s.recovery.complete && s.frames.len() >= 20, "{:?}, {} frames", s.recovery, s.frames.len());
+    let accepted = s.frames.iter().filter(|f| f.meta.outcome == formats::session::FrameOutcome::Accepted).count();
+    assert!(accepted >= 3, "{accepted} of {} recorded frames accepted", s.frames.len());
 
     // A copy cut short (a crash) opens with a notice of what was recovered.
     let cut = dir.join("cut.mcap");
@@ -402,7 +412,15 @@ fn record_button_writes_a_session_that_replays_with_a_timeline() {
     );
 
     h.state_mut().open_source(&ctx, SourceSpec::Replay(file.clone()), None);
-    assert!(wait_until(&mut h, 60.0, |a| a.replay_control().is_some_and(|c| c.position() >= 3)), "the session replays");
+    assert!(
+        wait_until(&mut h, 60.0, |a| a.replay_control().is_some_and(|c| c.position() >= 3)),
+        "the session replays: starting {}, error {:?}, message {:?}, position {:?}, version {}",
+        h.state().is_starting(),
+        h.state().error(),
+        h.state().message(),
+        h.state().replay_control().map(|c| c.position()),
+        h.state().output().version
+    );
     h.get_by_label("Pause replay").click();
     h.step();
     assert!(h.state().replay_control().is_some_and(|c| c.paused()));

@@ -117,8 +117,10 @@ impl LoadedSession {
 
     /// The replay: the frames the live worker took, in its merge boundaries, with each
     /// recorded change before the first update that followed it. A boundary naming a frame
-    /// the recording lacks (dropped or cut off) skips that frame; without any boundary
-    /// (an imported sequence, or none survived) every accepted frame is one step.
+    /// the recording lacks (dropped or cut off) skips that frame; accepted frames after
+    /// the last one a boundary names (the recording stopped before the worker took them)
+    /// and, without any boundary (an imported sequence, or none survived), every accepted
+    /// frame are one step each.
     /// Returns the steps and the number of frames named but missing.
     pub fn plan(&self) -> (Vec<Step<'_>>, usize) {
         let frames = &self.session.frames;
@@ -126,15 +128,16 @@ impl LoadedSession {
         for f in frames {
             by_number.entry(f.meta.number).or_insert(f);
         }
-        let boundaries: Vec<UpdateBoundary> = if self.session.updates.is_empty() {
+        // Accepted frames after the last one a boundary names (recording stopped before
+        // the worker took them; or no boundary at all) are one step each.
+        let named_up_to = self.session.updates.iter().flat_map(|b| b.frames.iter().copied()).max();
+        let mut boundaries: Vec<UpdateBoundary> = self.session.updates.clone();
+        boundaries.extend(
             frames
                 .iter()
-                .filter(|f| f.meta.outcome == FrameOutcome::Accepted)
-                .map(|f| UpdateBoundary { time_secs: f.meta.received_secs, frames: vec![f.meta.number] })
-                .collect()
-        } else {
-            self.session.updates.clone()
-        };
+                .filter(|f| f.meta.outcome == FrameOutcome::Accepted && named_up_to.is_none_or(|n| f.meta.number > n))
+                .map(|f| UpdateBoundary { time_secs: f.meta.received_secs, frames: vec![f.meta.number] }),
+        );
         let mut steps = Vec::with_capacity(boundaries.len() + self.changes.len());
         let (mut taken, mut missing, mut next_change) = (0u64, 0usize, 0usize);
         for b in &boundaries {

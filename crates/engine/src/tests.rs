@@ -574,3 +574,36 @@ fn live_timings_add_up_and_no_accepted_frame_is_lost() {
         }
     }
 }
+
+/// A recording stopped while the worker is behind still replays every frame it holds
+/// that sync accepted (those the worker had not yet merged come last, one step each).
+#[test]
+fn a_recording_stopped_behind_the_worker_replays_every_accepted_frame() {
+    let dir = std::env::temp_dir().join(format!("echo3d-engine-behind-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let path = dir.join("behind.mcap");
+    let (engine, _rig) = start_small(Duration::from_millis(400));
+    engine.start_recording(&path, Default::default()).expect("recording starts");
+    std::thread::sleep(Duration::from_millis(1500));
+    let status = engine.stop_recording().expect("a recording ran");
+    assert!(status.error.is_none(), "{status:?}");
+    let s = crate::session::open_session(&path).expect("session");
+    let accepted: Vec<u64> = s
+        .session
+        .frames
+        .iter()
+        .filter(|f| f.meta.outcome == formats::session::FrameOutcome::Accepted)
+        .map(|f| f.meta.number)
+        .collect();
+    let named: std::collections::HashSet<u64> = s.session.updates.iter().flat_map(|b| b.frames.clone()).collect();
+    assert!(
+        accepted.iter().any(|n| !named.contains(n)),
+        "the worker was behind when recording stopped: {} accepted, all named by a boundary",
+        accepted.len()
+    );
+    let replayed: Vec<u64> = s.replay_frames().iter().map(|f| f.number).collect();
+    assert_eq!(replayed, accepted, "every accepted frame, in order");
+    drop(engine);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -393,17 +393,27 @@ pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, 
         }
         SourceSpec::Replay(file) if is_session(file) => {
             let s = crate::session::open_session(file).map_err(|e| SourceError::Session(Box::new(e)))?;
-            let notice = s.session.recovery.is_partial().then(|| {
+            let frames = s.replay_frames();
+            let recovered = s.session.recovery.is_partial().then(|| {
+                format!("recovered {}", s.session.recovery.describe(s.session.frames.len(), s.session.duration_secs()))
+            });
+            // A session of gated or unposed frames only opens, but says why nothing comes.
+            let empty = frames.is_empty().then(|| {
                 format!(
-                    "{}: recovered {}",
-                    file.display(),
-                    s.session.recovery.describe(s.session.frames.len(), s.session.duration_secs())
+                    "no accepted frame to replay (of {} recorded, none was posed and past the motion gate)",
+                    s.session.frames.len()
                 )
             });
+            let notice = match (recovered, empty) {
+                (None, None) => None,
+                (a, b) => {
+                    Some(format!("{}: {}", file.display(), a.into_iter().chain(b).collect::<Vec<_>>().join("; ")))
+                }
+            };
             if let Some(n) = &notice {
                 tracing::warn!("{n}");
             }
-            let source = replay_source(s.replay_frames(), clock, options);
+            let source = replay_source(frames, clock, options);
             let replay = Some(source.control());
             Ok(OpenedSource {
                 sources: Sources { frames: Box::new(source), poses: None },
