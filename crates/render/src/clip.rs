@@ -246,6 +246,7 @@ impl ResampleRegion {
 }
 
 /// Sorts two intervals and merges them when they overlap or touch (empty = lo > hi).
+#[inline]
 pub fn merge(iv: [(f64, f64); 2]) -> [(f64, f64); 2] {
     const NONE: (f64, f64) = (1.0, 0.0);
     let [x, y] = iv;
@@ -401,9 +402,11 @@ struct Band<'a> {
 }
 
 impl Band<'_> {
-    /// Rasterises one projected convex polygon over this band's rows, calling `t_at(px,
-    /// py)` for each covered pixel (pixel centres, top-left rule on the edges).
-    fn raster(&mut self, pts: &[(f64, f64)], height: usize, mut t_at: impl FnMut(usize, usize) -> Option<f64>) {
+    /// Rasterises one projected convex polygon over this band's rows (pixel centres,
+    /// top-left rule on the edges), recording for each covered pixel the distance along
+    /// its ray (`rays`, row after row) to `plane`; `from_eye` is the numerator shared by
+    /// rays that all start at the eye.
+    fn raster(&mut self, pts: &[(f64, f64)], height: usize, rays: &[Ray], plane: Plane, from_eye: Option<f64>) {
         let n = pts.len();
         let mut area = 0.0;
         for i in 0..n {
@@ -472,20 +475,57 @@ impl Band<'_> {
             while x1 >= x0 && !inside(x1 as f64 + 0.5, y) {
                 x1 -= 1;
             }
-            for px in x0..=x1 {
-                if let Some(t) = t_at(px as usize, py) {
-                    let p = py * self.width + px as usize;
-                    let q = p - self.row0 * self.width;
-                    let k = self.n[q] as usize;
-                    if k == 0 {
-                        self.touched.push(p as u32);
-                    }
-                    if k < 4 {
-                        self.lists[q][k] = t;
-                    }
-                    self.n[q] = self.n[q].saturating_add(1);
-                }
+            if x0 > x1 {
+                continue;
             }
+            // This row's covered pixels as slices: no index arithmetic or bounds check
+            // per pixel; the two numerator cases apart, so the loop does not test which.
+            let (x0, x1) = (x0 as usize, x1 as usize);
+            let p0 = py * self.width;
+            let q0 = p0 - self.row0 * self.width;
+            let row = Row {
+                p0: p0 + x0,
+                rays: &rays[p0 + x0..=p0 + x1],
+                n: &mut self.n[q0 + x0..=q0 + x1],
+                lists: &mut self.lists[q0 + x0..=q0 + x1],
+                touched: &mut self.touched,
+            };
+            match from_eye {
+                Some(num) => row.record(|r| (num, plane.n.dot(r.dir))),
+                None => row.record(|r| (plane.d - plane.n.dot(r.origin), plane.n.dot(r.dir))),
+            }
+        }
+    }
+}
+
+/// One scanline's covered pixels of a band, for [`Row::record`].
+struct Row<'a> {
+    /// Pixel index of the first.
+    p0: usize,
+    rays: &'a [Ray],
+    n: &'a mut [u8],
+    lists: &'a mut [[f64; 4]],
+    touched: &'a mut Vec<u32>,
+}
+
+impl Row<'_> {
+    /// Records each pixel's distance `num / denom` (`frac` gives both for its ray; none
+    /// where the ray runs along the plane).
+    #[inline(always)]
+    fn record(self, frac: impl Fn(&Ray) -> (f64, f64)) {
+        for (i, ((ray, n), list)) in self.rays.iter().zip(self.n.iter_mut()).zip(self.lists.iter_mut()).enumerate() {
+            let (num, denom) = frac(ray);
+            if denom == 0.0 {
+                continue;
+            }
+            let k = *n;
+            if k == 0 {
+                self.touched.push((self.p0 + i) as u32);
+            }
+            if k < 4 {
+                list[k as usize] = num / denom;
+            }
+            *n = k.saturating_add(1);
         }
     }
 }
@@ -563,13 +603,12 @@ impl DBuffer {
         let scan_band = |(b, (lists, n)): (usize, (&mut [[f64; 4]], &mut [u8]))| {
             let mut band = Band { row0: b * band_rows, width, lists, n, touched: Vec::new() };
             for f in faces {
-                band.raster(&f.pts, camera.height, |px, py| {
-                    let ray = &spans.rays[py * spans.width + px];
-                    let denom = f.plane.n.dot(ray.dir);
-                    debug_assert!(f.from_eye.is_none() || ray.origin == eye, "spans of another camera");
-                    let num = f.from_eye.unwrap_or_else(|| f.plane.d - f.plane.n.dot(ray.origin));
-                    (denom != 0.0).then(|| num / denom)
-                });
+                debug_assert!(spans.width == width, "spans of another image");
+                debug_assert!(
+                    f.from_eye.is_none() || spans.rays.first().is_none_or(|r| r.origin == eye),
+                    "spans of another camera"
+                );
+                band.raster(&f.pts, camera.height, &spans.rays, f.plane, f.from_eye);
             }
             band.touched
         };
@@ -608,6 +647,7 @@ impl DBuffer {
 
     /// Up to two intervals of pixel `p`: sorted distances paired by parity (an odd count,
     /// eye inside the region, starts at 0). Clamped to t >= 0.
+    #[inline(always)]
     pub fn intervals(&self, p: usize) -> [(f64, f64); 2] {
         const NONE: (f64, f64) = (1.0, 0.0);
         let k = (self.n[p] as usize).min(4);

@@ -114,8 +114,80 @@ impl RaySpans {
             return None;
         }
         let t0 = self.t_enter[p];
-        let lo = ((ta - t0) / self.step_mm).ceil().max(0.0);
-        let hi = ((tb - t0) / self.step_mm).floor().min((n - 1) as f64);
+        let lo = ceil_inline((ta - t0) / self.step_mm).max(0.0);
+        let hi = floor_inline((tb - t0) / self.step_mm).min((n - 1) as f64);
         (lo <= hi).then_some((lo as u32, hi as u32))
+    }
+}
+
+/// Magnitude from which every f64 is an integer (2^52).
+const INTEGRAL_FROM: f64 = 4_503_599_627_370_496.0;
+
+/// `x.ceil()` inlined (the x86-64 baseline has no rounding instruction, so `ceil` is a
+/// library call per ray); the same value for every input but the sign of a zero result.
+#[inline(always)]
+pub(crate) fn ceil_inline(x: f64) -> f64 {
+    if x.is_nan() || x.abs() >= INTEGRAL_FROM {
+        return x; // integral already, infinite or NaN
+    }
+    let t = x as i64 as f64;
+    if t < x {
+        t + 1.0
+    } else {
+        t
+    }
+}
+
+/// `x.floor()` inlined; see [`ceil_inline`].
+#[inline(always)]
+pub(crate) fn floor_inline(x: f64) -> f64 {
+    if x.is_nan() || x.abs() >= INTEGRAL_FROM {
+        return x;
+    }
+    let t = x as i64 as f64;
+    if t > x {
+        t - 1.0
+    } else {
+        t
+    }
+}
+
+#[cfg(test)]
+mod rounding_tests {
+    use super::{ceil_inline, floor_inline};
+
+    /// Equal to the library's ceil and floor (up to the sign of zero) at the extremes and
+    /// around every integer the sample indices meet.
+    #[test]
+    fn inline_rounding_equals_the_library() {
+        let mut xs = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1e-300,
+            -1e-300,
+            f64::MIN_POSITIVE,
+            4_503_599_627_370_495.5,
+            -4_503_599_627_370_495.5,
+            4_503_599_627_370_496.0,
+            9.3e18,
+            -9.3e18,
+            1e300,
+            -1e300,
+            f64::MAX,
+            f64::MIN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        for i in -3000i64..3000 {
+            let x = i as f64;
+            xs.extend([x, x + 0.5, x.next_up(), x.next_down(), x * 1e6 + 0.25, x * 1e13 + 0.5]);
+        }
+        for x in xs {
+            assert!(ceil_inline(x) == x.ceil(), "ceil {x}: {} vs {}", ceil_inline(x), x.ceil());
+            assert!(floor_inline(x) == x.floor(), "floor {x}: {} vs {}", floor_inline(x), x.floor());
+        }
+        assert!(ceil_inline(f64::NAN).is_nan() && floor_inline(f64::NAN).is_nan());
     }
 }
