@@ -406,7 +406,8 @@ impl Band<'_> {
     /// top-left rule on the edges), recording for each covered pixel the distance along
     /// its ray (`rays`, row after row) to `plane`; `from_eye` is the numerator shared by
     /// rays that all start at the eye.
-    fn raster(&mut self, pts: &[(f64, f64)], height: usize, rays: &[Ray], plane: Plane, from_eye: Option<f64>) {
+    fn raster(&mut self, pts: &[(f64, f64)], height: usize, rays: &[Ray], face: (Plane, Option<f64>), within: Within) {
+        let (plane, from_eye) = face;
         let n = pts.len();
         let mut area = 0.0;
         for i in 0..n {
@@ -448,6 +449,10 @@ impl Band<'_> {
         }
         let w = self.width as i64;
         for py in row0..=row1 {
+            let limit = within.map(|rows| rows[py]);
+            if limit.is_some_and(|(lo, hi)| lo >= hi) {
+                continue;
+            }
             let y = py as f64 + 0.5;
             // Analytic x-range of the convex polygon on this scanline.
             let (mut xl, mut xr) = (f64::MIN, f64::MAX);
@@ -474,6 +479,10 @@ impl Band<'_> {
             }
             while x1 >= x0 && !inside(x1 as f64 + 0.5, y) {
                 x1 -= 1;
+            }
+            // Every pixel between the exact ends is inside (a convex polygon's scanline).
+            if let Some((lo, hi)) = limit {
+                (x0, x1) = (x0.max(lo as i64), x1.min(hi as i64 - 1));
             }
             if x0 > x1 {
                 continue;
@@ -530,6 +539,9 @@ impl Row<'_> {
     }
 }
 
+/// Per image row the pixels `[lo, hi)` a scan is limited to (`None`: every pixel).
+pub type Within<'a> = Option<&'a [(u32, u32)]>;
+
 /// Per-pixel intersection distances with the region's faces.
 #[derive(Clone, Debug)]
 pub struct DBuffer {
@@ -564,13 +576,27 @@ impl DBuffer {
     /// Scan-converts every face of `region` for `camera`, recording for each covered pixel
     /// the distance along its ray (`spans.rays`) to the face plane.
     pub fn scan(&mut self, region: &ConvexRegion, camera: &Camera, spans: &RaySpans) {
-        let bands = if self.n.len() >= PARALLEL_SCAN_PIXELS { rayon::current_num_threads().clamp(1, 8) } else { 1 };
-        self.scan_in_bands(region, camera, spans, bands);
+        self.scan_within(region, camera, spans, None);
     }
 
-    /// [`DBuffer::scan`] in `bands` bands of rows, scanned in parallel (any count gives
-    /// the same buffer).
-    pub(crate) fn scan_in_bands(&mut self, region: &ConvexRegion, camera: &Camera, spans: &RaySpans, bands: usize) {
+    /// [`DBuffer::scan`] of only the pixels `[lo, hi)` of each row `y` given as
+    /// `within[y] = (lo, hi)` (every row when `None`): the same distances there, nothing
+    /// elsewhere.
+    pub fn scan_within(&mut self, region: &ConvexRegion, camera: &Camera, spans: &RaySpans, within: Within) {
+        let bands = if self.n.len() >= PARALLEL_SCAN_PIXELS { rayon::current_num_threads().clamp(1, 8) } else { 1 };
+        self.scan_in_bands(region, camera, spans, bands, within);
+    }
+
+    /// [`DBuffer::scan_within`] in `bands` bands of rows, scanned in parallel (any count
+    /// gives the same buffer).
+    pub(crate) fn scan_in_bands(
+        &mut self,
+        region: &ConvexRegion,
+        camera: &Camera,
+        spans: &RaySpans,
+        bands: usize,
+        within: Within,
+    ) {
         self.clear();
         let near = near_plane(camera);
         let faces: Vec<ScreenFace> = region
@@ -578,7 +604,7 @@ impl DBuffer {
             .into_iter()
             .filter_map(|(pi, poly)| ScreenFace::new(&poly, region.planes[pi], camera, near.as_ref()))
             .collect();
-        self.raster_faces(&faces, camera, spans, bands);
+        self.raster_faces(&faces, camera, spans, bands, within);
     }
 
     /// Scan-converts one planar convex polygon (`plane` its unit normal and offset),
@@ -587,12 +613,12 @@ impl DBuffer {
         self.clear();
         let near = near_plane(camera);
         let faces: Vec<ScreenFace> = ScreenFace::new(poly, plane, camera, near.as_ref()).into_iter().collect();
-        self.raster_faces(&faces, camera, spans, 1);
+        self.raster_faces(&faces, camera, spans, 1, None);
     }
 
     /// Rasterises `faces` in `bands` bands of image rows, in parallel (each band owns its
     /// rows' lists; a pixel's distances keep the faces' order).
-    fn raster_faces(&mut self, faces: &[ScreenFace], camera: &Camera, spans: &RaySpans, bands: usize) {
+    fn raster_faces(&mut self, faces: &[ScreenFace], camera: &Camera, spans: &RaySpans, bands: usize, within: Within) {
         if faces.is_empty() || self.width == 0 {
             return;
         }
@@ -608,7 +634,7 @@ impl DBuffer {
                     f.from_eye.is_none() || spans.rays.first().is_none_or(|r| r.origin == eye),
                     "spans of another camera"
                 );
-                band.raster(&f.pts, camera.height, &spans.rays, f.plane, f.from_eye);
+                band.raster(&f.pts, camera.height, &spans.rays, (f.plane, f.from_eye), within);
             }
             band.touched
         };

@@ -16,6 +16,7 @@ mod cells;
 pub mod clip;
 pub mod composite;
 mod error;
+mod footprint;
 pub mod geometry;
 mod names;
 pub mod normals;
@@ -40,6 +41,8 @@ pub use shade::{Material, Rgba, Shading};
 pub use tf::{corrected_opacity, Classifier, TransferFunction};
 pub use volume::{Scalars, VolumeView};
 
+#[cfg(test)]
+mod footprint_tests;
 #[cfg(test)]
 mod scalar_tests;
 #[cfg(test)]

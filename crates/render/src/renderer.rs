@@ -25,6 +25,7 @@ use crate::cast::{cast_image, voxel_ray, ScalarScene};
 use crate::cells::SpanCells;
 use crate::clip::{merge, ConvexRegion, DBuffer, ResampleRegion};
 use crate::composite::{to_rgba8, CompositeMode};
+use crate::footprint::{blocks_in, Footprint};
 use crate::geometry::Geometry;
 use crate::normals::{NormalBuffer, PhongTable};
 use crate::scalar::{
@@ -155,6 +156,10 @@ pub struct StageTimings {
     /// Rays recomposited: the resampled rays whose leaves changed (the others keep their
     /// tree and pixel).
     pub recomposited: usize,
+    /// Rays the clip found crossing the resample region outside the footprint of its
+    /// visible blocks, so not sampled (see `footprint`). Cyrus-Beck tests every ray; the
+    /// D-buffer scans only the footprint's row spans and counts only the rays there.
+    pub culled: usize,
 }
 
 fn ms(t: Instant) -> f64 {
@@ -214,6 +219,10 @@ pub struct IncrementalRenderer {
     /// `shown` equals `image` at every pixel without cells (all pixels when there are
     /// none): a toggle then rewrites only the pixels whose cells change.
     shown_synced: bool,
+    /// The screen footprint of the blocks the update's region shows before or after it.
+    footprint: Footprint,
+    /// Set by `update` for the next `resample`: rays outside `footprint` are not sampled.
+    cull: bool,
 }
 
 fn inv(s: Vec3) -> [f64; 3] {
@@ -256,6 +265,8 @@ impl IncrementalRenderer {
             cell_db: None,
             spare_cells: None,
             shown_synced: false,
+            footprint: Footprint::default(),
+            cull: false,
         }
     }
 
@@ -529,32 +540,7 @@ impl IncrementalRenderer {
             // The volume image changes and nothing keeps the shown one in step.
             self.shown_synced = false;
         }
-        let s0 = Instant::now();
         let reshade = change.voxels.dilate_within(1, self.grid.dims);
-        if self.scalar_path {
-            match &mut self.scalar {
-                Some(st) => {
-                    st.ranges.update(u8_data(vol), &change.voxels);
-                    update_visibility(&mut st.visible, &st.ranges, &st.table, &change.voxels);
-                    if let Some(n) = &mut st.normals {
-                        n.invalidate(&reshade);
-                        n.ensure(u8_data(vol), &st.visible.block, Some(&reshade));
-                    }
-                }
-                None => self.scalar = Some(ScalarState::new(&self.settings, vol, self.light)),
-            }
-        } else {
-            let dims = self.grid.dims;
-            let shade = self.shade.get_or_insert_with(|| ShadeBuffer::new(dims));
-            shade.update(vol, &self.classifier, self.settings.shading, self.light, &reshade);
-        }
-        t.shade_ms = ms(s0);
-        if self.cache.is_none() {
-            // No cache since the last full render: sample everything into a new one.
-            self.resample(vol, None, &mut t);
-            self.redraw_live_objects(&mut t);
-            return t;
-        }
         // Samples whose trilinear cell touches a reshaded voxel.
         let (origin_mm, spacing_mm) = (self.grid.origin_mm, self.grid.spacing_mm);
         let lo = Vec3::from_array([0, 1, 2].map(|a| origin_mm.get(a) + (reshade.lo[a] - 1) as f64 * spacing_mm.get(a)));
@@ -573,7 +559,82 @@ impl IncrementalRenderer {
             }
             _ => ResampleRegion { pieces: vec![ConvexRegion::from_box(&bounds)] },
         };
+        // Rays that cross the region only through blocks hidden before and after the
+        // update are not sampled (scalar path, over / additive, rays clipped to the
+        // region): their leaves there are skipped or classify as transparent, and stay so.
+        // A transfer-function edit recomposites only when it hides a superset of what the
+        // table hid (`recomposite_for_tf`; with Phong it casts anew), so such leaves never
+        // show.
+        let cull = self.scalar_path
+            && self.settings.mode != CompositeMode::Mip
+            && self.settings.clipping != Clipping::None
+            && self.cache.is_some();
+        let mut footprint_ms = 0.0;
+        let s0 = Instant::now();
+        if self.scalar_path {
+            match &mut self.scalar {
+                Some(st) => {
+                    let (w, h) = (self.spans.width, self.spans.height);
+                    let whole = change.voxels.intersect(&VoxelBox::whole(self.grid.dims));
+                    if cull && !whole.is_empty() {
+                        // Before: the blocks the region meets; after: those the change rewrote.
+                        let f0 = Instant::now();
+                        let near = blocks_in(&bounds, &self.grid, &st.ranges);
+                        self.footprint.begin(w, h);
+                        self.footprint.add_visible(
+                            &st.visible,
+                            &st.ranges,
+                            &self.grid,
+                            near,
+                            &region,
+                            &self.settings.camera,
+                        );
+                        footprint_ms += ms(f0);
+                        st.ranges.update(u8_data(vol), &change.voxels);
+                        update_visibility(&mut st.visible, &st.ranges, &st.table, &change.voxels);
+                        let f1 = Instant::now();
+                        let (clo, chi) = st.ranges.blocks_of(&whole);
+                        let changed =
+                            ([0, 1, 2].map(|a| near.0[a].max(clo[a])), [0, 1, 2].map(|a| near.1[a].min(chi[a])));
+                        if (0..3).all(|a| changed.0[a] <= changed.1[a]) {
+                            let grid = &self.grid;
+                            self.footprint.add_visible(
+                                &st.visible,
+                                &st.ranges,
+                                grid,
+                                changed,
+                                &region,
+                                &self.settings.camera,
+                            );
+                        }
+                        self.cull = true;
+                        footprint_ms += ms(f1);
+                    } else {
+                        st.ranges.update(u8_data(vol), &change.voxels);
+                        update_visibility(&mut st.visible, &st.ranges, &st.table, &change.voxels);
+                    }
+                    if let Some(n) = &mut st.normals {
+                        n.invalidate(&reshade);
+                        n.ensure(u8_data(vol), &st.visible.block, Some(&reshade));
+                    }
+                }
+                None => self.scalar = Some(ScalarState::new(&self.settings, vol, self.light)),
+            }
+        } else {
+            let dims = self.grid.dims;
+            let shade = self.shade.get_or_insert_with(|| ShadeBuffer::new(dims));
+            shade.update(vol, &self.classifier, self.settings.shading, self.light, &reshade);
+        }
+        t.shade_ms = ms(s0) - footprint_ms;
+        if self.cache.is_none() {
+            // No cache since the last full render: sample everything into a new one.
+            self.cull = false;
+            self.resample(vol, None, &mut t);
+            self.redraw_live_objects(&mut t);
+            return t;
+        }
         self.resample(vol, Some(&region), &mut t);
+        t.clip_ms += footprint_ms;
         self.redraw_live_objects(&mut t);
         t
     }

@@ -122,6 +122,14 @@ impl ScalarTable {
         self.mip[table_index(v).min(TABLE_LEN - 1)]
     }
 
+    /// True when every value this table shows (non-zero opacity) `other` shows too: what
+    /// `other` hides, this table hides. (Leaves cached as skipped, or left as they were by
+    /// a ray that was not resampled, classify as transparent under `other`; under this
+    /// table they still do.)
+    pub fn shows_within(&self, other: &ScalarTable) -> bool {
+        self.over.iter().zip(&other.over).all(|(a, b)| a[3] <= 0.0 || b[3] > 0.0)
+    }
+
     /// True when some value in `[lo, hi]` gets a non-zero opacity.
     #[inline]
     pub fn any_visible(&self, lo: u8, hi: u8) -> bool {
@@ -170,7 +178,7 @@ impl BlockRanges {
     }
 
     /// The blocks (inclusive, per axis) that hold a voxel of `v` (not empty, in the grid).
-    fn blocks_of(&self, v: &VoxelBox) -> ([usize; 3], [usize; 3]) {
+    pub(crate) fn blocks_of(&self, v: &VoxelBox) -> ([usize; 3], [usize; 3]) {
         let bd = self.block_dims;
         // Voxel i lies in blocks (i - 1) / 4 ..= i / 4.
         let lo = [0, 1, 2].map(|a| ((v.lo[a] as usize).saturating_sub(1) / BLOCK).min(bd[a] - 1));

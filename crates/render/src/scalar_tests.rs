@@ -14,7 +14,7 @@ use crate::spans::RaySpans;
 use crate::*;
 
 /// A smooth blob in empty space (values 0 outside), like the doll's organs.
-fn smooth_volume(d: [usize; 3]) -> Vec<u8> {
+pub(crate) fn smooth_volume(d: [usize; 3]) -> Vec<u8> {
     let mut v = Vec::with_capacity(d[0] * d[1] * d[2]);
     for k in 0..d[2] {
         for j in 0..d[1] {
@@ -28,7 +28,7 @@ fn smooth_volume(d: [usize; 3]) -> Vec<u8> {
     v
 }
 
-fn settings(grid: &Grid, mode: CompositeMode, step_voxels: f64, w: usize, h: usize) -> RenderSettings {
+pub(crate) fn settings(grid: &Grid, mode: CompositeMode, step_voxels: f64, w: usize, h: usize) -> RenderSettings {
     RenderSettings {
         camera: Camera::framing(&grid.bounds(), w, h),
         tf: TransferFunction::default(),
@@ -42,7 +42,7 @@ fn settings(grid: &Grid, mode: CompositeMode, step_voxels: f64, w: usize, h: usi
 }
 
 /// (max channel difference, PSNR in dB over RGB in 0..1).
-fn error(a: &[Rgba], b: &[Rgba]) -> (f64, f64) {
+pub(crate) fn error(a: &[Rgba], b: &[Rgba]) -> (f64, f64) {
     let (mut worst, mut se, mut n) = (0f64, 0f64, 0usize);
     for (p, q) in a.iter().zip(b) {
         for c in 0..3 {
@@ -474,7 +474,7 @@ fn rays_whose_samples_stay_are_not_recomposited() {
         assert_eq!(t.recomposited, t.rays, "{mode:?} {cache:?} {shading:?}: a new cache composites every ray");
         let before = r.image().to_vec();
         let t = r.update(&vol, &VolumeChange { voxels: corner, ..whole.clone() });
-        assert!(t.rays > 0, "the corner is resampled");
+        assert!(t.rays + t.culled > 0, "the corner is resampled, or its rays are left out as hidden");
         assert_eq!(t.recomposited, 0, "{mode:?} {cache:?} {shading:?}: nothing changed");
         assert!(r.image().iter().zip(&before).all(|(a, b)| a.map(f32::to_bits) == b.map(f32::to_bits)));
         // Brighten a slab through the blob's middle.

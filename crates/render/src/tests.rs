@@ -124,19 +124,51 @@ fn dbuffer_in_bands_equals_one_band() {
         let spans = spans::RaySpans::new(&cam, &bounds, 1.0);
         for piece in &region.pieces {
             let mut one = DBuffer::new(cam.width, cam.height);
-            one.scan_in_bands(piece, &cam, &spans, 1);
+            one.scan_in_bands(piece, &cam, &spans, 1, None);
             assert!(!one.touched().is_empty(), "case {case}: the slab is in view");
             let mut sorted_one = one.touched().to_vec();
             sorted_one.sort_unstable();
             for bands in [2, 3, 7, 400] {
                 let mut db = DBuffer::new(cam.width, cam.height);
-                db.scan_in_bands(piece, &cam, &spans, bands);
+                db.scan_in_bands(piece, &cam, &spans, bands, None);
                 let mut sorted = db.touched().to_vec();
                 sorted.sort_unstable();
                 assert_eq!(sorted, sorted_one, "case {case}, {bands} bands: touched pixels");
                 for p in 0..cam.width * cam.height {
                     assert_eq!(db.count(p), one.count(p), "case {case}, {bands} bands, pixel {p}");
                     let k = one.count(p).min(4);
+                    let (a, b) = (db.distances(p), one.distances(p));
+                    assert_eq!(
+                        a[..k].iter().map(|t| t.to_bits()).collect::<Vec<_>>(),
+                        b[..k].iter().map(|t| t.to_bits()).collect::<Vec<_>>()
+                    );
+                }
+            }
+            // Limited to row spans (some rows empty, spans cut at either end, one past
+            // the width): the same entries inside them, none outside.
+            let rows: Vec<(u32, u32)> = (0..cam.height)
+                .map(|y| match y % 5 {
+                    0 => (0, 0),
+                    1 => (0, cam.width as u32),
+                    2 => (40, 41),
+                    _ => (rng.range(0.0, 150.0) as u32, rng.range(100.0, 320.0) as u32),
+                })
+                .collect();
+            for bands in [1, 3] {
+                let mut db = DBuffer::new(cam.width, cam.height);
+                db.scan_in_bands(piece, &cam, &spans, bands, Some(&rows));
+                let inside = |p: usize| {
+                    let (x, y) = (p % cam.width, p / cam.width);
+                    (rows[y].0 as usize..rows[y].1 as usize).contains(&x)
+                };
+                let mut sorted = db.touched().to_vec();
+                sorted.sort_unstable();
+                let expect: Vec<u32> = sorted_one.iter().copied().filter(|&p| inside(p as usize)).collect();
+                assert_eq!(sorted, expect, "case {case}, {bands} bands, within rows: touched pixels");
+                for p in 0..cam.width * cam.height {
+                    let k = if inside(p) { one.count(p) } else { 0 };
+                    assert_eq!(db.count(p), k, "case {case}, within rows, pixel {p}");
+                    let k = k.min(4);
                     let (a, b) = (db.distances(p), one.distances(p));
                     assert_eq!(
                         a[..k].iter().map(|t| t.to_bits()).collect::<Vec<_>>(),

@@ -12,9 +12,8 @@ const KEEP: usize = 64;
 
 impl IncrementalRenderer {
     /// A transfer-function edit with the ray cache in place (a sweep under way): when the
-    /// cache keeps table indices and no block the new function shows was skipped under
-    /// the old one (its visible blocks are a subset; always for MIP, whose cache keeps
-    /// every sample), every ray is recomposited from the cache with the new table — no
+    /// cache keeps table indices and the new function shows no value the old one hid
+    /// (table entry by entry; always for MIP, whose cache keeps every sample), every ray is recomposited from the cache with the new table — no
     /// sample is taken again and the cache stays for the next update. `None` (nothing
     /// changed) otherwise.
     pub(super) fn recomposite_for_tf(
@@ -31,7 +30,11 @@ impl IncrementalRenderer {
         let table = ScalarTable::new(&settings.tf, self.spans.step_mm, self.grid.min_spacing_mm());
         let visible = visibility(&st.ranges, &table);
         let mip = settings.mode == CompositeMode::Mip;
-        if !mip && visible.block.iter().zip(&st.visible.block).any(|(new, old)| *new > *old) {
+        // Skipped leaves, and the leaves of rays an update left unsampled, classify as
+        // transparent under the old table: they may only be recomposited under a table
+        // that hides at least as much (entry by entry, not only block by block: a block
+        // already shown can hold skipped leaves of values the new table would show).
+        if !mip && !table.shows_within(&st.table) {
             return None;
         }
         (st.table, st.visible) = (table, visible);
@@ -95,6 +98,12 @@ impl IncrementalRenderer {
         // Clip: per pixel up to two sample-index ranges.
         let c0 = Instant::now();
         const EMPTY: [(u32, u32); 2] = [(1, 0), (1, 0)];
+        // A pixel the D-buffer touched outside the footprint (see `update`), until counted.
+        const CULLED: [(u32, u32); 2] = [(2, 0), (1, 0)];
+        let cull = std::mem::take(&mut self.cull) && region.is_some();
+        let footprint = cull.then_some(&self.footprint);
+        let outside = |p: usize| footprint.is_some_and(|f| !f.covers(p));
+        let mut culled = 0;
         let mut ranges = std::mem::take(&mut self.ranges);
         ranges.resize(n, EMPTY);
         let spans = &self.spans;
@@ -109,27 +118,42 @@ impl IncrementalRenderer {
             }
             (Some(reg), Clipping::CyrusBeck) => {
                 let cam = &self.settings.camera;
-                ranges.par_iter_mut().enumerate().for_each(|(p, r)| {
-                    let iv = reg.cyrus_beck(&spans.rays[p], Some(cam));
-                    *r = [to_idx(p, iv[0]), to_idx(p, iv[1])];
-                });
+                culled = ranges
+                    .par_iter_mut()
+                    .enumerate()
+                    .map(|(p, r)| {
+                        let iv = reg.cyrus_beck(&spans.rays[p], Some(cam));
+                        if outside(p) {
+                            *r = EMPTY;
+                            return usize::from(iv[0].0 <= iv[0].1);
+                        }
+                        *r = [to_idx(p, iv[0]), to_idx(p, iv[1])];
+                        0
+                    })
+                    .sum();
             }
             (Some(reg), Clipping::DBuffer) => {
                 // Only the pixels set last time can hold stale ranges.
                 for &p in &self.live {
                     ranges[p as usize] = EMPTY;
                 }
+                // With a footprint, only its rows' spans are scanned.
+                let within = footprint.and_then(Footprint::rows);
                 for (db, piece) in
                     self.dbuffers.iter_mut().zip(reg.pieces.iter().map(Some).chain(std::iter::repeat(None)))
                 {
                     match piece {
-                        Some(piece) => db.scan(piece, &self.settings.camera, spans),
+                        Some(piece) => db.scan_within(piece, &self.settings.camera, spans, within),
                         None => db.clear(),
                     }
                 }
                 let [d0, d1] = &self.dbuffers;
                 for &p in d0.touched().iter().chain(d1.touched()) {
                     let p = p as usize;
+                    if outside(p) {
+                        ranges[p] = CULLED;
+                        continue;
+                    }
                     let iv = merge([d0.intervals(p)[0], d1.intervals(p)[0]]);
                     ranges[p] = [to_idx(p, iv[0]), to_idx(p, iv[1])];
                 }
@@ -144,7 +168,12 @@ impl IncrementalRenderer {
                 self.marks.resize(n.div_ceil(64), 0);
                 let (mut lo, mut hi) = (usize::MAX, 0usize);
                 for &p in d0.touched().iter().chain(d1.touched()) {
-                    if ranges[p as usize] != EMPTY {
+                    let r = &mut ranges[p as usize];
+                    if *r == CULLED {
+                        // Counted once (a pixel of both pieces comes twice).
+                        *r = EMPTY;
+                        culled += 1;
+                    } else if *r != EMPTY {
                         let w = p as usize / 64;
                         self.marks[w] |= 1 << (p % 64);
                         (lo, hi) = (lo.min(w), hi.max(w));
@@ -160,6 +189,7 @@ impl IncrementalRenderer {
             }
             _ => self.live.extend((0..n as u32).filter(|&p| ranges[p as usize] != EMPTY)),
         }
+        t.culled = culled;
         t.clip_ms = ms(c0);
         let live = std::mem::take(&mut self.live);
         let progress = if region.is_none() { self.progress.as_deref() } else { None };
