@@ -13,7 +13,7 @@ use engine::Incremental;
 
 /// Per-update figures of one run: recon, shade, clip, sample, composite, total (ms), rays,
 /// samples, rays recomposited.
-type Update = [f64; 10];
+type Update = [f64; 9];
 
 /// Median of column `c` of `updates`.
 fn median(updates: &[Update], c: usize) -> f64 {
@@ -63,7 +63,6 @@ pub fn w2(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()> {
                         s.rays as f64,
                         s.samples as f64,
                         s.recomposited as f64,
-                        s.culled as f64,
                     ]);
                 }
             }
@@ -89,12 +88,11 @@ pub fn w2(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()> {
                         "ray_compositing": m(4), "total": m(5)},
                     "update_ms": {"p50": percentile(&total, 0.5), "p99": percentile(&total, 0.99)},
                     "rays_per_update": m(6), "samples_per_update": m(7), "recomposited_per_update": m(8),
-                    "culled_per_update": m(9),
                 })
             );
         } else {
             println!(
-                "w2 {name}: recon {:5.2}  shade {:5.2}  clip {:5.2}  sample {:5.2}  composite {:5.2}  update p50 {:5.2} p99 {:5.2} ms ({:.0} rays, {:.0} recomposited, {:.0} samples, {:.0} culled; {runs} runs)",
+                "w2 {name}: recon {:5.2}  shade {:5.2}  clip {:5.2}  sample {:5.2}  composite {:5.2}  update p50 {:5.2} p99 {:5.2} ms ({:.0} rays, {:.0} recomposited, {:.0} samples; {runs} runs)",
                 m(0),
                 m(1),
                 m(2),
@@ -104,8 +102,7 @@ pub fn w2(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()> {
                 percentile(&total, 0.99),
                 m(6),
                 m(8),
-                m(7),
-                m(9)
+                m(7)
             );
         }
     }
