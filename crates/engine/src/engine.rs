@@ -383,6 +383,9 @@ impl Engine {
 impl Drop for Engine {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
+        // A full render or a cache made ahead of need stops at its next check instead of
+        // finishing first (nothing it would publish is read any more).
+        self.shared.cancel.store(true, Ordering::Relaxed);
         for (_, t) in self.threads.drain(..) {
             let _ = t.join();
         }
