@@ -52,7 +52,7 @@ impl Ray {
     }
 }
 
-/// Makes a camera's pixel rays (see [`Camera::rays`]).
+/// Makes a camera's pixel rays and projects points (see [`Camera::rays`]).
 #[derive(Clone, Copy, Debug)]
 pub struct RayMaker {
     eye: Vec3,
@@ -80,6 +80,26 @@ impl RayMaker {
         } else {
             Ray { origin: self.eye + r * (sx * t * aspect) + u * (sy * t), dir: f }
         }
+    }
+
+    /// Continuous pixel coordinates of `p` (as [`Camera::project`]), `None` behind the eye.
+    #[inline]
+    pub fn project(&self, p: Vec3) -> Option<(f64, f64)> {
+        let (w, h) = (self.w, self.h);
+        let aspect = w / h;
+        let d = p - self.eye;
+        let (sx, sy) = if self.perspective {
+            let z = d.dot(self.f);
+            if z <= 1e-9 {
+                return None;
+            }
+            let t = self.scale;
+            (d.dot(self.r) / (z * t * aspect), d.dot(self.u) / (z * t))
+        } else {
+            let half = self.scale;
+            (d.dot(self.r) / (half * aspect), d.dot(self.u) / half)
+        };
+        Some(((sx + 1.0) * 0.5 * w, (1.0 - sy) * 0.5 * h))
     }
 }
 
@@ -175,55 +195,7 @@ impl Camera {
     /// Continuous pixel coordinates (x right, y down; pixel centres at +0.5) of a point in
     /// front of the camera, or `None` behind it.
     pub fn project(&self, p: Vec3) -> Option<(f64, f64)> {
-        self.projector().project(p)
-    }
-
-    /// The camera's basis and projection constants, made once for many points (it
-    /// projects as [`Camera::project`] does, bit for bit).
-    pub fn projector(&self) -> Projector {
-        let (f, r, u) = self.basis();
-        let (w, h) = (self.width as f64, self.height as f64);
-        let (scale, perspective) = match self.projection {
-            Projection::Perspective { fov_deg } => ((fov_deg.to_radians() * 0.5).tan(), true),
-            Projection::Orthographic { height_mm } => (height_mm * 0.5, false),
-        };
-        Projector { eye: self.eye, f, r, u, w, h, scale, perspective }
-    }
-}
-
-/// Projects points to pixel coordinates (see [`Camera::projector`]).
-#[derive(Clone, Copy, Debug)]
-pub struct Projector {
-    eye: Vec3,
-    f: Vec3,
-    r: Vec3,
-    u: Vec3,
-    w: f64,
-    h: f64,
-    /// tan(fov / 2) for perspective, half the view height for orthographic.
-    scale: f64,
-    perspective: bool,
-}
-
-impl Projector {
-    /// Continuous pixel coordinates of `p` (as [`Camera::project`]), `None` behind the eye.
-    #[inline]
-    pub fn project(&self, p: Vec3) -> Option<(f64, f64)> {
-        let (w, h) = (self.w, self.h);
-        let aspect = w / h;
-        let d = p - self.eye;
-        let (sx, sy) = if self.perspective {
-            let z = d.dot(self.f);
-            if z <= 1e-9 {
-                return None;
-            }
-            let t = self.scale;
-            (d.dot(self.r) / (z * t * aspect), d.dot(self.u) / (z * t))
-        } else {
-            let half = self.scale;
-            (d.dot(self.r) / (half * aspect), d.dot(self.u) / half)
-        };
-        Some(((sx + 1.0) * 0.5 * w, (1.0 - sy) * 0.5 * h))
+        self.rays().project(p)
     }
 }
 

@@ -77,7 +77,7 @@ impl Footprint {
         }
         let bd = ranges.block_dims;
         let last = ranges.dims.map(|d| d.max(2) - 1);
-        let proj = camera.projector();
+        let proj = camera.rays();
         let (o, s) = (grid.origin_mm, grid.spacing_mm);
         // Block b spans voxels [4b, 4b + 4] per axis (the last block to the last voxel).
         let span = |a: usize, b0: usize, b1: usize| {
@@ -119,7 +119,7 @@ impl Footprint {
     }
 
     /// Marks the bounding rectangle of the projected corners of the box `[lo, hi]` per axis.
-    fn mark_box(&mut self, proj: &crate::camera::Projector, axes: [(f64, f64); 3]) {
+    fn mark_box(&mut self, proj: &crate::camera::RayMaker, axes: [(f64, f64); 3]) {
         let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
         for i in 0..8 {
             let pick = |a: usize| if i >> a & 1 == 0 { axes[a].0 } else { axes[a].1 };
