@@ -607,3 +607,42 @@ fn a_recording_stopped_behind_the_worker_replays_every_accepted_frame() {
     drop(engine);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A session whose frames were all held back (gated) opens, replays nothing, and says why
+/// in its notice; its accepted frames, once marked so again, replay and clear the notice.
+#[test]
+fn a_session_with_no_accepted_frame_says_why_it_replays_nothing() {
+    use formats::session::{FrameOutcome, SessionCompression, SessionWriter};
+    let dir = std::env::temp_dir().join(format!("echo3d-engine-gated-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let recorded = dir.join("recorded.mcap");
+    let (engine, _rig) = start_small(Duration::ZERO);
+    engine.start_recording(&recorded, Default::default()).expect("recording starts");
+    std::thread::sleep(Duration::from_millis(1200));
+    engine.stop_recording().expect("a recording ran");
+    drop(engine);
+    let s = crate::session::open_session(&recorded).expect("session");
+    assert!(s.session.frames.iter().any(|f| f.meta.outcome == FrameOutcome::Accepted), "frames were accepted");
+    // The same frames, every one gated, and no merge boundary.
+    let copy = |name: &str, outcome: Option<FrameOutcome>| {
+        let path = dir.join(name);
+        let mut w = SessionWriter::create(&path, &s.session.header, SessionCompression::None).expect("create");
+        for f in &s.session.frames {
+            let meta = formats::session::FrameMeta { outcome: outcome.unwrap_or(f.meta.outcome), ..f.meta.clone() };
+            w.frame(&meta, &f.pixels).expect("frame");
+        }
+        w.finish().expect("finish");
+        path
+    };
+    let gated = copy("gated.mcap", Some(FrameOutcome::Gated));
+    let opened = sources::open(&SourceSpec::Replay(gated.clone()), &SourceOptions::default()).expect("opens");
+    let notice = opened.guard.notice().expect("a notice").to_string();
+    let n = s.session.frames.len();
+    assert!(notice.contains(&gated.display().to_string()), "{notice}");
+    assert!(notice.contains(&format!("no accepted frame to replay (of {n} recorded")), "{notice}");
+    let as_recorded = copy("as-recorded.mcap", None);
+    let opened = sources::open(&SourceSpec::Replay(as_recorded), &SourceOptions::default()).expect("opens");
+    assert!(opened.guard.notice().is_none(), "{:?}", opened.guard.notice());
+    let _ = std::fs::remove_dir_all(&dir);
+}
