@@ -68,6 +68,28 @@ fn start_small(delay: Duration) -> (Engine, SimRig) {
     (engine, rig)
 }
 
+/// An empty scratch directory `echo3d-{name}-{pid}` under the system's temp dir.
+fn fresh_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("echo3d-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    dir
+}
+
+/// A small sim engine (updates `delay` apart) that records into `path` for `millis`; the
+/// engine is returned still running.
+fn record_small(
+    path: &std::path::Path,
+    delay: Duration,
+    millis: u64,
+) -> (Engine, SimRig, crate::recorder::RecordingStatus) {
+    let (engine, rig) = start_small(delay);
+    engine.start_recording(path, Default::default()).expect("recording starts");
+    std::thread::sleep(Duration::from_millis(millis));
+    let status = engine.stop_recording().expect("a recording ran");
+    (engine, rig, status)
+}
+
 fn run(delay: Duration, secs: f64) -> (Output, recon::Reconstructor<u8>, SimRig) {
     let (engine, rig) = start_small(delay);
     let t0 = Instant::now();
@@ -334,8 +356,7 @@ fn igtl_source_poses_frames_by_the_named_transform_and_the_configs_calibration()
     let parsed: SourceSpec = "igtl:localhost:18944".parse().expect("spec");
     assert_eq!(parsed.to_string(), "igtl:localhost:18944");
 
-    let dir = std::env::temp_dir().join(format!("echo3d-igtl-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("dir");
+    let dir = fresh_dir("igtl");
     let cfg = dir.join("live.xml");
     std::fs::write(
         &cfg,
@@ -579,14 +600,9 @@ fn live_timings_add_up_and_no_accepted_frame_is_lost() {
 /// that sync accepted (those the worker had not yet merged come last, one step each).
 #[test]
 fn a_recording_stopped_behind_the_worker_replays_every_accepted_frame() {
-    let dir = std::env::temp_dir().join(format!("echo3d-engine-behind-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("dir");
+    let dir = fresh_dir("engine-behind");
     let path = dir.join("behind.mcap");
-    let (engine, _rig) = start_small(Duration::from_millis(400));
-    engine.start_recording(&path, Default::default()).expect("recording starts");
-    std::thread::sleep(Duration::from_millis(1500));
-    let status = engine.stop_recording().expect("a recording ran");
+    let (engine, _rig, status) = record_small(&path, Duration::from_millis(400), 1500);
     assert!(status.error.is_none(), "{status:?}");
     let s = crate::session::open_session(&path).expect("session");
     let accepted: Vec<u64> = s
@@ -613,14 +629,10 @@ fn a_recording_stopped_behind_the_worker_replays_every_accepted_frame() {
 #[test]
 fn a_session_with_no_accepted_frame_says_why_it_replays_nothing() {
     use formats::session::{FrameOutcome, SessionCompression, SessionWriter};
-    let dir = std::env::temp_dir().join(format!("echo3d-engine-gated-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("dir");
+    let dir = fresh_dir("engine-gated");
     let recorded = dir.join("recorded.mcap");
-    let (engine, _rig) = start_small(Duration::ZERO);
-    engine.start_recording(&recorded, Default::default()).expect("recording starts");
-    std::thread::sleep(Duration::from_millis(1200));
-    engine.stop_recording().expect("a recording ran");
+    let (engine, _rig, status) = record_small(&recorded, Duration::ZERO, 1200);
+    assert!(status.error.is_none(), "{status:?}");
     drop(engine);
     let s = crate::session::open_session(&recorded).expect("session");
     assert!(s.session.frames.iter().any(|f| f.meta.outcome == FrameOutcome::Accepted), "frames were accepted");
