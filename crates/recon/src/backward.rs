@@ -33,7 +33,8 @@ impl<T: Sample> KeptFrame<T> {
     }
 }
 
-/// Pixel coordinates and signed elevation distance (mm) of reference points for one slice.
+/// Pixel coordinates and signed elevation distance (mm) of reference points for one slice,
+/// and the slice's bilinear samples.
 struct Projector<'a, T> {
     /// (px, py, elevation_mm) from reference mm.
     image_from_reference: Mat4,
@@ -43,23 +44,15 @@ struct Projector<'a, T> {
     last_xy: [f64; 2],
     /// The mask's clip extent `[x0, x1 + 1, y0, y1 + 1]` as floats.
     clip: [f64; 4],
-    /// Whether the clip rectangle leaves out part of the image (else every (x, y) inside
-    /// the image passes it, and the test is skipped).
-    clipped: bool,
-    /// Whether the mask has a fan.
-    fan: bool,
+    /// Whether the mask leaves out part of the image: a clip rectangle smaller than the
+    /// image or a fan (else every (x, y) inside the image passes, and the test is skipped).
+    masked: bool,
     pixels: &'a [T],
     mask: PreparedMask,
 }
 
-impl<T: Sample> Projector<'_, T> {
-    fn new<'a>(
-        pose: &Mat4,
-        width: usize,
-        height: usize,
-        pixels: &'a [T],
-        mask: &'a ImageMask,
-    ) -> Option<Projector<'a, T>> {
+impl<'a, T: Sample> Projector<'a, T> {
+    fn new(pose: &Mat4, width: usize, height: usize, pixels: &'a [T], mask: &ImageMask) -> Option<Self> {
         let n = slice_axes(pose)[2];
         let m = Mat4::from_axes(pose.column(0), pose.column(1), n, pose.column(3));
         let mask = PreparedMask::new(mask, width, height);
@@ -70,15 +63,14 @@ impl<T: Sample> Projector<'_, T> {
             height,
             last_xy: [(width - 1) as f64, (height - 1) as f64],
             clip: [c[0] as f64, (c[1] + 1) as f64, c[2] as f64, (c[3] + 1) as f64],
-            clipped: c[0] > 0 || c[1] < width as i64 - 1 || c[2] > 0 || c[3] < height as i64 - 1,
-            fan: mask.has_fan(),
+            masked: c[0] > 0 || c[1] < width as i64 - 1 || c[2] > 0 || c[3] < height as i64 - 1 || mask.has_fan(),
             pixels,
             mask,
         })
     }
 
     /// `m[r][0] * x` for each voxel column's centre x (mm) and each output r (pixel x,
-    /// pixel y, elevation): the first product of each sum in [`at`], once per frame
+    /// pixel y, elevation): the first product of each sum in [`sum_at`], once per frame
     /// instead of once per voxel.
     fn columns(&self, grid: &crate::Grid) -> [Vec<f64>; 3] {
         let m = &self.image_from_reference.m;
@@ -94,39 +86,63 @@ impl<T: Sample> Projector<'_, T> {
     }
 
     /// The bilinear sample at image coordinates (x, y), when they fall inside the image
-    /// and its mask (the pixel nearest to them is valid). The clip rectangle is tested on
-    /// `x + 0.5` as floats: for `v >= 0`, `floor(v) >= c0` iff `v >= c0` and
-    /// `floor(v) <= c1` iff `v < c1 + 1`, so this is the integer test without the casts
-    /// (float to integer casts saturate, several instructions each).
+    /// and its mask (the pixel nearest to them is valid). Points off the last column and
+    /// row (all but a few) take the four neighbours at fixed offsets; the rest go
+    /// [`Self::sample_edge`].
     #[inline(always)]
     fn sample_xy(&self, x: f64, y: f64) -> Option<f32> {
-        if !(x >= 0.0 && y >= 0.0 && x <= self.last_xy[0] && y <= self.last_xy[1]) {
-            return None;
+        if !(x >= 0.0 && y >= 0.0 && x < self.last_xy[0] && y < self.last_xy[1]) {
+            return self.sample_edge(x, y);
         }
-        let (xr, yr) = (x + 0.5, y + 0.5);
-        let c = &self.clip;
-        // (x, y) in the image: x + 0.5 lies in [0.5, width - 0.5], inside a clip of the
-        // whole image.
-        if self.clipped && !(xr >= c[0] && xr < c[1] && yr >= c[2] && yr < c[3]) {
-            return None;
-        }
-        if self.fan && !self.mask.in_fan(xr as i64, yr as i64) {
+        if self.masked && !self.in_mask(x, y) {
             return None;
         }
         // x, y >= 0: truncation floors.
         let (xi, yi) = (x as i64, y as i64);
+        let (fx, fy) = ((x - xi as f64) as f32, (y - yi as f64) as f32);
+        let o = yi as usize * self.width + xi as usize;
+        let w = self.width;
+        let (Some(top), Some(bottom)) = (self.pixels.get(o..o + 2), self.pixels.get(o + w..o + w + 2)) else {
+            return None;
+        };
+        let top = top[0].to_f32() * (1.0 - fx) + top[1].to_f32() * fx;
+        let bottom = bottom[0].to_f32() * (1.0 - fx) + bottom[1].to_f32() * fx;
+        Some(top * (1.0 - fy) + bottom * fy)
+    }
+
+    /// [`Self::sample_xy`] for the points outside the image (`None`) and those on its last
+    /// column or row, where the missing neighbour is the edge pixel itself (the same
+    /// formula, so the same bits, as if the image had that column or row once more).
+    #[inline(never)]
+    fn sample_edge(&self, x: f64, y: f64) -> Option<f32> {
+        if !(x >= 0.0 && y >= 0.0 && x <= self.last_xy[0] && y <= self.last_xy[1]) {
+            return None;
+        }
+        if self.masked && !self.in_mask(x, y) {
+            return None;
+        }
+        let (xi, yi) = (x as i64, y as i64);
         let (x0, y0) = (xi as usize, yi as usize);
         let (fx, fy) = ((x - xi as f64) as f32, (y - yi as f64) as f32);
-        // The four neighbours from one slice (one bounds check): the next column and row,
-        // or the same ones on the last column and row.
         let dx = usize::from(x0 + 1 < self.width);
         let dy = if y0 + 1 < self.height { self.width } else { 0 };
         let o = y0 * self.width + x0;
-        let q = &self.pixels[o..=o + dy + dx];
+        let q = self.pixels.get(o..=o + dy + dx)?;
         let px = |i: usize| q[i].to_f32();
         let top = px(0) * (1.0 - fx) + px(dx) * fx;
         let bottom = px(dy) * (1.0 - fx) + px(dy + dx) * fx;
         Some(top * (1.0 - fy) + bottom * fy)
+    }
+
+    /// Whether the pixel nearest to (x, y), a point inside the image, passes the mask.
+    /// The clip rectangle is tested on `x + 0.5` as floats: for `v >= 0`, `floor(v) >= c0`
+    /// iff `v >= c0` and `floor(v) <= c1` iff `v < c1 + 1`, so this is the integer test
+    /// without the casts. Out of line: most masks leave the whole image in.
+    #[inline(never)]
+    fn in_mask(&self, x: f64, y: f64) -> bool {
+        let (xr, yr) = (x + 0.5, y + 0.5);
+        let c = &self.clip;
+        (xr >= c[0] && xr < c[1] && yr >= c[2] && yr < c[3]) && self.mask.in_fan(xr as i64, yr as i64)
     }
 
     /// Change of the elevation distance per `dx_mm` along the reference x axis.
@@ -142,13 +158,144 @@ impl<T: Sample> Projector<'_, T> {
     }
 }
 
-/// Output `r` (pixel x, pixel y, elevation mm) of a projector at voxel column `i` of a
-/// row, from its [`Projector::columns`] and [`Projector::row`] constants: the affine map
-/// `((m[r][0] x + m[r][1] y) + m[r][2] z) + m[r][3]` summed in this one order wherever it
-/// is evaluated (the order decides the last bit, and so which voxels pass the tests).
-#[inline]
-fn at(cols: &[Vec<f64>; 3], row: &[(f64, f64, f64); 3], r: usize, i: usize) -> f64 {
-    ((cols[r][i] + row[r].0) + row[r].1) + row[r].2
+/// One grid row's projection into one image: the per-column products of
+/// [`Projector::columns`] cut to the row's candidate voxels, and the row's constants.
+struct RowAt<'c> {
+    x: &'c [f64],
+    y: &'c [f64],
+    e: &'c [f64],
+    row: [(f64, f64, f64); 3],
+}
+
+impl<'c> RowAt<'c> {
+    fn new(cols: &'c [Vec<f64>; 3], row: [(f64, f64, f64); 3], range: std::ops::Range<usize>) -> Self {
+        RowAt { x: &cols[0][range.clone()], y: &cols[1][range.clone()], e: &cols[2][range], row }
+    }
+}
+
+/// Output `r` (pixel x, pixel y, elevation mm) of a projector at a voxel of a row, from
+/// its column product `c` ([`Projector::columns`]) and the row's [`Projector::row`]
+/// constants: the affine map `((m[r][0] x + m[r][1] y) + m[r][2] z) + m[r][3]` summed in
+/// this one order wherever it is evaluated (the order decides the last bit, and so which
+/// voxels pass the tests).
+#[inline(always)]
+fn sum_at(c: f64, row: &[(f64, f64, f64); 3], r: usize) -> f64 {
+    ((c + row[r].0) + row[r].1) + row[r].2
+}
+
+/// The accumulators and values of one grid row's candidate voxels.
+struct RowOut<'a, T> {
+    sum: &'a mut [f32],
+    weight: &'a mut [f32],
+    age: &'a mut [u32],
+    acc: &'a mut [u16],
+    values: &'a mut [T],
+}
+
+impl<T: Sample> RowOut<'_, T> {
+    /// Adds `value` (weight 1) to candidate `t` and makes its value final (each voxel is
+    /// written once per frame: what a pass over the touched box afterwards would give,
+    /// without reading the voxels this frame left alone).
+    #[inline(always)]
+    fn write(&mut self, t: usize, decay: &Decay, tag: u32, value: f32) {
+        let (sum, weight) = (&mut self.sum[t], &mut self.weight[t]);
+        accumulate(decay, tag, value, 1.0, sum, weight, &mut self.age[t], &mut self.acc[t]);
+        if let Some(v) = normalised(*sum, *weight) {
+            self.values[t] = v;
+        }
+    }
+}
+
+/// The first frame's row (or one after a gap): voxels within `half_voxel` of the plane
+/// take the slice's value. Returns the first and last candidate written and the largest
+/// distance from a written voxel to the plane.
+fn single_row<T: Sample>(
+    cur: &Projector<'_, T>,
+    at: &RowAt<'_>,
+    mut out: RowOut<'_, T>,
+    decay: &Decay,
+    tag: u32,
+    half_voxel: f64,
+) -> Option<(usize, usize, f64)> {
+    let n = out.sum.len();
+    let (xs, ys, es) = (&at.x[..n], &at.y[..n], &at.e[..n]);
+    let (mut first, mut last, mut reach) = (usize::MAX, 0, 0f64);
+    for t in 0..n {
+        let dc = sum_at(es[t], &at.row, 2);
+        if dc.abs() > half_voxel {
+            continue;
+        }
+        let Some(vc) = cur.sample_xy(sum_at(xs[t], &at.row, 0), sum_at(ys[t], &at.row, 1)) else { continue };
+        out.write(t, decay, tag, vc);
+        // Distances are finite: a plain comparison (f64::max also handles NaN).
+        if dc.abs() > reach {
+            reach = dc.abs();
+        }
+        first = first.min(t);
+        last = t;
+    }
+    (first <= last).then_some((first, last, reach))
+}
+
+/// A row of the slab between the previous slice `prev` and the current one `cur`: a voxel
+/// between the planes and within `max_gap_mm` of both takes the two bilinear samples
+/// weighted by its distance to the other plane; one within `half_voxel` of the current
+/// plane that the previous slice cannot give takes the current sample. Returns what
+/// [`single_row`] returns (the distance to the nearer plane).
+fn pair_row<T: Sample>(
+    (cur, cur_at): (&Projector<'_, T>, &RowAt<'_>),
+    (prev, prev_at): (&Projector<'_, T>, &RowAt<'_>),
+    mut out: RowOut<'_, T>,
+    scratch: &mut Vec<(u32, f64, f64)>,
+    decay: &Decay,
+    tag: u32,
+    half_voxel: f64,
+    max_gap_mm: f64,
+) -> Option<(usize, usize, f64)> {
+    let n = out.sum.len();
+    scratch.clear();
+    let (cx, cy, ce) = (&cur_at.x[..n], &cur_at.y[..n], &cur_at.e[..n]);
+    let (px, py, pe) = (&prev_at.x[..n], &prev_at.y[..n], &prev_at.e[..n]);
+    let mut reach = 0f64;
+    for t in 0..n {
+        // Cheap rejection by the signed distances before any projection.
+        let dc = sum_at(ce[t], &cur_at.row, 2);
+        let dp = sum_at(pe[t], &prev_at.row, 2);
+        let (ac, ap) = (dc.abs(), dp.abs());
+        let near_cur = ac <= half_voxel;
+        let same_side = dp * dc > 0.0;
+        let in_gap = ap + ac <= max_gap_mm;
+        if !near_cur && (same_side || !in_gap) {
+            continue;
+        }
+        let Some(vc) = cur.sample_xy(sum_at(cx[t], &cur_at.row, 0), sum_at(cy[t], &cur_at.row, 1)) else {
+            continue;
+        };
+        let vp =
+            if in_gap { prev.sample_xy(sum_at(px[t], &prev_at.row, 0), sum_at(py[t], &prev_at.row, 1)) } else { None };
+        // The value as a quotient (`vc / 1` is `vc` exactly), divided in the second pass.
+        let (num, den, near) = match vp {
+            // Past the first test, a voxel on the same side of both planes is near the
+            // current one: it takes the current sample.
+            Some(vp) if !(same_side || ap + ac == 0.0) => {
+                (ac * vp as f64 + ap * vc as f64, ap + ac, if ap < ac { ap } else { ac })
+            }
+            Some(_) => (vc as f64, 1.0, ac),
+            // The previous slice cannot give it: the current sample, if near its plane.
+            None if near_cur => (vc as f64, 1.0, ac),
+            None => continue,
+        };
+        scratch.push((t as u32, num, den));
+        if near > reach {
+            reach = near;
+        }
+    }
+    // Second pass: the divisions and the accumulators, apart from the sampling so that
+    // the two chains of dependent operations overlap.
+    for &(t, num, den) in scratch.iter() {
+        out.write(t as usize, decay, tag, (num / den) as f32);
+    }
+    Some((scratch.first()?.0 as usize, scratch.last()?.0 as usize, reach))
 }
 
 /// Real i with |a + b i| <= t (a closed interval; unbounded when b is ~0 and |a| <= t).
@@ -245,6 +392,7 @@ pub(crate) fn backward_frame<T: Sample>(
     for_each_part(buffer, region.lo[2] as usize, region.hi[2] as usize + 1, threads, |part| {
         let mut local = VoxelBox::EMPTY;
         let mut reach = 0f64;
+        let mut scratch = Vec::with_capacity(nx);
         for k in region.lo[2].max(part.z0)..=region.hi[2].min(part.z1 - 1) {
             for j in region.lo[1]..=region.hi[1] {
                 let (mut i0, mut i1) = (region.lo[0], region.hi[0]);
@@ -258,79 +406,38 @@ pub(crate) fn backward_frame<T: Sample>(
                     i0 = i0.max(lo.floor() as i64);
                     i1 = i1.min(hi.ceil() as i64);
                 }
-                let cur_at = cur.row(x0);
-                let prev_at = prev.as_ref().map(|(pp, cols)| (*pp, cols, pp.row(x0)));
                 let row = ((k - part.z0) as usize * ny + j as usize) * nx;
-                // The row's first and last written voxel (i only grows).
-                let (mut first, mut last) = (i64::MAX, i64::MIN);
-                for i in i0..=i1 {
-                    let iu = i as usize;
-                    // Cheap rejection by the signed distances before any projection.
-                    let dc = at(&cur_cols, &cur_at, 2, iu);
-                    let dp = prev_at.as_ref().map(|(_, cols, r)| at(cols, r, 2, iu));
-                    match dp {
-                        None if dc.abs() > half_voxel => continue,
-                        Some(dp) if dc.abs() > half_voxel && (dp * dc > 0.0 || dp.abs() + dc.abs() > max_gap_mm) => {
-                            continue
-                        }
-                        _ => {}
-                    }
-                    let Some(vc) = cur.sample_xy(at(&cur_cols, &cur_at, 0, iu), at(&cur_cols, &cur_at, 1, iu)) else {
-                        continue;
-                    };
-                    let (value, near) = match (&prev_at, dp) {
-                        (Some((pp, cols, r)), Some(dp)) => {
-                            let prev_sample = if dp.abs() + dc.abs() <= max_gap_mm {
-                                pp.sample_xy(at(cols, r, 0, iu), at(cols, r, 1, iu)).map(|vp| (vp, dp))
-                            } else {
-                                None
-                            };
-                            let Some((vp, dp)) =
-                                prev_sample.or(if dc.abs() <= half_voxel { Some((vc, dc)) } else { None })
-                            else {
-                                continue;
-                            };
-                            if dp * dc > 0.0 && dc.abs() > half_voxel {
-                                continue;
-                            }
-                            let (ap, ac) = (dp.abs(), dc.abs());
-                            if dp * dc > 0.0 || ap + ac == 0.0 {
-                                (vc, ac)
-                            } else {
-                                (((ac * vp as f64 + ap * vc as f64) / (ap + ac)) as f32, ap.min(ac))
-                            }
-                        }
-                        _ => {
-                            if dc.abs() > half_voxel {
-                                continue;
-                            }
-                            (vc, dc.abs())
-                        }
-                    };
-                    reach = reach.max(near);
-                    let o = row + iu;
-                    accumulate(
+                let n = (i1 - i0 + 1).max(0) as usize;
+                if n == 0 {
+                    continue;
+                }
+                let (a, b) = (row + i0 as usize, row + i0 as usize + n);
+                let out = RowOut {
+                    sum: &mut part.sum[a..b],
+                    weight: &mut part.weight[a..b],
+                    age: &mut part.age[a..b],
+                    acc: &mut part.acc[a..b],
+                    values: &mut part.values[a..b],
+                };
+                let (i0u, i1u) = (i0 as usize, i0 as usize + n);
+                let cur_row = RowAt::new(&cur_cols, cur.row(x0), i0u..i1u);
+                let written = match &prev {
+                    Some((pp, cols)) => pair_row(
+                        (&cur, &cur_row),
+                        (pp, &RowAt::new(cols, pp.row(x0), i0u..i1u)),
+                        out,
+                        &mut scratch,
                         decay,
                         tag,
-                        value,
-                        1.0,
-                        &mut part.sum[o],
-                        &mut part.weight[o],
-                        &mut part.age[o],
-                        &mut part.acc[o],
-                    );
-                    // Each voxel is written once per frame: its value is final now (what a
-                    // pass over the touched box afterwards would give, without reading
-                    // the voxels this frame left alone).
-                    if let Some(v) = normalised(part.sum[o], part.weight[o]) {
-                        part.values[o] = v;
-                    }
-                    first = first.min(i);
-                    last = i;
-                }
-                if first <= last {
-                    local.include([first, j, k]);
-                    local.include([last, j, k]);
+                        half_voxel,
+                        max_gap_mm,
+                    ),
+                    None => single_row(&cur, &cur_row, out, decay, tag, half_voxel),
+                };
+                if let Some((first, last, near)) = written {
+                    local.include([i0 + first as i64, j, k]);
+                    local.include([i0 + last as i64, j, k]);
+                    reach = reach.max(near);
                 }
             }
         }

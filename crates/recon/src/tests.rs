@@ -372,3 +372,178 @@ fn backward_row_ranges_equal_the_full_box() {
     }
     assert!(cases > 60, "only {cases} frames touched the grid");
 }
+
+/// The paper's backward rule for one voxel centre `p` between slices `prev` and `cur`,
+/// evaluated on its own (every voxel, no row ranges, no split passes): the value the
+/// voxel takes, if any. Projections are summed in the kernel's order; the mask is PLUS's
+/// per-pixel test on the pixel nearest to the projection.
+fn backward_reference(
+    p: Vec3,
+    (prev, prev_px): (&Mat4, &[u8]),
+    (cur, cur_px): (&Mat4, &[u8]),
+    (w, h): (usize, usize),
+    mask: &ImageMask,
+    half_voxel: f64,
+    max_gap_mm: f64,
+) -> Option<f32> {
+    let image_from = |pose: &Mat4| {
+        let n = crate::kernel::slice_axes(pose)[2];
+        Mat4::from_axes(pose.column(0), pose.column(1), n, pose.column(3)).inverse().expect("invertible")
+    };
+    let project = |m: &Mat4, r: usize| ((m.m[r][0] * p.x + m.m[r][1] * p.y) + m.m[r][2] * p.z) + m.m[r][3];
+    let sample = |m: &Mat4, px: &[u8]| -> Option<f32> {
+        let (x, y) = (project(m, 0), project(m, 1));
+        if !(x >= 0.0 && y >= 0.0 && x <= (w - 1) as f64 && y <= (h - 1) as f64) {
+            return None;
+        }
+        if !mask.contains(w, h, (x + 0.5).floor() as i64, (y + 0.5).floor() as i64) {
+            return None;
+        }
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
+        let at = |i: usize, j: usize| f32::from(px[j * w + i]);
+        let top = at(x0, y0) * (1.0 - fx) + at(x1, y0) * fx;
+        let bottom = at(x0, y1) * (1.0 - fx) + at(x1, y1) * fx;
+        Some(top * (1.0 - fy) + bottom * fy)
+    };
+    let (mc, mp) = (image_from(cur), image_from(prev));
+    let (dc, dp) = (project(&mc, 2), project(&mp, 2));
+    let (ac, ap) = (dc.abs(), dp.abs());
+    if ac > half_voxel && (dp * dc > 0.0 || ap + ac > max_gap_mm) {
+        return None;
+    }
+    let vc = sample(&mc, cur_px)?;
+    match (ap + ac <= max_gap_mm).then(|| sample(&mp, prev_px)).flatten() {
+        Some(vp) if !(dp * dc > 0.0 || ap + ac == 0.0) => Some(((ac * vp as f64 + ap * vc as f64) / (ap + ac)) as f32),
+        Some(_) => Some(vc),
+        None => (ac <= half_voxel).then_some(vc),
+    }
+}
+
+/// Runs the backward kernel from a fresh buffer over the slab between two slices and
+/// compares every voxel with [`backward_reference`]. Returns the voxels written and left.
+fn check_backward_against_reference(
+    g: Grid,
+    poses: [Mat4; 2],
+    images: [&[u8]; 2],
+    (w, h): (usize, usize),
+    mask: &ImageMask,
+    gap: f64,
+    case: usize,
+) -> (usize, usize) {
+    use crate::backward::{backward_frame, KeptFrame};
+    let half_voxel = 0.5 * g.spacing_mm.x.max(g.spacing_mm.y).max(g.spacing_mm.z);
+    let prev = KeptFrame::from_frame(&frame(0, w, h, images[0], poses[0]));
+    let mut buf = ReconBuffer::<u8>::new(g).expect("buffer");
+    buf.ensure_kernel_buffers().expect("kernel buffers");
+    let decay = crate::kernel::Decay::new(UpdatePolicy::default());
+    backward_frame(&mut buf, Some(&prev), &frame(1, w, h, images[1], poses[1]), mask, &decay, gap, 2, true);
+    let (mut written, mut left) = (0, 0);
+    for k in 0..g.dims[2] {
+        for j in 0..g.dims[1] {
+            for i in 0..g.dims[0] {
+                let expected = backward_reference(
+                    g.voxel_centre(i, j, k),
+                    (&poses[0], images[0]),
+                    (&poses[1], images[1]),
+                    (w, h),
+                    mask,
+                    half_voxel,
+                    gap,
+                );
+                let o = g.index(i, j, k);
+                let got = (buf.weight[o] > 0.0).then_some(buf.sum[o]);
+                assert_eq!(
+                    got.map(f32::to_bits),
+                    expected.map(f32::to_bits),
+                    "case {case}, voxel ({i}, {j}, {k}): {got:?} != {expected:?}"
+                );
+                assert_eq!(buf.values[o], expected.map_or(0, u8::from_f32_nearest), "case {case}");
+                if expected.is_some() {
+                    written += 1;
+                } else {
+                    left += 1;
+                }
+            }
+        }
+    }
+    (written, left)
+}
+
+/// The backward kernel (row ranges, fast interior samples, the edge and mask paths out
+/// of line, values divided in a second pass) gives exactly what the rule evaluated voxel
+/// by voxel gives, with a clip rectangle and a fan that cut into the images: on random
+/// slice pairs (tilted, crossing, coincident), and on slices aligned with the grid whose
+/// voxel centres project exactly onto pixel centres, the last column and row included.
+#[test]
+fn backward_kernel_equals_the_rule_voxel_by_voxel_under_masks() {
+    let mut seed = 0x2545_f491_4f6c_dd1du64;
+    let mut rnd = move || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let g = Grid::new(Vec3::new(-2.0, -1.0, 0.5), Vec3::new(0.7, 0.6, 0.8), [26, 22, 20]).expect("grid");
+    let (w, h) = (21, 17);
+    let masks = [
+        ImageMask::default(),
+        ImageMask { clip_origin: [3, 2], clip_size: [12, 11], fan: None },
+        ImageMask {
+            clip_origin: [0, 0],
+            clip_size: [0, 0],
+            fan: Some(crate::plus::FanMask {
+                angles_deg: [-35.0, 40.0],
+                origin_pixel: [10.0, -4.0],
+                radius_start_pixel: 5.0,
+                radius_stop_pixel: 19.0,
+            }),
+        },
+    ];
+    let (mut written, mut left) = (0usize, 0usize);
+    for case in 0..36 {
+        let mut poses = [Mat4::IDENTITY; 2];
+        for p in &mut poses {
+            let tilt = (rnd() - 0.5) * 1.2;
+            let yaw = (rnd() - 0.5) * 1.2;
+            let x_axis = Vec3::new(yaw.cos(), yaw.sin(), 0.0);
+            let y_axis = Vec3::new(-yaw.sin() * tilt.cos(), yaw.cos() * tilt.cos(), tilt.sin());
+            let origin = Vec3::new(-1.0 + 4.0 * rnd(), 2.0 + 8.0 * rnd(), 1.0 + 4.0 * rnd());
+            *p = pose(origin, x_axis, y_axis, 0.6 + 0.5 * rnd());
+        }
+        if case % 6 == 5 {
+            poses[1] = poses[0];
+        }
+        let images: Vec<Vec<u8>> = (0..2).map(|_| (0..w * h).map(|_| (rnd() * 255.0) as u8).collect()).collect();
+        let (a, b) = check_backward_against_reference(
+            g,
+            poses,
+            [&images[0], &images[1]],
+            (w, h),
+            &masks[case % 3],
+            [3.0, 12.0][case % 2],
+            case,
+        );
+        written += a;
+        left += b;
+    }
+    assert!(written > 5_000 && left > 5_000, "{written} written, {left} left");
+    // Grid-aligned: spacing and pitch 0.5 mm, every coordinate exact, the images' last
+    // column and row on voxel centres (the edge path).
+    let g = Grid::new(Vec3::ZERO, Vec3::new(0.5, 0.5, 0.5), [24, 20, 8]).expect("grid");
+    let images: Vec<Vec<u8>> = (0..2).map(|_| (0..w * h).map(|_| (rnd() * 255.0) as u8).collect()).collect();
+    let at_z = |z: f64| pose(Vec3::new(1.0, 0.5, z), Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 0.0), 0.5);
+    for (case, mask) in masks.iter().enumerate() {
+        let (a, _) = check_backward_against_reference(
+            g,
+            [at_z(1.0), at_z(2.5)],
+            [&images[0], &images[1]],
+            (w, h),
+            mask,
+            3.0,
+            case,
+        );
+        assert!(a > 300, "aligned case {case}: {a} written");
+    }
+}
