@@ -40,6 +40,16 @@ fn params(method: Method, policy: UpdatePolicy) -> ReconParams {
     ReconParams { method, mask: ImageMask::default(), policy, threads: 2 }
 }
 
+/// Uniform numbers in [0, 1) from a xorshift generator seeded with `seed` (not 0).
+fn uniform(mut seed: u64) -> impl FnMut() -> f64 {
+    move || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
 fn xy_frame_at_z(z: f64) -> Mat4 {
     pose(Vec3::new(0.5, 0.5, z), Vec3::new(1.0, 0.0, 0.0), Vec3::new(0.0, 1.0, 0.0), 0.5)
 }
@@ -319,13 +329,7 @@ fn constant_sweep_reconstructs_constant_interior() {
 #[test]
 fn backward_row_ranges_equal_the_full_box() {
     use crate::backward::{backward_frame, KeptFrame};
-    let mut seed = 0x9e37_79b9_7f4a_7c15u64;
-    let mut rnd = move || {
-        seed ^= seed << 13;
-        seed ^= seed >> 7;
-        seed ^= seed << 17;
-        (seed >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rnd = uniform(0x9e37_79b9_7f4a_7c15);
     let g = Grid::new(Vec3::new(-3.0, 1.0, 2.0), Vec3::new(1.1, 0.9, 1.3), [23, 19, 17]).expect("grid");
     let (w, h) = (20, 16);
     let mut cases = 0;
@@ -478,13 +482,7 @@ fn check_backward_against_reference(
 /// voxel centres project exactly onto pixel centres, the last column and row included.
 #[test]
 fn backward_kernel_equals_the_rule_voxel_by_voxel_under_masks() {
-    let mut seed = 0x2545_f491_4f6c_dd1du64;
-    let mut rnd = move || {
-        seed ^= seed << 13;
-        seed ^= seed >> 7;
-        seed ^= seed << 17;
-        (seed >> 11) as f64 / (1u64 << 53) as f64
-    };
+    let mut rnd = uniform(0x2545_f491_4f6c_dd1d);
     let g = Grid::new(Vec3::new(-2.0, -1.0, 0.5), Vec3::new(0.7, 0.6, 0.8), [26, 22, 20]).expect("grid");
     let (w, h) = (21, 17);
     let masks = [
