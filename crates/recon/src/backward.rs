@@ -206,9 +206,10 @@ impl<T: Sample> RowOut<'_, T> {
     }
 }
 
-/// The first frame's row (or one after a gap): voxels within `half_voxel` of the plane
-/// take the slice's value. Returns the first and last candidate written and the largest
-/// distance from a written voxel to the plane.
+/// A row with no previous slice (the first frame, or a previous pose that cannot be
+/// inverted): voxels within `half_voxel` of the plane take the slice's value. Returns the
+/// first and last candidate written and the largest distance from a written voxel to the
+/// plane.
 fn single_row<T: Sample>(
     cur: &Projector<'_, T>,
     at: &RowAt<'_>,
@@ -290,8 +291,9 @@ fn pair_row<T: Sample>(
             reach = near;
         }
     }
-    // Second pass: the divisions and the accumulators, apart from the sampling so that
-    // the two chains of dependent operations overlap.
+    // Second pass: the divisions and the accumulators, apart from the sampling (meant to
+    // let the two chains of dependent operations overlap; measured only together with
+    // the other changes of this kernel, see docs/performance.md).
     for &(t, num, den) in scratch.iter() {
         out.write(t as usize, decay, tag, (num / den) as f32);
     }
