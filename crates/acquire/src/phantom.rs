@@ -50,16 +50,16 @@ fn cell_hash(i: i64, j: i64, k: i64) -> usize {
 
 /// The speckle factor of each of the 65536 hash values, computed once: the Rayleigh
 /// transform of the uniform `u = hash / 65535` (a `ln` and two `sqrt` per echo otherwise).
-fn speckle_table() -> &'static [f32] {
-    static TABLE: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+fn speckle_table() -> &'static [f32; 0x10000] {
+    static TABLE: std::sync::OnceLock<Box<[f32; 0x10000]>> = std::sync::OnceLock::new();
     TABLE.get_or_init(|| {
-        (0..=0xffffu32)
-            .map(|h| {
-                let u = (h as f32 / 65535.0).max(1e-4);
-                // Rayleigh(sigma) has mean sigma * sqrt(pi / 2); sigma = sqrt(2 / pi) gives mean 1.
-                (2.0 / std::f32::consts::PI).sqrt() * (-2.0 * u.ln()).sqrt()
-            })
-            .collect()
+        let mut t = Box::new([0f32; 0x10000]);
+        for (h, f) in t.iter_mut().enumerate() {
+            let u = (h as f32 / 65535.0).max(1e-4);
+            // Rayleigh(sigma) has mean sigma * sqrt(pi / 2); sigma = sqrt(2 / pi) gives mean 1.
+            *f = (2.0 / std::f32::consts::PI).sqrt() * (-2.0 * u.ln()).sqrt();
+        }
+        t
     })
 }
 
@@ -89,12 +89,87 @@ impl Shape {
         geom::Aabb { min: lo - pad, max: hi + pad }
     }
 
-    /// False only where `p` is certainly outside the shape (outside its padded bounding
-    /// box, so far outside that rounding cannot bring it in): the exact test is skipped there.
+    /// `v` raised to this shape's level at `p` when the shape contains `p` (ellipsoids
+    /// brighter in a 10% shell).
     #[inline]
-    fn may_contain(&self, p: Vec3) -> bool {
-        let b = self.padded_bounds();
-        (b.min.x..=b.max.x).contains(&p.x) && (b.min.y..=b.max.y).contains(&p.y) && (b.min.z..=b.max.z).contains(&p.z)
+    fn brighten(&self, p: Vec3, v: f32) -> f32 {
+        match *self {
+            Shape::Ellipsoid { centre, radii, level } => {
+                let d = p - centre;
+                let r = ((d.x / radii.x).powi(2) + (d.y / radii.y).powi(2) + (d.z / radii.z).powi(2)).sqrt();
+                if r <= 1.0 {
+                    return v.max(level + if r > 0.9 { 80.0 } else { 0.0 });
+                }
+                v
+            }
+            Shape::Capsule { a, b, radius, level } => {
+                let ab = b - a;
+                let t = if ab.dot(ab) > 0.0 { ((p - a).dot(ab) / ab.dot(ab)).clamp(0.0, 1.0) } else { 0.0 };
+                if (p - (a + ab * t)).length() <= radius {
+                    return v.max(level);
+                }
+                v
+            }
+        }
+    }
+}
+
+/// False only where `p` is certainly outside a shape whose [`Shape::padded_bounds`] are
+/// `b` (outside them, so far outside that rounding cannot bring it in): the exact test is
+/// skipped there.
+#[inline]
+fn may_contain(b: &geom::Aabb, p: Vec3) -> bool {
+    p.x >= b.min.x && p.x <= b.max.x && p.y >= b.min.y && p.y <= b.max.y && p.z >= b.min.z && p.z <= b.max.z
+}
+
+/// Whether two boxes share a point.
+#[inline]
+fn overlaps(a: &geom::Aabb, b: &geom::Aabb) -> bool {
+    a.min.x <= b.max.x
+        && a.max.x >= b.min.x
+        && a.min.y <= b.max.y
+        && a.max.y >= b.min.y
+        && a.min.z <= b.max.z
+        && a.max.z >= b.min.z
+}
+
+/// The shapes of a scene that may reach into a region, each with its padded bounds
+/// computed once: what many echoes in one small region (an image, a run of its pixels)
+/// are sampled from. Echoes inside the region equal the whole scene's, bit for bit.
+#[derive(Clone, Debug)]
+pub struct SceneRegion {
+    shapes: Vec<(Shape, geom::Aabb)>,
+    water_level: f32,
+    speckle: &'static [f32; 0x10000],
+}
+
+impl SceneRegion {
+    /// How many shapes may reach into the region.
+    pub fn shape_count(&self) -> usize {
+        self.shapes.len()
+    }
+
+    /// Replaces `out` with the part of this region that may reach into `bounds` (reusing
+    /// its storage: called for every run of pixels).
+    pub fn cut_into(&self, bounds: &geom::Aabb, out: &mut SceneRegion) {
+        out.shapes.clear();
+        out.shapes.extend(self.shapes.iter().filter(|(_, b)| overlaps(b, bounds)));
+        out.water_level = self.water_level;
+        out.speckle = self.speckle;
+    }
+
+    /// [`Scene::echo`] at a point inside the region.
+    #[inline]
+    pub fn echo(&self, p: Vec3) -> f32 {
+        let h = cell_hash(floor_i64(p.x * 2.0), floor_i64(p.y * 2.0), floor_i64(p.z * 2.0));
+        let mut v = self.water_level;
+        // Skipping a shape that cannot hold `p` leaves the maximum as it is.
+        for (s, b) in &self.shapes {
+            if may_contain(b, p) {
+                v = s.brighten(p, v);
+            }
+        }
+        (v.min(255.0) * self.speckle[h & 0xffff]).min(255.0)
     }
 }
 
@@ -144,17 +219,18 @@ impl Scene {
     /// The scene with only the shapes that may reach into `bounds` (the rest cannot
     /// contain any point there, so echoes inside `bounds` are unchanged).
     pub fn within(&self, bounds: &geom::Aabb) -> Scene {
-        let overlaps = |b: geom::Aabb| {
-            b.min.x <= bounds.max.x
-                && b.max.x >= bounds.min.x
-                && b.min.y <= bounds.max.y
-                && b.max.y >= bounds.min.y
-                && b.min.z <= bounds.max.z
-                && b.max.z >= bounds.min.z
-        };
         Scene {
-            shapes: self.shapes.iter().copied().filter(|s| overlaps(s.padded_bounds())).collect(),
+            shapes: self.shapes.iter().copied().filter(|s| overlaps(&s.padded_bounds(), bounds)).collect(),
             water_level: self.water_level,
+        }
+    }
+
+    /// [`Scene::within`] with each shape's padded bounds kept, for sampling many echoes.
+    pub fn region(&self, bounds: &geom::Aabb) -> SceneRegion {
+        SceneRegion {
+            shapes: self.shapes.iter().map(|s| (*s, s.padded_bounds())).filter(|(_, b)| overlaps(b, bounds)).collect(),
+            water_level: self.water_level,
+            speckle: speckle_table(),
         }
     }
 
@@ -163,23 +239,8 @@ impl Scene {
     pub fn reflectivity(&self, p: Vec3) -> f32 {
         let mut v = self.water_level;
         // Skipping a shape that cannot hold `p` leaves the maximum as it is.
-        for s in self.shapes.iter().filter(|s| s.may_contain(p)) {
-            match *s {
-                Shape::Ellipsoid { centre, radii, level } => {
-                    let d = p - centre;
-                    let r = ((d.x / radii.x).powi(2) + (d.y / radii.y).powi(2) + (d.z / radii.z).powi(2)).sqrt();
-                    if r <= 1.0 {
-                        v = v.max(level + if r > 0.9 { 80.0 } else { 0.0 });
-                    }
-                }
-                Shape::Capsule { a, b, radius, level } => {
-                    let ab = b - a;
-                    let t = if ab.dot(ab) > 0.0 { ((p - a).dot(ab) / ab.dot(ab)).clamp(0.0, 1.0) } else { 0.0 };
-                    if (p - (a + ab * t)).length() <= radius {
-                        v = v.max(level);
-                    }
-                }
-            }
+        for s in self.shapes.iter().filter(|s| may_contain(&s.padded_bounds(), p)) {
+            v = s.brighten(p, v);
         }
         v.min(255.0)
     }
@@ -322,8 +383,17 @@ mod tests {
                 points.push(Vec3::new(x, -x, x + 0.25));
                 points.push(Vec3::new(x - 1e-13, x + 1e-13, -x));
             }
+            let everywhere = Vec3::new(1e9, 1e9, 1e9);
+            let whole = scene.region(&geom::Aabb { min: -everywhere, max: everywhere });
+            let mut cut = whole.clone();
+            let margin = Vec3::new(1e-9, 1e-9, 1e-9);
             for p in points {
-                assert_eq!(scene.echo(p).to_bits(), echo_reference(scene, p).to_bits(), "echo at {p:?}");
+                let reference = echo_reference(scene, p).to_bits();
+                assert_eq!(scene.echo(p).to_bits(), reference, "echo at {p:?}");
+                assert_eq!(whole.echo(p).to_bits(), reference, "region echo at {p:?}");
+                // A region cut to a hair around the point: only the shapes that may hold it.
+                whole.cut_into(&geom::Aabb { min: p - margin, max: p + margin }, &mut cut);
+                assert_eq!(cut.echo(p).to_bits(), reference, "cut region echo at {p:?}");
             }
         }
     }

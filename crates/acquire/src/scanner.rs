@@ -83,6 +83,9 @@ impl FormationCost {
     }
 }
 
+/// Pixels of an image row that share one cut of the scene ([`SimScanner::image`]).
+const PIXELS_PER_RUN: usize = 16;
+
 /// The simulated B-mode scanner.
 pub struct SimScanner {
     /// The scene, in the tracker frame.
@@ -146,14 +149,37 @@ impl SimScanner {
             offsets.iter().map(move |o| p + *o)
         }));
         let one = Vec3::new(1.0, 1.0, 1.0);
-        let scene = self.scene.within(&geom::Aabb { min: reached.min - one, max: reached.max + one });
+        let scene = self.scene.region(&geom::Aabb { min: reached.min - one, max: reached.max + one });
+        // Each run of pixels tests only the shapes that may reach it (the same margin).
+        let mut run_scene = scene.clone();
+        // `transform_point` of pixel (i, j, 0) is `((m[r][0] i + m[r][1] j) + m[r][2] 0) + m[r][3]`
+        // per output r: the products of i once per column, of j and 0 once per row, and the
+        // same sums in the same order per pixel (so the same bits).
+        let m = &tracker_from_image.m;
+        let columns: Vec<[f64; 3]> = (0..w).map(|i| [0, 1, 2].map(|r| m[r][0] * i as f64)).collect();
+        let pixel_at = |c: &[f64; 3], row: &[(f64, f64, f64); 3]| {
+            Vec3::new(
+                ((c[0] + row[0].0) + row[0].1) + row[0].2,
+                ((c[1] + row[1].0) + row[1].1) + row[1].2,
+                ((c[2] + row[2].0) + row[2].1) + row[2].2,
+            )
+        };
         let mut out = Vec::with_capacity(w * h);
         for j in 0..h {
             let gain = 10f64.powf(net_db * (j as f64 * pitch + self.calibration.image.depth_offset_mm) / 20.0) as f32;
-            for i in 0..w {
-                let p = tracker_from_image.transform_point(Vec3::new(i as f64, j as f64, 0.0));
-                let e: f32 = offsets.iter().map(|o| scene.echo(p + *o)).sum::<f32>() / offsets.len() as f32;
-                out.push((e * gain).clamp(0.0, 255.0) as u8);
+            let row = [0, 1, 2].map(|r| (m[r][1] * j as f64, m[r][2] * 0.0, m[r][3]));
+            for run_columns in columns.chunks(PIXELS_PER_RUN) {
+                let ends = [run_columns[0], run_columns[run_columns.len() - 1]];
+                let run = geom::Aabb::from_points(ends.iter().flat_map(|c| {
+                    let p = pixel_at(c, &row);
+                    offsets.iter().map(move |o| p + *o)
+                }));
+                scene.cut_into(&geom::Aabb { min: run.min - one, max: run.max + one }, &mut run_scene);
+                for c in run_columns {
+                    let p = pixel_at(c, &row);
+                    let e: f32 = offsets.iter().map(|o| run_scene.echo(p + *o)).sum::<f32>() / offsets.len() as f32;
+                    out.push((e * gain).clamp(0.0, 255.0) as u8);
+                }
             }
         }
         out
