@@ -32,6 +32,9 @@ pub(crate) struct Shared {
     /// Set when new render settings are sent: the worker's full render in flight (a
     /// refinement of a preview) stops and publishes nothing.
     pub(crate) cancel: Arc<AtomicBool>,
+    /// Set when the engine is dropped: nothing the worker makes is read any more, so it
+    /// neither redoes a cancelled render nor drains the queue; it returns at once.
+    pub(crate) abandoned: AtomicBool,
     pub(crate) source_finished: AtomicBool,
     pub(crate) acquired: AtomicU64,
     pub(crate) overflow: AtomicU64,
@@ -44,6 +47,19 @@ pub(crate) struct Shared {
 }
 
 impl Shared {
+    /// Clears the cancel flag before a full render; false when the engine was dropped (the
+    /// render is not to start). Abandoning sets its flag before the cancel flag, so either
+    /// this sees it, or the cleared flag is set again and the render stops at its first check.
+    pub(crate) fn begin_full_render(&self) -> bool {
+        self.cancel.store(false, Ordering::SeqCst);
+        !self.abandoned.load(Ordering::SeqCst)
+    }
+
+    /// True once the engine was dropped (see [`Shared::abandoned`]).
+    pub(crate) fn is_abandoned(&self) -> bool {
+        self.abandoned.load(Ordering::SeqCst)
+    }
+
     /// Offers the recording a record made by `make` (only called while one runs).
     pub(crate) fn record(&self, make: impl FnOnce() -> Item) {
         let tap = self.recorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
@@ -76,7 +92,7 @@ pub struct Engine {
     output: Arc<Mutex<Output>>,
     threads: Vec<(&'static str, JoinHandle<()>)>,
     worker: Option<JoinHandle<WorkerResult>>,
-    shared: Arc<Shared>,
+    pub(crate) shared: Arc<Shared>,
     config: EngineConfig,
     clock: Clock,
     recording: Mutex<Option<Recording>>,
@@ -384,8 +400,9 @@ impl Drop for Engine {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
         // A full render or a cache made ahead of need stops at its next check instead of
-        // finishing first (nothing it would publish is read any more).
-        self.shared.cancel.store(true, Ordering::Relaxed);
+        // finishing first, and is not redone (nothing it would publish is read any more).
+        self.shared.abandoned.store(true, Ordering::SeqCst);
+        self.shared.cancel.store(true, Ordering::SeqCst);
         for (_, t) in self.threads.drain(..) {
             let _ = t.join();
         }

@@ -316,6 +316,33 @@ fn send_never_blocks_on_a_busy_worker() {
     assert!(results.iter().filter(|r| r.is_ok()).count() >= COMMAND_QUEUE / 2);
 }
 
+/// Dropping the engine while a long full render runs stops that render where it is (the
+/// cancel flag `Drop` sets), instead of waiting for it: the render's progress is left
+/// short of its total. Without the flag this drop would wait minutes for the render.
+#[test]
+fn dropping_the_engine_stops_the_full_render_in_flight() {
+    let (engine, _rig) = start_small(Duration::ZERO);
+    let t0 = Instant::now();
+    while engine.output().metrics.inserted < 5 && t0.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut s = engine.output().settings.expect("settings");
+    let small_passes = 2 * s.camera.width * s.camera.height;
+    // ~2 M rays at 1/20 voxel a step: minutes of rendering.
+    (s.camera.width, s.camera.height, s.step_voxels) = (1600, 1200, 0.05);
+    let progress = engine.shared.progress.clone();
+    engine.send(Command::Render(Box::new(s))).expect("queued");
+    // The big render's rays have started (its total is more than any small render's).
+    let t0 = Instant::now();
+    while progress.total.load(std::sync::atomic::Ordering::Relaxed) <= small_passes {
+        assert!(t0.elapsed() < Duration::from_secs(60), "the big render never started its rays");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    drop(engine);
+    let (done, total) = [&progress.done, &progress.total].map(|a| a.load(std::sync::atomic::Ordering::Relaxed)).into();
+    assert!(done < total, "the render ran to its end ({done} of {total} passes) before the drop returned");
+}
+
 /// A worker that panicked while holding the output's lock must not blank the UI: the
 /// last output published whole is still returned.
 #[test]

@@ -360,15 +360,19 @@ pub(crate) fn worker_loop(
     lock(&w.out).geometry = cfg.geometry.clone();
     let mut bad_pose = 0u64;
     let mut source_ended = false;
-    sh.cancel.store(false, Ordering::Relaxed);
-    w.full_render(false, true, |c| {
-        c.full();
-    });
+    if sh.begin_full_render() {
+        w.full_render(false, true, |c| {
+            c.full();
+        });
+    }
     let _ = ready.try_send(());
     // The last full render was cancelled: render the settings again even when no newer
     // command waits (a cancel can outrun its command).
     let mut redo_cancelled = None;
     loop {
+        if sh.is_abandoned() {
+            return WorkerResult { recon: w.core.into_recon(), records };
+        }
         let redo = match (w.commands(&commands, &mut settings, sh, &clock), redo_cancelled.take()) {
             (Redo::Nothing, Some(r)) => r,
             (r, _) => r,
@@ -376,7 +380,9 @@ pub(crate) fn worker_loop(
         match redo {
             Redo::Nothing => {}
             Redo::Settings => {
-                sh.cancel.store(false, Ordering::Relaxed);
+                if !sh.begin_full_render() {
+                    continue;
+                }
                 let refresh = w.overlay_on;
                 let s = settings.clone();
                 // A transfer-function edit with the ray cache in place recomposites from it
@@ -399,7 +405,9 @@ pub(crate) fn worker_loop(
                 }
             }
             Redo::Volume => {
-                sh.cancel.store(false, Ordering::Relaxed);
+                if !sh.begin_full_render() {
+                    continue;
+                }
                 w.bricks.mark_all();
                 let s = settings.clone();
                 if !w.full_render(false, true, |c| {
