@@ -11,7 +11,7 @@
 
 use rayon::prelude::*;
 
-use crate::sample::{plus_ceil, plus_floor, plus_round};
+use crate::sample::{plus_ceil, plus_floor, plus_round, round_ties_even};
 use crate::{DirtyRegion, Frame, ReconBuffer, ReconError, Sample};
 
 /// How a pixel is spread over voxels.
@@ -553,7 +553,7 @@ impl<T: Sample> Ctx<'_, T> {
                 if T::INTEGER {
                     let num = wq * (input.to_f64() as i64) + 64 * a * (out.to_f64() as i64);
                     let den = wq + 64 * a;
-                    let q = (16384.0 * (num as f64 / den as f64)).round_ties_even() as i64;
+                    let q = round_ties_even(16384.0 * (num as f64 / den as f64)) as i64;
                     *out = T::from_i64((q + 8192) >> 14);
                 } else {
                     let wf = wq as f32 / ONE as f32;

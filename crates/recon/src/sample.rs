@@ -21,6 +21,22 @@ pub fn plus_ceil(x: f64) -> i64 {
     -plus_floor(-x)
 }
 
+/// `x.round_ties_even()` without the library call (`rint`; rounding is not an instruction
+/// on the baseline x86-64): below 2^52 in magnitude, adding and taking away 2^52 (with x's
+/// sign) rounds to an integer in the default mode, ties to even, exactly; from 2^52 on
+/// (and for infinities) x is already an integer. NaN stays NaN. Only the sign of a zero
+/// result may differ from `round_ties_even` (-0.3 gives +0.0), which no integer cast sees.
+#[inline]
+pub fn round_ties_even(x: f64) -> f64 {
+    const TWO_52: f64 = 4_503_599_627_370_496.0;
+    if x.abs() < TWO_52 {
+        let c = TWO_52.copysign(x);
+        (x + c) - c
+    } else {
+        x
+    }
+}
+
 /// `x.round()` (half away from zero) for `x > 0`, and 0 for anything else (negative, NaN),
 /// saturating: what `x.round() as u8` / `as u16` give after clamping, without the library
 /// call (`round` is not an instruction on the baseline x86-64). `x - trunc(x)` is exact, so
@@ -195,6 +211,43 @@ mod tests {
         assert_eq!(plus_floor(-0.25), -1);
         assert_eq!(plus_ceil(2.25), 3);
         assert_eq!(plus_ceil(-2.25), -2);
+    }
+
+    /// The inline ties-to-even rounding equals `f64::round_ties_even` (as the integer it
+    /// is cast to, and as a value up to the sign of zero) at ties, next to them, near
+    /// 2^52 and 2^53, for non-finite values and a million random magnitudes.
+    #[test]
+    fn round_ties_even_equals_the_library() {
+        let mut xs = vec![0.0, -0.0, 0.5, 1.5, 2.5, -0.5, -1.5, -2.5, 0.49999999999999994, -0.49999999999999994];
+        xs.extend([
+            4503599627370495.5,
+            4503599627370496.0,
+            4503599627370497.0,
+            -4503599627370495.5,
+            9007199254740994.0,
+        ]);
+        xs.extend([f64::NAN, f64::INFINITY, f64::NEG_INFINITY, f64::MIN_POSITIVE, f64::MAX, -f64::MAX, 1e300]);
+        for k in 0..2000i64 {
+            let t = k as f64 + 0.5;
+            xs.extend([t, -t, t.next_up(), t.next_down(), -t.next_up(), -t.next_down()]);
+            xs.push(k as f64 * 16384.0 / 3.0);
+        }
+        let mut s = 0x2545f4914f6cdd1du64;
+        for _ in 0..1_000_000 {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            let x = f64::from_bits(s);
+            if x.is_finite() && x.abs() < 1e20 {
+                xs.push(x);
+            }
+            xs.push((s >> 11) as f64 / (1u64 << 53) as f64 * 4.0e6 - 2.0e6);
+        }
+        for x in xs {
+            let (a, b) = (round_ties_even(x), x.round_ties_even());
+            assert!(a == b || (a.is_nan() && b.is_nan()), "{x:e}: {a:e} vs {b:e}");
+            assert_eq!(a as i64, b as i64, "{x:e}");
+        }
     }
 
     #[test]
