@@ -144,11 +144,6 @@ pub struct SceneRegion {
 }
 
 impl SceneRegion {
-    /// How many shapes may reach into the region.
-    pub fn shape_count(&self) -> usize {
-        self.shapes.len()
-    }
-
     /// Replaces `out` with the part of this region that may reach into `bounds` (reusing
     /// its storage: called for every run of pixels).
     pub fn cut_into(&self, bounds: &geom::Aabb, out: &mut SceneRegion) {

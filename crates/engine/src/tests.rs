@@ -318,7 +318,8 @@ fn send_never_blocks_on_a_busy_worker() {
 
 /// Dropping the engine while a long full render runs stops that render where it is (the
 /// cancel flag `Drop` sets), instead of waiting for it: the render's progress is left
-/// short of its total. Without the flag this drop would wait minutes for the render.
+/// short of its total. (Before the abandoned flag the worker redid the cancelled render
+/// to its end, ~5 s here, and this failed with done == total.)
 #[test]
 fn dropping_the_engine_stops_the_full_render_in_flight() {
     let (engine, _rig) = start_small(Duration::ZERO);
@@ -328,7 +329,8 @@ fn dropping_the_engine_stops_the_full_render_in_flight() {
     }
     let mut s = engine.output().settings.expect("settings");
     let small_passes = 2 * s.camera.width * s.camera.height;
-    // ~2 M rays at 1/20 voxel a step: minutes of rendering.
+    // ~2 M rays at 1/20 voxel a step: seconds of rendering, against the few milliseconds
+    // between seeing its rays start and the drop.
     (s.camera.width, s.camera.height, s.step_voxels) = (1600, 1200, 0.05);
     let progress = engine.shared.progress.clone();
     engine.send(Command::Render(Box::new(s))).expect("queued");
