@@ -361,20 +361,31 @@ impl<T: Sample> Ctx<'_, T> {
                     }
                 }
             }
-            Optimization::Full => {
-                for j in 0..self.height as i64 {
-                    for (xs, xe) in row_segments(&self.p.mask, self.clip, self.width, j) {
-                        let base = [0, 1, 2].map(|r| q[r][3] + j * q[r][1]);
-                        let (mut xs, mut xe) = (xs, xe);
-                        for r in 0..3 {
-                            let (a, b) = affine_range(base[r], q[r][0], lim[r]);
-                            (xs, xe) = (xs.max(a), xe.min(b));
-                        }
-                        for i in xs..=xe {
-                            let vq = [0, 1, 2].map(|r| base[r] + i * q[r][0]);
-                            f(i, j, [0.0; 3], vq);
-                        }
-                    }
+            Optimization::Full => self.full_segments(lim, |j, xs, xe, base| {
+                for i in xs..=xe {
+                    let vq = [0, 1, 2].map(|r| base[r] + i * q[r][0]);
+                    f(i, j, [0.0; 3], vq);
+                }
+            }),
+        }
+    }
+
+    /// FULL's row segments in PLUS's order, each cut to the pixels whose fixed-point
+    /// coordinates lie within `lim` (solved exactly from the row's affine coordinates):
+    /// `f(j, xs, xe, base)` with `xs <= xe` and `base[r] = q[r][3] + j q[r][1]` (pixel i's
+    /// coordinate r is `base[r] + i q[r][0]`).
+    fn full_segments(&self, lim: [(i64, i64); 3], mut f: impl FnMut(i64, i64, i64, [i64; 3])) {
+        let q = &self.q;
+        for j in 0..self.height as i64 {
+            for (xs, xe) in row_segments(&self.p.mask, self.clip, self.width, j) {
+                let base = [0, 1, 2].map(|r| q[r][3] + j * q[r][1]);
+                let (mut xs, mut xe) = (xs, xe);
+                for r in 0..3 {
+                    let (a, b) = affine_range(base[r], q[r][0], lim[r]);
+                    (xs, xe) = (xs.max(a), xe.min(b));
+                }
+                if xs <= xe {
+                    f(j, xs, xe, base);
                 }
             }
         }
@@ -414,19 +425,46 @@ impl<T: Sample> Ctx<'_, T> {
     }
 
     /// FULL nearest neighbour: every pixel walked lies inside this thread's part (the
-    /// ranges are exact); one copy per compounding mode.
+    /// ranges are exact); one copy per compounding mode. Each row segment goes in two
+    /// passes: the first steps the fixed-point coordinates by the pixel's column of `q`
+    /// (integers: the same values as `base + i q`) and cuts the segment into runs of
+    /// pixels that hit one voxel (branch-free: a run's entry is rewritten until the voxel
+    /// changes); the second loads each run's voxel once and folds the run's pixels into it
+    /// in order ([`nn_run`]), so the updates and their order are the per-pixel walk's and
+    /// consecutive hits of one voxel do not wait on its store and reload.
     fn paste_nn_full<const MODE: u8>(&self, part: &mut Part<'_, T>, lim: [(i64, i64); 3]) {
         let [nx, ny, _] = self.dims;
-        let mode = compounding(MODE);
         let w = self.width as i64;
-        self.for_each_pixel(lim, |i, j, _, vq| {
-            let input = self.pixels[(j * w + i) as usize];
-            if self.rejected(input) {
-                return;
+        let q = self.q;
+        let step = [q[0][0], q[1][0], q[2][0]];
+        let threshold = self.p.pixel_rejection_threshold;
+        let (z0, values, acc) = (part.z0, &mut *part.values, &mut *part.acc);
+        // (voxel, first pixel) of each run, and one spare entry the first pass writes.
+        let mut runs: Vec<(usize, usize)> = vec![(0, 0); self.width + 1];
+        self.full_segments(lim, |j, xs, xe, base| {
+            let Some(row) = self.pixels.get((j * w + xs) as usize..=(j * w + xe) as usize) else { return };
+            // Rounding offset folded in, z0 taken off the z coordinate in fixed point (a
+            // multiple of ONE, so the shift gives idx - z0 exactly).
+            let mut vq = [0, 1, 2].map(|r| base[r] + xs * step[r] + 8192);
+            vq[2] -= z0 * ONE;
+            let (mut n_runs, mut last) = (0, usize::MAX);
+            for k in 0..row.len() {
+                let o = (((vq[2] >> 14) * ny + (vq[1] >> 14)) * nx + (vq[0] >> 14)) as usize;
+                vq = [vq[0] + step[0], vq[1] + step[1], vq[2] + step[2]];
+                // n_runs <= k < runs.len() - 1.
+                if let Some(run) = runs.get_mut(n_runs) {
+                    *run = (o, k);
+                }
+                n_runs += usize::from(o != last);
+                last = o;
             }
-            let idx = vq.map(|c| (c + 8192) >> 14);
-            let o = (((idx[2] - part.z0) * ny + idx[1]) * nx + idx[0]) as usize;
-            nn_update(mode, false, input, &mut part.values[o], &mut part.acc[o]);
+            for r in 0..n_runs {
+                let (o, start) = runs[r];
+                let end = runs.get(r + 1).filter(|_| r + 1 < n_runs).map_or(row.len(), |next| next.1);
+                if let (Some(v), Some(a), Some(inputs)) = (values.get_mut(o), acc.get_mut(o), row.get(start..end)) {
+                    nn_run::<T, MODE>(inputs, threshold, v, a);
+                }
+            }
         });
     }
 
@@ -567,6 +605,32 @@ impl<T: Sample> Ctx<'_, T> {
     }
 }
 
+/// PLUS's nearest-neighbour updates of one voxel by a run of pixels in turn, those below
+/// `reject_below` skipped: [`nn_update`] for each, where MEAN's count is whole hits
+/// (a multiple of 256 below saturation, as only NN MEAN writes it) and no pixel is
+/// rejected through [`Sample::nn_mean_whole_run`], the same quotients without a division
+/// for u8.
+#[inline]
+fn nn_run<T: Sample, const MODE: u8>(inputs: &[T], reject_below: Option<f64>, out: &mut T, acc: &mut u16) {
+    let (mut v, mut a) = (*out, *acc);
+    let mut rest = inputs;
+    if MODE == MEAN && a % 256 == 0 && reject_below.is_none() {
+        // m: hits so far + 1, while the count stays below PLUS's saturation (a <= 65279).
+        let m = a as u32 / 256 + 1;
+        if let Some((x, taken)) = T::nn_mean_whole_run(rest, v, m) {
+            v = x;
+            a = ((m - 1) as usize + taken).min(255) as u16 * 256;
+            rest = rest.get(taken..).unwrap_or_default();
+        }
+    }
+    for &input in rest {
+        if !reject_below.is_some_and(|t| input.to_f64() < t) {
+            nn_update(compounding(MODE), false, input, &mut v, &mut a);
+        }
+    }
+    (*out, *acc) = (v, a);
+}
+
 /// PLUS's nearest-neighbour update of one voxel (`none`: NONE's saturating counter for
 /// LATEST / MAXIMUM).
 #[inline]
@@ -675,63 +739,5 @@ pub fn paste_frame<T: Sample>(
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// The exact row ranges FULL walks equal a brute-force test of every i.
-    #[test]
-    fn affine_ranges_equal_brute_force() {
-        let mut s = 99u64;
-        let mut rnd = |m: i64| {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((s >> 33) as i64 % (2 * m + 1)) - m
-        };
-        for _ in 0..20_000 {
-            let (base, d) = (rnd(100_000), rnd(3_000));
-            let (lo, hi) = {
-                let (a, b) = (rnd(200_000), rnd(200_000));
-                if rnd(10) == 0 {
-                    (b, a)
-                } else {
-                    (a.min(b), a.max(b))
-                }
-            };
-            let (a, b) = affine_range(base, d, (lo, hi));
-            for i in -400..=400i64 {
-                let inside = (lo..=hi).contains(&(base + i * d));
-                assert_eq!(inside, a <= i && i <= b, "base {base} d {d} [{lo}, {hi}] i {i}: got [{a}, {b}]");
-            }
-        }
-        assert_eq!(floor_div(-7, 2), -4);
-        assert_eq!(floor_div(7, -2), -4);
-        assert_eq!(floor_div(-8, 2), -4);
-    }
-
-    #[test]
-    fn row_segments_clip_and_fan() {
-        let mut p = ImageMask { clip_origin: [2, 1], clip_size: [5, 3], fan: None };
-        let clip = p.clip_extent(10, 10);
-        assert_eq!(clip, [2, 7, 1, 4], "both ends inclusive");
-        assert_eq!(row_segments(&p, clip, 10, 0)[0], (0, -1));
-        assert_eq!(row_segments(&p, clip, 10, 1)[0], (2, 7));
-        p.clip_size = [0, 0];
-        p.fan = Some(FanMask {
-            angles_deg: [-45.0, 45.0],
-            origin_pixel: [50.0, 0.0],
-            radius_start_pixel: 10.0,
-            radius_stop_pixel: 40.0,
-        });
-        let clip = p.clip_extent(100, 100);
-        // Row 20: angular edges 30..70 shrink by one; inner radius skips |x-50| < sqrt(0) -> none.
-        let s = row_segments(&p, clip, 100, 20);
-        assert_eq!(s[0], (31, 69));
-        // Row 5: angular range 46..54 lies inside the inner radius skip [43, 57]: empty.
-        let s = row_segments(&p, clip, 100, 5);
-        assert!(s.iter().all(|(a, b)| a > b), "{s:?}");
-        // Row 9: angular 42..58; skip = [ceil(50-sqrt(19)+1), floor(50+sqrt(19)-1)] = [47, 53].
-        let s = row_segments(&p, clip, 100, 9);
-        assert_eq!(s, [(42, 46), (54, 58)]);
-        // Row 45 is beyond the outer radius.
-        assert!(row_segments(&p, clip, 100, 45).iter().all(|(a, b)| a > b));
-    }
-}
+#[path = "plus_tests.rs"]
+mod tests;

@@ -82,6 +82,15 @@ pub trait Sample: Copy + Default + PartialOrd + Send + Sync + std::fmt::Debug + 
     /// PLUS nearest-neighbour MEAN step, `(256 * in + out * acc) / n` (integer division for
     /// integer types).
     fn nn_mean(input: Self, out: Self, acc: u32, n: u32) -> Self;
+    /// [`Sample::nn_mean`] for the inputs in turn after `m - 1` whole hits, while the
+    /// count stays below saturation: `nn_mean(input, out, 256 (m - 1), 256 m)` with m
+    /// counting up from `m` to at most 255, where the type has a faster exact form (else
+    /// `None`). Returns the value and how many inputs it took.
+    #[inline]
+    fn nn_mean_whole_run(inputs: &[Self], out: Self, m: u32) -> Option<(Self, usize)> {
+        let _ = (inputs, out, m);
+        None
+    }
 }
 
 impl Sample for u8 {
@@ -122,7 +131,34 @@ impl Sample for u8 {
     fn nn_mean(input: Self, out: Self, acc: u32, n: u32) -> Self {
         ((256 * input as u32 + out as u32 * acc) / n) as u8
     }
+    /// The quotient is `(input + out (m - 1)) / m`, a numerator below 2^16, which
+    /// [`RECIPROCALS_U8`] divides exactly by a multiply and a shift; `input r` does not
+    /// wait on `out`, so a voxel's chain of updates is a multiply, an add and a shift (the
+    /// value stays a u64 below 256 between them).
+    #[inline]
+    fn nn_mean_whole_run(inputs: &[Self], out: Self, m: u32) -> Option<(Self, usize)> {
+        let table = RECIPROCALS_U8.get(m as usize..).filter(|_| m >= 1)?;
+        let mut v = out as u64;
+        for (&input, &(r, c)) in inputs.iter().zip(table) {
+            v = (input as u64 * r + v * c) >> 32;
+        }
+        Some((v as u8, inputs.len().min(table.len())))
+    }
 }
+
+/// `(r, (m - 1) r)` with `r = ceil(2^32 / m)` for m in 1..=255 (index 0 unused):
+/// `(x r) >> 32 == x / m` for every `x < 2^16` (the error `x (r m - 2^32) / (m 2^32)`
+/// stays below `1 / m`; exhaustive test `nn_mean_by_reciprocal_equals_the_division`).
+static RECIPROCALS_U8: [(u64, u64); 256] = {
+    let mut t = [(0u64, 0u64); 256];
+    let mut m = 1;
+    while m < 256 {
+        let r = (1u64 << 32).div_ceil(m as u64);
+        t[m] = (r, (m as u64 - 1) * r);
+        m += 1;
+    }
+    t
+};
 
 impl Sample for u16 {
     const INTEGER: bool = true;
@@ -248,6 +284,33 @@ mod tests {
             assert!(a == b || (a.is_nan() && b.is_nan()), "{x:e}: {a:e} vs {b:e}");
             assert_eq!(a as i64, b as i64, "{x:e}");
         }
+    }
+
+    #[test]
+    fn nn_mean_by_reciprocal_equals_the_division() {
+        for m in 1..=255u32 {
+            let acc = 256 * (m - 1);
+            for input in 0..=255u8 {
+                for out in 0..=255u8 {
+                    let want = u8::nn_mean(input, out, acc, acc + 256);
+                    let got = u8::nn_mean_whole_run(&[input], out, m);
+                    assert_eq!(got, Some((want, 1)), "in {input} out {out} m {m}");
+                }
+            }
+        }
+        // A run in turn, up to the count's saturation.
+        let inputs: Vec<u8> = (0..300u32).map(|k| (k * 37 % 256) as u8).collect();
+        for m0 in [1u32, 2, 100, 254, 255] {
+            let (mut out, mut m) = (200u8, m0);
+            for &input in inputs.iter().take((256 - m0) as usize) {
+                out = u8::nn_mean(input, out, 256 * (m - 1), 256 * m);
+                m += 1;
+            }
+            assert_eq!(u8::nn_mean_whole_run(&inputs, 200, m0), Some((out, (256 - m0) as usize)), "from m {m0}");
+        }
+        assert_eq!(u8::nn_mean_whole_run(&[1], 2, 0), None);
+        assert_eq!(u8::nn_mean_whole_run(&[1], 2, 256), Some((2, 0)), "saturated: takes none");
+        assert_eq!(u16::nn_mean_whole_run(&[1], 2, 3), None, "u16 divides");
     }
 
     #[test]
