@@ -34,8 +34,10 @@ fn acquire_sim_runs_the_live_pipeline_headless() {
             "acquire",
             "--source",
             "sim",
+            // Enough frames to reach the phantom's visible structures: an update whose
+            // slab crosses only hidden space samples no ray.
             "--frames",
-            "20",
+            "40",
             "--seconds",
             "90",
             "--width",
@@ -50,14 +52,14 @@ fn acquire_sim_runs_the_live_pipeline_headless() {
         .expect("acquire");
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let s = summary(&out.stdout);
-    check_counts(&s, 20);
+    check_counts(&s, 40);
     assert!(s["pose_samples"].as_u64().is_some_and(|v| v > 20), "{s}");
     // The latency's parts and the simulated scanner's cost, reported apart.
     for part in ["sync", "queue", "update"] {
         assert!(s["latency_split_ms"][part]["p50"].as_f64().is_some_and(|v| v >= 0.0), "{part}: {s}");
     }
     assert!(s["latency_split_ms"]["update"]["p50"].as_f64().is_some_and(|v| v > 0.0), "{s}");
-    assert!(s["scanner"]["frames"].as_u64().is_some_and(|n| n >= 20), "{s}");
+    assert!(s["scanner"]["frames"].as_u64().is_some_and(|n| n >= 40), "{s}");
     assert!(s["scanner"]["ms_per_frame"].as_f64().is_some_and(|v| v > 0.0), "{s}");
     // Each update line says how much it resampled; the sweep resamples something.
     let updates: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)

@@ -52,7 +52,10 @@ fn a_sweep_through_hidden_space_samples_only_rays_near_visible_blocks() {
         let mut rs = clippings.map(|clipping| {
             let mut r = IncrementalRenderer::new(RenderSettings { clipping, ..s.clone() }, &vol);
             r.full(&vol);
-            assert_eq!(r.update(&vol, &whole).culled, 0, "a new cache samples every ray");
+            r.update(&vol, &whole);
+            // The rays the update left out (kept from the cast) filled as an idle worker does.
+            r.prepare_cache(&vol);
+            assert_eq!(r.cache_unfilled(), 0, "the cache holds every ray");
             r
         });
         let (mut culled, mut rays) = (0, 0);
@@ -136,6 +139,7 @@ fn a_transfer_function_edit_after_unsampled_rays_equals_a_full_render() {
     r.full(&vol);
     let whole = VolumeChange { voxels: VoxelBox::whole(dims), slabs: Vec::new(), reach_mm: 0.0 };
     r.update(&vol, &whole);
+    r.prepare_cache(&vol);
     // Hide 120 (B and half of A): recomposited from the cache, B's leaves still 120.
     s.tf = tf(200.0, 254.0);
     r.reconfigure(&s, &vol).expect("same geometry");
@@ -162,6 +166,7 @@ fn a_transfer_function_edit_after_unsampled_rays_equals_a_full_render() {
     // And an edit that hides more still recomposites from the cache.
     s.tf = tf(115.0, 125.0);
     r.update(&vol, &VolumeChange { voxels: b, slabs: Vec::new(), reach_mm: 0.0 });
+    r.prepare_cache(&vol);
     r.reconfigure(&s, &vol).expect("same geometry");
     assert!(r.cache_bytes() > 0, "a narrower function recomposites");
     let mut fresh = IncrementalRenderer::new(s.clone(), &vol);

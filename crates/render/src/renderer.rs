@@ -180,8 +180,15 @@ pub struct IncrementalRenderer {
     /// The scalar path's tables and blocks (made by the first full render or update).
     scalar: Option<ScalarState>,
     /// The ray cache, made by the first update after a full render (a view or transfer
-    /// function change renders directly on the scalar path and leaves it unmade).
+    /// function change renders directly on the scalar path and leaves it unmade). After
+    /// a direct cast it is made empty and filled ray by ray: by the updates that sample
+    /// a ray (the whole ray then) and by [`IncrementalRenderer::prepare_cache`].
     cache: Option<RayCache>,
+    /// One bit per pixel whose ray the cache does not hold yet (its pixel is the direct
+    /// cast's); empty when the cache holds every ray.
+    unfilled: Vec<u64>,
+    /// Pixels with their bit set in `unfilled`.
+    unfilled_count: usize,
     /// One D-buffer per convex piece of the resample region.
     dbuffers: [DBuffer; 2],
     /// Per pixel up to two sample-index ranges to resample (empty = (1, 0)).
@@ -204,8 +211,6 @@ pub struct IncrementalRenderer {
     cancel: Option<Arc<AtomicBool>>,
     /// True while [`IncrementalRenderer::prepare_cache`] runs (the cancel flag stops it).
     filling_ahead: bool,
-    /// `prepare_cache` ran since the last direct cast.
-    ahead_tried: bool,
     /// Objects drawn with the volume (see [`crate::geometry`]).
     geometry: Geometry,
     /// The geometry's span cells for this view (`None` without enabled objects).
@@ -224,6 +229,18 @@ pub struct IncrementalRenderer {
     footprint: Footprint,
     /// Set by `update` for the next `resample`: rays outside `footprint` are not sampled.
     cull: bool,
+}
+
+/// Which rays a resample samples.
+#[derive(Clone, Copy)]
+enum Rays<'a> {
+    /// Every ray, whole, into a new cache.
+    All,
+    /// The rays through an update's region (inside it; a ray the cache does not hold yet
+    /// whole).
+    Region(&'a ResampleRegion),
+    /// Up to this many of the rays the cache does not hold yet, whole.
+    Unfilled(usize),
 }
 
 fn inv(s: Vec3) -> [f64; 3] {
@@ -246,6 +263,8 @@ impl IncrementalRenderer {
             scalar_path: uses_scalar_path(&settings, vol),
             scalar: None,
             cache: None,
+            unfilled: Vec::new(),
+            unfilled_count: 0,
             dbuffers: [DBuffer::new(w, h), DBuffer::new(w, h)],
             ranges: vec![[(1, 0); 2]; w * h],
             live: Vec::new(),
@@ -259,7 +278,6 @@ impl IncrementalRenderer {
             progress: None,
             cancel: None,
             filling_ahead: false,
-            ahead_tried: false,
             geometry: Geometry::default(),
             cells: None,
             shown: Vec::new(),
@@ -300,6 +318,15 @@ impl IncrementalRenderer {
     /// False when the last full render was cancelled: the image is not of the settings.
     pub fn is_complete(&self) -> bool {
         self.complete
+    }
+
+    /// Rays the ray cache does not hold yet (their pixels are the last direct cast's).
+    pub fn cache_unfilled(&self) -> usize {
+        if self.cache.is_some() {
+            self.unfilled_count
+        } else {
+            0
+        }
     }
 
     /// Bytes held by the ray cache (0 until an update made it).
@@ -369,7 +396,7 @@ impl IncrementalRenderer {
         shade.clear_occupancy();
         shade.update(vol, &self.classifier, self.settings.shading, self.light, &VoxelBox::whole(dims));
         t.shade_ms = ms(s0);
-        self.resample(vol, None, &mut t);
+        self.resample(vol, Rays::All, &mut t);
         self.redraw_objects(vol, &mut t);
         t
     }
@@ -391,7 +418,6 @@ impl IncrementalRenderer {
             self.progress.as_deref(),
         );
         self.complete = img.is_some();
-        self.ahead_tried = false;
         if let Some(img) = img {
             self.image = img;
         }
@@ -509,7 +535,7 @@ impl IncrementalRenderer {
         self.image = vec![[0.0; 4]; settings.camera.width * settings.camera.height];
         self.cache = None;
         let mut t = StageTimings::default();
-        self.resample(vol, None, &mut t);
+        self.resample(vol, Rays::All, &mut t);
         Some(t)
     }
 

@@ -314,9 +314,11 @@ fn tf_edit_during_a_sweep_recomposites_from_the_cache() {
         let base = RenderSettings { cache, ..settings(&grid, mode, 0.7, 32, 28) };
         let mut r = IncrementalRenderer::new(base.clone(), &vol);
         r.full(&vol);
-        // An update makes the cache (a sweep under way).
+        // An update starts the cache (a sweep under way), an idle moment fills it.
         let change = VolumeChange { voxels: geom::VoxelBox::whole(dims), slabs: Vec::new(), reach_mm: 0.0 };
         r.update(&vol, &change);
+        r.prepare_cache(&vol);
+        assert_eq!(r.cache_unfilled(), 0);
         let bytes = r.cache_bytes();
         assert!(bytes > 0);
         // Same zero-opacity range, other opacities and colours: the cheap path.
@@ -347,9 +349,74 @@ fn tf_edit_during_a_sweep_recomposites_from_the_cache() {
     }
 }
 
+/// After a direct cast the cache starts empty and the first update samples only the rays
+/// it must (those through its region, whole), not every ray: the images equal full
+/// renders after each update; a TF edit while rays are still unfilled casts directly, and
+/// once `prepare_cache` filled the rest a TF edit recomposites from the cache.
+#[test]
+fn the_first_update_after_a_cast_samples_only_its_rays() {
+    let dims = [30, 26, 22];
+    let grid = Grid::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), dims).expect("grid");
+    let mut data = speckle_volume(dims, 6);
+    for mode in [CompositeMode::Over, CompositeMode::Mip] {
+        let base = settings(&grid, mode, 0.7, 32, 28);
+        let vol = VolumeView { grid, data: Scalars::U8(&data) };
+        let mut r = IncrementalRenderer::new(base.clone(), &vol);
+        let every = r.full(&vol).rays;
+        for step in 0..4usize {
+            // Rewrite a small box of voxels (a corner of the volume, moving).
+            let lo = [2 + 3 * step, 3, 2 + 2 * step];
+            let hi = [lo[0] + 5, lo[1] + 6, lo[2] + 4];
+            for k in lo[2]..=hi[2] {
+                for j in lo[1]..=hi[1] {
+                    for i in lo[0]..=hi[0] {
+                        let v = &mut data[(k * dims[1] + j) * dims[0] + i];
+                        *v = v.wrapping_mul(7).wrapping_add(91);
+                    }
+                }
+            }
+            let vol = VolumeView { grid, data: Scalars::U8(&data) };
+            let change = VolumeChange {
+                voxels: geom::VoxelBox { lo: lo.map(|v| v as i64), hi: hi.map(|v| v as i64) },
+                slabs: Vec::new(),
+                reach_mm: 0.0,
+            };
+            let t = r.update(&vol, &change);
+            if step == 0 {
+                assert!(t.rays > 0 && t.rays < every, "{mode:?}: {} of {every} rays sampled", t.rays);
+                assert!(r.cache_unfilled() > 0 && r.cache_unfilled() < every);
+            }
+            let mut fresh = IncrementalRenderer::new(base.clone(), &vol);
+            fresh.full(&vol);
+            let (worst, _) = error(r.image(), fresh.image());
+            assert!(worst <= 1e-4, "{mode:?} step {step}: incremental vs full {worst}");
+        }
+        let vol = VolumeView { grid, data: Scalars::U8(&data) };
+        // Rays still unfilled: the edit casts.
+        let mut tf = base.tf.clone();
+        tf.opacity[3][1] *= 0.5;
+        let edited = RenderSettings { tf, ..base.clone() };
+        let t = r.reconfigure(&edited, &vol).expect("taken");
+        assert!(t.sample_ms > 0.0 && r.cache_bytes() == 0, "{mode:?}: a direct cast");
+        let mut fresh = IncrementalRenderer::new(edited.clone(), &vol);
+        fresh.full(&vol);
+        assert!(error(r.image(), fresh.image()).0 <= 1e-4);
+        // Filled while idle: the next edit recomposites.
+        assert!(r.prepare_cache(&vol) && r.cache_unfilled() == 0);
+        assert!(error(r.image(), fresh.image()).0 <= 1e-4);
+        let mut tf = edited.tf.clone();
+        tf.opacity[3][1] *= 0.5;
+        let again = RenderSettings { tf, ..base.clone() };
+        let t = r.reconfigure(&again, &vol).expect("taken");
+        assert_eq!(t.sample_ms, 0.0, "{mode:?}: recomposited, not cast");
+        let mut fresh = IncrementalRenderer::new(again, &vol);
+        fresh.full(&vol);
+        assert!(error(r.image(), fresh.image()).0 <= 1e-4);
+    }
+}
+
 /// The cache made ahead of need (an idle worker) gives the image a full render gives and
-/// lets a TF edit recomposite; a set cancel flag stops it, making nothing, and it is not
-/// retried until the next full render.
+/// lets a TF edit recomposite; a set cancel flag stops it before it makes anything.
 #[test]
 fn a_cache_made_ahead_serves_tf_edits_and_stops_when_cancelled() {
     let dims = [24, 22, 20];

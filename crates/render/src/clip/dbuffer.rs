@@ -6,7 +6,7 @@ use geom::Vec3;
 
 use super::{clip_polygon, ConvexRegion, Plane};
 use crate::camera::{Camera, Projection, Ray};
-use crate::spans::RaySpans;
+use crate::spans::{ceil_inline, floor_inline, RaySpans};
 
 use rayon::prelude::*;
 
@@ -67,7 +67,14 @@ impl Band<'_> {
     /// top-left rule on the edges), recording for each covered pixel the distance along
     /// its ray (`rays`, row after row) to `plane`; `from_eye` is the numerator shared by
     /// rays that all start at the eye.
-    fn raster(&mut self, pts: &[(f64, f64)], height: usize, rays: &[Ray], face: (Plane, Option<f64>), within: Within) {
+    fn raster(
+        &mut self,
+        pts: &[(f64, f64)],
+        rows: (usize, usize),
+        rays: &[Ray],
+        face: (Plane, Option<f64>),
+        within: Within,
+    ) {
         let (plane, from_eye) = face;
         let n = pts.len();
         let mut area = 0.0;
@@ -97,9 +104,10 @@ impl Band<'_> {
             })
         };
         let (ymin, ymax) = ordered.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| (lo.min(p.1), hi.max(p.1)));
-        let row0 = ((ymin - 0.5).floor().max(0.0)) as usize;
-        let row1 = ((ymax - 0.5).ceil().min(height as f64 - 1.0)).max(-1.0);
-        if row1 < 0.0 {
+        // Of the rows to scan (`rows`), those the polygon may cover.
+        let row0 = (floor_inline(ymin - 0.5).max(rows.0 as f64)) as usize;
+        let row1 = ceil_inline(ymax - 0.5).min(rows.1 as f64);
+        if row1 < rows.0 as f64 {
             return;
         }
         // This band's rows only.
@@ -132,8 +140,8 @@ impl Band<'_> {
             if xl > xr + 1.0 {
                 continue;
             }
-            let mut x0 = ((xl - 0.5).floor() as i64).clamp(0, w - 1);
-            let mut x1 = ((xr - 0.5).ceil() as i64).clamp(0, w - 1);
+            let mut x0 = (floor_inline(xl - 0.5) as i64).clamp(0, w - 1);
+            let mut x1 = (ceil_inline(xr - 0.5) as i64).clamp(0, w - 1);
             // Exact per-pixel test at the ends.
             while x0 <= x1 && !inside(x0 as f64 + 0.5, y) {
                 x0 += 1;
@@ -287,6 +295,20 @@ impl DBuffer {
         let band_rows = height.div_ceil(bands).max(1);
         let chunk = band_rows * width;
         let eye = camera.eye;
+        // The rows to scan: those `within` leaves any pixel of (all when `None`).
+        let rows = match within {
+            None => (0, camera.height.saturating_sub(1)),
+            Some(limits) => {
+                let open = |&(lo, hi): &(u32, u32)| lo < hi;
+                match (limits.iter().position(open), limits.iter().rposition(open)) {
+                    (Some(first), Some(last)) => (first, last.min(camera.height.saturating_sub(1))),
+                    _ => return,
+                }
+            }
+        };
+        if camera.height == 0 {
+            return;
+        }
         let scan_band = |(b, (lists, n)): (usize, (&mut [[f64; 4]], &mut [u8]))| {
             let mut band = Band { row0: b * band_rows, width, lists, n, touched: Vec::new() };
             for f in faces {
@@ -295,7 +317,7 @@ impl DBuffer {
                     f.from_eye.is_none() || spans.rays.first().is_none_or(|r| r.origin == eye),
                     "spans of another camera"
                 );
-                band.raster(&f.pts, camera.height, &spans.rays, (f.plane, f.from_eye), within);
+                band.raster(&f.pts, rows, &spans.rays, (f.plane, f.from_eye), within);
             }
             band.touched
         };

@@ -132,14 +132,18 @@ impl IncrementalRenderer {
     /// Makes the ray cache if there is none (after a direct cast), leaving the volume
     /// image as the cast made it.
     fn ensure_cache(&mut self, vol: &VolumeView<'_>, t: &mut StageTimings) {
-        if self.cache.is_some() {
+        if self.cache.is_some() && self.unfilled_count == 0 {
             return;
         }
         let keep = std::mem::take(&mut self.image);
         self.image = vec![[0.0; 4]; keep.len()];
         // The fill's composites go to scratch: the volume image stays as the cast made it.
         let mut fill = StageTimings::default();
-        self.resample(vol, None, &mut fill);
+        if self.cache.is_some() {
+            self.fill_cache(vol, &mut fill);
+        } else {
+            self.resample(vol, Rays::All, &mut fill);
+        }
         self.image = keep;
         t.sample_ms += fill.sample_ms + fill.composite_ms;
     }

@@ -10,6 +10,10 @@ use crate::cast::fixed_ray_with;
 /// as changed).
 const KEEP: usize = 64;
 
+/// Rays a cache made ahead of need fills between two looks at the cancel flag (a few
+/// milliseconds of sampling here at W2).
+const FILL_CHUNK: usize = 8192;
+
 impl IncrementalRenderer {
     /// A transfer-function edit with the ray cache in place (a sweep under way): when the
     /// cache keeps table indices and the new function shows no value the old one hid
@@ -23,7 +27,8 @@ impl IncrementalRenderer {
     ) -> Option<StageTimings> {
         let only_tf = settings.tf != self.settings.tf
             && RenderSettings { tf: settings.tf.clone(), ..self.settings.clone() } == *settings;
-        let cache = self.cache.as_mut().filter(|c| only_tf && c.leaves == Leaves::Index)?;
+        let full_cache = self.unfilled_count == 0;
+        let cache = self.cache.as_mut().filter(|c| only_tf && full_cache && c.leaves == Leaves::Index)?;
         let st = self.scalar.as_mut().filter(|st| st.phong.is_none())?;
         let mut t = StageTimings::default();
         let s0 = Instant::now();
@@ -65,34 +70,73 @@ impl IncrementalRenderer {
         Some(t)
     }
 
-    /// Makes the ray cache now if the scalar path has none (after a view change), so that
-    /// the next transfer-function edit recomposites instead of casting; for a worker with
-    /// nothing else to do. Stops, making nothing, once the cancel flag is set. True when a
-    /// cache was made.
+    /// Fills the ray cache now with the rays it does not hold yet (after a view change
+    /// the scalar path casts directly and the cache starts empty), so that the next
+    /// transfer-function edit recomposites instead of casting; for a worker with nothing
+    /// else to do. Fills in chunks of rays and stops between two once the cancel flag is
+    /// set (what is filled stays; the next call goes on). True when the cache now holds
+    /// every ray and did not before.
     pub fn prepare_cache(&mut self, vol: &VolumeView<'_>) -> bool {
-        let cancelled = self.cancel.as_ref().is_some_and(|c| c.load(Ordering::Relaxed));
-        if !self.scalar_path || self.cache.is_some() || self.scalar.is_none() || !self.complete || cancelled {
+        let flag = self.cancel.clone();
+        let cancelled = || flag.as_ref().is_some_and(|c| c.load(Ordering::Relaxed));
+        let filled = self.cache.is_some() && self.unfilled_count == 0;
+        if !self.scalar_path || filled || self.scalar.is_none() || !self.complete || cancelled() {
             return false;
         }
-        if std::mem::replace(&mut self.ahead_tried, true) {
-            // Tried since the last full render (and stopped): wait for the next one.
-            return false;
-        }
-        let mut t = StageTimings::default();
-        self.shown_synced = false;
+        self.begin_partial_cache(vol);
         self.filling_ahead = true;
-        self.resample(vol, None, &mut t);
-        self.filling_ahead = false;
-        if self.cancel.as_ref().is_some_and(|c| c.load(Ordering::Relaxed)) {
-            // Possibly partial: forget it (the image is still the last full one's).
-            self.cache = None;
-            return false;
+        while self.unfilled_count > 0 && !cancelled() {
+            let mut t = StageTimings::default();
+            self.resample(vol, Rays::Unfilled(FILL_CHUNK), &mut t);
         }
-        true
+        self.filling_ahead = false;
+        self.unfilled_count == 0
     }
 
-    /// Resamples inside `region` (everything when `None`) and recomposites touched rays.
-    pub(super) fn resample(&mut self, vol: &VolumeView<'_>, region: Option<&ResampleRegion>, t: &mut StageTimings) {
+    /// Fills every ray the cache does not hold yet (nothing stops it).
+    pub(super) fn fill_cache(&mut self, vol: &VolumeView<'_>, t: &mut StageTimings) {
+        while self.unfilled_count > 0 {
+            self.resample(vol, Rays::Unfilled(usize::MAX), t);
+        }
+    }
+
+    /// After a direct cast (no cache, the image complete): an empty cache that holds no
+    /// ray yet, each ray's pixel the cast's until the ray is filled.
+    pub(super) fn begin_partial_cache(&mut self, vol: &VolumeView<'_>) {
+        if self.cache.is_some() {
+            return;
+        }
+        let n = self.spans.count.len();
+        self.unfilled.clear();
+        self.unfilled.resize(n.div_ceil(64), 0);
+        self.unfilled_count = 0;
+        for (p, &c) in self.spans.count.iter().enumerate() {
+            if c > 0 {
+                self.unfilled[p / 64] |= 1 << (p % 64);
+                self.unfilled_count += 1;
+            }
+        }
+        self.cache = Some(RayCache::new(self.settings.cache, &self.spans, self.cache_leaves(vol)));
+    }
+
+    /// What the cache's leaves keep for `vol`: table indices on the scalar path (but for
+    /// Phong's over / additive), shaded samples otherwise.
+    fn cache_leaves(&self, vol: &VolumeView<'_>) -> Leaves {
+        let scalar = self.scalar_path && self.scalar.is_some() && Sampler::new(u8_data(vol), self.grid.dims).is_some();
+        let phong = self.scalar.as_ref().is_some_and(|st| st.phong.is_some());
+        if scalar && !phong {
+            Leaves::Index
+        } else {
+            Leaves::Rgba
+        }
+    }
+
+    /// Resamples the rays `rays` says and recomposites those whose leaves changed.
+    pub(super) fn resample(&mut self, vol: &VolumeView<'_>, rays: Rays<'_>, t: &mut StageTimings) {
+        let region = match rays {
+            Rays::Region(r) => Some(r),
+            _ => None,
+        };
         let w = self.spans.width;
         let n = w * self.spans.height;
         // Clip: per pixel up to two sample-index ranges.
@@ -108,7 +152,27 @@ impl IncrementalRenderer {
         ranges.resize(n, EMPTY);
         let spans = &self.spans;
         let to_idx = |p: usize, iv: (f64, f64)| spans.index_range(p, iv.0, iv.1).unwrap_or((1, 0));
+        // The rays an `Unfilled` resample fills (their bits are cleared once it is done).
+        let mut filling: Vec<u32> = Vec::new();
+        if let Rays::Unfilled(most) = rays {
+            for &p in &self.live {
+                ranges[p as usize] = EMPTY;
+            }
+            'words: for (wi, &word) in self.unfilled.iter().enumerate() {
+                let mut bits = word;
+                while bits != 0 {
+                    if filling.len() >= most {
+                        break 'words;
+                    }
+                    let p = wi * 64 + bits.trailing_zeros() as usize;
+                    ranges[p] = [(0, spans.count[p] - 1), (1, 0)];
+                    filling.push(p as u32);
+                    bits &= bits - 1;
+                }
+            }
+        }
         match (region, self.settings.clipping) {
+            _ if matches!(rays, Rays::Unfilled(_)) => {}
             (None, _) | (Some(_), Clipping::None) => {
                 ranges.par_iter_mut().enumerate().for_each(|(p, r)| {
                     if spans.count[p] > 0 {
@@ -187,8 +251,25 @@ impl IncrementalRenderer {
                     }
                 }
             }
+            _ if matches!(rays, Rays::Unfilled(_)) => self.live.extend_from_slice(&filling),
             _ => self.live.extend((0..n as u32).filter(|&p| ranges[p as usize] != EMPTY)),
         }
+        // A ray the cache does not hold yet is sampled whole when sampled at all.
+        let mut whole: Vec<u64> = Vec::new();
+        if region.is_some() && self.unfilled_count > 0 {
+            whole.resize(n.div_ceil(64), 0);
+            for &p in &self.live {
+                let p = p as usize;
+                let bit = 1u64 << (p % 64);
+                if self.unfilled[p / 64] & bit != 0 {
+                    self.unfilled[p / 64] &= !bit;
+                    self.unfilled_count -= 1;
+                    whole[p / 64] |= bit;
+                    ranges[p] = [(0, spans.count[p] - 1), (1, 0)];
+                }
+            }
+        }
+        let whole = &whole[..];
         t.culled = culled;
         t.clip_ms = ms(c0);
         let live = std::mem::take(&mut self.live);
@@ -219,6 +300,10 @@ impl IncrementalRenderer {
         // Value shading keeps table indices; Phong's shaded samples depend on the light.
         let phong_scalar = scalar.is_some_and(|(st, _)| st.phong.is_some());
         let leaves = if scalar.is_some() && !phong_scalar { Leaves::Index } else { Leaves::Rgba };
+        if matches!(rays, Rays::All) {
+            // Every ray is written: the cache holds them all after this.
+            (self.unfilled_count, self.unfilled) = (0, Vec::new());
+        }
         let cache = self.cache.get_or_insert_with(|| RayCache::new(self.settings.cache, spans, leaves));
         // Only a cache made ahead of need stops for a newer render.
         let stop = self.cancel.as_deref().filter(|_| self.filling_ahead);
@@ -237,7 +322,7 @@ impl IncrementalRenderer {
                 return false;
             }
             let r = ranges_ref[p];
-            let mut changed = fresh;
+            let mut changed = fresh || whole.get(p / 64).is_some_and(|w| w >> (p % 64) & 1 != 0);
             match (scalar, shade) {
                 (Some((st, sampler)), _) if phong_scalar && !mip_scalar => {
                     let ray = fixed_ray_with(spans, p, origin, inv_s);
@@ -322,6 +407,17 @@ impl IncrementalRenderer {
         let ([sample_secs, composite_secs], recomposited) =
             cache.par_pixels_in_two(w, &live, &mut self.image, sample, composite);
         let wall_ms = ms(s0);
+        if !stopped() {
+            // The rays filled are the cache's now (a stopped fill may have left some half
+            // written: they stay unfilled, to be filled whole).
+            for &p in &filling {
+                let p = p as usize;
+                if self.unfilled[p / 64] >> (p % 64) & 1 != 0 {
+                    self.unfilled[p / 64] &= !(1 << (p % 64));
+                    self.unfilled_count -= 1;
+                }
+            }
+        }
         let share = if sample_secs + composite_secs > 0.0 { sample_secs / (sample_secs + composite_secs) } else { 0.5 };
         t.sample_ms = wall_ms * share;
         t.composite_ms = wall_ms - t.sample_ms;

@@ -42,10 +42,14 @@ impl IncrementalRenderer {
         // A transfer-function edit recomposites only when it hides a superset of what the
         // table hid (`recomposite_for_tf`; with Phong it casts anew), so such leaves never
         // show.
+        // After a direct cast the cache starts empty: a ray it does not hold yet keeps the
+        // cast's pixel until sampled, and is then sampled whole (the first update after a
+        // full render costs what any update costs, not a cast of every ray).
+        let lazy = self.cache.is_none() && self.scalar_path && self.complete && self.scalar.is_some();
         let cull = self.scalar_path
             && self.settings.mode != CompositeMode::Mip
             && self.settings.clipping != Clipping::None
-            && self.cache.is_some();
+            && (self.cache.is_some() || lazy);
         let mut footprint_ms = 0.0;
         let s0 = Instant::now();
         if self.scalar_path {
@@ -103,14 +107,16 @@ impl IncrementalRenderer {
             shade.update(vol, &self.classifier, self.settings.shading, self.light, &reshade);
         }
         t.shade_ms = ms(s0) - footprint_ms;
-        if self.cache.is_none() {
-            // No cache since the last full render: sample everything into a new one.
+        if lazy {
+            self.begin_partial_cache(vol);
+        } else if self.cache.is_none() {
+            // No cache and no cast to start from: sample everything into a new one.
             self.cull = false;
-            self.resample(vol, None, &mut t);
+            self.resample(vol, Rays::All, &mut t);
             self.redraw_live_objects(&mut t);
             return t;
         }
-        self.resample(vol, Some(&region), &mut t);
+        self.resample(vol, Rays::Region(&region), &mut t);
         t.clip_ms += footprint_ms;
         self.redraw_live_objects(&mut t);
         t
