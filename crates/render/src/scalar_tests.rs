@@ -351,8 +351,9 @@ fn tf_edit_during_a_sweep_recomposites_from_the_cache() {
 
 /// After a direct cast the cache starts empty and the first update samples only the rays
 /// it must (those through its region, whole), not every ray: the images equal full
-/// renders after each update; a TF edit while rays are still unfilled casts directly, and
-/// once `prepare_cache` filled the rest a TF edit recomposites from the cache.
+/// renders after each update; a TF edit while rays are still unfilled casts those and
+/// recomposites the rest from the cache, and once `prepare_cache` filled the rest a TF
+/// edit only recomposites.
 #[test]
 fn the_first_update_after_a_cast_samples_only_its_rays() {
     let dims = [30, 26, 22];
@@ -392,14 +393,25 @@ fn the_first_update_after_a_cast_samples_only_its_rays() {
             assert!(worst <= 1e-4, "{mode:?} step {step}: incremental vs full {worst}");
         }
         let vol = VolumeView { grid, data: Scalars::U8(&data) };
-        // Rays still unfilled: the edit casts.
+        // Rays still unfilled: the edit recomposites the cache's rays, casts the others.
+        let unfilled = r.cache_unfilled();
         let mut tf = base.tf.clone();
         tf.opacity[3][1] *= 0.5;
         let edited = RenderSettings { tf, ..base.clone() };
         let t = r.reconfigure(&edited, &vol).expect("taken");
-        assert!(t.sample_ms > 0.0 && r.cache_bytes() == 0, "{mode:?}: a direct cast");
+        assert!(t.sample_ms > 0.0 && r.cache_bytes() > 0, "{mode:?}: the unfilled rays cast, the cache kept");
+        assert_eq!(r.cache_unfilled(), unfilled);
         let mut fresh = IncrementalRenderer::new(edited.clone(), &vol);
         fresh.full(&vol);
+        assert!(error(r.image(), fresh.image()).0 <= 1e-4);
+        // An update after it: the cache's rays and the cast ones go on as before.
+        let vol = VolumeView { grid, data: Scalars::U8(&data) };
+        let change = VolumeChange {
+            voxels: geom::VoxelBox { lo: [14, 10, 8], hi: [22, 18, 14] },
+            slabs: Vec::new(),
+            reach_mm: 0.0,
+        };
+        r.update(&vol, &change);
         assert!(error(r.image(), fresh.image()).0 <= 1e-4);
         // Filled while idle: the next edit recomposites.
         assert!(r.prepare_cache(&vol) && r.cache_unfilled() == 0);

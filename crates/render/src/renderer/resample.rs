@@ -4,7 +4,7 @@
 
 use super::*;
 use crate::cache::{changes_leaves, LeafWriter, PixelCache};
-use crate::cast::fixed_ray_with;
+use crate::cast::{cast_pixel, fixed_ray_with};
 
 /// Leaves per range compared before and after an update's sampling (longer ranges count
 /// as changed).
@@ -17,9 +17,10 @@ const FILL_CHUNK: usize = 8192;
 impl IncrementalRenderer {
     /// A transfer-function edit with the ray cache in place (a sweep under way): when the
     /// cache keeps table indices and the new function shows no value the old one hid
-    /// (table entry by entry; always for MIP, whose cache keeps every sample), every ray is recomposited from the cache with the new table — no
-    /// sample is taken again and the cache stays for the next update. `None` (nothing
-    /// changed) otherwise.
+    /// (table entry by entry; always for MIP, whose cache keeps every sample), every ray
+    /// the cache holds is recomposited from it with the new table — no sample is taken
+    /// again — and the rays it does not hold yet are cast directly; the cache stays for
+    /// the next update. `None` (nothing changed) otherwise.
     pub(super) fn recomposite_for_tf(
         &mut self,
         settings: &RenderSettings,
@@ -27,9 +28,13 @@ impl IncrementalRenderer {
     ) -> Option<StageTimings> {
         let only_tf = settings.tf != self.settings.tf
             && RenderSettings { tf: settings.tf.clone(), ..self.settings.clone() } == *settings;
-        let full_cache = self.unfilled_count == 0;
-        let cache = self.cache.as_mut().filter(|c| only_tf && full_cache && c.leaves == Leaves::Index)?;
+        let cache = self.cache.as_mut().filter(|c| only_tf && c.leaves == Leaves::Index)?;
         let st = self.scalar.as_mut().filter(|st| st.phong.is_none())?;
+        // The rays the cache does not hold yet are cast.
+        let sampler = match self.unfilled_count {
+            0 => None,
+            _ => Some(Sampler::new(u8_data(vol), self.grid.dims)?),
+        };
         let mut t = StageTimings::default();
         let s0 = Instant::now();
         let table = ScalarTable::new(&settings.tf, self.spans.step_mm, self.grid.min_spacing_mm());
@@ -46,7 +51,10 @@ impl IncrementalRenderer {
         t.shade_ms = ms(s0);
         let c0 = Instant::now();
         let spans = &self.spans;
-        let all: Vec<u32> = (0..spans.count.len() as u32).filter(|&p| spans.count[p as usize] > 0).collect();
+        let unfilled = &self.unfilled;
+        let held = |p: usize| unfilled.get(p / 64).is_none_or(|w| w >> (p % 64) & 1 == 0);
+        let all: Vec<u32> =
+            (0..spans.count.len() as u32).filter(|&p| spans.count[p as usize] > 0 && held(p as usize)).collect();
         let (table, mode) = (&st.table, settings.mode);
         cache.par_pixels(spans.width, &all, &mut self.image, |_, pc| {
             let n = pc.len();
@@ -59,6 +67,25 @@ impl IncrementalRenderer {
         });
         t.composite_ms = ms(c0);
         t.rays = all.len();
+        if let Some(sampler) = sampler {
+            let s1 = Instant::now();
+            let scene = st.scene(sampler);
+            let (origin, inv_s) = (self.grid.origin_mm, inv(self.grid.spacing_mm));
+            let cast: Vec<u32> =
+                (0..spans.count.len() as u32).filter(|&p| spans.count[p as usize] > 0 && !held(p as usize)).collect();
+            let pixels: Vec<Rgba> = cast
+                .par_iter()
+                .map(|&p| {
+                    let p = p as usize;
+                    cast_pixel(&scene, mode, &fixed_ray_with(spans, p, origin, inv_s), spans.count[p])
+                })
+                .collect();
+            for (&p, v) in cast.iter().zip(pixels) {
+                self.image[p as usize] = v;
+            }
+            t.sample_ms = ms(s1);
+            t.rays += cast.len();
+        }
         self.classifier = Classifier::new(
             &settings.tf,
             self.spans.step_mm,
