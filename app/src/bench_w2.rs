@@ -47,6 +47,8 @@ pub fn w2(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()> {
             let rec = recon::Reconstructor::<u8>::new(grid, engine::sources::live_recon_params(None, 2))?;
             let mut core = Incremental::new(rec, settings);
             core.full();
+            // The ray cache made whole first (live, an idle worker fills it between frames).
+            core.prepare_cache();
             let mut updates = Vec::with_capacity(frames.len());
             for (i, (pose, pixels)) in frames.iter().enumerate() {
                 let frame = Frame { number: i as u64, width, height, pixels, reference_from_image: *pose };

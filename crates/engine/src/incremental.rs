@@ -121,6 +121,12 @@ impl Incremental {
         self.renderer.prepare_cache(&volume_view(self.recon.buffer()))
     }
 
+    /// Fills up to `rays` more of the rays the ray cache does not hold yet (see
+    /// [`IncrementalRenderer::fill_cache_step`]); false when none was left.
+    pub fn fill_cache_step(&mut self, rays: usize) -> bool {
+        self.renderer.fill_cache_step(&volume_view(self.recon.buffer()), rays)
+    }
+
     /// Renders everything anew: shade every voxel, sample every ray.
     pub fn full(&mut self) -> StageTimings {
         self.renderer.full(&volume_view(self.recon.buffer()))

@@ -24,6 +24,10 @@ use crate::types::{
 /// reads only the bricks the updates since the last refresh changed).
 const REFRESH_EVERY: u64 = 8;
 
+/// Rays one idle step of a live worker fills into the ray cache: at W2 (rays of ~200
+/// samples) well under a millisecond, the most a frame arriving meanwhile waits.
+const IDLE_FILL_RAYS: usize = 1024;
+
 /// Images of at least this many pixels get a half-resolution preview before the
 /// full-quality render of new settings (smaller ones render at once).
 const PREVIEW_MIN_PIXELS: usize = 256 * 256;
@@ -433,6 +437,12 @@ pub(crate) fn worker_loop(
                 break;
             }
             std::thread::sleep(Duration::from_millis(10));
+            continue;
+        }
+        if work.is_empty() && commands.is_empty() && w.core.fill_cache_step(IDLE_FILL_RAYS) {
+            // No frame waits: a short step of filling the ray cache (after a direct cast
+            // it holds only the rays updates sampled), so that updates sample only their
+            // slab and a transfer-function edit recomposites.
             continue;
         }
         let first = match work.recv_timeout(Duration::from_millis(10)) {

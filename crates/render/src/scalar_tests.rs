@@ -413,8 +413,14 @@ fn the_first_update_after_a_cast_samples_only_its_rays() {
         };
         r.update(&vol, &change);
         assert!(error(r.image(), fresh.image()).0 <= 1e-4);
-        // Filled while idle: the next edit recomposites.
+        // Filled while idle (a live worker's short steps, then the rest at once): the next
+        // edit recomposites.
+        let before = r.cache_unfilled();
+        assert!(r.fill_cache_step(&vol, 40));
+        assert_eq!(r.cache_unfilled(), before.saturating_sub(40));
+        assert!(error(r.image(), fresh.image()).0 <= 1e-4);
         assert!(r.prepare_cache(&vol) && r.cache_unfilled() == 0);
+        assert!(!r.fill_cache_step(&vol, 40), "nothing left to fill");
         assert!(error(r.image(), fresh.image()).0 <= 1e-4);
         let mut tf = edited.tf.clone();
         tf.opacity[3][1] *= 0.5;

@@ -111,6 +111,7 @@ impl IncrementalRenderer {
             return false;
         }
         self.begin_partial_cache(vol);
+        self.shown_synced = false;
         self.filling_ahead = true;
         while self.unfilled_count > 0 && !cancelled() {
             let mut t = StageTimings::default();
@@ -118,6 +119,19 @@ impl IncrementalRenderer {
         }
         self.filling_ahead = false;
         self.unfilled_count == 0
+    }
+
+    /// Fills up to `rays` of the rays the cache does not hold yet (for a live worker
+    /// between two frames: a short step, nothing stops it). False when there was none
+    /// to fill (no cache: nothing to fill either).
+    pub fn fill_cache_step(&mut self, vol: &VolumeView<'_>, rays: usize) -> bool {
+        if !self.scalar_path || self.cache.is_none() || self.unfilled_count == 0 || !self.complete || rays == 0 {
+            return false;
+        }
+        self.shown_synced = false;
+        let mut t = StageTimings::default();
+        self.resample(vol, Rays::Unfilled(rays), &mut t);
+        true
     }
 
     /// Fills every ray the cache does not hold yet (nothing stops it).
