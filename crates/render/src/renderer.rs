@@ -179,10 +179,11 @@ pub struct IncrementalRenderer {
     scalar_path: bool,
     /// The scalar path's tables and blocks (made by the first full render or update).
     scalar: Option<ScalarState>,
-    /// The ray cache, made by the first update after a full render (a view or transfer
-    /// function change renders directly on the scalar path and leaves it unmade). After
-    /// a direct cast it is made empty and filled ray by ray: by the updates that sample
-    /// a ray (the whole ray then) and by [`IncrementalRenderer::prepare_cache`].
+    /// The ray cache. A full render, a view or a transfer-function change on the scalar
+    /// path casts directly and leaves none; the next update makes it empty (all of it
+    /// allocated) and it is filled ray by ray: by the updates that sample a ray (the
+    /// whole ray then), by [`IncrementalRenderer::fill_cache_step`] and by
+    /// [`IncrementalRenderer::prepare_cache`].
     cache: Option<RayCache>,
     /// One bit per pixel whose ray the cache does not hold yet (its pixel is the direct
     /// cast's); empty when the cache holds every ray.
