@@ -85,7 +85,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
                 "summary": true, "frames": m.acquired, "accepted": m.accepted, "inserted": m.inserted, "gated": m.gated,
                 "rejected": m.rejected, "merged": m.merged, "updates": m.updates, "overflow": m.overflow,
                 "pose_samples": m.pose_samples, "full_render_ms": m.full_render_ms, "coverage": m.coverage,
-                "refresh_ms": m.refresh_ms, "overlay": o.overlay,
+                "refresh_ms": m.refresh_ms, "overlay": o.overlay, "cache_unfilled_rays": m.cache_unfilled_rays,
                 "elapsed_s": t0.elapsed().as_secs_f64(), "grid": vol_dims,
                 "igtl": guard.igtl().map(|c| c.snapshot()),
                 "reader": guard.reader().map(|r| r.snapshot()),

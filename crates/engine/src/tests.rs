@@ -625,6 +625,38 @@ fn live_timings_add_up_and_no_accepted_frame_is_lost() {
     }
 }
 
+/// After the first full render the ray cache holds no ray; updates fill the rays they
+/// sample and the live worker fills the rest between frames, so that during the sweep
+/// the published count of unfilled rays reaches 0 (it stays above 0 without the idle
+/// steps: the updates alone leave the rays that cross only hidden blocks).
+#[test]
+fn a_live_worker_fills_the_ray_cache_between_frames() {
+    let (engine, _rig) = start_small(Duration::ZERO);
+    let t0 = Instant::now();
+    let mut seen = Vec::new();
+    let filled = loop {
+        let m = engine.output().metrics;
+        if m.updates > 0 {
+            seen.push(m.cache_unfilled_rays);
+        }
+        if m.updates >= 5 && m.cache_unfilled_rays == 0 {
+            break true;
+        }
+        if t0.elapsed().as_secs_f64() > 20.0 {
+            break false;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let (out, _) = engine.stop();
+    assert!(
+        filled,
+        "unfilled rays seen after updates: {:?} (last {})",
+        &seen[seen.len().saturating_sub(8)..],
+        out.metrics.cache_unfilled_rays
+    );
+    assert_eq!(out.metrics.inserted, out.metrics.accepted, "no accepted frame lost");
+}
+
 /// A recording stopped while the worker is behind still replays every frame it holds
 /// that sync accepted (those the worker had not yet merged come last, one step each).
 #[test]

@@ -190,6 +190,9 @@ pub struct Metrics {
     /// Time of the last refresh of coverage, histogram and (when on) overlay, ms (done
     /// every 8 updates and after every full render).
     pub refresh_ms: f64,
+    /// Rays the ray cache did not hold yet when the image was last published (after a
+    /// direct cast the worker fills them between frames; 0 once filled or with no cache).
+    pub cache_unfilled_rays: usize,
 }
 
 /// One update of the worker, for logs and benchmarks.

@@ -157,6 +157,7 @@ impl Worker {
                     o.preview = true;
                 }
             }
+            self.metrics.cache_unfilled_rays = r.cache_unfilled();
             o.metrics = self.metrics.clone();
             o.recon = Some(*self.core.recon().params());
             o.grid = Some(*self.core.recon().grid());

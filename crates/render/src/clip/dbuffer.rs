@@ -306,9 +306,6 @@ impl DBuffer {
                 }
             }
         };
-        if camera.height == 0 {
-            return;
-        }
         let scan_band = |(b, (lists, n)): (usize, (&mut [[f64; 4]], &mut [u8]))| {
             let mut band = Band { row0: b * band_rows, width, lists, n, touched: Vec::new() };
             for f in faces {

@@ -340,7 +340,7 @@ impl IncrementalRenderer {
         let mip_scalar = scalar.is_some() && mode == CompositeMode::Mip;
         // Value shading keeps table indices; Phong's shaded samples depend on the light.
         let phong_scalar = scalar.is_some_and(|(st, _)| st.phong.is_some());
-        let leaves = if scalar.is_some() && !phong_scalar { Leaves::Index } else { Leaves::Rgba };
+        let leaves = self.cache_leaves(vol);
         if matches!(rays, Rays::All) {
             // Every ray is written: the cache holds them all after this.
             (self.unfilled_count, self.unfilled) = (0, Vec::new());
