@@ -719,3 +719,68 @@ fn a_session_with_no_accepted_frame_says_why_it_replays_nothing() {
     assert!(opened.guard.notice().is_none(), "{:?}", opened.guard.notice());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A transfer-function edit goes without the half-resolution preview only when the ray
+/// cache answers it with at most a quarter of the rays left to cast: not before the cache
+/// exists (after the full render), not while it holds few rays yet (the first update
+/// after a view change), not for an edit that shows values the old function hid (a full
+/// cast), and not with Phong; once the cache is filled, an edit that hides as much as
+/// before goes without, and the renderer then indeed recomposites it (no sample taken).
+#[test]
+fn tf_edits_are_previewed_unless_the_ray_cache_answers_them() {
+    use crate::worker::tf_edit_in_place;
+    use geom::Mat4;
+    let grid = Grid::new(Vec3::ZERO, Vec3::new(0.5, 0.5, 0.5), [37, 21, 45]).expect("grid");
+    let px: Vec<u8> = (0..40 * 40).map(|i| ((i * 37) % 251 + 3) as u8).collect();
+    let base = RenderSettings {
+        camera: Camera::framing(&grid.bounds(), 40, 32),
+        tf: TransferFunction::default(),
+        shading: Shading::Value,
+        mode: Default::default(),
+        step_voxels: 1.0,
+        clipping: Default::default(),
+        cache: Default::default(),
+        sampling: Default::default(),
+    };
+    // Hides at least what the default hides; shows more (its transparent range ends lower).
+    let mut hides = base.tf.clone();
+    hides.opacity.iter_mut().for_each(|p| p[1] *= 0.5);
+    let mut shows = base.tf.clone();
+    shows.opacity[1][0] = 1.0;
+    let (hides, shows) = (RenderSettings { tf: hides, ..base.clone() }, RenderSettings { tf: shows, ..base.clone() });
+    for shading in [Shading::Value, Shading::Phong(Default::default())] {
+        let settings = RenderSettings { shading, ..base.clone() };
+        let with = |s: &RenderSettings| RenderSettings { shading, ..s.clone() };
+        let rec = recon::Reconstructor::new(grid, ReconParams::with_method(Method::BACKWARD, 2)).expect("recon");
+        let mut core = Incremental::new(rec, settings);
+        core.full();
+        assert!(!tf_edit_in_place(core.renderer(), &with(&hides)), "{shading:?}: no cache yet");
+        for n in 0..6u64 {
+            // Slices across the grid, sweeping along y; the first covers a third of it.
+            let y = 2.0 + n as f64 * 0.7;
+            let (x, yv) = (Vec3::new(if n == 0 { 0.15 } else { 0.45 }, 0.0, 0.0), Vec3::new(0.0, 0.0, 0.55));
+            let m = Mat4::from_axes(x, yv, x.cross(yv).normalized() * 0.5, Vec3::new(0.5, y, 0.5));
+            let f = recon::Frame { number: n, width: 40, height: 40, pixels: &px, reference_from_image: m };
+            core.insert(&f).expect("insert");
+            let r = core.renderer();
+            if n == 0 && shading == Shading::Value {
+                // The first update filled only the rays through its slice.
+                let rays = r.spans().count.iter().filter(|&&c| c > 0).count();
+                assert!(r.cache_unfilled() * 4 > rays, "{} of {rays} rays unfilled", r.cache_unfilled());
+                assert!(r.recomposites_tf_edit(&hides), "the cache could answer it");
+            }
+            if n == 0 {
+                assert!(!tf_edit_in_place(r, &with(&hides)), "{shading:?}: most rays to cast, or a full cast");
+            }
+        }
+        core.prepare_cache();
+        assert!(!tf_edit_in_place(core.renderer(), &with(&shows)), "{shading:?}: shows more, a full cast");
+        assert_eq!(tf_edit_in_place(core.renderer(), &with(&hides)), shading == Shading::Value, "{shading:?}: filled");
+        if shading == Shading::Value {
+            let t = core.reconfigure(hides.clone());
+            assert!(t, "the shade state kept");
+            assert_eq!(core.renderer().cache_unfilled(), 0);
+            assert!(core.renderer().cache_bytes() > 0, "recomposited in place: the cache kept");
+        }
+    }
+}

@@ -315,6 +315,17 @@ enum Redo {
     Volume,
 }
 
+/// Whether new settings `s` are a transfer-function edit that the ray cache answers in
+/// place with at most a quarter of the rays left to cast (those it does not hold yet):
+/// that costs about what the half-resolution preview costs (a quarter of the rays), so
+/// no preview goes first. Any other edit is previewed: one the cache cannot answer (the
+/// new function shows values the old one hid, Phong, no cache: a full cast), and one
+/// made soon after a view change, while the cache holds few rays yet.
+pub(crate) fn tf_edit_in_place(r: &render::IncrementalRenderer, s: &render::RenderSettings) -> bool {
+    let rays = r.spans().count.iter().filter(|&&c| c > 0).count();
+    r.cache_bytes() > 0 && r.cache_unfilled() * 4 <= rays && r.recomposites_tf_edit(s)
+}
+
 fn snapshot(recon: &Reconstructor<u8>) -> VolumeSnapshot {
     VolumeSnapshot {
         grid: *recon.grid(),
@@ -390,13 +401,9 @@ pub(crate) fn worker_loop(
                 }
                 let refresh = w.overlay_on;
                 let s = settings.clone();
-                // A transfer-function edit with the ray cache in place recomposites from it
+                // A transfer-function edit the ray cache answers recomposites from it
                 // (faster than a preview and the refinement together): no preview then.
-                let r = w.core.renderer();
-                let tf_only = r.is_scalar_path()
-                    && r.cache_bytes() > 0
-                    && render::RenderSettings { tf: s.tf.clone(), ..r.settings().clone() } == s;
-                let previewed = !tf_only && w.preview(&s);
+                let previewed = !tf_edit_in_place(w.core.renderer(), &s) && w.preview(&s);
                 if previewed && !commands.is_empty() {
                     // Newer settings wait: skip this refinement.
                     redo_cancelled = Some(Redo::Settings);

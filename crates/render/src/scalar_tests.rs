@@ -327,6 +327,7 @@ fn tf_edit_during_a_sweep_recomposites_from_the_cache() {
         tf.opacity[3][1] = 0.9;
         tf.color[2] = [160.0, 0.2, 0.9, 0.4];
         let edited = RenderSettings { tf, ..base.clone() };
+        assert!(r.recomposites_tf_edit(&edited), "{mode:?}: said to be answered from the cache");
         let t = r.reconfigure(&edited, &vol).expect("taken");
         assert_eq!((t.sample_ms, r.cache_bytes()), (0.0, bytes), "{mode:?}: no resample, the cache kept");
         let mut fresh = IncrementalRenderer::new(edited.clone(), &vol);
@@ -337,6 +338,7 @@ fn tf_edit_during_a_sweep_recomposites_from_the_cache() {
         let mut more = edited.tf.clone();
         more.opacity[1] = [10.0, 0.0];
         let shown = RenderSettings { tf: more, ..edited.clone() };
+        assert_eq!(r.recomposites_tf_edit(&shown), mode == CompositeMode::Mip, "{mode:?}: shows more");
         r.reconfigure(&shown, &vol).expect("taken");
         let mut fresh = IncrementalRenderer::new(shown.clone(), &vol);
         fresh.full(&vol);

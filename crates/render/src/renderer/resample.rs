@@ -15,6 +15,31 @@ const KEEP: usize = 64;
 const FILL_CHUNK: usize = 8192;
 
 impl IncrementalRenderer {
+    /// Whether a transfer-function edit to `settings` is answered from the ray cache
+    /// ([`IncrementalRenderer::reconfigure`] then recomposites the rays the cache holds
+    /// and casts only the [`IncrementalRenderer::cache_unfilled`] others): on the scalar
+    /// path, when only the transfer function changed, the cache keeps table indices and
+    /// the new function shows no value the old one hid (but for MIP). Builds the new
+    /// classification table to tell.
+    pub fn recomposites_tf_edit(&self, settings: &RenderSettings) -> bool {
+        self.scalar_path && self.tf_edit_table(settings).is_some()
+    }
+
+    /// The classification table a transfer-function edit to `settings` recomposites the
+    /// ray cache with, when it can (see [`IncrementalRenderer::recomposites_tf_edit`]).
+    fn tf_edit_table(&self, settings: &RenderSettings) -> Option<ScalarTable> {
+        let only_tf = settings.tf != self.settings.tf
+            && RenderSettings { tf: settings.tf.clone(), ..self.settings.clone() } == *settings;
+        self.cache.as_ref().filter(|c| only_tf && c.leaves == Leaves::Index)?;
+        let st = self.scalar.as_ref().filter(|st| st.phong.is_none())?;
+        let table = ScalarTable::new(&settings.tf, self.spans.step_mm, self.grid.min_spacing_mm());
+        // Skipped leaves, and the leaves of rays an update left unsampled, classify as
+        // transparent under the old table: they may only be recomposited under a table
+        // that hides at least as much (entry by entry, not only block by block: a block
+        // already shown can hold skipped leaves of values the new table would show).
+        (settings.mode == CompositeMode::Mip || table.shows_within(&st.table)).then_some(table)
+    }
+
     /// A transfer-function edit with the ray cache in place (a sweep under way): when the
     /// cache keeps table indices and the new function shows no value the old one hid
     /// (table entry by entry; always for MIP, whose cache keeps every sample), every ray
@@ -26,27 +51,17 @@ impl IncrementalRenderer {
         settings: &RenderSettings,
         vol: &VolumeView<'_>,
     ) -> Option<StageTimings> {
-        let only_tf = settings.tf != self.settings.tf
-            && RenderSettings { tf: settings.tf.clone(), ..self.settings.clone() } == *settings;
-        let cache = self.cache.as_mut().filter(|c| only_tf && c.leaves == Leaves::Index)?;
-        let st = self.scalar.as_mut().filter(|st| st.phong.is_none())?;
+        let s0 = Instant::now();
+        let table = self.tf_edit_table(settings)?;
         // The rays the cache does not hold yet are cast.
         let sampler = match self.unfilled_count {
             0 => None,
             _ => Some(Sampler::new(u8_data(vol), self.grid.dims)?),
         };
+        let (cache, st) = (self.cache.as_mut()?, self.scalar.as_mut()?);
         let mut t = StageTimings::default();
-        let s0 = Instant::now();
-        let table = ScalarTable::new(&settings.tf, self.spans.step_mm, self.grid.min_spacing_mm());
         let visible = visibility(&st.ranges, &table);
         let mip = settings.mode == CompositeMode::Mip;
-        // Skipped leaves, and the leaves of rays an update left unsampled, classify as
-        // transparent under the old table: they may only be recomposited under a table
-        // that hides at least as much (entry by entry, not only block by block: a block
-        // already shown can hold skipped leaves of values the new table would show).
-        if !mip && !table.shows_within(&st.table) {
-            return None;
-        }
         (st.table, st.visible) = (table, visible);
         t.shade_ms = ms(s0);
         let c0 = Instant::now();
