@@ -725,7 +725,7 @@ fn a_session_with_no_accepted_frame_says_why_it_replays_nothing() {
 /// exists (after the full render), not while it holds few rays yet (the first update
 /// after a view change), not for an edit that shows values the old function hid (a full
 /// cast), and not with Phong; once the cache is filled, an edit that hides as much as
-/// before goes without, and the renderer then indeed recomposites it (no sample taken).
+/// before goes without, and the renderer then indeed recomposites it (the cache kept).
 #[test]
 fn tf_edits_are_previewed_unless_the_ray_cache_answers_them() {
     use crate::worker::tf_edit_in_place;
@@ -777,8 +777,7 @@ fn tf_edits_are_previewed_unless_the_ray_cache_answers_them() {
         assert!(!tf_edit_in_place(core.renderer(), &with(&shows)), "{shading:?}: shows more, a full cast");
         assert_eq!(tf_edit_in_place(core.renderer(), &with(&hides)), shading == Shading::Value, "{shading:?}: filled");
         if shading == Shading::Value {
-            let t = core.reconfigure(hides.clone());
-            assert!(t, "the shade state kept");
+            assert!(core.reconfigure(hides.clone()), "the renderer's state kept");
             assert_eq!(core.renderer().cache_unfilled(), 0);
             assert!(core.renderer().cache_bytes() > 0, "recomposited in place: the cache kept");
         }
