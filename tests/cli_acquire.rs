@@ -88,10 +88,8 @@ fn arm_sim_in_another_process_serves_acquire_over_serial() {
         .stdout(Stdio::null())
         .spawn()
         .expect("arm-sim");
-    for _ in 0..100 {
-        if link.exists() {
-            break;
-        }
+    let t0 = std::time::Instant::now();
+    while !link.exists() && t0.elapsed() < Duration::from_secs(180) {
         std::thread::sleep(Duration::from_millis(50));
     }
     assert!(link.exists(), "arm-sim made its link");
@@ -193,5 +191,5 @@ fn replay_with_bad_time_stamps_rejects_those_frames_and_finishes() {
     assert_eq!(s["frames"], 21, "{s}");
     assert_eq!(s["rejected"], 2, "the two bad stamps: {s}");
     assert_eq!(s["inserted"], 19, "{s}");
-    assert!(s["elapsed_s"].as_f64().is_some_and(|t| t < 30.0), "it finishes: {s}");
+    assert_eq!(s["stopped"], "source_ended", "it ends with its source, not at --seconds: {s}");
 }

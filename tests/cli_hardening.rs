@@ -147,7 +147,7 @@ fn arm_sim_never_deletes_a_file_it_did_not_make() {
     let _ = std::fs::remove_file(&link);
     let mut child = echo3d().args(["arm-sim", "--link"]).arg(&link).spawn().expect("arm-sim");
     let t0 = std::time::Instant::now();
-    while std::fs::symlink_metadata(&link).is_err() && t0.elapsed().as_secs() < 20 {
+    while std::fs::symlink_metadata(&link).is_err() && t0.elapsed().as_secs() < 180 {
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     assert!(std::fs::symlink_metadata(&link).is_ok(), "the link appears");

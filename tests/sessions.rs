@@ -93,9 +93,10 @@ fn a_killed_recording_keeps_every_frame_but_the_last_half_second() {
         .spawn()
         .expect("acquire");
     let t0 = Instant::now();
-    // Record for a while (at least 2.5 s of frames on disk), then SIGKILL.
-    while std::fs::metadata(&session).map_or(0, |m| m.len()) < 3 << 20 || t0.elapsed() < Duration::from_millis(2500) {
-        assert!(t0.elapsed() < Duration::from_secs(50), "the recording never grew");
+    // Record until the file on disk holds 40 frames (several flushes), then SIGKILL.
+    let on_disk = || read_session(&session).map_or(0, |s| s.frames.len());
+    while on_disk() < 40 {
+        assert!(t0.elapsed() < Duration::from_secs(180), "the recording never grew");
         std::thread::sleep(Duration::from_millis(50));
     }
     child.kill().expect("SIGKILL");
@@ -308,7 +309,7 @@ fn settings_changed_while_recording_replay_to_the_same_volume() {
     let wait_inserted = |n: u64| {
         let t0 = Instant::now();
         while engine.output().metrics.inserted < n {
-            assert!(t0.elapsed() < Duration::from_secs(60), "frames stopped arriving");
+            assert!(t0.elapsed() < Duration::from_secs(180), "frames stopped arriving");
             std::thread::sleep(Duration::from_millis(20));
         }
     };
@@ -325,7 +326,13 @@ fn settings_changed_while_recording_replay_to_the_same_volume() {
     engine.send(Command::Regrid(Box::new(grid.respaced(3.0).expect("grid")))).expect("send");
     wait_inserted(10);
     engine.send(Command::Pause(true)).expect("send");
-    std::thread::sleep(Duration::from_millis(300));
+    // Paused while frames go on arriving (they are dropped, and recorded as such).
+    let paused_at = engine.acquired();
+    let t0 = Instant::now();
+    while !(engine.output().paused && engine.acquired() >= paused_at + 5) {
+        assert!(t0.elapsed() < Duration::from_secs(180), "the pause never took effect");
+        std::thread::sleep(Duration::from_millis(20));
+    }
     engine.send(Command::Pause(false)).expect("send");
     wait_inserted(20);
     let shown = engine.output();

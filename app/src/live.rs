@@ -55,7 +55,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
         engine.send(engine::Command::SlicePolygon(Some(engine::SLICE_RGBA)))?;
     }
     let t0 = Instant::now();
-    engine.wait(o.frames, o.seconds);
+    let stopped = engine.wait(o.frames, o.seconds);
     let (out, result, recording) = engine.stop_all();
     let recording = recording.map(|r| {
         serde_json::json!({"path": r.path.display().to_string(), "frames": r.frames, "written": r.written,
@@ -86,7 +86,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
                 "rejected": m.rejected, "merged": m.merged, "updates": m.updates, "overflow": m.overflow,
                 "pose_samples": m.pose_samples, "full_render_ms": m.full_render_ms, "coverage": m.coverage,
                 "refresh_ms": m.refresh_ms, "overlay": o.overlay, "cache_unfilled_rays": m.cache_unfilled_rays,
-                "elapsed_s": t0.elapsed().as_secs_f64(), "grid": vol_dims,
+                "elapsed_s": t0.elapsed().as_secs_f64(), "stopped": stopped.name(), "grid": vol_dims,
                 "igtl": guard.igtl().map(|c| c.snapshot()),
                 "reader": guard.reader().map(|r| r.snapshot()),
                 "scanner": guard.scanner().map(|c| serde_json::json!({"frames": c.frames(), "ms_per_frame": c.ms_per_frame(),

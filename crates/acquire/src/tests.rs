@@ -21,23 +21,35 @@ fn take_from(slot: Arc<Mutex<Option<serialport::TTYPort>>>) -> PortOpener {
     })
 }
 
-/// Runs the reader on `opener` for `time` with default settings; what it forwarded and
-/// counted.
-fn read_for(
+/// How long a test waits for what it reads before it fails: only a hang reaches it.
+const PATIENCE: Duration = Duration::from_secs(180);
+
+/// Runs the reader on `opener` with default settings until `done` holds for what it
+/// forwarded and counted (checked at every sample and every 20 ms).
+fn read_until(
     opener: PortOpener,
     cal: ArmCalibration,
     clock: Clock,
-    time: Duration,
+    mut done: impl FnMut(&[PoseSample], &ReaderCounters) -> bool,
 ) -> (Vec<PoseSample>, Arc<ReaderCounters>) {
     let (tx, rx) = crossbeam_channel::bounded(100_000);
     let counters = Arc::new(ReaderCounters::default());
     let stop = Arc::new(AtomicBool::new(false));
     let reader =
         spawn_reader(opener, ReaderConfig::default(), cal, clock, tx, counters.clone(), stop.clone()).expect("reader");
-    std::thread::sleep(time);
+    let t0 = std::time::Instant::now();
+    let mut samples = Vec::new();
+    while !done(&samples, &counters) {
+        assert!(t0.elapsed() < PATIENCE, "the reader never got there: {counters:?}");
+        if let Ok(s) = rx.recv_timeout(Duration::from_millis(20)) {
+            samples.push(s);
+            samples.extend(rx.try_iter());
+        }
+    }
     stop.store(true, Ordering::Relaxed);
     reader.join().expect("reader joins");
-    (rx.try_iter().collect(), counters)
+    samples.extend(rx.try_iter());
+    (samples, counters)
 }
 
 fn pair() -> (serialport::TTYPort, serialport::TTYPort) {
@@ -65,18 +77,23 @@ fn faults_garbage_and_bad_checksums_keep_every_valid_sample() {
     let slot = Arc::new(Mutex::new(Some(slave)));
     let opener = take_from(slot);
     let (tx, rx) = crossbeam_channel::bounded(100_000);
+    let mut kept = Vec::new();
     let counters = Arc::new(ReaderCounters::default());
     let stop = Arc::new(AtomicBool::new(false));
     let config = ReaderConfig { rate_hz: 800.0, reply_timeout: Duration::from_millis(50) };
     let reader = spawn_reader(opener, config, cal, clock, tx, counters.clone(), stop.clone()).expect("reader");
+    let t0 = std::time::Instant::now();
     while stats.garbage_bytes.load(Ordering::Relaxed) < 100_000 {
-        std::thread::sleep(Duration::from_millis(20));
+        assert!(t0.elapsed() < PATIENCE, "the arm never sent 100 kB of garbage");
+        if let Ok(s) = rx.recv_timeout(Duration::from_millis(20)) {
+            kept.push(s);
+        }
     }
     stop.store(true, Ordering::Relaxed);
     reader.join().expect("reader joins");
     stop_arm.store(true, Ordering::Relaxed);
     arm_thread.join().expect("arm joins");
-    let received = rx.try_iter().count() as u64;
+    let received = (kept.len() + rx.try_iter().count()) as u64;
     let good = counters.good.load(Ordering::Relaxed);
     let timeouts = counters.timeouts.load(Ordering::Relaxed);
     assert_eq!(received, good, "every forwarded sample arrives");
@@ -128,7 +145,10 @@ fn disconnect_and_reconnect_mid_sweep() {
         })
         .expect("arm thread");
     let t_start = clock.now_secs();
-    let (samples, counters) = read_for(take_from(slot), cal, clock, Duration::from_millis(1200));
+    // Until samples come again after the reconnect (the device is gone at 0.4 s).
+    let (samples, counters) = read_until(take_from(slot), cal, clock, |samples, c| {
+        c.reconnects.load(Ordering::Relaxed) >= 1 && samples.last().is_some_and(|s| s.time_secs > t_start + 0.6)
+    });
     stop_arm.store(true, Ordering::Relaxed);
     arm_thread.join().expect("arm joins");
     assert!(counters.reconnects.load(Ordering::Relaxed) >= 1, "{counters:?}");
@@ -176,7 +196,10 @@ fn a_silent_port_is_reopened_within_a_second() {
         })
         .expect("arm thread");
     let t_start = clock.now_secs();
-    let (samples, counters) = read_for(take_from(slot), cal, clock, Duration::from_millis(2300));
+    // Until the samples' own time stamps reach 2.3 s (the clock the arm and reader share).
+    let (samples, counters) = read_until(take_from(slot), cal, clock, |samples, _| {
+        samples.last().is_some_and(|s| s.time_secs > t_start + 2.3)
+    });
     stop_arm.store(true, Ordering::Relaxed);
     arm_thread.join().expect("arm joins");
     assert_eq!(counters.reconnects.load(Ordering::Relaxed), 1, "{counters:?}");
@@ -202,8 +225,11 @@ fn a_port_sending_only_garbage_forwards_nothing_and_counts_it() {
         })
         .expect("noise");
     let slot = Arc::new(Mutex::new(Some(slave)));
-    let (samples, counters) =
-        read_for(take_from(slot), ArmCalibration::default_arm(), Clock::new(), Duration::from_millis(900));
+    let (samples, counters) = read_until(take_from(slot), ArmCalibration::default_arm(), Clock::new(), |_, c| {
+        c.bad_lines.load(Ordering::Relaxed) + c.bad_checksum.load(Ordering::Relaxed) > 10
+            && c.bytes.load(Ordering::Relaxed) > 100
+            && c.lines.load(Ordering::Relaxed) > 10
+    });
     stop_noise.store(true, Ordering::Relaxed);
     noise.join().expect("noise");
     assert!(samples.is_empty());

@@ -42,6 +42,8 @@ pub(crate) struct Shared {
     pub(crate) gated: AtomicU64,
     pub(crate) rejected: AtomicU64,
     pub(crate) pose_samples: AtomicU64,
+    /// Updates the worker has begun (one more than `Metrics::updates` while one runs).
+    pub(crate) updates_begun: AtomicU64,
     /// The recording's tap while one runs (sync and the worker offer it records).
     pub(crate) recorder: Mutex<Option<Tap>>,
 }
@@ -82,6 +84,28 @@ impl Shared {
         m.rejected = self.rejected.load(Ordering::Relaxed) + bad_pose;
         m.overflow = self.overflow.load(Ordering::Relaxed);
         m.pose_samples = self.pose_samples.load(Ordering::Relaxed);
+    }
+}
+
+/// Why [`Engine::wait`] returned.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WaitEnd {
+    /// The frames asked for were inserted.
+    Frames,
+    /// The time limit passed.
+    Seconds,
+    /// The source ended and every frame it delivered was counted.
+    SourceEnded,
+}
+
+impl WaitEnd {
+    /// The name `acquire --json` reports (`frames`, `seconds`, `source_ended`).
+    pub fn name(self) -> &'static str {
+        match self {
+            WaitEnd::Frames => "frames",
+            WaitEnd::Seconds => "seconds",
+            WaitEnd::SourceEnded => "source_ended",
+        }
     }
 }
 
@@ -313,8 +337,8 @@ impl Engine {
 
     /// Waits until `frames` frames were inserted, `seconds` passed, or the source ended
     /// and every frame it delivered was counted (whichever comes first; with neither
-    /// limit, 10 s at most).
-    pub fn wait(&self, frames: Option<u64>, seconds: Option<f64>) {
+    /// limit, 10 s at most), and says which it was.
+    pub fn wait(&self, frames: Option<u64>, seconds: Option<f64>) -> WaitEnd {
         let t0 = std::time::Instant::now();
         let limit_secs = match (frames, seconds) {
             (None, None) => Some(10.0),
@@ -323,11 +347,14 @@ impl Engine {
         loop {
             std::thread::sleep(Duration::from_millis(20));
             let m = self.output().metrics;
-            if frames.is_some_and(|n| m.inserted >= n) || limit_secs.is_some_and(|s| t0.elapsed().as_secs_f64() >= s) {
-                return;
+            if frames.is_some_and(|n| m.inserted >= n) {
+                return WaitEnd::Frames;
             }
             if self.source_finished() && m.inserted + m.rejected + m.gated + m.overflow >= self.acquired() {
-                return;
+                return WaitEnd::SourceEnded;
+            }
+            if limit_secs.is_some_and(|s| t0.elapsed().as_secs_f64() >= s) {
+                return WaitEnd::Seconds;
             }
         }
     }

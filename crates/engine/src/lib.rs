@@ -36,7 +36,7 @@ mod sync;
 pub mod types;
 mod worker;
 
-pub use engine::Engine;
+pub use engine::{Engine, WaitEnd};
 pub use incremental::{volume_change, volume_view, BatchOutcome, Incremental, UpdateTimings};
 pub use sources::{IgtlSpec, OpenedSource, SourceError, SourceGuard, SourceOptions, SourceSpec};
 pub use types::{

@@ -339,14 +339,24 @@ mod tests {
     /// never waits: the pipeline's thread goes on at once.
     #[test]
     fn a_full_queue_drops_and_counts_without_waiting() {
+        // Nobody reads the queue: an offer that waited for room would wait forever, so the
+        // offers run on their own thread and report when they are through.
         let (tx, _rx) = bounded::<Item>(2);
-        let tap = Tap { tx, stats: Arc::new(Stats::default()) };
-        let t0 = Instant::now();
-        for k in 0..10 {
-            tap.offer(Item::Update(UpdateBoundary { time_secs: k as f64, frames: vec![k] }));
-        }
-        assert!(t0.elapsed() < Duration::from_millis(100));
-        assert_eq!(tap.stats.dropped.load(Ordering::Relaxed), 8);
+        let stats = Arc::new(Stats::default());
+        let tap = Tap { tx, stats: stats.clone() };
+        let (done_tx, done_rx) = bounded::<()>(1);
+        let offers = std::thread::Builder::new()
+            .name("test-offers".into())
+            .spawn(move || {
+                for k in 0..10 {
+                    tap.offer(Item::Update(UpdateBoundary { time_secs: k as f64, frames: vec![k] }));
+                }
+                let _ = done_tx.send(());
+            })
+            .expect("thread");
+        assert!(done_rx.recv_timeout(Duration::from_secs(180)).is_ok(), "an offer waited for room in the queue");
+        offers.join().expect("offers");
+        assert_eq!(stats.dropped.load(Ordering::Relaxed), 8);
     }
 
     /// A recording writes what it was offered and finishes a readable, complete file.

@@ -56,16 +56,65 @@ fn config(cal: &ArmCalibration, scanner: &ScannerModel, delay: Duration) -> Engi
     }
 }
 
+/// How long a test waits for an event before it fails: long enough that only a hang (or
+/// a broken pipeline) reaches it, on any machine and under any load; never a measure.
+const PATIENCE: Duration = Duration::from_secs(180);
+
+/// The engine's `on_update` hook as a channel: each published output wakes a waiting test.
+fn updates_channel() -> (Box<dyn Fn() + Send>, crossbeam_channel::Receiver<()>) {
+    let (tx, rx) = crossbeam_channel::bounded(1);
+    (
+        Box::new(move || {
+            let _ = tx.try_send(());
+        }),
+        rx,
+    )
+}
+
+/// Waits until `done` holds for the engine's output, woken by every output it publishes
+/// (and rechecking now and then, for state that changes without one); fails naming
+/// `what` only after [`PATIENCE`].
+fn wait_for(
+    engine: &Engine,
+    updates: &crossbeam_channel::Receiver<()>,
+    what: &str,
+    mut done: impl FnMut(&Output) -> bool,
+) -> Output {
+    let t0 = Instant::now();
+    loop {
+        let o = engine.output();
+        if done(&o) {
+            return o;
+        }
+        assert!(t0.elapsed() < PATIENCE, "no {what} within {PATIENCE:?}: {:?}", o.metrics);
+        let _ = updates.recv_timeout(Duration::from_millis(50));
+    }
+}
+
 /// The engine on the small simulated rig (96 x 90 frames at 25/s, 6 s sweeps), with a
-/// worker that spends `delay` extra per update.
-fn start_small(delay: Duration) -> (Engine, SimRig) {
+/// worker that spends `delay` extra per update, and the channel its outputs wake.
+struct Small {
+    engine: Engine,
+    rig: SimRig,
+    updates: crossbeam_channel::Receiver<()>,
+}
+
+impl Small {
+    /// Waits until `done` holds (see [`wait_for`]).
+    fn wait(&self, what: &str, done: impl FnMut(&Output) -> bool) -> Output {
+        wait_for(&self.engine, &self.updates, what, done)
+    }
+}
+
+fn start_small(delay: Duration) -> Small {
     let cal = small_arm();
     let scanner = ScannerModel { fps: 25.0, height: 90, ..ScannerModel::default() };
     let clock = Clock::new();
     let sim = SimConfig { sweep_period_secs: 6.0, scanner, ..SimConfig::default() };
     let (sources, rig) = start_sim(&cal, &sim, clock).expect("sim rig");
-    let engine = Engine::start(config(&cal, &scanner, delay), sources, clock, Box::new(|| {})).expect("engine");
-    (engine, rig)
+    let (on_update, updates) = updates_channel();
+    let engine = Engine::start(config(&cal, &scanner, delay), sources, clock, on_update).expect("engine");
+    Small { engine, rig, updates }
 }
 
 /// An empty scratch directory `echo3d-{name}-{pid}` under the system's temp dir.
@@ -76,33 +125,43 @@ fn fresh_dir(name: &str) -> std::path::PathBuf {
     dir
 }
 
-/// A small sim engine (updates `delay` apart) that records into `path` for `millis`; the
-/// engine is returned still running.
+/// A small sim engine (updates `delay` apart) that records into `path` until `frames`
+/// frames are written and `accepted` more were accepted; the engine is returned still
+/// running.
 fn record_small(
     path: &std::path::Path,
     delay: Duration,
-    millis: u64,
-) -> (Engine, SimRig, crate::recorder::RecordingStatus) {
-    let (engine, rig) = start_small(delay);
-    engine.start_recording(path, Default::default()).expect("recording starts");
-    std::thread::sleep(Duration::from_millis(millis));
-    let status = engine.stop_recording().expect("a recording ran");
-    (engine, rig, status)
+    frames: u64,
+    accepted: u64,
+) -> (Small, crate::recorder::RecordingStatus) {
+    let small = start_small(delay);
+    small.engine.start_recording(path, Default::default()).expect("recording starts");
+    let before = small.engine.output().metrics.accepted;
+    let engine = &small.engine;
+    small.wait("recorded frames", |o| {
+        o.metrics.accepted >= before + accepted && engine.recording().is_some_and(|r| r.frames >= frames)
+    });
+    let status = small.engine.stop_recording().expect("a recording ran");
+    (small, status)
 }
 
-fn run(delay: Duration, secs: f64) -> (Output, recon::Reconstructor<u8>, SimRig) {
-    let (engine, rig) = start_small(delay);
-    let t0 = Instant::now();
-    while t0.elapsed().as_secs_f64() < secs {
-        std::thread::sleep(Duration::from_millis(50));
-    }
+/// Runs the small rig until `done` holds for its output and rig, then stops it.
+fn run_until(
+    delay: Duration,
+    what: &str,
+    mut done: impl FnMut(&Output, &SimRig) -> bool,
+) -> (Output, recon::Reconstructor<u8>, SimRig) {
+    let Small { engine, rig, updates } = start_small(delay);
+    wait_for(&engine, &updates, what, |o| done(o, &rig));
     let (out, result) = engine.stop();
     (out, result.expect("worker returns the volume").recon, rig)
 }
 
 #[test]
 fn pty_end_to_end_reconstructs_the_doll() {
-    let (out, recon, rig) = run(Duration::ZERO, 3.2);
+    let (out, recon, rig) = run_until(Duration::ZERO, "60 accepted frames and 100 tracker reads", |o, rig| {
+        o.metrics.accepted >= 60 && rig.reader.good.load(std::sync::atomic::Ordering::Relaxed) > 100
+    });
     let m = &out.metrics;
     assert!(m.accepted >= 40, "{m:?}");
     assert_eq!(m.inserted, m.accepted, "every accepted frame reaches the volume");
@@ -149,7 +208,9 @@ fn pty_end_to_end_reconstructs_the_doll() {
 
 #[test]
 fn slowed_worker_merges_and_loses_no_accepted_frame() {
-    let (out, _recon, _rig) = run(Duration::from_millis(120), 2.5);
+    let (out, _recon, _rig) = run_until(Duration::from_millis(120), "merged updates", |o, _| {
+        o.metrics.merged > 0 && o.metrics.inserted >= 20
+    });
     let m = &out.metrics;
     assert!(m.merged > 0, "a worker slower than the frame rate merges: {m:?}");
     assert_eq!(m.inserted, m.accepted, "{m:?}");
@@ -159,19 +220,9 @@ fn slowed_worker_merges_and_loses_no_accepted_frame() {
 
 #[test]
 fn live_views_follow_the_volume() {
-    let (engine, _rig) = start_small(Duration::ZERO);
+    let Small { engine, rig: _rig, updates } = start_small(Duration::ZERO);
     engine.send(Command::Overlay(true)).expect("queued");
-    let wait = |what: &str, done: &dyn Fn(&Output) -> bool| {
-        let t0 = Instant::now();
-        while t0.elapsed().as_secs_f64() < 20.0 {
-            let o = engine.output();
-            if done(&o) {
-                return o;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        panic!("timed out waiting for {what}");
-    };
+    let wait = |what: &str, done: &dyn Fn(&Output) -> bool| wait_for(&engine, &updates, what, done);
     let o =
         wait("frames and overlay", &|o| o.metrics.inserted >= 40 && o.overlay.is_some() && o.metrics.coverage > 0.0);
     // The latest frame is the one last inserted, with its pose inside the grid's reach.
@@ -190,7 +241,7 @@ fn live_views_follow_the_volume() {
     // A snapshot is the whole volume.
     let (tx, rx) = crossbeam_channel::bounded(1);
     engine.send(Command::Snapshot(tx)).expect("queued");
-    let snap = rx.recv_timeout(Duration::from_secs(20)).expect("snapshot");
+    let snap = rx.recv_timeout(PATIENCE).expect("snapshot");
     assert_eq!(snap.values.len(), g.voxel_count());
     assert!(snap.inserted >= 40 && snap.values.iter().any(|&v| v > 0));
     // Regrid: a coarser grid over the same box, cleared.
@@ -256,16 +307,11 @@ fn undersampling_overlay_extremes() {
 /// full quality, equal to a direct render of the volume — no preview, no partial image.
 #[test]
 fn previews_are_refined_and_stale_views_cancelled() {
-    let (engine, _rig) = start_small(Duration::ZERO);
-    let t0 = Instant::now();
-    while engine.output().metrics.inserted < 20 && t0.elapsed() < Duration::from_secs(20) {
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let Small { engine, rig: _rig, updates } = start_small(Duration::ZERO);
+    wait_for(&engine, &updates, "20 inserted frames", |o| o.metrics.inserted >= 20);
     // Paused: frames are dropped, the volume stays as it is.
     engine.send(Command::Pause(true)).expect("queued");
-    while !engine.output().paused {
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    wait_for(&engine, &updates, "the pause", |o| o.paused);
     let base = engine.output().settings.expect("settings");
     let mut last = base.clone();
     for n in 0..6 {
@@ -276,22 +322,15 @@ fn previews_are_refined_and_stale_views_cancelled() {
         s.camera.eye = s.camera.target + r.transform_vector(s.camera.eye - s.camera.target);
         engine.send(Command::Render(Box::new(s.clone()))).expect("queued");
         last = s;
-        std::thread::sleep(Duration::from_millis(3));
     }
-    let t0 = Instant::now();
-    let out = loop {
-        let o = engine.output();
-        if o.settings.as_ref() == Some(&last) && !o.preview && !o.rendering {
-            break o;
-        }
-        assert!(t0.elapsed() < Duration::from_secs(20), "the last view was never refined");
-        std::thread::sleep(Duration::from_millis(5));
-    };
+    let out = wait_for(&engine, &updates, "the last view refined", |o| {
+        o.settings.as_ref() == Some(&last) && !o.preview && !o.rendering
+    });
     assert!(out.metrics.preview_ms > 0.0, "a preview was shown first");
     assert_eq!((out.width, out.height), (320, 256));
     let (tx, rx) = crossbeam_channel::bounded(1);
     engine.send(Command::Snapshot(tx)).expect("queued");
-    let snap = rx.recv_timeout(Duration::from_secs(20)).expect("snapshot");
+    let snap = rx.recv_timeout(PATIENCE).expect("snapshot");
     let vol = render::VolumeView { grid: snap.grid, data: render::Scalars::U8(&snap.values) };
     let direct: Vec<u8> =
         render::render_direct(&last, &vol).iter().flat_map(|p| render::composite::to_rgba8(*p)).collect();
@@ -301,17 +340,13 @@ fn previews_are_refined_and_stale_views_cancelled() {
 
 #[test]
 fn send_never_blocks_on_a_busy_worker() {
-    let (engine, _rig) = start_small(Duration::from_secs(3));
-    let t0 = Instant::now();
-    while engine.acquired() == 0 && t0.elapsed() < Duration::from_secs(20) {
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    // The worker takes the first frames and sleeps through its slow update.
-    std::thread::sleep(Duration::from_millis(300));
-    let t1 = Instant::now();
+    let Small { engine, rig: _rig, updates } = start_small(Duration::from_secs(3));
+    // The worker has taken the first frames and sleeps through its slow update.
+    let begun = || engine.shared.updates_begun.load(std::sync::atomic::Ordering::SeqCst);
+    wait_for(&engine, &updates, "the first update to begin", |_| begun() >= 1);
     let results: Vec<_> = (0..3 * COMMAND_QUEUE).map(|_| engine.send(Command::Pause(false))).collect();
-    let took = t1.elapsed();
-    assert!(took < Duration::from_secs(1), "sending took {took:?}");
+    // Every send returned while the worker was still in that update: none waited for it.
+    assert_eq!((begun(), engine.output().metrics.updates), (1, 0), "the sends waited for the worker");
     assert!(results.iter().any(|r| matches!(r, Err(SendError::Busy(_)))), "a full queue refuses");
     assert!(results.iter().filter(|r| r.is_ok()).count() >= COMMAND_QUEUE / 2);
 }
@@ -322,12 +357,9 @@ fn send_never_blocks_on_a_busy_worker() {
 /// to its end, ~5 s here, and this failed with done == total.)
 #[test]
 fn dropping_the_engine_stops_the_full_render_in_flight() {
-    let (engine, _rig) = start_small(Duration::ZERO);
-    let t0 = Instant::now();
-    while engine.output().metrics.inserted < 5 && t0.elapsed() < Duration::from_secs(20) {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let mut s = engine.output().settings.expect("settings");
+    let Small { engine, rig: _rig, updates } = start_small(Duration::ZERO);
+    let mut s =
+        wait_for(&engine, &updates, "5 inserted frames", |o| o.metrics.inserted >= 5).settings.expect("settings");
     let small_passes = 2 * s.camera.width * s.camera.height;
     // ~2 M rays at 1/20 voxel a step: seconds of rendering, against the few milliseconds
     // between seeing its rays start and the drop.
@@ -335,11 +367,9 @@ fn dropping_the_engine_stops_the_full_render_in_flight() {
     let progress = engine.shared.progress.clone();
     engine.send(Command::Render(Box::new(s))).expect("queued");
     // The big render's rays have started (its total is more than any small render's).
-    let t0 = Instant::now();
-    while progress.total.load(std::sync::atomic::Ordering::Relaxed) <= small_passes {
-        assert!(t0.elapsed() < Duration::from_secs(60), "the big render never started its rays");
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    wait_for(&engine, &updates, "the big render's rays", |_| {
+        progress.total.load(std::sync::atomic::Ordering::Relaxed) > small_passes
+    });
     drop(engine);
     let (done, total) = [&progress.done, &progress.total].map(|a| a.load(std::sync::atomic::Ordering::Relaxed)).into();
     assert!(done < total, "the render ran to its end ({done} of {total} passes) before the drop returned");
@@ -349,7 +379,7 @@ fn dropping_the_engine_stops_the_full_render_in_flight() {
 /// last output published whole is still returned.
 #[test]
 fn output_survives_a_poisoned_lock() {
-    let (engine, _rig) = start_small(Duration::ZERO);
+    let Small { engine, rig: _rig, .. } = start_small(Duration::ZERO);
     let before = engine.output();
     assert!(before.version > 0 && !before.image.is_empty(), "the first full render was published");
     let shared = engine.output_handle();
@@ -399,6 +429,8 @@ fn igtl_source_poses_frames_by_the_named_transform_and_the_configs_calibration()
     let server = TestServer::new().expect("server");
     let address = server.address.clone();
     let probe_to_tracker = |k: usize| geom::Mat4::translation(Vec3::new(0.0, 0.0, -10.0 + 2.0 * k as f64));
+    // The server keeps the connection open until the test has what it checks.
+    let (done_tx, done_rx) = crossbeam_channel::bounded::<()>(1);
     let script = std::thread::Builder::new()
         .name("igtl-test-server".into())
         .spawn(move || {
@@ -415,7 +447,7 @@ fn igtl_source_poses_frames_by_the_named_transform_and_the_configs_calibration()
             // One more sample after the last frame.
             let m = encode("TRANSFORM", "ProbeToTracker", 10.4, &transform_content(&probe_to_tracker(10)));
             c.write_all(&m).expect("send");
-            std::thread::sleep(Duration::from_millis(1500));
+            let _ = done_rx.recv_timeout(PATIENCE);
         })
         .expect("thread");
     let spec = SourceSpec::Igtl(IgtlSpec { address, image_device: None, transform: Some("ProbeToTracker".into()) });
@@ -436,12 +468,11 @@ fn igtl_source_poses_frames_by_the_named_transform_and_the_configs_calibration()
         cache: CacheKind::Linear,
         sampling: Default::default(),
     };
-    let (engine, guard) = opened.start(render, Box::new(|| {})).expect("engine");
-    let t0 = Instant::now();
-    while engine.output().metrics.inserted < 10 && t0.elapsed() < Duration::from_secs(20) {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let out = engine.output();
+    let (on_update, updates) = updates_channel();
+    let (engine, guard) = opened.start(render, on_update).expect("engine");
+    let out = wait_for(&engine, &updates, "10 frames handled", |o| {
+        o.metrics.inserted + o.metrics.rejected + o.metrics.gated >= 10
+    });
     assert_eq!(out.metrics.inserted, 10, "every frame posed and inserted: {:?}", out.metrics);
     assert_eq!(out.metrics.rejected, 0, "{:?}", out.metrics);
     let f = out.frame.as_ref().expect("a frame");
@@ -451,6 +482,7 @@ fn igtl_source_poses_frames_by_the_named_transform_and_the_configs_calibration()
     assert!((m.m[0][0] - 0.2).abs() < 1e-6 && (m.m[0][3] + 5.0).abs() < 1e-5, "{m:?}");
     assert!((m.m[2][3] - (-10.0 + 2.0 * k)).abs() < 1e-3, "frame {k}: {m:?}");
     assert!(guard.igtl().is_some_and(|c| c.transforms.load(std::sync::atomic::Ordering::Relaxed) >= 10));
+    let _ = done_tx.send(());
     script.join().expect("server");
     let _ = engine.stop();
     let _ = std::fs::remove_dir_all(&dir);
@@ -483,9 +515,8 @@ fn a_dying_frame_source_is_reported_not_waited_for() {
     let sources = Sources { frames: Box::new(PanickingSource(0)), poses: None };
     let engine =
         Engine::start(config(&cal, &scanner, Duration::ZERO), sources, Clock::new(), Box::new(|| {})).expect("engine");
-    let t0 = Instant::now();
-    engine.wait(Some(1000), Some(60.0));
-    assert!(t0.elapsed() < Duration::from_secs(20), "the wait ends when the source dies");
+    let ended = engine.wait(Some(1000), Some(PATIENCE.as_secs_f64()));
+    assert_eq!(ended, WaitEnd::SourceEnded, "the wait ends when the source dies");
     let (_, result) = engine.stop();
     match result {
         Err(EngineError::Died { name, message }) => {
@@ -546,20 +577,25 @@ fn brick_histogram_follows_updates_exactly() {
 /// change (a new size: the whole image).
 #[test]
 fn changed_rects_cover_every_changed_pixel() {
-    let (engine, _rig) = start_small(Duration::ZERO);
+    let Small { engine, rig: _rig, updates } = start_small(Duration::ZERO);
     let (mut copy, mut size, mut version) = (Vec::<u8>::new(), (0, 0), 0);
-    let (mut partial, mut updates) = (0, 0);
+    let (mut partial, mut updates_seen, mut partial_after_resize) = (0, 0, 0);
     let t0 = Instant::now();
     let mut resized = false;
-    while t0.elapsed().as_secs_f64() < 4.0 {
-        std::thread::sleep(Duration::from_millis(15));
-        if !resized && t0.elapsed().as_secs_f64() > 2.0 {
+    // Partial updates of the live sweep, then a view change to a new size, then partial
+    // updates at that size.
+    while !(size == (80, 60) && partial_after_resize >= 3) {
+        assert!(t0.elapsed() < PATIENCE, "{partial} partial uploads of {updates_seen}, size {size:?}");
+        if !resized && partial >= 12 {
             resized = true;
             let mut s = engine.output().settings.expect("settings");
             s.camera = Camera::framing(&engine.output().grid.expect("grid").bounds(), 80, 60);
             engine.send(Command::Render(Box::new(s))).expect("sent");
         }
-        let Some(out) = engine.take_output_if_newer(version) else { continue };
+        let Some(out) = engine.take_output_if_newer(version) else {
+            let _ = updates.recv_timeout(Duration::from_millis(50));
+            continue;
+        };
         version = out.version;
         match out.changed {
             Some([x0, y0, x1, y1]) if (out.width, out.height) == size && !out.preview => {
@@ -568,18 +604,20 @@ fn changed_rects_cover_every_changed_pixel() {
                     copy[r.clone()].copy_from_slice(&out.image[r]);
                 }
                 partial += 1;
+                if size == (80, 60) {
+                    partial_after_resize += 1;
+                }
             }
             _ => {
                 copy = out.image.clone();
                 size = (out.width, out.height);
             }
         }
-        updates += 1;
+        updates_seen += 1;
         assert!(copy == out.image, "version {}: the copied rects miss changed pixels", out.version);
     }
     let _ = engine.stop();
-    assert!(partial > 10 && updates > partial, "partial uploads {partial} of {updates}");
-    assert_eq!(size, (80, 60), "the view change arrived");
+    assert!(partial > 10 && updates_seen > partial, "partial uploads {partial} of {updates_seen}");
 }
 
 #[test]
@@ -603,8 +641,8 @@ fn changed_rect_and_union() {
 /// with a worker slow enough to merge.
 #[test]
 fn live_timings_add_up_and_no_accepted_frame_is_lost() {
-    let (engine, _rig) = start_small(Duration::from_millis(120));
-    std::thread::sleep(Duration::from_secs(3));
+    let Small { engine, rig: _rig, updates } = start_small(Duration::from_millis(120));
+    wait_for(&engine, &updates, "merged updates", |o| o.metrics.merged > 0 && o.metrics.inserted >= 20);
     let (out, result) = engine.stop();
     let records = result.expect("worker result").records;
     let m = out.metrics;
@@ -631,29 +669,12 @@ fn live_timings_add_up_and_no_accepted_frame_is_lost() {
 /// steps: the updates alone leave the rays that cross only hidden blocks).
 #[test]
 fn a_live_worker_fills_the_ray_cache_between_frames() {
-    let (engine, _rig) = start_small(Duration::ZERO);
-    let t0 = Instant::now();
-    let mut seen = Vec::new();
-    let filled = loop {
-        let m = engine.output().metrics;
-        if m.updates > 0 {
-            seen.push(m.cache_unfilled_rays);
-        }
-        if m.updates >= 5 && m.cache_unfilled_rays == 0 {
-            break true;
-        }
-        if t0.elapsed().as_secs_f64() > 20.0 {
-            break false;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let Small { engine, rig: _rig, updates } = start_small(Duration::ZERO);
+    // Fails (after PATIENCE, printing the metrics) without the idle fill steps.
+    wait_for(&engine, &updates, "ray cache filled during the sweep", |o| {
+        o.metrics.updates >= 5 && o.metrics.cache_unfilled_rays == 0
+    });
     let (out, _) = engine.stop();
-    assert!(
-        filled,
-        "unfilled rays seen after updates: {:?} (last {})",
-        &seen[seen.len().saturating_sub(8)..],
-        out.metrics.cache_unfilled_rays
-    );
     assert_eq!(out.metrics.inserted, out.metrics.accepted, "no accepted frame lost");
 }
 
@@ -663,7 +684,7 @@ fn a_live_worker_fills_the_ray_cache_between_frames() {
 fn a_recording_stopped_behind_the_worker_replays_every_accepted_frame() {
     let dir = fresh_dir("engine-behind");
     let path = dir.join("behind.mcap");
-    let (engine, _rig, status) = record_small(&path, Duration::from_millis(400), 1500);
+    let (engine, status) = record_small(&path, Duration::from_millis(400), 20, 5);
     assert!(status.error.is_none(), "{status:?}");
     let s = crate::session::open_session(&path).expect("session");
     let accepted: Vec<u64> = s
@@ -692,7 +713,7 @@ fn a_session_with_no_accepted_frame_says_why_it_replays_nothing() {
     use formats::session::{FrameOutcome, SessionCompression, SessionWriter};
     let dir = fresh_dir("engine-gated");
     let recorded = dir.join("recorded.mcap");
-    let (engine, _rig, status) = record_small(&recorded, Duration::ZERO, 1200);
+    let (engine, status) = record_small(&recorded, Duration::ZERO, 20, 5);
     assert!(status.error.is_none(), "{status:?}");
     drop(engine);
     let s = crate::session::open_session(&recorded).expect("session");

@@ -474,6 +474,7 @@ pub(crate) fn worker_loop(
         if w.paused {
             continue;
         }
+        sh.updates_begun.fetch_add(1, Ordering::SeqCst);
         let views: Vec<recon::Frame<'_, u8>> = batch
             .iter()
             .filter_map(|q| {
