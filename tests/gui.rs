@@ -13,9 +13,14 @@ use egui_kittest::kittest::Queryable;
 use egui_kittest::{Harness, SnapshotOptions};
 use engine::SourceSpec;
 
-fn wait_until(h: &mut Harness<'_, EchoApp>, secs: f64, mut done: impl FnMut(&EchoApp) -> bool) -> bool {
+/// How long a test waits for the app before it fails: only a hang (or a broken app)
+/// reaches it, on any machine and under any load; never a measure.
+const PATIENCE: Duration = Duration::from_secs(180);
+
+/// Steps the app until `done` holds (false after [`PATIENCE`]).
+fn wait_until(h: &mut Harness<'_, EchoApp>, mut done: impl FnMut(&EchoApp) -> bool) -> bool {
     let t0 = Instant::now();
-    while t0.elapsed().as_secs_f64() < secs {
+    while t0.elapsed() < PATIENCE {
         h.step();
         if done(h.state()) {
             return true;
@@ -53,34 +58,34 @@ fn sim_app(size: [f32; 2]) -> Harness<'static, EchoApp> {
 #[test]
 fn app_streams_and_applies_controls() {
     let mut h = sim_app([1100.0, 800.0]);
-    assert!(wait_until(&mut h, 60.0, |a| a.output().version >= 1), "the first (empty) image");
+    assert!(wait_until(&mut h, |a| a.output().version >= 1), "the first (empty) image");
     let empty = h.state().output().image.clone();
-    assert!(wait_until(&mut h, 30.0, |a| a.output().metrics.inserted >= 5), "frames reach the volume");
+    assert!(wait_until(&mut h, |a| a.output().metrics.inserted >= 5), "frames reach the volume");
     // The sweep starts in water at one end of the doll; the image changes once it is reached.
-    assert!(wait_until(&mut h, 40.0, |a| a.output().image != empty), "the 3-D image changes as slices arrive");
+    assert!(wait_until(&mut h, |a| a.output().image != empty), "the 3-D image changes as slices arrive");
     let before = h.state().output().image.clone();
     let n0 = h.state().output().metrics.inserted;
-    assert!(wait_until(&mut h, 30.0, |a| a.output().metrics.inserted >= n0 + 15 && a.output().image != before));
+    assert!(wait_until(&mut h, |a| a.output().metrics.inserted >= n0 + 15 && a.output().image != before));
     let m = &h.state().output().metrics;
     assert!(m.acquired >= m.inserted && m.pose_samples > 0, "{m:?}");
     assert!(h.state().output().frame.is_some(), "the live B-mode frame");
 
     h.get_by_label("MIP").click();
     assert!(
-        wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Mip)),
+        wait_until(&mut h, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Mip)),
         "the worker renders MIP"
     );
     h.get_by_label("Linear").click();
     assert!(
-        wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.cache == render::CacheKind::Linear)),
+        wait_until(&mut h, |a| settings(a).is_some_and(|s| s.cache == render::CacheKind::Linear)),
         "the worker switched to the linear cache"
     );
     h.get_by_label("D-buffer").click();
     h.get_by_label("Cyrus-Beck").click();
-    assert!(wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.clipping == render::Clipping::CyrusBeck)));
+    assert!(wait_until(&mut h, |a| settings(a).is_some_and(|s| s.clipping == render::Clipping::CyrusBeck)));
     // Keyboard: 1 = over compositing.
     h.key_press(egui::Key::Num1);
-    assert!(wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Over)));
+    assert!(wait_until(&mut h, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Over)));
 
     // A TF point dragged up: the worker gets the new TF and the image changes.
     let tf0 = settings(h.state()).expect("settings").tf.clone();
@@ -88,17 +93,17 @@ fn app_streams_and_applies_controls() {
     let p = h.get_by_label("opacity point 2").rect().center();
     drag(&mut h, p, egui::vec2(0.0, -40.0));
     assert!(
-        wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.tf.opacity[2][1] > tf0.opacity[2][1] + 0.1)),
+        wait_until(&mut h, |a| settings(a).is_some_and(|s| s.tf.opacity[2][1] > tf0.opacity[2][1] + 0.1)),
         "the dragged opacity point reaches the worker"
     );
-    assert!(wait_until(&mut h, 10.0, |a| a.output().image != img0), "a more opaque TF changes the image");
+    assert!(wait_until(&mut h, |a| a.output().image != img0), "a more opaque TF changes the image");
 
     // Orbit: dragging the 3-D view turns the camera about its target; a full render follows.
     let cam0 = settings(h.state()).expect("settings").camera;
     let centre = egui::pos2(550.0, 400.0);
     drag(&mut h, centre, egui::vec2(60.0, 0.0));
     assert!(
-        wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.camera.eye != cam0.eye)),
+        wait_until(&mut h, |a| settings(a).is_some_and(|s| s.camera.eye != cam0.eye)),
         "the worker renders the orbited view"
     );
     let cam1 = settings(h.state()).expect("settings").camera;
@@ -119,31 +124,28 @@ fn app_streams_and_applies_controls() {
         .max_by(|a, b| a.width().total_cmp(&b.width()))
         .expect("the max gap slider");
     drag(&mut h, egui::pos2(r.left() + 0.2 * r.width(), r.center().y), egui::vec2(0.5 * r.width(), 0.0));
-    assert!(wait_until(&mut h, 30.0, |a| gap(a) > 11.0), "max gap after the drag: {}", gap(h.state()));
+    assert!(wait_until(&mut h, |a| gap(a) > 11.0), "max gap after the drag: {}", gap(h.state()));
 
     // Reconstruction method from its combo box: the worker restarts the volume with it.
     h.get_by_label("method").click();
     h.run_steps(3);
     h.get_by_label("Octahedral kernel").click();
     assert!(
-        wait_until(&mut h, 30.0, |a| a
-            .output()
-            .recon
-            .is_some_and(|p| matches!(p.method, recon::Method::Octahedral(_)))),
+        wait_until(&mut h, |a| a.output().recon.is_some_and(|p| matches!(p.method, recon::Method::Octahedral(_)))),
         "the worker reconstructs with the octahedral kernel"
     );
 
     // Undersampling overlay (U) and pause (Space).
     h.key_press(egui::Key::U);
-    assert!(wait_until(&mut h, 30.0, |a| a.output().overlay.is_some()), "overlay computed");
+    assert!(wait_until(&mut h, |a| a.output().overlay.is_some()), "overlay computed");
     h.key_press(egui::Key::Space);
-    assert!(wait_until(&mut h, 30.0, |a| a.output().paused), "paused");
+    assert!(wait_until(&mut h, |a| a.output().paused), "paused");
 
     // Export: the worker's volume is written off the UI thread and reads back.
     let path = std::env::temp_dir().join(format!("echo3d-gui-export-{}.nrrd", std::process::id()));
     h.state_mut().export_volume(path.clone());
     assert!(
-        wait_until(&mut h, 30.0, |a| a.message().is_some_and(|(m, err)| !err && m.contains("saved"))),
+        wait_until(&mut h, |a| a.message().is_some_and(|(m, err)| !err && m.contains("saved"))),
         "export reported: {:?}",
         h.state().message()
     );
@@ -156,9 +158,9 @@ fn app_streams_and_applies_controls() {
 #[test]
 fn switching_source_keeps_the_users_choices() {
     let mut h = sim_app([1100.0, 800.0]);
-    assert!(wait_until(&mut h, 60.0, |a| a.output().metrics.inserted >= 3), "the sim streams");
+    assert!(wait_until(&mut h, |a| a.output().metrics.inserted >= 3), "the sim streams");
     h.get_by_label("Additive").click();
-    assert!(wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Additive)));
+    assert!(wait_until(&mut h, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Additive)));
     let ctx = h.ctx.clone();
     h.state_mut().open_source(
         &ctx,
@@ -166,7 +168,7 @@ fn switching_source_keeps_the_users_choices() {
         Some(data("plus/SpinePhantom_NN_MEAN.xml")),
     );
     assert!(
-        wait_until(&mut h, 60.0, |a| a.output().metrics.inserted == 21
+        wait_until(&mut h, |a| a.output().metrics.inserted == 21
             && a.output().frame.as_ref().is_some_and(|f| f.width == 820)),
         "the replay's 21 frames of 820 x 616: {:?}",
         h.state().output().metrics
@@ -174,13 +176,12 @@ fn switching_source_keeps_the_users_choices() {
     // PLUS's grid for the sequence, the config's method, the user's compositing.
     assert_eq!(h.state().output().grid.map(|g| g.dims), Some([147, 106, 105]));
     assert!(matches!(h.state().output().recon.map(|p| p.method), Some(recon::Method::Plus(_))));
-    assert!(wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Additive)));
+    assert!(wait_until(&mut h, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Additive)));
     // The replay has ended; its volume can still be viewed another way.
-    assert!(wait_until(&mut h, 30.0, |a| a.source_finished()));
-    std::thread::sleep(Duration::from_millis(200));
+    assert!(wait_until(&mut h, |a| a.source_finished()));
     h.get_by_label("MIP").click();
     assert!(
-        wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Mip)),
+        wait_until(&mut h, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Mip)),
         "a finished replay still renders new settings"
     );
     assert_eq!(h.state().output().metrics.inserted, 21);
@@ -188,7 +189,7 @@ fn switching_source_keeps_the_users_choices() {
     // reconstruction (same PLUS paste, same order, before hole filling) gives.
     let path = std::env::temp_dir().join(format!("echo3d-gui-replay-{}.mha", std::process::id()));
     h.state_mut().export_volume(path.clone());
-    assert!(wait_until(&mut h, 30.0, |a| a.message().is_some_and(|(m, err)| !err && m.contains("saved"))));
+    assert!(wait_until(&mut h, |a| a.message().is_some_and(|(m, err)| !err && m.contains("saved"))));
     let exported = formats::read_image(&path).expect("exported volume");
     let _ = std::fs::remove_file(&path);
     let offline = offline_volume("plus/SpinePhantomFreehand.igs.mha", "plus/SpinePhantom_NN_MEAN.xml");
@@ -198,7 +199,7 @@ fn switching_source_keeps_the_users_choices() {
     // A sequence that is not there: the error names the file; the app stays up.
     let missing = std::env::temp_dir().join("echo3d-no-such-sequence.igs.mha");
     h.state_mut().open_source(&ctx, SourceSpec::Replay(missing.clone()), Some(data("plus/SpinePhantom_NN_MEAN.xml")));
-    assert!(wait_until(&mut h, 30.0, |a| !a.is_starting()));
+    assert!(wait_until(&mut h, |a| !a.is_starting()));
     let e = h.state().error().expect("an error").to_string();
     assert!(e.contains("echo3d-no-such-sequence.igs.mha"), "{e}");
     h.run_steps(2);
@@ -240,21 +241,20 @@ fn replay_of_real_data_ends_in_a_fixed_window() {
     let mut h = Harness::builder()
         .with_size([1000.0, 680.0])
         .wgpu()
-        .build_eframe(move |cc| EchoApp::with_options(&cc.egui_ctx, start, None));
+        .build_eframe(move |cc| EchoApp::with_options(&cc.egui_ctx, start, None).with_timings_hidden(true));
     // All 21 frames of the sequence, then the coverage refreshed at the end.
     assert!(
-        wait_until(&mut h, 60.0, |a| a.output().metrics.inserted == 21 && !a.is_starting()),
+        wait_until(&mut h, |a| a.output().metrics.inserted == 21 && !a.is_starting()),
         "{:?}",
         h.state().output().metrics
     );
-    assert!(wait_until(&mut h, 20.0, |a| a.output().metrics.coverage > 0.2));
+    assert!(wait_until(&mut h, |a| a.output().metrics.coverage > 0.2));
     h.run_steps(4);
-    // Timings (latency, rates, render times) differ from run to run: a few text lines may
-    // differ (3300-3400 pixels of 680 000 here between two runs); everything else
-    // (volume, frame, histogram, layout) must match.
+    // Timings (latency, rates, render times) differ from run to run: the app shows them as
+    // dashes here, so everything (volume, frame, histogram, text, layout) must match.
     let opts = SnapshotOptions::new()
         .output_path(concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/snapshots"))
-        .max_failed_pixels(10_000);
+        .max_failed_pixels(0);
     h.snapshot_options("replay_spine_window", &opts);
 }
 
@@ -279,9 +279,9 @@ impl eframe::Storage for MemoryStorage {
 fn settings_are_kept_between_runs_and_home_restores_the_view() {
     // First run: MIP, then the app saves what eframe would store at exit.
     let mut h = sim_app([1100.0, 800.0]);
-    assert!(wait_until(&mut h, 60.0, |a| a.output().version >= 1));
+    assert!(wait_until(&mut h, |a| a.output().version >= 1));
     h.get_by_label("MIP").click();
-    assert!(wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Mip)));
+    assert!(wait_until(&mut h, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Mip)));
     let mut storage = MemoryStorage::default();
     eframe::App::save(h.state_mut(), &mut storage);
     drop(h);
@@ -295,16 +295,16 @@ fn settings_are_kept_between_runs_and_home_restores_the_view() {
         .wgpu()
         .build_eframe(move |cc| EchoApp::with_options(&cc.egui_ctx, start, Some(&storage)));
     assert!(
-        wait_until(&mut h, 60.0, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Mip)),
+        wait_until(&mut h, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Mip)),
         "the stored compositing is applied at start"
     );
     // Orbit away, then H brings back the default view of the grid.
     let home = settings(h.state()).expect("settings").camera;
     drag(&mut h, egui::pos2(550.0, 400.0), egui::vec2(80.0, 30.0));
-    assert!(wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| s.camera.eye != home.eye)));
+    assert!(wait_until(&mut h, |a| settings(a).is_some_and(|s| s.camera.eye != home.eye)));
     h.key_press(egui::Key::H);
     assert!(
-        wait_until(&mut h, 30.0, |a| settings(a).is_some_and(|s| (s.camera.eye - home.eye).length() < 1e-6)),
+        wait_until(&mut h, |a| settings(a).is_some_and(|s| (s.camera.eye - home.eye).length() < 1e-6)),
         "H restores the home view"
     );
 }
@@ -320,6 +320,8 @@ fn app_takes_an_openigtlink_stream_and_shows_its_counters() {
 
     let server = TestServer::new().expect("server");
     let address = server.address.clone();
+    // The server keeps the connection open until the test has checked the panel.
+    let (done_tx, done_rx) = crossbeam_channel::bounded::<()>(1);
     let script = std::thread::Builder::new()
         .name("igtl-gui-server".into())
         .spawn(move || {
@@ -344,19 +346,20 @@ fn app_takes_an_openigtlink_stream_and_shows_its_counters() {
                 }
                 std::thread::sleep(Duration::from_millis(33));
             }
-            std::thread::sleep(Duration::from_secs(20));
+            let _ = done_rx.recv_timeout(PATIENCE);
         })
         .expect("thread");
     let mut h = sim_app([1100.0, 800.0]);
     let ctx = h.ctx.clone();
     let spec = format!("igtl:{address}").parse::<SourceSpec>().expect("spec");
     h.state_mut().open_source(&ctx, spec, None);
-    assert!(wait_until(&mut h, 60.0, |a| a.output().metrics.inserted >= 10), "frames from the server reach the volume");
+    assert!(wait_until(&mut h, |a| a.output().metrics.inserted >= 10), "frames from the server reach the volume");
     let f = h.state().output().frame.clone().expect("the live frame");
     assert_eq!((f.width, f.height), (64, 48));
     h.run_steps(2);
     h.get_by_label("OpenIGTLink");
     assert!(h.query_by_label_contains("connected,").is_some(), "the connection state and counters");
+    let _ = done_tx.send(());
     drop(h);
     let _ = script.join();
 }
@@ -369,14 +372,14 @@ fn record_button_writes_a_session_that_replays_with_a_timeline() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("dir");
     let mut h = sim_app([1100.0, 800.0]);
-    assert!(wait_until(&mut h, 60.0, |a| a.output().version >= 1), "the first image");
+    assert!(wait_until(&mut h, |a| a.output().version >= 1), "the first image");
     h.state_mut().set_folder(dir.clone());
     h.get_by_label("Record session").click();
-    assert!(wait_until(&mut h, 10.0, |a| a.recording().is_some()), "recording started");
+    assert!(wait_until(&mut h, |a| a.recording().is_some()), "recording started");
     let accepted_before = h.state().output().metrics.accepted;
     // Enough frames, and some of them accepted (posed, past the motion gate) to replay.
     assert!(
-        wait_until(&mut h, 60.0, |a| a.recording().is_some_and(|r| r.frames >= 20)
+        wait_until(&mut h, |a| a.recording().is_some_and(|r| r.frames >= 20)
             && a.output().metrics.accepted >= accepted_before + 5),
         "frames recorded: {:?}, metrics {:?}",
         h.state().recording(),
@@ -384,8 +387,7 @@ fn record_button_writes_a_session_that_replays_with_a_timeline() {
     );
     h.get_by_label("Stop recording").click();
     assert!(
-        wait_until(&mut h, 30.0, |a| a.recording().is_none()
-            && a.message().is_some_and(|m| m.0.starts_with("recorded"))),
+        wait_until(&mut h, |a| a.recording().is_none() && a.message().is_some_and(|m| m.0.starts_with("recorded"))),
         "the recording is finished and reported: {:?}",
         h.state().message()
     );
@@ -406,14 +408,14 @@ fn record_button_writes_a_session_that_replays_with_a_timeline() {
     let ctx = h.ctx.clone();
     h.state_mut().open_source(&ctx, SourceSpec::Replay(cut), None);
     assert!(
-        wait_until(&mut h, 60.0, |a| a.message().is_some_and(|m| m.1 && m.0.contains("recovered"))),
+        wait_until(&mut h, |a| a.message().is_some_and(|m| m.1 && m.0.contains("recovered"))),
         "a recovered session is announced: {:?}",
         h.state().message()
     );
 
     h.state_mut().open_source(&ctx, SourceSpec::Replay(file.clone()), None);
     assert!(
-        wait_until(&mut h, 60.0, |a| a.replay_control().is_some_and(|c| c.position() >= 3)),
+        wait_until(&mut h, |a| a.replay_control().is_some_and(|c| c.position() >= 3)),
         "the session replays: starting {}, error {:?}, message {:?}, position {:?}, version {}",
         h.state().is_starting(),
         h.state().error(),
@@ -425,6 +427,8 @@ fn record_button_writes_a_session_that_replays_with_a_timeline() {
     h.step();
     assert!(h.state().replay_control().is_some_and(|c| c.paused()));
     let at = h.state().replay_control().map(|c| c.position()).unwrap_or(0);
+    // A window to watch it hold (15 frames at the recorded rate): load only makes the
+    // replay slower, so this cannot fail by chance; it is no synchronisation.
     std::thread::sleep(Duration::from_millis(600));
     h.step();
     // At most the frame already waiting for its time slips through.
@@ -436,10 +440,10 @@ fn record_button_writes_a_session_that_replays_with_a_timeline() {
 #[test]
 fn quality_presets_apply_their_settings() {
     let mut h = sim_app([1100.0, 800.0]);
-    assert!(wait_until(&mut h, 60.0, |a| a.output().version >= 1 && a.output().grid.is_some()), "the first image");
+    assert!(wait_until(&mut h, |a| a.output().version >= 1 && a.output().grid.is_some()), "the first image");
     h.get_by_label("Fast").click();
     assert!(
-        wait_until(&mut h, 60.0, |a| {
+        wait_until(&mut h, |a| {
             a.output().grid.is_some_and(|g| g.spacing_mm.x == 2.0)
                 && settings(a).is_some_and(|s| s.step_voxels == 2.0 && s.sampling == render::Sampling::Scalar)
         }),
@@ -447,7 +451,7 @@ fn quality_presets_apply_their_settings() {
     );
     h.get_by_label("Best").click();
     assert!(
-        wait_until(&mut h, 60.0, |a| {
+        wait_until(&mut h, |a| {
             a.output().grid.is_some_and(|g| g.spacing_mm.x == 0.5)
                 && settings(a).is_some_and(|s| s.step_voxels == 1.0 && s.sampling == render::Sampling::Shaded)
         }),
@@ -460,19 +464,19 @@ fn quality_presets_apply_their_settings() {
 #[test]
 fn cutaway_tool_cuts_and_switches_back() {
     let mut h = sim_app([1100.0, 1000.0]);
-    assert!(wait_until(&mut h, 60.0, |a| a.output().metrics.inserted >= 30), "frames reach the volume");
+    assert!(wait_until(&mut h, |a| a.output().metrics.inserted >= 30), "frames reach the volume");
     h.get_by_label("Pause").click();
-    assert!(wait_until(&mut h, 30.0, |a| a.output().paused));
+    assert!(wait_until(&mut h, |a| a.output().paused));
     h.run_steps(4);
     let before = h.state().output().image.clone();
     assert!(before.iter().any(|&v| v > 40), "the volume shows");
     h.get_by_label("+ Cutaway box").click();
-    assert!(wait_until(&mut h, 30.0, |a| a.output().image != before), "the cutaway shows");
+    assert!(wait_until(&mut h, |a| a.output().image != before), "the cutaway shows");
     assert_eq!(h.state().objects().objects.len(), 1);
     h.get_by_label("cutaway 1").click();
-    assert!(wait_until(&mut h, 30.0, |a| a.output().image == before), "off again: the picture as before");
+    assert!(wait_until(&mut h, |a| a.output().image == before), "off again: the picture as before");
     h.get_by_label("Probe slice at its depth").click();
-    assert!(wait_until(&mut h, 30.0, |a| a.output().image != before), "the slice drawn at its depth");
+    assert!(wait_until(&mut h, |a| a.output().image != before), "the slice drawn at its depth");
 }
 
 fn first_box(a: &EchoApp) -> Option<([f64; 3], [f64; 3])> {
@@ -490,14 +494,14 @@ fn first_box(a: &EchoApp) -> Option<([f64; 3], [f64; 3])> {
 fn box_handles_move_faces_in_the_view() {
     let mut h = sim_app([1100.0, 1000.0]);
     // The sweep past the middle of the doll, where the highlight box sits.
-    assert!(wait_until(&mut h, 60.0, |a| a.output().metrics.inserted >= 120), "frames reach the volume");
+    assert!(wait_until(&mut h, |a| a.output().metrics.inserted >= 120), "frames reach the volume");
     h.get_by_label("Pause").click();
-    assert!(wait_until(&mut h, 30.0, |a| a.output().paused));
+    assert!(wait_until(&mut h, |a| a.output().paused));
     h.run_steps(4);
     let plain = h.state().output().image.clone();
     h.get_by_label("+ Highlight box").click();
-    assert!(wait_until(&mut h, 10.0, |a| a.box_handle_positions().len() == 6), "six face handles");
-    assert!(wait_until(&mut h, 30.0, |a| a.output().image != plain), "the highlight shows");
+    assert!(wait_until(&mut h, |a| a.box_handle_positions().len() == 6), "six face handles");
+    assert!(wait_until(&mut h, |a| a.output().image != plain), "the highlight shows");
     let (min0, max0) = first_box(h.state()).expect("a box");
     let cam0 = h.state().output().settings.as_ref().expect("settings").camera;
     h.run_steps(4);
@@ -513,14 +517,14 @@ fn box_handles_move_faces_in_the_view() {
     let (p, q) = (at(axis, false), at(axis, true));
     let max_side = false;
     drag(&mut h, p, (q - p) * 0.5);
-    assert!(wait_until(&mut h, 10.0, |a| first_box(a) != Some((min0, max0))), "the face moved");
+    assert!(wait_until(&mut h, |a| first_box(a) != Some((min0, max0))), "the face moved");
     let (min1, max1) = first_box(h.state()).expect("a box");
     for a in 0..3 {
         let moved = if max_side { max1[a] != max0[a] } else { min1[a] != min0[a] };
         assert_eq!(moved, a == axis, "axis {a}: {min0:?} {max0:?} -> {min1:?} {max1:?}");
         assert_eq!(if max_side { min1[a] } else { max1[a] }, if max_side { min0[a] } else { max0[a] });
     }
-    assert!(wait_until(&mut h, 30.0, |a| a.output().image != image), "the worker draws the new box");
+    assert!(wait_until(&mut h, |a| a.output().image != image), "the worker draws the new box");
     let cam1 = h.state().output().settings.as_ref().expect("settings").camera;
     assert_eq!(cam1.eye, cam0.eye, "a handle drag is not an orbit");
 }

@@ -184,9 +184,13 @@ impl EchoApp {
             }
             _ => (0.0, 0.0),
         };
+        // Figures measured in time differ from run to run; a reproducible picture (a
+        // snapshot test) shows a dash in their place.
+        let hidden = self.timings_hidden;
+        let timed = |text: String| if hidden { "\u{2013}".to_string() } else { text };
         egui::Grid::new("counters").num_columns(2).show(ui, |ui| {
             ui.label("rate");
-            ui.label(format!("{acq_rate:.1} frames/s in, {ins_rate:.1} inserted/s"));
+            ui.label(timed(format!("{acq_rate:.1} frames/s in, {ins_rate:.1} inserted/s")));
             ui.end_row();
             for (k, v) in [
                 ("acquired", m.acquired),
@@ -204,22 +208,22 @@ impl EchoApp {
             let mut lat: Vec<f64> = m.recent_latency_ms.iter().copied().collect();
             lat.sort_by(f64::total_cmp);
             ui.label("latency p50 / p99");
-            ui.label(format!("{:.1} / {:.1} ms", percentile(&lat, 0.5), percentile(&lat, 0.99)));
+            ui.label(timed(format!("{:.1} / {:.1} ms", percentile(&lat, 0.5), percentile(&lat, 0.99))));
             ui.end_row();
             ui.label("last update");
             let s = m.last;
-            ui.label(format!(
+            ui.label(timed(format!(
                 "recon {:.1} + render {:.1} ms",
                 m.last_recon_ms,
                 s.shade_ms + s.clip_ms + s.sample_ms + s.composite_ms
-            ))
+            )))
             .on_hover_text(format!(
                 "shade {:.1}, clip {:.1}, sample {:.1}, composite {:.1} ms; {} rays",
                 s.shade_ms, s.clip_ms, s.sample_ms, s.composite_ms, s.rays
             ));
             ui.end_row();
             ui.label("full render");
-            ui.label(format!("{:.0} ms", m.full_render_ms));
+            ui.label(timed(format!("{:.0} ms", m.full_render_ms)));
             ui.end_row();
             ui.label("coverage");
             ui.label(format!("{:.1} %", 100.0 * m.coverage)).on_hover_text(format!(

@@ -115,6 +115,8 @@ pub struct EchoApp {
     start_at: usize,
     /// The timeline position while the user drags it.
     seek_drag: Option<usize>,
+    /// Figures measured in time (rates, latency, render times) are shown as a dash.
+    timings_hidden: bool,
 }
 
 /// `--screenshot OUT.png --after-frames N`: save the window after N inserted slices, exit.
@@ -199,6 +201,7 @@ impl EchoApp {
             rate: VecDeque::new(),
             screenshot: None,
             report: None,
+            timings_hidden: false,
             painted: 0,
             finishing: None,
             start_at: 0,
@@ -219,6 +222,13 @@ impl EchoApp {
     /// closes).
     pub fn with_latency_report(mut self, report: Option<LatencyReport>) -> Self {
         self.report = report.map(|r| LatencyReport { started: Instant::now(), painted_at_start: self.painted, ..r });
+        self
+    }
+
+    /// Shows the figures measured in time (rates, latency, render times) as a dash, so
+    /// that the window is the same picture on every run (snapshot tests).
+    pub fn with_timings_hidden(mut self, hidden: bool) -> Self {
+        self.timings_hidden = hidden;
         self
     }
 
