@@ -2,7 +2,8 @@
 # The README's test command: installs what the tests need when it is missing, then runs
 # every test of the workspace in the release profile, so it reuses what
 # `cargo run --release` built. Extra arguments go to `cargo test` in place of
-# `--workspace` (e.g. `scripts/test.sh -p engine`, `scripts/test.sh --test tests sessions`).
+# `--workspace`, e.g. `scripts/test.sh --workspace sessions::` (a name filter; `-p CRATE`
+# would resolve that crate's features alone and build it a second time).
 #
 # Prerequisites:
 # - Debian packages mesa-vulkan-drivers (wgpu's CPU adapter for the GUI tests), xvfb and
