@@ -18,7 +18,7 @@ use engine::SourceSpec;
 const PATIENCE: Duration = Duration::from_secs(180);
 
 /// Steps the app until `done` holds (false after [`PATIENCE`]).
-fn wait_until(h: &mut Harness<'_, EchoApp>, mut done: impl FnMut(&EchoApp) -> bool) -> bool {
+fn wait_until(h: &mut Harness<'_, Gui>, mut done: impl FnMut(&EchoApp) -> bool) -> bool {
     let t0 = Instant::now();
     while t0.elapsed() < PATIENCE {
         h.step();
@@ -35,7 +35,7 @@ fn settings(a: &EchoApp) -> Option<&render::RenderSettings> {
 }
 
 /// Drags with the primary button from `from` by `by` points, in small moves.
-fn drag(h: &mut Harness<'_, EchoApp>, from: egui::Pos2, by: egui::Vec2) {
+fn drag(h: &mut Harness<'_, Gui>, from: egui::Pos2, by: egui::Vec2) {
     h.hover_at(from);
     h.step();
     h.drag_at(from);
@@ -48,11 +48,50 @@ fn drag(h: &mut Harness<'_, EchoApp>, from: egui::Pos2, by: egui::Vec2) {
     h.step();
 }
 
-fn sim_app(size: [f32; 2]) -> Harness<'static, EchoApp> {
+/// The app in a harness: made on the harness's first frame, with its context, then one
+/// `EchoApp::show` a frame (what eframe's `App::ui` does).
+struct Gui {
+    app: Option<EchoApp>,
+    make: Option<MakeApp>,
+}
+
+/// Makes the app with the harness's context.
+type MakeApp = Box<dyn FnOnce(&egui::Context) -> EchoApp>;
+
+impl std::ops::Deref for Gui {
+    type Target = EchoApp;
+    fn deref(&self) -> &EchoApp {
+        self.app.as_ref().expect("the app is made on the first frame")
+    }
+}
+
+impl std::ops::DerefMut for Gui {
+    fn deref_mut(&mut self) -> &mut EchoApp {
+        self.app.as_mut().expect("the app is made on the first frame")
+    }
+}
+
+/// A `size` harness on the CPU wgpu adapter running the app `make` returns.
+fn harness(size: [f32; 2], make: impl FnOnce(&egui::Context) -> EchoApp + 'static) -> Harness<'static, Gui> {
+    let gui = Gui { app: None, make: Some(Box::new(make)) };
+    Harness::builder().with_size(size).wgpu().build_ui_state(
+        |ui, gui: &mut Gui| {
+            if let Some(make) = gui.make.take() {
+                gui.app = Some(make(ui.ctx()));
+            }
+            if let Some(app) = gui.app.as_mut() {
+                app.show(ui);
+            }
+        },
+        gui,
+    )
+}
+
+fn sim_app(size: [f32; 2]) -> Harness<'static, Gui> {
     let mut view = ViewArgs::parse_defaults();
     view.width = 96;
     view.height = 72;
-    Harness::builder().with_size(size).wgpu().build_eframe(move |cc| EchoApp::new(&cc.egui_ctx, &view))
+    harness(size, move |ctx| EchoApp::new(ctx, &view))
 }
 
 #[test]
@@ -238,10 +277,7 @@ fn replay_of_real_data_ends_in_a_fixed_window() {
         use_stored: false,
         record: None,
     };
-    let mut h = Harness::builder()
-        .with_size([1000.0, 680.0])
-        .wgpu()
-        .build_eframe(move |cc| EchoApp::with_options(&cc.egui_ctx, start, None).with_timings_hidden(true));
+    let mut h = harness([1000.0, 680.0], move |ctx| EchoApp::with_options(ctx, start, None).with_timings_hidden(true));
     // All 21 frames of the sequence, then the coverage refreshed at the end.
     assert!(
         wait_until(&mut h, |a| a.output().metrics.inserted == 21 && !a.is_starting()),
@@ -283,17 +319,14 @@ fn settings_are_kept_between_runs_and_home_restores_the_view() {
     h.get_by_label("MIP").click();
     assert!(wait_until(&mut h, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Mip)));
     let mut storage = MemoryStorage::default();
-    eframe::App::save(h.state_mut(), &mut storage);
+    eframe::App::save(&mut **h.state_mut(), &mut storage);
     drop(h);
     // Second run, as plain `echo3d` starts (stored settings applied): MIP again.
     let mut view = ViewArgs::parse_defaults();
     view.width = 96;
     view.height = 72;
     let start = StartOptions { use_stored: true, ..StartOptions::sim(&view) };
-    let mut h = Harness::builder()
-        .with_size([1100.0, 800.0])
-        .wgpu()
-        .build_eframe(move |cc| EchoApp::with_options(&cc.egui_ctx, start, Some(&storage)));
+    let mut h = harness([1100.0, 800.0], move |ctx| EchoApp::with_options(ctx, start, Some(&storage)));
     assert!(
         wait_until(&mut h, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Mip)),
         "the stored compositing is applied at start"

@@ -524,8 +524,10 @@ impl EchoApp {
     }
 }
 
-impl eframe::App for EchoApp {
-    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+impl EchoApp {
+    /// One frame of the whole window (what eframe's `App::ui` does; the GUI tests call it
+    /// from their harness).
+    pub fn show(&mut self, ui: &mut egui::Ui) {
         let ctx = ui.ctx().clone();
         self.drain(&ctx);
         self.shortcuts(&ctx);
@@ -595,6 +597,12 @@ impl eframe::App for EchoApp {
         if self.starting.is_some() || !self.pending.is_empty() || self.snapshot.is_some() || self.render_dirty {
             ctx.request_repaint_after(Duration::from_millis(50));
         }
+    }
+}
+
+impl eframe::App for EchoApp {
+    fn ui(&mut self, ui: &mut egui::Ui, _frame: &mut eframe::Frame) {
+        self.show(ui);
     }
 
     fn save(&mut self, storage: &mut dyn eframe::Storage) {
