@@ -305,14 +305,21 @@ fn settings_changed_while_recording_replay_to_the_same_volume() {
     view.height = 32;
     let render = view.settings(&opened.grid).expect("settings");
     let grid = opened.grid;
-    let (engine, _guard) = opened.start(render, Box::new(|| {})).expect("engine");
-    let wait_inserted = |n: u64| {
+    // Each published output wakes a wait (which rechecks now and then for state that
+    // changes without one).
+    let (updated_tx, updated) = crossbeam_channel::bounded::<()>(1);
+    let on_update = Box::new(move || {
+        let _ = updated_tx.try_send(());
+    });
+    let (engine, _guard) = opened.start(render, on_update).expect("engine");
+    let wait = |what: &str, done: &dyn Fn() -> bool| {
         let t0 = Instant::now();
-        while engine.output().metrics.inserted < n {
-            assert!(t0.elapsed() < Duration::from_secs(180), "frames stopped arriving");
-            std::thread::sleep(Duration::from_millis(20));
+        while !done() {
+            assert!(t0.elapsed() < Duration::from_secs(180), "no {what}");
+            let _ = updated.recv_timeout(Duration::from_millis(50));
         }
     };
+    let wait_inserted = |n: u64| wait("frames arriving", &|| engine.output().metrics.inserted >= n);
     wait_inserted(15);
     let mut p = engine.output().recon.expect("recon");
     p.method = recon::MethodKind::Nn.with_defaults(recon::PlusPaste::default());
@@ -328,11 +335,7 @@ fn settings_changed_while_recording_replay_to_the_same_volume() {
     engine.send(Command::Pause(true)).expect("send");
     // Paused while frames go on arriving (they are dropped, and recorded as such).
     let paused_at = engine.acquired();
-    let t0 = Instant::now();
-    while !(engine.output().paused && engine.acquired() >= paused_at + 5) {
-        assert!(t0.elapsed() < Duration::from_secs(180), "the pause never took effect");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait("pause taking effect", &|| engine.output().paused && engine.acquired() >= paused_at + 5);
     engine.send(Command::Pause(false)).expect("send");
     wait_inserted(20);
     let shown = engine.output();

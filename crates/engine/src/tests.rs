@@ -361,18 +361,18 @@ fn dropping_the_engine_stops_the_full_render_in_flight() {
     let mut s =
         wait_for(&engine, &updates, "5 inserted frames", |o| o.metrics.inserted >= 5).settings.expect("settings");
     let small_passes = 2 * s.camera.width * s.camera.height;
-    // ~2 M rays at 1/500 voxel a step: seconds of rendering in the release build (at 1/20
-    // it took under 50 ms there), against the millisecond between seeing its rays start
+    // ~2 M rays at 1/500 voxel a step, against the moment between seeing its rays start
     // and the drop.
     (s.camera.width, s.camera.height, s.step_voxels) = (1600, 1200, 0.002);
     let progress = engine.shared.progress.clone();
     engine.send(Command::Render(Box::new(s))).expect("queued");
-    // The big render's rays have started (its total is more than any small render's): a
-    // counter, not an output, so it is polled.
+    // The big render's rays have started (its total is more than any small render's). A
+    // counter, not an output: watched with yields, since a wait woken every 50 ms saw it
+    // late, at 14-87 % of the render.
     let t0 = Instant::now();
     while progress.total.load(std::sync::atomic::Ordering::Relaxed) <= small_passes {
         assert!(t0.elapsed() < PATIENCE, "the big render never started its rays");
-        std::thread::sleep(Duration::from_millis(1));
+        std::thread::yield_now();
     }
     drop(engine);
     let (done, total) = [&progress.done, &progress.total].map(|a| a.load(std::sync::atomic::Ordering::Relaxed)).into();
