@@ -117,8 +117,8 @@ fn bad_sources_are_refused_clearly() {
 /// `acquire --source replay:SEQ --config CFG --max-speed` on the shared PLUS data: the
 /// summary line.
 fn replay_at_full_speed(seq: &str, cfg: &str) -> serde_json::Value {
-    let seq = echo3d::data::plus_file(seq).expect("data");
-    let cfg = echo3d::data::plus_file(cfg).expect("data");
+    let seq = bench::data::plus_file(seq).expect("data");
+    let cfg = bench::data::plus_file(cfg).expect("data");
     let out = echo3d()
         .arg("acquire")
         .arg("--source")
@@ -157,8 +157,8 @@ fn replay_takes_every_frame_of_a_slow_sweep() {
 /// frame-source thread, then hang or exit 0 with a few frames).
 #[test]
 fn replay_with_bad_time_stamps_rejects_those_frames_and_finishes() {
-    let seq = echo3d::data::plus_file("SpinePhantomFreehand.igs.mha").expect("data");
-    let cfg = echo3d::data::plus_file("SpinePhantom_NN_MEAN.xml").expect("data");
+    let seq = bench::data::plus_file("SpinePhantomFreehand.igs.mha").expect("data");
+    let cfg = bench::data::plus_file("SpinePhantom_NN_MEAN.xml").expect("data");
     let bytes = std::fs::read(&seq).expect("read");
     let split = bytes.windows(24).position(|w| w == b"ElementDataFile = LOCAL\n").expect("header end") + 24;
     let header = String::from_utf8_lossy(&bytes[..split]).into_owned();

@@ -4,7 +4,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use echo3d::data::plus_file;
+use bench::data::plus_file;
 
 fn echo3d() -> Command {
     Command::new(env!("CARGO_BIN_EXE_echo3d"))

@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-use echo3d::data::plus_file;
+use bench::data::plus_file;
 
 fn echo3d() -> Command {
     Command::new(env!("CARGO_BIN_EXE_echo3d"))

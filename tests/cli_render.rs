@@ -3,7 +3,7 @@
 
 use std::process::Command;
 
-use echo3d::data::plus_file;
+use bench::data::plus_file;
 
 fn echo3d() -> Command {
     Command::new(env!("CARGO_BIN_EXE_echo3d"))
@@ -81,7 +81,7 @@ fn render_of_replay_volume_reproduces_the_last_replay_image() {
 fn tf_auto_fits_a_real_volume() {
     let dir = std::env::temp_dir().join(format!("echo3d-tfauto-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("dir");
-    let volume = echo3d::data::data_dir().expect("data").join("plus/ref/SpinePhantom_NN_MEAN.mha");
+    let volume = bench::data::data_dir().expect("data").join("plus/ref/SpinePhantom_NN_MEAN.mha");
     // The uncompressed MetaImage's voxels follow its `ElementDataFile = LOCAL` line.
     let bytes = std::fs::read(&volume).expect("volume");
     let key = b"ElementDataFile = LOCAL\n";

@@ -592,7 +592,7 @@ fn eight_bit_sixteen_bit_and_float_frames_agree() {
         assert!(a.iter().filter(|&&v| v > 0.0).count() > 1000, "{name}: the sweep fills the grid");
     }
     // The real sweep, 16-bit, through the PLUS pipeline.
-    let seq_path = echo3d::data::plus_file("SpinePhantomFreehand.igs.mha").expect("data");
+    let seq_path = bench::data::plus_file("SpinePhantomFreehand.igs.mha").expect("data");
     let seq = formats::read_sequence(&seq_path).expect("sequence");
     let mut seq16 = seq.clone();
     seq16.element = formats::ElementType::U16;
@@ -601,7 +601,7 @@ fn eight_bit_sixteen_bit_and_float_frames_agree() {
     seq32.element = formats::ElementType::F32;
     seq32.pixels = seq.pixels.iter().flat_map(|&v| (v as f32).to_le_bytes()).collect();
     for cfg in ["SpinePhantom_NN_MEAN.xml", "SpinePhantom_LN_MAXI.xml"] {
-        let config = formats::PlusConfig::read(&echo3d::data::plus_file(cfg).expect("config")).expect("config");
+        let config = formats::PlusConfig::read(&bench::data::plus_file(cfg).expect("config")).expect("config");
         let (v8, _) = plus::reconstruct(&config, &seq, None, 2).expect("u8");
         let (v16, report) = plus::reconstruct(&config, &seq16, None, 2).expect("u16");
         let (v32, _) = plus::reconstruct(&config, &seq32, None, 2).expect("f32");
@@ -708,8 +708,8 @@ fn nan_infinite_and_near_singular_poses_are_counted_and_never_reach_the_volume()
     assert!(all.recon().buffer().values.contains(&(40 + 30 * 2)), "the gimbal-lock slice is merged");
 
     // The real sweep with four frames corrupted.
-    let seq_path = echo3d::data::plus_file("SpinePhantomFreehand.igs.mha").expect("data");
-    let config = formats::PlusConfig::read(&echo3d::data::plus_file("SpinePhantom_NN_MEAN.xml").expect("config"))
+    let seq_path = bench::data::plus_file("SpinePhantomFreehand.igs.mha").expect("data");
+    let config = formats::PlusConfig::read(&bench::data::plus_file("SpinePhantom_NN_MEAN.xml").expect("config"))
         .expect("config");
     let seq = formats::read_sequence(&seq_path).expect("sequence");
     let mut bad = seq.clone();

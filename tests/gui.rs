@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use echo3d::gui::{EchoApp, StartOptions};
-use echo3d::render_cmd::ViewArgs;
+use render::ViewSpec;
 use eframe::egui;
 use egui_kittest::kittest::Queryable;
 use egui_kittest::{Harness, SnapshotOptions};
@@ -88,9 +88,7 @@ fn harness(size: [f32; 2], make: impl FnOnce(&egui::Context) -> EchoApp + 'stati
 }
 
 fn sim_app(size: [f32; 2]) -> Harness<'static, Gui> {
-    let mut view = ViewArgs::parse_defaults();
-    view.width = 96;
-    view.height = 72;
+    let view = ViewSpec { width: 96, height: 72, ..ViewSpec::default() };
     harness(size, move |ctx| EchoApp::new(ctx, &view))
 }
 
@@ -262,18 +260,17 @@ fn offline_volume(seq: &str, cfg: &str) -> recon::Reconstructor<u8> {
 }
 
 fn data(rel: &str) -> PathBuf {
-    echo3d::data::data_dir().expect("../shared/data (or $ECHO3D_DATA)").join(rel)
+    bench::data::data_dir().expect("../shared/data (or $ECHO3D_DATA)").join(rel)
 }
 
 #[test]
 fn replay_of_real_data_ends_in_a_fixed_window() {
-    let mut view = ViewArgs::parse_defaults();
-    view.width = 128;
-    view.height = 128;
+    let view = ViewSpec { width: 128, height: 128, ..ViewSpec::default() };
     let start = StartOptions {
         source: SourceSpec::Replay(data("plus/SpinePhantomFreehand.igs.mha")),
         config: Some(data("plus/SpinePhantom_NN_MEAN.xml")),
         view,
+        objects: Default::default(),
         use_stored: false,
         record: None,
     };
@@ -322,9 +319,7 @@ fn settings_are_kept_between_runs_and_home_restores_the_view() {
     eframe::App::save(&mut **h.state_mut(), &mut storage);
     drop(h);
     // Second run, as plain `echo3d` starts (stored settings applied): MIP again.
-    let mut view = ViewArgs::parse_defaults();
-    view.width = 96;
-    view.height = 72;
+    let view = ViewSpec { width: 96, height: 72, ..ViewSpec::default() };
     let start = StartOptions { use_stored: true, ..StartOptions::sim(&view) };
     let mut h = harness([1100.0, 800.0], move |ctx| EchoApp::with_options(ctx, start, Some(&storage)));
     assert!(

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 
 use acquire::igtl::{IgtlConfig, IgtlSource};
 use acquire::FrameSource;
-use echo3d::data::plus_file;
+use bench::data::plus_file;
 
 struct Server {
     child: Child,

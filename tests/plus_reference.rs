@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 
-use echo3d::data::plus_file;
+use bench::data::plus_file;
 use formats::{read_metaimage, ElementType, PlusConfig, RawImage};
 use plus::reconstruct;
 
@@ -200,7 +200,7 @@ fn paper_methods_on_the_spine_are_unchanged_by_the_speed_ups() {
 #[test]
 fn backward_mapping_at_w2_is_unchanged_by_the_speed_ups() {
     use recon::{Frame, Method, ReconParams, Reconstructor};
-    let w2 = echo3d::bench::w2_frames().expect("frames");
+    let w2 = bench::pipeline::w2_frames().expect("frames");
     for threads in [1, 2] {
         let mut rec =
             Reconstructor::<u8>::new(w2.grid, ReconParams::with_method(Method::BACKWARD, threads)).expect("grid");

@@ -10,7 +10,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant, SystemTime};
 
 use acquire::{default_sweep, ArmCalibration, Clock, ScannerModel, SimScanner};
-use echo3d::data::plus_file;
+use bench::data::plus_file;
 use engine::session::open_session;
 use formats::session::{read_session, FrameOutcome};
 
@@ -294,16 +294,14 @@ fn bad_session_input_is_an_error_naming_the_file_and_nothing_is_replaced() {
 #[test]
 fn settings_changed_while_recording_replay_to_the_same_volume() {
     use engine::sources::{self, SourceOptions, SourceSpec};
-    use engine::Command;
+    use engine::SettingsChange;
     let dir = temp_dir("changes");
     let session = dir.join("changes.mcap");
     let mut opened =
         sources::open(&SourceSpec::Sim, &SourceOptions { spacing_mm: 2.0, ..SourceOptions::default() }).expect("sim");
     opened.record = Some((session.clone(), formats::session::SessionCompression::None));
-    let mut view = echo3d::render_cmd::ViewArgs::parse_defaults();
-    view.width = 32;
-    view.height = 32;
-    let render = view.settings(&opened.grid).expect("settings");
+    let view = render::ViewSpec { width: 32, height: 32, ..render::ViewSpec::default() };
+    let render = view.to_settings(&opened.grid).expect("settings");
     let grid = opened.grid;
     // Each published output wakes a wait (which rechecks now and then for state that
     // changes without one).
@@ -323,20 +321,20 @@ fn settings_changed_while_recording_replay_to_the_same_volume() {
     wait_inserted(15);
     let mut p = engine.output().recon.expect("recon");
     p.method = recon::MethodKind::Nn.with_defaults(recon::PlusPaste::default());
-    engine.send(Command::Recon(Box::new(p))).expect("send");
+    engine.send(SettingsChange::Recon(Box::new(p))).expect("send");
     wait_inserted(15);
     // A cutaway of everything, kept through the reset and the new grid below.
     let cut = render::geometry::Geometry::parse_cutaway("box:-1e4,-1e4,-1e4,1e4,1e4,1e4").expect("cutaway");
-    engine.send(Command::Geometry(Box::new(render::geometry::Geometry { objects: vec![cut] }))).expect("send");
-    engine.send(Command::Reset).expect("send");
+    engine.send(SettingsChange::Geometry(Box::new(render::geometry::Geometry { objects: vec![cut] }))).expect("send");
+    engine.send(SettingsChange::Reset).expect("send");
     wait_inserted(10);
-    engine.send(Command::Regrid(Box::new(grid.respaced(3.0).expect("grid")))).expect("send");
+    engine.send(SettingsChange::Regrid(Box::new(grid.respaced(3.0).expect("grid")))).expect("send");
     wait_inserted(10);
-    engine.send(Command::Pause(true)).expect("send");
+    engine.send(SettingsChange::Pause(true)).expect("send");
     // Paused while frames go on arriving (they are dropped, and recorded as such).
     let paused_at = engine.acquired();
     wait("pause taking effect", &|| engine.output().paused && engine.acquired() >= paused_at + 5);
-    engine.send(Command::Pause(false)).expect("send");
+    engine.send(SettingsChange::Pause(false)).expect("send");
     wait_inserted(20);
     let shown = engine.output();
     assert!(shown.metrics.inserted > 0 && shown.geometry.objects.len() == 1);
@@ -351,7 +349,7 @@ fn settings_changed_while_recording_replay_to_the_same_volume() {
     assert_eq!(b.data, live.buffer().values, "replay == live after method, reset, grid and pause changes");
     let s = open_session(&session).expect("session");
     assert!(s.changes().len() >= 6, "{:?}", s.changes());
-    assert!(s.changes().iter().any(|(_, c)| matches!(c, engine::recorder::SettingsChange::Geometry(_))), "the cutaway");
+    assert!(s.changes().iter().any(|(_, c)| matches!(c, engine::SettingsChange::Geometry(_))), "the cutaway");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

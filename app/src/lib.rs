@@ -1,17 +1,8 @@
 //! The `echo3d` application: command-line subcommands over the library crates. The binary
 //! (`main.rs`) only parses arguments, installs logging and calls [`run`].
 
-pub mod bench;
-pub mod bench_plot;
-pub mod bench_record;
-pub mod bench_render;
-pub mod bench_spans;
-pub mod bench_tradeoff;
-pub mod bench_w2;
-pub mod data;
 pub mod gui;
 pub mod live;
-pub mod presets;
 pub mod render_cmd;
 pub mod session_cmd;
 
@@ -314,10 +305,7 @@ impl IgtlArgs {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         None => {
-            let start = gui::StartOptions {
-                use_stored: true,
-                ..gui::StartOptions::sim(&render_cmd::ViewArgs::parse_defaults())
-            };
+            let start = gui::StartOptions { use_stored: true, ..gui::StartOptions::sim(&render::ViewSpec::default()) };
             gui::run(start, None, None)
         }
         Some(Command::Gui { source, config, igtl, screenshot, after_frames, latency_json, record, view }) => {
@@ -329,7 +317,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             if let Some(r) = &record {
                 formats::check_output(r)?;
             }
-            let start = gui::StartOptions { source, config, view, use_stored: false, record };
+            let start =
+                gui::StartOptions { source, config, view: view.spec()?, objects: view.geometry()?, use_stored: false, record };
             gui::run(
                 start,
                 screenshot.map(|p| gui::Screenshot::new(p, after_frames)),
@@ -337,8 +326,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             )
         }
         Some(Command::Reconstruct { config, seq, out, method, threads, json }) => {
-            let threads =
-                if threads == 0 { std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1) } else { threads };
+            let threads = if threads == 0 { engine::stats::available_threads() } else { threads };
             let report = plus::reconstruct_files(&config, &seq, &out, method, threads)?;
             if json {
                 println!("{}", reconstruct_json(&report));
@@ -383,7 +371,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                         "replay of a session uses its recorded calibration and method: drop --config/--method"
                     );
                 }
-                return session_cmd::replay(&session_cmd::SessionReplay {
+                return render_cmd::replay_session(&render_cmd::SessionReplayOptions {
                     path: &seq,
                     out_dir: out_dir.as_deref(),
                     every,
@@ -450,22 +438,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             seconds,
             acquire::Faults { garbage_bytes_per_reply: garbage as usize, bad_checksum_every, drop_every },
         ),
-        Some(Command::Bench { name, json, min_secs, only, plots }) => match name.as_str() {
-            "recon" => bench::recon(json, min_secs, only.as_deref()),
-            "table1" => bench::table1(json, min_secs, only.as_deref()),
-            "w2" => bench_w2::w2(json, min_secs, only.as_deref()),
-            "full-render" => bench_render::full_render(json, only.as_deref()),
-            "view-change" => bench_render::view_change(json, only.as_deref()),
-            "igtl" => bench::igtl(json),
-            "record" => bench_record::record(json, only.as_deref(), min_secs.max(5.0)),
-            "tradeoff" => bench_tradeoff::tradeoff(json, only.as_deref(), plots.as_deref()),
-            "spans" => bench_spans::spans(json, only.as_deref()),
-            other => {
-                anyhow::bail!(
-                    "unknown benchmark `{other}` (available: recon, table1, w2, full-render, view-change, igtl, record, tradeoff, spans)"
-                )
-            }
-        },
+        Some(Command::Bench { name, json, min_secs, only, plots }) => {
+            bench::run(&name, &bench::Options { json, min_secs, only, plots })
+        }
     }
 }
 

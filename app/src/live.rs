@@ -5,7 +5,9 @@ use std::time::Instant;
 
 use engine::sources::{self, ArmSim, SourceOptions, SourceSpec};
 
-use crate::render_cmd::{percentile, ViewArgs};
+use engine::stats::Quantiles;
+
+use crate::render_cmd::ViewArgs;
 
 /// Options of `acquire`.
 pub struct AcquireOptions<'a> {
@@ -52,7 +54,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
         engine.send(engine::Command::Overlay(true))?;
     }
     if o.slice_at_depth {
-        engine.send(engine::Command::SlicePolygon(Some(engine::SLICE_RGBA)))?;
+        engine.send(engine::SettingsChange::SlicePolygon(Some(engine::SLICE_RGBA)))?;
     }
     let t0 = Instant::now();
     let stopped = engine.wait(o.frames, o.seconds);
@@ -62,12 +64,12 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
             "dropped": r.dropped, "bytes": r.bytes, "error": r.error, "elapsed_s": r.elapsed_secs})
     });
     if let (Some(v), Ok(w)) = (o.out_volume, result.as_ref()) {
-        crate::render_cmd::write_volume(v, &w.recon)?;
+        engine::volume_io::write_volume(v, &w.recon)?;
     }
     let m = out.metrics;
     let records = result.as_ref().map(|r| r.records.clone()).unwrap_or_default();
-    let mut lat: Vec<f64> = records.iter().flat_map(|r| r.latency_ms.iter().copied()).collect();
-    lat.sort_by(f64::total_cmp);
+    let lat: Vec<f64> = records.iter().flat_map(|r| r.latency_ms.iter().copied()).collect();
+    let lat = Quantiles::of(&lat);
     if o.json {
         for r in &records {
             let s = r.stages;
@@ -92,7 +94,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
                 "scanner": guard.scanner().map(|c| serde_json::json!({"frames": c.frames(), "ms_per_frame": c.ms_per_frame(),
                     "share_of_elapsed": c.total_secs() / t0.elapsed().as_secs_f64().max(1e-9)})),
                 "recording": recording,
-                "latency_ms": {"p50": percentile(&lat, 0.5), "p99": percentile(&lat, 0.99), "max": lat.last().copied().unwrap_or(0.0)},
+                "latency_ms": lat,
                 "latency_split_ms": latency_split(&records),
             })
         );
@@ -105,8 +107,8 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
             m.gated,
             m.rejected,
             m.merged,
-            percentile(&lat, 0.5),
-            percentile(&lat, 0.99)
+            lat.p50,
+            lat.p99
         );
     }
     // A pipeline thread that died fails the run (after the summary of what it did).
@@ -148,9 +150,9 @@ pub fn arm_sim(link: Option<&std::path::Path>, seconds: Option<f64>, faults: acq
 /// Medians and 99th percentiles of the latency's parts over every frame: waiting for the
 /// tracker (`sync`), queued behind earlier updates (`queue`), the update itself (`update`).
 fn latency_split(records: &[engine::UpdateRecord]) -> serde_json::Value {
-    let quantiles = |mut v: Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        serde_json::json!({"p50": percentile(&v, 0.5), "p99": percentile(&v, 0.99)})
+    let quantiles = |v: Vec<f64>| {
+        let q = Quantiles::of(&v);
+        serde_json::json!({"p50": q.p50, "p99": q.p99})
     };
     let sync = records.iter().flat_map(|r| r.sync_ms.iter().copied()).collect();
     let queue = records.iter().flat_map(|r| r.queue_ms.iter().copied()).collect();

@@ -1,18 +1,22 @@
-//! `render` and `replay`: a volume (or a PLUS sequence, reconstructed incrementally) to
-//! PNG images through the incremental renderer, with per-stage timings in JSON.
+//! `render` and `replay`: a volume, a PLUS sequence or a session to PNG images through
+//! the renderer (the replays run in the engine; this prints what they return), and the
+//! camera / renderer flags ([`ViewArgs`]) they share with `acquire` and `gui`.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{bail, Context};
-use engine::Incremental;
-use formats::{ElementType, PlusConfig, RawImage};
+use anyhow::Context;
+use engine::replay::{SequenceReplay, SessionReplay, Update};
+use engine::session::LoadedSession;
+use engine::stats::Quantiles;
+use engine::volume_io::{check_png_output, write_png, write_volume, LoadedVolume};
 use geom::{Grid, Vec3};
-use recon::{MethodKind, Reconstructor};
+use recon::MethodKind;
 use render::geometry::{Geometry, Object};
 use render::{
-    render_direct, CacheKind, Camera, Clipping, CompositeMode, IncrementalRenderer, Projection, RenderSettings, Rgba,
-    Sampling, Scalars, Shading, TransferFunction, VolumeView,
+    render_direct, CacheKind, Clipping, CompositeMode, IncrementalRenderer, Projection, RenderError, RenderSettings,
+    Sampling,
+    Shading, TransferFunction, ViewSpec,
 };
 
 fn parse_vec3(s: &str) -> Result<Vec3, String> {
@@ -97,22 +101,12 @@ fn parse_highlight(s: &str) -> Result<Object, String> {
 }
 
 impl ViewArgs {
-    /// The defaults, as if no flag were given.
-    pub fn parse_defaults() -> Self {
-        #[derive(clap::Parser)]
-        struct Only {
-            #[command(flatten)]
-            view: ViewArgs,
-        }
-        <Only as clap::Parser>::parse_from(["echo3d"]).view
-    }
-
     /// The objects drawn with the volume: highlights, then cutaways, then the polygons
     /// file's polygons (a later object wins where polyhedra overlap).
     pub fn geometry(&self) -> anyhow::Result<Geometry> {
         let mut objects: Vec<Object> = self.highlight.iter().chain(&self.cutaway).cloned().collect();
         if let Some(p) = &self.polygons {
-            let text = std::fs::read_to_string(p).with_context(|| format!("reading --polygons {}", p.display()))?;
+            let text = formats::read_text(p).context("reading --polygons")?;
             objects.extend(Geometry::parse_polygons(&text, &p.display().to_string())?);
         }
         Ok(Geometry { objects })
@@ -123,164 +117,47 @@ impl ViewArgs {
         self.tf.as_deref() == Some(Path::new("auto"))
     }
 
-    /// [`settings`](Self::settings), checked against the memory budget for the
-    /// incremental renderer (`cached`, with its ray cache) or the direct full render.
-    pub fn settings_within_budget(&self, grid: &Grid, cached: bool) -> anyhow::Result<RenderSettings> {
-        let s = self.settings(grid)?;
-        render::budget::check_budget(&s, grid, cached)?;
-        Ok(s)
-    }
-
-    /// The render settings for a volume on `grid` (the default camera frames it).
-    pub fn settings(&self, grid: &Grid) -> anyhow::Result<RenderSettings> {
-        if self.width == 0 || self.height == 0 || self.width > 8192 || self.height > 8192 {
-            bail!("--width/--height must be 1..8192, got {}x{}", self.width, self.height);
-        }
-        if !(self.step.is_finite() && self.step > 0.0) {
-            bail!("--step must be positive, got {}", self.step);
-        }
-        if !(self.fov > 0.0 && self.fov < 180.0) {
-            bail!("--fov must be in (0, 180) degrees, got {}", self.fov);
-        }
-        let cache = CacheKind::from_arity(self.arity).map_err(|e| anyhow::anyhow!("--{e}"))?;
-        let mut camera = Camera::framing(&grid.bounds(), self.width, self.height);
-        if let Some(t) = self.target {
-            let offset = camera.eye - camera.target;
-            camera.target = t;
-            camera.eye = t + offset;
-        }
-        if let Some(e) = self.eye {
-            camera.eye = e;
-        }
-        if let Some(u) = self.up {
-            camera.up = u;
-        }
-        let forward = camera.target - camera.eye;
-        if forward.length() < 1e-9 {
-            bail!("--eye and --target coincide");
-        }
-        if !camera.up.is_finite() || camera.up.length() < 1e-9 {
-            bail!("--up must be a non-zero vector, got {:?}", camera.up.to_array());
-        }
-        if forward.normalized().cross(camera.up.normalized()).length() < 1e-6 {
-            bail!(
-                "--up {:?} is parallel to the view direction (eye to target): the picture's rotation is undefined",
-                camera.up.to_array()
-            );
-        }
-        camera.projection = match self.ortho_height {
-            Some(h) if h > 0.0 => Projection::Orthographic { height_mm: h },
-            Some(h) => bail!("--ortho-height must be positive, got {h}"),
+    /// The library's view: the flags, with the transfer function file read (`--tf auto`
+    /// gives the preset, which the caller fits where it has data).
+    pub fn spec(&self) -> anyhow::Result<ViewSpec> {
+        let projection = match self.ortho_height {
+            Some(h) => Projection::Orthographic { height_mm: h },
             None => Projection::Perspective { fov_deg: self.fov },
         };
         let tf = match &self.tf {
-            Some(_) if self.tf_is_auto() => TransferFunction::default(),
-            Some(p) => {
-                let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            Some(p) if !self.tf_is_auto() => {
+                let text = formats::read_text(p).context("reading --tf")?;
                 TransferFunction::from_json(&text, &p.display().to_string())?
             }
-            None => TransferFunction::default(),
+            _ => TransferFunction::default(),
         };
-        Ok(RenderSettings {
-            camera,
-            tf,
-            shading: self.shading,
+        let cache = CacheKind::from_arity(self.arity).map_err(|e| anyhow::anyhow!("--{e}"))?;
+        Ok(ViewSpec {
+            width: self.width,
+            height: self.height,
+            eye: self.eye,
+            target: self.target,
+            up: self.up,
+            projection,
             mode: self.mode,
             step_voxels: self.step,
+            tf,
+            shading: self.shading,
             clipping: self.clipping,
             cache,
             sampling: self.sampling,
         })
     }
-}
 
-/// Writes a reconstruction's voxels (as rendered: no hole filling) with its grid as
-/// `.mha` / `.nrrd`.
-pub fn write_volume(path: &Path, recon: &Reconstructor<u8>) -> anyhow::Result<()> {
-    let g = recon.grid();
-    let image = RawImage::from_u8_volume(
-        g.dims,
-        g.spacing_mm.to_array(),
-        g.origin_mm.to_array(),
-        recon.buffer().values.clone(),
-    );
-    formats::write_image(path, &image)?;
-    Ok(())
-}
-
-/// Writes an image (row 0 at the top, black background) as PNG.
-pub fn write_png(path: &Path, width: usize, height: usize, pixels: &[Rgba]) -> anyhow::Result<()> {
-    check_png_output(path)?;
-    let rgb: Vec<u8> = pixels.iter().flat_map(|p| render::composite::to_rgba8(*p)[..3].to_vec()).collect();
-    let mut png = Vec::new();
-    image::ImageEncoder::write_image(
-        image::codecs::png::PngEncoder::new(&mut png),
-        &rgb,
-        width as u32,
-        height as u32,
-        image::ExtendedColorType::Rgb8,
-    )
-    .with_context(|| format!("encoding {}", path.display()))?;
-    Ok(formats::write_file_safely(path, &png)?)
-}
-
-/// Checks, before any work, that `path` can take a PNG: a `.png` name, a writable place.
-pub fn check_png_output(path: &Path) -> anyhow::Result<()> {
-    if !path.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
-        bail!("{}: the image is written as PNG; give a name ending in .png", path.display());
+    /// The render settings for a volume on `grid`, checked against the memory budget of
+    /// the incremental renderer (`cached`) or the direct full render.
+    /// A setting out of range names its flag (`--up`, `--width/--height`).
+    pub fn settings_within_budget(&self, grid: &Grid, cached: bool) -> anyhow::Result<RenderSettings> {
+        self.spec()?.to_settings_within_budget(grid, cached).map_err(|e| match e {
+            RenderError::BadSetting { name, message } => anyhow::anyhow!("--{} {message}", name.replace('/', "/--")),
+            other => other.into(),
+        })
     }
-    Ok(formats::check_output(path)?)
-}
-
-/// A volume file's samples as the renderer needs them.
-pub struct LoadedVolume {
-    image: RawImage,
-    grid: Grid,
-    floats: Vec<f32>,
-}
-
-impl LoadedVolume {
-    /// Reads `.mha`/`.mhd`/`.nrrd`; u8 stays u8, other types become f32.
-    pub fn read(path: &Path) -> anyhow::Result<Self> {
-        let image = formats::read_image(path)?;
-        if image.dims.len() != 3 {
-            bail!("{}: a volume needs 3 dimensions, found {}", path.display(), image.dims.len());
-        }
-        if image.channels != 1 {
-            bail!("{}: {} channels per voxel; rendering needs 1", path.display(), image.channels);
-        }
-        let identity = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
-        if image.direction.iter().zip(identity).any(|(a, b)| (a - b).abs() > 1e-6) {
-            tracing::warn!("{}: TransformMatrix is not identity; rendering in the volume's axes", path.display());
-        }
-        let (o, s) = (&image.origin_mm, &image.spacing_mm);
-        let grid = Grid::new(
-            Vec3::new(o[0], o[1], o[2]),
-            Vec3::new(s[0], s[1], s[2]),
-            [image.dims[0], image.dims[1], image.dims[2]],
-        )
-        .with_context(|| format!("{}: its geometry", path.display()))?;
-        let floats = if image.element == ElementType::U8 { Vec::new() } else { image.samples_f32() };
-        Ok(LoadedVolume { image, grid, floats })
-    }
-
-    /// The renderer's view.
-    pub fn view(&self) -> VolumeView<'_> {
-        let im = &self.image;
-        VolumeView {
-            grid: self.grid,
-            data: if im.element == ElementType::U8 { Scalars::U8(&im.data) } else { Scalars::F32(&self.floats) },
-        }
-    }
-}
-
-/// The `q` quantile (0..1) of sorted values, nearest rank; 0 when empty.
-pub fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return 0.0;
-    }
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
 }
 
 fn settings_json(s: &RenderSettings) -> serde_json::Value {
@@ -322,21 +199,75 @@ pub fn render_file(volume: &Path, out: &Path, view: &ViewArgs, repeat: usize, js
         times.push(t0.elapsed().as_secs_f64() * 1e3);
     }
     write_png(out, settings.camera.width, settings.camera.height, &img)?;
-    times.sort_by(f64::total_cmp);
+    let min = times.iter().copied().fold(f64::INFINITY, f64::min);
+    let q = Quantiles::of(&times);
     if json {
         println!(
             "{}",
             serde_json::json!({"command": "render", "volume": volume.display().to_string(), "dims": v.grid.dims,
                 "settings": settings_json(&settings), "repeat": times.len(),
-                "ms": {"min": times[0], "median": percentile(&times, 0.5), "max": times[times.len() - 1]}})
+                "ms": {"min": min, "median": q.p50, "max": q.max}})
         );
     } else {
-        println!("{}: {:.1} ms (min of {})", out.display(), times[0], times.len());
+        println!("{}: {:.1} ms (min of {})", out.display(), min, times.len());
     }
     Ok(())
 }
 
-/// Options of `echo3d replay`.
+/// Where a replay's images go: every N-th update's, and always the last.
+pub struct ImageOutput<'a> {
+    /// The folder (made when missing).
+    pub dir: &'a Path,
+    /// Every N-th update.
+    pub every: usize,
+    /// The last frame number written.
+    written: Option<u64>,
+}
+
+impl<'a> ImageOutput<'a> {
+    /// Images into `dir` (made now), every `every`-th update.
+    pub fn new(dir: &'a Path, every: usize) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        Ok(ImageOutput { dir, every: every.max(1), written: None })
+    }
+
+    fn write(&mut self, core: &engine::Incremental, number: u64) -> anyhow::Result<()> {
+        let c = core.renderer().settings().camera;
+        write_png(&self.dir.join(format!("frame_{number:04}.png")), c.width, c.height, core.renderer().image())?;
+        self.written = Some(number);
+        Ok(())
+    }
+
+    /// After update `u` (numbered `number`): its image when it is an N-th one.
+    fn after(&mut self, u: &Update<'_>, number: u64) -> anyhow::Result<()> {
+        if u.count.is_multiple_of(self.every) {
+            self.write(u.core, number)?;
+        }
+        Ok(())
+    }
+
+    /// At the end: the last image, unless it was just written.
+    fn last(&mut self, core: &engine::Incremental, number: Option<u64>) -> anyhow::Result<()> {
+        match number {
+            Some(n) if self.written != Some(n) => self.write(core, n),
+            _ => Ok(()),
+        }
+    }
+}
+
+fn latency_json(q: &Quantiles) -> serde_json::Value {
+    serde_json::json!({"p50": q.p50, "p99": q.p99, "max": q.max})
+}
+
+/// The per-update JSON line of a replay.
+fn update_json(u: &Update<'_>) -> serde_json::Value {
+    let (t, st) = (&u.timings, &u.timings.stages);
+    serde_json::json!({"recon_ms": t.recon_ms, "shade_ms": st.shade_ms, "clip_ms": st.clip_ms,
+        "sample_ms": st.sample_ms, "composite_ms": st.composite_ms, "total_ms": t.total_ms,
+        "rays": st.rays, "recomposited": st.recomposited, "samples": st.samples})
+}
+
+/// Options of `echo3d replay` of a PLUS sequence.
 pub struct ReplayOptions<'a> {
     /// The sequence.
     pub seq: &'a Path,
@@ -344,7 +275,7 @@ pub struct ReplayOptions<'a> {
     pub config: &'a Path,
     /// Reconstruction method override.
     pub method: Option<MethodKind>,
-    /// Where images go.
+    /// Where images go, every N-th.
     pub out_dir: Option<&'a Path>,
     /// Write every N-th image (the last one is always written).
     pub every: usize,
@@ -356,93 +287,134 @@ pub struct ReplayOptions<'a> {
     pub json: bool,
 }
 
-/// `echo3d replay`: the incremental pipeline over a PLUS sequence, one slice at a time.
+/// `echo3d replay SEQ --config CFG`: the engine's sequence replay, printed.
 pub fn replay(o: &ReplayOptions<'_>) -> anyhow::Result<()> {
-    let config = PlusConfig::read(o.config)?;
-    let seq = formats::read_sequence(o.seq)?;
-    if seq.element != ElementType::U8 || seq.channels != 1 {
-        bail!("{}: replay renders 8-bit single-channel frames", o.seq.display());
-    }
-    let mut skips = plus::SkipCounts::default();
-    let mut warnings = config.warnings.clone();
-    let poses = plus::frame_poses(&config, &seq, &mut skips, &mut warnings);
-    for w in &warnings {
-        tracing::warn!("{w}");
-    }
-    let grid = plus::output_grid(&config, seq.width, seq.height, &poses)?;
-    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    let mut settings = o.view.settings_within_budget(&grid, true)?;
-    if o.view.tf_is_auto() {
-        // The volume is made of the frames' values: fit to them.
-        settings.tf = TransferFunction::auto_for(&Scalars::U8(&seq.pixels));
-    }
-    let mut core =
-        Incremental::new(Reconstructor::new(grid, plus::recon_params(&config, o.method, threads))?, settings);
-    core.keep_geometry(o.view.geometry()?);
-    let t0 = Instant::now();
-    core.full();
-    let full_ms = t0.elapsed().as_secs_f64() * 1e3;
-    let (width, height) = (core.renderer().settings().camera.width, core.renderer().settings().camera.height);
-    if let Some(d) = o.out_dir {
-        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
-    }
-    let skip = config.volume_reconstruction.skip_interval.max(1);
-    let (mut latencies, mut inserted, mut rejected) = (Vec::new(), 0usize, skips.clone());
-    let mut written = None;
-    for frame in plus::posed_frames(&seq, &seq.pixels, &poses, skip) {
-        let t = match core.insert(&frame) {
-            Ok(t) => t,
-            Err(e) => {
-                tracing::warn!("{}: {e}", o.seq.display());
-                rejected.bad_pose += 1;
-                continue;
-            }
-        };
-        inserted += 1;
-        latencies.push(t.total_ms);
+    let view = o.view.spec()?;
+    let mut images = o.out_dir.map(|d| ImageOutput::new(d, o.every)).transpose()?;
+    let r = SequenceReplay {
+        seq: o.seq,
+        config: o.config,
+        method: o.method,
+        view: &view,
+        tf_auto: o.view.tf_is_auto(),
+        geometry: o.view.geometry()?,
+    };
+    let (report, core) = engine::replay::replay_sequence(&r, |u| -> anyhow::Result<()> {
+        let number = u.slices.first().copied().unwrap_or(0);
         if o.json {
-            let st = t.stages;
-            println!(
-                "{}",
-                serde_json::json!({"slice": frame.number, "recon_ms": t.recon_ms, "shade_ms": st.shade_ms, "clip_ms": st.clip_ms,
-                    "sample_ms": st.sample_ms, "composite_ms": st.composite_ms, "total_ms": t.total_ms,
-                    "rays": st.rays, "recomposited": st.recomposited, "samples": st.samples})
-            );
+            let mut line = update_json(u);
+            line["slice"] = number.into();
+            println!("{line}");
         }
-        if let Some(d) = o.out_dir {
-            if inserted % o.every.max(1) == 0 {
-                write_png(&d.join(format!("frame_{:04}.png", frame.number)), width, height, core.renderer().image())?;
-                written = Some(frame.number);
-            }
-        }
-    }
-    if let Some(d) = o.out_dir {
-        if let Some(last) = poses.iter().rev().find(|p| p.reference_from_image.is_some()) {
-            if written != Some(last.number) {
-                write_png(&d.join(format!("frame_{:04}.png", last.number)), width, height, core.renderer().image())?;
-            }
-        }
+        images.as_mut().map_or(Ok(()), |i| i.after(u, number))
+    })?;
+    if let Some(i) = images.as_mut() {
+        i.last(&core, report.last_posed)?;
     }
     if let Some(v) = o.out_volume {
         // The rendered (live) buffer, before any hole filling, so `render` reproduces it.
         write_volume(v, core.recon())?;
     }
-    latencies.sort_by(f64::total_cmp);
-    let summary = serde_json::json!({
-        "summary": true, "frames": seq.frames.len(), "accepted": inserted, "inserted": inserted,
-        "gated": 0, "rejected": rejected.total(),
-        "merged": 0, "full_render_ms": full_ms, "cache_mb": core.renderer().cache_bytes() as f64 / 1048576.0,
-        "latency_ms": {"p50": percentile(&latencies, 0.5), "p99": percentile(&latencies, 0.99), "max": latencies.last().copied().unwrap_or(0.0)},
-        "settings": settings_json(core.renderer().settings()),
-    });
+    let q = report.latency_ms;
     if o.json {
-        println!("{summary}");
+        println!(
+            "{}",
+            serde_json::json!({
+                "summary": true, "frames": report.frames, "accepted": report.inserted, "inserted": report.inserted,
+                "gated": 0, "rejected": report.rejected, "merged": 0, "full_render_ms": report.full_render_ms,
+                "cache_mb": core.renderer().cache_bytes() as f64 / 1048576.0, "latency_ms": latency_json(&q),
+                "settings": settings_json(core.renderer().settings()),
+            })
+        );
+    } else {
+        println!("replayed {} frames, latency p50 {:.2} ms, p99 {:.2} ms", report.inserted, q.p50, q.p99);
+    }
+    Ok(())
+}
+
+/// Options of `echo3d replay` of a session.
+pub struct SessionReplayOptions<'a> {
+    /// The session.
+    pub path: &'a Path,
+    /// Where images go.
+    pub out_dir: Option<&'a Path>,
+    /// Write every N-th image (and always the last).
+    pub every: usize,
+    /// Where the final volume goes.
+    pub out_volume: Option<&'a Path>,
+    /// Use these camera/TF flags instead of the recorded render settings.
+    pub own_view: Option<&'a ViewArgs>,
+    /// Cutaways, highlights and polygons drawn instead of the recorded ones (none: those).
+    pub geometry: Geometry,
+    /// Recorded speed times this (0: as fast as possible).
+    pub speed: f64,
+    /// Start here: the steps before it are merged into one update (a seek).
+    pub from_frame: Option<u64>,
+    /// ... or at this many seconds into the session.
+    pub from_secs: Option<f64>,
+    /// JSON lines.
+    pub json: bool,
+}
+
+/// `echo3d replay SESSION.mcap`: the engine's session replay (the live run's merge
+/// boundaries, its settings changes where they took effect), printed.
+pub fn replay_session(o: &SessionReplayOptions<'_>) -> anyhow::Result<()> {
+    let s = engine::session::open_session(o.path)?;
+    warn_recovered(o.path, &s);
+    let render = o.own_view.map(|v| v.settings_within_budget(&s.header.grid, true)).transpose()?;
+    let r = SessionReplay {
+        render,
+        geometry: (!o.geometry.is_empty()).then(|| o.geometry.clone()),
+        speed: o.speed,
+        from_frame: o.from_frame,
+        from_secs: o.from_secs,
+    };
+    let mut images = o.out_dir.map(|d| ImageOutput::new(d, o.every)).transpose()?;
+    let (report, core) = engine::replay::replay_session(&s, &r, |u| -> anyhow::Result<()> {
+        if o.json {
+            let mut line = update_json(u);
+            line["slices"] = serde_json::json!(u.slices);
+            println!("{line}");
+        }
+        let number = u.slices.last().copied().unwrap_or(0);
+        images.as_mut().map_or(Ok(()), |i| i.after(u, number))
+    })?;
+    if report.missing > 0 {
+        eprintln!("{}: {} frames the live run inserted are not in the recording", o.path.display(), report.missing);
+    }
+    if let Some(i) = images.as_mut() {
+        i.last(&core, report.last_number)?;
+    }
+    if let Some(v) = o.out_volume {
+        write_volume(v, core.recon())?;
+    }
+    let r = &report;
+    if o.json {
+        println!(
+            "{}",
+            serde_json::json!({"summary": true, "session": o.path.display().to_string(), "frames": r.frames,
+                "inserted": r.frames - r.rejected, "accepted": r.frames, "rejected": r.rejected, "gated": 0,
+                "updates": r.updates, "merged": r.frames.saturating_sub(r.updates), "missing": r.missing,
+                "recovered": s.session.recovery.is_partial(), "full_render_ms": r.full_render_ms,
+                "elapsed_s": r.elapsed_secs, "latency_ms": latency_json(&r.latency_ms)})
+        );
     } else {
         println!(
-            "replayed {inserted} frames, latency p50 {:.2} ms, p99 {:.2} ms",
-            percentile(&latencies, 0.5),
-            percentile(&latencies, 0.99)
+            "replayed {} frames of {} in {} updates ({} refused), update p50 {:.2} ms",
+            r.frames,
+            o.path.display(),
+            r.updates,
+            r.rejected,
+            r.latency_ms.p50
         );
     }
     Ok(())
+}
+
+/// Says on stderr what a recovered (damaged) session lost.
+pub fn warn_recovered(path: &Path, s: &LoadedSession) {
+    let r = &s.session.recovery;
+    if r.is_partial() {
+        eprintln!("{}: recovered {}", path.display(), r.describe(s.session.frames.len(), s.session.duration_secs()));
+    }
 }

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use crossbeam_channel::bounded;
 use eframe::egui;
-use engine::Command;
+use engine::{Command, SettingsChange};
 use render::CompositeMode;
 
 use super::files::{self, FileDialog, Purpose};
@@ -16,11 +16,11 @@ use engine::SourceSpec;
 impl EchoApp {
     pub(super) fn toggle_pause(&mut self) {
         // The worker reports whether it is paused; the button and key flip that.
-        self.send(Command::Pause(!self.output.paused));
+        self.send(SettingsChange::Pause(!self.output.paused));
     }
 
     pub(super) fn reset_volume(&mut self) {
-        self.send(Command::Reset);
+        self.send(SettingsChange::Reset);
         self.message = Some(("volume cleared".into(), false));
     }
 

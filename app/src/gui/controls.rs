@@ -3,7 +3,7 @@
 //! goes to the worker as one engine command.
 
 use eframe::egui;
-use engine::Command;
+use engine::SettingsChange;
 use recon::{Method, MethodKind, UpdatePolicy};
 use render::{CacheKind, Clipping, CompositeMode, Material, Sampling, Shading, TransferFunction};
 
@@ -20,10 +20,6 @@ const IMAGE_PX: [usize; 5] = [128, 192, 256, 384, 512];
 /// True while the user holds a slider (its value is not final yet).
 fn dragging(r: &egui::Response) -> bool {
     r.dragged() && !r.drag_stopped()
-}
-
-fn percentile(v: &[f64], q: f64) -> f64 {
-    crate::render_cmd::percentile(v, q)
 }
 
 impl EchoApp {
@@ -205,10 +201,10 @@ impl EchoApp {
                 ui.label(v.to_string());
                 ui.end_row();
             }
-            let mut lat: Vec<f64> = m.recent_latency_ms.iter().copied().collect();
-            lat.sort_by(f64::total_cmp);
+            let lat: Vec<f64> = m.recent_latency_ms.iter().copied().collect();
+            let lat = engine::stats::Quantiles::of(&lat);
             ui.label("latency p50 / p99");
-            ui.label(timed(format!("{:.1} / {:.1} ms", percentile(&lat, 0.5), percentile(&lat, 0.99))));
+            ui.label(timed(format!("{:.1} / {:.1} ms", lat.p50, lat.p99)));
             ui.end_row();
             ui.label("last update");
             let s = m.last;
@@ -355,7 +351,7 @@ impl EchoApp {
         let Some(s) = self.render.clone() else { return };
         ui.horizontal(|ui| {
             ui.label("Quality");
-            for pr in crate::presets::PRESETS {
+            for pr in engine::presets::PRESETS {
                 let active = self.output.grid.is_some_and(|g| (g.spacing_mm.x - pr.spacing_mm).abs() < 1e-9)
                     && s.step_voxels == pr.step_voxels
                     && s.sampling == pr.sampling;
@@ -374,7 +370,7 @@ impl EchoApp {
         });
     }
 
-    fn apply_preset(&mut self, pr: &crate::presets::Preset) {
+    fn apply_preset(&mut self, pr: &engine::presets::Preset) {
         if let Some(mut s) = self.render.clone() {
             s.step_voxels = pr.step_voxels;
             s.sampling = pr.sampling;
@@ -390,7 +386,7 @@ impl EchoApp {
             if (g.spacing_mm.x - pr.spacing_mm).abs() > 1e-9 {
                 match g.respaced(pr.spacing_mm) {
                     Ok(ng) => {
-                        self.send(Command::Regrid(Box::new(ng)));
+                        self.send(SettingsChange::Regrid(Box::new(ng)));
                         self.prefs.spacing_mm = pr.spacing_mm;
                     }
                     Err(e) => self.message = Some((format!("preset {}: {e}", pr.name), true)),
@@ -605,7 +601,7 @@ impl EchoApp {
         }
         if !held && self.recon_sent != self.recon {
             if let Some(p) = self.recon {
-                self.send(Command::Recon(Box::new(p)));
+                self.send(SettingsChange::Recon(Box::new(p)));
                 self.recon_sent = Some(p);
             }
         }
@@ -620,7 +616,7 @@ impl EchoApp {
                     if ui.selectable_label((cur - sp).abs() < 1e-9, label).clicked() && (cur - sp).abs() > 1e-9 {
                         match g.respaced(sp) {
                             Ok(ng) => {
-                                self.send(Command::Regrid(Box::new(ng)));
+                                self.send(SettingsChange::Regrid(Box::new(ng)));
                                 self.prefs.spacing_mm = sp;
                             }
                             Err(e) => self.message = Some((format!("spacing {sp} mm: {e}"), true)),

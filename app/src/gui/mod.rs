@@ -21,13 +21,13 @@ use std::time::{Duration, Instant};
 
 use crossbeam_channel::{bounded, Receiver};
 use eframe::egui;
-use engine::{Command, Engine, Output, VolumeSnapshot};
+use engine::{Command, Engine, Output, SettingsChange, VolumeSnapshot};
 use recon::ReconParams;
 use render::RenderSettings;
 
 use engine::{SourceGuard, SourceOptions, SourceSpec};
 
-use crate::render_cmd::ViewArgs;
+use render::ViewSpec;
 use files::{FileDialog, Pending};
 use prefs::Prefs;
 use tf_editor::TfEditor;
@@ -48,7 +48,9 @@ pub struct StartOptions {
     /// PLUS config (replay).
     pub config: Option<PathBuf>,
     /// Camera and renderer at start.
-    pub view: ViewArgs,
+    pub view: ViewSpec,
+    /// Cutaways, highlights and polygons at start.
+    pub objects: render::geometry::Geometry,
     /// Apply the settings stored by the last run (plain `echo3d`; `echo3d gui` starts from
     /// its flags).
     pub use_stored: bool,
@@ -58,8 +60,15 @@ pub struct StartOptions {
 
 impl StartOptions {
     /// The simulated rig with `view`.
-    pub fn sim(view: &ViewArgs) -> Self {
-        StartOptions { source: SourceSpec::Sim, config: None, view: view.clone(), use_stored: false, record: None }
+    pub fn sim(view: &ViewSpec) -> Self {
+        StartOptions {
+            source: SourceSpec::Sim,
+            config: None,
+            view: view.clone(),
+            objects: Default::default(),
+            use_stored: false,
+            record: None,
+        }
     }
 }
 
@@ -162,7 +171,7 @@ fn save_window_png(path: &std::path::Path, image: &egui::ColorImage) -> anyhow::
 
 impl EchoApp {
     /// The app on the simulated rig with `view` (what the tests build).
-    pub fn new(ctx: &egui::Context, view: &ViewArgs) -> Self {
+    pub fn new(ctx: &egui::Context, view: &ViewSpec) -> Self {
         Self::with_options(ctx, StartOptions::sim(view), None)
     }
 
@@ -210,10 +219,7 @@ impl EchoApp {
             slice_at_depth: false,
             handles: Vec::new(),
         };
-        match start.view.geometry() {
-            Ok(g) => app.objects = g,
-            Err(e) => app.error = Some(format!("{e:#}")),
-        }
+        app.objects = start.objects.clone();
         app.open(ctx, start.source, start.config);
         app
     }
@@ -335,7 +341,7 @@ impl EchoApp {
                 let mut opened = engine::sources::open(&source, &options)?;
                 opened.record = record;
                 opened.geometry = objects;
-                let render = view.settings_within_budget(&opened.grid, true)?;
+                let render = view.to_settings_within_budget(&opened.grid, true)?;
                 Ok(opened.start(render, Box::new(move || wake.request_repaint()))?)
             })();
             let _ = tx.send(started);
@@ -357,7 +363,7 @@ impl EchoApp {
 
     /// Sends `c` to the worker; a refusal (the worker is busy with a long full render
     /// and 64 commands already wait) is shown in the status line, never waited out.
-    fn send(&mut self, c: Command) {
+    fn send(&mut self, c: impl Into<Command>) {
         if let Some(Err(e)) = self.engine.as_ref().map(|e| e.send(c)) {
             self.message = Some((format!("{e}; try again when the render has finished"), true));
         }
@@ -376,7 +382,7 @@ impl EchoApp {
                     self.error = None;
                     self.starting = None;
                     if self.slice_at_depth {
-                        self.send(engine::Command::SlicePolygon(Some(engine::SLICE_RGBA)));
+                        self.send(engine::SettingsChange::SlicePolygon(Some(engine::SLICE_RGBA)));
                     }
                 }
                 Ok(Err(e)) => {
@@ -483,7 +489,7 @@ impl EchoApp {
                 if wanted != p {
                     self.recon = Some(wanted);
                     self.recon_sent = Some(wanted);
-                    self.send(Command::Recon(Box::new(wanted)));
+                    self.send(SettingsChange::Recon(Box::new(wanted)));
                 }
             }
         }
@@ -504,7 +510,7 @@ impl EchoApp {
             }
         };
         if caught_up && self.engine.is_some() {
-            self.send(Command::Render(Box::new(s.clone())));
+            self.send(SettingsChange::Render(Box::new(s.clone())));
             self.last_sent = Some((s, Instant::now()));
             self.render_dirty = false;
         }

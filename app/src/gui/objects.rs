@@ -3,7 +3,7 @@
 //! (only the pixels that change are recomposited there, from the ray cache).
 
 use eframe::egui;
-use engine::Command;
+use engine::SettingsChange;
 use geom::{Aabb, Vec3};
 use render::geometry::{Effect, Geometry, Item, Object, Shape};
 
@@ -57,7 +57,7 @@ impl EchoApp {
             .changed()
         {
             let rgba = self.slice_at_depth.then_some(engine::SLICE_RGBA);
-            self.send(Command::SlicePolygon(rgba));
+            self.send(SettingsChange::SlicePolygon(rgba));
         }
         let mut remove = None;
         for (i, o) in self.objects.objects.iter_mut().enumerate() {
@@ -103,7 +103,7 @@ impl EchoApp {
                     }
                 }
             }
-            self.send(Command::Geometry(Box::new(self.objects.clone())));
+            self.send(SettingsChange::Geometry(Box::new(self.objects.clone())));
         }
     }
 }
@@ -197,7 +197,7 @@ impl EchoApp {
             }
         }
         if changed {
-            self.send(Command::Geometry(Box::new(self.objects.clone())));
+            self.send(SettingsChange::Geometry(Box::new(self.objects.clone())));
         }
     }
 }

@@ -87,9 +87,9 @@ fn home_frames_the_grid() {
 
 #[test]
 fn stored_settings_round_trip_and_survive_garbage() {
-    let view = crate::render_cmd::ViewArgs::parse_defaults();
+    let view = render::ViewSpec::default();
     let grid = recon::Grid::new(Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 1.0, 1.0), [40, 30, 20]).expect("grid");
-    let mut s = view.settings(&grid).expect("settings");
+    let mut s = view.to_settings(&grid).expect("settings");
     s.mode = render::CompositeMode::Mip;
     s.cache = render::CacheKind::Linear;
     s.clipping = render::Clipping::CyrusBeck;

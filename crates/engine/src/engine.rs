@@ -2,8 +2,8 @@
 //! bounded channels, hands commands to the worker and the latest output to the UI.
 
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
@@ -11,81 +11,15 @@ use acquire::{Clock, Frame};
 use crossbeam_channel::{bounded, SendTimeoutError, Sender, TrySendError};
 use formats::session::SessionCompression;
 
-use crate::recorder::{Item, RecordError, Recording, RecordingStatus, SessionHeader, Tap};
-use crate::sync::{sync_loop, Queued};
+use crate::change::SettingsChange;
+use crate::header::SessionHeader;
+use crate::recorder::{RecordError, Recording, RecordingStatus};
+use crate::shared::{lock, Queued, Shared};
+use crate::sync::sync_loop;
 use crate::types::{
-    Command, EngineConfig, EngineError, Metrics, Output, SendError, Sources, WorkerResult, COMMAND_QUEUE,
+    Command, EngineConfig, EngineError, Output, SendError, Sources, WorkerResult, COMMAND_QUEUE,
 };
 use crate::worker::worker_loop;
-
-/// The output behind its lock; a worker that panicked while holding it leaves the last
-/// whole output (fields are replaced one by one, each a valid value), so it is taken back.
-pub(crate) fn lock(output: &Mutex<Output>) -> MutexGuard<'_, Output> {
-    output.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
-}
-
-/// Counters the acquisition threads keep (no lock).
-#[derive(Default)]
-pub(crate) struct Shared {
-    /// The worker's full renders report here.
-    pub(crate) progress: Arc<render::Progress>,
-    /// Set when new render settings are sent: the worker's full render in flight (a
-    /// refinement of a preview) stops and publishes nothing.
-    pub(crate) cancel: Arc<AtomicBool>,
-    /// Set when the engine is dropped: nothing the worker makes is read any more, so it
-    /// neither redoes a cancelled render nor drains the queue; it returns at once.
-    pub(crate) abandoned: AtomicBool,
-    pub(crate) source_finished: AtomicBool,
-    pub(crate) acquired: AtomicU64,
-    pub(crate) overflow: AtomicU64,
-    pub(crate) accepted: AtomicU64,
-    pub(crate) gated: AtomicU64,
-    pub(crate) rejected: AtomicU64,
-    pub(crate) pose_samples: AtomicU64,
-    /// Updates the worker has begun (one more than `Metrics::updates` while one runs).
-    pub(crate) updates_begun: AtomicU64,
-    /// The recording's tap while one runs (sync and the worker offer it records).
-    pub(crate) recorder: Mutex<Option<Tap>>,
-}
-
-impl Shared {
-    /// Clears the cancel flag before a full render; false when the engine was dropped (the
-    /// render is not to start). Abandoning sets its flag before the cancel flag, so either
-    /// this sees it, or the cleared flag is set again and the render stops at its first check.
-    pub(crate) fn begin_full_render(&self) -> bool {
-        self.cancel.store(false, Ordering::SeqCst);
-        !self.abandoned.load(Ordering::SeqCst)
-    }
-
-    /// True once the engine was dropped (see [`Shared::abandoned`]).
-    pub(crate) fn is_abandoned(&self) -> bool {
-        self.abandoned.load(Ordering::SeqCst)
-    }
-
-    /// Offers the recording a record made by `make` (only called while one runs).
-    pub(crate) fn record(&self, make: impl FnOnce() -> Item) {
-        let tap = self.recorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-        if let Some(t) = tap.as_ref() {
-            t.offer(make());
-        }
-    }
-
-    /// True while a recording runs.
-    pub(crate) fn recording(&self) -> bool {
-        self.recorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner).is_some()
-    }
-
-    /// Copies the acquisition-side counters into `m` (`bad_pose`: frames the
-    /// reconstruction refused, counted as rejected too).
-    pub(crate) fn fill(&self, m: &mut Metrics, bad_pose: u64) {
-        m.acquired = self.acquired.load(Ordering::Relaxed);
-        m.accepted = self.accepted.load(Ordering::Relaxed);
-        m.gated = self.gated.load(Ordering::Relaxed);
-        m.rejected = self.rejected.load(Ordering::Relaxed) + bad_pose;
-        m.overflow = self.overflow.load(Ordering::Relaxed);
-        m.pose_samples = self.pose_samples.load(Ordering::Relaxed);
-    }
-}
 
 /// Why [`Engine::wait`] returned.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -298,8 +232,9 @@ impl Engine {
     /// Queues a command for the worker without waiting: when [`COMMAND_QUEUE`] commands
     /// already wait (the worker is in a long full render) the command is refused with
     /// [`SendError::Busy`], so the UI thread never blocks on the worker.
-    pub fn send(&self, c: Command) -> Result<(), SendError> {
-        if matches!(c, Command::Render(_)) {
+    pub fn send(&self, c: impl Into<Command>) -> Result<(), SendError> {
+        let c = c.into();
+        if matches!(c, Command::Change(SettingsChange::Render(_))) {
             // Before the send: a worker that clears the flag after this still finds the
             // command waiting and renders it next.
             self.shared.cancel.store(true, Ordering::Relaxed);

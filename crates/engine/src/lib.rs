@@ -26,16 +26,25 @@
 //! `recorder` thread appending the session to an MCAP file) and [`session`] (reading a
 //! session back: replay plans, PLUS export and import).
 
+pub mod change;
 mod engine;
+pub mod header;
 pub mod incremental;
 pub mod overlay;
 pub mod recorder;
+pub mod presets;
+pub mod replay;
+pub mod sequence;
 pub mod session;
+mod shared;
 pub mod sources;
+pub mod stats;
 mod sync;
 pub mod types;
+pub mod volume_io;
 mod worker;
 
+pub use change::{apply, Redraw, Scene, SettingsChange};
 pub use engine::{Engine, WaitEnd};
 pub use incremental::{volume_change, volume_view, BatchOutcome, Incremental, UpdateTimings};
 pub use sources::{IgtlSpec, OpenedSource, SourceError, SourceGuard, SourceOptions, SourceSpec};

@@ -22,7 +22,8 @@ use geom::{Grid, Mat4};
 use recon::ReconParams;
 use render::{Camera, RenderSettings};
 
-use crate::recorder::{SessionHeader, SettingsChange, SourceInfo};
+use crate::change::SettingsChange;
+use crate::header::{SessionHeader, SourceInfo};
 
 /// Why a session could not be used.
 #[derive(Debug, thiserror::Error)]
@@ -33,9 +34,6 @@ pub enum SessionError {
     /// PLUS's grid or poses.
     #[error(transparent)]
     Plus(#[from] plus::PlusError),
-    /// A sequence's frames could not be posed.
-    #[error(transparent)]
-    Source(Box<crate::sources::SourceError>),
     /// The header does not describe a usable session.
     #[error("{path}: header: {message}")]
     Header {
@@ -64,6 +62,19 @@ pub struct LoadedSession {
     /// Settings changes whose JSON this build does not read (counted, skipped).
     pub unreadable_changes: usize,
     changes: Vec<(u64, SettingsChange)>,
+}
+
+/// A gap in a session's frames.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Gap {
+    /// The frame before it.
+    pub after_frame: u64,
+    /// When, seconds into the session.
+    pub at_secs: f64,
+    /// How long, seconds.
+    pub seconds: f64,
+    /// Frame numbers skipped.
+    pub frames_missing: u64,
 }
 
 /// One step of a replay.
@@ -156,6 +167,32 @@ impl LoadedSession {
         (steps, missing)
     }
 
+    /// Gaps in the session: time jumps over twice the median frame interval, and frame
+    /// numbers that skip (frames the source numbered but the recording lacks); with the
+    /// frame numbers missing in all.
+    pub fn gaps(&self) -> (Vec<Gap>, u64) {
+        let f = &self.session.frames;
+        let dt: Vec<f64> = f.windows(2).map(|w| w[1].meta.acquired_secs - w[0].meta.acquired_secs).collect();
+        let median = crate::stats::median(&dt);
+        let mut out = Vec::new();
+        let mut missing_numbers = 0u64;
+        for w in f.windows(2) {
+            let (a, b) = (&w[0].meta, &w[1].meta);
+            let d = b.acquired_secs - a.acquired_secs;
+            let skipped = b.number.saturating_sub(a.number.saturating_add(1));
+            missing_numbers = missing_numbers.saturating_add(skipped);
+            if (median > 0.0 && d > 2.0 * median) || skipped > 0 {
+                out.push(Gap {
+                    after_frame: a.number,
+                    at_secs: a.acquired_secs - self.header.started_secs,
+                    seconds: d,
+                    frames_missing: skipped,
+                });
+            }
+        }
+        (out, missing_numbers)
+    }
+
     /// The frames a replay inserts, in order, as the engine's source takes them (times
     /// from the first, poses as recorded).
     pub fn replay_frames(&self) -> Vec<Frame> {
@@ -171,7 +208,7 @@ impl LoadedSession {
         for f in &mut out {
             // Recorded times only go forwards; clamp anything odd rather than wait on it.
             let t = f.time_secs - t0;
-            last = if t.is_finite() && t >= last { t.min(last + crate::sources::MAX_REPLAY_GAP_SECS) } else { last };
+            last = if t.is_finite() && t >= last { t.min(last + crate::sequence::MAX_REPLAY_GAP_SECS) } else { last };
             f.time_secs = last;
         }
         out
@@ -344,8 +381,8 @@ pub fn import_sequence(
             message: "only 8-bit single-channel frames can be imported".into(),
         });
     }
-    let (frames, grid) = crate::sources::replay_frames(&config, &seq).map_err(|e| SessionError::Source(Box::new(e)))?;
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let (frames, grid) = crate::sequence::replay_frames(&config, &seq)?;
+    let threads = crate::stats::available_threads();
     let header = SessionHeader {
         format_version: 0,
         source: SourceInfo {

@@ -10,19 +10,9 @@ use acquire::{Clock, Frame, MotionGate, PoseBuffer, PoseSample};
 use crossbeam_channel::{Receiver, Select, Sender};
 use formats::session::{FrameMeta, FrameOutcome, RecordedTransform, TrackerRecord};
 
-use crate::engine::Shared;
+use crate::shared::{Queued, Shared};
 use crate::recorder::Item;
 use crate::types::EngineConfig;
-
-/// A frame with its pose (`reference_from_image` is set), waiting for the worker.
-pub(crate) struct Queued {
-    /// The frame, owned; the worker shares the last inserted one with the UI.
-    pub(crate) frame: Frame,
-    /// When the frame reached the engine (latency is measured from here).
-    pub(crate) arrived_secs: f64,
-    /// When its pose was resolved (the tracker had passed its time) and it was accepted.
-    pub(crate) resolved_secs: f64,
-}
 
 pub(crate) fn sync_loop(
     clock: Clock,

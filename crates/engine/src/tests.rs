@@ -246,19 +246,19 @@ fn live_views_follow_the_volume() {
     assert!(snap.inserted >= 40 && snap.values.iter().any(|&v| v > 0));
     // Regrid: a coarser grid over the same box, cleared.
     let coarse = Grid::new(g.origin_mm, Vec3::new(3.0, 3.0, 3.0), g.dims.map(|d| d / 2 + 1)).expect("grid");
-    engine.send(Command::Regrid(Box::new(coarse))).expect("queued");
+    engine.send(SettingsChange::Regrid(Box::new(coarse))).expect("queued");
     let o = wait("regrid", &|o| o.grid.is_some_and(|g| g.spacing_mm.x == 3.0) && !o.rendering);
     assert_eq!(o.grid.map(|g| g.dims), Some(coarse.dims));
     assert_eq!(engine.render_progress(), Some(1.0), "the full render after the regrid finished its rays");
     // Pause is reported back.
-    engine.send(Command::Pause(true)).expect("queued");
+    engine.send(SettingsChange::Pause(true)).expect("queued");
     wait("pause", &|o| o.paused);
     // A refused command is reported as a typed error, and the old settings stay.
     let bad = ReconParams {
         method: Method::Octahedral(OctahedralKernel { size_mm: [0.0, 3.0, 6.0], pixel_stride: 0 }),
         ..o.recon.expect("recon settings")
     };
-    engine.send(Command::Recon(Box::new(bad))).expect("queued");
+    engine.send(SettingsChange::Recon(Box::new(bad))).expect("queued");
     let o = wait("the refusal", &|o| o.error.is_some());
     assert!(
         matches!(o.error, Some(CommandError::Recon(recon::ReconError::BadParameter { name: "kernel size", .. }))),
@@ -310,7 +310,7 @@ fn previews_are_refined_and_stale_views_cancelled() {
     let Small { engine, rig: _rig, updates } = start_small(Duration::ZERO);
     wait_for(&engine, &updates, "20 inserted frames", |o| o.metrics.inserted >= 20);
     // Paused: frames are dropped, the volume stays as it is.
-    engine.send(Command::Pause(true)).expect("queued");
+    engine.send(SettingsChange::Pause(true)).expect("queued");
     wait_for(&engine, &updates, "the pause", |o| o.paused);
     let base = engine.output().settings.expect("settings");
     let mut last = base.clone();
@@ -320,7 +320,7 @@ fn previews_are_refined_and_stale_views_cancelled() {
         s.camera.height = 256;
         let r = geom::Mat4::rotation(s.camera.up, (7.0 * n as f64).to_radians());
         s.camera.eye = s.camera.target + r.transform_vector(s.camera.eye - s.camera.target);
-        engine.send(Command::Render(Box::new(s.clone()))).expect("queued");
+        engine.send(SettingsChange::Render(Box::new(s.clone()))).expect("queued");
         last = s;
     }
     let out = wait_for(&engine, &updates, "the last view refined", |o| {
@@ -344,7 +344,7 @@ fn send_never_blocks_on_a_busy_worker() {
     // The worker has taken the first frames and sleeps through its slow update.
     let begun = || engine.shared.updates_begun.load(std::sync::atomic::Ordering::SeqCst);
     wait_for(&engine, &updates, "the first update to begin", |_| begun() >= 1);
-    let results: Vec<_> = (0..3 * COMMAND_QUEUE).map(|_| engine.send(Command::Pause(false))).collect();
+    let results: Vec<_> = (0..3 * COMMAND_QUEUE).map(|_| engine.send(SettingsChange::Pause(false))).collect();
     // Every send returned while the worker was still in that update: none waited for it.
     assert_eq!((begun(), engine.output().metrics.updates), (1, 0), "the sends waited for the worker");
     assert!(results.iter().any(|r| matches!(r, Err(SendError::Busy(_)))), "a full queue refuses");
@@ -365,7 +365,7 @@ fn dropping_the_engine_stops_the_full_render_in_flight() {
     // and the drop.
     (s.camera.width, s.camera.height, s.step_voxels) = (1600, 1200, 0.002);
     let progress = engine.shared.progress.clone();
-    engine.send(Command::Render(Box::new(s))).expect("queued");
+    engine.send(SettingsChange::Render(Box::new(s))).expect("queued");
     // The big render's rays have started (its total is more than any small render's). A
     // counter, not an output: watched with yields, since a wait woken every 50 ms saw it
     // late, at 14-87 % of the render.
@@ -595,7 +595,7 @@ fn changed_rects_cover_every_changed_pixel() {
             resized = true;
             let mut s = engine.output().settings.expect("settings");
             s.camera = Camera::framing(&engine.output().grid.expect("grid").bounds(), 80, 60);
-            engine.send(Command::Render(Box::new(s))).expect("sent");
+            engine.send(SettingsChange::Render(Box::new(s))).expect("sent");
         }
         let Some(out) = engine.take_output_if_newer(version) else {
             let _ = updates.recv_timeout(Duration::from_millis(50));

@@ -13,7 +13,10 @@ use geom::Mat4;
 use recon::{Grid, ReconParams, Reconstructor};
 use render::{RenderSettings, StageTimings};
 
-use crate::recorder::{RecordError, SourceInfo};
+pub use crate::change::CommandError;
+use crate::change::SettingsChange;
+use crate::header::SourceInfo;
+use crate::recorder::RecordError;
 
 /// Commands the worker can have waiting; [`Engine::send`](crate::Engine::send) refuses
 /// more instead of blocking the caller (the UI thread).
@@ -44,17 +47,6 @@ pub enum EngineError {
         /// Cause.
         source: std::io::Error,
     },
-}
-
-/// Why the worker could not carry out a command (published in [`Output::error`]).
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
-pub enum CommandError {
-    /// New reconstruction settings were refused; the old ones stay.
-    #[error("reconstruction settings: {0}")]
-    Recon(recon::ReconError),
-    /// A new grid was refused; the old one stays.
-    #[error("grid: {0}")]
-    Grid(recon::ReconError),
 }
 
 /// Why [`Engine::send`](crate::Engine::send) did not queue a command.
@@ -106,26 +98,20 @@ pub const SLICE_RGBA: [f32; 4] = [1.0, 0.82, 0.0, 0.25];
 /// Commands to the worker.
 #[derive(Clone, Debug)]
 pub enum Command {
-    /// New render settings (view, TF, shading, mode, clipping, cache): full render.
-    Render(Box<RenderSettings>),
-    /// New reconstruction settings: the volume is cleared.
-    Recon(Box<ReconParams>),
-    /// A new grid (another spacing or extent), same settings: the volume is cleared.
-    Regrid(Box<Grid>),
-    /// Stop or resume inserting frames (they are still counted, and dropped as paused).
-    Pause(bool),
-    /// Clear the volume.
-    Reset,
+    /// A settings change (recorded while a recording runs): render settings, a
+    /// reconstruction setting or grid (the volume is cleared), pause, reset, objects, the
+    /// probe's slice polygon.
+    Change(SettingsChange),
     /// Compute the undersampling overlay (and keep it up to date) or stop doing so.
     Overlay(bool),
     /// Send a copy of the volume (for export) on this channel.
     Snapshot(Sender<VolumeSnapshot>),
-    /// New cutaways, highlights and polygons: only the pixels they change are
-    /// recomposited (from the ray cache; no full render).
-    Geometry(Box<render::geometry::Geometry>),
-    /// Draw the probe's current slice as a polygon of this straight colour and opacity
-    /// at its depth in the volume (redrawn with every inserted frame), or stop (`None`).
-    SlicePolygon(Option<[f32; 4]>),
+}
+
+impl From<SettingsChange> for Command {
+    fn from(change: SettingsChange) -> Self {
+        Command::Change(change)
+    }
 }
 
 /// A copy of the volume as it is now.

@@ -11,11 +11,11 @@ use crossbeam_channel::{Receiver, RecvTimeoutError, Sender};
 use formats::session::{SettingsRecord, UpdateBoundary};
 use recon::{Method, Reconstructor};
 
-use crate::engine::{lock, Shared};
+use crate::shared::{lock, Queued, Shared};
 use crate::incremental::Incremental;
 use crate::overlay::{undersampling, BrickHistogram, WEAK_WEIGHT};
-use crate::recorder::{Item, SettingsChange};
-use crate::sync::Queued;
+use crate::change::{apply, Redraw, Scene, SettingsChange};
+use crate::recorder::Item;
 use crate::types::{
     Command, CommandError, EngineConfig, Metrics, Output, Overlay, UpdateRecord, VolumeSnapshot, WorkerResult,
 };
@@ -57,15 +57,13 @@ struct Worker {
     scratch: Vec<u8>,
     overlay_on: bool,
     overlay: Option<Arc<Overlay>>,
-    paused: bool,
     error: Option<CommandError>,
     /// Frames handed to the reconstruction so far (inserted or refused): where a
     /// recorded settings change took effect.
     processed: u64,
-    /// The objects asked for (the probe's slice is added to them when drawn).
-    objects: render::geometry::Geometry,
-    /// Colour and opacity of the probe's slice drawn at its depth, when it is.
-    slice_rgba: Option<[f32; 4]>,
+    /// The settings asked for, the objects (the probe's slice is added to them when
+    /// drawn), the slice's colour, pause.
+    scene: Scene,
 }
 
 impl Worker {
@@ -79,8 +77,8 @@ impl Worker {
 
     /// [`Worker::apply_geometry`] with the slice at `corners` (the newest frame's).
     fn apply_geometry_at(&mut self, corners: Option<[geom::Vec3; 4]>) {
-        let mut g = self.objects.clone();
-        if let (Some(rgba), Some(corners)) = (self.slice_rgba, corners) {
+        let mut g = self.scene.objects.clone();
+        if let (Some(rgba), Some(corners)) = (self.scene.slice_rgba, corners) {
             let mut slice = render::geometry::Object::polygon(corners.to_vec(), rgba);
             slice.name = "probe slice".into();
             g.objects.push(slice);
@@ -165,7 +163,7 @@ impl Worker {
             o.histogram = self.histogram.clone();
             o.overlay = self.overlay.clone();
             o.rendering = rendering;
-            o.paused = self.paused;
+            o.paused = self.scene.paused;
             o.error = self.error.clone();
             o.version = self.version;
         }
@@ -211,108 +209,56 @@ impl Worker {
         true
     }
 
-    /// A new, empty volume (other settings or grid), or the error why not.
-    fn new_volume(&mut self, made: Result<Reconstructor<u8>, CommandError>) -> bool {
-        match made {
-            Ok(r) => {
-                self.frame = None;
-                self.error = None;
-                self.core.set_recon_unrendered(r);
-                self.bricks.mark_all();
-                true
-            }
-            Err(e) => {
-                self.error = Some(e);
-                self.publish(false);
-                false
-            }
-        }
-    }
-
     /// Applies the waiting commands; says what must be rendered again.
-    fn commands(
-        &mut self,
-        commands: &Receiver<Command>,
-        settings: &mut render::RenderSettings,
-        sh: &Shared,
-        clock: &Clock,
-    ) -> Redo {
-        let mut redo = Redo::Nothing;
+    fn commands(&mut self, commands: &Receiver<Command>, sh: &Shared, clock: &Clock) -> Redraw {
+        let mut redo = Redraw::Nothing;
         let mut rebuild = false;
         for c in commands.try_iter() {
-            match c {
-                Command::Render(s) => {
-                    self.record_change(sh, clock, || SettingsChange::Render(s.clone()));
-                    *settings = *s;
-                    redo = Redo::Settings;
-                }
-                Command::Recon(p) => {
-                    let made = Reconstructor::new(*self.core.recon().grid(), *p).map_err(CommandError::Recon);
-                    let made = self.new_volume(made);
-                    if made {
-                        self.record_change(sh, clock, || SettingsChange::Recon(p));
-                    }
-                    rebuild |= made;
-                }
-                Command::Regrid(g) => {
-                    let made = Reconstructor::new(*g, *self.core.recon().params()).map_err(CommandError::Grid);
-                    let made = self.new_volume(made);
-                    if made {
-                        self.record_change(sh, clock, || SettingsChange::Regrid(g));
-                    }
-                    rebuild |= made;
-                }
-                Command::Pause(p) => {
-                    self.record_change(sh, clock, || SettingsChange::Pause(p));
-                    self.paused = p;
-                    self.publish(false);
-                }
-                Command::Reset => {
-                    self.record_change(sh, clock, || SettingsChange::Reset);
-                    self.core.reset_unrendered();
-                    self.bricks.mark_all();
-                    self.frame = None;
-                    rebuild = true;
-                }
+            let change = match c {
+                Command::Change(change) => change,
                 Command::Overlay(on) => {
                     self.overlay_on = on;
                     self.refresh();
                     self.publish(false);
+                    continue;
                 }
                 Command::Snapshot(reply) => {
                     let _ = reply.try_send(snapshot(self.core.recon()));
+                    continue;
                 }
-                Command::Geometry(g) => {
-                    self.record_change(sh, clock, || SettingsChange::Geometry(g.clone()));
-                    self.objects = *g;
-                    lock(&self.out).geometry = self.objects.clone();
-                    self.apply_geometry();
+            };
+            let redraw = match apply(&change, &mut self.core, &mut self.scene) {
+                Ok(r) => r,
+                Err(e) => {
+                    // Refused (a reconstruction setting or grid): the old volume stays.
+                    self.error = Some(e);
                     self.publish(false);
+                    continue;
                 }
-                Command::SlicePolygon(rgba) => {
-                    self.record_change(sh, clock, || SettingsChange::SlicePolygon(rgba));
-                    self.slice_rgba = rgba;
+            };
+            self.record_change(sh, clock, || change);
+            match redraw {
+                Redraw::Nothing => self.publish(false),
+                Redraw::Settings => redo = Redraw::Settings,
+                Redraw::Volume => {
+                    self.frame = None;
+                    self.error = None;
+                    self.bricks.mark_all();
+                    rebuild = true;
+                }
+                Redraw::Geometry => {
+                    lock(&self.out).geometry = self.scene.objects.clone();
                     self.apply_geometry();
                     self.publish(false);
                 }
             }
         }
         if rebuild {
-            Redo::Volume
+            Redraw::Volume
         } else {
             redo
         }
     }
-}
-
-/// What the commands require.
-enum Redo {
-    /// Nothing to render.
-    Nothing,
-    /// New render settings.
-    Settings,
-    /// A new volume (cleared or regridded): a new renderer and a full render.
-    Volume,
 }
 
 /// Whether new settings `s` are a transfer-function edit that the ray cache answers in
@@ -349,9 +295,8 @@ pub(crate) fn worker_loop(
     ready: Sender<()>,
 ) -> WorkerResult {
     let mut records: Vec<UpdateRecord> = Vec::new();
-    let mut settings = cfg.render.clone();
     let cfg_dims = recon.grid().dims;
-    let mut core = Incremental::new(recon, settings.clone());
+    let mut core = Incremental::new(recon, cfg.render.clone());
     core.keep_geometry(cfg.geometry.clone());
     core.set_progress(sh.progress.clone());
     core.set_cancel(sh.cancel.clone());
@@ -367,11 +312,9 @@ pub(crate) fn worker_loop(
         scratch: Vec::new(),
         overlay_on: false,
         overlay: None,
-        paused: false,
         error: None,
         processed: 0,
-        objects: cfg.geometry.clone(),
-        slice_rgba: None,
+        scene: Scene { settings: cfg.render.clone(), objects: cfg.geometry.clone(), slice_rgba: None, paused: false },
     };
     lock(&w.out).geometry = cfg.geometry.clone();
     let mut bad_pose = 0u64;
@@ -389,48 +332,48 @@ pub(crate) fn worker_loop(
         if sh.is_abandoned() {
             return WorkerResult { recon: w.core.into_recon(), records };
         }
-        let redo = match (w.commands(&commands, &mut settings, sh, &clock), redo_cancelled.take()) {
-            (Redo::Nothing, Some(r)) => r,
+        let redo = match (w.commands(&commands, sh, &clock), redo_cancelled.take()) {
+            (Redraw::Nothing, Some(r)) => r,
             (r, _) => r,
         };
         match redo {
-            Redo::Nothing => {}
-            Redo::Settings => {
+            Redraw::Nothing | Redraw::Geometry => {}
+            Redraw::Settings => {
                 if !sh.begin_full_render() {
                     continue;
                 }
                 let refresh = w.overlay_on;
-                let s = settings.clone();
+                let s = w.scene.settings.clone();
                 // A transfer-function edit the ray cache answers recomposites from it
                 // (faster than a preview and the refinement together): no preview then.
                 let previewed = !tf_edit_in_place(w.core.renderer(), &s) && w.preview(&s);
                 if previewed && !commands.is_empty() {
                     // Newer settings wait: skip this refinement.
-                    redo_cancelled = Some(Redo::Settings);
+                    redo_cancelled = Some(Redraw::Settings);
                     continue;
                 }
                 if !w.full_render(previewed, refresh, |c| {
                     c.reconfigure(s);
                 }) {
-                    redo_cancelled = Some(Redo::Settings);
+                    redo_cancelled = Some(Redraw::Settings);
                     continue;
                 }
             }
-            Redo::Volume => {
+            Redraw::Volume => {
                 if !sh.begin_full_render() {
                     continue;
                 }
                 w.bricks.mark_all();
-                let s = settings.clone();
+                let s = w.scene.settings.clone();
                 if !w.full_render(false, true, |c| {
                     c.rebuild(s);
                 }) {
-                    redo_cancelled = Some(Redo::Settings);
+                    redo_cancelled = Some(Redraw::Settings);
                     continue;
                 }
             }
         }
-        if source_ended || w.paused {
+        if source_ended || w.scene.paused {
             // Nothing arrives to insert: make the ray cache while idle, so that the next
             // transfer-function edit recomposites instead of casting (a newer command
             // stops it).
@@ -471,7 +414,7 @@ pub(crate) fn worker_loop(
         batch.extend(work.try_iter());
         // Every frame of the batch was resolved (and sent) before this.
         let began_secs = clock.now_secs();
-        if w.paused {
+        if w.scene.paused {
             continue;
         }
         sh.updates_begun.fetch_add(1, Ordering::SeqCst);
@@ -506,7 +449,7 @@ pub(crate) fn worker_loop(
             q.frame.reference_from_image.is_none() || outcome.rejected.iter().any(|(n, _)| *n == q.frame.number)
         };
         let mut slice_ms = 0.0;
-        if w.slice_rgba.is_some() {
+        if w.scene.slice_rgba.is_some() {
             // The probe's slice moves with every frame: redrawn before the latency is taken.
             let corners = batch.iter().rev().find(|q| !refused(q)).and_then(|q| q.frame.corners_mm());
             if corners.is_some() {

@@ -68,9 +68,37 @@ impl FormatError {
     }
 }
 
-/// Reads a whole file, naming it in the error.
-pub(crate) fn read_file(path: &std::path::Path) -> Result<Vec<u8>, FormatError> {
-    std::fs::read(path).map_err(|e| FormatError::io(path, e))
+/// Largest input file read whole, bytes (a 1024^3 volume of 16-bit voxels, twice over).
+pub const MAX_INPUT_BYTES: u64 = 4 << 30;
+
+/// The one way an input file is read: a regular file (never a FIFO, a device or a
+/// directory, which could block or never end) of at most [`MAX_INPUT_BYTES`], read whole,
+/// naming it in the error.
+pub fn read_file(path: &std::path::Path) -> Result<Vec<u8>, FormatError> {
+    use std::io::Read as _;
+    let meta = std::fs::metadata(path).map_err(|e| FormatError::io(path, e))?;
+    if !meta.is_file() {
+        return Err(FormatError::data(path, "not a regular file (a directory, FIFO or device is not read)"));
+    }
+    if meta.len() > MAX_INPUT_BYTES {
+        return Err(FormatError::data(
+            path,
+            format!("{} bytes; inputs of at most {MAX_INPUT_BYTES} bytes are read", meta.len()),
+        ));
+    }
+    let file = std::fs::File::open(path).map_err(|e| FormatError::io(path, e))?;
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    // Bounded even if the file grows while it is read.
+    file.take(MAX_INPUT_BYTES + 1).read_to_end(&mut bytes).map_err(|e| FormatError::io(path, e))?;
+    if bytes.len() as u64 > MAX_INPUT_BYTES {
+        return Err(FormatError::data(path, format!("grew past {MAX_INPUT_BYTES} bytes while it was read")));
+    }
+    Ok(bytes)
+}
+
+/// [`read_file`] as UTF-8 text.
+pub fn read_text(path: &std::path::Path) -> Result<String, FormatError> {
+    String::from_utf8(read_file(path)?).map_err(|e| FormatError::data(path, format!("not UTF-8 text: {e}")))
 }
 
 /// Checks that `path` may be written: a new path in an existing folder, or a regular

@@ -10,9 +10,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use geom::{Grid, Vec3};
 use rayon::prelude::*;
 
-use crate::composite::CompositeMode;
+use crate::composite::{CompositeMode, EARLY_TERMINATION_ALPHA};
 use crate::normals::PhongTable;
-use crate::renderer::{Progress, EARLY_TERMINATION_ALPHA};
+use crate::progress::Progress;
 use crate::scalar::{march_max, march_visible, BlockRanges, FixedRay, Located, Sampler, ScalarTable, Visibility};
 use crate::shade::Material;
 use crate::shade::Rgba;

@@ -4,6 +4,10 @@
 
 use crate::shade::Rgba;
 
+/// Opacity at which a direct "over" render stops a ray: what lies behind can change the
+/// pixel by at most 1e-5 per channel, ten times below the incremental == full tolerance.
+pub const EARLY_TERMINATION_ALPHA: f64 = 1.0 - 1e-5;
+
 /// How samples along a ray combine into a pixel (`over`, `additive`, `mip` on the command
 /// line and in stored settings; the default is `over`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

@@ -21,11 +21,13 @@ pub mod geometry;
 mod names;
 pub mod normals;
 pub mod phantom;
+mod progress;
 pub mod renderer;
 pub mod scalar;
 pub mod shade;
 pub mod spans;
 pub mod tf;
+pub mod view;
 mod volume;
 
 pub use cache::CacheKind;
@@ -39,6 +41,7 @@ pub use renderer::{
 };
 pub use shade::{Material, Rgba, Shading};
 pub use tf::{corrected_opacity, Classifier, TransferFunction};
+pub use view::ViewSpec;
 pub use volume::{Scalars, VolumeView};
 
 #[cfg(test)]

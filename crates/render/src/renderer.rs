@@ -11,7 +11,7 @@
 //! the dirty region's `reach_mm` bounds how far from the slab a changed voxel can lie.
 
 use std::borrow::Cow;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -43,7 +43,9 @@ mod resample;
 mod state;
 mod update;
 
-pub use direct::{render_direct, render_direct_timed, EARLY_TERMINATION_ALPHA};
+pub use crate::composite::EARLY_TERMINATION_ALPHA;
+pub use crate::progress::Progress;
+pub use direct::{render_direct, render_direct_timed};
 pub use state::uses_scalar_path;
 use state::{step_mm, u8_data, ScalarState};
 
@@ -78,24 +80,6 @@ pub enum Sampling {
     /// voxel, paper section 2.2); MIP per channel of the classified samples. The
     /// reference path, and the one Phong shading and float volumes use.
     Shaded,
-}
-
-/// How far a full render is, for a progress bar on another thread: `done` of `total`
-/// ray passes (every pixel is sampled, then composited); both 0 while shading.
-#[derive(Debug, Default)]
-pub struct Progress {
-    /// Ray passes finished.
-    pub done: AtomicUsize,
-    /// Ray passes of this render (2 per pixel with a ray); 0 until the rays start.
-    pub total: AtomicUsize,
-}
-
-impl Progress {
-    /// Fraction done, 0..1, or `None` before the rays start (while shading).
-    pub fn fraction(&self) -> Option<f64> {
-        let total = self.total.load(Ordering::Relaxed);
-        (total > 0).then(|| (self.done.load(Ordering::Relaxed) as f64 / total as f64).min(1.0))
-    }
 }
 
 /// Everything that defines an image (changing any of it means a full render).

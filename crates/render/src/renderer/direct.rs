@@ -3,10 +3,6 @@
 
 use super::*;
 
-/// Opacity at which a direct "over" render stops a ray: what lies behind can change the
-/// pixel by at most 1e-5 per channel, ten times below the incremental == full tolerance.
-pub const EARLY_TERMINATION_ALPHA: f64 = 1.0 - 1e-5;
-
 /// Renders `vol` with no cache: every ray sampled and composited front to back ("over"
 /// rays stop at [`EARLY_TERMINATION_ALPHA`]). On the scalar path this is the direct cast
 /// the incremental renderer's full render does; on the shaded path a fresh shade buffer

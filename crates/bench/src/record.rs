@@ -12,7 +12,8 @@ use engine::{Engine, Sources};
 use formats::session::SessionCompression;
 
 use crate::data::plus_file;
-use crate::render_cmd::{percentile, ViewArgs};
+use engine::stats::percentile;
+use render::ViewSpec;
 
 /// CPU seconds (user + system) of this process's thread named `name`, if it runs.
 fn thread_cpu_secs(name: &str) -> Option<f64> {
@@ -70,7 +71,7 @@ fn run_engine(engine: Engine, seconds: f64) -> anyhow::Result<Run> {
 fn spine_frames(n: usize) -> anyhow::Result<(Vec<Frame>, geom::Grid, recon::ReconParams)> {
     let config = formats::PlusConfig::read(&plus_file("SpinePhantom_NN_MEAN.xml")?)?;
     let seq = formats::read_sequence(&plus_file("SpinePhantomFreehand.igs.mha")?)?;
-    let (frames, grid) = sources::replay_frames(&config, &seq)?;
+    let (frames, grid) = engine::sequence::replay_frames(&config, &seq)?;
     let posed: Vec<Frame> = frames.into_iter().filter(|f| f.reference_from_image.is_some()).collect();
     anyhow::ensure!(!posed.is_empty(), "no posed frame in the spine sequence");
     let out = (0..n)
@@ -97,17 +98,17 @@ fn start(
     record: Option<(PathBuf, SessionCompression)>,
     seconds: f64,
 ) -> anyhow::Result<(Engine, Option<sources::SourceGuard>)> {
-    let view = ViewArgs::parse_defaults();
+    let view = ViewSpec::default();
     if scene == "sim" {
         let mut opened = sources::open(&SourceSpec::Sim, &SourceOptions::default())?;
         opened.record = record;
-        let render = view.settings_within_budget(&opened.grid, true)?;
+        let render = view.to_settings_within_budget(&opened.grid, true)?;
         let (e, g) = opened.start(render, Box::new(|| {}))?;
         return Ok((e, Some(g)));
     }
     let (frames, grid, recon) = spine_frames((seconds * 30.0) as usize + 30)?;
     let clock = Clock::new();
-    let render = view.settings_within_budget(&grid, true)?;
+    let render = view.to_settings_within_budget(&grid, true)?;
     let config = engine::EngineConfig {
         grid,
         recon,

@@ -124,7 +124,7 @@ pub fn tradeoff(json: bool, only: Option<&str>, plots: Option<&std::path::Path>)
             ..point("sampling", name.into())
         });
     }
-    for pr in crate::presets::PRESETS {
+    for pr in engine::presets::PRESETS {
         points.push(Point {
             spacing_mm: pr.spacing_mm,
             settings: RenderSettings { step_voxels: pr.step_voxels, sampling: pr.sampling, ..defaults.clone() },
@@ -221,7 +221,7 @@ pub fn tradeoff(json: bool, only: Option<&str>, plots: Option<&std::path::Path>)
             "coverage": coverage, "bytes": bytes,
             "grid": grid.dims, "slices": inserted, "image": [p.settings.camera.width, p.settings.camera.height],
         });
-        measured.push(crate::bench_plot::PlotPoint {
+        measured.push(crate::plot::PlotPoint {
             knob: p.knob.to_string(),
             value: p.value.clone(),
             ms_per_slice,
@@ -245,7 +245,7 @@ pub fn tradeoff(json: bool, only: Option<&str>, plots: Option<&std::path::Path>)
         }
     }
     // Where the presets land: on the Pareto front of everything measured, or not.
-    let front = crate::bench_plot::pareto_front(&measured);
+    let front = crate::plot::pareto_front(&measured);
     for m in measured.iter().filter(|m| m.knob == "preset") {
         let on = front.iter().any(|f| f.knob == m.knob && f.value == m.value);
         let line = serde_json::json!({"bench": "tradeoff", "preset": m.value, "on_pareto_front": on,
@@ -257,7 +257,7 @@ pub fn tradeoff(json: bool, only: Option<&str>, plots: Option<&std::path::Path>)
         }
     }
     if let Some(dir) = plots {
-        for f in crate::bench_plot::plot_knobs(&measured, dir)? {
+        for f in crate::plot::plot_knobs(&measured, dir)? {
             eprintln!("wrote {}", f.display());
         }
     }

@@ -1,5 +1,6 @@
-//! `echo3d bench NAME`: speed measurements (release builds; figures go to
-//! docs/performance.md). Each prints one JSON object per line with `--json`.
+//! `bench recon`, `bench table1` and `bench igtl`: reconstruction of the standard
+//! workloads, the paper's Table 1 (incremental update time by configuration), and the
+//! OpenIGTLink path. Each prints one JSON object per line with `--json`.
 
 use std::time::Instant;
 
@@ -353,7 +354,7 @@ fn igtl_case(json: bool, fps: Option<f64>) -> anyhow::Result<()> {
     streamer.join().map_err(|_| anyhow::anyhow!("the benchmark's server thread panicked"))??;
     let received = latency_ms.len();
     latency_ms.sort_by(f64::total_cmp);
-    let p = |q: f64| crate::render_cmd::percentile(&latency_ms, q);
+    let p = |q: f64| engine::stats::percentile(&latency_ms, q);
     let case = if fps.is_some() { "30fps" } else { "max" };
     let line = serde_json::json!({
         "bench": "igtl", "case": case, "frame": [w, h], "frames": received, "dropped": dropped,

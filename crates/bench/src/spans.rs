@@ -10,11 +10,10 @@ use geom::{Aabb, Vec3};
 use render::geometry::{Geometry, Object};
 use render::{CacheKind, IncrementalRenderer, RenderSettings, Scalars, Shading, VolumeView};
 
-use crate::bench_render::{median, pool, settings, N};
+use crate::full_render::{median, pool, settings, N};
 
-fn percentile(mut v: Vec<f64>, q: f64) -> f64 {
-    v.sort_by(f64::total_cmp);
-    crate::render_cmd::percentile(&v, q)
+fn percentile(v: Vec<f64>, q: f64) -> f64 {
+    engine::stats::percentile(&engine::stats::sorted(v), q)
 }
 
 /// Quads facing the camera's view direction, stacked through the volume, covering it.

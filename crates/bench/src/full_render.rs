@@ -37,9 +37,8 @@ pub(crate) fn scenes() -> anyhow::Result<Vec<Scene>> {
     ])
 }
 
-pub(crate) fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+pub(crate) fn median(v: Vec<f64>) -> f64 {
+    engine::stats::median(&v)
 }
 
 /// Resident set now and at its peak, MB (Linux; `None` elsewhere).

@@ -7,8 +7,9 @@ use std::time::Instant;
 use recon::Frame;
 use render::CacheKind;
 
-use crate::bench::{w2_frames, W2Frames};
-use crate::render_cmd::{percentile, ViewArgs};
+use crate::pipeline::{w2_frames, W2Frames};
+use engine::stats::percentile;
+use render::ViewSpec;
 use engine::Incremental;
 
 /// Per-update figures of one run: recon, shade, clip, sample, composite, total (ms), rays,
@@ -17,9 +18,8 @@ type Update = [f64; 9];
 
 /// Median of column `c` of `updates`.
 fn median(updates: &[Update], c: usize) -> f64 {
-    let mut v: Vec<f64> = updates.iter().map(|u| u[c]).collect();
-    v.sort_by(f64::total_cmp);
-    percentile(&v, 0.5)
+    let v: Vec<f64> = updates.iter().map(|u| u[c]).collect();
+    engine::stats::median(&v)
 }
 
 /// `echo3d bench w2`: per configuration ("hrc", "lrc"; `only` picks by name) the medians per
@@ -30,9 +30,8 @@ fn median(updates: &[Update], c: usize) -> f64 {
 /// the acquisition threads and the waiting for frames: the update's own cost.
 pub fn w2(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()> {
     let W2Frames { grid, width, height, frames } = w2_frames()?;
-    let mut view = ViewArgs::parse_defaults();
-    (view.width, view.height) = (512, 512);
-    let base = view.settings_within_budget(&grid, true)?;
+    let view = ViewSpec { width: 512, height: 512, ..ViewSpec::default() };
+    let base = view.to_settings_within_budget(&grid, true)?;
     let configs: Vec<(&str, CacheKind)> = [("hrc", base.cache), ("lrc", CacheKind::Linear)]
         .into_iter()
         .filter(|(name, _)| only.is_none_or(|o| name.contains(o)))
