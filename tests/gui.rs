@@ -7,11 +7,11 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use echo3d::gui::{EchoApp, StartOptions};
-use render::ViewSpec;
 use eframe::egui;
 use egui_kittest::kittest::Queryable;
 use egui_kittest::{Harness, SnapshotOptions};
 use engine::SourceSpec;
+use render::ViewSpec;
 
 /// How long a test waits for the app before it fails: only a hang (or a broken app)
 /// reaches it, on any machine and under any load; never a measure.

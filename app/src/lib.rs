@@ -9,7 +9,7 @@ pub mod session_cmd;
 use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
-use engine::{SourceOptions, SourceSpec};
+use engine::SourceSpec;
 use formats::session::SessionCompression;
 use recon::MethodKind;
 
@@ -97,93 +97,9 @@ pub enum Command {
     },
     /// Replay a PLUS sequence or a recorded session through the incremental pipeline
     /// (reconstruct + render).
-    Replay {
-        /// The sequence (.igs.mha, .igs.nrrd, with --config) or a session (.mcap).
-        seq: PathBuf,
-        /// The PLUS config (for a sequence).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Session: render with the camera/TF flags instead of the recorded settings.
-        #[arg(long)]
-        own_view: bool,
-        /// Session: recorded speed times this (0 = as fast as possible).
-        #[arg(long, default_value_t = 0.0)]
-        speed: f64,
-        /// Session: start at this frame number (everything before is merged into one update).
-        #[arg(long)]
-        from_frame: Option<u64>,
-        /// Session: start this many seconds into the recording.
-        #[arg(long, value_parser = parse_seconds)]
-        from_secs: Option<f64>,
-        /// Reconstruction method (nn, linear, octahedral, backward; default: the config's).
-        #[arg(long)]
-        method: Option<MethodKind>,
-        /// Write images here.
-        #[arg(long)]
-        out_dir: Option<PathBuf>,
-        /// Write every N-th image (and always the last).
-        #[arg(long, default_value_t = 1)]
-        every: usize,
-        /// Write the final volume here.
-        #[arg(long)]
-        out_volume: Option<PathBuf>,
-        /// Camera and renderer settings.
-        #[command(flatten)]
-        view: render_cmd::ViewArgs,
-        /// One JSON line per slice and a summary line.
-        #[arg(long)]
-        json: bool,
-    },
+    Replay(ReplayArgs),
     /// The live pipeline without a window.
-    Acquire {
-        /// sim | serial:PATH | replay:FILE | v4l2:DEVICE,ARM_PATH | igtl:HOST:PORT
-        #[arg(long, default_value_t = SourceSpec::Sim)]
-        source: SourceSpec,
-        /// PLUS config (for replay:FILE; for igtl: ImageToProbe and the live grid).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// OpenIGTLink devices to take.
-        #[command(flatten)]
-        igtl: IgtlArgs,
-        /// Stop after this many inserted frames.
-        #[arg(long)]
-        frames: Option<u64>,
-        /// Stop after this many seconds.
-        #[arg(long, value_parser = parse_seconds)]
-        seconds: Option<f64>,
-        /// Reconstruction method (nn, linear, octahedral, backward; default: backward for
-        /// live sources, the config's for a replay).
-        #[arg(long)]
-        method: Option<MethodKind>,
-        /// Grid spacing for live sources, mm.
-        #[arg(long, default_value_t = 1.0)]
-        spacing: f64,
-        /// Replay as fast as possible instead of at recorded speed.
-        #[arg(long)]
-        max_speed: bool,
-        /// Keep the undersampling overlay up to date (its cost is `refresh_ms`).
-        #[arg(long)]
-        overlay: bool,
-        /// Draw the probe's current slice as a translucent polygon at its depth (as the
-        /// GUI's "slice at depth"; its cost is in the clip and composite stages).
-        #[arg(long)]
-        slice_at_depth: bool,
-        /// Record the session to this new file (.mcap) from the first frame.
-        #[arg(long)]
-        record: Option<PathBuf>,
-        /// Chunk compression of the recording: zstd or none.
-        #[arg(long, default_value = "zstd")]
-        record_compression: SessionCompression,
-        /// Write the final volume here (.mha, .nrrd).
-        #[arg(long)]
-        out_volume: Option<PathBuf>,
-        /// Camera and renderer settings.
-        #[command(flatten)]
-        view: render_cmd::ViewArgs,
-        /// One JSON line per update and a summary line.
-        #[arg(long)]
-        json: bool,
-    },
+    Acquire(AcquireArgs),
     /// Convert between a session (.mcap) and a PLUS sequence (.igs.mha / .igs.nrrd).
     Export {
         /// A session or a PLUS sequence.
@@ -317,8 +233,14 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             if let Some(r) = &record {
                 formats::check_output(r)?;
             }
-            let start =
-                gui::StartOptions { source, config, view: view.spec()?, objects: view.geometry()?, use_stored: false, record };
+            let start = gui::StartOptions {
+                source,
+                config,
+                view: view.spec()?,
+                objects: view.geometry()?,
+                use_stored: false,
+                record,
+            };
             gui::run(
                 start,
                 screenshot.map(|p| gui::Screenshot::new(p, after_frames)),
@@ -329,7 +251,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let threads = if threads == 0 { engine::stats::available_threads() } else { threads };
             let report = plus::reconstruct_files(&config, &seq, &out, method, threads)?;
             if json {
-                println!("{}", reconstruct_json(&report));
+                println!("{}", report.to_json());
             } else {
                 for w in &report.warnings {
                     eprintln!("warning: {w}");
@@ -351,84 +273,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Some(Command::Render { volume, out, view, repeat, json }) => {
             render_cmd::render_file(&volume, &out, &view, repeat, json)
         }
-        Some(Command::Replay {
-            seq,
-            config,
-            own_view,
-            speed,
-            from_frame,
-            from_secs,
-            method,
-            out_dir,
-            every,
-            out_volume,
-            view,
-            json,
-        }) => {
-            if engine::sources::is_session(&seq) {
-                if config.is_some() || method.is_some() {
-                    anyhow::bail!(
-                        "replay of a session uses its recorded calibration and method: drop --config/--method"
-                    );
-                }
-                return render_cmd::replay_session(&render_cmd::SessionReplayOptions {
-                    path: &seq,
-                    out_dir: out_dir.as_deref(),
-                    every,
-                    out_volume: out_volume.as_deref(),
-                    own_view: own_view.then_some(&view),
-                    geometry: view.geometry()?,
-                    speed,
-                    from_frame,
-                    from_secs,
-                    json,
-                });
-            }
-            if own_view || speed != 0.0 || from_frame.is_some() || from_secs.is_some() {
-                anyhow::bail!("--own-view, --speed, --from-frame and --from-secs are for sessions (.mcap)");
-            }
-            let config = config.ok_or_else(|| {
-                anyhow::anyhow!("replay of {} needs --config CFG.xml (the PLUS calibration)", seq.display())
-            })?;
-            render_cmd::replay(&render_cmd::ReplayOptions {
-                seq: &seq,
-                config: &config,
-                method,
-                out_dir: out_dir.as_deref(),
-                every,
-                out_volume: out_volume.as_deref(),
-                view: &view,
-                json,
-            })
-        }
-        Some(Command::Acquire {
-            source,
-            config,
-            igtl,
-            frames,
-            seconds,
-            method,
-            spacing,
-            max_speed,
-            overlay,
-            slice_at_depth,
-            record,
-            record_compression,
-            out_volume,
-            view,
-            json,
-        }) => live::acquire(&live::AcquireOptions {
-            source: igtl.apply(source)?,
-            open: SourceOptions { config, spacing_mm: spacing, method, max_speed, start_at: 0 },
-            frames,
-            seconds,
-            view: &view,
-            overlay,
-            slice_at_depth,
-            record: record.map(|p| (p, record_compression)),
-            out_volume: out_volume.as_deref(),
-            json,
-        }),
+        Some(Command::Replay(a)) => render_cmd::replay(&a),
+        Some(Command::Acquire(a)) => live::acquire(&a),
         Some(Command::Export { input, to, config, compression }) => {
             session_cmd::export(&input, &to, config.as_deref(), compression)
         }
@@ -444,31 +290,94 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
-/// The `reconstruct --json` line.
-pub fn reconstruct_json(r: &plus::ReconstructReport) -> serde_json::Value {
-    let g = &r.grid;
-    serde_json::json!({
-        "command": "reconstruct",
-        "method": r.method.name(),
-        "threads": r.threads,
-        "frames": r.frames,
-        "frames_used": r.frames_used,
-        "frames_skipped": r.skipped.total(),
-        "skipped": {
-            "invalid_transform": r.skipped.invalid_transform,
-            "missing_status": r.skipped.missing_status,
-            "image_status": r.skipped.image_status,
-            "bad_pose": r.skipped.bad_pose,
-            "skip_interval": r.skipped_by_interval,
-        },
-        "grid": {"dims": g.dims, "origin_mm": g.origin_mm.to_array(), "spacing_mm": g.spacing_mm.to_array()},
-        "insert_ms": r.insert_ms,
-        "fill_ms": r.fill_ms,
-        "total_ms": r.total_ms,
-        "ms_per_frame": if r.frames_used > 0 { r.insert_ms / r.frames_used as f64 } else { 0.0 },
-        "filled_voxel_fraction": r.nonzero_fraction,
-        "reached_voxel_fraction": r.reached_fraction,
-        "holes_filled": r.holes_filled,
-        "warnings": r.warnings,
-    })
+/// `echo3d replay`: a PLUS sequence or a session through the incremental pipeline.
+#[derive(Debug, clap::Args)]
+pub struct ReplayArgs {
+    /// The sequence (.igs.mha, .igs.nrrd, with --config) or a session (.mcap).
+    pub seq: PathBuf,
+    /// The PLUS config (for a sequence).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Session: render with the camera/TF flags instead of the recorded settings.
+    #[arg(long)]
+    pub own_view: bool,
+    /// Session: recorded speed times this (0 = as fast as possible).
+    #[arg(long, default_value_t = 0.0)]
+    pub speed: f64,
+    /// Session: start at this frame number (everything before is merged into one update).
+    #[arg(long)]
+    pub from_frame: Option<u64>,
+    /// Session: start this many seconds into the recording.
+    #[arg(long, value_parser = parse_seconds)]
+    pub from_secs: Option<f64>,
+    /// Reconstruction method (nn, linear, octahedral, backward; default: the config's).
+    #[arg(long)]
+    pub method: Option<MethodKind>,
+    /// Write images here.
+    #[arg(long)]
+    pub out_dir: Option<PathBuf>,
+    /// Write every N-th image (and always the last).
+    #[arg(long, default_value_t = 1)]
+    pub every: usize,
+    /// Write the final volume here.
+    #[arg(long)]
+    pub out_volume: Option<PathBuf>,
+    /// Camera and renderer settings.
+    #[command(flatten)]
+    pub view: render_cmd::ViewArgs,
+    /// One JSON line per slice and a summary line.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `echo3d acquire`: the live pipeline without a window.
+#[derive(Debug, clap::Args)]
+pub struct AcquireArgs {
+    /// sim | serial:PATH | replay:FILE | v4l2:DEVICE,ARM_PATH | igtl:HOST:PORT
+    #[arg(long, default_value_t = SourceSpec::Sim)]
+    pub source: SourceSpec,
+    /// PLUS config (for replay:FILE; for igtl: ImageToProbe and the live grid).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// OpenIGTLink devices to take.
+    #[command(flatten)]
+    pub igtl: IgtlArgs,
+    /// Stop after this many inserted frames.
+    #[arg(long)]
+    pub frames: Option<u64>,
+    /// Stop after this many seconds.
+    #[arg(long, value_parser = parse_seconds)]
+    pub seconds: Option<f64>,
+    /// Reconstruction method (nn, linear, octahedral, backward; default: backward for
+    /// live sources, the config's for a replay).
+    #[arg(long)]
+    pub method: Option<MethodKind>,
+    /// Grid spacing for live sources, mm.
+    #[arg(long, default_value_t = 1.0)]
+    pub spacing: f64,
+    /// Replay as fast as possible instead of at recorded speed.
+    #[arg(long)]
+    pub max_speed: bool,
+    /// Keep the undersampling overlay up to date (its cost is `refresh_ms`).
+    #[arg(long)]
+    pub overlay: bool,
+    /// Draw the probe's current slice as a translucent polygon at its depth (as the
+    /// GUI's "slice at depth"; its cost is in the clip and composite stages).
+    #[arg(long)]
+    pub slice_at_depth: bool,
+    /// Record the session to this new file (.mcap) from the first frame.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Chunk compression of the recording: zstd or none.
+    #[arg(long, default_value = "zstd")]
+    pub record_compression: SessionCompression,
+    /// Write the final volume here (.mha, .nrrd).
+    #[arg(long)]
+    pub out_volume: Option<PathBuf>,
+    /// Camera and renderer settings.
+    #[command(flatten)]
+    pub view: render_cmd::ViewArgs,
+    /// One JSON line per update and a summary line.
+    #[arg(long)]
+    pub json: bool,
 }

@@ -3,49 +3,33 @@
 
 use std::time::Instant;
 
-use engine::sources::{self, ArmSim, SourceOptions, SourceSpec};
+use engine::sources::{self, ArmSim, SourceOptions};
 
 use engine::stats::Quantiles;
 
-use crate::render_cmd::ViewArgs;
-
-/// Options of `acquire`.
-pub struct AcquireOptions<'a> {
-    /// The source.
-    pub source: SourceSpec,
-    /// How to open it (config, spacing, method, speed).
-    pub open: SourceOptions,
-    /// Stop after this many inserted frames.
-    pub frames: Option<u64>,
-    /// Stop after this many seconds.
-    pub seconds: Option<f64>,
-    /// Camera and renderer.
-    pub view: &'a ViewArgs,
-    /// Keep the undersampling overlay up to date (as the GUI does when it is shown).
-    pub overlay: bool,
-    /// Draw the probe's slice at its depth (as the GUI does when asked).
-    pub slice_at_depth: bool,
-    /// Record the session to this new file, with this compression.
-    pub record: Option<(std::path::PathBuf, formats::session::SessionCompression)>,
-    /// Write the final volume here.
-    pub out_volume: Option<&'a std::path::Path>,
-    /// JSON lines.
-    pub json: bool,
-}
+use crate::AcquireArgs;
 
 /// `echo3d acquire`.
-pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
-    if let Some(v) = o.out_volume {
+pub fn acquire(o: &AcquireArgs) -> anyhow::Result<()> {
+    if let Some(v) = &o.out_volume {
         formats::check_output(v)?;
     }
-    if let Some((r, _)) = &o.record {
+    if let Some(r) = &o.record {
         formats::check_output(r)?;
         if r.exists() {
             anyhow::bail!("{}: exists; a recording never replaces a file (choose another name)", r.display());
         }
     }
-    let mut opened = sources::open(&o.source, &o.open)?;
-    opened.record = o.record.clone();
+    let source = o.igtl.apply(o.source.clone())?;
+    let options = SourceOptions {
+        config: o.config.clone(),
+        spacing_mm: o.spacing,
+        method: o.method,
+        max_speed: o.max_speed,
+        start_at: 0,
+    };
+    let mut opened = sources::open(&source, &options)?;
+    opened.record = o.record.clone().map(|p| (p, o.record_compression));
     opened.geometry = o.view.geometry()?;
     let render = o.view.settings_within_budget(&opened.grid, true)?;
     let vol_dims = opened.grid.dims;
@@ -63,7 +47,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
         serde_json::json!({"path": r.path.display().to_string(), "frames": r.frames, "written": r.written,
             "dropped": r.dropped, "bytes": r.bytes, "error": r.error, "elapsed_s": r.elapsed_secs})
     });
-    if let (Some(v), Ok(w)) = (o.out_volume, result.as_ref()) {
+    if let (Some(v), Ok(w)) = (&o.out_volume, result.as_ref()) {
         engine::volume_io::write_volume(v, &w.recon)?;
     }
     let m = out.metrics;
@@ -101,14 +85,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
     } else {
         println!(
             "{} frames: {} accepted, {} inserted, {} gated, {} rejected, {} merged; latency p50 {:.1} ms, p99 {:.1} ms",
-            m.acquired,
-            m.accepted,
-            m.inserted,
-            m.gated,
-            m.rejected,
-            m.merged,
-            lat.p50,
-            lat.p99
+            m.acquired, m.accepted, m.inserted, m.gated, m.rejected, m.merged, lat.p50, lat.p99
         );
     }
     // A pipeline thread that died fails the run (after the summary of what it did).
@@ -118,7 +95,7 @@ pub fn acquire(o: &AcquireOptions<'_>) -> anyhow::Result<()> {
         if m.acquired > 0 && r.good == 0 {
             anyhow::bail!(
                 "{}: no valid tracker sample in the run ({} bad lines, {} bad checksums, {} polls unanswered, {} reconnects): is it the tracking arm?",
-                o.source,
+                source,
                 r.bad_lines,
                 r.bad_checksum,
                 r.timeouts,

@@ -5,18 +5,18 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::Context;
+use anyhow::{bail, Context};
 use engine::replay::{SequenceReplay, SessionReplay, Update};
 use engine::session::LoadedSession;
 use engine::stats::Quantiles;
+
+use crate::ReplayArgs;
 use engine::volume_io::{check_png_output, write_png, write_volume, LoadedVolume};
 use geom::{Grid, Vec3};
-use recon::MethodKind;
 use render::geometry::{Geometry, Object};
 use render::{
     render_direct, CacheKind, Clipping, CompositeMode, IncrementalRenderer, Projection, RenderError, RenderSettings,
-    Sampling,
-    Shading, TransferFunction, ViewSpec,
+    Sampling, Shading, TransferFunction, ViewSpec,
 };
 
 fn parse_vec3(s: &str) -> Result<Vec3, String> {
@@ -255,10 +255,6 @@ impl<'a> ImageOutput<'a> {
     }
 }
 
-fn latency_json(q: &Quantiles) -> serde_json::Value {
-    serde_json::json!({"p50": q.p50, "p99": q.p99, "max": q.max})
-}
-
 /// The per-update JSON line of a replay.
 fn update_json(u: &Update<'_>) -> serde_json::Value {
     let (t, st) = (&u.timings, &u.timings.stages);
@@ -267,41 +263,38 @@ fn update_json(u: &Update<'_>) -> serde_json::Value {
         "rays": st.rays, "recomposited": st.recomposited, "samples": st.samples})
 }
 
-/// Options of `echo3d replay` of a PLUS sequence.
-pub struct ReplayOptions<'a> {
-    /// The sequence.
-    pub seq: &'a Path,
-    /// The PLUS config.
-    pub config: &'a Path,
-    /// Reconstruction method override.
-    pub method: Option<MethodKind>,
-    /// Where images go, every N-th.
-    pub out_dir: Option<&'a Path>,
-    /// Write every N-th image (the last one is always written).
-    pub every: usize,
-    /// Where the final volume goes.
-    pub out_volume: Option<&'a Path>,
-    /// Camera and renderer.
-    pub view: &'a ViewArgs,
-    /// JSON lines.
-    pub json: bool,
+/// `echo3d replay`: a session (`.mcap`) or a PLUS sequence (with `--config`).
+pub fn replay(a: &ReplayArgs) -> anyhow::Result<()> {
+    let images = a.out_dir.as_deref().map(|d| ImageOutput::new(d, a.every)).transpose()?;
+    if engine::sources::is_session(&a.seq) {
+        if a.config.is_some() || a.method.is_some() {
+            bail!("replay of a session uses its recorded calibration and method: drop --config/--method");
+        }
+        return replay_session(a, images);
+    }
+    if a.own_view || a.speed != 0.0 || a.from_frame.is_some() || a.from_secs.is_some() {
+        bail!("--own-view, --speed, --from-frame and --from-secs are for sessions (.mcap)");
+    }
+    let config = a.config.as_deref().ok_or_else(|| {
+        anyhow::anyhow!("replay of {} needs --config CFG.xml (the PLUS calibration)", a.seq.display())
+    })?;
+    replay_sequence(a, config, images)
 }
 
 /// `echo3d replay SEQ --config CFG`: the engine's sequence replay, printed.
-pub fn replay(o: &ReplayOptions<'_>) -> anyhow::Result<()> {
-    let view = o.view.spec()?;
-    let mut images = o.out_dir.map(|d| ImageOutput::new(d, o.every)).transpose()?;
+fn replay_sequence(a: &ReplayArgs, config: &Path, mut images: Option<ImageOutput<'_>>) -> anyhow::Result<()> {
+    let view = a.view.spec()?;
     let r = SequenceReplay {
-        seq: o.seq,
-        config: o.config,
-        method: o.method,
+        seq: &a.seq,
+        config,
+        method: a.method,
         view: &view,
-        tf_auto: o.view.tf_is_auto(),
-        geometry: o.view.geometry()?,
+        tf_auto: a.view.tf_is_auto(),
+        geometry: a.view.geometry()?,
     };
     let (report, core) = engine::replay::replay_sequence(&r, |u| -> anyhow::Result<()> {
         let number = u.slices.first().copied().unwrap_or(0);
-        if o.json {
+        if a.json {
             let mut line = update_json(u);
             line["slice"] = number.into();
             println!("{line}");
@@ -311,18 +304,18 @@ pub fn replay(o: &ReplayOptions<'_>) -> anyhow::Result<()> {
     if let Some(i) = images.as_mut() {
         i.last(&core, report.last_posed)?;
     }
-    if let Some(v) = o.out_volume {
+    if let Some(v) = &a.out_volume {
         // The rendered (live) buffer, before any hole filling, so `render` reproduces it.
         write_volume(v, core.recon())?;
     }
     let q = report.latency_ms;
-    if o.json {
+    if a.json {
         println!(
             "{}",
             serde_json::json!({
                 "summary": true, "frames": report.frames, "accepted": report.inserted, "inserted": report.inserted,
                 "gated": 0, "rejected": report.rejected, "merged": 0, "full_render_ms": report.full_render_ms,
-                "cache_mb": core.renderer().cache_bytes() as f64 / 1048576.0, "latency_ms": latency_json(&q),
+                "cache_mb": core.renderer().cache_bytes() as f64 / 1048576.0, "latency_ms": q,
                 "settings": settings_json(core.renderer().settings()),
             })
         );
@@ -332,81 +325,49 @@ pub fn replay(o: &ReplayOptions<'_>) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Options of `echo3d replay` of a session.
-pub struct SessionReplayOptions<'a> {
-    /// The session.
-    pub path: &'a Path,
-    /// Where images go.
-    pub out_dir: Option<&'a Path>,
-    /// Write every N-th image (and always the last).
-    pub every: usize,
-    /// Where the final volume goes.
-    pub out_volume: Option<&'a Path>,
-    /// Use these camera/TF flags instead of the recorded render settings.
-    pub own_view: Option<&'a ViewArgs>,
-    /// Cutaways, highlights and polygons drawn instead of the recorded ones (none: those).
-    pub geometry: Geometry,
-    /// Recorded speed times this (0: as fast as possible).
-    pub speed: f64,
-    /// Start here: the steps before it are merged into one update (a seek).
-    pub from_frame: Option<u64>,
-    /// ... or at this many seconds into the session.
-    pub from_secs: Option<f64>,
-    /// JSON lines.
-    pub json: bool,
-}
-
 /// `echo3d replay SESSION.mcap`: the engine's session replay (the live run's merge
 /// boundaries, its settings changes where they took effect), printed.
-pub fn replay_session(o: &SessionReplayOptions<'_>) -> anyhow::Result<()> {
-    let s = engine::session::open_session(o.path)?;
-    warn_recovered(o.path, &s);
-    let render = o.own_view.map(|v| v.settings_within_budget(&s.header.grid, true)).transpose()?;
+fn replay_session(a: &ReplayArgs, mut images: Option<ImageOutput<'_>>) -> anyhow::Result<()> {
+    let s = engine::session::open_session(&a.seq)?;
+    warn_recovered(&a.seq, &s);
+    let geometry = a.view.geometry()?;
     let r = SessionReplay {
-        render,
-        geometry: (!o.geometry.is_empty()).then(|| o.geometry.clone()),
-        speed: o.speed,
-        from_frame: o.from_frame,
-        from_secs: o.from_secs,
+        render: a.own_view.then(|| a.view.settings_within_budget(&s.header.grid, true)).transpose()?,
+        geometry: (!geometry.is_empty()).then_some(geometry),
+        speed: a.speed,
+        from_frame: a.from_frame,
+        from_secs: a.from_secs,
     };
-    let mut images = o.out_dir.map(|d| ImageOutput::new(d, o.every)).transpose()?;
     let (report, core) = engine::replay::replay_session(&s, &r, |u| -> anyhow::Result<()> {
-        if o.json {
+        if a.json {
             let mut line = update_json(u);
             line["slices"] = serde_json::json!(u.slices);
             println!("{line}");
         }
-        let number = u.slices.last().copied().unwrap_or(0);
-        images.as_mut().map_or(Ok(()), |i| i.after(u, number))
+        images.as_mut().map_or(Ok(()), |i| i.after(u, u.slices.last().copied().unwrap_or(0)))
     })?;
-    if report.missing > 0 {
-        eprintln!("{}: {} frames the live run inserted are not in the recording", o.path.display(), report.missing);
+    let r = &report;
+    if r.missing > 0 {
+        eprintln!("{}: {} frames the live run inserted are not in the recording", a.seq.display(), r.missing);
     }
     if let Some(i) = images.as_mut() {
-        i.last(&core, report.last_number)?;
+        i.last(&core, r.last_number)?;
     }
-    if let Some(v) = o.out_volume {
+    if let Some(v) = &a.out_volume {
         write_volume(v, core.recon())?;
     }
-    let r = &report;
-    if o.json {
+    if a.json {
         println!(
             "{}",
-            serde_json::json!({"summary": true, "session": o.path.display().to_string(), "frames": r.frames,
+            serde_json::json!({"summary": true, "session": a.seq.display().to_string(), "frames": r.frames,
                 "inserted": r.frames - r.rejected, "accepted": r.frames, "rejected": r.rejected, "gated": 0,
                 "updates": r.updates, "merged": r.frames.saturating_sub(r.updates), "missing": r.missing,
                 "recovered": s.session.recovery.is_partial(), "full_render_ms": r.full_render_ms,
-                "elapsed_s": r.elapsed_secs, "latency_ms": latency_json(&r.latency_ms)})
+                "elapsed_s": r.elapsed_secs, "latency_ms": r.latency_ms})
         );
     } else {
-        println!(
-            "replayed {} frames of {} in {} updates ({} refused), update p50 {:.2} ms",
-            r.frames,
-            o.path.display(),
-            r.updates,
-            r.rejected,
-            r.latency_ms.p50
-        );
+        let (n, u, rej, p50) = (r.frames, r.updates, r.rejected, r.latency_ms.p50);
+        println!("replayed {n} frames of {} in {u} updates ({rej} refused), update p50 {p50:.2} ms", a.seq.display());
     }
     Ok(())
 }

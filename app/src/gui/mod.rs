@@ -27,9 +27,9 @@ use render::RenderSettings;
 
 use engine::{SourceGuard, SourceOptions, SourceSpec};
 
-use render::ViewSpec;
 use files::{FileDialog, Pending};
 use prefs::Prefs;
+use render::ViewSpec;
 use tf_editor::TfEditor;
 use view3d::{ViewOptions, ViewTextures};
 

@@ -3,7 +3,6 @@
 //! stamps each sample with host time (the midpoint of poll and reply), converts counts to
 //! ProbeToTracker and sends it on. It reopens the port when the device disappears.
 
-use std::io::{Read, Write};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -86,9 +85,33 @@ impl RateLimit {
     }
 }
 
+/// Half a second without a reply and the line counts as lost (a pty whose other end went
+/// away, or a hung board, may read as empty forever instead of failing).
+const LOST_AFTER: Duration = Duration::from_millis(500);
+
+/// The reader thread's state besides the port.
+struct Reader {
+    config: ReaderConfig,
+    calibration: ArmCalibration,
+    clock: Clock,
+    out: Sender<PoseSample>,
+    counters: Arc<ReaderCounters>,
+    stop: Arc<AtomicBool>,
+    last_seq: Option<u32>,
+    board_errors_logged: RateLimit,
+}
+
+/// How one poll went.
+struct Reply {
+    /// The board answered it (a sample, or one with a bad checksum).
+    got: bool,
+    /// The port failed or reached its end.
+    failed: bool,
+}
+
 /// Starts the reader thread (`arm-reader`).
 pub fn spawn_reader(
-    mut open: PortOpener,
+    open: PortOpener,
     config: ReaderConfig,
     calibration: ArmCalibration,
     clock: Clock,
@@ -96,31 +119,40 @@ pub fn spawn_reader(
     counters: Arc<ReaderCounters>,
     stop: Arc<AtomicBool>,
 ) -> std::io::Result<std::thread::JoinHandle<()>> {
-    std::thread::Builder::new().name("arm-reader".into()).spawn(move || {
-        let period = Duration::from_secs_f64(period_secs(config.rate_hz));
+    let reader = Reader {
+        config,
+        calibration,
+        clock,
+        out,
+        counters,
+        stop,
+        last_seq: None,
+        board_errors_logged: RateLimit::default(),
+    };
+    std::thread::Builder::new().name("arm-reader".into()).spawn(move || reader.run(open))
+}
+
+impl Reader {
+    /// Polls at the configured rate until stopped, reconnecting a port that fails or stops
+    /// answering: reopen attempts back off from 20 ms to at most 500 ms, so a port that
+    /// comes back is found within about half a second; each state change is logged once.
+    fn run(mut self, mut open: PortOpener) {
+        let period = Duration::from_secs_f64(period_secs(self.config.rate_hz));
         let mut port: Option<Box<dyn serialport::SerialPort>> = None;
         let mut was_connected = false;
-        // Reopen attempts back off from 20 ms to at most 500 ms, so a port that comes back
-        // is found within about half a second; each state change is logged once.
         let mut backoff = Duration::from_millis(20);
         let mut said_unavailable = false;
-        // Half a second without a reply and the line counts as lost (a pty whose other end
-        // went away, or a hung board, may read as empty forever instead of failing).
         let mut last_reply = Instant::now();
-        const LOST_AFTER: Duration = Duration::from_millis(500);
-        let mut board_errors_logged = RateLimit::default();
         let mut lost_logged = RateLimit::default();
-        let mut last_seq: Option<u32> = None;
         let mut split = LineSplitter::default();
         let mut next = Instant::now();
-        let mut buf = [0u8; 512];
-        while !stop.load(Ordering::Relaxed) {
+        while !self.stop.load(Ordering::Relaxed) {
             if port.is_none() {
                 match open() {
                     Ok(mut p) => {
                         let _ = p.set_timeout(Duration::from_millis(2));
                         if was_connected {
-                            counters.reconnects.fetch_add(1, Ordering::Relaxed);
+                            self.counters.reconnects.fetch_add(1, Ordering::Relaxed);
                             tracing::info!("arm port reconnected");
                         } else {
                             tracing::info!("arm port connected");
@@ -137,90 +169,21 @@ pub fn spawn_reader(
                             tracing::warn!("arm port not available ({e}); retrying");
                             said_unavailable = true;
                         }
-                        sleep_unless(&stop, backoff);
+                        sleep_unless(&self.stop, backoff);
                         backoff = (backoff * 2).min(Duration::from_millis(500));
                         continue;
                     }
                 }
             }
             let Some(p) = port.as_mut() else { continue };
-            let t_poll = clock.now_secs();
-            if p.write_all(Command::Poll.encode().as_bytes()).is_err() {
-                port = None;
-                continue;
-            }
-            let deadline = Instant::now() + config.reply_timeout;
-            let mut got = false;
-            let mut failed = false;
-            while !got && Instant::now() < deadline {
-                match p.read(&mut buf) {
-                    // End of file: the other end has gone.
-                    Ok(0) => {
-                        failed = true;
-                        break;
-                    }
-                    Ok(n) => {
-                        let t_reply = clock.now_secs();
-                        counters.bytes.fetch_add(n as u64, Ordering::Relaxed);
-                        let mut msgs = Vec::new();
-                        split.feed(&buf[..n], |line| msgs.push(parse_message(line)));
-                        counters.lines.fetch_add(msgs.len() as u64, Ordering::Relaxed);
-                        for m in msgs {
-                            match m {
-                                Ok(Message::Sample { seq, counts, .. }) => {
-                                    got = true;
-                                    if let Some(l) = last_seq {
-                                        let d = seq.wrapping_sub(l);
-                                        if d == 0 || d > u32::MAX / 2 {
-                                            counters.out_of_order.fetch_add(1, Ordering::Relaxed);
-                                            continue;
-                                        }
-                                        counters.missing.fetch_add(u64::from(d - 1), Ordering::Relaxed);
-                                    }
-                                    last_seq = Some(seq);
-                                    let sample = PoseSample {
-                                        time_secs: 0.5 * (t_poll + t_reply),
-                                        tracker_from_probe: calibration.tracker_from_probe(counts),
-                                        raw_counts: Some(counts),
-                                    };
-                                    if out.try_send(sample).is_ok() {
-                                        counters.good.fetch_add(1, Ordering::Relaxed);
-                                    } else {
-                                        counters.overflow.fetch_add(1, Ordering::Relaxed);
-                                    }
-                                }
-                                Ok(Message::Error { code, text }) => {
-                                    let n = counters.board_errors.fetch_add(1, Ordering::Relaxed) + 1;
-                                    if board_errors_logged.allow() {
-                                        tracing::warn!("arm board error {code}: {text} ({n} so far)");
-                                    }
-                                }
-                                Ok(Message::Ident { .. }) => {}
-                                Err(ParseError::Checksum { .. }) => {
-                                    got = true;
-                                    counters.bad_checksum.fetch_add(1, Ordering::Relaxed);
-                                }
-                                Err(_) => {
-                                    counters.bad_lines.fetch_add(1, Ordering::Relaxed);
-                                }
-                            }
-                        }
-                    }
-                    Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
-                    Err(e) => {
-                        tracing::debug!("arm port read failed: {e}");
-                        failed = true;
-                        break;
-                    }
-                }
-            }
-            if got {
+            let mut reply = self.poll(p.as_mut(), &mut split);
+            if reply.got {
                 last_reply = Instant::now();
-            } else if !failed {
-                counters.timeouts.fetch_add(1, Ordering::Relaxed);
-                failed = last_reply.elapsed() >= LOST_AFTER;
+            } else if !reply.failed {
+                self.counters.timeouts.fetch_add(1, Ordering::Relaxed);
+                reply.failed = last_reply.elapsed() >= LOST_AFTER;
             }
-            if failed {
+            if reply.failed {
                 if lost_logged.allow() {
                     tracing::warn!("arm port lost; reconnecting");
                 }
@@ -230,12 +193,91 @@ pub fn spawn_reader(
             next += period;
             let now = Instant::now();
             if next > now {
-                sleep_unless(&stop, next - now);
+                sleep_unless(&self.stop, next - now);
             } else {
                 next = now;
             }
         }
-    })
+    }
+
+    /// Sends one poll and reads until its reply or the reply timeout.
+    fn poll(&mut self, p: &mut dyn serialport::SerialPort, split: &mut LineSplitter) -> Reply {
+        let mut buf = [0u8; 512];
+        let t_poll = self.clock.now_secs();
+        if p.write_all(Command::Poll.encode().as_bytes()).is_err() {
+            return Reply { got: false, failed: true };
+        }
+        let deadline = Instant::now() + self.config.reply_timeout;
+        let mut got = false;
+        while !got && Instant::now() < deadline {
+            match p.read(&mut buf) {
+                // End of file: the other end has gone.
+                Ok(0) => return Reply { got, failed: true },
+                Ok(n) => {
+                    let t_reply = self.clock.now_secs();
+                    self.counters.bytes.fetch_add(n as u64, Ordering::Relaxed);
+                    let mut msgs = Vec::new();
+                    split.feed(&buf[..n], |line| msgs.push(parse_message(line)));
+                    self.counters.lines.fetch_add(msgs.len() as u64, Ordering::Relaxed);
+                    for m in msgs {
+                        got |= self.take(m, 0.5 * (t_poll + t_reply));
+                    }
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+                Err(e) => {
+                    tracing::debug!("arm port read failed: {e}");
+                    return Reply { got, failed: true };
+                }
+            }
+        }
+        Reply { got, failed: false }
+    }
+
+    /// One message of a reply, counted (a sample is posed at `time_secs` and handed on);
+    /// true when it answers the poll.
+    fn take(&mut self, m: Result<Message, ParseError>, time_secs: f64) -> bool {
+        let c = &self.counters;
+        match m {
+            Ok(Message::Sample { seq, counts, .. }) => {
+                if let Some(l) = self.last_seq {
+                    let d = seq.wrapping_sub(l);
+                    if d == 0 || d > u32::MAX / 2 {
+                        c.out_of_order.fetch_add(1, Ordering::Relaxed);
+                        return true;
+                    }
+                    c.missing.fetch_add(u64::from(d - 1), Ordering::Relaxed);
+                }
+                self.last_seq = Some(seq);
+                let sample = PoseSample {
+                    time_secs,
+                    tracker_from_probe: self.calibration.tracker_from_probe(counts),
+                    raw_counts: Some(counts),
+                };
+                if self.out.try_send(sample).is_ok() {
+                    c.good.fetch_add(1, Ordering::Relaxed);
+                } else {
+                    c.overflow.fetch_add(1, Ordering::Relaxed);
+                }
+                true
+            }
+            Ok(Message::Error { code, text }) => {
+                let n = c.board_errors.fetch_add(1, Ordering::Relaxed) + 1;
+                if self.board_errors_logged.allow() {
+                    tracing::warn!("arm board error {code}: {text} ({n} so far)");
+                }
+                false
+            }
+            Ok(Message::Ident { .. }) => false,
+            Err(ParseError::Checksum { .. }) => {
+                c.bad_checksum.fetch_add(1, Ordering::Relaxed);
+                true
+            }
+            Err(_) => {
+                c.bad_lines.fetch_add(1, Ordering::Relaxed);
+                false
+            }
+        }
+    }
 }
 
 #[cfg(test)]

@@ -20,7 +20,8 @@ pub mod w2;
 use std::path::PathBuf;
 
 /// The benchmarks by name.
-pub const NAMES: [&str; 9] = ["recon", "table1", "w2", "full-render", "view-change", "igtl", "record", "tradeoff", "spans"];
+pub const NAMES: [&str; 9] =
+    ["recon", "table1", "w2", "full-render", "view-change", "igtl", "record", "tradeoff", "spans"];
 
 /// What every benchmark may be asked.
 #[derive(Clone, Debug)]

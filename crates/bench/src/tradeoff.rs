@@ -58,19 +58,18 @@ fn psnr_db(a: &[Rgba], b: &[Rgba]) -> f64 {
     }
 }
 
-/// `bench tradeoff [--json] [--only KNOB]`.
-pub fn tradeoff(json: bool, only: Option<&str>, plots: Option<&std::path::Path>) -> anyhow::Result<()> {
-    let t_all = Instant::now();
-    let scene = Scene::doll(Vec3::new(100.0, 100.0, 100.0));
-    let cube = Aabb { min: Vec3::new(50.0, 50.0, 50.0), max: Vec3::new(150.0, 150.0, 150.0) };
-    let size = 256;
-    let poses = sweep_poses(100, size);
-    let images: Vec<Vec<u8>> = poses.iter().map(|p| scene.slice(p, size, size)).collect();
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    // Opacity per mm, not per voxel: images at every spacing are comparable.
-    let tf = TransferFunction { opacity_unit_mm: Some(1.0), ..TransferFunction::default() };
-    let camera = |px: usize| Camera::framing(&cube, px, px);
-    let defaults = RenderSettings { tf: tf.clone(), ..engine::session::default_render(&cube, 256, 256) };
+/// The sweep every point reconstructs: the doll, its central cube, the slices.
+struct Workload {
+    scene: Scene,
+    cube: Aabb,
+    size: usize,
+    poses: Vec<Mat4>,
+    images: Vec<Vec<u8>>,
+}
+
+/// The points measured: each knob's values, the others at the defaults.
+fn knob_points(defaults: &RenderSettings, camera: impl Fn(usize) -> Camera) -> anyhow::Result<Vec<Point>> {
+    let threads = engine::stats::available_threads();
     let recon_default = ReconParams::with_method(Method::BACKWARD, threads);
     let plus = |k: recon::MethodKind| ReconParams::with_method(k.with_defaults(recon::PlusPaste::default()), threads);
     let kernel = |size_mm: [f64; 3]| {
@@ -139,10 +138,96 @@ pub fn tradeoff(json: bool, only: Option<&str>, plots: Option<&std::path::Path>)
         let recon = ReconParams { policy, ..kernel([3.0, 3.0, 6.0]) };
         points.push(Point { recon, ..point("update_policy (octahedral)", name.into()) });
     }
+    Ok(points)
+}
 
+/// Reconstructs and renders the sweep at point `p`: its figures as one JSON line.
+fn measure(
+    p: &Point,
+    w: &Workload,
+    reference: &mut impl FnMut(usize) -> Vec<Rgba>,
+) -> anyhow::Result<serde_json::Value> {
+    let grid = Grid::covering(&w.cube, p.spacing_mm)?;
+    let truth = w.scene.volume(grid.dims, grid.origin_mm, grid.spacing_mm);
+    let rec = Reconstructor::<u8>::new(grid, p.recon)?;
+    let mut core = Incremental::new(rec, p.settings.clone());
+    core.full();
+    let t0 = Instant::now();
+    let mut inserted = 0usize;
+    for (n, (pose, px)) in w.poses.iter().zip(&w.images).enumerate() {
+        let f = Frame { number: n as u64, width: w.size, height: w.size, pixels: px, reference_from_image: *pose };
+        if core.insert(&f).is_ok() {
+            inserted += 1;
+        }
+    }
+    let ms_per_slice = t0.elapsed().as_secs_f64() * 1e3 / inserted.max(1) as f64;
+    let mut full = Vec::new();
+    for _ in 0..3 {
+        let t = Instant::now();
+        core.full();
+        full.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    full.sort_by(f64::total_cmp);
+    let buffer = core.recon().buffer();
+    // Hole filling (PLUS, offline): the filled voxels count as covered from then on.
+    let filled = p.fill.map(|f| core.recon().filled(&[f]).0);
+    let values = filled.as_deref().unwrap_or(&buffer.values);
+    let (mut se, mut reached) = (0f64, 0u64);
+    for (i, (&v, &a)) in values.iter().zip(&buffer.acc).enumerate() {
+        if a != 0 || (filled.is_some() && v != 0) {
+            se += (v as f64 - truth[i] as f64).powi(2);
+            reached += 1;
+        }
+    }
+    let rmse = (se / reached.max(1) as f64).sqrt();
+    let coverage = reached as f64 / buffer.values.len().max(1) as f64;
+    let reference = reference(p.settings.camera.width);
+    // With hole filling the picture is of the filled volume.
+    let image = match &filled {
+        Some(v) => {
+            let view = render::VolumeView { grid, data: render::Scalars::U8(v) };
+            render::render_direct(&p.settings, &view)
+        }
+        None => core.renderer().image().to_vec(),
+    };
+    let psnr = psnr_db(&image, &reference);
+    // The rendering's own error: against the f64 reference (step 0.1 voxel) of the same
+    // reconstructed volume (the shaded path is compared with the scalar reference too:
+    // what it loses by interpolating classified colours shows here).
+    let own = {
+        let spans = RaySpans::new(&p.settings.camera, &grid.bounds(), 0.1 * grid.min_spacing_mm());
+        render::render_scalar_reference(values, &grid, &spans, &p.settings.tf, p.settings.mode, None)
+    };
+    let render_psnr = psnr_db(&image, &own);
+    let b = core.recon().buffer();
+    let volume_bytes = b.values.len() + 2 * b.acc.len() + 4 * (b.sum.len() + b.weight.len() + b.age.len());
+    let bytes = volume_bytes + core.renderer().cache_bytes();
+    let line = serde_json::json!({
+        "bench": "tradeoff", "knob": p.knob, "value": p.value, "ms_per_slice": ms_per_slice,
+        "full_render_ms": full[1], "rmse": rmse, "psnr_db": psnr, "render_psnr_db": render_psnr,
+        "coverage": coverage, "bytes": bytes,
+        "grid": grid.dims, "slices": inserted, "image": [p.settings.camera.width, p.settings.camera.height],
+    });
+    Ok(line)
+}
+
+/// `bench tradeoff [--json] [--only KNOB]`.
+pub fn tradeoff(json: bool, only: Option<&str>, plots: Option<&std::path::Path>) -> anyhow::Result<()> {
+    let t_all = Instant::now();
+    let scene = Scene::doll(Vec3::new(100.0, 100.0, 100.0));
+    let cube = Aabb { min: Vec3::new(50.0, 50.0, 50.0), max: Vec3::new(150.0, 150.0, 150.0) };
+    let size = 256;
+    let poses = sweep_poses(100, size);
+    let images: Vec<Vec<u8>> = poses.iter().map(|p| scene.slice(p, size, size)).collect();
+    let w = Workload { scene, cube, size, poses, images };
+    // Opacity per mm, not per voxel: images at every spacing are comparable.
+    let tf = TransferFunction { opacity_unit_mm: Some(1.0), ..TransferFunction::default() };
+    let camera = |px: usize| Camera::framing(&cube, px, px);
+    let defaults = RenderSettings { tf: tf.clone(), ..engine::session::default_render(&cube, 256, 256) };
+    let points = knob_points(&defaults, camera)?;
     // The reference: the ground truth on a 0.5 mm grid, f64, step 0.1 voxel, per image size.
     let fine = Grid::covering(&cube, 0.5)?;
-    let truth_fine = scene.volume(fine.dims, fine.origin_mm, fine.spacing_mm);
+    let truth_fine = w.scene.volume(fine.dims, fine.origin_mm, fine.spacing_mm);
     let mut references: Vec<(usize, Vec<Rgba>)> = Vec::new();
     let mut reference = |px: usize| -> Vec<Rgba> {
         if let Some((_, r)) = references.iter().find(|(p, _)| *p == px) {
@@ -154,73 +239,11 @@ pub fn tradeoff(json: bool, only: Option<&str>, plots: Option<&std::path::Path>)
         references.push((px, r.clone()));
         r
     };
-
     let mut measured = Vec::new();
-    for p in points {
-        if only.is_some_and(|o| !p.knob.contains(o)) {
-            continue;
-        }
-        let grid = Grid::covering(&cube, p.spacing_mm)?;
-        let truth = scene.volume(grid.dims, grid.origin_mm, grid.spacing_mm);
-        let rec = Reconstructor::<u8>::new(grid, p.recon)?;
-        let mut core = Incremental::new(rec, p.settings.clone());
-        core.full();
-        let t0 = Instant::now();
-        let mut inserted = 0usize;
-        for (n, (pose, px)) in poses.iter().zip(&images).enumerate() {
-            let f = Frame { number: n as u64, width: size, height: size, pixels: px, reference_from_image: *pose };
-            if core.insert(&f).is_ok() {
-                inserted += 1;
-            }
-        }
-        let ms_per_slice = t0.elapsed().as_secs_f64() * 1e3 / inserted.max(1) as f64;
-        let mut full = Vec::new();
-        for _ in 0..3 {
-            let t = Instant::now();
-            core.full();
-            full.push(t.elapsed().as_secs_f64() * 1e3);
-        }
-        full.sort_by(f64::total_cmp);
-        let buffer = core.recon().buffer();
-        // Hole filling (PLUS, offline): the filled voxels count as covered from then on.
-        let filled = p.fill.map(|f| core.recon().filled(&[f]).0);
-        let values = filled.as_deref().unwrap_or(&buffer.values);
-        let (mut se, mut reached) = (0f64, 0u64);
-        for (i, (&v, &a)) in values.iter().zip(&buffer.acc).enumerate() {
-            if a != 0 || (filled.is_some() && v != 0) {
-                se += (v as f64 - truth[i] as f64).powi(2);
-                reached += 1;
-            }
-        }
-        let rmse = (se / reached.max(1) as f64).sqrt();
-        let coverage = reached as f64 / buffer.values.len().max(1) as f64;
-        let reference = reference(p.settings.camera.width);
-        // With hole filling the picture is of the filled volume.
-        let image = match &filled {
-            Some(v) => {
-                let view = render::VolumeView { grid, data: render::Scalars::U8(v) };
-                render::render_direct(&p.settings, &view)
-            }
-            None => core.renderer().image().to_vec(),
-        };
-        let psnr = psnr_db(&image, &reference);
-        // The rendering's own error: against the f64 reference (step 0.1 voxel) of the same
-        // reconstructed volume (the shaded path is compared with the scalar reference too:
-        // what it loses by interpolating classified colours shows here).
-        let own = {
-            let spans = RaySpans::new(&p.settings.camera, &grid.bounds(), 0.1 * grid.min_spacing_mm());
-            render::render_scalar_reference(values, &grid, &spans, &p.settings.tf, p.settings.mode, None)
-        };
-        let render_psnr = psnr_db(&image, &own);
-        let b = core.recon().buffer();
-        let volume_bytes = b.values.len() + 2 * b.acc.len() + 4 * (b.sum.len() + b.weight.len() + b.age.len());
-        let bytes = volume_bytes + core.renderer().cache_bytes();
-        let line = serde_json::json!({
-            "bench": "tradeoff", "knob": p.knob, "value": p.value, "ms_per_slice": ms_per_slice,
-            "full_render_ms": full[1], "rmse": rmse, "psnr_db": psnr, "render_psnr_db": render_psnr,
-            "coverage": coverage, "bytes": bytes,
-            "grid": grid.dims, "slices": inserted, "image": [p.settings.camera.width, p.settings.camera.height],
-        });
+    for p in points.iter().filter(|p| only.is_none_or(|o| p.knob.contains(o))) {
+        let line = measure(p, &w, &mut reference)?;
+        let f = |k: &str| line[k].as_f64().unwrap_or(f64::NAN);
+        let (ms_per_slice, psnr) = (f("ms_per_slice"), f("psnr_db"));
         measured.push(crate::plot::PlotPoint {
             knob: p.knob.to_string(),
             value: p.value.clone(),
@@ -235,12 +258,12 @@ pub fn tradeoff(json: bool, only: Option<&str>, plots: Option<&std::path::Path>)
                 p.knob,
                 p.value,
                 ms_per_slice,
-                full[1],
-                rmse,
+                f("full_render_ms"),
+                f("rmse"),
                 psnr,
-                render_psnr,
-                100.0 * coverage,
-                bytes as f64 / 1e6
+                f("render_psnr_db"),
+                100.0 * f("coverage"),
+                f("bytes") / 1e6
             );
         }
     }

@@ -9,8 +9,8 @@ use render::CacheKind;
 
 use crate::pipeline::{w2_frames, W2Frames};
 use engine::stats::percentile;
-use render::ViewSpec;
 use engine::Incremental;
+use render::ViewSpec;
 
 /// Per-update figures of one run: recon, shade, clip, sample, composite, total (ms), rays,
 /// samples, rays recomposited.

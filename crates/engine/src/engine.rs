@@ -16,9 +16,7 @@ use crate::header::SessionHeader;
 use crate::recorder::{RecordError, Recording, RecordingStatus};
 use crate::shared::{lock, Queued, Shared};
 use crate::sync::sync_loop;
-use crate::types::{
-    Command, EngineConfig, EngineError, Output, SendError, Sources, WorkerResult, COMMAND_QUEUE,
-};
+use crate::types::{Command, EngineConfig, EngineError, Output, SendError, Sources, WorkerResult, COMMAND_QUEUE};
 use crate::worker::worker_loop;
 
 /// Why [`Engine::wait`] returned.

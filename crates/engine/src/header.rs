@@ -71,4 +71,3 @@ pub struct SessionHeader {
     #[serde(default)]
     pub geometry: render::geometry::Geometry,
 }
-

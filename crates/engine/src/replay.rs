@@ -63,11 +63,7 @@ pub struct Update<'a> {
 
 /// The reconstruction core for a replay: `grid` and `params`, `settings`, `geometry`,
 /// rendered in full; with the time that full render took, ms.
-fn start_core(
-    recon: Reconstructor<u8>,
-    settings: RenderSettings,
-    geometry: Geometry,
-) -> (Incremental, f64) {
+fn start_core(recon: Reconstructor<u8>, settings: RenderSettings, geometry: Geometry) -> (Incremental, f64) {
     let mut core = Incremental::new(recon, settings);
     core.keep_geometry(geometry);
     let t0 = Instant::now();
@@ -290,10 +286,8 @@ pub fn replay_session<E: From<ReplayError>>(
     mut on_update: impl FnMut(&Update<'_>) -> Result<(), E>,
 ) -> Result<(SessionReport, Incremental), E> {
     if !(o.speed == 0.0 || (MIN_SPEED..=MAX_SPEED).contains(&o.speed)) {
-        let m = format!(
-            "speed must be 0 (as fast as possible) or a factor in {MIN_SPEED}..{MAX_SPEED}, got {}",
-            o.speed
-        );
+        let m =
+            format!("speed must be 0 (as fast as possible) or a factor in {MIN_SPEED}..{MAX_SPEED}, got {}", o.speed);
         return Err(ReplayError::Option(m).into());
     }
     let threads = available_threads();
@@ -331,8 +325,7 @@ pub fn replay_session<E: From<ReplayError>>(
                     let t = batch.last().map_or(0.0, |f| f.meta.acquired_secs);
                     let t_first = *first_secs.get_or_insert(t);
                     // Bounded: recorded times are finite and the speed is at least MIN_SPEED.
-                    let due = Duration::try_from_secs_f64(((t - t_first) / o.speed).max(0.0))
-                        .unwrap_or(Duration::ZERO);
+                    let due = Duration::try_from_secs_f64(((t - t_first) / o.speed).max(0.0)).unwrap_or(Duration::ZERO);
                     if let Some(wait) = due.checked_sub(started.elapsed()) {
                         std::thread::sleep(wait);
                     }

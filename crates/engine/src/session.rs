@@ -9,7 +9,6 @@
 //! the image after each step is also the live one.
 
 use std::collections::HashMap;
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use acquire::Frame;
@@ -243,10 +242,6 @@ pub fn default_render(bounds: &geom::Aabb, width: usize, height: usize) -> Rende
 }
 
 /// Formats a matrix as PLUS writes one (16 numbers, row-major; shortest exact form).
-fn matrix_text(m: &Mat4) -> String {
-    m.to_row_major().iter().map(|v| v.to_string()).collect::<Vec<_>>().join(" ")
-}
-
 /// The PLUS sequence of a session: every frame with its named transforms (a live frame's
 /// `ProbeToTracker`; a frame with a pose but no transform gets `ImageToReference`),
 /// `Timestamp` = acquisition time, `ImageStatus` INVALID for frames the motion gate held
@@ -318,49 +313,33 @@ pub fn plus_config_xml(s: &LoadedSession) -> String {
     }
     let h = &s.header;
     let g = h.grid;
+    // PLUS pastes in its own ways only: the paper's methods are exported as PLUS's linear
+    // MEAN paste, the nearest of them.
     let (interpolation, compounding) = match h.recon.method {
-        recon::Method::Plus(p) => (
-            match p.interpolation {
-                recon::Interpolation::NearestNeighbor => "NEAREST_NEIGHBOR",
-                recon::Interpolation::Linear => "LINEAR",
-            },
-            match p.compounding {
-                recon::Compounding::Latest => "LATEST",
-                recon::Compounding::Mean => "MEAN",
-                recon::Compounding::Maximum => "MAXIMUM",
-            },
-        ),
-        _ => ("LINEAR", "MEAN"),
+        recon::Method::Plus(p) => (p.interpolation, p.compounding),
+        _ => (recon::Interpolation::Linear, recon::Compounding::Mean),
     };
     let o = g.origin_mm;
-    let sp = g.spacing_mm;
-    let mut x = String::new();
-    let _ = writeln!(x, "<PlusConfiguration version=\"2.1\">");
-    let _ = writeln!(x, "  <!-- Exported by echo3d from {} ({}) -->", s.session.path.display(), h.source.name);
-    let _ = writeln!(x, "  <CoordinateDefinitions>");
-    let _ =
-        writeln!(x, "    <Transform From=\"Image\" To=\"Probe\" Matrix=\"{}\" />", matrix_text(&h.probe_from_image));
-    let _ = writeln!(
-        x,
-        "    <Transform From=\"Tracker\" To=\"Reference\" Matrix=\"{}\" />",
-        matrix_text(&h.reference_from_tracker)
-    );
-    let _ = writeln!(x, "  </CoordinateDefinitions>");
-    let _ = writeln!(
-        x,
-        "  <VolumeReconstruction ImageCoordinateFrame=\"Image\" ReferenceCoordinateFrame=\"Reference\"\n    OutputSpacing=\"{} {} {}\" OutputOrigin=\"{} {} {}\" OutputExtent=\"0 {} 0 {} 0 {}\"\n    Interpolation=\"{interpolation}\" Optimization=\"NONE\" CompoundingMode=\"{compounding}\" FillHoles=\"OFF\" NumberOfThreads=\"1\" />",
-        sp.x,
-        sp.y,
-        sp.z,
-        o.x,
-        o.y,
-        o.z,
-        g.dims[0] - 1,
-        g.dims[1] - 1,
-        g.dims[2] - 1
-    );
-    let _ = writeln!(x, "</PlusConfiguration>");
-    x
+    let extent = |d: usize| d as i64 - 1;
+    let config = PlusConfig {
+        transforms: vec![
+            (TransformName::new("Image", "Probe"), h.probe_from_image),
+            (TransformName::new("Tracker", "Reference"), h.reference_from_tracker),
+        ],
+        volume_reconstruction: formats::VolumeReconstructionConfig {
+            output_spacing_mm: g.spacing_mm.to_array(),
+            output_origin_mm: Some([o.x, o.y, o.z]),
+            output_extent: Some([0, extent(g.dims[0]), 0, extent(g.dims[1]), 0, extent(g.dims[2])]),
+            interpolation,
+            optimization: recon::Optimization::None,
+            compounding,
+            number_of_threads: 1,
+            ..Default::default()
+        },
+        has_volume_reconstruction: true,
+        warnings: Vec::new(),
+    };
+    config.to_xml(Some(&format!("Exported by echo3d from {} ({})", s.session.path.display(), h.source.name)))
 }
 
 /// A PLUS sequence (with its config) as a session: every frame with its named transforms

@@ -10,8 +10,8 @@ use acquire::{Clock, Frame, MotionGate, PoseBuffer, PoseSample};
 use crossbeam_channel::{Receiver, Select, Sender};
 use formats::session::{FrameMeta, FrameOutcome, RecordedTransform, TrackerRecord};
 
-use crate::shared::{Queued, Shared};
 use crate::recorder::Item;
+use crate::shared::{Queued, Shared};
 use crate::types::EngineConfig;
 
 pub(crate) fn sync_loop(
@@ -92,28 +92,7 @@ pub(crate) fn sync_loop(
                 Some(m) if gate.accept(&m) => FrameOutcome::Accepted,
                 Some(_) => FrameOutcome::Gated,
             };
-            sh.record(|| {
-                let meta = FrameMeta {
-                    number: f.number,
-                    acquired_secs: f.time_secs,
-                    received_secs: arrived_secs,
-                    width: f.width,
-                    height: f.height,
-                    outcome,
-                    reference_from_image: pose,
-                    transforms: tracker_pose
-                        .map(|m| RecordedTransform {
-                            name: "ProbeToTracker".into(),
-                            matrix: m.to_row_major(),
-                            status: Some("OK".into()),
-                        })
-                        .into_iter()
-                        .collect(),
-                    image_ok: true,
-                    fields: Vec::new(),
-                };
-                Item::Frame(Box::new(meta), f.pixels.clone())
-            });
+            record_frame(sh, &f, arrived_secs, outcome, pose, tracker_pose);
             match (outcome, pose) {
                 (FrameOutcome::Accepted, Some(m)) => {
                     sh.accepted.fetch_add(1, Ordering::Relaxed);
@@ -129,15 +108,8 @@ pub(crate) fn sync_loop(
             }
         }
         // Hand accepted frames on; never drop one (the backlog waits for room).
-        while let Some(tf) = backlog.pop_front() {
-            match work.try_send(tf) {
-                Ok(()) => {}
-                Err(crossbeam_channel::TrySendError::Full(tf)) => {
-                    backlog.push_front(tf);
-                    break;
-                }
-                Err(crossbeam_channel::TrySendError::Disconnected(_)) => return,
-            }
+        if !hand_on(&mut backlog, &work) {
+            return;
         }
         // Finish only when the source has ended (it stops on `stop`) and every frame it
         // delivered has been resolved and handed on, so the counters add up.
@@ -154,4 +126,53 @@ pub(crate) fn sync_loop(
             }
         }
     }
+}
+
+/// Offers the recording (when one runs) a resolved frame with its outcome and pose.
+fn record_frame(
+    sh: &Shared,
+    f: &Frame,
+    arrived_secs: f64,
+    outcome: FrameOutcome,
+    pose: Option<geom::Mat4>,
+    tracker_pose: Option<geom::Mat4>,
+) {
+    sh.record(|| {
+        let meta = FrameMeta {
+            number: f.number,
+            acquired_secs: f.time_secs,
+            received_secs: arrived_secs,
+            width: f.width,
+            height: f.height,
+            outcome,
+            reference_from_image: pose,
+            transforms: tracker_pose
+                .map(|m| RecordedTransform {
+                    name: "ProbeToTracker".into(),
+                    matrix: m.to_row_major(),
+                    status: Some("OK".into()),
+                })
+                .into_iter()
+                .collect(),
+            image_ok: true,
+            fields: Vec::new(),
+        };
+        Item::Frame(Box::new(meta), f.pixels.clone())
+    });
+}
+
+/// Hands the backlog's frames to the worker while its queue has room; false once the
+/// worker is gone.
+fn hand_on(backlog: &mut VecDeque<Queued>, work: &Sender<Queued>) -> bool {
+    while let Some(tf) = backlog.pop_front() {
+        match work.try_send(tf) {
+            Ok(()) => {}
+            Err(crossbeam_channel::TrySendError::Full(tf)) => {
+                backlog.push_front(tf);
+                break;
+            }
+            Err(crossbeam_channel::TrySendError::Disconnected(_)) => return false,
+        }
+    }
+    true
 }

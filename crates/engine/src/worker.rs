@@ -11,11 +11,11 @@ use crossbeam_channel::{Receiver, RecvTimeoutError, Sender};
 use formats::session::{SettingsRecord, UpdateBoundary};
 use recon::{Method, Reconstructor};
 
-use crate::shared::{lock, Queued, Shared};
+use crate::change::{apply, Redraw, Scene, SettingsChange};
 use crate::incremental::Incremental;
 use crate::overlay::{undersampling, BrickHistogram, WEAK_WEIGHT};
-use crate::change::{apply, Redraw, Scene, SettingsChange};
 use crate::recorder::Item;
+use crate::shared::{lock, Queued, Shared};
 use crate::types::{
     Command, CommandError, EngineConfig, Metrics, Output, Overlay, UpdateRecord, VolumeSnapshot, WorkerResult,
 };
@@ -281,6 +281,188 @@ fn snapshot(recon: &Reconstructor<u8>) -> VolumeSnapshot {
     }
 }
 
+/// What a redraw left the loop to do.
+enum Redrawn {
+    /// Drawn (or nothing to draw): go on to the frames.
+    Done,
+    /// Not drawn (a newer command waits, or the render was cancelled): back to the
+    /// commands, drawing this again when none is newer.
+    Again(Option<Redraw>),
+}
+
+impl Worker {
+    /// The worker for `recon`, rendered with the configuration's settings and objects.
+    fn new(
+        cfg: &EngineConfig,
+        recon: Reconstructor<u8>,
+        out: Arc<Mutex<Output>>,
+        on_update: Box<dyn Fn() + Send>,
+        sh: &Shared,
+    ) -> Self {
+        let dims = recon.grid().dims;
+        let mut core = Incremental::new(recon, cfg.render.clone());
+        core.keep_geometry(cfg.geometry.clone());
+        core.set_progress(sh.progress.clone());
+        core.set_cancel(sh.cancel.clone());
+        lock(&out).geometry = cfg.geometry.clone();
+        Worker {
+            core,
+            metrics: Metrics::default(),
+            out,
+            on_update,
+            version: 0,
+            frame: None,
+            histogram: Arc::new(vec![0; 256]),
+            bricks: BrickHistogram::new(dims),
+            scratch: Vec::new(),
+            overlay_on: false,
+            overlay: None,
+            error: None,
+            processed: 0,
+            scene: Scene {
+                settings: cfg.render.clone(),
+                objects: cfg.geometry.clone(),
+                slice_rgba: None,
+                paused: false,
+            },
+        }
+    }
+
+    /// Draws what the commands left: new settings (previewed first unless the ray cache
+    /// answers them) or a new volume, as full renders that newer settings cancel.
+    fn redraw(&mut self, redo: Redraw, commands: &Receiver<Command>, sh: &Shared) -> Redrawn {
+        match redo {
+            Redraw::Nothing | Redraw::Geometry => Redrawn::Done,
+            _ if !sh.begin_full_render() => Redrawn::Again(None),
+            Redraw::Settings => {
+                let refresh = self.overlay_on;
+                let s = self.scene.settings.clone();
+                // A transfer-function edit the ray cache answers recomposites from it
+                // (faster than a preview and the refinement together): no preview then.
+                let previewed = !tf_edit_in_place(self.core.renderer(), &s) && self.preview(&s);
+                if previewed && !commands.is_empty() {
+                    // Newer settings wait: skip this refinement.
+                    return Redrawn::Again(Some(Redraw::Settings));
+                }
+                if self.full_render(previewed, refresh, |c| {
+                    c.reconfigure(s);
+                }) {
+                    Redrawn::Done
+                } else {
+                    Redrawn::Again(Some(Redraw::Settings))
+                }
+            }
+            Redraw::Volume => {
+                self.bricks.mark_all();
+                let s = self.scene.settings.clone();
+                if self.full_render(false, true, |c| {
+                    c.rebuild(s);
+                }) {
+                    Redrawn::Done
+                } else {
+                    Redrawn::Again(Some(Redraw::Settings))
+                }
+            }
+        }
+    }
+
+    /// One merged update: inserts every frame of `batch`, redraws the probe's slice when
+    /// it is drawn, keeps the update's record and publishes; returns the frames refused.
+    fn update(
+        &mut self,
+        batch: Vec<Queued>,
+        began_secs: f64,
+        cx: &UpdateContext<'_>,
+        records: &mut Vec<UpdateRecord>,
+    ) -> u64 {
+        cx.sh.updates_begun.fetch_add(1, Ordering::SeqCst);
+        let views: Vec<recon::Frame<'_, u8>> = batch
+            .iter()
+            .filter_map(|q| {
+                let f = &q.frame;
+                f.reference_from_image.map(|m| recon::Frame {
+                    number: f.number,
+                    width: f.width,
+                    height: f.height,
+                    pixels: &f.pixels,
+                    reference_from_image: m,
+                })
+            })
+            .collect();
+        // Sync gives every frame it hands on a pose; one without is refused, as a bad pose.
+        let mut bad_pose = (batch.len() - views.len()) as u64;
+        let outcome = self.core.insert_all(&views);
+        drop(views);
+        self.processed += batch.len() as u64;
+        for (number, e) in &outcome.rejected {
+            tracing::warn!("frame {number}: {e}");
+        }
+        bad_pose += outcome.rejected.len() as u64;
+        self.metrics.inserted += outcome.inserted as u64;
+        self.bricks.mark(&outcome.voxels);
+        self.metrics.merged += batch.len().saturating_sub(1) as u64;
+        self.metrics.last_recon_ms = outcome.timings.recon_ms;
+        self.metrics.last = outcome.timings.stages;
+        let refused = |q: &Queued| {
+            q.frame.reference_from_image.is_none() || outcome.rejected.iter().any(|(n, _)| *n == q.frame.number)
+        };
+        let mut slice_ms = 0.0;
+        if self.scene.slice_rgba.is_some() {
+            // The probe's slice moves with every frame: redrawn before the latency is taken.
+            let corners = batch.iter().rev().find(|q| !refused(q)).and_then(|q| q.frame.corners_mm());
+            if corners.is_some() {
+                let t0 = std::time::Instant::now();
+                self.apply_geometry_at(corners);
+                slice_ms = t0.elapsed().as_secs_f64() * 1e3;
+            }
+        }
+        if !cx.worker_delay.is_zero() {
+            std::thread::sleep(cx.worker_delay);
+        }
+        self.metrics.updates += 1;
+        let now = cx.clock.now_secs();
+        let kept = || batch.iter().filter(|q| !refused(q));
+        let latency: Vec<f64> = kept().map(|q| (now - q.arrived_secs) * 1e3).collect();
+        let sync_ms: Vec<f64> = kept().map(|q| (q.resolved_secs - q.arrived_secs) * 1e3).collect();
+        let queue_ms: Vec<f64> = kept().map(|q| (began_secs - q.resolved_secs) * 1e3).collect();
+        for l in &latency {
+            if self.metrics.recent_latency_ms.len() == 256 {
+                self.metrics.recent_latency_ms.pop_front();
+            }
+            self.metrics.recent_latency_ms.push_back(*l);
+        }
+        if records.len() < MAX_RECORDS {
+            records.push(UpdateRecord {
+                frames: batch.iter().map(|q| q.frame.number).collect(),
+                recon_ms: outcome.timings.recon_ms,
+                stages: self.metrics.last,
+                total_ms: outcome.timings.total_ms + slice_ms + cx.worker_delay.as_secs_f64() * 1e3,
+                latency_ms: latency,
+                sync_ms,
+                queue_ms,
+                update_ms: (now - began_secs) * 1e3,
+            });
+        }
+        cx.sh.record(|| {
+            Item::Update(UpdateBoundary { time_secs: now, frames: batch.iter().map(|q| q.frame.number).collect() })
+        });
+        if let Some(q) = batch.into_iter().rev().find(|q| !refused(q)) {
+            self.frame = Some(Arc::new(q.frame));
+        }
+        bad_pose
+    }
+}
+
+/// Update records a worker keeps (the run's report); later updates are not recorded.
+const MAX_RECORDS: usize = 100_000;
+
+/// What an update needs besides the worker.
+struct UpdateContext<'a> {
+    sh: &'a Shared,
+    clock: &'a Clock,
+    worker_delay: Duration,
+}
+
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn worker_loop(
     cfg: EngineConfig,
@@ -295,28 +477,8 @@ pub(crate) fn worker_loop(
     ready: Sender<()>,
 ) -> WorkerResult {
     let mut records: Vec<UpdateRecord> = Vec::new();
-    let cfg_dims = recon.grid().dims;
-    let mut core = Incremental::new(recon, cfg.render.clone());
-    core.keep_geometry(cfg.geometry.clone());
-    core.set_progress(sh.progress.clone());
-    core.set_cancel(sh.cancel.clone());
-    let mut w = Worker {
-        core,
-        metrics: Metrics::default(),
-        out,
-        on_update,
-        version: 0,
-        frame: None,
-        histogram: Arc::new(vec![0; 256]),
-        bricks: BrickHistogram::new(cfg_dims),
-        scratch: Vec::new(),
-        overlay_on: false,
-        overlay: None,
-        error: None,
-        processed: 0,
-        scene: Scene { settings: cfg.render.clone(), objects: cfg.geometry.clone(), slice_rgba: None, paused: false },
-    };
-    lock(&w.out).geometry = cfg.geometry.clone();
+    let mut w = Worker::new(&cfg, recon, out, on_update, sh);
+    let cx = UpdateContext { sh, clock: &clock, worker_delay: cfg.worker_delay };
     let mut bad_pose = 0u64;
     let mut source_ended = false;
     if sh.begin_full_render() {
@@ -336,42 +498,9 @@ pub(crate) fn worker_loop(
             (Redraw::Nothing, Some(r)) => r,
             (r, _) => r,
         };
-        match redo {
-            Redraw::Nothing | Redraw::Geometry => {}
-            Redraw::Settings => {
-                if !sh.begin_full_render() {
-                    continue;
-                }
-                let refresh = w.overlay_on;
-                let s = w.scene.settings.clone();
-                // A transfer-function edit the ray cache answers recomposites from it
-                // (faster than a preview and the refinement together): no preview then.
-                let previewed = !tf_edit_in_place(w.core.renderer(), &s) && w.preview(&s);
-                if previewed && !commands.is_empty() {
-                    // Newer settings wait: skip this refinement.
-                    redo_cancelled = Some(Redraw::Settings);
-                    continue;
-                }
-                if !w.full_render(previewed, refresh, |c| {
-                    c.reconfigure(s);
-                }) {
-                    redo_cancelled = Some(Redraw::Settings);
-                    continue;
-                }
-            }
-            Redraw::Volume => {
-                if !sh.begin_full_render() {
-                    continue;
-                }
-                w.bricks.mark_all();
-                let s = w.scene.settings.clone();
-                if !w.full_render(false, true, |c| {
-                    c.rebuild(s);
-                }) {
-                    redo_cancelled = Some(Redraw::Settings);
-                    continue;
-                }
-            }
+        if let Redrawn::Again(r) = w.redraw(redo, &commands, sh) {
+            redo_cancelled = r;
+            continue;
         }
         if source_ended || w.scene.paused {
             // Nothing arrives to insert: make the ray cache while idle, so that the next
@@ -417,80 +546,7 @@ pub(crate) fn worker_loop(
         if w.scene.paused {
             continue;
         }
-        sh.updates_begun.fetch_add(1, Ordering::SeqCst);
-        let views: Vec<recon::Frame<'_, u8>> = batch
-            .iter()
-            .filter_map(|q| {
-                let f = &q.frame;
-                f.reference_from_image.map(|m| recon::Frame {
-                    number: f.number,
-                    width: f.width,
-                    height: f.height,
-                    pixels: &f.pixels,
-                    reference_from_image: m,
-                })
-            })
-            .collect();
-        // Sync gives every frame it hands on a pose; one without is refused, as a bad pose.
-        bad_pose += (batch.len() - views.len()) as u64;
-        let outcome = w.core.insert_all(&views);
-        drop(views);
-        w.processed += batch.len() as u64;
-        for (number, e) in &outcome.rejected {
-            tracing::warn!("frame {number}: {e}");
-        }
-        bad_pose += outcome.rejected.len() as u64;
-        w.metrics.inserted += outcome.inserted as u64;
-        w.bricks.mark(&outcome.voxels);
-        w.metrics.merged += batch.len().saturating_sub(1) as u64;
-        w.metrics.last_recon_ms = outcome.timings.recon_ms;
-        w.metrics.last = outcome.timings.stages;
-        let refused = |q: &Queued| {
-            q.frame.reference_from_image.is_none() || outcome.rejected.iter().any(|(n, _)| *n == q.frame.number)
-        };
-        let mut slice_ms = 0.0;
-        if w.scene.slice_rgba.is_some() {
-            // The probe's slice moves with every frame: redrawn before the latency is taken.
-            let corners = batch.iter().rev().find(|q| !refused(q)).and_then(|q| q.frame.corners_mm());
-            if corners.is_some() {
-                let t0 = std::time::Instant::now();
-                w.apply_geometry_at(corners);
-                slice_ms = t0.elapsed().as_secs_f64() * 1e3;
-            }
-        }
-        if !cfg.worker_delay.is_zero() {
-            std::thread::sleep(cfg.worker_delay);
-        }
-        w.metrics.updates += 1;
-        let now = clock.now_secs();
-        let kept = || batch.iter().filter(|q| !refused(q));
-        let latency: Vec<f64> = kept().map(|q| (now - q.arrived_secs) * 1e3).collect();
-        let sync_ms: Vec<f64> = kept().map(|q| (q.resolved_secs - q.arrived_secs) * 1e3).collect();
-        let queue_ms: Vec<f64> = kept().map(|q| (began_secs - q.resolved_secs) * 1e3).collect();
-        for l in &latency {
-            if w.metrics.recent_latency_ms.len() == 256 {
-                w.metrics.recent_latency_ms.pop_front();
-            }
-            w.metrics.recent_latency_ms.push_back(*l);
-        }
-        if records.len() < 100_000 {
-            records.push(UpdateRecord {
-                frames: batch.iter().map(|q| q.frame.number).collect(),
-                recon_ms: outcome.timings.recon_ms,
-                stages: w.metrics.last,
-                total_ms: outcome.timings.total_ms + slice_ms + cfg.worker_delay.as_secs_f64() * 1e3,
-                latency_ms: latency,
-                sync_ms,
-                queue_ms,
-                update_ms: (now - began_secs) * 1e3,
-            });
-        }
-        sh.record(|| {
-            Item::Update(UpdateBoundary { time_secs: now, frames: batch.iter().map(|q| q.frame.number).collect() })
-        });
-        if let Some(q) = batch.into_iter().rev().find(|q| !refused(q)) {
-            w.frame = Some(Arc::new(q.frame));
-        }
+        bad_pose += w.update(batch, began_secs, &cx, &mut records);
         sh.fill(&mut w.metrics, bad_pose);
         if w.metrics.updates.is_multiple_of(REFRESH_EVERY) {
             w.refresh();

@@ -10,36 +10,7 @@ use quick_xml::events::{BytesStart, Event};
 use crate::error::{read_file, FormatError};
 use crate::transforms::TransformName;
 
-/// `Interpolation`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Interpolation {
-    /// NEAREST_NEIGHBOR (PLUS's default).
-    NearestNeighbor,
-    /// LINEAR (trilinear splat).
-    Linear,
-}
-
-/// `Optimization`: which arithmetic PLUS's paste uses.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Optimization {
-    /// NONE: double precision, per-pixel checks.
-    None,
-    /// PARTIAL: double precision, per-row clipping.
-    Partial,
-    /// FULL (default): 14-bit fixed point, per-row clipping.
-    Full,
-}
-
-/// `CompoundingMode`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum CompoundingMode {
-    /// LATEST: the last pixel wins.
-    Latest,
-    /// MEAN: running (weighted) mean.
-    Mean,
-    /// MAXIMUM: the brightest pixel wins.
-    Maximum,
-}
+pub use geom::paste::{Compounding, Interpolation, Optimization};
 
 /// `HoleFillingElement Type`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -103,7 +74,7 @@ pub struct VolumeReconstructionConfig {
     /// `Optimization`.
     pub optimization: Optimization,
     /// `CompoundingMode` (or the deprecated `Compounding` / `Calculation`).
-    pub compounding: CompoundingMode,
+    pub compounding: Compounding,
     /// `PixelRejectionThreshold` (off when absent).
     pub pixel_rejection_threshold: Option<f64>,
     /// `SkipInterval` (default 1).
@@ -132,7 +103,7 @@ impl Default for VolumeReconstructionConfig {
             fan_radius_stop_pixel: 500.0,
             interpolation: Interpolation::NearestNeighbor,
             optimization: Optimization::Full,
-            compounding: CompoundingMode::Mean,
+            compounding: Compounding::Mean,
             pixel_rejection_threshold: None,
             skip_interval: 1,
             number_of_threads: 0,
@@ -211,141 +182,178 @@ impl AttrParser<'_> {
     }
 }
 
+/// Which paste attributes a `<VolumeReconstruction>` element set (the defaults PLUS
+/// assumes for the others are warned about).
+#[derive(Default)]
+struct Seen {
+    compounding: bool,
+    interpolation: bool,
+    optimization: bool,
+    deprecated_compounding: Option<bool>,
+    deprecated_calculation: Option<Compounding>,
+}
+
 fn parse_volume_reconstruction(
     p: &AttrParser<'_>,
     attrs: &[(String, String)],
     warnings: &mut Vec<String>,
 ) -> Result<VolumeReconstructionConfig, FormatError> {
     let mut c = VolumeReconstructionConfig::default();
-    let mut compounding_set = false;
-    let mut deprecated_compounding: Option<bool> = None;
-    let mut deprecated_calculation: Option<CompoundingMode> = None;
-    let mut interpolation_set = false;
-    let mut optimization_set = false;
+    let mut seen = Seen::default();
     for (k, v) in attrs {
         let (k, v) = (k.as_str(), v.as_str());
-        match k {
-            "OutputSpacing" => c.output_spacing_mm = p.floats::<3>(k, v)?,
-            "OutputOrigin" => c.output_origin_mm = Some(p.floats::<3>(k, v)?),
-            "OutputExtent" => c.output_extent = Some(p.ints::<6>(k, v)?),
-            "ReferenceCoordinateFrame" => c.reference_frame = v.to_string(),
-            "ImageCoordinateFrame" => c.image_frame = v.to_string(),
-            "ClipRectangleOrigin" => {
-                c.clip_rectangle_origin = p.ints::<2>(k, v)?;
-                if c.clip_rectangle_origin.iter().any(|&o| !(0..=MAX_CLIP_PX).contains(&o)) {
-                    return Err(p.err(k, v, &format!("origin must be 0..{MAX_CLIP_PX} pixels")));
-                }
-            }
-            "ClipRectangleSize" => {
-                // "0 0" is PLUS's "no clipping"; anything else is a real rectangle.
-                c.clip_rectangle_size = p.ints::<2>(k, v)?;
-                let s = c.clip_rectangle_size;
-                if s != [0, 0] && s.iter().any(|&n| !(1..=MAX_CLIP_PX).contains(&n)) {
-                    return Err(p.err(k, v, &format!("size must be 1..{MAX_CLIP_PX} pixels (or \"0 0\" for none)")));
-                }
-            }
-            "FanAnglesDeg" => c.fan_angles_deg = p.floats::<2>(k, v)?,
-            "FanAngles" => warnings.push(format!(
-                "deprecated FanAngles=\"{v}\" is ignored (PLUS resets it from FanAnglesDeg); use FanAnglesDeg"
-            )),
-            "FanOriginPixel" => c.fan_origin_pixel = p.floats::<2>(k, v)?,
-            "FanOrigin" => {
-                warnings.push("deprecated FanOrigin read as FanOriginPixel".into());
-                c.fan_origin_pixel = p.floats::<2>(k, v)?;
-            }
-            "FanRadiusStartPixel" => c.fan_radius_start_pixel = p.float(k, v)?,
-            "FanRadiusStopPixel" => c.fan_radius_stop_pixel = p.float(k, v)?,
-            "FanDepth" => {
-                warnings.push("deprecated FanDepth read as FanRadiusStopPixel".into());
-                c.fan_radius_stop_pixel = p.float(k, v)?;
-            }
-            "Interpolation" => {
-                interpolation_set = true;
-                c.interpolation = match v {
-                    "NEAREST_NEIGHBOR" => Interpolation::NearestNeighbor,
-                    "LINEAR" => Interpolation::Linear,
-                    _ => return Err(p.err(k, v, "expected NEAREST_NEIGHBOR or LINEAR")),
-                }
-            }
-            "Optimization" => {
-                optimization_set = true;
-                c.optimization = match v {
-                    "NONE" | "NO_OPTIMIZATION" => Optimization::None,
-                    "PARTIAL" | "PARTIAL_OPTIMIZATION" => Optimization::Partial,
-                    "FULL" | "FULL_OPTIMIZATION" => Optimization::Full,
-                    "GPU" | "GPU_ACCELERATION_OPENCL" => {
-                        warnings.push("Optimization=GPU is computed as FULL on the CPU".into());
-                        Optimization::Full
-                    }
-                    _ => return Err(p.err(k, v, "expected NONE, PARTIAL or FULL")),
-                }
-            }
-            "CompoundingMode" => {
-                compounding_set = true;
-                c.compounding = match v {
-                    "LATEST" => CompoundingMode::Latest,
-                    "MEAN" => CompoundingMode::Mean,
-                    "MAXIMUM" => CompoundingMode::Maximum,
-                    "IMPORTANCE_MASK" => return Err(p.err(k, v, "IMPORTANCE_MASK compounding is not supported")),
-                    _ => return Err(p.err(k, v, "expected LATEST, MEAN or MAXIMUM")),
-                }
-            }
-            "Compounding" => {
-                warnings.push("deprecated Compounding: use CompoundingMode".into());
-                deprecated_compounding = Some(match v.to_ascii_uppercase().as_str() {
-                    "ON" => true,
-                    "OFF" => false,
-                    _ => return Err(p.err(k, v, "expected On or Off")),
-                });
-            }
-            "Calculation" => {
-                warnings.push("deprecated Calculation: use CompoundingMode".into());
-                deprecated_calculation = Some(match v {
-                    "WEIGHTED_AVERAGE" | "MEAN" => CompoundingMode::Mean,
-                    "MAXIMUM" => CompoundingMode::Maximum,
-                    _ => return Err(p.err(k, v, "expected WEIGHTED_AVERAGE or MAXIMUM")),
-                });
-            }
-            "PixelRejectionThreshold" => c.pixel_rejection_threshold = Some(p.float(k, v)?),
-            "SkipInterval" => {
-                c.skip_interval = p.uint(k, v)?;
-                if c.skip_interval == 0 {
-                    warnings.push("SkipInterval=0 read as 1".into());
-                    c.skip_interval = 1;
-                }
-            }
-            "NumberOfThreads" => c.number_of_threads = p.uint(k, v)?,
-            "FillHoles" => {
-                c.fill_holes = match v.to_ascii_uppercase().as_str() {
-                    "ON" | "TRUE" => true,
-                    "OFF" | "FALSE" => false,
-                    _ => return Err(p.err(k, v, "expected ON or OFF")),
-                }
-            }
-            _ => warnings.push(format!("unknown attribute {k}=\"{v}\" of <VolumeReconstruction> is ignored")),
+        if !geometry_attribute(p, &mut c, k, v, warnings)? && !paste_attribute(p, &mut c, &mut seen, k, v, warnings)? {
+            warnings.push(format!("unknown attribute {k}=\"{v}\" of <VolumeReconstruction> is ignored"));
         }
     }
-    if !compounding_set {
-        c.compounding = match (deprecated_calculation, deprecated_compounding) {
+    if !seen.compounding {
+        c.compounding = match (seen.deprecated_calculation, seen.deprecated_compounding) {
             (Some(m), _) => m,
-            (None, Some(false)) => CompoundingMode::Latest,
-            (None, Some(true)) => CompoundingMode::Mean,
+            (None, Some(false)) => Compounding::Latest,
+            (None, Some(true)) => Compounding::Mean,
             (None, None) => {
                 warnings.push("CompoundingMode not set: MEAN assumed".into());
-                CompoundingMode::Mean
+                Compounding::Mean
             }
         };
     }
-    if !interpolation_set {
+    if !seen.interpolation {
         warnings.push("Interpolation not set: NEAREST_NEIGHBOR assumed".into());
     }
-    if !optimization_set {
+    if !seen.optimization {
         warnings.push("Optimization not set: FULL assumed".into());
     }
     if c.output_spacing_mm.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
         return Err(p.err("OutputSpacing", &format!("{:?}", c.output_spacing_mm), "spacing must be positive"));
     }
     Ok(c)
+}
+
+/// An attribute of the output grid, the clip rectangle or the fan; false when `k` is none.
+fn geometry_attribute(
+    p: &AttrParser<'_>,
+    c: &mut VolumeReconstructionConfig,
+    k: &str,
+    v: &str,
+    warnings: &mut Vec<String>,
+) -> Result<bool, FormatError> {
+    match k {
+        "OutputSpacing" => c.output_spacing_mm = p.floats::<3>(k, v)?,
+        "OutputOrigin" => c.output_origin_mm = Some(p.floats::<3>(k, v)?),
+        "OutputExtent" => c.output_extent = Some(p.ints::<6>(k, v)?),
+        "ReferenceCoordinateFrame" => c.reference_frame = v.to_string(),
+        "ImageCoordinateFrame" => c.image_frame = v.to_string(),
+        "ClipRectangleOrigin" => {
+            c.clip_rectangle_origin = p.ints::<2>(k, v)?;
+            if c.clip_rectangle_origin.iter().any(|&o| !(0..=MAX_CLIP_PX).contains(&o)) {
+                return Err(p.err(k, v, &format!("origin must be 0..{MAX_CLIP_PX} pixels")));
+            }
+        }
+        "ClipRectangleSize" => {
+            // "0 0" is PLUS's "no clipping"; anything else is a real rectangle.
+            c.clip_rectangle_size = p.ints::<2>(k, v)?;
+            let s = c.clip_rectangle_size;
+            if s != [0, 0] && s.iter().any(|&n| !(1..=MAX_CLIP_PX).contains(&n)) {
+                return Err(p.err(k, v, &format!("size must be 1..{MAX_CLIP_PX} pixels (or \"0 0\" for none)")));
+            }
+        }
+        "FanAnglesDeg" => c.fan_angles_deg = p.floats::<2>(k, v)?,
+        "FanAngles" => warnings.push(format!(
+            "deprecated FanAngles=\"{v}\" is ignored (PLUS resets it from FanAnglesDeg); use FanAnglesDeg"
+        )),
+        "FanOriginPixel" => c.fan_origin_pixel = p.floats::<2>(k, v)?,
+        "FanOrigin" => {
+            warnings.push("deprecated FanOrigin read as FanOriginPixel".into());
+            c.fan_origin_pixel = p.floats::<2>(k, v)?;
+        }
+        "FanRadiusStartPixel" => c.fan_radius_start_pixel = p.float(k, v)?,
+        "FanRadiusStopPixel" => c.fan_radius_stop_pixel = p.float(k, v)?,
+        "FanDepth" => {
+            warnings.push("deprecated FanDepth read as FanRadiusStopPixel".into());
+            c.fan_radius_stop_pixel = p.float(k, v)?;
+        }
+        _ => return Ok(false),
+    }
+    Ok(true)
+}
+
+/// An attribute of the paste (interpolation, optimisation, compounding, threads, holes);
+/// false when `k` is none.
+fn paste_attribute(
+    p: &AttrParser<'_>,
+    c: &mut VolumeReconstructionConfig,
+    seen: &mut Seen,
+    k: &str,
+    v: &str,
+    warnings: &mut Vec<String>,
+) -> Result<bool, FormatError> {
+    match k {
+        "Interpolation" => {
+            seen.interpolation = true;
+            c.interpolation = match v {
+                "NEAREST_NEIGHBOR" => Interpolation::NearestNeighbor,
+                "LINEAR" => Interpolation::Linear,
+                _ => return Err(p.err(k, v, "expected NEAREST_NEIGHBOR or LINEAR")),
+            }
+        }
+        "Optimization" => {
+            seen.optimization = true;
+            c.optimization = match v {
+                "NONE" | "NO_OPTIMIZATION" => Optimization::None,
+                "PARTIAL" | "PARTIAL_OPTIMIZATION" => Optimization::Partial,
+                "FULL" | "FULL_OPTIMIZATION" => Optimization::Full,
+                "GPU" | "GPU_ACCELERATION_OPENCL" => {
+                    warnings.push("Optimization=GPU is computed as FULL on the CPU".into());
+                    Optimization::Full
+                }
+                _ => return Err(p.err(k, v, "expected NONE, PARTIAL or FULL")),
+            }
+        }
+        "CompoundingMode" => {
+            seen.compounding = true;
+            c.compounding = match v {
+                "LATEST" => Compounding::Latest,
+                "MEAN" => Compounding::Mean,
+                "MAXIMUM" => Compounding::Maximum,
+                "IMPORTANCE_MASK" => return Err(p.err(k, v, "IMPORTANCE_MASK compounding is not supported")),
+                _ => return Err(p.err(k, v, "expected LATEST, MEAN or MAXIMUM")),
+            }
+        }
+        "Compounding" => {
+            warnings.push("deprecated Compounding: use CompoundingMode".into());
+            seen.deprecated_compounding = Some(match v.to_ascii_uppercase().as_str() {
+                "ON" => true,
+                "OFF" => false,
+                _ => return Err(p.err(k, v, "expected On or Off")),
+            });
+        }
+        "Calculation" => {
+            warnings.push("deprecated Calculation: use CompoundingMode".into());
+            seen.deprecated_calculation = Some(match v {
+                "WEIGHTED_AVERAGE" | "MEAN" => Compounding::Mean,
+                "MAXIMUM" => Compounding::Maximum,
+                _ => return Err(p.err(k, v, "expected WEIGHTED_AVERAGE or MAXIMUM")),
+            });
+        }
+        "PixelRejectionThreshold" => c.pixel_rejection_threshold = Some(p.float(k, v)?),
+        "SkipInterval" => {
+            c.skip_interval = p.uint(k, v)?;
+            if c.skip_interval == 0 {
+                warnings.push("SkipInterval=0 read as 1".into());
+                c.skip_interval = 1;
+            }
+        }
+        "NumberOfThreads" => c.number_of_threads = p.uint(k, v)?,
+        "FillHoles" => {
+            c.fill_holes = match v.to_ascii_uppercase().as_str() {
+                "ON" | "TRUE" => true,
+                "OFF" | "FALSE" => false,
+                _ => return Err(p.err(k, v, "expected ON or OFF")),
+            }
+        }
+        _ => return Ok(false),
+    }
+    Ok(true)
 }
 
 fn parse_hole_filling_element(
@@ -505,7 +513,7 @@ mod tests {
         assert_eq!(v.output_spacing_mm, [0.5, 0.5, 1.0]);
         assert_eq!(v.interpolation, Interpolation::Linear);
         assert_eq!(v.optimization, Optimization::Partial);
-        assert_eq!(v.compounding, CompoundingMode::Maximum);
+        assert_eq!(v.compounding, Compounding::Maximum);
         assert_eq!(v.fan_angles_deg, [-30.0, 30.0]);
         assert_eq!(v.clip_rectangle_size, [30, 40]);
         assert_eq!(v.skip_interval, 2);

@@ -8,6 +8,7 @@
 //! file and the field or line at fault; no parser panics on malformed input.
 
 mod config;
+mod config_write;
 mod error;
 mod image;
 mod metaimage;
@@ -20,7 +21,7 @@ mod transforms;
 mod regressions;
 
 pub use config::{
-    CompoundingMode, HoleFillingElement, HoleFillingType, Interpolation, Optimization, PlusConfig,
+    Compounding, HoleFillingElement, HoleFillingType, Interpolation, Optimization, PlusConfig,
     VolumeReconstructionConfig,
 };
 pub use error::{check_not_input, check_output, read_file, read_text, write_file_safely, FormatError, MAX_INPUT_BYTES};

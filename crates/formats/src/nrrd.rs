@@ -8,56 +8,77 @@ use crate::error::{read_file, write_file_safely, FormatError};
 use crate::image::{ElementType, RawImage};
 use crate::metaimage::inflate;
 
+/// A NRRD header as read: `field: value` lines with their line numbers, `key:=value`
+/// pairs, and where the header ended.
+struct Header {
+    fields: Vec<(usize, String, String)>,
+    kv: Vec<(String, String)>,
+    /// A blank line ended it (attached data follow).
+    done: bool,
+    /// Offset of the first byte after it.
+    pos: usize,
+    /// Lines read.
+    line_no: usize,
+}
+
+impl Header {
+    /// Reads the header lines after the magic line.
+    fn read(bytes: &[u8], path: &Path) -> Result<Self, FormatError> {
+        let mut h = Header { fields: Vec::new(), kv: Vec::new(), done: false, pos: 0, line_no: 0 };
+        while h.pos < bytes.len() {
+            h.line_no += 1;
+            let end = bytes[h.pos..].iter().position(|&b| b == b'\n').map(|e| h.pos + e);
+            let raw = &bytes[h.pos..end.unwrap_or(bytes.len())];
+            h.pos = end.map(|e| e + 1).unwrap_or(bytes.len());
+            let text = std::str::from_utf8(raw)
+                .map_err(|_| FormatError::field(path, h.line_no, "?", "header line is not text"))?
+                .trim_end_matches('\r');
+            if h.line_no == 1 || text.starts_with('#') {
+                continue;
+            }
+            if text.is_empty() {
+                h.done = true;
+                break;
+            }
+            if let Some((k, v)) = text.split_once(":=") {
+                h.kv.push((k.to_string(), v.to_string()));
+            } else if let Some((k, v)) = text.split_once(": ") {
+                h.fields.push((h.line_no, k.trim().to_string(), v.trim().to_string()));
+            } else {
+                return Err(FormatError::field(path, h.line_no, text, "expected `field: value` or `key:=value`"));
+            }
+        }
+        Ok(h)
+    }
+
+    /// A field's line and value.
+    fn get(&self, k: &str) -> Option<(usize, &str)> {
+        self.fields.iter().find(|(_, key, _)| key == k).map(|(l, _, v)| (*l, v.as_str()))
+    }
+
+    /// A field that must be there.
+    fn need(&self, k: &str, path: &Path) -> Result<(usize, &str), FormatError> {
+        self.get(k).ok_or_else(|| FormatError::field(path, 0, k, "missing"))
+    }
+}
+
 /// Parses a NRRD from bytes; `path` names the source in errors and resolves a detached
 /// `data file`.
 pub fn read_nrrd_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, FormatError> {
     if !bytes.starts_with(b"NRRD000") {
         return Err(FormatError::field(path, 1, "magic", "file does not start with NRRD000x"));
     }
-    let mut pos = 0usize;
-    let mut line_no = 0usize;
-    let mut fields: Vec<(usize, String, String)> = Vec::new();
-    let mut kv: Vec<(String, String)> = Vec::new();
-    let mut header_done = false;
-    while pos < bytes.len() {
-        line_no += 1;
-        let end = bytes[pos..].iter().position(|&b| b == b'\n').map(|e| pos + e);
-        let line_end = end.unwrap_or(bytes.len());
-        let raw = &bytes[pos..line_end];
-        pos = end.map(|e| e + 1).unwrap_or(bytes.len());
-        let text = std::str::from_utf8(raw)
-            .map_err(|_| FormatError::field(path, line_no, "?", "header line is not text"))?
-            .trim_end_matches('\r');
-        if line_no == 1 {
-            continue;
-        }
-        if text.is_empty() {
-            header_done = true;
-            break;
-        }
-        if text.starts_with('#') {
-            continue;
-        }
-        if let Some((k, v)) = text.split_once(":=") {
-            kv.push((k.to_string(), v.to_string()));
-        } else if let Some((k, v)) = text.split_once(": ") {
-            fields.push((line_no, k.trim().to_string(), v.trim().to_string()));
-        } else {
-            return Err(FormatError::field(path, line_no, text, "expected `field: value` or `key:=value`"));
-        }
-    }
-    let get = |k: &str| fields.iter().find(|(_, key, _)| key == k).map(|(l, _, v)| (*l, v.as_str()));
-    let need = |k: &str| get(k).ok_or_else(|| FormatError::field(path, 0, k, "missing"));
-    let (tl, tv) = need("type")?;
+    let h = Header::read(bytes, path)?;
+    let (tl, tv) = h.need("type", path)?;
     let element = ElementType::from_nrrd(tv)
         .ok_or_else(|| FormatError::field(path, tl, "type", format!("unsupported `{tv}`")))?;
-    let (dl, dv) = need("dimension")?;
+    let (dl, dv) = h.need("dimension", path)?;
     let ndims: usize = dv
         .parse()
         .ok()
         .filter(|&n| (1..=16).contains(&n))
         .ok_or_else(|| FormatError::field(path, dl, "dimension", format!("`{dv}` is not 1..16")))?;
-    let (sl, sv) = need("sizes")?;
+    let (sl, sv) = h.need("sizes", path)?;
     let sizes: Vec<usize> = sv
         .split_whitespace()
         .map(str::parse)
@@ -68,7 +89,7 @@ pub fn read_nrrd_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, FormatErro
     }
     // A leading non-spatial axis of a few samples (kinds RGB-color, vector, ...) is channels.
     let kinds: Vec<String> =
-        get("kinds").map(|(_, v)| v.split_whitespace().map(str::to_string).collect()).unwrap_or_default();
+        h.get("kinds").map(|(_, v)| v.split_whitespace().map(str::to_string).collect()).unwrap_or_default();
     let channel_axis = kinds.first().is_some_and(|k| {
         matches!(
             k.as_str(),
@@ -76,9 +97,26 @@ pub fn read_nrrd_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, FormatErro
         )
     });
     let (channels, dims) = if channel_axis { (sizes[0], sizes[1..].to_vec()) } else { (1, sizes.clone()) };
-    let n = dims.len();
     let mut image = RawImage::new(dims, channels, element, Vec::new());
-    if let Some((l, v)) = get("space directions") {
+    read_geometry(&h, channel_axis, &mut image, path)?;
+    image.fields = h.kv.clone();
+    let expected =
+        image.expected_bytes().ok_or_else(|| FormatError::field(path, sl, "sizes", "image size overflows"))?;
+    geom::check_budget("the data its sizes promise", expected as u64)
+        .map_err(|e| FormatError::field(path, sl, "sizes", e.to_string()))?;
+    image.data = read_payload(&h, bytes, expected, path)?;
+    if h.get("endian").is_some_and(|(_, v)| v == "big") {
+        image.swap_bytes();
+    }
+    Ok(image)
+}
+
+/// Spacing, axis directions and origin from `space directions` (or `spacings`) and
+/// `space origin`. A direction that is not a finite, non-zero vector is refused (it would
+/// leave the axis's spacing silently at 1).
+fn read_geometry(h: &Header, channel_axis: bool, image: &mut RawImage, path: &Path) -> Result<(), FormatError> {
+    let n = image.dims.len();
+    if let Some((l, v)) = h.get("space directions") {
         let mut spatial = 0usize;
         let mut dirs: Vec<Vec<f64>> = Vec::new();
         for tok in split_vectors(v) {
@@ -109,14 +147,16 @@ pub fn read_nrrd_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, FormatErro
                 continue;
             }
             let len = d.iter().map(|x| x * x).sum::<f64>().sqrt();
-            if len > 0.0 {
-                image.spacing_mm[axis] = len;
-                for c in 0..spatial.min(n) {
-                    image.direction[axis * n + c] = d[c] / len;
-                }
+            if !(len.is_finite() && len > 0.0) {
+                let m = format!("axis {axis}: {d:?} is not a finite, non-zero vector (its length is the spacing)");
+                return Err(FormatError::field(path, l, "space directions", m));
+            }
+            image.spacing_mm[axis] = len;
+            for c in 0..spatial.min(n) {
+                image.direction[axis * n + c] = d[c] / len;
             }
         }
-    } else if let Some((l, v)) = get("spacings") {
+    } else if let Some((l, v)) = h.get("spacings") {
         let sp: Vec<f64> = v
             .split_whitespace()
             .map(|s| if s == "nan" { Ok(1.0) } else { s.parse::<f64>() })
@@ -127,7 +167,7 @@ pub fn read_nrrd_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, FormatErro
             image.spacing_mm[axis] = *s;
         }
     }
-    if let Some((l, v)) = get("space origin") {
+    if let Some((l, v)) = h.get("space origin") {
         let comps: Vec<f64> = v
             .trim()
             .trim_matches(|c| c == '(' || c == ')')
@@ -139,26 +179,26 @@ pub fn read_nrrd_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, FormatErro
             image.origin_mm[axis] = *c;
         }
     }
-    image.fields = kv;
-    let expected =
-        image.expected_bytes().ok_or_else(|| FormatError::field(path, sl, "sizes", "image size overflows"))?;
-    geom::check_budget("the data its sizes promise", expected as u64)
-        .map_err(|e| FormatError::field(path, sl, "sizes", e.to_string()))?;
+    Ok(())
+}
+
+/// The data: attached after the header or in a detached `data file`, raw or gzip, of
+/// exactly the `expected` bytes.
+fn read_payload(h: &Header, bytes: &[u8], expected: usize, path: &Path) -> Result<Vec<u8>, FormatError> {
     let detached;
-    let payload: &[u8] = match get("data file").or_else(|| get("datafile")) {
+    let payload: &[u8] = match h.get("data file").or_else(|| h.get("datafile")) {
         Some((_, f)) => {
             detached = read_file(&path.parent().unwrap_or(Path::new(".")).join(f))?;
             &detached
         }
         None => {
-            if !header_done {
-                return Err(FormatError::field(path, line_no, "header", "no blank line ends the header"));
+            if !h.done {
+                return Err(FormatError::field(path, h.line_no, "header", "no blank line ends the header"));
             }
-            &bytes[pos..]
+            &bytes[h.pos..]
         }
     };
-    let encoding = get("encoding").map(|(_, v)| v).unwrap_or("raw");
-    let data = match encoding {
+    match h.get("encoding").map(|(_, v)| v).unwrap_or("raw") {
         "raw" => {
             if payload.len() != expected {
                 return Err(FormatError::data(
@@ -166,19 +206,14 @@ pub fn read_nrrd_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, FormatErro
                     format!("{} bytes of data, header (sizes x type) promises {expected}", payload.len()),
                 ));
             }
-            payload.to_vec()
+            Ok(payload.to_vec())
         }
-        "gzip" | "gz" => inflate(path, payload, expected)?,
+        "gzip" | "gz" => inflate(path, payload, expected),
         other => {
-            let l = get("encoding").map(|(l, _)| l).unwrap_or(0);
-            return Err(FormatError::field(path, l, "encoding", format!("unsupported `{other}` (raw and gzip are)")));
+            let l = h.get("encoding").map(|(l, _)| l).unwrap_or(0);
+            Err(FormatError::field(path, l, "encoding", format!("unsupported `{other}` (raw and gzip are)")))
         }
-    };
-    image.data = data;
-    if get("endian").is_some_and(|(_, v)| v == "big") {
-        image.swap_bytes();
     }
-    Ok(image)
 }
 
 fn split_vectors(v: &str) -> Vec<String> {

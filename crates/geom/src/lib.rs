@@ -10,6 +10,7 @@ mod boxes;
 pub mod budget;
 mod grid;
 mod mat4;
+pub mod paste;
 mod slab;
 
 pub use boxes::{Aabb, VoxelBox};

@@ -59,20 +59,9 @@ pub fn image_mask(config: &PlusConfig) -> ImageMask {
 pub fn plus_paste(config: &PlusConfig) -> recon::PlusPaste {
     let vr = &config.volume_reconstruction;
     recon::PlusPaste {
-        interpolation: match vr.interpolation {
-            formats::Interpolation::NearestNeighbor => recon::Interpolation::NearestNeighbor,
-            formats::Interpolation::Linear => recon::Interpolation::Linear,
-        },
-        optimization: match vr.optimization {
-            formats::Optimization::None => recon::Optimization::None,
-            formats::Optimization::Partial => recon::Optimization::Partial,
-            formats::Optimization::Full => recon::Optimization::Full,
-        },
-        compounding: match vr.compounding {
-            formats::CompoundingMode::Latest => recon::Compounding::Latest,
-            formats::CompoundingMode::Mean => recon::Compounding::Mean,
-            formats::CompoundingMode::Maximum => recon::Compounding::Maximum,
-        },
+        interpolation: vr.interpolation,
+        optimization: vr.optimization,
+        compounding: vr.compounding,
         mask: image_mask(config),
         pixel_rejection_threshold: vr.pixel_rejection_threshold,
     }
@@ -221,7 +210,7 @@ mod tests {
             has_volume_reconstruction: true,
             warnings: Vec::new(),
         };
-        config.volume_reconstruction.compounding = formats::CompoundingMode::Maximum;
+        config.volume_reconstruction.compounding = formats::Compounding::Maximum;
         let p = recon_params(&config, Some(MethodKind::Linear), 1);
         match p.method {
             recon::Method::Plus(pp) => {

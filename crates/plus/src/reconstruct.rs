@@ -44,6 +44,37 @@ pub struct ReconstructReport {
     pub warnings: Vec<String>,
 }
 
+impl ReconstructReport {
+    /// The `echo3d reconstruct --json` line: counts, grid, timings and warnings.
+    pub fn to_json(&self) -> serde_json::Value {
+        let (r, g) = (self, &self.grid);
+        serde_json::json!({
+            "command": "reconstruct",
+            "method": r.method.name(),
+            "threads": r.threads,
+            "frames": r.frames,
+            "frames_used": r.frames_used,
+            "frames_skipped": r.skipped.total(),
+            "skipped": {
+                "invalid_transform": r.skipped.invalid_transform,
+                "missing_status": r.skipped.missing_status,
+                "image_status": r.skipped.image_status,
+                "bad_pose": r.skipped.bad_pose,
+                "skip_interval": r.skipped_by_interval,
+            },
+            "grid": {"dims": g.dims, "origin_mm": g.origin_mm.to_array(), "spacing_mm": g.spacing_mm.to_array()},
+            "insert_ms": r.insert_ms,
+            "fill_ms": r.fill_ms,
+            "total_ms": r.total_ms,
+            "ms_per_frame": if r.frames_used > 0 { r.insert_ms / r.frames_used as f64 } else { 0.0 },
+            "filled_voxel_fraction": r.nonzero_fraction,
+            "reached_voxel_fraction": r.reached_fraction,
+            "holes_filled": r.holes_filled,
+            "warnings": r.warnings,
+        })
+    }
+}
+
 fn run_typed<T: Sample>(
     config: &PlusConfig,
     seq: &Sequence,

@@ -14,36 +14,7 @@ use rayon::prelude::*;
 use crate::sample::{plus_ceil, plus_floor, plus_round, round_ties_even};
 use crate::{DirtyRegion, Frame, ReconBuffer, ReconError, Sample};
 
-/// How a pixel is spread over voxels.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub enum Interpolation {
-    /// The nearest voxel gets the whole pixel.
-    NearestNeighbor,
-    /// The 8 surrounding voxels get trilinear weights.
-    Linear,
-}
-
-/// PLUS's arithmetic.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub enum Optimization {
-    /// f64, every pixel checked.
-    None,
-    /// f64, per-row clipping.
-    Partial,
-    /// 14-bit fixed point, per-row clipping (PLUS's default).
-    Full,
-}
-
-/// How a new pixel combines with the voxel's value.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub enum Compounding {
-    /// The newest pixel wins.
-    Latest,
-    /// Running (weighted) mean.
-    Mean,
-    /// The brightest pixel wins.
-    Maximum,
-}
+pub use geom::paste::{Compounding, Interpolation, Optimization};
 
 /// The fan-shaped mask of a curvilinear probe, in pixels of the MF-oriented frame.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]

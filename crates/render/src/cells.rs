@@ -243,51 +243,8 @@ pub(crate) fn composite(
         let acc = mode.combine_f32(acc, part(mode, s, 1.0 - f));
         return run(acc, k + 1, n - 1, Run::Plain);
     }
-    // Runs: a partition of 0..n painted by the spans in order (a later one wins).
-    let mut runs: Vec<(usize, usize, Run)> = if n > 0 { vec![(0, n - 1, Run::Plain)] } else { Vec::new() };
-    for c in cells {
-        let Cell::Span { lo, hi, effect } = *c else { continue };
-        let (lo, hi) = (lo as usize, (hi as usize).min(n.saturating_sub(1)));
-        if lo > hi || n == 0 {
-            continue;
-        }
-        let mut out = Vec::with_capacity(runs.len() + 2);
-        let mut placed = false;
-        for &(a, b, r) in &runs {
-            if b < lo {
-                out.push((a, b, r));
-                continue;
-            }
-            if a < lo {
-                out.push((a, lo - 1, r));
-            }
-            if !placed {
-                out.push((lo, hi, Run::of(effect)));
-                placed = true;
-            }
-            if b > hi {
-                out.push((a.max(hi + 1), b, r));
-            }
-        }
-        runs = out;
-    }
-    // Polygons in depth order (ties in object order), each at (sample, fraction).
-    let mut surfaces: Vec<(i64, f32, Rgba)> = if mip {
-        Vec::new()
-    } else {
-        cells
-            .iter()
-            .filter_map(|c| match *c {
-                Cell::Surface { t_mm, rgba } => {
-                    let u = (t_mm - t_enter) / step_mm;
-                    let k = u.floor();
-                    Some((k as i64, (u - k) as f32, rgba))
-                }
-                Cell::Span { .. } => None,
-            })
-            .collect()
-    };
-    surfaces.sort_by(|a, b| (a.0, a.1).partial_cmp(&(b.0, b.1)).unwrap_or(std::cmp::Ordering::Equal));
+    let runs = painted_runs(cells, n);
+    let surfaces = if mip { Vec::new() } else { surfaces_in_depth_order(cells, t_enter, step_mm) };
     let mut next = surfaces.iter().peekable();
     let mut acc = ID;
     // Polygons in front of the first sample.
@@ -334,4 +291,53 @@ pub(crate) fn composite(
         acc = mode.combine_f32(acc, rgba);
     }
     acc
+}
+
+/// Runs: a partition of `0..n` painted by the cells' spans in order (a later one wins).
+fn painted_runs(cells: &[Cell], n: usize) -> Vec<(usize, usize, Run)> {
+    let mut runs: Vec<(usize, usize, Run)> = if n > 0 { vec![(0, n - 1, Run::Plain)] } else { Vec::new() };
+    for c in cells {
+        let Cell::Span { lo, hi, effect } = *c else { continue };
+        let (lo, hi) = (lo as usize, (hi as usize).min(n.saturating_sub(1)));
+        if lo > hi || n == 0 {
+            continue;
+        }
+        let mut out = Vec::with_capacity(runs.len() + 2);
+        let mut placed = false;
+        for &(a, b, r) in &runs {
+            if b < lo {
+                out.push((a, b, r));
+                continue;
+            }
+            if a < lo {
+                out.push((a, lo - 1, r));
+            }
+            if !placed {
+                out.push((lo, hi, Run::of(effect)));
+                placed = true;
+            }
+            if b > hi {
+                out.push((a.max(hi + 1), b, r));
+            }
+        }
+        runs = out;
+    }
+    runs
+}
+
+/// The cells' polygons in depth order (ties in object order), each at (sample, fraction).
+fn surfaces_in_depth_order(cells: &[Cell], t_enter: f64, step_mm: f64) -> Vec<(i64, f32, Rgba)> {
+    let mut surfaces: Vec<(i64, f32, Rgba)> = cells
+        .iter()
+        .filter_map(|c| match *c {
+            Cell::Surface { t_mm, rgba } => {
+                let u = (t_mm - t_enter) / step_mm;
+                let k = u.floor();
+                Some((k as i64, (u - k) as f32, rgba))
+            }
+            Cell::Span { .. } => None,
+        })
+        .collect();
+    surfaces.sort_by(|a, b| (a.0, a.1).partial_cmp(&(b.0, b.1)).unwrap_or(std::cmp::Ordering::Equal));
+    surfaces
 }

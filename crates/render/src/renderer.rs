@@ -37,6 +37,7 @@ use crate::spans::RaySpans;
 use crate::tf::{Classifier, TransferFunction};
 use crate::volume::{Scalars, VolumeView};
 
+mod clip_rays;
 mod direct;
 mod objects;
 mod resample;

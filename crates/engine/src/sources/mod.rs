@@ -299,172 +299,181 @@ impl OpenedSource {
 /// Opens `spec` with `options` on a new clock.
 pub fn open(spec: &SourceSpec, options: &SourceOptions) -> Result<OpenedSource, SourceError> {
     let clock = Clock::new();
-    let cal = ArmCalibration::default_arm();
-    let scanner = ScannerModel::default();
     let threads = all_cores();
-    // The grid first: a bad spacing is refused before any thread or port is opened.
-    let grid = || -> Result<Grid, SourceError> {
-        let g = live_grid(&cal, &scanner, options.spacing_mm)
-            .map_err(|e| SourceError::Unsupported(format!("--spacing {} mm: {e}", options.spacing_mm)))?;
-        geom::check_budget(
-            format!("--spacing {} mm ({:?} voxels)", options.spacing_mm, g.dims),
-            g.voxel_count() as u64 * 15,
-        )
-        .map_err(|e| SourceError::Unsupported(e.to_string()))?;
-        Ok(g)
-    };
-    let live = |sources: Sources, guard: SourceGuard, grid: Grid| -> Result<OpenedSource, SourceError> {
-        Ok(OpenedSource {
+    match spec {
+        SourceSpec::Sim | SourceSpec::Serial(_) | SourceSpec::V4l2 { .. } => open_arm_tracked(spec, options, clock),
+        SourceSpec::Igtl(igtl_spec) => {
+            let o = igtl::open(igtl_spec, options, clock)?;
+            let source = SourceInfo { name: format!("igtl:{}", igtl_spec.address), ..Default::default() };
+            let guard = SourceGuard { igtl: Some(o.counters), ..Default::default() };
+            let recon = live_recon_params(options.method, threads);
+            Ok(OpenedSource {
+                probe_from_image: o.probe_from_image,
+                gate: Some(LIVE_GATE),
+                ..OpenedSource::new(o.sources, o.grid, recon, clock, guard, source)
+            })
+        }
+        SourceSpec::Replay(file) if is_session(file) => open_session_replay(spec, file, options, clock),
+        SourceSpec::Replay(file) => open_sequence_replay(spec, file, options, clock),
+    }
+}
+
+impl OpenedSource {
+    /// A source with these parts; no ImageToProbe (identity), no motion gate, no
+    /// recording, no objects.
+    fn new(
+        sources: Sources,
+        grid: Grid,
+        recon: ReconParams,
+        clock: Clock,
+        guard: SourceGuard,
+        source: SourceInfo,
+    ) -> Self {
+        OpenedSource {
             sources,
             grid,
-            recon: live_recon_params(options.method, threads),
-            probe_from_image: cal.probe_from_image(),
-            gate: Some(LIVE_GATE),
+            recon,
+            probe_from_image: Mat4::IDENTITY,
+            gate: None,
             clock,
             guard,
-            source: SourceInfo {
-                name: spec.to_string(),
-                arm_calibration: Some(cal.clone()),
-                plus_config_xml: None,
-                sim_sweep: None,
-            },
+            source,
             record: None,
             geometry: Default::default(),
-        })
+        }
+    }
+}
+
+/// The sources the tracking arm poses (the simulated rig, the arm on a serial port with
+/// the simulated scanner, a V4L2 device with the arm), on the live grid.
+fn open_arm_tracked(spec: &SourceSpec, options: &SourceOptions, clock: Clock) -> Result<OpenedSource, SourceError> {
+    let cal = ArmCalibration::default_arm();
+    let scanner = ScannerModel::default();
+    // The grid first: a bad spacing is refused before any thread or port is opened.
+    let g = live_grid(&cal, &scanner, options.spacing_mm)
+        .map_err(|e| SourceError::Unsupported(format!("--spacing {} mm: {e}", options.spacing_mm)))?;
+    geom::check_budget(
+        format!("--spacing {} mm ({:?} voxels)", options.spacing_mm, g.dims),
+        g.voxel_count() as u64 * 15,
+    )
+    .map_err(|e| SourceError::Unsupported(e.to_string()))?;
+    let source = SourceInfo {
+        name: spec.to_string(),
+        arm_calibration: Some(cal.clone()),
+        plus_config_xml: None,
+        sim_sweep: None,
+    };
+    let live = |sources: Sources, guard: SourceGuard, source: SourceInfo| OpenedSource {
+        probe_from_image: cal.probe_from_image(),
+        gate: Some(LIVE_GATE),
+        ..OpenedSource::new(sources, g, live_recon_params(options.method, all_cores()), clock, guard, source)
     };
     match spec {
-        SourceSpec::Sim => {
-            let g = grid()?;
-            let config = SimConfig::default();
-            let (sources, rig) = start_sim(&cal, &config, clock)?;
-            let reader = Some(rig.reader.clone());
-            let scanner = Some(rig.scanner.clone());
-            let sweep = SimSweep { period_secs: config.sweep_period_secs, start_secs: rig.sweep_start_secs };
-            let mut o = live(sources, SourceGuard { _rig: Some(rig), reader, scanner, ..Default::default() }, g)?;
-            o.source.sim_sweep = Some(sweep);
-            Ok(o)
-        }
         SourceSpec::Serial(path) => {
-            let g = grid()?;
             let (poses, serial, reader) = read_arm_at(path, &cal, clock)?;
             let frames =
                 SimScanner::new(acquire::scanner::live_scene(), cal.clone(), default_sweep(12.0), clock, scanner);
             let scanner = Some(frames.cost.clone());
-            live(
-                Sources { frames: Box::new(frames), poses: Some(poses) },
-                SourceGuard { _serial: Some(serial), reader: Some(reader), scanner, ..Default::default() },
-                g,
-            )
+            let guard = SourceGuard { _serial: Some(serial), reader: Some(reader), scanner, ..Default::default() };
+            Ok(live(Sources { frames: Box::new(frames), poses: Some(poses) }, guard, source))
         }
         SourceSpec::V4l2 { device, arm } => {
             #[cfg(feature = "v4l2")]
             {
-                let g = grid()?;
                 let (poses, serial, reader) = read_arm_at(arm, &cal, clock)?;
                 let frames = acquire::v4l2::V4l2Source::open(&device.to_string_lossy(), 640, 480, clock)?;
-                live(
-                    Sources { frames: Box::new(frames), poses: Some(poses) },
-                    SourceGuard { _serial: Some(serial), reader: Some(reader), ..Default::default() },
-                    g,
-                )
+                let guard = SourceGuard { _serial: Some(serial), reader: Some(reader), ..Default::default() };
+                Ok(live(Sources { frames: Box::new(frames), poses: Some(poses) }, guard, source))
             }
             #[cfg(not(feature = "v4l2"))]
             {
-                let _ = (device, arm);
+                let _ = (device, arm, live, source);
                 Err(SourceError::Unsupported(
                     "this build has no V4L2 support: build with `--features v4l2` (needs libclang)".into(),
                 ))
             }
         }
-        SourceSpec::Igtl(spec) => {
-            let o = igtl::open(spec, options, clock)?;
-            Ok(OpenedSource {
-                sources: o.sources,
-                grid: o.grid,
-                recon: live_recon_params(options.method, threads),
-                probe_from_image: o.probe_from_image,
-                gate: Some(LIVE_GATE),
-                clock,
-                guard: SourceGuard { igtl: Some(o.counters), ..Default::default() },
-                source: SourceInfo { name: format!("igtl:{}", spec.address), ..Default::default() },
-                record: None,
-                geometry: Default::default(),
-            })
-        }
-        SourceSpec::Replay(file) if is_session(file) => {
-            let s = crate::session::open_session(file).map_err(|e| SourceError::Session(Box::new(e)))?;
-            let frames = s.replay_frames();
-            let recovered = s.session.recovery.is_partial().then(|| {
-                format!("recovered {}", s.session.recovery.describe(s.session.frames.len(), s.session.duration_secs()))
-            });
-            // A session of gated or unposed frames only opens, but says why nothing comes.
-            let empty = frames.is_empty().then(|| {
-                format!(
-                    "no accepted frame to replay (of {} recorded, none was posed and past the motion gate)",
-                    s.session.frames.len()
-                )
-            });
-            let notice = match (recovered, empty) {
-                (None, None) => None,
-                (a, b) => {
-                    Some(format!("{}: {}", file.display(), a.into_iter().chain(b).collect::<Vec<_>>().join("; ")))
-                }
-            };
-            if let Some(n) = &notice {
-                tracing::warn!("{n}");
-            }
-            let source = replay_source(frames, clock, options);
-            let replay = Some(source.control());
-            Ok(OpenedSource {
-                sources: Sources { frames: Box::new(source), poses: None },
-                grid: s.header.grid,
-                recon: match options.method {
-                    Some(k) => live_recon_params(Some(k), threads),
-                    None => s.recon_params(threads),
-                },
-                probe_from_image: Mat4::IDENTITY,
-                gate: None,
-                clock,
-                guard: SourceGuard { replay, notice, ..Default::default() },
-                source: SourceInfo { name: spec.to_string(), ..s.header.source.clone() },
-                record: None,
-                geometry: Default::default(),
-            })
-        }
-        SourceSpec::Replay(file) => {
-            let cfg_path = options.config.as_deref().ok_or_else(|| {
-                SourceError::Unsupported("replay:FILE needs --config CFG.xml (the ImageToProbe calibration)".into())
-            })?;
-            let config = PlusConfig::read(cfg_path)?;
-            let seq = formats::read_sequence(file)?;
-            if seq.element != formats::ElementType::U8 || seq.channels != 1 {
-                return Err(SourceError::Unsupported(format!(
-                    "{}: only 8-bit single-channel frames are replayed",
-                    file.display()
-                )));
-            }
-            let (frames, grid) = crate::sequence::replay_frames(&config, &seq)?;
-            let source = replay_source(frames, clock, options);
-            let replay = Some(source.control());
-            Ok(OpenedSource {
-                sources: Sources { frames: Box::new(source), poses: None },
-                grid,
-                recon: plus::recon_params(&config, options.method, threads),
-                probe_from_image: Mat4::IDENTITY,
-                gate: None,
-                clock,
-                guard: SourceGuard { replay, ..Default::default() },
-                source: SourceInfo {
-                    name: spec.to_string(),
-                    arm_calibration: None,
-                    plus_config_xml: std::fs::read_to_string(cfg_path).ok(),
-                    sim_sweep: None,
-                },
-                record: None,
-                geometry: Default::default(),
-            })
+        _ => {
+            let config = SimConfig::default();
+            let (sources, rig) = start_sim(&cal, &config, clock)?;
+            let reader = Some(rig.reader.clone());
+            let scanner = Some(rig.scanner.clone());
+            let sweep = SimSweep { period_secs: config.sweep_period_secs, start_secs: rig.sweep_start_secs };
+            let guard = SourceGuard { _rig: Some(rig), reader, scanner, ..Default::default() };
+            Ok(live(sources, guard, SourceInfo { sim_sweep: Some(sweep), ..source }))
         }
     }
+}
+
+/// A recorded session replayed (its grid, reconstruction and poses as recorded; a
+/// notice when it was recovered or holds no frame to replay).
+fn open_session_replay(
+    spec: &SourceSpec,
+    file: &std::path::Path,
+    options: &SourceOptions,
+    clock: Clock,
+) -> Result<OpenedSource, SourceError> {
+    let threads = all_cores();
+    let s = crate::session::open_session(file).map_err(|e| SourceError::Session(Box::new(e)))?;
+    let frames = s.replay_frames();
+    let recovered = s.session.recovery.is_partial().then(|| {
+        format!("recovered {}", s.session.recovery.describe(s.session.frames.len(), s.session.duration_secs()))
+    });
+    // A session of gated or unposed frames only opens, but says why nothing comes.
+    let empty = frames.is_empty().then(|| {
+        format!(
+            "no accepted frame to replay (of {} recorded, none was posed and past the motion gate)",
+            s.session.frames.len()
+        )
+    });
+    let notice = match (recovered, empty) {
+        (None, None) => None,
+        (a, b) => Some(format!("{}: {}", file.display(), a.into_iter().chain(b).collect::<Vec<_>>().join("; "))),
+    };
+    if let Some(n) = &notice {
+        tracing::warn!("{n}");
+    }
+    let source = replay_source(frames, clock, options);
+    let guard = SourceGuard { replay: Some(source.control()), notice, ..Default::default() };
+    let recon = match options.method {
+        Some(k) => live_recon_params(Some(k), threads),
+        None => s.recon_params(threads),
+    };
+    let info = SourceInfo { name: spec.to_string(), ..s.header.source.clone() };
+    let sources = Sources { frames: Box::new(source), poses: None };
+    Ok(OpenedSource::new(sources, s.header.grid, recon, clock, guard, info))
+}
+
+/// A PLUS sequence replayed with its config (PLUS's poses and grid).
+fn open_sequence_replay(
+    spec: &SourceSpec,
+    file: &std::path::Path,
+    options: &SourceOptions,
+    clock: Clock,
+) -> Result<OpenedSource, SourceError> {
+    let cfg_path = options.config.as_deref().ok_or_else(|| {
+        SourceError::Unsupported("replay:FILE needs --config CFG.xml (the ImageToProbe calibration)".into())
+    })?;
+    let config = PlusConfig::read(cfg_path)?;
+    let seq = formats::read_sequence(file)?;
+    if seq.element != formats::ElementType::U8 || seq.channels != 1 {
+        return Err(SourceError::Unsupported(format!(
+            "{}: only 8-bit single-channel frames are replayed",
+            file.display()
+        )));
+    }
+    let (frames, grid) = crate::sequence::replay_frames(&config, &seq)?;
+    let source = replay_source(frames, clock, options);
+    let guard = SourceGuard { replay: Some(source.control()), ..Default::default() };
+    let info = SourceInfo {
+        name: spec.to_string(),
+        arm_calibration: None,
+        plus_config_xml: formats::read_text(cfg_path).ok(),
+        sim_sweep: None,
+    };
+    let recon = plus::recon_params(&config, options.method, all_cores());
+    let sources = Sources { frames: Box::new(source), poses: None };
+    Ok(OpenedSource::new(sources, grid, recon, clock, guard, info))
 }
 
 /// A replay source at the options' pace (recorded speed, or as fast as taken), starting

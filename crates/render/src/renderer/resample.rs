@@ -6,6 +6,113 @@ use super::*;
 use crate::cache::{changes_leaves, LeafWriter, PixelCache};
 use crate::cast::{cast_pixel, fixed_ray_with};
 
+use super::clip_rays::{Clipped, Ranges};
+
+/// What sampling and compositing one ray of a resample reads.
+#[derive(Clone, Copy)]
+struct RayJob<'a> {
+    /// Per pixel its ranges.
+    ranges: &'a [Ranges],
+    /// Bits of the rays sampled whole.
+    whole: &'a [u64],
+    /// A cache filled from scratch: every ray is recomposited.
+    fresh: bool,
+    /// The scalar path's state and sampler (none on the shaded path).
+    scalar: Option<(&'a ScalarState, Sampler<'a>)>,
+    /// The shade buffer (shaded path).
+    shade: Option<&'a ShadeBuffer>,
+    /// MIP on the scalar path.
+    mip_scalar: bool,
+    /// Phong on the scalar path (RGBA leaves).
+    phong_scalar: bool,
+    spans: &'a RaySpans,
+    origin: Vec3,
+    inv_s: [f64; 3],
+    mode: CompositeMode,
+}
+
+impl RayJob<'_> {
+    /// Samples ray `p`'s ranges into its leaves; says whether any leaf changed.
+    #[inline]
+    fn sample(&self, p: usize, pc: &mut PixelCache<'_>) -> bool {
+        let r = self.ranges[p];
+        let mut changed = self.fresh || self.whole.get(p / 64).is_some_and(|w| w >> (p % 64) & 1 != 0);
+        match (self.scalar, self.shade) {
+            (Some((st, sampler)), _) if self.phong_scalar && !self.mip_scalar => {
+                let ray = fixed_ray_with(self.spans, p, self.origin, self.inv_s);
+                let scene = st.scene(sampler);
+                let leaves = pc.leaves();
+                for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
+                    let mut w = LeafWriter::new(&mut *leaves, a as usize, [0.0; 4]);
+                    march_visible(&sampler, &st.visible, &ray, a, b, |k, v, l| {
+                        w.set(k as usize, scene.sample(v, l));
+                        true
+                    });
+                    changed |= w.finish(b as usize);
+                }
+            }
+            (Some((_, sampler)), _) if self.phong_scalar => {
+                // MIP with Phong settings: RGBA leaves holding the table index.
+                let ray = fixed_ray_with(self.spans, p, self.origin, self.inv_s);
+                let leaves = pc.leaves();
+                for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
+                    let mut w = LeafWriter::new(&mut *leaves, a as usize, [0.0; 4]);
+                    march_all(&sampler, &ray, a, b, |k, v| w.set(k as usize, [table_index(v) as f32, 0.0, 0.0, 0.0]));
+                    changed |= w.finish(b as usize);
+                }
+            }
+            (Some((st, sampler)), _) => {
+                let ray = fixed_ray_with(self.spans, p, self.origin, self.inv_s);
+                let index = pc.indices();
+                for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
+                    let mut w = LeafWriter::new(&mut *index, a as usize, SKIPPED);
+                    if self.mip_scalar {
+                        // MIP keeps every sample; the root's largest index is classified.
+                        march_all(&sampler, &ray, a, b, |k, v| w.set(k as usize, table_index(v) as u16));
+                    } else {
+                        march_visible(&sampler, &st.visible, &ray, a, b, |k, v, _| {
+                            w.set(k as usize, table_index(v) as u16);
+                            true
+                        });
+                    }
+                    changed |= w.finish(b as usize);
+                }
+            }
+            (None, Some(shade)) => {
+                let (u0, du) =
+                    voxel_ray(&self.spans.rays[p], self.spans.t_enter[p], self.spans.step_mm, self.origin, self.inv_s);
+                let leaves = pc.leaves();
+                for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
+                    changed |= changes_leaves::<_, KEEP>(leaves, a as usize, b as usize, |leaves| {
+                        shade.march(u0, du, a, b, true, |k, v| leaves[k as usize] = v);
+                    });
+                }
+            }
+            (None, None) => changed = true,
+        }
+        changed
+    }
+
+    /// Recomposites ray `p` over its touched span; its colour (`None`: nothing touched).
+    #[inline]
+    fn composite(&self, p: usize, pc: &mut PixelCache<'_>) -> Option<Rgba> {
+        let r = self.ranges[p];
+        let (lo, hi) = touched_span(r)?;
+        match self.scalar {
+            Some((st, _)) if self.mip_scalar => {
+                // Index leaves as [index, 0, 0, 0] (RGBA leaves already hold that).
+                let root = pc.refresh_with(self.mode, lo as usize, hi as usize, |i| [i as f32, 0.0, 0.0, 0.0]);
+                Some(if pc.is_empty() { [0.0; 4] } else { st.table.mip_at(root[0] as usize) })
+            }
+            Some(_) if self.phong_scalar => Some(pc.refresh(self.mode, lo as usize, hi as usize)),
+            Some((st, _)) => {
+                Some(pc.refresh_with(self.mode, lo as usize, hi as usize, |i| st.table.over_at(i as usize)))
+            }
+            None => Some(pc.refresh(self.mode, lo as usize, hi as usize)),
+        }
+    }
+}
+
 /// Leaves per range compared before and after an update's sampling (longer ranges count
 /// as changed).
 const KEEP: usize = 64;
@@ -193,141 +300,30 @@ impl IncrementalRenderer {
             Rays::Region(r) => Some(r),
             _ => None,
         };
-        let w = self.spans.width;
-        let n = w * self.spans.height;
-        // Clip: per pixel up to two sample-index ranges.
         let c0 = Instant::now();
-        const EMPTY: [(u32, u32); 2] = [(1, 0), (1, 0)];
-        // A pixel the D-buffer touched outside the footprint (see `update`), until counted.
-        const CULLED: [(u32, u32); 2] = [(2, 0), (1, 0)];
-        let cull = std::mem::take(&mut self.cull) && region.is_some();
-        let footprint = cull.then_some(&self.footprint);
-        let outside = |p: usize| footprint.is_some_and(|f| !f.covers(p));
-        let mut culled = 0;
-        let mut ranges = std::mem::take(&mut self.ranges);
-        ranges.resize(n, EMPTY);
-        let spans = &self.spans;
-        let to_idx = |p: usize, iv: (f64, f64)| spans.index_range(p, iv.0, iv.1).unwrap_or((1, 0));
-        // The rays an `Unfilled` resample fills (their bits are cleared once it is done).
-        let mut filling: Vec<u32> = Vec::new();
-        if let Rays::Unfilled(most) = rays {
-            for &p in &self.live {
-                ranges[p as usize] = EMPTY;
-            }
-            'words: for (wi, &word) in self.unfilled.iter().enumerate() {
-                let mut bits = word;
-                while bits != 0 {
-                    if filling.len() >= most {
-                        break 'words;
-                    }
-                    let p = wi * 64 + bits.trailing_zeros() as usize;
-                    ranges[p] = [(0, spans.count[p] - 1), (1, 0)];
-                    filling.push(p as u32);
-                    bits &= bits - 1;
-                }
-            }
-        }
-        match (region, self.settings.clipping) {
-            _ if matches!(rays, Rays::Unfilled(_)) => {}
-            (None, _) | (Some(_), Clipping::None) => {
-                ranges.par_iter_mut().enumerate().for_each(|(p, r)| {
-                    if spans.count[p] > 0 {
-                        r[0] = (0, spans.count[p] - 1);
-                    }
-                });
-            }
-            (Some(reg), Clipping::CyrusBeck) => {
-                let cam = &self.settings.camera;
-                culled = ranges
-                    .par_iter_mut()
-                    .enumerate()
-                    .map(|(p, r)| {
-                        let iv = reg.cyrus_beck(&spans.rays[p], Some(cam));
-                        if outside(p) {
-                            *r = EMPTY;
-                            return usize::from(iv[0].0 <= iv[0].1);
-                        }
-                        *r = [to_idx(p, iv[0]), to_idx(p, iv[1])];
-                        0
-                    })
-                    .sum();
-            }
-            (Some(reg), Clipping::DBuffer) => {
-                // Only the pixels set last time can hold stale ranges.
-                for &p in &self.live {
-                    ranges[p as usize] = EMPTY;
-                }
-                // With a footprint, only its rows' spans are scanned.
-                let within = footprint.and_then(Footprint::rows);
-                for (db, piece) in
-                    self.dbuffers.iter_mut().zip(reg.pieces.iter().map(Some).chain(std::iter::repeat(None)))
-                {
-                    match piece {
-                        Some(piece) => db.scan_within(piece, &self.settings.camera, spans, within),
-                        None => db.clear(),
-                    }
-                }
-                let [d0, d1] = &self.dbuffers;
-                for &p in d0.touched().iter().chain(d1.touched()) {
-                    let p = p as usize;
-                    if outside(p) {
-                        ranges[p] = CULLED;
-                        continue;
-                    }
-                    let iv = merge([d0.intervals(p)[0], d1.intervals(p)[0]]);
-                    ranges[p] = [to_idx(p, iv[0]), to_idx(p, iv[1])];
-                }
-            }
-        }
-        self.live.clear();
-        match (region, self.settings.clipping) {
-            (Some(_), Clipping::DBuffer) => {
-                // The touched pixels of both pieces, in ascending order and each once: set
-                // their bits, then read the words back (cost ~ touched + span / 64).
-                let [d0, d1] = &self.dbuffers;
-                self.marks.resize(n.div_ceil(64), 0);
-                let (mut lo, mut hi) = (usize::MAX, 0usize);
-                for &p in d0.touched().iter().chain(d1.touched()) {
-                    let r = &mut ranges[p as usize];
-                    if *r == CULLED {
-                        // Counted once (a pixel of both pieces comes twice).
-                        *r = EMPTY;
-                        culled += 1;
-                    } else if *r != EMPTY {
-                        let w = p as usize / 64;
-                        self.marks[w] |= 1 << (p % 64);
-                        (lo, hi) = (lo.min(w), hi.max(w));
-                    }
-                }
-                for w in lo..=hi.min(self.marks.len().saturating_sub(1)) {
-                    let mut bits = std::mem::take(&mut self.marks[w]);
-                    while bits != 0 {
-                        self.live.push((w * 64) as u32 + bits.trailing_zeros());
-                        bits &= bits - 1;
-                    }
-                }
-            }
-            _ if matches!(rays, Rays::Unfilled(_)) => self.live.extend_from_slice(&filling),
-            _ => self.live.extend((0..n as u32).filter(|&p| ranges[p as usize] != EMPTY)),
-        }
-        // A ray the cache does not hold yet is sampled whole when sampled at all.
-        let mut whole: Vec<u64> = Vec::new();
-        if region.is_some() && self.unfilled_count > 0 {
-            whole.resize(n.div_ceil(64), 0);
-            for &p in &self.live {
-                let p = p as usize;
-                let bit = 1u64 << (p % 64);
-                if self.unfilled[p / 64] & bit != 0 {
-                    self.unfilled[p / 64] &= !bit;
-                    self.unfilled_count -= 1;
-                    whole[p / 64] |= bit;
-                    ranges[p] = [(0, spans.count[p] - 1), (1, 0)];
-                }
-            }
-        }
-        let whole = &whole[..];
+        let Clipped { ranges, filling, whole, culled } = self.clip_rays(region, rays);
         t.culled = culled;
         t.clip_ms = ms(c0);
+        self.sample_and_composite(vol, rays, ranges, &filling, &whole, t);
+    }
+
+    /// Samples the live rays' ranges into the ray cache and recomposites the rays whose
+    /// leaves changed, per image row (rows in parallel).
+    fn sample_and_composite(
+        &mut self,
+        vol: &VolumeView<'_>,
+        rays: Rays<'_>,
+        ranges: Vec<Ranges>,
+        filling: &[u32],
+        whole: &[u64],
+        t: &mut StageTimings,
+    ) {
+        let region = match rays {
+            Rays::Region(r) => Some(r),
+            _ => None,
+        };
+        let w = self.spans.width;
+        let spans = &self.spans;
         let live = std::mem::take(&mut self.live);
         let progress = if region.is_none() { self.progress.as_deref() } else { None };
         if let Some(p) = progress {
@@ -346,8 +342,6 @@ impl IncrementalRenderer {
         let shade = self.shade.as_ref();
         let grid = self.grid;
         let (origin, inv_s) = (grid.origin_mm, inv(grid.spacing_mm));
-        let step = spans.step_mm;
-        let ranges_ref = &ranges[..];
         let scalar = match (&self.scalar, Sampler::new(u8_data(vol), grid.dims)) {
             (Some(st), Some(sampler)) if self.scalar_path => Some((st, sampler)),
             _ => None,
@@ -373,66 +367,24 @@ impl IncrementalRenderer {
         // slab only through blocks the transfer function hides: its leaves were skipped
         // before and are again.) A cache filled from scratch composites every ray.
         let fresh = region.is_none();
+        let job = RayJob {
+            ranges: &ranges,
+            whole,
+            fresh,
+            scalar,
+            shade,
+            mip_scalar,
+            phong_scalar,
+            spans,
+            origin,
+            inv_s,
+            mode,
+        };
         let sample = |p: usize, pc: &mut PixelCache<'_>| -> bool {
             if stopped() {
                 return false;
             }
-            let r = ranges_ref[p];
-            let mut changed = fresh || whole.get(p / 64).is_some_and(|w| w >> (p % 64) & 1 != 0);
-            match (scalar, shade) {
-                (Some((st, sampler)), _) if phong_scalar && !mip_scalar => {
-                    let ray = fixed_ray_with(spans, p, origin, inv_s);
-                    let scene = st.scene(sampler);
-                    let leaves = pc.leaves();
-                    for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
-                        let mut w = LeafWriter::new(&mut *leaves, a as usize, [0.0; 4]);
-                        march_visible(&sampler, &st.visible, &ray, a, b, |k, v, l| {
-                            w.set(k as usize, scene.sample(v, l));
-                            true
-                        });
-                        changed |= w.finish(b as usize);
-                    }
-                }
-                (Some((_, sampler)), _) if phong_scalar => {
-                    // MIP with Phong settings: RGBA leaves holding the table index.
-                    let ray = fixed_ray_with(spans, p, origin, inv_s);
-                    let leaves = pc.leaves();
-                    for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
-                        let mut w = LeafWriter::new(&mut *leaves, a as usize, [0.0; 4]);
-                        march_all(&sampler, &ray, a, b, |k, v| {
-                            w.set(k as usize, [table_index(v) as f32, 0.0, 0.0, 0.0])
-                        });
-                        changed |= w.finish(b as usize);
-                    }
-                }
-                (Some((st, sampler)), _) => {
-                    let ray = fixed_ray_with(spans, p, origin, inv_s);
-                    let index = pc.indices();
-                    for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
-                        let mut w = LeafWriter::new(&mut *index, a as usize, SKIPPED);
-                        if mip_scalar {
-                            // MIP keeps every sample; the root's largest index is classified.
-                            march_all(&sampler, &ray, a, b, |k, v| w.set(k as usize, table_index(v) as u16));
-                        } else {
-                            march_visible(&sampler, &st.visible, &ray, a, b, |k, v, _| {
-                                w.set(k as usize, table_index(v) as u16);
-                                true
-                            });
-                        }
-                        changed |= w.finish(b as usize);
-                    }
-                }
-                (None, Some(shade)) => {
-                    let (u0, du) = voxel_ray(&spans.rays[p], spans.t_enter[p], step, origin, inv_s);
-                    let leaves = pc.leaves();
-                    for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
-                        changed |= changes_leaves::<_, KEEP>(leaves, a as usize, b as usize, |leaves| {
-                            shade.march(u0, du, a, b, true, |k, v| leaves[k as usize] = v);
-                        });
-                    }
-                }
-                (None, None) => changed = true,
-            }
+            let changed = job.sample(p, pc);
             tick(p);
             if !changed {
                 // Its compositing's share of the progress.
@@ -444,29 +396,47 @@ impl IncrementalRenderer {
             if stopped() {
                 return None;
             }
-            let r = ranges_ref[p];
             tick(p);
-            let (lo, hi) = touched_span(r)?;
-            match scalar {
-                Some((st, _)) if mip_scalar => {
-                    // Index leaves as [index, 0, 0, 0] (RGBA leaves already hold that).
-                    let root = pc.refresh_with(mode, lo as usize, hi as usize, |i| [i as f32, 0.0, 0.0, 0.0]);
-                    Some(if pc.is_empty() { [0.0; 4] } else { st.table.mip_at(root[0] as usize) })
-                }
-                Some(_) if phong_scalar => Some(pc.refresh(mode, lo as usize, hi as usize)),
-                Some((st, _)) => {
-                    Some(pc.refresh_with(mode, lo as usize, hi as usize, |i| st.table.over_at(i as usize)))
-                }
-                None => Some(pc.refresh(mode, lo as usize, hi as usize)),
-            }
+            job.composite(p, pc)
         };
         let ([sample_secs, composite_secs], recomposited) =
             cache.par_pixels_in_two(w, &live, &mut self.image, sample, composite);
         let wall_ms = ms(s0);
-        if !stopped() {
-            // The rays filled are the cache's now (a stopped fill may have left some half
-            // written: they stay unfilled, to be filled whole).
-            for &p in &filling {
+        let stopped = stopped();
+        if let Some(p) = progress {
+            p.done.store(2 * live.len(), Ordering::Relaxed);
+        }
+        self.after_sampling(stopped, filling, live, recomposited, ranges);
+        let share = if sample_secs + composite_secs > 0.0 { sample_secs / (sample_secs + composite_secs) } else { 0.5 };
+        t.sample_ms = wall_ms * share;
+        t.composite_ms = wall_ms - t.sample_ms;
+        t.rays = self.live.len();
+        t.recomposited = self.recomposited.len();
+        t.samples = self
+            .live
+            .iter()
+            .map(|&p| {
+                self.ranges[p as usize]
+                    .iter()
+                    .map(|&(a, b)| if a <= b { (b - a + 1) as usize } else { 0 })
+                    .sum::<usize>()
+            })
+            .sum();
+    }
+
+    /// Keeps what a resample leaves for the next: the rays filled leave the unfilled set
+    /// (unless it was stopped: a stopped fill may have left some half written, to be
+    /// filled whole); the live and recomposited rays and the ranges are kept.
+    fn after_sampling(
+        &mut self,
+        stopped: bool,
+        filling: &[u32],
+        live: Vec<u32>,
+        recomposited: Vec<u32>,
+        ranges: Vec<Ranges>,
+    ) {
+        if !stopped {
+            for &p in filling {
                 let p = p as usize;
                 if self.unfilled[p / 64] >> (p % 64) & 1 != 0 {
                     self.unfilled[p / 64] &= !(1 << (p % 64));
@@ -474,24 +444,9 @@ impl IncrementalRenderer {
                 }
             }
         }
-        let share = if sample_secs + composite_secs > 0.0 { sample_secs / (sample_secs + composite_secs) } else { 0.5 };
-        t.sample_ms = wall_ms * share;
-        t.composite_ms = wall_ms - t.sample_ms;
         self.complete = true;
-        if let Some(p) = progress {
-            p.done.store(2 * live.len(), Ordering::Relaxed);
-        }
         self.live = live;
-        t.rays = self.live.len();
-        t.recomposited = recomposited.len();
         self.recomposited = recomposited;
-        t.samples = self
-            .live
-            .iter()
-            .map(|&p| {
-                ranges[p as usize].iter().map(|&(a, b)| if a <= b { (b - a + 1) as usize } else { 0 }).sum::<usize>()
-            })
-            .sum();
         self.ranges = ranges;
     }
 
