@@ -195,7 +195,7 @@ fn paper_methods_on_the_spine_are_unchanged_by_the_speed_ups() {
 
 /// The backward mapping at W2 (the `bench recon` W2 frames: 300 simulated 256 x 256 frames
 /// into the live grid at 0.5 mm, whole-image mask) gives, voxel for voxel, the volume of
-/// commit 0a4d245 (before the session-9 speed-ups: coordinates summed per column and row,
+/// commit 0a4d245 (before its speed-ups: coordinates summed per column and row,
 /// clip tested as floats, tabled decay, f32 rounding), at 1 and 2 threads.
 #[test]
 fn backward_mapping_at_w2_is_unchanged_by_the_speed_ups() {

@@ -374,7 +374,7 @@ fn objects_drawn_while_recording_replay_with_the_session() {
             .arg(&session),
     );
     let s = open_session(&session).expect("session");
-    assert_eq!(s.header.geometry.objects.len(), 1, "{:?}", s.header.geometry);
+    assert_eq!(s.header.settings.geometry.objects.len(), 1, "{:?}", s.header.settings.geometry);
     let info: serde_json::Value =
         serde_json::from_str(&run_ok(echo3d().args(["session", "info", "--json"]).arg(&session))).expect("json");
     assert_eq!(info["objects"], serde_json::json!(["cutaway"]), "{info}");

@@ -27,16 +27,9 @@ pub struct Cli {
 pub enum Command {
     /// The live GUI on the simulated scanner and virtual arm (the default).
     Gui {
-        /// Frame source: sim | serial:PATH (the tracking arm, with the simulated scanner) |
-        /// replay:FILE (a PLUS sequence, with --config) | igtl:HOST:PORT (OpenIGTLink).
-        #[arg(long, default_value_t = SourceSpec::Sim)]
-        source: SourceSpec,
-        /// PLUS config (for replay:FILE; for igtl: ImageToProbe and the live grid).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// OpenIGTLink devices to take.
+        /// Where the frames come from.
         #[command(flatten)]
-        igtl: IgtlArgs,
+        from: SourceArgs,
         /// Save the window as PNG after `--after-frames` slices, then exit.
         #[arg(long)]
         screenshot: Option<PathBuf>,
@@ -188,22 +181,31 @@ fn parse_seconds(s: &str) -> Result<f64, String> {
     }
 }
 
-/// OpenIGTLink flags (for `--source igtl:HOST:PORT`).
-#[derive(Clone, Debug, Default, clap::Args)]
-pub struct IgtlArgs {
-    /// Take IMAGE messages of this device only (default: any).
+/// The source flags of `gui` and `acquire`.
+#[derive(Clone, Debug, clap::Args)]
+pub struct SourceArgs {
+    /// Frame source: sim | serial:PATH (the tracking arm, with the simulated scanner) |
+    /// replay:FILE (a PLUS sequence, with --config; or a session, .mcap) |
+    /// v4l2:DEVICE,ARM_PATH | igtl:HOST:PORT (OpenIGTLink).
+    #[arg(long, default_value_t = SourceSpec::Sim)]
+    pub source: SourceSpec,
+    /// PLUS config (for replay:FILE; for igtl: ImageToProbe and the live grid).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// OpenIGTLink: take IMAGE messages of this device only (default: any).
     #[arg(long)]
     pub image_device: Option<String>,
-    /// Pose frames by this TRANSFORM device (e.g. ProbeToTracker, matched by time stamp and
-    /// chained with the --config's ImageToProbe) instead of the IMAGE's own matrix.
+    /// OpenIGTLink: pose frames by this TRANSFORM device (e.g. ProbeToTracker, matched by
+    /// time stamp and chained with the --config's ImageToProbe) instead of the IMAGE's own
+    /// matrix.
     #[arg(long)]
     pub transform: Option<String>,
 }
 
-impl IgtlArgs {
-    /// `source` with these devices, when it is an OpenIGTLink source.
-    pub fn apply(&self, source: SourceSpec) -> anyhow::Result<SourceSpec> {
-        match source {
+impl SourceArgs {
+    /// The source, with the OpenIGTLink devices when it is an OpenIGTLink source.
+    pub fn spec(&self) -> anyhow::Result<SourceSpec> {
+        match self.source.clone() {
             SourceSpec::Igtl(mut spec) => {
                 spec.image_device = self.image_device.clone();
                 spec.transform = self.transform.clone();
@@ -224,8 +226,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let start = gui::StartOptions { use_stored: true, ..gui::StartOptions::sim(&render::ViewSpec::default()) };
             gui::run(start, None, None)
         }
-        Some(Command::Gui { source, config, igtl, screenshot, after_frames, latency_json, record, view }) => {
-            let source = igtl.apply(source)?;
+        Some(Command::Gui { from, screenshot, after_frames, latency_json, record, view }) => {
+            let (source, config) = (from.spec()?, from.config);
             let session = matches!(&source, SourceSpec::Replay(p) if engine::sources::is_session(p));
             if !source.is_live() && !session && config.is_none() {
                 anyhow::bail!("gui --source replay:FILE needs --config CFG.xml (the PLUS calibration)");
@@ -333,15 +335,9 @@ pub struct ReplayArgs {
 /// `echo3d acquire`: the live pipeline without a window.
 #[derive(Debug, clap::Args)]
 pub struct AcquireArgs {
-    /// sim | serial:PATH | replay:FILE | v4l2:DEVICE,ARM_PATH | igtl:HOST:PORT
-    #[arg(long, default_value_t = SourceSpec::Sim)]
-    pub source: SourceSpec,
-    /// PLUS config (for replay:FILE; for igtl: ImageToProbe and the live grid).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// OpenIGTLink devices to take.
+    /// Where the frames come from.
     #[command(flatten)]
-    pub igtl: IgtlArgs,
+    pub from: SourceArgs,
     /// Stop after this many inserted frames.
     #[arg(long)]
     pub frames: Option<u64>,

@@ -20,9 +20,9 @@ pub fn acquire(o: &AcquireArgs) -> anyhow::Result<()> {
             anyhow::bail!("{}: exists; a recording never replaces a file (choose another name)", r.display());
         }
     }
-    let source = o.igtl.apply(o.source.clone())?;
+    let source = o.from.spec()?;
     let options = SourceOptions {
-        config: o.config.clone(),
+        config: o.from.config.clone(),
         spacing_mm: o.spacing,
         method: o.method,
         max_speed: o.max_speed,

@@ -332,9 +332,10 @@ fn replay_session(a: &ReplayArgs, mut images: Option<ImageOutput<'_>>) -> anyhow
     warn_recovered(&a.seq, &s);
     let geometry = a.view.geometry()?;
     let r = SessionReplay {
-        render: a.own_view.then(|| a.view.settings_within_budget(&s.header.grid, true)).transpose()?,
+        render: a.own_view.then(|| a.view.settings_within_budget(&s.header.settings.grid, true)).transpose()?,
         geometry: (!geometry.is_empty()).then_some(geometry),
-        speed: a.speed,
+        // 0 on the command line: as fast as possible.
+        speed: (a.speed != 0.0).then_some(a.speed),
         from_frame: a.from_frame,
         from_secs: a.from_secs,
     };

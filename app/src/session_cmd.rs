@@ -36,11 +36,11 @@ pub fn info(path: &Path, json: bool) -> anyhow::Result<()> {
         "settings_changes": s.session.settings.len(),
         "inserted_before": h.inserted_before,
         "frame_size": f.first().map(|x| [x.meta.width, x.meta.height]),
-        "grid": {"dims": h.grid.dims, "origin_mm": h.grid.origin_mm.to_array(), "spacing_mm": h.grid.spacing_mm.to_array()},
-        "method": h.recon.method.name(),
-        "render": {"width": h.render.camera.width, "height": h.render.camera.height, "mode": h.render.mode.to_string(),
-            "shading": h.render.shading.to_string(), "step_voxels": h.render.step_voxels},
-        "objects": h.geometry.objects.iter().map(|o| o.name.clone()).collect::<Vec<_>>(),
+        "grid": {"dims": h.settings.grid.dims, "origin_mm": h.settings.grid.origin_mm.to_array(), "spacing_mm": h.settings.grid.spacing_mm.to_array()},
+        "method": h.settings.recon.method.name(),
+        "render": {"width": h.settings.render.camera.width, "height": h.settings.render.camera.height, "mode": h.settings.render.mode.to_string(),
+            "shading": h.settings.render.shading.to_string(), "step_voxels": h.settings.render.step_voxels},
+        "objects": h.settings.geometry.objects.iter().map(|o| o.name.clone()).collect::<Vec<_>>(),
         "gaps": gap_list,
         "frame_numbers_missing": missing_numbers,
         "recovery": r,
@@ -63,17 +63,17 @@ pub fn info(path: &Path, json: bool) -> anyhow::Result<()> {
     );
     println!(
         "  grid {:?} at {:?} mm, method {}, {} updates, {} settings changes",
-        h.grid.dims,
-        h.grid.spacing_mm.to_array(),
-        h.recon.method.name(),
+        h.settings.grid.dims,
+        h.settings.grid.spacing_mm.to_array(),
+        h.settings.recon.method.name(),
         s.session.updates.len(),
         s.session.settings.len()
     );
     if h.inserted_before > 0 {
         println!("  recording began with {} frames already in the volume", h.inserted_before);
     }
-    if !h.geometry.objects.is_empty() {
-        let names: Vec<&str> = h.geometry.objects.iter().map(|o| o.name.as_str()).collect();
+    if !h.settings.geometry.objects.is_empty() {
+        let names: Vec<&str> = h.settings.geometry.objects.iter().map(|o| o.name.as_str()).collect();
         println!("  objects drawn when recording began: {}", names.join(", "));
     }
     println!("  gaps: {} ({} frame numbers missing)", gap_list.len(), missing_numbers);

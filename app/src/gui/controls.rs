@@ -54,68 +54,7 @@ impl EchoApp {
                     ui.close();
                 }
             });
-            ui.menu_button("Source", |ui| {
-                if ui.button("Simulated scanner + virtual arm").clicked() {
-                    self.open(&ctx, SourceSpec::Sim, None);
-                    ui.close();
-                }
-                ui.separator();
-                ui.label("Tracking arm on a serial port (simulated scanner):");
-                if ui.button("refresh port list").clicked() || self.serial_ports.is_none() {
-                    self.serial_ports = Some(match engine::sources::serial_ports() {
-                        Ok(ports) => ports,
-                        Err(e) => {
-                            self.message = Some((e.to_string(), true));
-                            Vec::new()
-                        }
-                    });
-                }
-                let ports = self.serial_ports.clone().unwrap_or_default();
-                if ports.is_empty() {
-                    ui.weak("no serial ports found (type a path, e.g. the one `echo3d arm-sim` prints)");
-                }
-                for p in ports {
-                    if ui.selectable_label(self.serial_path == p, &p).clicked() {
-                        self.serial_path = p;
-                    }
-                }
-                ui.horizontal(|ui| {
-                    ui.label("port");
-                    ui.text_edit_singleline(&mut self.serial_path);
-                });
-                if ui.add_enabled(!self.serial_path.is_empty(), egui::Button::new("Connect")).clicked() {
-                    let path = std::path::PathBuf::from(self.serial_path.clone());
-                    self.open(&ctx, SourceSpec::Serial(path), None);
-                    ui.close();
-                }
-                ui.separator();
-                ui.label("OpenIGTLink server (PlusServer, 3D Slicer), HOST:PORT:");
-                ui.text_edit_singleline(&mut self.igtl_address);
-                let hints =
-                    ["image device (any)", "pose TRANSFORM (the IMAGE's matrix)", "PLUS config for the TRANSFORM"];
-                for (field, hint) in self.igtl_fields.iter_mut().zip(hints) {
-                    ui.add(egui::TextEdit::singleline(field).hint_text(hint));
-                }
-                if ui.add_enabled(!self.igtl_address.is_empty(), egui::Button::new("Connect to server")).clicked() {
-                    match format!("igtl:{}", self.igtl_address).parse::<SourceSpec>() {
-                        Ok(SourceSpec::Igtl(mut spec)) => {
-                            let some = |s: &String| (!s.trim().is_empty()).then(|| s.trim().to_string());
-                            spec.image_device = some(&self.igtl_fields[0]);
-                            spec.transform = some(&self.igtl_fields[1]);
-                            let config = some(&self.igtl_fields[2]).map(std::path::PathBuf::from);
-                            self.open(&ctx, SourceSpec::Igtl(spec), config);
-                        }
-                        Ok(_) => {}
-                        Err(e) => self.message = Some((e, true)),
-                    }
-                    ui.close();
-                }
-                ui.separator();
-                if ui.button("Replay a PLUS sequence or session (.mcap)...").clicked() {
-                    self.open_dialog(Purpose::ReplaySequence);
-                    ui.close();
-                }
-            });
+            ui.menu_button("Source", |ui| self.source_menu(ui, &ctx));
             ui.menu_button("View", |ui| {
                 let mut overlay = self.prefs.overlay;
                 if ui.checkbox(&mut overlay, "Undersampling overlay  (U)").changed() {
@@ -149,6 +88,69 @@ impl EchoApp {
                 ui.label("(finished)");
             }
         });
+    }
+
+    /// The Source menu: the simulated rig, a serial port, an OpenIGTLink server, a replay.
+    fn source_menu(&mut self, ui: &mut egui::Ui, ctx: &egui::Context) {
+        if ui.button("Simulated scanner + virtual arm").clicked() {
+            self.open(ctx, SourceSpec::Sim, None);
+            ui.close();
+        }
+        ui.separator();
+        ui.label("Tracking arm on a serial port (simulated scanner):");
+        if ui.button("refresh port list").clicked() || self.serial_ports.is_none() {
+            self.serial_ports = Some(match engine::sources::serial_ports() {
+                Ok(ports) => ports,
+                Err(e) => {
+                    self.message = Some((e.to_string(), true));
+                    Vec::new()
+                }
+            });
+        }
+        let ports = self.serial_ports.clone().unwrap_or_default();
+        if ports.is_empty() {
+            ui.weak("no serial ports found (type a path, e.g. the one `echo3d arm-sim` prints)");
+        }
+        for p in ports {
+            if ui.selectable_label(self.serial_path == p, &p).clicked() {
+                self.serial_path = p;
+            }
+        }
+        ui.horizontal(|ui| {
+            ui.label("port");
+            ui.text_edit_singleline(&mut self.serial_path);
+        });
+        if ui.add_enabled(!self.serial_path.is_empty(), egui::Button::new("Connect")).clicked() {
+            let path = std::path::PathBuf::from(self.serial_path.clone());
+            self.open(ctx, SourceSpec::Serial(path), None);
+            ui.close();
+        }
+        ui.separator();
+        ui.label("OpenIGTLink server (PlusServer, 3D Slicer), HOST:PORT:");
+        ui.text_edit_singleline(&mut self.igtl_address);
+        let hints = ["image device (any)", "pose TRANSFORM (the IMAGE's matrix)", "PLUS config for the TRANSFORM"];
+        for (field, hint) in self.igtl_fields.iter_mut().zip(hints) {
+            ui.add(egui::TextEdit::singleline(field).hint_text(hint));
+        }
+        if ui.add_enabled(!self.igtl_address.is_empty(), egui::Button::new("Connect to server")).clicked() {
+            match format!("igtl:{}", self.igtl_address).parse::<SourceSpec>() {
+                Ok(SourceSpec::Igtl(mut spec)) => {
+                    let some = |s: &String| (!s.trim().is_empty()).then(|| s.trim().to_string());
+                    spec.image_device = some(&self.igtl_fields[0]);
+                    spec.transform = some(&self.igtl_fields[1]);
+                    let config = some(&self.igtl_fields[2]).map(std::path::PathBuf::from);
+                    self.open(ctx, SourceSpec::Igtl(spec), config);
+                }
+                Ok(_) => {}
+                Err(e) => self.message = Some((e, true)),
+            }
+            ui.close();
+        }
+        ui.separator();
+        if ui.button("Replay a PLUS sequence or session (.mcap)...").clicked() {
+            self.open_dialog(Purpose::ReplaySequence);
+            ui.close();
+        }
     }
 
     pub(super) fn status_bar(&mut self, ui: &mut egui::Ui) {

@@ -33,77 +33,17 @@ fn rgb(c: [f32; 3]) -> egui::Color32 {
 impl TfEditor {
     /// Draws the editor over `histogram` (256 bins) and edits `tf`; true when it changed.
     pub fn show(&mut self, ui: &mut egui::Ui, tf: &mut TransferFunction, histogram: &[u64]) -> bool {
-        let mut changed = false;
         let width = ui.available_width().max(120.0);
-        let (plot, _) = ui.allocate_exact_size(egui::vec2(width, 120.0), egui::Sense::hover());
+        let (mut changed, plot) = opacity_plot(ui, tf, histogram, width);
+        changed |= self.colour_strip(ui, tf, width, plot);
+        changed && tf.validate().is_ok()
+    }
+
+    /// The colour strip with its points, the selected point's editor, "add colour point".
+    fn colour_strip(&mut self, ui: &mut egui::Ui, tf: &mut TransferFunction, width: f32, plot: egui::Rect) -> bool {
+        let mut changed = false;
+        // The strip's segments are drawn with the plot's painter (its clip rectangle).
         let painter = ui.painter_at(plot.expand(6.0));
-        painter.rect_filled(plot, 2.0, egui::Color32::from_gray(20));
-        // Histogram, log scale.
-        let peak = histogram.iter().copied().max().unwrap_or(0).max(1) as f32;
-        let bar_w = plot.width() / histogram.len().max(1) as f32;
-        for (i, &c) in histogram.iter().enumerate() {
-            if c == 0 {
-                continue;
-            }
-            let hgt = (1.0 + c as f32).ln() / (1.0 + peak).ln() * plot.height();
-            let x = plot.left() + i as f32 * bar_w;
-            painter.rect_filled(
-                egui::Rect::from_min_max(egui::pos2(x, plot.bottom() - hgt), egui::pos2(x + bar_w, plot.bottom())),
-                0.0,
-                egui::Color32::from_gray(70),
-            );
-        }
-        // The plot itself, below the points (registered first, so the points win).
-        let bg = ui.interact(plot, ui.scope_id().with("tf-plot"), egui::Sense::click());
-        // Opacity curve.
-        let line: Vec<egui::Pos2> = tf.opacity.iter().map(|p| to_screen(plot, p[0], p[1])).collect();
-        painter.add(egui::Shape::line(line, egui::Stroke::new(1.5, egui::Color32::from_rgb(120, 200, 255))));
-        let mut remove = None;
-        let n = tf.opacity.len();
-        for i in 0..n {
-            let centre = to_screen(plot, tf.opacity[i][0], tf.opacity[i][1]);
-            let hit = egui::Rect::from_center_size(centre, egui::vec2(14.0, 14.0));
-            let id = ui.scope_id().with(("tf-opacity", i));
-            let resp = ui.interact(hit, id, egui::Sense::click_and_drag());
-            let label = format!("opacity point {i}");
-            resp.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Slider, true, &label));
-            if resp.dragged() {
-                if let Some(p) = resp.interact_pointer_pos() {
-                    let (x, a) = from_screen(plot, p);
-                    let lo = if i == 0 { 0.0 } else { tf.opacity[i - 1][0] };
-                    let hi = if i + 1 == n { X_MAX } else { tf.opacity[i + 1][0] };
-                    tf.opacity[i] = [x.clamp(lo, hi), a];
-                    changed = true;
-                }
-            }
-            if resp.secondary_clicked() && n > 2 {
-                remove = Some(i);
-            }
-            let r = if resp.hovered() || resp.dragged() { 6.0 } else { 4.5 };
-            painter.circle(
-                centre,
-                r,
-                egui::Color32::from_rgb(120, 200, 255),
-                egui::Stroke::new(1.0, egui::Color32::BLACK),
-            );
-            resp.on_hover_text(format!(
-                "value {:.0}, opacity {:.3} (right-click removes)",
-                tf.opacity[i][0], tf.opacity[i][1]
-            ));
-        }
-        if let Some(i) = remove {
-            tf.opacity.remove(i);
-            changed = true;
-        }
-        // Double-click on the plot adds an opacity point.
-        if bg.double_clicked() {
-            if let Some(p) = bg.interact_pointer_pos() {
-                let (x, a) = from_screen(plot, p);
-                let at = tf.opacity.partition_point(|q| q[0] <= x);
-                tf.opacity.insert(at, [x, a]);
-                changed = true;
-            }
-        }
         // Colour strip with its points.
         let (strip, _) = ui.allocate_exact_size(egui::vec2(width, 16.0), egui::Sense::hover());
         let segments = 64;
@@ -178,6 +118,77 @@ impl TfEditor {
             self.selected_color = Some(at);
             changed = true;
         }
-        changed && tf.validate().is_ok()
+        changed
     }
+}
+
+/// The histogram (log scale) under the opacity curve and its points (drag to move,
+/// right-click to remove, double-click the plot to add); whether it changed, and the plot.
+fn opacity_plot(ui: &mut egui::Ui, tf: &mut TransferFunction, histogram: &[u64], width: f32) -> (bool, egui::Rect) {
+    let mut changed = false;
+    let (plot, _) = ui.allocate_exact_size(egui::vec2(width, 120.0), egui::Sense::hover());
+    let painter = ui.painter_at(plot.expand(6.0));
+    painter.rect_filled(plot, 2.0, egui::Color32::from_gray(20));
+    // Histogram, log scale.
+    let peak = histogram.iter().copied().max().unwrap_or(0).max(1) as f32;
+    let bar_w = plot.width() / histogram.len().max(1) as f32;
+    for (i, &c) in histogram.iter().enumerate() {
+        if c == 0 {
+            continue;
+        }
+        let hgt = (1.0 + c as f32).ln() / (1.0 + peak).ln() * plot.height();
+        let x = plot.left() + i as f32 * bar_w;
+        painter.rect_filled(
+            egui::Rect::from_min_max(egui::pos2(x, plot.bottom() - hgt), egui::pos2(x + bar_w, plot.bottom())),
+            0.0,
+            egui::Color32::from_gray(70),
+        );
+    }
+    // The plot itself, below the points (registered first, so the points win).
+    let bg = ui.interact(plot, ui.scope_id().with("tf-plot"), egui::Sense::click());
+    // Opacity curve.
+    let line: Vec<egui::Pos2> = tf.opacity.iter().map(|p| to_screen(plot, p[0], p[1])).collect();
+    painter.add(egui::Shape::line(line, egui::Stroke::new(1.5, egui::Color32::from_rgb(120, 200, 255))));
+    let mut remove = None;
+    let n = tf.opacity.len();
+    for i in 0..n {
+        let centre = to_screen(plot, tf.opacity[i][0], tf.opacity[i][1]);
+        let hit = egui::Rect::from_center_size(centre, egui::vec2(14.0, 14.0));
+        let id = ui.scope_id().with(("tf-opacity", i));
+        let resp = ui.interact(hit, id, egui::Sense::click_and_drag());
+        let label = format!("opacity point {i}");
+        resp.widget_info(|| egui::WidgetInfo::labeled(egui::Role::Slider, true, &label));
+        if resp.dragged() {
+            if let Some(p) = resp.interact_pointer_pos() {
+                let (x, a) = from_screen(plot, p);
+                let lo = if i == 0 { 0.0 } else { tf.opacity[i - 1][0] };
+                let hi = if i + 1 == n { X_MAX } else { tf.opacity[i + 1][0] };
+                tf.opacity[i] = [x.clamp(lo, hi), a];
+                changed = true;
+            }
+        }
+        if resp.secondary_clicked() && n > 2 {
+            remove = Some(i);
+        }
+        let r = if resp.hovered() || resp.dragged() { 6.0 } else { 4.5 };
+        painter.circle(centre, r, egui::Color32::from_rgb(120, 200, 255), egui::Stroke::new(1.0, egui::Color32::BLACK));
+        resp.on_hover_text(format!(
+            "value {:.0}, opacity {:.3} (right-click removes)",
+            tf.opacity[i][0], tf.opacity[i][1]
+        ));
+    }
+    if let Some(i) = remove {
+        tf.opacity.remove(i);
+        changed = true;
+    }
+    // Double-click on the plot adds an opacity point.
+    if bg.double_clicked() {
+        if let Some(p) = bg.interact_pointer_pos() {
+            let (x, a) = from_screen(plot, p);
+            let at = tf.opacity.partition_point(|q| q[0] <= x);
+            tf.opacity.insert(at, [x, a]);
+            changed = true;
+        }
+    }
+    (changed, plot)
 }

@@ -110,19 +110,21 @@ fn start(
     let clock = Clock::new();
     let render = view.to_settings_within_budget(&grid, true)?;
     let config = engine::EngineConfig {
-        grid,
-        recon,
-        render,
-        probe_from_image: geom::Mat4::IDENTITY,
-        reference_from_tracker: geom::Mat4::IDENTITY,
-        latency_secs: 0.0,
-        pose_tolerance_secs: sources::POSE_TOLERANCE_SECS,
-        gate_mm: -1.0,
-        gate_deg: -1.0,
+        settings: engine::PipelineSettings {
+            grid,
+            recon,
+            render,
+            probe_from_image: geom::Mat4::IDENTITY,
+            reference_from_tracker: geom::Mat4::IDENTITY,
+            latency_secs: 0.0,
+            pose_tolerance_secs: sources::POSE_TOLERANCE_SECS,
+            gate_mm: -1.0,
+            gate_deg: -1.0,
+            geometry: Default::default(),
+        },
         worker_delay: Duration::ZERO,
         source: Default::default(),
         record,
-        geometry: Default::default(),
     };
     let source = ReplaySource::starting_at(frames, clock, 1.0, 0);
     let e = Engine::start(config, Sources { frames: Box::new(source), poses: None }, clock, Box::new(|| {}))?;

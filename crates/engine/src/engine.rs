@@ -12,7 +12,7 @@ use crossbeam_channel::{bounded, SendTimeoutError, Sender, TrySendError};
 use formats::session::SessionCompression;
 
 use crate::change::SettingsChange;
-use crate::header::SessionHeader;
+use crate::header::{PipelineSettings, SessionHeader};
 use crate::recorder::{RecordError, Recording, RecordingStatus};
 use crate::shared::{lock, Queued, Shared};
 use crate::sync::sync_loop;
@@ -100,7 +100,7 @@ impl Engine {
         // the first frames do not queue behind the initial full render.
         let (ready_tx, ready_rx) = bounded::<()>(1);
         let (s, out) = (stop.clone(), output.clone());
-        let recon = recon::Reconstructor::<u8>::new(config.grid, config.recon)?;
+        let recon = recon::Reconstructor::<u8>::new(config.settings.grid, config.settings.recon)?;
         let sh = shared.clone();
         let worker_cfg = config.clone();
         let engine_cfg = config.clone();
@@ -179,16 +179,18 @@ impl Engine {
                 .map_or(0.0, |d| d.as_secs_f64()),
             started_secs: self.clock.now_secs(),
             inserted_before: o.metrics.inserted,
-            grid: o.grid.unwrap_or(c.grid),
-            recon: o.recon.unwrap_or(c.recon),
-            render: o.settings.unwrap_or_else(|| c.render.clone()),
-            probe_from_image: c.probe_from_image,
-            reference_from_tracker: c.reference_from_tracker,
-            latency_secs: c.latency_secs,
-            pose_tolerance_secs: c.pose_tolerance_secs,
-            gate_mm: c.gate_mm,
-            gate_deg: c.gate_deg,
-            geometry: o.geometry.clone(),
+            settings: PipelineSettings {
+                grid: o.grid.unwrap_or(c.settings.grid),
+                recon: o.recon.unwrap_or(c.settings.recon),
+                render: o.settings.unwrap_or_else(|| c.settings.render.clone()),
+                probe_from_image: c.settings.probe_from_image,
+                reference_from_tracker: c.settings.reference_from_tracker,
+                latency_secs: c.settings.latency_secs,
+                pose_tolerance_secs: c.settings.pose_tolerance_secs,
+                gate_mm: c.settings.gate_mm,
+                gate_deg: c.settings.gate_deg,
+                geometry: o.geometry.clone(),
+            },
         };
         let (recording, tap) = Recording::start(path, &header, compression, self.clock)?;
         *self.shared.recorder.lock().unwrap_or_else(std::sync::PoisonError::into_inner) = Some(tap);

@@ -49,6 +49,16 @@ pub struct SessionHeader {
     /// Frames already in the volume when recording began (0: the recording holds every
     /// frame of the volume, and replay reproduces it).
     pub inserted_before: u64,
+    /// The pipeline's settings when recording began.
+    #[serde(flatten)]
+    pub settings: PipelineSettings,
+}
+
+/// The settings a run's pipeline works with: what the engine starts with
+/// ([`EngineConfig::settings`](crate::EngineConfig::settings)) and what a session's header
+/// records of the run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PipelineSettings {
     /// Reconstruction grid.
     pub grid: Grid,
     /// Reconstruction settings.

@@ -46,6 +46,7 @@ mod worker;
 
 pub use change::{apply, Redraw, Scene, SettingsChange};
 pub use engine::{Engine, WaitEnd};
+pub use header::{PipelineSettings, SessionHeader};
 pub use incremental::{volume_change, volume_view, BatchOutcome, Incremental, UpdateTimings};
 pub use sources::{IgtlSpec, OpenedSource, SourceError, SourceGuard, SourceOptions, SourceSpec};
 pub use types::{

@@ -251,7 +251,7 @@ fn status_record(stats: &Stats, time_secs: f64) -> RecorderStatus {
 mod tests {
     use super::*;
     use crate::change::SettingsChange;
-    use crate::header::SourceInfo;
+    use crate::header::{PipelineSettings, SourceInfo};
     use geom::{Grid, Mat4};
     use recon::ReconParams;
 
@@ -293,16 +293,18 @@ mod tests {
             created_unix_secs: 0.0,
             started_secs: 0.0,
             inserted_before: 0,
-            grid,
-            recon: ReconParams::with_method(recon::Method::BACKWARD, 1),
-            render: crate::session::default_render(&grid.bounds(), 8, 8),
-            probe_from_image: Mat4::IDENTITY,
-            reference_from_tracker: Mat4::IDENTITY,
-            latency_secs: 0.0,
-            pose_tolerance_secs: 0.05,
-            gate_mm: 0.5,
-            gate_deg: 0.5,
-            geometry: Default::default(),
+            settings: PipelineSettings {
+                grid,
+                recon: ReconParams::with_method(recon::Method::BACKWARD, 1),
+                render: crate::session::default_render(&grid.bounds(), 8, 8),
+                probe_from_image: Mat4::IDENTITY,
+                reference_from_tracker: Mat4::IDENTITY,
+                latency_secs: 0.0,
+                pose_tolerance_secs: 0.05,
+                gate_mm: 0.5,
+                gate_deg: 0.5,
+                geometry: Default::default(),
+            },
         };
         let (rec, tap) = Recording::start(&path, &header, SessionCompression::None, Clock::new()).expect("start");
         for k in 0..5u64 {

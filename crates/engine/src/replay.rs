@@ -162,7 +162,7 @@ pub fn replay_sequence<E: From<ReplayError>>(
 /// Slowest replay speed (a thousandth of the recorded pace).
 pub const MIN_SPEED: f64 = 1e-3;
 
-/// Fastest replay speed other than 0 (as fast as possible).
+/// Fastest replay speed (beyond it, ask for no pacing: as fast as possible).
 pub const MAX_SPEED: f64 = 1e6;
 
 /// How a session is replayed.
@@ -172,8 +172,8 @@ pub struct SessionReplay {
     pub render: Option<RenderSettings>,
     /// Draw these objects instead of the recorded ones (and their changes).
     pub geometry: Option<Geometry>,
-    /// Recorded speed times this (0: as fast as possible).
-    pub speed: f64,
+    /// Recorded pace times this factor; `None`: as fast as possible.
+    pub speed: Option<f64>,
     /// Start here: the steps before it are merged into one update (a seek) ...
     pub from_frame: Option<u64>,
     /// ... or at this many seconds into the session.
@@ -285,16 +285,15 @@ pub fn replay_session<E: From<ReplayError>>(
     o: &SessionReplay,
     mut on_update: impl FnMut(&Update<'_>) -> Result<(), E>,
 ) -> Result<(SessionReport, Incremental), E> {
-    if !(o.speed == 0.0 || (MIN_SPEED..=MAX_SPEED).contains(&o.speed)) {
-        let m =
-            format!("speed must be 0 (as fast as possible) or a factor in {MIN_SPEED}..{MAX_SPEED}, got {}", o.speed);
+    if let Some(v) = o.speed.filter(|v| !(MIN_SPEED..=MAX_SPEED).contains(v)) {
+        let m = format!("speed must be a factor in {MIN_SPEED}..{MAX_SPEED} (or none: as fast as possible), got {v}");
         return Err(ReplayError::Option(m).into());
     }
     let threads = available_threads();
-    let grid = s.header.grid;
-    let settings = o.render.clone().unwrap_or_else(|| s.header.render.clone());
+    let grid = s.header.settings.grid;
+    let settings = o.render.clone().unwrap_or_else(|| s.header.settings.render.clone());
     render::budget::check_budget(&settings, &grid, true).map_err(ReplayError::from)?;
-    let objects = o.geometry.clone().unwrap_or_else(|| s.header.geometry.clone());
+    let objects = o.geometry.clone().unwrap_or_else(|| s.header.settings.geometry.clone());
     let recon = Reconstructor::new(grid, s.recon_params(threads)).map_err(ReplayError::from)?;
     let (core, full_render_ms) = start_core(recon, settings.clone(), objects.clone());
     let scene = Scene { settings, objects, slice_rgba: None, paused: false };
@@ -320,12 +319,12 @@ pub fn replay_session<E: From<ReplayError>>(
                 if i + 1 < seek_to {
                     continue;
                 }
-                if o.speed > 0.0 {
+                if let Some(speed) = o.speed {
                     // Recorded pace: wait until this update's last frame is due.
                     let t = batch.last().map_or(0.0, |f| f.meta.acquired_secs);
                     let t_first = *first_secs.get_or_insert(t);
                     // Bounded: recorded times are finite and the speed is at least MIN_SPEED.
-                    let due = Duration::try_from_secs_f64(((t - t_first) / o.speed).max(0.0)).unwrap_or(Duration::ZERO);
+                    let due = Duration::try_from_secs_f64(((t - t_first) / speed).max(0.0)).unwrap_or(Duration::ZERO);
                     if let Some(wait) = due.checked_sub(started.elapsed()) {
                         std::thread::sleep(wait);
                     }

@@ -22,7 +22,7 @@ use recon::ReconParams;
 use render::{Camera, RenderSettings};
 
 use crate::change::SettingsChange;
-use crate::header::{SessionHeader, SourceInfo};
+use crate::header::{PipelineSettings, SessionHeader, SourceInfo};
 
 /// Why a session could not be used.
 #[derive(Debug, thiserror::Error)]
@@ -98,9 +98,9 @@ impl LoadedSession {
         let path = session.path.clone();
         let bad = |message: String| SessionError::Header { path: path.clone(), message };
         let header: SessionHeader = serde_json::from_value(session.header.clone()).map_err(|e| bad(e.to_string()))?;
-        let g = header.grid;
+        let g = header.settings.grid;
         Grid::new(g.origin_mm, g.spacing_mm, g.dims).map_err(|e| bad(format!("grid: {e}")))?;
-        header.render.tf.validate().map_err(|e| bad(format!("render.tf: {e}")))?;
+        header.settings.render.tf.validate().map_err(|e| bad(format!("render.tf: {e}")))?;
         let mut changes = Vec::new();
         let mut unreadable_changes = 0;
         for s in &session.settings {
@@ -117,7 +117,7 @@ impl LoadedSession {
 
     /// The reconstruction settings a replay starts with (`threads` per frame).
     pub fn recon_params(&self, threads: usize) -> ReconParams {
-        ReconParams { threads: threads.max(1), ..self.header.recon }
+        ReconParams { threads: threads.max(1), ..self.header.settings.recon }
     }
 
     /// The recorded changes with the number of frames taken before each.
@@ -312,10 +312,10 @@ pub fn plus_config_xml(s: &LoadedSession) -> String {
         return xml.clone();
     }
     let h = &s.header;
-    let g = h.grid;
+    let g = h.settings.grid;
     // PLUS pastes in its own ways only: the paper's methods are exported as PLUS's linear
     // MEAN paste, the nearest of them.
-    let (interpolation, compounding) = match h.recon.method {
+    let (interpolation, compounding) = match h.settings.recon.method {
         recon::Method::Plus(p) => (p.interpolation, p.compounding),
         _ => (recon::Interpolation::Linear, recon::Compounding::Mean),
     };
@@ -323,8 +323,8 @@ pub fn plus_config_xml(s: &LoadedSession) -> String {
     let extent = |d: usize| d as i64 - 1;
     let config = PlusConfig {
         transforms: vec![
-            (TransformName::new("Image", "Probe"), h.probe_from_image),
-            (TransformName::new("Tracker", "Reference"), h.reference_from_tracker),
+            (TransformName::new("Image", "Probe"), h.settings.probe_from_image),
+            (TransformName::new("Tracker", "Reference"), h.settings.reference_from_tracker),
         ],
         volume_reconstruction: formats::VolumeReconstructionConfig {
             output_spacing_mm: g.spacing_mm.to_array(),
@@ -378,16 +378,18 @@ pub fn import_sequence(
             .map_or(0.0, |d| d.as_secs_f64()),
         started_secs: 0.0,
         inserted_before: 0,
-        grid,
-        recon: plus::recon_params(&config, None, threads),
-        render: default_render(&grid.bounds(), 256, 256),
-        probe_from_image: Mat4::IDENTITY,
-        reference_from_tracker: Mat4::IDENTITY,
-        latency_secs: 0.0,
-        pose_tolerance_secs: 0.0,
-        gate_mm: -1.0,
-        gate_deg: -1.0,
-        geometry: Default::default(),
+        settings: PipelineSettings {
+            grid,
+            recon: plus::recon_params(&config, None, threads),
+            render: default_render(&grid.bounds(), 256, 256),
+            probe_from_image: Mat4::IDENTITY,
+            reference_from_tracker: Mat4::IDENTITY,
+            latency_secs: 0.0,
+            pose_tolerance_secs: 0.0,
+            gate_mm: -1.0,
+            gate_deg: -1.0,
+            geometry: Default::default(),
+        },
     };
     let value = serde_json::to_value(&header)
         .map_err(|e| SessionError::Header { path: out.to_path_buf(), message: e.to_string() })?;

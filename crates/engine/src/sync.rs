@@ -24,7 +24,7 @@ pub(crate) fn sync_loop(
     sh: &Shared,
 ) {
     let mut buffer = PoseBuffer::new(8192);
-    let mut gate = MotionGate::new(cfg.gate_mm, cfg.gate_deg);
+    let mut gate = MotionGate::new(cfg.settings.gate_mm, cfg.settings.gate_deg);
     // Frames waiting for the tracker, with their arrival time.
     let mut waiting: VecDeque<(Frame, f64)> = VecDeque::new();
     let mut backlog: VecDeque<Queued> = VecDeque::new();
@@ -69,7 +69,7 @@ pub(crate) fn sync_loop(
         }
         // Resolve frames whose pose time the tracker has passed (or that carry a pose).
         while let Some((f, _)) = waiting.front() {
-            let t = f.time_secs - cfg.latency_secs;
+            let t = f.time_secs - cfg.settings.latency_secs;
             let mut tracker_pose = None;
             let pose = match (f.reference_from_image, &poses) {
                 (Some(m), _) => Some(m),
@@ -80,9 +80,12 @@ pub(crate) fn sync_loop(
                     if newest < t && !stale && waiting.len() < 256 {
                         break; // wait for the tracker to catch up
                     }
-                    buffer.at(t, cfg.pose_tolerance_secs).map(|tracker_from_probe| {
+                    buffer.at(t, cfg.settings.pose_tolerance_secs).map(|tracker_from_probe| {
                         tracker_pose = Some(tracker_from_probe);
-                        cfg.reference_from_tracker.mul_mat(&tracker_from_probe).mul_mat(&cfg.probe_from_image)
+                        cfg.settings
+                            .reference_from_tracker
+                            .mul_mat(&tracker_from_probe)
+                            .mul_mat(&cfg.settings.probe_from_image)
                     })
                 }
             };

@@ -26,33 +26,35 @@ fn config(cal: &ArmCalibration, scanner: &ScannerModel, delay: Duration) -> Engi
     let grid = Grid::new(b.min, Vec3::new(spacing, spacing, spacing), dims).expect("grid");
     let camera = Camera::framing(&b, 64, 48);
     EngineConfig {
-        grid,
-        recon: ReconParams {
-            method: Method::Octahedral(OctahedralKernel::default()),
-            mask: ImageMask::default(),
-            policy: UpdatePolicy::default(),
-            threads: 2,
+        settings: PipelineSettings {
+            grid,
+            recon: ReconParams {
+                method: Method::Octahedral(OctahedralKernel::default()),
+                mask: ImageMask::default(),
+                policy: UpdatePolicy::default(),
+                threads: 2,
+            },
+            render: RenderSettings {
+                camera,
+                tf: TransferFunction::default(),
+                shading: Shading::Value,
+                mode: CompositeMode::Over,
+                step_voxels: 1.0,
+                clipping: Clipping::DBuffer,
+                cache: CacheKind::Hierarchical { arity: 4 },
+                sampling: Default::default(),
+            },
+            probe_from_image: cal.probe_from_image(),
+            reference_from_tracker: geom::Mat4::IDENTITY,
+            latency_secs: 0.0,
+            pose_tolerance_secs: 0.05,
+            gate_mm: 1.0,
+            gate_deg: 1.0,
+            geometry: Default::default(),
         },
-        render: RenderSettings {
-            camera,
-            tf: TransferFunction::default(),
-            shading: Shading::Value,
-            mode: CompositeMode::Over,
-            step_voxels: 1.0,
-            clipping: Clipping::DBuffer,
-            cache: CacheKind::Hierarchical { arity: 4 },
-            sampling: Default::default(),
-        },
-        probe_from_image: cal.probe_from_image(),
-        reference_from_tracker: geom::Mat4::IDENTITY,
-        latency_secs: 0.0,
-        pose_tolerance_secs: 0.05,
-        gate_mm: 1.0,
-        gate_deg: 1.0,
         worker_delay: delay,
         source: Default::default(),
         record: None,
-        geometry: Default::default(),
     }
 }
 

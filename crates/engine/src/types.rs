@@ -9,13 +9,12 @@ use std::time::Duration;
 use acquire::{Frame, FrameSource, PoseSample};
 use crossbeam_channel::{Receiver, Sender};
 use formats::session::SessionCompression;
-use geom::Mat4;
 use recon::{Grid, ReconParams, Reconstructor};
 use render::{RenderSettings, StageTimings};
 
 pub use crate::change::CommandError;
 use crate::change::SettingsChange;
-use crate::header::SourceInfo;
+use crate::header::{PipelineSettings, SourceInfo};
 use crate::recorder::RecordError;
 
 /// Commands the worker can have waiting; [`Engine::send`](crate::Engine::send) refuses
@@ -64,32 +63,14 @@ pub enum SendError {
 /// Engine settings.
 #[derive(Clone, Debug)]
 pub struct EngineConfig {
-    /// Reconstruction grid (reference frame).
-    pub grid: Grid,
-    /// Reconstruction method and policy.
-    pub recon: ReconParams,
-    /// Renderer.
-    pub render: RenderSettings,
-    /// ImageToProbe (pixels to probe mm), for tracked sources.
-    pub probe_from_image: Mat4,
-    /// ReferenceFromTracker (identity when the reference is the tracker).
-    pub reference_from_tracker: Mat4,
-    /// Frame timestamps lag the tracker's by this much, seconds.
-    pub latency_secs: f64,
-    /// Largest gap between two tracker samples a frame's pose is interpolated across.
-    pub pose_tolerance_secs: f64,
-    /// Motion gate: accept a frame only after moving this far, mm ...
-    pub gate_mm: f64,
-    /// ... or turning this much, degrees.
-    pub gate_deg: f64,
+    /// Grid, reconstruction, render settings, calibration, sync and gate, objects.
+    pub settings: PipelineSettings,
     /// Test hook: extra time the worker spends per update (a deliberately slow worker).
     pub worker_delay: Duration,
     /// Where the frames come from (for a session's header).
     pub source: SourceInfo,
     /// Record the session to this file from the first frame on, with this compression.
     pub record: Option<(PathBuf, SessionCompression)>,
-    /// Cutaways, highlights and polygons drawn with the volume from the start.
-    pub geometry: render::geometry::Geometry,
 }
 
 /// The probe's slice drawn at its depth: the outline's amber, a quarter opaque.

@@ -300,11 +300,11 @@ impl Worker {
         sh: &Shared,
     ) -> Self {
         let dims = recon.grid().dims;
-        let mut core = Incremental::new(recon, cfg.render.clone());
-        core.keep_geometry(cfg.geometry.clone());
+        let mut core = Incremental::new(recon, cfg.settings.render.clone());
+        core.keep_geometry(cfg.settings.geometry.clone());
         core.set_progress(sh.progress.clone());
         core.set_cancel(sh.cancel.clone());
-        lock(&out).geometry = cfg.geometry.clone();
+        lock(&out).geometry = cfg.settings.geometry.clone();
         Worker {
             core,
             metrics: Metrics::default(),
@@ -320,8 +320,8 @@ impl Worker {
             error: None,
             processed: 0,
             scene: Scene {
-                settings: cfg.render.clone(),
-                objects: cfg.geometry.clone(),
+                settings: cfg.settings.render.clone(),
+                objects: cfg.settings.geometry.clone(),
                 slice_rgba: None,
                 paused: false,
             },

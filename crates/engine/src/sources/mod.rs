@@ -23,7 +23,7 @@ use render::RenderSettings;
 use sim::{read_arm_at, Helpers};
 pub use sim::{start_sim, ArmSim, SimConfig, SimRig};
 
-use crate::header::{SimSweep, SourceInfo};
+use crate::header::{PipelineSettings, SimSweep, SourceInfo};
 use crate::{Engine, EngineConfig, EngineError, Sources};
 
 /// Tracker samples the reader can have waiting for sync.
@@ -268,19 +268,21 @@ impl OpenedSource {
         // The gate's thresholds are strict, so a negative one passes even a repeated pose.
         let (gate_mm, gate_deg) = self.gate.unwrap_or((-1.0, -1.0));
         EngineConfig {
-            grid: self.grid,
-            recon: self.recon,
-            render,
-            probe_from_image: self.probe_from_image,
-            reference_from_tracker: Mat4::IDENTITY,
-            latency_secs: 0.0,
-            pose_tolerance_secs: POSE_TOLERANCE_SECS,
-            gate_mm,
-            gate_deg,
+            settings: PipelineSettings {
+                grid: self.grid,
+                recon: self.recon,
+                render,
+                probe_from_image: self.probe_from_image,
+                reference_from_tracker: Mat4::IDENTITY,
+                latency_secs: 0.0,
+                pose_tolerance_secs: POSE_TOLERANCE_SECS,
+                gate_mm,
+                gate_deg,
+                geometry: self.geometry.clone(),
+            },
             worker_delay: Duration::ZERO,
             source: self.source.clone(),
             record: self.record.clone(),
-            geometry: self.geometry.clone(),
         }
     }
 
@@ -441,7 +443,7 @@ fn open_session_replay(
     };
     let info = SourceInfo { name: spec.to_string(), ..s.header.source.clone() };
     let sources = Sources { frames: Box::new(source), poses: None };
-    Ok(OpenedSource::new(sources, s.header.grid, recon, clock, guard, info))
+    Ok(OpenedSource::new(sources, s.header.settings.grid, recon, clock, guard, info))
 }
 
 /// A PLUS sequence replayed with its config (PLUS's poses and grid).
