@@ -34,18 +34,18 @@ impl TfEditor {
     /// Draws the editor over `histogram` (256 bins) and edits `tf`; true when it changed.
     pub fn show(&mut self, ui: &mut egui::Ui, tf: &mut TransferFunction, histogram: &[u64]) -> bool {
         let width = ui.available_width().max(120.0);
-        let (mut changed, plot) = opacity_plot(ui, tf, histogram, width);
-        changed |= self.colour_strip(ui, tf, width, plot);
+        let mut changed = opacity_plot(ui, tf, histogram, width);
+        changed |= self.colour_strip(ui, tf, width);
         changed && tf.validate().is_ok()
     }
 
     /// The colour strip with its points, the selected point's editor, "add colour point".
-    fn colour_strip(&mut self, ui: &mut egui::Ui, tf: &mut TransferFunction, width: f32, plot: egui::Rect) -> bool {
+    fn colour_strip(&mut self, ui: &mut egui::Ui, tf: &mut TransferFunction, width: f32) -> bool {
         let mut changed = false;
-        // The strip's segments are drawn with the plot's painter (its clip rectangle).
-        let painter = ui.painter_at(plot.expand(6.0));
         // Colour strip with its points.
         let (strip, _) = ui.allocate_exact_size(egui::vec2(width, 16.0), egui::Sense::hover());
+        // The strip's own painter: the plot's clipped all but its top edge.
+        let painter = ui.painter_at(strip.expand(6.0));
         let segments = 64;
         for s in 0..segments {
             let x0 = strip.left() + s as f32 / segments as f32 * strip.width();
@@ -54,7 +54,6 @@ impl TfEditor {
             let r = egui::Rect::from_min_max(egui::pos2(x0, strip.top()), egui::pos2(x1, strip.bottom()));
             painter.rect_filled(r, 0.0, rgb(tf.color_at(v)));
         }
-        let painter = ui.painter_at(strip.expand(6.0));
         for (i, c) in tf.color.iter().enumerate() {
             let x = strip.left() + c[0] / X_MAX * strip.width();
             let hit = egui::Rect::from_center_size(egui::pos2(x, strip.center().y), egui::vec2(10.0, 18.0));
@@ -123,8 +122,8 @@ impl TfEditor {
 }
 
 /// The histogram (log scale) under the opacity curve and its points (drag to move,
-/// right-click to remove, double-click the plot to add); whether it changed, and the plot.
-fn opacity_plot(ui: &mut egui::Ui, tf: &mut TransferFunction, histogram: &[u64], width: f32) -> (bool, egui::Rect) {
+/// right-click to remove, double-click the plot to add); whether it changed.
+fn opacity_plot(ui: &mut egui::Ui, tf: &mut TransferFunction, histogram: &[u64], width: f32) -> bool {
     let mut changed = false;
     let (plot, _) = ui.allocate_exact_size(egui::vec2(width, 120.0), egui::Sense::hover());
     let painter = ui.painter_at(plot.expand(6.0));
@@ -190,5 +189,5 @@ fn opacity_plot(ui: &mut egui::Ui, tf: &mut TransferFunction, histogram: &[u64],
             changed = true;
         }
     }
-    (changed, plot)
+    changed
 }
