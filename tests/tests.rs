@@ -3,6 +3,7 @@
 mod cli_acquire;
 mod cli_geometry;
 mod cli_hardening;
+mod cli_hostile;
 mod cli_render;
 mod extremes;
 mod gui;

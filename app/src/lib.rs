@@ -81,9 +81,9 @@ pub enum Command {
         /// Camera and renderer settings.
         #[command(flatten)]
         view: render_cmd::ViewArgs,
-        /// Render this many times and report min/median.
-        #[arg(long, default_value_t = 1)]
-        repeat: usize,
+        /// Render this many times and report min/median (1..10000).
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=10_000))]
+        repeat: u32,
         /// Print one JSON line.
         #[arg(long)]
         json: bool,
@@ -139,8 +139,8 @@ pub enum Command {
         /// Print JSON lines.
         #[arg(long)]
         json: bool,
-        /// Minimum seconds per case (`record`: seconds per run, at least 5).
-        #[arg(long, default_value_t = 1.0)]
+        /// Minimum seconds per case, 0..3600 (`record`: seconds per run, at least 5).
+        #[arg(long, default_value_t = 1.0, value_parser = parse_min_secs)]
         min_secs: f64,
         /// Run only the cases whose name contains this (recon: "SET METHOD", e.g. "w2 backward";
         /// table1: the configuration; w2: "hrc" or "lrc"; full-render:
@@ -178,6 +178,19 @@ fn parse_seconds(s: &str) -> Result<f64, String> {
         Ok(v)
     } else {
         Err(format!("`{s}`: seconds must be positive, finite and at most {MAX_SECONDS}"))
+    }
+}
+
+/// Longest `bench --min-secs` accepted (an hour per case).
+const MAX_MIN_SECS: f64 = 3600.0;
+
+/// `bench --min-secs`: finite, 0 to an hour.
+fn parse_min_secs(s: &str) -> Result<f64, String> {
+    let v: f64 = s.trim().parse().map_err(|_| format!("`{s}` is not a number of seconds"))?;
+    if v.is_finite() && (0.0..=MAX_MIN_SECS).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("`{s}`: seconds per case must be finite, 0 to {MAX_MIN_SECS}"))
     }
 }
 
@@ -273,7 +286,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Some(Command::Render { volume, out, view, repeat, json }) => {
-            render_cmd::render_file(&volume, &out, &view, repeat, json)
+            render_cmd::render_file(&volume, &out, &view, repeat as usize, json)
         }
         Some(Command::Replay(a)) => render_cmd::replay(&a),
         Some(Command::Acquire(a)) => live::acquire(&a),
@@ -318,9 +331,9 @@ pub struct ReplayArgs {
     /// Write images here.
     #[arg(long)]
     pub out_dir: Option<PathBuf>,
-    /// Write every N-th image (and always the last).
-    #[arg(long, default_value_t = 1)]
-    pub every: usize,
+    /// Write every N-th image (and always the last), N >= 1.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    pub every: u32,
     /// Write the final volume here.
     #[arg(long)]
     pub out_volume: Option<PathBuf>,

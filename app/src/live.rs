@@ -1,7 +1,7 @@
 //! `acquire` (the live pipeline without a window) and `arm-sim` (the virtual tracking arm
 //! on a pseudo-terminal): flags in, the engine's sources and engine called, JSON out.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use engine::sources::{self, ArmSim, SourceOptions};
 
@@ -11,11 +11,19 @@ use crate::AcquireArgs;
 
 /// `echo3d acquire`.
 pub fn acquire(o: &AcquireArgs) -> anyhow::Result<()> {
+    // What the run reads: no output may replace it.
+    let replayed = match &o.from.source {
+        engine::SourceSpec::Replay(p) => Some(p.as_path()),
+        _ => None,
+    };
+    let inputs = o.view.inputs(&replayed.into_iter().chain(o.from.config.as_deref()).collect::<Vec<_>>());
     if let Some(v) = &o.out_volume {
         formats::check_output(v)?;
+        formats::check_not_input(v, &inputs)?;
     }
     if let Some(r) = &o.record {
         formats::check_output(r)?;
+        formats::check_not_input(r, &inputs)?;
         if r.exists() {
             anyhow::bail!("{}: exists; a recording never replaces a file (choose another name)", r.display());
         }
@@ -27,6 +35,10 @@ pub fn acquire(o: &AcquireArgs) -> anyhow::Result<()> {
         method: o.method,
         max_speed: o.max_speed,
         start_at: 0,
+        // A run bounded by time waits no longer than its bound for a first frame.
+        first_frame_wait: o.seconds.map_or(engine::sources::FIRST_FRAME_WAIT, |s| {
+            engine::sources::FIRST_FRAME_WAIT.min(Duration::from_secs_f64(s))
+        }),
     };
     let mut opened = sources::open(&source, &options)?;
     opened.record = o.record.clone().map(|p| (p, o.record_compression));
@@ -102,6 +114,15 @@ pub fn acquire(o: &AcquireArgs) -> anyhow::Result<()> {
                 r.reconnects
             );
         }
+    }
+    // A run that merged nothing produced nothing: say why, and fail.
+    if m.accepted == 0 {
+        anyhow::bail!(
+            "{source}: no frame was accepted in the run ({} acquired, {} gated by the motion gate, {} rejected: no pose, or none the tracker could give at the frame's time)",
+            m.acquired,
+            m.gated,
+            m.rejected
+        );
     }
     Ok(())
 }

@@ -112,6 +112,13 @@ impl ViewArgs {
         Ok(Geometry { objects })
     }
 
+    /// The files these flags read (`--tf`, `--polygons`), after `others`: what no output
+    /// of the command may replace.
+    pub fn inputs<'a>(&'a self, others: &[&'a Path]) -> Vec<&'a Path> {
+        let tf = self.tf.as_deref().filter(|_| !self.tf_is_auto());
+        others.iter().copied().chain(tf).chain(self.polygons.as_deref()).collect()
+    }
+
     /// True for `--tf auto` (the caller fits the function to its data).
     pub fn tf_is_auto(&self) -> bool {
         self.tf.as_deref() == Some(Path::new("auto"))
@@ -175,7 +182,7 @@ fn settings_json(s: &RenderSettings) -> serde_json::Value {
 /// `echo3d render`.
 pub fn render_file(volume: &Path, out: &Path, view: &ViewArgs, repeat: usize, json: bool) -> anyhow::Result<()> {
     check_png_output(out)?;
-    formats::check_not_input(out, &[volume])?;
+    formats::check_not_input(out, &view.inputs(&[volume]))?;
     let vol = LoadedVolume::read(volume)?;
     let v = vol.view();
     let mut settings = view.settings_within_budget(&v.grid, false)?;
@@ -265,7 +272,14 @@ fn update_json(u: &Update<'_>) -> serde_json::Value {
 
 /// `echo3d replay`: a session (`.mcap`) or a PLUS sequence (with `--config`).
 pub fn replay(a: &ReplayArgs) -> anyhow::Result<()> {
-    let images = a.out_dir.as_deref().map(|d| ImageOutput::new(d, a.every)).transpose()?;
+    if let Some(v) = &a.out_volume {
+        formats::check_output(v)?;
+        formats::check_not_input(
+            v,
+            &a.view.inputs(&[a.seq.as_path()].into_iter().chain(a.config.as_deref()).collect::<Vec<_>>()),
+        )?;
+    }
+    let images = a.out_dir.as_deref().map(|d| ImageOutput::new(d, a.every as usize)).transpose()?;
     if engine::sources::is_session(&a.seq) {
         if a.config.is_some() || a.method.is_some() {
             bail!("replay of a session uses its recorded calibration and method: drop --config/--method");

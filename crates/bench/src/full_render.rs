@@ -133,9 +133,9 @@ pub fn full_render(json: bool, only: Option<&str>) -> anyhow::Result<()> {
                                 "visible_blocks_pct": fine_pct, "visible_coarse_blocks_pct": coarse_pct,
                             });
                             if json {
-                                println!("{line}");
+                                crate::emit!("{line}");
                             } else {
-                                println!(
+                                crate::emit!(
                                     "{:>7} {size}^2 {:>8} {:>5} step {step} {path:>6}: {total:7.1} ms (prepare {shade:.1}, cast {cast:.1}; visible blocks {fine_pct:.0} %, coarse {coarse_pct:.0} %)",
                                     scene.name, mode.name(), shading_name(shading)
                                 );
@@ -297,9 +297,9 @@ pub fn view_change(json: bool, only: Option<&str>) -> anyhow::Result<()> {
                             "resident_mb": rss, "peak_resident_mb": peak,
                         });
                         if json {
-                            println!("{line}");
+                            crate::emit!("{line}");
                         } else {
-                            println!(
+                            crate::emit!(
                                 "{:>7} {size}^2 step {step} {:>5} {change:>15}: {m:7.1} ms",
                                 scene.name,
                                 shading_name(shading)

@@ -18,6 +18,24 @@ pub mod tradeoff;
 pub mod w2;
 
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// Lines the benchmarks have printed (a run whose `--only` matched no case prints none).
+static LINES: AtomicUsize = AtomicUsize::new(0);
+
+/// Prints one line of a benchmark's output (as `println!`) and counts it.
+#[macro_export]
+macro_rules! emit {
+    ($($arg:tt)*) => {{
+        $crate::count_line();
+        println!($($arg)*);
+    }};
+}
+
+/// Counts a printed line (for [`emit!`]).
+pub fn count_line() {
+    LINES.fetch_add(1, Ordering::Relaxed);
+}
 
 /// The benchmarks by name.
 pub const NAMES: [&str; 9] =
@@ -36,8 +54,21 @@ pub struct Options {
     pub plots: Option<PathBuf>,
 }
 
-/// Runs the benchmark `name`.
+/// Runs the benchmark `name`; a run that measured nothing (no case matched `--only`) is
+/// an error.
 pub fn run(name: &str, o: &Options) -> anyhow::Result<()> {
+    let before = LINES.load(Ordering::Relaxed);
+    run_named(name, o)?;
+    if LINES.load(Ordering::Relaxed) == before {
+        anyhow::bail!(
+            "bench {name}: no case measured{}",
+            o.only.as_ref().map(|s| format!(" (no case name contains --only `{s}`)")).unwrap_or_default()
+        );
+    }
+    Ok(())
+}
+
+fn run_named(name: &str, o: &Options) -> anyhow::Result<()> {
     let only = o.only.as_deref();
     match name {
         "recon" => pipeline::recon(o.json, o.min_secs, only),

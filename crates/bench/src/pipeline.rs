@@ -43,7 +43,7 @@ pub fn recon(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()
             }
             let fps = frames as f64 / (ms / 1e3);
             if json {
-                println!(
+                crate::emit!(
                     "{}",
                     serde_json::json!({
                         "bench": "recon", "method": name, "config": cfg, "threads": threads,
@@ -52,7 +52,7 @@ pub fn recon(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()
                     })
                 );
             } else {
-                println!(
+                crate::emit!(
                     "recon {name:>10} threads={threads}: {fps:8.1} frames/s ({:.2} ms/frame, {runs} runs)",
                     ms / frames as f64
                 );
@@ -131,7 +131,7 @@ fn recon_w2(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()>
         let per_frame = ms / n as f64;
         let box_voxels = voxels as f64 / n as f64;
         if json {
-            println!(
+            crate::emit!(
                 "{}",
                 serde_json::json!({
                     "bench": "recon", "method": name, "config": "w2", "threads": threads,
@@ -141,7 +141,7 @@ fn recon_w2(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()>
                 })
             );
         } else {
-            println!(
+            crate::emit!(
                 "recon w2 {name:>10} threads={threads}: {:8.1} frames/s ({per_frame:.2} ms/frame, touched box {box_voxels:.0} voxels, {runs} runs, volume {fnv:016x})",
                 1e3 / per_frame
             );
@@ -258,9 +258,9 @@ pub fn table1(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<(
             "composite_bytes_per_frame": moved / timed,
         });
         if json {
-            println!("{line}");
+            crate::emit!("{line}");
         } else {
-            println!(
+            crate::emit!(
                 "{name:>15}: recon {:6.2}  shade {:6.2}  clip {:6.2}  sample {:7.2}  composite {:6.2}  total {:7.2} ms/frame ({runs} runs)",
                 per[0], per[1], per[2], per[3], per[4], per[5]
             );
@@ -277,7 +277,7 @@ pub fn table1(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<(
         "dbuffer_hrc_total_ms": rows[3][5],
         "dbuffer_clip_share_pct": 100.0 * rows[3][2] / rows[3][5],
     });
-    println!("{summary}");
+    crate::emit!("{summary}");
     Ok(())
 }
 
@@ -363,9 +363,9 @@ fn igtl_case(json: bool, fps: Option<f64>) -> anyhow::Result<()> {
         "latency_ms": {"p50": p(0.5), "p99": p(0.99), "max": latency_ms.last().copied().unwrap_or(0.0)},
     });
     if json {
-        println!("{line}");
+        crate::emit!("{line}");
     } else {
-        println!(
+        crate::emit!(
             "igtl 820x616 {case}: {:.0} frames/s, latency p50 {:.2} ms, p99 {:.2} ms ({received} frames, {dropped} dropped)",
             line["frames_per_s"].as_f64().unwrap_or(0.0),
             p(0.5),

@@ -160,9 +160,9 @@ pub fn record(json: bool, only: Option<&str>, seconds: f64) -> anyhow::Result<()
                         "max": r.latency.last().copied().unwrap_or(0.0)},
                 });
                 if json {
-                    println!("{line}");
+                    crate::emit!("{line}");
                 } else {
-                    println!(
+                    crate::emit!(
                         "record {scene:>5} {:>8}: {:.1} MB/s, recorder {:.2} ms CPU/frame, latency p50 {:.1} p99 {:.1} ms, {} dropped",
                         case_label(compression),
                         line["mb_per_s"].as_f64().unwrap_or(0.0),

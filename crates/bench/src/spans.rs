@@ -86,9 +86,9 @@ struct Cases<'a> {
 impl Cases<'_> {
     fn print(&self, line: serde_json::Value, text: String) {
         if self.json {
-            println!("{line}");
+            crate::emit!("{line}");
         } else {
-            println!("{text}");
+            crate::emit!("{text}");
         }
     }
 

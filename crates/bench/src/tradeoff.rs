@@ -251,9 +251,9 @@ pub fn tradeoff(json: bool, only: Option<&str>, plots: Option<&std::path::Path>)
             psnr_db: psnr,
         });
         if json {
-            println!("{line}");
+            crate::emit!("{line}");
         } else {
-            println!(
+            crate::emit!(
                 "{:>28} {:>22}: {:7.2} ms/slice, full {:7.1} ms, RMSE {:6.2}, PSNR {:5.1} dB (render {:5.1}), coverage {:5.1} %, {:7.1} MB",
                 p.knob,
                 p.value,
@@ -274,9 +274,9 @@ pub fn tradeoff(json: bool, only: Option<&str>, plots: Option<&std::path::Path>)
         let line = serde_json::json!({"bench": "tradeoff", "preset": m.value, "on_pareto_front": on,
             "ms_per_slice": m.ms_per_slice, "psnr_db": m.psnr_db});
         if json {
-            println!("{line}");
+            crate::emit!("{line}");
         } else {
-            println!("preset {:>8}: {}on the Pareto front", m.value, if on { "" } else { "not " });
+            crate::emit!("preset {:>8}: {}on the Pareto front", m.value, if on { "" } else { "not " });
         }
     }
     if let Some(dir) = plots {
@@ -285,7 +285,7 @@ pub fn tradeoff(json: bool, only: Option<&str>, plots: Option<&std::path::Path>)
         }
     }
     if !json {
-        println!("tradeoff: {:.0} s", t_all.elapsed().as_secs_f64());
+        crate::emit!("tradeoff: {:.0} s", t_all.elapsed().as_secs_f64());
     }
     Ok(())
 }

@@ -80,7 +80,7 @@ pub fn w2(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()> {
         let m = |c| median(u, c);
         composite.push(m(4));
         if json {
-            println!(
+            crate::emit!(
                 "{}",
                 serde_json::json!({
                     "bench": "w2", "config": name, "cache": format!("{cache:?}"), "updates": u.len(), "runs": runs,
@@ -92,7 +92,7 @@ pub fn w2(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()> {
                 })
             );
         } else {
-            println!(
+            crate::emit!(
                 "w2 {name}: recon {:5.2}  shade {:5.2}  clip {:5.2}  sample {:5.2}  composite {:5.2}  update p50 {:5.2} p99 {:5.2} ms ({:.0} rays, {:.0} recomposited, {:.0} samples; {runs} runs)",
                 m(0),
                 m(1),
@@ -110,12 +110,12 @@ pub fn w2(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()> {
     if let [hrc, lrc] = composite[..] {
         let speedup = lrc / hrc.max(1e-9);
         if json {
-            println!(
+            crate::emit!(
                 "{}",
                 serde_json::json!({"bench": "w2", "summary": true, "hrc_vs_lrc_composite_speedup": speedup})
             );
         } else {
-            println!("w2: HRC vs LRC compositing {speedup:.2}x");
+            crate::emit!("w2: HRC vs LRC compositing {speedup:.2}x");
         }
     }
     Ok(())

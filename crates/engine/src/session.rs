@@ -100,12 +100,20 @@ impl LoadedSession {
         let header: SessionHeader = serde_json::from_value(session.header.clone()).map_err(|e| bad(e.to_string()))?;
         let g = header.settings.grid;
         Grid::new(g.origin_mm, g.spacing_mm, g.dims).map_err(|e| bad(format!("grid: {e}")))?;
-        header.settings.render.tf.validate().map_err(|e| bad(format!("render.tf: {e}")))?;
+        // The same checks as the command line's: a recorded step of 0 or an arity of 1000 is
+        // refused here, not rendered.
+        header.settings.render.validate().map_err(|e| bad(format!("render: {e}")))?;
         let mut changes = Vec::new();
         let mut unreadable_changes = 0;
         for s in &session.settings {
             match serde_json::from_value::<SettingsChange>(s.change.clone()) {
-                Ok(c) => changes.push((s.after_frames, c)),
+                Ok(c) => {
+                    if let SettingsChange::Render(r) = &c {
+                        let after = s.after_frames;
+                        r.validate().map_err(|e| bad(format!("settings change after frame {after}: render: {e}")))?;
+                    }
+                    changes.push((s.after_frames, c));
+                }
                 Err(e) => {
                     unreadable_changes += 1;
                     tracing::warn!("{}: settings change after frame {}: {e}", path.display(), s.after_frames);

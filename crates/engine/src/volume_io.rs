@@ -62,7 +62,21 @@ impl LoadedVolume {
             [image.dims[0], image.dims[1], image.dims[2]],
         )
         .map_err(|e| not(format!("its geometry: {e}")))?;
-        let floats = if image.element == ElementType::U8 { Vec::new() } else { image.samples_f32() };
+        let mut floats = if image.element == ElementType::U8 { Vec::new() } else { image.samples_f32() };
+        let bad = floats.iter().filter(|v| !v.is_finite()).count();
+        if bad > 0 {
+            // Treated as unreached: the volume's smallest finite value (nothing when all are bad).
+            let least = floats.iter().copied().filter(|v| v.is_finite()).fold(f32::INFINITY, f32::min);
+            let least = if least.is_finite() { least } else { 0.0 };
+            for v in floats.iter_mut().filter(|v| !v.is_finite()) {
+                *v = least;
+            }
+            tracing::warn!(
+                "{}: {bad} of {} voxels are NaN or infinite; rendered as unreached (the smallest value, {least})",
+                path.display(),
+                floats.len()
+            );
+        }
         Ok(LoadedVolume { image, grid, floats })
     }
 

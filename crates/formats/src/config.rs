@@ -136,9 +136,17 @@ fn xml_err(path: &Path, position: Option<u64>, message: impl Into<String>) -> Fo
     FormatError::Xml { path: path.to_path_buf(), position, message: message.into() }
 }
 
+/// Most attributes an element may have (PLUS's `<VolumeReconstruction>` has about 25;
+/// the XML reader's duplicate check costs the square of the count).
+pub const MAX_ATTRIBUTES: usize = 256;
+
 fn attrs(path: &Path, e: &BytesStart<'_>, pos: u64) -> Result<Vec<(String, String)>, FormatError> {
     let mut out = Vec::new();
     for a in e.attributes() {
+        if out.len() == MAX_ATTRIBUTES {
+            let name = String::from_utf8_lossy(e.name().as_ref()).into_owned();
+            return Err(xml_err(path, Some(pos), format!("<{name}> has more than {MAX_ATTRIBUTES} attributes")));
+        }
         let a = a.map_err(|err| xml_err(path, Some(pos), format!("bad attribute: {err}")))?;
         let key = String::from_utf8_lossy(a.key.as_ref()).into_owned();
         let value =
@@ -161,17 +169,23 @@ impl AttrParser<'_> {
     fn floats<const N: usize>(&self, key: &str, value: &str) -> Result<[f64; N], FormatError> {
         let v: Vec<f64> = value
             .split_whitespace()
-            .map(str::parse::<f64>)
-            .collect::<Result<_, _>>()
-            .map_err(|_| self.err(key, value, "not a list of numbers"))?;
+            .map(|s| s.parse::<f64>().ok().filter(|f| f.is_finite()))
+            .collect::<Option<_>>()
+            .ok_or_else(|| self.err(key, value, "not a list of finite numbers"))?;
         v.try_into().map_err(|_| self.err(key, value, &format!("expected {N} numbers")))
     }
     fn ints<const N: usize>(&self, key: &str, value: &str) -> Result<[i64; N], FormatError> {
         let v: Vec<i64> = value
             .split_whitespace()
-            .map(|s| s.parse::<i64>().or_else(|_| s.parse::<f64>().map(|f| f as i64)))
-            .collect::<Result<_, _>>()
-            .map_err(|_| self.err(key, value, "not a list of integers"))?;
+            .map(|s| {
+                // PLUS writes some integers as decimals ("820.0"): whole, finite ones pass.
+                s.parse::<i64>().ok().or_else(|| {
+                    let f = s.parse::<f64>().ok()?;
+                    (f.is_finite() && f.fract() == 0.0 && f.abs() < 9.0e15).then_some(f as i64)
+                })
+            })
+            .collect::<Option<_>>()
+            .ok_or_else(|| self.err(key, value, "not a list of whole, finite numbers"))?;
         v.try_into().map_err(|_| self.err(key, value, &format!("expected {N} integers")))
     }
     fn float(&self, key: &str, value: &str) -> Result<f64, FormatError> {
@@ -222,6 +236,10 @@ fn parse_volume_reconstruction(
     }
     if !seen.optimization {
         warnings.push("Optimization not set: FULL assumed".into());
+    }
+    if !(c.fan_radius_start_pixel >= 0.0 && c.fan_radius_stop_pixel >= c.fan_radius_start_pixel) {
+        let v = format!("{} to {}", c.fan_radius_start_pixel, c.fan_radius_stop_pixel);
+        return Err(p.err("FanRadiusStopPixel", &v, "the fan's radii must satisfy 0 <= start <= stop"));
     }
     if c.output_spacing_mm.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
         return Err(p.err("OutputSpacing", &format!("{:?}", c.output_spacing_mm), "spacing must be positive"));
@@ -523,6 +541,33 @@ mod tests {
         assert_eq!(v.hole_filling[1].size, 5);
         assert!(c.warnings.iter().any(|w| w.contains("Banana")));
         assert_eq!(c.transforms[0].0, TransformName::new("Image", "Probe"));
+    }
+
+    /// Values present but unusable are errors naming the attribute, never defaults: NaN or
+    /// infinite numbers, a negative fan depth, more attributes than any PLUS element has.
+    #[test]
+    fn unusable_values_are_errors() {
+        for (attr, value) in [
+            ("ClipRectangleSize", "nan nan"),
+            ("ClipRectangleOrigin", "1.5 2"),
+            ("FanOrigin", "inf inf"),
+            ("FanDepth", "-1"),
+            ("OutputSpacing", "1 NaN 1"),
+            ("PixelRejectionThreshold", "inf"),
+        ] {
+            let xml = format!(
+                r#"<PlusConfiguration><VolumeReconstruction OutputSpacing="1 1 1" {attr}="{value}"/></PlusConfiguration>"#
+            );
+            let xml = xml.replace(r#"OutputSpacing="1 1 1" OutputSpacing"#, "OutputSpacing");
+            let e = PlusConfig::from_bytes(xml.as_bytes(), Path::new("c.xml")).err().map(|e| e.to_string());
+            let e = e.unwrap_or_else(|| panic!("{attr}={value} accepted"));
+            let named = if attr == "FanDepth" { "FanRadiusStopPixel" } else { attr };
+            assert!(e.contains("c.xml") && e.contains(named), "{attr}={value}: {e}");
+        }
+        let many: String = (0..=MAX_ATTRIBUTES).map(|i| format!(r#" A{i}="1""#)).collect();
+        let xml = format!("<PlusConfiguration><VolumeReconstruction{many}/></PlusConfiguration>");
+        let e = PlusConfig::from_bytes(xml.as_bytes(), Path::new("c.xml")).err().map(|e| e.to_string());
+        assert!(e.is_some_and(|e| e.contains("more than")), "too many attributes accepted");
     }
 
     #[test]

@@ -72,8 +72,8 @@ impl FormatError {
 pub const MAX_INPUT_BYTES: u64 = 4 << 30;
 
 /// The one way an input file is read: a regular file (never a FIFO, a device or a
-/// directory, which could block or never end) of at most [`MAX_INPUT_BYTES`], read whole,
-/// naming it in the error.
+/// directory, which could block or never end) of at most [`MAX_INPUT_BYTES`] and within
+/// the memory budget, read whole, naming it in the error.
 pub fn read_file(path: &std::path::Path) -> Result<Vec<u8>, FormatError> {
     use std::io::Read as _;
     let meta = std::fs::metadata(path).map_err(|e| FormatError::io(path, e))?;
@@ -86,6 +86,7 @@ pub fn read_file(path: &std::path::Path) -> Result<Vec<u8>, FormatError> {
             format!("{} bytes; inputs of at most {MAX_INPUT_BYTES} bytes are read", meta.len()),
         ));
     }
+    geom::check_budget("reading it", meta.len()).map_err(|e| FormatError::data(path, e.to_string()))?;
     let file = std::fs::File::open(path).map_err(|e| FormatError::io(path, e))?;
     let mut bytes = Vec::with_capacity(meta.len() as usize);
     // Bounded even if the file grows while it is read.
@@ -125,7 +126,22 @@ pub fn check_output(path: &std::path::Path) -> Result<(), FormatError> {
     }
 }
 
-/// Refuses `out` when it is one of `inputs` (the same file, by any path).
+/// The file a path names, as the file system identifies it (device and inode), when it
+/// exists.
+#[cfg(unix)]
+fn file_id(p: &std::path::Path) -> Option<(u64, u64)> {
+    use std::os::unix::fs::MetadataExt as _;
+    std::fs::metadata(p).ok().map(|m| (m.dev(), m.ino()))
+}
+
+#[cfg(not(unix))]
+fn file_id(_: &std::path::Path) -> Option<(u64, u64)> {
+    None
+}
+
+/// Refuses `out` when it is one of `inputs`: the same file by any path (a link, a hard
+/// link, `..` or a symbolic link on the way), compared by device and inode; a path that
+/// does not exist yet is compared by its canonical folder and name.
 pub fn check_not_input(out: &std::path::Path, inputs: &[&std::path::Path]) -> Result<(), FormatError> {
     let canonical = |p: &std::path::Path| {
         std::fs::canonicalize(p).ok().or_else(|| {
@@ -133,12 +149,13 @@ pub fn check_not_input(out: &std::path::Path, inputs: &[&std::path::Path]) -> Re
             Some(std::fs::canonicalize(parent).ok()?.join(p.file_name()?))
         })
     };
-    let o = canonical(out);
+    let (o, o_id) = (canonical(out), file_id(out));
     for i in inputs {
-        if o.is_some() && o == canonical(i) {
+        let same = (o_id.is_some() && o_id == file_id(i)) || (o.is_some() && o == canonical(i));
+        if same {
             return Err(FormatError::Output {
                 path: out.to_path_buf(),
-                message: "is an input of this command; refusing to overwrite it".into(),
+                message: format!("is an input of this command ({}); refusing to overwrite it", i.display()),
             });
         }
     }

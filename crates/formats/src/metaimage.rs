@@ -67,6 +67,24 @@ pub(crate) fn parse_numbers<T: std::str::FromStr>(
     Ok(vals)
 }
 
+/// Largest origin coordinate a volume may have, mm (a kilometre: no scan is farther from
+/// its reference; beyond it the renderer's single-precision positions lose the voxels).
+pub const MAX_ORIGIN_MM: f64 = 1e6;
+
+/// Every value of header line `h` satisfies `ok`, or an error naming the field.
+pub(crate) fn check_each(
+    path: &Path,
+    h: &HeaderLine,
+    values: &[f64],
+    what: &str,
+    ok: impl Fn(f64) -> bool,
+) -> Result<(), FormatError> {
+    match values.iter().find(|v| !ok(**v)) {
+        Some(v) => Err(FormatError::field(path, h.line, &h.key, format!("{v} is not {what}"))),
+        None => Ok(()),
+    }
+}
+
 fn parse_bool(path: &Path, h: &HeaderLine) -> Result<bool, FormatError> {
     match h.value.to_ascii_lowercase().as_str() {
         "true" | "1" | "yes" => Ok(true),
@@ -169,14 +187,20 @@ pub fn read_metaimage_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, Forma
         None => 1,
     };
     let mut image = RawImage::new(dims, channels, element, Vec::new());
+    // Present geometry must be usable: a NaN direction or an origin light-years away is an
+    // error naming the field, never a silent default or a black picture.
     if let Some(h) = get("ElementSpacing").or_else(|| get("ElementSize")) {
         image.spacing_mm = parse_numbers(path, h, Some(ndims))?;
+        check_each(path, h, &image.spacing_mm, "a positive, finite spacing", |v| v.is_finite() && v > 0.0)?;
     }
     if let Some(h) = get("Offset").or_else(|| get("Origin")).or_else(|| get("Position")) {
         image.origin_mm = parse_numbers(path, h, Some(ndims))?;
+        let within = format!("finite and within +-{MAX_ORIGIN_MM:e} mm");
+        check_each(path, h, &image.origin_mm, &within, |v| v.is_finite() && v.abs() <= MAX_ORIGIN_MM)?;
     }
     if let Some(h) = get("TransformMatrix").or_else(|| get("Rotation")).or_else(|| get("Orientation")) {
         image.direction = parse_numbers(path, h, Some(ndims * ndims))?;
+        check_each(path, h, &image.direction, "finite", f64::is_finite)?;
     }
     let msb = match get("BinaryDataByteOrderMSB").or_else(|| get("ElementByteOrderMSB")) {
         Some(h) => parse_bool(path, h)?,
@@ -205,6 +229,8 @@ pub fn read_metaimage_bytes(bytes: &[u8], path: &Path) -> Result<RawImage, Forma
     let detached;
     let payload: &[u8] = if df.value == "LOCAL" {
         &bytes[data_start..]
+    } else if df.value.trim().is_empty() {
+        return Err(FormatError::field(path, df.line, "ElementDataFile", "empty: give LOCAL or the data file's name"));
     } else if df.value.starts_with("LIST") || df.value.contains('%') {
         return Err(FormatError::field(path, df.line, "ElementDataFile", "multi-file data are not supported"));
     } else {

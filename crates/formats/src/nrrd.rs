@@ -175,6 +175,10 @@ fn read_geometry(h: &Header, channel_axis: bool, image: &mut RawImage, path: &Pa
             .map(|s| s.trim().parse::<f64>())
             .collect::<Result<_, _>>()
             .map_err(|_| FormatError::field(path, l, "space origin", format!("bad vector `{v}`")))?;
+        if let Some(c) = comps.iter().find(|c| !(c.is_finite() && c.abs() <= crate::metaimage::MAX_ORIGIN_MM)) {
+            let m = format!("{c} is not finite and within +-{:e} mm", crate::metaimage::MAX_ORIGIN_MM);
+            return Err(FormatError::field(path, l, "space origin", m));
+        }
         for (axis, c) in comps.iter().enumerate().take(n) {
             image.origin_mm[axis] = *c;
         }

@@ -139,7 +139,14 @@ pub fn output_grid(config: &PlusConfig, width: usize, height: usize, poses: &[Fr
     if vr.output_origin_mm.is_some() || vr.output_extent.is_some() {
         tracing::info!("OutputOrigin/OutputExtent are overridden from the frames, as PLUS's VolumeReconstructor does");
     }
-    grid_from_points(&pts, Vec3::from_array(vr.output_spacing_mm))
+    let spacing = vr.output_spacing_mm;
+    grid_from_points(&pts, Vec3::from_array(spacing)).map_err(|e| match e {
+        PlusError::Grid(m) => PlusError::Grid(format!(
+            "<VolumeReconstruction> OutputSpacing=\"{} {} {}\": {m}",
+            spacing[0], spacing[1], spacing[2]
+        )),
+        other => other,
+    })
 }
 
 /// PLUS's output grid (IGSIO since 2024) around `points`: origin = per-axis minimum,

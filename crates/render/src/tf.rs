@@ -241,6 +241,10 @@ impl Classifier {
     /// Colour and corrected opacity of scalar `v`.
     #[inline]
     pub fn classify(&self, v: f32) -> [f32; 4] {
+        // A value that is no number (a NaN voxel, or one an infinity made) shows nothing.
+        if v.is_nan() {
+            return [0.0; 4];
+        }
         let f = ((v - self.x0) * self.scale).clamp(0.0, (self.table.len() - 1) as f32);
         let i = f as usize;
         if i + 1 >= self.table.len() || f == i as f32 {

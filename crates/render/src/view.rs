@@ -70,24 +70,6 @@ fn bad(name: &'static str, message: String) -> RenderError {
 impl ViewSpec {
     /// The render settings for a volume on `grid`, or the first setting out of range.
     pub fn to_settings(&self, grid: &Grid) -> Result<RenderSettings, RenderError> {
-        if self.width == 0 || self.height == 0 || self.width > MAX_IMAGE_SIDE || self.height > MAX_IMAGE_SIDE {
-            return Err(bad(
-                "width/height",
-                format!("must be 1..{MAX_IMAGE_SIDE}, got {}x{}", self.width, self.height),
-            ));
-        }
-        if !(self.step_voxels.is_finite() && self.step_voxels > 0.0) {
-            return Err(bad("step", format!("must be positive and finite, got {}", self.step_voxels)));
-        }
-        match self.projection {
-            Projection::Perspective { fov_deg } if !(fov_deg > 0.0 && fov_deg < 180.0) => {
-                return Err(bad("fov", format!("must be in (0, 180) degrees, got {fov_deg}")));
-            }
-            Projection::Orthographic { height_mm } if !(height_mm.is_finite() && height_mm > 0.0) => {
-                return Err(bad("ortho-height", format!("must be positive and finite, got {height_mm}")));
-            }
-            _ => {}
-        }
         let mut camera = Camera::framing(&grid.bounds(), self.width, self.height);
         if let Some(t) = self.target {
             let offset = camera.eye - camera.target;
@@ -100,24 +82,8 @@ impl ViewSpec {
         if let Some(u) = self.up {
             camera.up = u;
         }
-        let forward = camera.target - camera.eye;
-        if !forward.is_finite() || forward.length() < 1e-9 {
-            return Err(bad("eye/target", "the eye and the target coincide".into()));
-        }
-        if !camera.up.is_finite() || camera.up.length() < 1e-9 {
-            return Err(bad("up", format!("must be a non-zero vector, got {:?}", camera.up.to_array())));
-        }
-        if forward.normalized().cross(camera.up.normalized()).length() < 1e-6 {
-            return Err(bad(
-                "up",
-                format!(
-                    "{:?} is parallel to the view direction (eye to target): the picture's rotation is undefined",
-                    camera.up.to_array()
-                ),
-            ));
-        }
         camera.projection = self.projection;
-        Ok(RenderSettings {
+        let s = RenderSettings {
             camera,
             tf: self.tf.clone(),
             shading: self.shading,
@@ -126,7 +92,9 @@ impl ViewSpec {
             clipping: self.clipping,
             cache: self.cache,
             sampling: self.sampling,
-        })
+        };
+        s.validate()?;
+        Ok(s)
     }
 
     /// [`to_settings`](Self::to_settings), checked against the memory budget of the
@@ -135,6 +103,58 @@ impl ViewSpec {
         let s = self.to_settings(grid)?;
         crate::budget::check_budget(&s, grid, cached)?;
         Ok(s)
+    }
+}
+
+impl RenderSettings {
+    /// Every setting in its range, or an error naming the first that is not: the one check
+    /// of render settings from outside (the command line, the GUI's stored settings, a
+    /// session's header and its recorded changes).
+    pub fn validate(&self) -> Result<(), RenderError> {
+        let c = &self.camera;
+        if c.width == 0 || c.height == 0 || c.width > MAX_IMAGE_SIDE || c.height > MAX_IMAGE_SIDE {
+            return Err(bad("width/height", format!("must be 1..{MAX_IMAGE_SIDE}, got {}x{}", c.width, c.height)));
+        }
+        if !(self.step_voxels.is_finite() && self.step_voxels > 0.0) {
+            return Err(bad("step", format!("must be positive and finite, got {}", self.step_voxels)));
+        }
+        match c.projection {
+            Projection::Perspective { fov_deg } if !(fov_deg > 0.0 && fov_deg < 180.0) => {
+                return Err(bad("fov", format!("must be in (0, 180) degrees, got {fov_deg}")));
+            }
+            Projection::Orthographic { height_mm } if !(height_mm.is_finite() && height_mm > 0.0) => {
+                return Err(bad("ortho-height", format!("must be positive and finite, got {height_mm}")));
+            }
+            _ => {}
+        }
+        if !(c.eye.is_finite() && c.target.is_finite()) {
+            return Err(bad(
+                "eye/target",
+                format!("must be finite, got {:?} and {:?}", c.eye.to_array(), c.target.to_array()),
+            ));
+        }
+        let forward = c.target - c.eye;
+        if forward.length() < 1e-9 {
+            return Err(bad("eye/target", "the eye and the target coincide".into()));
+        }
+        if !c.up.is_finite() || c.up.length() < 1e-9 {
+            return Err(bad("up", format!("must be a non-zero vector, got {:?}", c.up.to_array())));
+        }
+        if forward.normalized().cross(c.up.normalized()).length() < 1e-6 {
+            return Err(bad(
+                "up",
+                format!(
+                    "{:?} is parallel to the view direction (eye to target): the picture's rotation is undefined",
+                    c.up.to_array()
+                ),
+            ));
+        }
+        if let CacheKind::Hierarchical { arity } = self.cache {
+            if !(2..=16).contains(&arity) {
+                return Err(bad("arity", format!("must be 2..16 (or the linear cache), got {arity}")));
+            }
+        }
+        self.tf.validate().map_err(RenderError::TransferFunction)
     }
 }
 
@@ -160,6 +180,9 @@ mod tests {
             ),
             (ViewSpec { up: Some(Vec3::ZERO), ..ViewSpec::default() }, "up"),
         ];
+        let mut s = ViewSpec::default().to_settings(&grid()).expect("default view");
+        s.cache = CacheKind::Hierarchical { arity: 1000 };
+        assert!(matches!(s.validate(), Err(RenderError::BadSetting { name: "arity", .. })));
         for (spec, name) in cases {
             match spec.to_settings(&grid()) {
                 Err(RenderError::BadSetting { name: n, .. }) => assert_eq!(n, name),

@@ -301,6 +301,11 @@ fn parse_image(c: &[u8]) -> Result<Image, WireError> {
     if c.len() < IMAGE_HEADER_SIZE {
         return Err(bad(format!("{} bytes, the image header needs {IMAGE_HEADER_SIZE}", c.len())));
     }
+    // The image header's own version (OpenIGTLink defines version 1 only).
+    let image_version = be_u16(c, 0);
+    if image_version != 1 {
+        return Err(bad(format!("image header version {image_version}; only version 1 is defined")));
+    }
     let components = c[2] as usize;
     let scalar =
         Scalar::from_code(c[3]).ok_or_else(|| bad(format!("scalar type {} is not uint8, uint16 or float32", c[3])))?;
@@ -504,6 +509,12 @@ mod tests {
         content.truncate(IMAGE_HEADER_SIZE + 10);
         let m = encode("IMAGE", "I", 0.0, &content);
         assert!(matches!(parse_body(&header(&m), &m[HEADER_SIZE..]), Err(WireError::Malformed { .. })));
+        // An IMAGE whose own image header is not version 1 is malformed (it was read as 1).
+        let mut content = image_content(8, 8, &[0u8; 64], &pose);
+        content[1] = 2;
+        let m = encode("IMAGE", "I", 0.0, &content);
+        let e = parse_body(&header(&m), &m[HEADER_SIZE..]);
+        assert!(matches!(&e, Err(WireError::Malformed { message, .. }) if message.contains("version 2")), "{e:?}");
     }
 
     proptest::proptest! {

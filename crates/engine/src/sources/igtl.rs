@@ -3,7 +3,7 @@
 //! config's OutputOrigin / OutputExtent, or a cube around the first frame).
 
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use acquire::igtl::{IgtlConfig, IgtlCounters, IgtlSource};
 use acquire::{Clock, Frame, FrameSource};
@@ -16,9 +16,6 @@ use crate::Sources;
 
 /// Edge of the default live grid around the first frame, mm.
 pub const DEFAULT_EXTENT_MM: f64 = 200.0;
-
-/// How long opening waits for the first frame when it sizes the grid from it.
-const FIRST_FRAME_WAIT: Duration = Duration::from_secs(10);
 
 /// What opening an OpenIGTLink source gives.
 pub(super) struct Opened {
@@ -117,7 +114,7 @@ pub(super) fn open(spec: &IgtlSpec, options: &SourceOptions, clock: Clock) -> Re
                     source
                 })
                 .map_err(|e| SourceError::Io { what: "starting the OpenIGTLink client".into(), error: e })?;
-            let first = rx.recv_timeout(FIRST_FRAME_WAIT).ok().flatten();
+            let first = rx.recv_timeout(options.first_frame_wait).ok().flatten();
             // On a timeout the waiter returns at once and the client is dropped (stopped).
             stop.store(true, std::sync::atomic::Ordering::Relaxed);
             let joined = waiter.join();

@@ -177,11 +177,24 @@ pub struct SourceOptions {
     /// Replay: deliver the first this many frames at once, then go on at the replay's pace
     /// (a seek on the timeline).
     pub start_at: usize,
+    /// OpenIGTLink without a grid in the config: how long opening waits for the first
+    /// IMAGE to place the grid (a run bounded shorter waits no longer than its bound).
+    pub first_frame_wait: Duration,
 }
+
+/// How long opening an OpenIGTLink source waits for its first frame by default.
+pub const FIRST_FRAME_WAIT: Duration = Duration::from_secs(10);
 
 impl Default for SourceOptions {
     fn default() -> Self {
-        SourceOptions { config: None, spacing_mm: 1.0, method: None, max_speed: false, start_at: 0 }
+        SourceOptions {
+            config: None,
+            spacing_mm: 1.0,
+            method: None,
+            max_speed: false,
+            start_at: 0,
+            first_frame_wait: FIRST_FRAME_WAIT,
+        }
     }
 }
 

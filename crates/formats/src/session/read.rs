@@ -17,13 +17,15 @@ use crate::error::{read_file, FormatError};
 /// What reading a session recovered, and what it could not.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct Recovery {
-    /// The file ends with its MCAP footer: the recording was finished.
+    /// The recording was finished (the file ends with its MCAP footer) and every record of
+    /// it was read (no damaged record stopped reading).
     pub complete: bool,
     /// Why reading stopped early (a truncated or damaged record), when it did.
     pub error: Option<String>,
     /// File size, bytes.
     pub file_bytes: u64,
-    /// Bytes after the last whole top-level record (a chunk cut off by a crash).
+    /// Bytes not read: after the last whole top-level record (a chunk cut off by a crash),
+    /// or from the damaged record on.
     pub unreadable_bytes: u64,
     /// Frames estimated in the unreadable bytes (from the mean frame record size).
     pub frames_lost_estimate: u64,
@@ -40,7 +42,7 @@ impl Recovery {
     /// One line for a notice: what was recovered and what was lost.
     pub fn describe(&self, frames: usize, seconds: f64) -> String {
         let mut s = format!("{frames} frames over {seconds:.2} s");
-        if !self.complete {
+        if !self.complete && self.error.is_none() {
             s += "; the recording was not finished (no footer: the writer crashed or was killed)";
         }
         if self.unreadable_bytes > 0 {
@@ -243,6 +245,9 @@ pub fn read_session_bytes(bytes: &[u8], path: &Path) -> Result<Session, FormatEr
     let mut topics_by_id: BTreeMap<u16, String> = BTreeMap::new();
     let mut reader = mcap::sans_io::LinearReader::new_with_options(options);
     let mut rest = &bytes[..end];
+    // Bytes fed to the reader when its last record was read: reading that stops at a
+    // damaged record loses what follows.
+    let mut read_up_to = 0usize;
     // A panic inside the MCAP crate on a malformed file (a bug of its, like the two fuzzing
     // found) ends reading like a damaged record: what was read is kept.
     loop {
@@ -260,7 +265,10 @@ pub fn read_session_bytes(bytes: &[u8], path: &Path) -> Result<Session, FormatEr
                 rest = &rest[n..];
                 continue;
             }
-            Ok(Event::Record(opcode, data)) => (opcode, data),
+            Ok(Event::Record(opcode, data)) => {
+                read_up_to = end - rest.len();
+                (opcode, data)
+            }
             Ok(Event::End) => break,
             Ok(Event::Error(e)) => {
                 recovery.error.get_or_insert(e);
@@ -316,6 +324,11 @@ pub fn read_session_bytes(bytes: &[u8], path: &Path) -> Result<Session, FormatEr
             path,
             format!("header: format_version {version} is not one this build reads (1..={SESSION_FORMAT_VERSION})"),
         ));
+    }
+    if recovery.error.is_some() {
+        // A damaged record (a CRC that fails, a malformed chunk): the file is not whole.
+        recovery.complete = false;
+        recovery.unreadable_bytes = recovery.unreadable_bytes.max((bytes.len() - read_up_to) as u64);
     }
     if !frames.is_empty() {
         recovery.frames_lost_estimate = recovery.unreadable_bytes / (frame_bytes / frames.len() as u64).max(1);

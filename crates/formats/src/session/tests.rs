@@ -223,3 +223,26 @@ fn a_chunk_whose_records_overrun_it_ends_reading() {
     assert_eq!(s.frames.len(), 2, "the chunks before the bad one");
     let _ = std::fs::remove_dir_all(p.parent().expect("dir"));
 }
+
+/// A flipped bit in a finished session's middle chunk: reading stops there and says so;
+/// the file is not complete, the bytes from the damaged chunk on are counted unread, and
+/// the frames in them are estimated lost (it was reported complete, with none lost).
+#[test]
+fn a_flipped_bit_in_a_finished_session_is_not_complete() {
+    let p = temp("crc");
+    write_small(&p, 12, SessionCompression::None, true, true);
+    let mut bytes = std::fs::read(&p).expect("read");
+    let whole = read_session_bytes(&bytes, &p).expect("whole");
+    assert!(whole.recovery.complete && !whole.recovery.is_partial());
+    // A pixel byte of a frame in the middle of the file (inside one chunk's records).
+    let frame6 = pixels(6, 128);
+    let at = bytes.windows(128).position(|w| w == frame6.as_slice()).expect("frame 6's pixels");
+    bytes[at + 10] ^= 0x10;
+    let s = read_session_bytes(&bytes, &p).expect("recovered");
+    let r = &s.recovery;
+    assert!(r.error.is_some() && !r.complete && r.is_partial(), "{r:?}");
+    assert!(s.frames.len() < 12, "{} frames read", s.frames.len());
+    assert!(r.unreadable_bytes > 0 && r.frames_lost_estimate > 0, "{r:?}");
+    assert!(r.describe(s.frames.len(), 1.0).contains("damaged record"), "{}", r.describe(s.frames.len(), 1.0));
+    let _ = std::fs::remove_dir_all(p.parent().expect("dir"));
+}

@@ -1,0 +1,201 @@
+//! Hostile input, second round: a regression per root cause, written from its repro. Each
+//! used to hang, panic, replace an input, render a flat black picture or pass a present
+//! but unusable value as a default; each now gives a clear error naming the file, field or
+//! flag, or a correct result.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use bench::data::plus_file;
+use formats::{ElementType, RawImage};
+
+fn echo3d() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_echo3d"))
+}
+
+fn temp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("echo3d-hostile-{}", std::process::id()));
+    std::fs::create_dir_all(&d).expect("temp dir");
+    d.join(name)
+}
+
+/// Runs and expects failure; returns stderr.
+fn fails(cmd: &mut Command) -> String {
+    let out = cmd.output().expect("runs");
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(!out.status.success(), "expected an error, got success: {err}");
+    err
+}
+
+/// A 16^3 float volume: a ball bright at its centre, dimming to the dark box around it,
+/// `nan_every`-th voxel NaN (0: none).
+fn float_volume(path: &Path, nan_every: usize) {
+    let n = 16usize;
+    let mut bytes = Vec::with_capacity(n * n * n * 4);
+    for i in 0..n * n * n {
+        let (x, y, z) = (i % n, i / n % n, i / (n * n));
+        let d = [x, y, z].iter().map(|&c| (c as f64 - 7.5).powi(2)).sum::<f64>().sqrt();
+        let v = if nan_every > 0 && i % nan_every == 0 { f32::NAN } else { (220.0 - 30.0 * d).max(5.0) as f32 };
+        bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    let image = RawImage::new(vec![n, n, n], 1, ElementType::F32, bytes);
+    formats::write_image(path, &image).expect("write volume");
+}
+
+/// A FIFO, a directory and `/dev/zero` as inputs are refused at once (a FIFO blocked
+/// forever; `/dev/zero` grew to gigabytes), naming the file.
+#[test]
+fn inputs_are_opened_only_as_regular_files() {
+    let fifo = temp("pipe.xml");
+    let _ = std::fs::remove_file(&fifo);
+    assert!(Command::new("mkfifo").arg(&fifo).status().is_ok_and(|s| s.success()), "mkfifo");
+    let seq = plus_file("SpinePhantomFreehand.igs.mha").expect("data");
+    let e = fails(
+        echo3d().args(["reconstruct", "--config"]).arg(&fifo).arg("--seq").arg(&seq).arg("--out").arg(temp("o.mha")),
+    );
+    assert!(e.contains("pipe.xml") && e.contains("not a regular file"), "{e}");
+    for input in [PathBuf::from("/dev/zero"), std::env::temp_dir()] {
+        let e = fails(echo3d().args(["render", "--volume"]).arg(&input).arg("--out").arg(temp("o.png")));
+        assert!(e.contains(&input.display().to_string()) && e.contains("not a regular file"), "{e}");
+    }
+    // The transfer function and polygons files too.
+    let vol = temp("ball.mha");
+    float_volume(&vol, 0);
+    for flag in ["--tf", "--polygons"] {
+        let e =
+            fails(echo3d().args(["render", "--volume"]).arg(&vol).arg("--out").arg(temp("o.png")).arg(flag).arg(&fifo));
+        assert!(e.contains(flag) && e.contains("not a regular file"), "{flag}: {e}");
+    }
+}
+
+/// No output replaces an input of its command, by any name: the transfer-function file
+/// as `--out`, a hard link to it, an `acquire` volume over its config.
+#[test]
+fn outputs_never_replace_an_input() {
+    let vol = temp("ball-in.mha");
+    float_volume(&vol, 0);
+    let tf = temp("tf.png");
+    std::fs::write(&tf, br#"{"opacity": [[0, 0], [255, 1]], "color": [[0, 1, 1, 1]]}"#).expect("tf");
+    let before = std::fs::read(&tf).expect("read");
+    let e = fails(echo3d().args(["render", "--volume"]).arg(&vol).arg("--tf").arg(&tf).arg("--out").arg(&tf));
+    assert!(e.contains("input"), "{e}");
+    let hard = temp("hard-link.png");
+    let _ = std::fs::remove_file(&hard);
+    std::fs::hard_link(&tf, &hard).expect("hard link");
+    let e = fails(echo3d().args(["render", "--volume"]).arg(&vol).arg("--tf").arg(&tf).arg("--out").arg(&hard));
+    assert!(e.contains("input"), "a hard link passed: {e}");
+    assert_eq!(std::fs::read(&tf).expect("read"), before, "the transfer function is untouched");
+    // acquire --out-volume over its --config.
+    let cfg = temp("config.mha");
+    std::fs::copy(plus_file("SpinePhantom_NN_MEAN.xml").expect("data"), &cfg).expect("copy");
+    let seq = plus_file("SpinePhantomFreehand.igs.mha").expect("data");
+    let mut c = echo3d();
+    c.args(["acquire", "--max-speed", "--frames", "3", "--source"]).arg(format!("replay:{}", seq.display()));
+    c.arg("--config").arg(&cfg).arg("--out-volume").arg(&cfg);
+    assert!(fails(&mut c).contains("input"));
+    assert_eq!(
+        std::fs::read(&cfg).expect("read"),
+        std::fs::read(plus_file("SpinePhantom_NN_MEAN.xml").expect("data")).expect("read")
+    );
+}
+
+/// A float volume with NaN voxels renders its ball (it rendered one flat black picture)
+/// and says how many voxels were not numbers.
+#[test]
+fn nan_voxels_render_as_unreached() {
+    let vol = temp("nan.mha");
+    float_volume(&vol, 97);
+    for tf in [None, Some("auto")] {
+        let out = temp("nan.png");
+        let mut c = echo3d();
+        c.args(["render", "--volume"]).arg(&vol).arg("--out").arg(&out).args(["--width", "32", "--height", "32"]);
+        if let Some(t) = tf {
+            c.args(["--tf", t]);
+        }
+        let o = c.output().expect("render");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{err}");
+        assert!(err.contains("NaN"), "the NaN voxels are reported: {err}");
+        let png = image::open(&out).expect("png").to_rgb8();
+        let lit = png.pixels().filter(|p| p.0.iter().any(|&c| c > 8)).count();
+        assert!(lit > 20, "{tf:?}: {lit} lit pixels: the ball is not drawn");
+    }
+}
+
+/// Present but unusable header values are errors naming the field: a zero NRRD axis, a
+/// MetaImage origin of 1e308 or a NaN direction (they became spacing 1, a black image).
+#[test]
+fn unusable_header_values_are_errors() {
+    let nrrd = temp("zero-axis.nrrd");
+    let mut bytes = b"NRRD0004\ntype: uint8\ndimension: 3\nsizes: 2 2 2\nencoding: raw\nspace: left-posterior-superior\nspace directions: (1,0,0) (0,0,0) (0,0,1)\n\n".to_vec();
+    bytes.extend_from_slice(&[7u8; 8]);
+    std::fs::write(&nrrd, bytes).expect("nrrd");
+    let e = fails(echo3d().args(["render", "--volume"]).arg(&nrrd).arg("--out").arg(temp("o.png")));
+    assert!(e.contains("zero-axis.nrrd") && e.contains("space directions"), "{e}");
+    for (field, value) in [("Offset", "1e308 0 0"), ("TransformMatrix", "1 0 0 0 nan 0 0 0 1")] {
+        let mha = temp("bad-geometry.mha");
+        let text = format!(
+            "ObjectType = Image\nNDims = 3\nDimSize = 2 2 2\nElementType = MET_UCHAR\n{field} = {value}\nElementDataFile = LOCAL\n"
+        );
+        let mut bytes = text.into_bytes();
+        bytes.extend_from_slice(&[7u8; 8]);
+        std::fs::write(&mha, bytes).expect("mha");
+        let e = fails(echo3d().args(["render", "--volume"]).arg(&mha).arg("--out").arg(temp("o.png")));
+        assert!(e.contains("bad-geometry.mha") && e.contains(field), "{field}: {e}");
+    }
+    let e = fails(
+        echo3d()
+            .args(["render", "--volume"])
+            .arg(temp("nan.mha"))
+            .arg("--out")
+            .arg(temp("o.png"))
+            .args(["--ortho-height", "inf"]),
+    );
+    assert!(e.contains("--ortho-height"), "{e}");
+}
+
+/// Flags out of range are refused, not changed or ignored; a run that measured nothing
+/// fails.
+#[test]
+fn flags_out_of_range_are_refused() {
+    let vol = temp("ball-flags.mha");
+    float_volume(&vol, 0);
+    let e =
+        fails(echo3d().args(["render", "--volume"]).arg(&vol).arg("--out").arg(temp("o.png")).args(["--repeat", "0"]));
+    assert!(e.contains("--repeat"), "{e}");
+    let seq = plus_file("SpinePhantomFreehand.igs.mha").expect("data");
+    let e = fails(echo3d().arg("replay").arg(&seq).args(["--every", "0"]));
+    assert!(e.contains("--every"), "{e}");
+    for v in ["NaN", "-1", "inf"] {
+        let e = fails(echo3d().args(["bench", "recon", &format!("--min-secs={v}")]));
+        assert!(e.contains("--min-secs"), "{v}: {e}");
+    }
+    let e = fails(echo3d().args(["bench", "spans", "--only", "no-such-case"]));
+    assert!(e.contains("no case"), "{e}");
+}
+
+/// A session whose recorded render settings are out of range (ray step 0, an arity of
+/// 1000) is refused with the checks the command line uses (it replayed with exit 0); a
+/// replay speed of 1e-300 is an error, not a panic.
+#[test]
+fn recorded_settings_are_validated_on_replay() {
+    let session = temp("small.mcap");
+    let _ = std::fs::remove_file(&session);
+    let mut c = echo3d();
+    c.args(["acquire", "--source", "sim", "--frames", "3", "--seconds", "60", "--width", "16", "--height", "16"]);
+    c.args(["--spacing", "4", "--record"]).arg(&session);
+    let o = c.output().expect("acquire");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let e = fails(echo3d().arg("replay").arg(&session).args(["--speed", "1e-300"]));
+    assert!(e.contains("speed"), "{e}");
+    let read = formats::session::read_session(&session).expect("read");
+    for (field, value) in
+        [("step_voxels", serde_json::json!(0.0)), ("cache", serde_json::json!({"hierarchical": {"arity": 1000}}))]
+    {
+        let mut s = read.clone();
+        s.header["render"][field] = value;
+        let e = engine::session::LoadedSession::new(s).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("small.mcap") && e.contains("render"), "{field}: {e:?}");
+    }
+    let _ = std::fs::remove_file(&session);
+}
