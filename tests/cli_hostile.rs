@@ -199,3 +199,47 @@ fn recorded_settings_are_validated_on_replay() {
     }
     let _ = std::fs::remove_file(&session);
 }
+
+/// A memory budget that is no number is an error naming the variable (it was ignored).
+#[test]
+fn an_unreadable_memory_budget_is_an_error() {
+    let vol = temp("ball-budget.mha");
+    float_volume(&vol, 0);
+    for bad in ["lots", "-5", "0"] {
+        let mut c = echo3d();
+        c.env("ECHO3D_MEMORY_BUDGET_MB", bad).args(["render", "--volume"]).arg(&vol).arg("--out").arg(temp("o.png"));
+        let e = fails(&mut c);
+        assert!(e.contains("ECHO3D_MEMORY_BUDGET_MB"), "{bad}: {e}");
+    }
+}
+
+/// `arm-sim --link` replaces only a dangling link: a live one (another arm's, or a
+/// user's link to a file) is refused and left as it was; SIGHUP (a closed terminal)
+/// removes the arm's own link as SIGINT and SIGTERM do.
+#[test]
+fn arm_sim_replaces_only_a_dangling_link_and_cleans_up_on_hangup() {
+    let target = temp("users-file");
+    std::fs::write(&target, b"keep").expect("write");
+    let link = temp("users-link");
+    let _ = std::fs::remove_file(&link);
+    std::os::unix::fs::symlink(&target, &link).expect("symlink");
+    let e = fails(echo3d().args(["arm-sim", "--seconds", "1", "--link"]).arg(&link));
+    assert!(e.contains("refusing"), "{e}");
+    assert_eq!(std::fs::read_link(&link).expect("still a link"), target);
+    assert_eq!(std::fs::read(&target).expect("read"), b"keep");
+    // A dangling link is replaced, and the arm's link goes with SIGHUP.
+    let dangling = temp("dangling-link");
+    let _ = std::fs::remove_file(&dangling);
+    std::os::unix::fs::symlink(temp("no-such-pty"), &dangling).expect("symlink");
+    let mut child = echo3d().args(["arm-sim", "--link"]).arg(&dangling).spawn().expect("arm-sim");
+    // Waits for the event (the link made), bounded so a broken build fails, not hangs.
+    let t0 = std::time::Instant::now();
+    while std::fs::metadata(&dangling).is_err() && t0.elapsed().as_secs() < 180 {
+        std::thread::yield_now();
+    }
+    assert!(std::fs::metadata(&dangling).is_ok(), "the dangling link now leads to the arm's terminal");
+    assert!(Command::new("kill").args(["-HUP", &child.id().to_string()]).status().is_ok_and(|s| s.success()));
+    let status = child.wait().expect("arm-sim ends");
+    assert!(status.success(), "{status:?}");
+    assert!(std::fs::symlink_metadata(&dangling).is_err(), "the link is removed on SIGHUP");
+}

@@ -131,9 +131,9 @@ pub fn acquire(o: &AcquireArgs) -> anyhow::Result<()> {
 /// until interrupted (or for `seconds`), following the default sweep.
 pub fn arm_sim(link: Option<&std::path::Path>, seconds: Option<f64>, faults: acquire::Faults) -> anyhow::Result<()> {
     let mut arm = ArmSim::open(link, faults)?;
-    // SIGINT / SIGTERM end the loop, so the link is removed on the way out.
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+    // SIGHUP too: a closed terminal removes the link as Ctrl+C does.
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM, signal_hook::consts::SIGHUP] {
         signal_hook::flag::register(signal, stop.clone())?;
     }
     println!(

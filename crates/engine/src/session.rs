@@ -375,10 +375,7 @@ pub fn import_sequence(
         source: SourceInfo {
             name: format!("import:{}", seq_path.display()),
             arm_calibration: None,
-            plus_config_xml: Some(
-                std::fs::read_to_string(config_path)
-                    .map_err(|e| formats::FormatError::Io { path: config_path.to_path_buf(), error: e })?,
-            ),
+            plus_config_xml: Some(formats::read_text(config_path)?),
             sim_sweep: None,
         },
         created_unix_secs: std::time::SystemTime::now()
@@ -401,50 +398,56 @@ pub fn import_sequence(
     };
     let value = serde_json::to_value(&header)
         .map_err(|e| SessionError::Header { path: out.to_path_buf(), message: e.to_string() })?;
-    let mut w = SessionWriter::create(out, &value, compression)?;
-    let skip = config.volume_reconstruction.skip_interval.max(1);
-    let mut used = 0usize;
-    for (i, (f, sf)) in frames.iter().zip(&seq.frames).enumerate() {
-        let posed = f.reference_from_image.is_some();
-        let outcome = match (posed, i % skip == 0) {
-            (false, _) => FrameOutcome::Rejected,
-            (true, true) => FrameOutcome::Accepted,
-            (true, false) => FrameOutcome::Gated,
-        };
-        let meta = FrameMeta {
-            number: f.number,
-            acquired_secs: sf.fields.timestamp_secs.unwrap_or(f.time_secs),
-            received_secs: f.time_secs,
-            width: f.width,
-            height: f.height,
-            outcome,
-            reference_from_image: f.reference_from_image,
-            transforms: sf
-                .fields
-                .transforms
-                .iter()
-                .map(|(name, m, status)| RecordedTransform {
-                    name: name.to_string(),
-                    matrix: m.to_row_major(),
-                    status: status.map(|s| s.as_str().to_string()),
-                })
-                .collect(),
-            image_ok: sf.fields.image_ok,
-            fields: sf.fields.other.clone(),
-        };
-        w.frame(&meta, &f.pixels)?;
-        if outcome == FrameOutcome::Accepted {
-            used += 1;
-            w.update(&UpdateBoundary { time_secs: f.time_secs, frames: vec![f.number] })?;
+    write_whole(out, |tmp| {
+        let mut w = SessionWriter::create(tmp, &value, compression)?;
+        let skip = config.volume_reconstruction.skip_interval.max(1);
+        let mut used = 0usize;
+        for (i, (f, sf)) in frames.iter().zip(&seq.frames).enumerate() {
+            let posed = f.reference_from_image.is_some();
+            let outcome = match (posed, i % skip == 0) {
+                (false, _) => FrameOutcome::Rejected,
+                (true, true) => FrameOutcome::Accepted,
+                (true, false) => FrameOutcome::Gated,
+            };
+            let meta = FrameMeta {
+                number: f.number,
+                acquired_secs: sf.fields.timestamp_secs.unwrap_or(f.time_secs),
+                received_secs: f.time_secs,
+                width: f.width,
+                height: f.height,
+                outcome,
+                reference_from_image: f.reference_from_image,
+                transforms: sf
+                    .fields
+                    .transforms
+                    .iter()
+                    .map(|(name, m, status)| RecordedTransform {
+                        name: name.to_string(),
+                        matrix: m.to_row_major(),
+                        status: status.map(|s| s.as_str().to_string()),
+                    })
+                    .collect(),
+                image_ok: sf.fields.image_ok,
+                fields: sf.fields.other.clone(),
+            };
+            w.frame(&meta, &f.pixels)?;
+            if outcome == FrameOutcome::Accepted {
+                used += 1;
+                w.update(&UpdateBoundary { time_secs: f.time_secs, frames: vec![f.number] })?;
+            }
         }
-    }
-    tracing::info!("imported {} frames ({used} reconstructed) from {}", frames.len(), seq_path.display());
-    Ok(w.finish()?)
+        tracing::info!("imported {} frames ({used} reconstructed) from {}", frames.len(), seq_path.display());
+        Ok(w.finish()?)
+    })
 }
 
 /// Writes the records `s` holds (a recovered prefix, say) to a new, finished session file
 /// at `out`; returns the number of records written.
 pub fn rewrite(s: &LoadedSession, out: &Path, compression: SessionCompression) -> Result<u64, SessionError> {
+    write_whole(out, |tmp| rewrite_into(s, tmp, compression))
+}
+
+fn rewrite_into(s: &LoadedSession, out: &Path, compression: SessionCompression) -> Result<u64, SessionError> {
     let mut w = SessionWriter::create(out, &s.session.header, compression)?;
     let r = &s.session;
     for f in &r.frames {
@@ -461,4 +464,30 @@ pub fn rewrite(s: &LoadedSession, out: &Path, compression: SessionCompression) -
     }
     w.finish()?;
     Ok((r.frames.len() + r.tracker.len() + r.settings.len() + r.updates.len()) as u64)
+}
+
+/// Writes a whole session (an export or import, not a live recording) through `write`
+/// into a temporary file beside `out`, renamed to `out` once finished; on any error (a
+/// full disk) the temporary file is removed, so no partial session is left behind. Like a
+/// recording, it never replaces a file.
+fn write_whole<T>(out: &Path, write: impl FnOnce(&Path) -> Result<T, SessionError>) -> Result<T, SessionError> {
+    formats::check_output(out)?;
+    if std::fs::symlink_metadata(out).is_ok() {
+        return Err(formats::FormatError::Output {
+            path: out.to_path_buf(),
+            message: "exists; a session never replaces a file (choose another name)".into(),
+        }
+        .into());
+    }
+    let mut name = out.file_name().unwrap_or_default().to_os_string();
+    name.push(format!(".partial-{}", std::process::id()));
+    let tmp = out.with_file_name(name);
+    let written = write(&tmp).and_then(|v| {
+        std::fs::rename(&tmp, out).map_err(|e| formats::FormatError::Io { path: out.to_path_buf(), error: e })?;
+        Ok(v)
+    });
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
 }

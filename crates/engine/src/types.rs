@@ -35,9 +35,10 @@ pub enum EngineError {
         /// Its panic message.
         message: String,
     },
-    /// The recording asked for could not start.
+    /// The recording asked for could not start (its cause in the message, not a
+    /// `source()`, so that a chain of errors says it once).
     #[error("recording: {0}")]
-    Record(#[from] RecordError),
+    Record(RecordError),
     /// A thread could not be started.
     #[error("starting thread {name}: {source}")]
     Thread {
@@ -46,6 +47,12 @@ pub enum EngineError {
         /// Cause.
         source: std::io::Error,
     },
+}
+
+impl From<RecordError> for EngineError {
+    fn from(e: RecordError) -> Self {
+        EngineError::Record(e)
+    }
 }
 
 /// Why [`Engine::send`](crate::Engine::send) did not queue a command.

@@ -3,16 +3,20 @@
 //! else 75% of the smaller of the memory the system says is available (Linux
 //! `MemAvailable`) and the process's address-space limit (`ulimit -v`), else 4 GiB.
 
-/// The budget, bytes.
-pub fn memory_budget_bytes() -> u64 {
-    if let Some(mb) = std::env::var("ECHO3D_MEMORY_BUDGET_MB").ok().and_then(|v| v.trim().parse::<u64>().ok()) {
-        return mb.saturating_mul(1 << 20);
+/// The budget, bytes; an `ECHO3D_MEMORY_BUDGET_MB` that is set but no whole number of
+/// megabytes of at least 1 is an error (it was ignored).
+pub fn memory_budget_bytes() -> Result<u64, String> {
+    if let Ok(v) = std::env::var("ECHO3D_MEMORY_BUDGET_MB") {
+        return match v.trim().parse::<u64>() {
+            Ok(mb) if mb >= 1 => Ok(mb.saturating_mul(1 << 20)),
+            _ => Err(format!("ECHO3D_MEMORY_BUDGET_MB=`{v}` is not a whole number of megabytes (1 or more)")),
+        };
     }
     let limit = match (available_bytes(), address_space_limit_bytes()) {
         (Some(a), Some(l)) => Some(a.min(l)),
         (a, l) => a.or(l),
     };
-    limit.map_or(4 << 30, |a| a / 4 * 3)
+    Ok(limit.map_or(4 << 30, |a| a / 4 * 3))
 }
 
 /// The soft address-space limit (`ulimit -v`), when there is one.
@@ -29,25 +33,31 @@ fn available_bytes() -> Option<u64> {
     Some(kb.saturating_mul(1024))
 }
 
-/// A request over the budget.
+/// A request over the budget, or a budget that cannot be read.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
-#[error("{what} needs {} MB, over the memory budget of {} MB (set ECHO3D_MEMORY_BUDGET_MB to change it)", .bytes >> 20, .limit >> 20)]
-pub struct OverBudget {
-    /// What asked (the flag or field that set the size).
-    pub what: String,
-    /// Bytes it would take.
-    pub bytes: u64,
-    /// The budget.
-    pub limit: u64,
+pub enum OverBudget {
+    /// The request does not fit.
+    #[error("{what} needs {} MB, over the memory budget of {} MB (set ECHO3D_MEMORY_BUDGET_MB to change it)", .bytes >> 20, .limit >> 20)]
+    Over {
+        /// What asked (the flag or field that set the size).
+        what: String,
+        /// Bytes it would take.
+        bytes: u64,
+        /// The budget.
+        limit: u64,
+    },
+    /// `ECHO3D_MEMORY_BUDGET_MB` is set to something that is no budget.
+    #[error("{0}")]
+    Unreadable(String),
 }
 
 /// `Ok` when `bytes` fit the budget, else an error naming `what`.
 pub fn check_budget(what: impl Into<String>, bytes: u64) -> Result<(), OverBudget> {
-    let limit = memory_budget_bytes();
+    let limit = memory_budget_bytes().map_err(OverBudget::Unreadable)?;
     if bytes <= limit {
         Ok(())
     } else {
-        Err(OverBudget { what: what.into(), bytes, limit })
+        Err(OverBudget::Over { what: what.into(), bytes, limit })
     }
 }
 
@@ -57,7 +67,7 @@ mod tests {
 
     #[test]
     fn the_budget_is_positive_and_refuses_the_absurd() {
-        assert!(memory_budget_bytes() > 1 << 20);
+        assert!(memory_budget_bytes().expect("budget") > 1 << 20);
         let e = check_budget("--width/--height", u64::MAX).unwrap_err();
         assert!(e.to_string().contains("--width/--height") && e.to_string().contains("budget"), "{e}");
         assert!(check_budget("a little", 1024).is_ok());

@@ -171,8 +171,8 @@ pub struct ArmSim {
 
 impl ArmSim {
     /// Opens the pseudo-terminal; with `link`, makes that path a symbolic link to it until
-    /// the arm is dropped. An existing symbolic link at `link` (a killed arm's) is
-    /// replaced; anything else there is refused, never deleted.
+    /// the arm is dropped. A dangling symbolic link at `link` (a killed arm's) is
+    /// replaced; anything else there (a live link, a file) is refused, never deleted.
     pub fn open(link: Option<&Path>, faults: Faults) -> Result<ArmSim, SourceError> {
         let pty = |what: &str| {
             let what = what.to_string();
@@ -185,8 +185,16 @@ impl ArmSim {
             .ok_or_else(|| SourceError::Unsupported("the pseudo-terminal has no name".into()))?;
         if let Some(l) = link {
             match std::fs::symlink_metadata(l) {
-                Ok(m) if m.file_type().is_symlink() => {
+                // A dangling link (a killed arm's, its pseudo-terminal gone) is replaced.
+                Ok(m) if m.file_type().is_symlink() && std::fs::metadata(l).is_err() => {
                     std::fs::remove_file(l).map_err(io(format!("replacing the old link {}", l.display())))?;
+                }
+                Ok(m) if m.file_type().is_symlink() => {
+                    return Err(SourceError::Unsupported(format!(
+                        "{} is a link to {} that exists (another arm's, or a file): refusing to replace it (give another --link path)",
+                        l.display(),
+                        std::fs::read_link(l).map(|t| t.display().to_string()).unwrap_or_default()
+                    )))
                 }
                 Ok(_) => {
                     return Err(SourceError::Unsupported(format!(
