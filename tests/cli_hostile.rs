@@ -243,3 +243,32 @@ fn arm_sim_replaces_only_a_dangling_link_and_cleans_up_on_hangup() {
     assert!(status.success(), "{status:?}");
     assert!(std::fs::symlink_metadata(&dangling).is_err(), "the link is removed on SIGHUP");
 }
+
+/// 20,000 large triangles are refused against the memory budget before their span cells
+/// are built (they aborted with a failed multi-gigabyte allocation); a few render.
+#[test]
+fn span_cells_are_checked_against_the_memory_budget() {
+    let vol = temp("ball-cells.mha");
+    float_volume(&vol, 0);
+    let triangles = |n: usize| {
+        let t: Vec<String> = (0..n)
+            .map(|k| {
+                let z = (k % 16) as f64;
+                format!(r#"{{"vertices_mm": [[-5, -5, {z}], [25, -5, {z}], [-5, 25, {z}]], "rgba": [1, 0, 0, 0.01]}}"#)
+            })
+            .collect();
+        format!("[{}]", t.join(","))
+    };
+    let many = temp("many.json");
+    std::fs::write(&many, triangles(20_000)).expect("polygons");
+    let mut c = echo3d();
+    c.env("ECHO3D_MEMORY_BUDGET_MB", "512").args(["render", "--volume"]).arg(&vol).arg("--out").arg(temp("o.png"));
+    let e = fails(c.arg("--polygons").arg(&many));
+    assert!(e.contains("span cells") && e.contains("budget"), "{e}");
+    let few = temp("few.json");
+    std::fs::write(&few, triangles(3)).expect("polygons");
+    let mut c = echo3d();
+    c.env("ECHO3D_MEMORY_BUDGET_MB", "512").args(["render", "--volume"]).arg(&vol).arg("--out").arg(temp("o.png"));
+    let o = c.arg("--polygons").arg(&few).output().expect("render");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}

@@ -44,6 +44,7 @@ pub fn acquire(o: &AcquireArgs) -> anyhow::Result<()> {
     opened.record = o.record.clone().map(|p| (p, o.record_compression));
     opened.geometry = o.view.geometry()?;
     let render = o.view.settings_within_budget(&opened.grid, true)?;
+    render::budget::check_geometry_budget(&render, &opened.geometry)?;
     let vol_dims = opened.grid.dims;
     let (engine, guard) = opened.start(render, Box::new(|| {}))?;
     if o.overlay {

@@ -190,6 +190,7 @@ pub fn render_file(volume: &Path, out: &Path, view: &ViewArgs, repeat: usize, js
         settings.tf = TransferFunction::auto_for(&v.data);
     }
     let geometry = view.geometry()?;
+    render::budget::check_geometry_budget(&settings, &geometry)?;
     let mut times = Vec::new();
     let mut img = Vec::new();
     for _ in 0..repeat.max(1) {

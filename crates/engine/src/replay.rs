@@ -130,6 +130,7 @@ pub fn replay_sequence<E: From<ReplayError>>(
     if o.tf_auto {
         settings.tf = TransferFunction::auto_for(&Scalars::U8(&seq.pixels));
     }
+    render::budget::check_geometry_budget(&settings, &o.geometry).map_err(ReplayError::from)?;
     let params = plus::recon_params(&config, o.method, available_threads());
     let recon = Reconstructor::new(grid, params).map_err(ReplayError::from)?;
     let (mut core, full_render_ms) = start_core(recon, settings, o.geometry.clone());
@@ -294,6 +295,7 @@ pub fn replay_session<E: From<ReplayError>>(
     let settings = o.render.clone().unwrap_or_else(|| s.header.settings.render.clone());
     render::budget::check_budget(&settings, &grid, true).map_err(ReplayError::from)?;
     let objects = o.geometry.clone().unwrap_or_else(|| s.header.settings.geometry.clone());
+    render::budget::check_geometry_budget(&settings, &objects).map_err(ReplayError::from)?;
     let recon = Reconstructor::new(grid, s.recon_params(threads)).map_err(ReplayError::from)?;
     let (core, full_render_ms) = start_core(recon, settings.clone(), objects.clone());
     let scene = Scene { settings, objects, slice_rgba: None, paused: false };

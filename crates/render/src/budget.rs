@@ -1,14 +1,15 @@
 //! What a render will hold in memory, estimated before anything is allocated, and checked
 //! against the machine's budget (`geom::budget`): the shade buffer, the image, the ray
 //! spans and, for the incremental renderer, the ray cache (sampled over at most 64k
-//! pixels: exact for the box, within a few percent for the sum).
+//! pixels: exact for the box, within a few percent for the sum), and the span cells of
+//! the objects drawn with the volume (an upper bound from their projected rectangles).
 
-use geom::Grid;
+use geom::{Grid, Vec3};
 
 use crate::cache::{index_group, tree_nodes, CacheKind};
 use crate::shade::Rgba;
 use crate::spans::ray_box;
-use crate::{RenderError, RenderSettings, Sampling, Shading};
+use crate::{Camera, RenderError, RenderSettings, Sampling, Shading};
 
 /// Bytes a renderer for `settings` over `grid` holds: with the ray cache when `cached`
 /// (the incremental renderer), without it for the direct full render.
@@ -64,6 +65,70 @@ pub fn check_budget(settings: &RenderSettings, grid: &Grid, cached: bool) -> Res
     );
     geom::check_budget(what, bytes)
         .map_err(|e| RenderError::BadSetting { name: "image size", message: e.to_string() })?;
+    Ok(bytes)
+}
+
+/// At most how many span cells `geometry` makes in an image of `camera`: per object, the
+/// pixels of its projected bounding rectangle (the whole image when a corner lies behind
+/// the eye), times two for a polyhedron (where a ray enters and leaves it), one for a
+/// polygon.
+pub fn span_cells_upper_bound(geometry: &crate::geometry::Geometry, camera: &Camera) -> u64 {
+    use crate::geometry::{Item, Shape};
+    let (w, h) = (camera.width as f64, camera.height as f64);
+    let rays = camera.rays();
+    let area = |corners: &[Vec3]| -> u64 {
+        let mut lo = (f64::INFINITY, f64::INFINITY);
+        let mut hi = (f64::NEG_INFINITY, f64::NEG_INFINITY);
+        for &c in corners {
+            let Some((x, y)) = rays.project(c) else { return (w * h) as u64 };
+            lo = (lo.0.min(x), lo.1.min(y));
+            hi = (hi.0.max(x), hi.1.max(y));
+        }
+        let span = |a: f64, b: f64, n: f64| (b.min(n) - a.max(0.0) + 1.0).clamp(0.0, n);
+        (span(lo.0, hi.0, w) * span(lo.1, hi.1, h)) as u64
+    };
+    let v3 = |a: [f64; 3]| Vec3::new(a[0], a[1], a[2]);
+    geometry
+        .objects
+        .iter()
+        .filter(|o| o.enabled)
+        .map(|o| match &o.item {
+            Item::Polygon { vertices_mm, .. } => area(&vertices_mm.iter().map(|v| v3(*v)).collect::<Vec<_>>()),
+            Item::Polyhedron { shape: Shape::Box { min_mm, max_mm }, .. } => {
+                let (a, b) = (v3(*min_mm), v3(*max_mm));
+                let corners: Vec<Vec3> = (0..8)
+                    .map(|k| Vec3::new([a.x, b.x][k & 1], [a.y, b.y][k >> 1 & 1], [a.z, b.z][k >> 2 & 1]))
+                    .collect();
+                2 * area(&corners)
+            }
+            // An oriented box or a set of planes: the whole image (cut by the volume's box
+            // when drawn, so a bound from the planes alone could be unbounded).
+            Item::Polyhedron { .. } => 2 * (w * h) as u64,
+        })
+        .fold(0u64, u64::saturating_add)
+}
+
+/// Bytes the span cells of `geometry` may take at most (a cell and its pixel while they
+/// are built, and the cell kept).
+pub fn span_cell_bytes(geometry: &crate::geometry::Geometry, camera: &Camera) -> u64 {
+    span_cells_upper_bound(geometry, camera).saturating_mul(48)
+}
+
+/// Checks that the span cells of `geometry` in `settings`' image fit the memory budget
+/// (each object scan-converted into per-pixel cells; 20,000 large triangles took
+/// gigabytes); the error names the objects and the image.
+pub fn check_geometry_budget(
+    settings: &RenderSettings,
+    geometry: &crate::geometry::Geometry,
+) -> Result<u64, RenderError> {
+    let bytes = span_cell_bytes(geometry, &settings.camera);
+    let what = format!(
+        "the span cells of {} objects over {} x {} pixels",
+        geometry.objects.len(),
+        settings.camera.width,
+        settings.camera.height
+    );
+    geom::check_budget(what, bytes).map_err(|e| RenderError::Geometry(e.to_string()))?;
     Ok(bytes)
 }
 
