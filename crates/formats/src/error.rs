@@ -88,7 +88,10 @@ pub fn read_file(path: &std::path::Path) -> Result<Vec<u8>, FormatError> {
     }
     geom::check_budget("reading it", meta.len()).map_err(|e| FormatError::data(path, e.to_string()))?;
     let file = std::fs::File::open(path).map_err(|e| FormatError::io(path, e))?;
-    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    let mut bytes = Vec::new();
+    bytes
+        .try_reserve_exact(meta.len() as usize)
+        .map_err(|e| FormatError::data(path, format!("{} bytes could not be allocated: {e}", meta.len())))?;
     // Bounded even if the file grows while it is read.
     file.take(MAX_INPUT_BYTES + 1).read_to_end(&mut bytes).map_err(|e| FormatError::io(path, e))?;
     if bytes.len() as u64 > MAX_INPUT_BYTES {
