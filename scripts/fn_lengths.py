@@ -1,3 +1,6 @@
+#!/usr/bin/env python3
+"""Functions longer than a limit (default 120 lines) in the crates and the app, test
+modules left out: `python3 scripts/fn_lengths.py [LIMIT]`, longest first."""
 import re,glob,sys
 limit=int(sys.argv[1]) if len(sys.argv)>1 else 120
 out=[]

@@ -448,4 +448,27 @@ mod tests {
         assert_eq!(serde_json::from_str::<Geometry>(&s).expect("back"), g);
         assert!(!g.is_empty());
     }
+
+    proptest::proptest! {
+        /// Polygons files: arbitrary text and mutated valid JSON give an error or objects
+        /// that validate, never a panic.
+        #[test]
+        fn polygons_json_never_panics(text in "\\PC{0,200}", at in 0usize..120, c in proptest::char::any(), cut in 1usize..120) {
+            if let Ok(objects) = Geometry::parse_polygons(&text, "fuzz.json") {
+                proptest::prop_assert!(objects.iter().all(|o| o.validate().is_ok()));
+            }
+            let mut valid = String::from(r#"[{"vertices_mm": [[0, 0, 0], [1, 0, 0], [0, 1, 0]], "rgba": [1, 0, 0, 0.5]}]"#);
+            let i = at.min(valid.len());
+            if valid.is_char_boundary(i) {
+                valid.insert(i, c);
+            }
+            let cut = cut.min(valid.len());
+            if valid.is_char_boundary(cut) {
+                valid.truncate(cut);
+            }
+            if let Ok(objects) = Geometry::parse_polygons(&valid, "mutated.json") {
+                proptest::prop_assert!(objects.iter().all(|o| o.validate().is_ok()));
+            }
+        }
+    }
 }
