@@ -272,3 +272,21 @@ fn span_cells_are_checked_against_the_memory_budget() {
     let o = c.arg("--polygons").arg(&few).output().expect("render");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
+
+/// Hole filling whose worst case visits more voxels than its bound (a Gaussian of Size 63,
+/// the largest PLUS allows, over the spine's holes: it ran for minutes) is refused at once,
+/// naming the element; the config's own stick filling runs.
+#[test]
+fn hole_filling_past_its_bound_is_refused() {
+    let original = std::fs::read_to_string(plus_file("SpinePhantom_NN_MEAN.xml").expect("data")).expect("config");
+    let big =
+        original.replace(r#"Type="STICK""#, r#"Type="GAUSSIAN" Size="63" Stdev="10" MinimumKnownVoxelsRatio="0.01""#);
+    assert_ne!(big, original, "the config's hole filling element");
+    let cfg = temp("big-kernel.xml");
+    std::fs::write(&cfg, big).expect("config");
+    let seq = plus_file("SpinePhantomFreehand.igs.mha").expect("data");
+    let out = temp("filled.mha");
+    let e = fails(echo3d().args(["reconstruct", "--config"]).arg(&cfg).arg("--seq").arg(&seq).arg("--out").arg(&out));
+    assert!(e.contains("hole filling") && e.contains("HoleFillingElement") && e.contains("Size"), "{e}");
+    assert!(!out.exists(), "nothing written");
+}

@@ -131,12 +131,13 @@ pub fn acquire(o: &AcquireArgs) -> anyhow::Result<()> {
 /// `echo3d arm-sim [--link PATH]`: serves the board protocol on a new pseudo-terminal
 /// until interrupted (or for `seconds`), following the default sweep.
 pub fn arm_sim(link: Option<&std::path::Path>, seconds: Option<f64>, faults: acquire::Faults) -> anyhow::Result<()> {
-    let mut arm = ArmSim::open(link, faults)?;
+    // The signals are caught before the link exists, so that one arriving as soon as it
+    // appears still removes it. SIGHUP too: a closed terminal removes the link as Ctrl+C does.
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    // SIGHUP too: a closed terminal removes the link as Ctrl+C does.
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM, signal_hook::consts::SIGHUP] {
         signal_hook::flag::register(signal, stop.clone())?;
     }
+    let mut arm = ArmSim::open(link, faults)?;
     println!(
         "virtual arm on {}{}",
         arm.name(),

@@ -35,6 +35,9 @@ pub enum PlusError {
     /// PLUS's output grid could not be formed from the frames.
     #[error("output grid: {0}")]
     Grid(String),
+    /// The config's hole filling would run past its bound.
+    #[error("hole filling: {0}")]
+    HoleFill(String),
     /// The frames are of a pixel type we do not reconstruct.
     #[error("frames of type {0} are not supported (MET_UCHAR, MET_USHORT and MET_FLOAT are)")]
     PixelType(&'static str),

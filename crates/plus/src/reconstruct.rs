@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use formats::{ElementType, PlusConfig, RawImage, Sequence};
 use geom::Grid;
-use recon::{Frame, MethodKind, ReconParams, Reconstructor, Sample};
+use recon::{Frame, HoleFill, MethodKind, ReconParams, Reconstructor, Sample};
 
 use crate::{frame_poses, hole_fill, output_grid, recon_params, FramePose, PlusError, SkipCounts};
 
@@ -99,13 +99,46 @@ fn run_typed<T: Sample>(
     report.skipped_by_interval = poses.len() - poses.len().div_ceil(skip);
     report.insert_ms = t0.elapsed().as_secs_f64() * 1e3;
     report.reached_fraction = rec.buffer().coverage().fraction();
+    let elements = hole_fill(config);
+    check_fill_work(rec.buffer().acc.iter().filter(|&&a| a == 0).count() as u64, &elements)?;
     let t1 = Instant::now();
-    let (values, holes) = rec.filled(&hole_fill(config));
+    let (values, holes) = rec.filled(&elements);
     report.fill_ms = t1.elapsed().as_secs_f64() * 1e3;
     report.holes_filled = holes;
     let nonzero = values.iter().filter(|v| v.to_f64() != 0.0).count();
     report.nonzero_fraction = nonzero as f64 / values.len().max(1) as f64;
     Ok(values)
+}
+
+/// Most voxels hole filling may visit (each hole times the kernels tried on it): a bound
+/// on its time, which grows with the cube of a kernel's `Size` (63, the largest PLUS
+/// allows, over a sparse sweep ran for minutes with nothing to show).
+pub const MAX_FILL_VISITS: u64 = 20_000_000_000;
+
+/// Refuses hole filling whose worst case visits more than [`MAX_FILL_VISITS`] voxels,
+/// naming the element.
+fn check_fill_work(holes: u64, elements: &[HoleFill]) -> Result<(), PlusError> {
+    let per_hole = |e: &HoleFill| -> u64 {
+        match *e {
+            // 13 line directions, both ways, up to the length limit.
+            HoleFill::Stick { length_limit, .. } => 26 * length_limit as u64,
+            HoleFill::Gaussian { size, .. }
+            | HoleFill::NearestNeighbor { size, .. }
+            | HoleFill::DistanceWeightInverse { size, .. } => (size as u64).pow(3),
+        }
+    };
+    let mut visits = 0u64;
+    for (k, e) in elements.iter().enumerate() {
+        visits = visits.saturating_add(holes.saturating_mul(per_hole(e)));
+        if visits > MAX_FILL_VISITS {
+            return Err(PlusError::HoleFill(format!(
+                "<HoleFillingElement> {} ({e:?}) makes {holes} holes x {} voxels a hole = {visits} voxel visits with the elements before it, over the bound of {MAX_FILL_VISITS}: use a smaller Size or StickLengthLimit",
+                k + 1,
+                per_hole(e)
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// The frames PLUS merges, in file order: every `skip`-th frame (SkipInterval) that has a
