@@ -5,6 +5,7 @@ mod cli_geometry;
 mod cli_hardening;
 mod cli_hostile;
 mod cli_render;
+mod cli_slice;
 mod extremes;
 mod gui;
 mod gui_window;

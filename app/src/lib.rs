@@ -88,6 +88,8 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// A plane through a volume (.mha / .nrrd) to PNG (windowed) or MetaImage (its values).
+    Slice(SliceArgs),
     /// Replay a PLUS sequence or a recorded session through the incremental pipeline
     /// (reconstruct + render).
     Replay(ReplayArgs),
@@ -289,6 +291,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             render_cmd::render_file(&volume, &out, &view, repeat as usize, json)
         }
         Some(Command::Replay(a)) => render_cmd::replay(&a),
+        Some(Command::Slice(a)) => render_cmd::slice(&a),
         Some(Command::Acquire(a)) => live::acquire(&a),
         Some(Command::Export { input, to, config, compression }) => {
             session_cmd::export(&input, &to, config.as_deref(), compression)
@@ -387,6 +390,50 @@ pub struct AcquireArgs {
     #[command(flatten)]
     pub view: render_cmd::ViewArgs,
     /// One JSON line per update and a summary line.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `echo3d slice`: a plane through a volume.
+#[derive(Debug, clap::Args)]
+pub struct SliceArgs {
+    /// The volume (.mha, .mhd, .nrrd).
+    #[arg(long)]
+    pub volume: PathBuf,
+    /// The output: .png (windowed grey; unreached pixels dark purple) or .mha (the values,
+    /// one voxel thick, placed in the volume's frame).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// axial | coronal | sagittal (the grid's k, j, i planes, with --at), or
+    /// origin:X,Y,Z:u:UX,UY,UZ:v:VX,VY,VZ (origin at the image's centre, u along its rows,
+    /// v down its columns; with --size and --spacing).
+    #[arg(long)]
+    pub plane: String,
+    /// The plane's coordinate along its axis, mm (reference frame; default: the middle).
+    #[arg(long)]
+    pub at: Option<f64>,
+    /// W,H pixels of an oblique plane.
+    #[arg(long, default_value = "256,256")]
+    pub size: String,
+    /// Pixel spacing of an oblique plane, mm.
+    #[arg(long, default_value_t = 0.5)]
+    pub spacing: f64,
+    /// nearest or linear.
+    #[arg(long, default_value = "linear")]
+    pub interp: render::reslice::Interpolation,
+    /// A thick slab of this many mm (centred on the plane).
+    #[arg(long)]
+    pub slab: Option<f64>,
+    /// How the slab's samples combine: mip or mean.
+    #[arg(long, default_value = "mip")]
+    pub slab_mode: render::reslice::SlabMode,
+    /// PNG window width (default: the reached values' range).
+    #[arg(long)]
+    pub window: Option<f64>,
+    /// PNG window centre (default: the middle of that range).
+    #[arg(long)]
+    pub level: Option<f64>,
+    /// Print one JSON line.
     #[arg(long)]
     pub json: bool,
 }

@@ -10,7 +10,7 @@ use engine::replay::{SequenceReplay, SessionReplay, Update};
 use engine::session::LoadedSession;
 use engine::stats::Quantiles;
 
-use crate::ReplayArgs;
+use crate::{ReplayArgs, SliceArgs};
 use engine::volume_io::{check_png_output, write_png, write_volume, LoadedVolume};
 use geom::{Grid, Vec3};
 use render::geometry::{Geometry, Object};
@@ -218,6 +218,46 @@ pub fn render_file(volume: &Path, out: &Path, view: &ViewArgs, repeat: usize, js
         );
     } else {
         println!("{}: {:.1} ms (min of {})", out.display(), min, times.len());
+    }
+    Ok(())
+}
+
+/// `echo3d slice`: a plane through a volume, to PNG or MetaImage.
+pub fn slice(a: &SliceArgs) -> anyhow::Result<()> {
+    use render::reslice::{Orientation, Plane, Slab};
+    formats::check_output(&a.out)?;
+    formats::check_not_input(&a.out, &[&a.volume])?;
+    let vol = LoadedVolume::read(&a.volume)?;
+    let v = vol.view();
+    let plane = match a.plane.parse::<Orientation>() {
+        Ok(o) => Plane::of_grid_at(&v.grid, o, a.at),
+        Err(_) => {
+            let size = a.size.split_once(',').and_then(|(w, h)| Some((w.trim().parse().ok()?, h.trim().parse().ok()?)));
+            let (w, h) = size.ok_or_else(|| anyhow::anyhow!("--size `{}`: expected W,H", a.size))?;
+            Plane::parse(&a.plane, w, h, a.spacing).map_err(|e| anyhow::anyhow!("--plane {e}"))?
+        }
+    };
+    plane.validate().map_err(|e| anyhow::anyhow!("--plane / --at: {e}"))?;
+    let slab = match a.slab {
+        Some(t) if !(t.is_finite() && t >= 0.0) => bail!("--slab must be a finite thickness >= 0 mm, got {t}"),
+        t => t.map(|thickness_mm| Slab { thickness_mm, mode: a.slab_mode }),
+    };
+    let t0 = Instant::now();
+    let s = render::reslice::reslice(&v, None, &plane, a.interp, slab);
+    let ms = t0.elapsed().as_secs_f64() * 1e3;
+    if s.reached_count() == 0 {
+        eprintln!("{}: the plane misses the volume (every pixel unreached)", a.out.display());
+    }
+    let thickness = a.slab.filter(|t| *t > 0.0).unwrap_or(v.grid.min_spacing_mm());
+    let (window, level) =
+        engine::volume_io::write_slice(&a.out, &s, &plane, vol.element(), thickness, (a.window, a.level))?;
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({"command": "slice", "size": [s.width, s.height], "reached": s.reached_count(),
+                "ms": ms, "window": window, "level": level, "origin_mm": plane.point(0, 0).to_array(),
+                "u": plane.u.to_array(), "v": plane.v.to_array(), "spacing_mm": plane.spacing_mm})
+        );
     }
     Ok(())
 }

@@ -130,3 +130,90 @@ pub fn write_png(path: &Path, width: usize, height: usize, pixels: &[Rgba]) -> R
     .map_err(|e| VolumeIoError::Png { path: path.to_path_buf(), message: format!("encoding: {e}") })?;
     Ok(formats::write_file_safely(path, &png)?)
 }
+
+/// The colour of a slice's pixels the volume does not reach (apart from value 0).
+pub const UNREACHED_RGB: [u8; 3] = [40, 0, 56];
+
+/// Writes a slice as MetaImage, one voxel thick (`NDims = 3`, `DimSize = W H 1`): the
+/// unwindowed values in the volume's sample type (u8 rounded; unreached pixels 0), its
+/// origin the first pixel's position, its spacing the plane's (and `thickness_mm` across
+/// it), its direction the plane's axes (rows: u, v, the normal, as MetaIO stores them), so
+/// another tool can resample the same plane.
+pub fn write_slice_mha(
+    path: &Path,
+    slice: &render::reslice::Slice,
+    plane: &render::reslice::Plane,
+    element: ElementType,
+    thickness_mm: f64,
+) -> Result<(), VolumeIoError> {
+    let data: Vec<u8> = match element {
+        ElementType::U8 => slice.values.iter().map(|v| v.round().clamp(0.0, 255.0) as u8).collect(),
+        _ => slice.values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+    };
+    let element = if element == ElementType::U8 { ElementType::U8 } else { ElementType::F32 };
+    let mut image = RawImage::new(vec![slice.width, slice.height, 1], 1, element, data);
+    image.spacing_mm = vec![plane.spacing_mm[0], plane.spacing_mm[1], thickness_mm];
+    image.origin_mm = plane.point(0, 0).to_array().to_vec();
+    let n = plane.normal();
+    image.direction = [plane.u, plane.v, n].iter().flat_map(|a| a.to_array()).collect();
+    formats::write_image(path, &image)?;
+    Ok(())
+}
+
+/// Writes a slice as a grey PNG by window/level, the unreached pixels in [`UNREACHED_RGB`].
+pub fn write_slice_png(
+    path: &Path,
+    slice: &render::reslice::Slice,
+    window: f64,
+    level: f64,
+) -> Result<(), VolumeIoError> {
+    check_png_output(path)?;
+    let rgb: Vec<u8> = slice.windowed(window, level).iter().flat_map(|g| g.map_or(UNREACHED_RGB, |v| [v; 3])).collect();
+    let mut png = Vec::new();
+    image::ImageEncoder::write_image(
+        image::codecs::png::PngEncoder::new(&mut png),
+        &rgb,
+        slice.width as u32,
+        slice.height as u32,
+        image::ExtendedColorType::Rgb8,
+    )
+    .map_err(|e| VolumeIoError::Png { path: path.to_path_buf(), message: format!("encoding: {e}") })?;
+    Ok(formats::write_file_safely(path, &png)?)
+}
+
+/// Writes a slice by its name's extension: `.png` windowed (`window` / `level`, by
+/// default the reached values' range and its middle), else MetaImage (see
+/// [`write_slice_mha`]); returns the window and level used.
+pub fn write_slice(
+    path: &Path,
+    slice: &render::reslice::Slice,
+    plane: &render::reslice::Plane,
+    element: ElementType,
+    thickness_mm: f64,
+    window_level: (Option<f64>, Option<f64>),
+) -> Result<(f64, f64), VolumeIoError> {
+    let reached = slice.values.iter().zip(&slice.reached).filter(|(_, &r)| r).map(|(v, _)| *v as f64);
+    let (lo, hi) = reached.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+    let (lo, hi) = if lo <= hi { (lo, hi) } else { (0.0, 255.0) };
+    let window = window_level.0.unwrap_or((hi - lo).max(1.0));
+    let level = window_level.1.unwrap_or(0.5 * (lo + hi));
+    if !(window.is_finite() && window > 0.0 && level.is_finite()) {
+        return Err(VolumeIoError::Png {
+            path: path.to_path_buf(),
+            message: format!("window {window} must be positive and level {level} finite"),
+        });
+    }
+    if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
+        write_slice_png(path, slice, window, level)?;
+    } else {
+        write_slice_mha(path, slice, plane, element, thickness_mm)?;
+    }
+    Ok((window, level))
+}
+
+impl LoadedVolume {
+    /// The file's sample type.
+    pub fn element(&self) -> ElementType {
+        self.image.element
+    }
+}

@@ -23,6 +23,7 @@ pub mod normals;
 pub mod phantom;
 mod progress;
 pub mod renderer;
+pub mod reslice;
 pub mod scalar;
 pub mod shade;
 pub mod spans;
