@@ -134,7 +134,7 @@ pub enum Command {
         drop_every: u64,
     },
     /// Benchmarks: `recon`, `table1`, `w2`, `full-render`, `view-change`, `igtl`, `record`,
-    /// `tradeoff`, `spans`.
+    /// `tradeoff`, `spans`, `slices`.
     Bench {
         /// Which benchmark.
         name: String,

@@ -312,3 +312,43 @@ pub fn view_change(json: bool, only: Option<&str>) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// `bench slices`: three orthogonal 512 x 512 trilinear reslices through the middle of the
+/// 256^3 speckle volume (the planes cover it, 200 mm over 512 pixels), 2 threads, median
+/// of 9. Case `orthogonal-3x512-full`; target <= 2 ms for the three.
+pub fn slices(json: bool, only: Option<&str>) -> anyhow::Result<()> {
+    use render::reslice::{reslice, Interpolation, Orientation, Plane};
+    let case = "orthogonal-3x512-full";
+    if only.is_some_and(|o| !case.contains(o)) {
+        return Ok(());
+    }
+    let pool = pool()?;
+    let scenes = scenes()?;
+    let scene = &scenes[0];
+    let vol = scene.view();
+    let planes: Vec<Plane> = [Orientation::Axial, Orientation::Coronal, Orientation::Sagittal]
+        .into_iter()
+        .map(|o| {
+            let p = Plane::of_grid_at(&scene.grid, o, None);
+            Plane { spacing_mm: [200.0 / 512.0; 2], width: 512, height: 512, ..p }
+        })
+        .collect();
+    let mut times = Vec::new();
+    let mut reached = 0;
+    for _ in 0..9 {
+        let t0 = Instant::now();
+        reached = pool.install(|| {
+            planes.iter().map(|p| reslice(&vol, None, p, Interpolation::Linear, None).reached_count()).sum::<usize>()
+        });
+        times.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    let m = median(times);
+    let line = serde_json::json!({"bench": "slices", "case": case, "scene": scene.name, "volume": [N, N, N],
+        "planes": 3, "size": [512, 512], "threads": 2, "median_ms": m, "reached": reached, "target_ms": 2.0});
+    if json {
+        crate::emit!("{line}");
+    } else {
+        crate::emit!("slices {case}: {m:.2} ms ({reached} pixels reached; target <= 2 ms)");
+    }
+    Ok(())
+}

@@ -38,8 +38,8 @@ pub fn count_line() {
 }
 
 /// The benchmarks by name.
-pub const NAMES: [&str; 9] =
-    ["recon", "table1", "w2", "full-render", "view-change", "igtl", "record", "tradeoff", "spans"];
+pub const NAMES: [&str; 10] =
+    ["recon", "table1", "w2", "full-render", "view-change", "igtl", "record", "tradeoff", "spans", "slices"];
 
 /// What every benchmark may be asked.
 #[derive(Clone, Debug)]
@@ -80,6 +80,7 @@ fn run_named(name: &str, o: &Options) -> anyhow::Result<()> {
         "record" => record::record(o.json, only, o.min_secs.max(5.0)),
         "tradeoff" => tradeoff::tradeoff(o.json, only, o.plots.as_deref()),
         "spans" => spans::spans(o.json, only),
+        "slices" => full_render::slices(o.json, only),
         other => anyhow::bail!("unknown benchmark `{other}` (available: {})", NAMES.join(", ")),
     }
 }

@@ -7,6 +7,7 @@
 //! samples across it. [`Slice::windowed`] maps values to grey levels by window/level.
 
 use geom::{Grid, Vec3};
+use rayon::prelude::*;
 
 use crate::volume::{Scalars, VolumeView};
 
@@ -317,7 +318,8 @@ pub fn reslice(
         _ => vec![0.0],
     };
     let mode = slab.map_or(SlabMode::Mip, |s| s.mode);
-    for j in 0..plane.height {
+    // Rows in parallel; each pixel on its own, so the result does not depend on threads.
+    values.par_chunks_mut(plane.width).zip(hit.par_chunks_mut(plane.width)).enumerate().for_each(|(j, (row, hits))| {
         for i in 0..plane.width {
             let p = plane.point(i, j);
             let (mut acc, mut count) = (f32::NEG_INFINITY, 0usize);
@@ -330,15 +332,14 @@ pub fn reslice(
                 }
             }
             if count > 0 {
-                let o = j * plane.width + i;
-                hit[o] = true;
-                values[o] = match mode {
+                hits[i] = true;
+                row[i] = match mode {
                     SlabMode::Mip => acc,
                     SlabMode::Mean => (sum / count as f64) as f32,
                 };
             }
         }
-    }
+    });
     Slice { width: plane.width, height: plane.height, values, reached: hit }
 }
 
