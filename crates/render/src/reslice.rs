@@ -295,6 +295,45 @@ fn sample(vol: &VolumeView<'_>, reached: Option<&[bool]>, p: Vec3, interp: Inter
     }
 }
 
+/// A voxel's value.
+#[inline]
+fn value(data: &Scalars<'_>, i: usize) -> f64 {
+    match data {
+        Scalars::U8(v) => v[i] as f64,
+        Scalars::F32(v) => v[i] as f64,
+    }
+}
+
+/// [`sample`] without a mask, at voxel coordinates `q` (the reslice's fast path: no
+/// division, no closure; the same values: trilinear as three linear steps, exact at voxel
+/// centres).
+#[inline]
+fn sample_at(data: &Scalars<'_>, d: [usize; 3], q: [f64; 3], interp: Interpolation) -> Option<f32> {
+    const EDGE: f64 = 1e-9;
+    for a in 0..3 {
+        if !(q[a] >= -EDGE && q[a] <= (d[a] - 1) as f64 + EDGE) {
+            return None;
+        }
+    }
+    let q =
+        [q[0].clamp(0.0, (d[0] - 1) as f64), q[1].clamp(0.0, (d[1] - 1) as f64), q[2].clamp(0.0, (d[2] - 1) as f64)];
+    let index = |x: usize, y: usize, z: usize| (z * d[1] + y) * d[0] + x;
+    match interp {
+        Interpolation::Nearest => {
+            Some(value(data, index(q[0].round() as usize, q[1].round() as usize, q[2].round() as usize)) as f32)
+        }
+        Interpolation::Linear => {
+            let b = [0, 1, 2].map(|a| (q[a] as usize).min(d[a].saturating_sub(2)));
+            let f = [0, 1, 2].map(|a| if d[a] == 1 { 0.0 } else { q[a] - b[a] as f64 });
+            let n = [0, 1, 2].map(|a| (b[a] + 1).min(d[a] - 1));
+            let lerp = |a: f64, c: f64, t: f64| a + (c - a) * t;
+            let row = |y: usize, z: usize| lerp(value(data, index(b[0], y, z)), value(data, index(n[0], y, z)), f[0]);
+            let plane = |z: usize| lerp(row(b[1], z), row(n[1], z), f[1]);
+            Some(lerp(plane(b[2]), plane(n[2]), f[2]) as f32)
+        }
+    }
+}
+
 /// Reslices `vol` on `plane`. `reached` (one flag a voxel, x fastest), when given, marks
 /// the voxels some frame reached; the others read as unreached. With a `slab`, samples one
 /// voxel apart (the smallest spacing) across its thickness combine into the pixel; a pixel
@@ -319,13 +358,26 @@ pub fn reslice(
     };
     let mode = slab.map_or(SlabMode::Mip, |s| s.mode);
     // Rows in parallel; each pixel on its own, so the result does not depend on threads.
+    let g = vol.grid;
+    let to_voxel = |p: Vec3| [0, 1, 2].map(|a| (p.get(a) - g.origin_mm.get(a)) / g.spacing_mm.get(a));
+    // One pixel along a row, in voxels.
+    let du = [0, 1, 2].map(|a| plane.u.get(a) * plane.spacing_mm[0] / g.spacing_mm.get(a));
     values.par_chunks_mut(plane.width).zip(hit.par_chunks_mut(plane.width)).enumerate().for_each(|(j, (row, hits))| {
+        let starts: Vec<[f64; 3]> = offsets.iter().map(|&t| to_voxel(plane.point(0, j) + normal * t)).collect();
         for i in 0..plane.width {
-            let p = plane.point(i, j);
             let (mut acc, mut count) = (f32::NEG_INFINITY, 0usize);
             let mut sum = 0.0f64;
-            for &t in &offsets {
-                if let Some(v) = sample(vol, reached, p + normal * t, interp) {
+            for (k, &t) in offsets.iter().enumerate() {
+                let got = match reached {
+                    // Without a mask: the fast path, stepping along the row in voxels.
+                    None => {
+                        let q0 = starts[k];
+                        let x = i as f64;
+                        sample_at(&vol.data, g.dims, [q0[0] + x * du[0], q0[1] + x * du[1], q0[2] + x * du[2]], interp)
+                    }
+                    Some(_) => sample(vol, reached, plane.point(i, j) + normal * t, interp),
+                };
+                if let Some(v) = got {
                     acc = acc.max(v);
                     sum += v as f64;
                     count += 1;
