@@ -5,6 +5,7 @@
 use std::fmt;
 use std::str::FromStr;
 
+use crate::reslice::{Interpolation, Orientation, SlabMode};
 use crate::{CacheKind, Clipping, CompositeMode, Material, Sampling, Shading};
 
 impl Default for CacheKind {
@@ -113,6 +114,9 @@ text!(CompositeMode, "compositing mode", CompositeMode::ALL,);
 text!(Clipping, "clipping", Clipping::ALL, "dbuffer" => Clipping::DBuffer);
 text!(Sampling, "sampling", Sampling::ALL,);
 text!(Shading, "shading", [Shading::Value, Shading::Phong(Material::default())],);
+text!(Orientation, "plane", Orientation::ALL,);
+text!(Interpolation, "interpolation", Interpolation::ALL,);
+text!(SlabMode, "slab mode", SlabMode::ALL,);
 
 #[cfg(test)]
 mod tests {
@@ -132,6 +136,15 @@ mod tests {
         for s in Sampling::ALL {
             assert_eq!(s.to_string().parse::<Sampling>(), Ok(s));
             assert_eq!(serde_json::to_string(&s).expect("json"), format!("\"{s}\""));
+        }
+        for o in Orientation::ALL {
+            assert_eq!(o.to_string().parse::<Orientation>(), Ok(o));
+        }
+        for i in Interpolation::ALL {
+            assert_eq!(i.to_string().parse::<Interpolation>(), Ok(i));
+        }
+        for m in SlabMode::ALL {
+            assert_eq!(m.to_string().parse::<SlabMode>(), Ok(m));
         }
         for s in [Shading::Value, Shading::Phong(Material::default())] {
             assert_eq!(s.to_string().parse::<Shading>(), Ok(s));

@@ -39,19 +39,19 @@ pub enum Orientation {
     Sagittal,
 }
 
-impl std::str::FromStr for Orientation {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "axial" => Ok(Orientation::Axial),
-            "coronal" => Ok(Orientation::Coronal),
-            "sagittal" => Ok(Orientation::Sagittal),
-            _ => Err(format!("`{s}` is not axial, coronal or sagittal")),
+impl Orientation {
+    /// Every orientation.
+    pub const ALL: [Orientation; 3] = [Orientation::Axial, Orientation::Coronal, Orientation::Sagittal];
+
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Orientation::Axial => "axial",
+            Orientation::Coronal => "coronal",
+            Orientation::Sagittal => "sagittal",
         }
     }
-}
 
-impl Orientation {
     /// The fixed axis (0 = x, 1 = y, 2 = z) and the two in-plane axes (along rows, down
     /// columns).
     pub fn axes(self) -> (usize, usize, usize) {
@@ -176,24 +176,28 @@ pub enum Interpolation {
     Linear,
 }
 
-impl std::str::FromStr for Interpolation {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "nearest" => Ok(Interpolation::Nearest),
-            "linear" => Ok(Interpolation::Linear),
-            _ => Err(format!("`{s}` is not nearest or linear")),
+impl Interpolation {
+    /// Every interpolation.
+    pub const ALL: [Interpolation; 2] = [Interpolation::Nearest, Interpolation::Linear];
+
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Interpolation::Nearest => "nearest",
+            Interpolation::Linear => "linear",
         }
     }
 }
 
-impl std::str::FromStr for SlabMode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "mip" => Ok(SlabMode::Mip),
-            "mean" => Ok(SlabMode::Mean),
-            _ => Err(format!("`{s}` is not mip or mean")),
+impl SlabMode {
+    /// Every mode.
+    pub const ALL: [SlabMode; 2] = [SlabMode::Mip, SlabMode::Mean];
+
+    /// The name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            SlabMode::Mip => "mip",
+            SlabMode::Mean => "mean",
         }
     }
 }
