@@ -7,7 +7,7 @@ use std::process::Command;
 
 use bench::data::plus_file;
 
-fn echo3d() -> Command {
+pub(crate) fn echo3d() -> Command {
     Command::new(env!("CARGO_BIN_EXE_echo3d"))
 }
 
@@ -18,7 +18,7 @@ fn temp(name: &str) -> PathBuf {
 }
 
 /// Runs and expects failure; returns stderr.
-fn fails(cmd: &mut Command) -> String {
+pub(crate) fn fails(cmd: &mut Command) -> String {
     let out = cmd.output().expect("runs");
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
     assert!(!out.status.success(), "expected an error, got success: {err}");

@@ -9,22 +9,12 @@ use std::process::Command;
 use bench::data::plus_file;
 use formats::{ElementType, RawImage};
 
-fn echo3d() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_echo3d"))
-}
+use crate::cli_hardening::{echo3d, fails};
 
 fn temp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("echo3d-hostile-{}", std::process::id()));
     std::fs::create_dir_all(&d).expect("temp dir");
     d.join(name)
-}
-
-/// Runs and expects failure; returns stderr.
-fn fails(cmd: &mut Command) -> String {
-    let out = cmd.output().expect("runs");
-    let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    assert!(!out.status.success(), "expected an error, got success: {err}");
-    err
 }
 
 /// A 16^3 float volume: a ball bright at its centre, dimming to the dark box around it,
@@ -143,6 +133,23 @@ fn unusable_header_values_are_errors() {
         let e = fails(echo3d().args(["render", "--volume"]).arg(&mha).arg("--out").arg(temp("o.png")));
         assert!(e.contains("bad-geometry.mha") && e.contains(field), "{field}: {e}");
     }
+    let empty = temp("empty-data-file.mha");
+    std::fs::write(
+        &empty,
+        "ObjectType = Image\nNDims = 3\nDimSize = 2 2 2\nElementType = MET_UCHAR\nElementDataFile = \n",
+    )
+    .expect("mha");
+    let e = fails(echo3d().args(["render", "--volume"]).arg(&empty).arg("--out").arg(temp("o.png")));
+    assert!(e.contains("empty-data-file.mha") && e.contains("ElementDataFile"), "{e}");
+    let cfg = temp("tiny-spacing.xml");
+    let xml = std::fs::read_to_string(plus_file("SpinePhantom_NN_MEAN.xml").expect("data")).expect("config");
+    std::fs::write(&cfg, xml.replace(r#"OutputSpacing="0.5 0.5 0.5""#, r#"OutputSpacing="1e-6 1e-6 1e-6""#))
+        .expect("config");
+    let seq = plus_file("SpinePhantomFreehand.igs.mha").expect("data");
+    let e = fails(
+        echo3d().args(["reconstruct", "--config"]).arg(&cfg).arg("--seq").arg(&seq).arg("--out").arg(temp("o.mha")),
+    );
+    assert!(e.contains("OutputSpacing"), "{e}");
     let e = fails(
         echo3d()
             .args(["render", "--volume"])
@@ -289,4 +296,38 @@ fn hole_filling_past_its_bound_is_refused() {
     let e = fails(echo3d().args(["reconstruct", "--config"]).arg(&cfg).arg("--seq").arg(&seq).arg("--out").arg(&out));
     assert!(e.contains("hole filling") && e.contains("HoleFillingElement") && e.contains("Size"), "{e}");
     assert!(!out.exists(), "nothing written");
+}
+
+/// An OpenIGTLink source with no server waits for its first IMAGE no longer than the run
+/// is bounded (it waited 10 s whatever `--seconds` said).
+#[test]
+fn the_first_igtl_image_is_awaited_within_the_run_bound() {
+    // A port nobody listens on.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").expect("bind").local_addr().expect("addr").port();
+    let e = fails(echo3d().args(["acquire", "--source", &format!("igtl:127.0.0.1:{port}"), "--seconds", "1"]));
+    assert!(e.contains("no IMAGE within 1 s"), "{e}");
+}
+
+/// A run that accepted no frame fails and says why (it ended with exit 0 and
+/// `accepted: 0`): here a session whose every frame the motion gate held back.
+#[test]
+fn a_run_that_accepts_nothing_fails() {
+    use formats::session::{FrameOutcome, SessionCompression, SessionWriter};
+    let recorded = temp("to-gate.mcap");
+    let _ = std::fs::remove_file(&recorded);
+    let mut c = echo3d();
+    c.args(["acquire", "--source", "sim", "--frames", "3", "--seconds", "60", "--width", "16", "--height", "16"]);
+    let o = c.args(["--spacing", "4", "--record"]).arg(&recorded).output().expect("acquire");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = formats::session::read_session(&recorded).expect("read");
+    let gated = temp("all-gated.mcap");
+    let _ = std::fs::remove_file(&gated);
+    let mut w = SessionWriter::create(&gated, &s.header, SessionCompression::None).expect("create");
+    for f in &s.frames {
+        w.frame(&formats::session::FrameMeta { outcome: FrameOutcome::Gated, ..f.meta.clone() }, &f.pixels)
+            .expect("frame");
+    }
+    w.finish().expect("finish");
+    let e = fails(echo3d().args(["acquire", "--seconds", "60", "--source"]).arg(format!("replay:{}", gated.display())));
+    assert!(e.contains("no frame was accepted"), "{e}");
 }

@@ -120,8 +120,9 @@ pub(super) fn open(spec: &IgtlSpec, options: &SourceOptions, clock: Clock) -> Re
             let joined = waiter.join();
             let Some(first) = first else {
                 return Err(SourceError::Unsupported(format!(
-                    "OpenIGTLink {address}: no IMAGE within {:.0} s (connected: {}) to place the grid; \
+                    "OpenIGTLink {address}: no IMAGE within {} s, the wait the run allows ({:.1} s waited, connected: {}), to place the grid; \
                      give a config with OutputOrigin and OutputExtent",
+                    options.first_frame_wait.as_secs_f64(),
                     t0.elapsed().as_secs_f64(),
                     counters.connected.load(std::sync::atomic::Ordering::Relaxed)
                 )));
