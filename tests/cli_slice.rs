@@ -93,3 +93,35 @@ fn a_plane_off_the_volume_is_empty_and_bad_flags_are_named() {
         assert!(!o.status.success() && (e.contains(flag) || e.contains("--plane")), "{flag} {value}: {e}");
     }
 }
+
+/// The measurements export is a 3D Slicer markups file: it validates against Slicer's
+/// published schema (Python `jsonschema`), one Line per ruler with its two points (LPS)
+/// and its length; a second file that breaks the schema is refused by the same check.
+#[test]
+fn markups_export_validates_against_slicers_schema() {
+    use formats::markups::{write_markups, Ruler};
+    let rulers = vec![
+        Ruler { name: "L1".into(), points_mm: [[-38.0, 192.0, 55.0], [-30.0, 198.0, 55.0]] },
+        Ruler { name: "L2".into(), points_mm: [[0.5, 1.5, 2.5], [0.5, 1.5, 12.5]] },
+    ];
+    let out = temp("rulers.mrk.json");
+    write_markups(&out, &rulers).expect("written");
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/support/validate_markups.py");
+    let py = Command::new("python3").arg(script).arg(&out).output().expect("python3 with jsonschema");
+    assert!(py.status.success(), "{}", String::from_utf8_lossy(&py.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&py.stdout).expect("json");
+    let m = &r["markups"];
+    assert_eq!(m.as_array().map(Vec::len), Some(2), "{r}");
+    assert_eq!(m[0]["type"], "Line");
+    assert_eq!(m[0]["coordinateSystem"], "LPS");
+    assert_eq!(m[1]["points"], serde_json::json!([[0.5, 1.5, 2.5], [0.5, 1.5, 12.5]]));
+    assert_eq!(m[1]["length"], 10.0);
+    assert!((m[0]["length"].as_f64().expect("length") - 10.0).abs() < 1e-12);
+    // The check can fail: a markup with an unknown type is refused by the schema.
+    let bad = temp("bad.mrk.json");
+    let mut doc = formats::markups::markups_json(&rulers);
+    doc["markups"][0]["type"] = "Ruler".into();
+    std::fs::write(&bad, doc.to_string()).expect("written");
+    let py = Command::new("python3").arg(script).arg(&bad).output().expect("python3");
+    assert!(!py.status.success(), "an invalid markups file passed the schema");
+}

@@ -6,6 +6,7 @@
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use echo3d::gui::slices::{Layout, Pane};
 use echo3d::gui::{EchoApp, StartOptions};
 use eframe::egui;
 use egui_kittest::kittest::Queryable;
@@ -48,6 +49,32 @@ fn drag(h: &mut Harness<'_, Gui>, from: egui::Pos2, by: egui::Vec2) {
     h.step();
 }
 
+/// A click with the primary button at `at` (pointer down and up without moving).
+fn click(h: &mut Harness<'_, Gui>, at: egui::Pos2) {
+    h.hover_at(at);
+    h.step();
+    h.drag_at(at);
+    h.step();
+    h.drop_at(at);
+    h.step();
+}
+
+/// Two clicks at `at` on consecutive passes (within egui's double-click delay when the
+/// harness steps its clock by less than a tenth of a second).
+fn double_click(h: &mut Harness<'_, Gui>, at: egui::Pos2) {
+    h.hover_at(at);
+    h.step();
+    for _ in 0..2 {
+        for pressed in [true, false] {
+            let button = egui::PointerButton::Primary;
+            h.event(egui::Event::PointerButton { pos: at, button, pressed, modifiers: Default::default() });
+        }
+        h.step();
+    }
+    // Past the double-click delay: the next click is a single one again.
+    h.run_steps(12);
+}
+
 /// The app in a harness: made on the harness's first frame, with its context, then one
 /// `EchoApp::show` a frame (what eframe's `App::ui` does).
 struct Gui {
@@ -73,8 +100,18 @@ impl std::ops::DerefMut for Gui {
 
 /// A `size` harness on the CPU wgpu adapter running the app `make` returns.
 fn harness(size: [f32; 2], make: impl FnOnce(&egui::Context) -> EchoApp + 'static) -> Harness<'static, Gui> {
+    harness_with_dt(size, 0.25, make)
+}
+
+/// [`harness`] whose every pass advances egui's clock by `step_secs` (egui_kittest's
+/// default is 0.25 s, longer than egui's 0.3 s double-click delay spans in two clicks).
+fn harness_with_dt(
+    size: [f32; 2],
+    step_secs: f32,
+    make: impl FnOnce(&egui::Context) -> EchoApp + 'static,
+) -> Harness<'static, Gui> {
     let gui = Gui { app: None, make: Some(Box::new(make)) };
-    Harness::builder().with_size(size).wgpu().build_ui_state(
+    Harness::builder().with_size(size).with_step_dt(step_secs).wgpu().build_ui_state(
         |ui, gui: &mut Gui| {
             if let Some(make) = gui.make.take() {
                 gui.app = Some(make(ui.ctx()));
@@ -273,6 +310,7 @@ fn replay_of_real_data_ends_in_a_fixed_window() {
         objects: Default::default(),
         use_stored: false,
         record: None,
+        layout: Some((Layout::ThreeD, false)),
     };
     let mut h = harness([1000.0, 680.0], move |ctx| EchoApp::with_options(ctx, start, None).with_timings_hidden(true));
     // All 21 frames of the sequence, then the coverage refreshed at the end.
@@ -326,8 +364,16 @@ fn settings_are_kept_between_runs_and_home_restores_the_view() {
         wait_until(&mut h, |a| settings(a).is_some_and(|s| s.mode == render::CompositeMode::Mip)),
         "the stored compositing is applied at start"
     );
-    // Orbit away, then H brings back the default view of the grid.
-    let home = settings(h.state()).expect("settings").camera;
+    // The home view for the image's size (the stored one, or the view's own: it frames
+    // the grid for that aspect); orbit away, then H brings it back.
+    let sized = |a: &EchoApp| a.applied_settings().map(|s| (s.camera.width, s.camera.height));
+    assert!(wait_until(&mut h, |a| sized(a).is_some()
+        && sized(a) == settings(a).map(|s| (s.camera.width, s.camera.height))));
+    h.key_press(egui::Key::H);
+    h.step();
+    let wanted = h.state().applied_settings().expect("settings").camera;
+    assert!(wait_until(&mut h, |a| settings(a).is_some_and(|s| s.camera == wanted)));
+    let home = wanted;
     drag(&mut h, egui::pos2(550.0, 400.0), egui::vec2(80.0, 30.0));
     assert!(wait_until(&mut h, |a| settings(a).is_some_and(|s| s.camera.eye != home.eye)));
     h.key_press(egui::Key::H);
@@ -555,4 +601,149 @@ fn box_handles_move_faces_in_the_view() {
     assert!(wait_until(&mut h, |a| a.output().image != image), "the worker draws the new box");
     let cam1 = h.state().output().settings.as_ref().expect("settings").camera;
     assert_eq!(cam1.eye, cam0.eye, "a handle drag is not an orbit");
+}
+
+/// The 2 x 2 layout on a replay of real data: four views; the worker keeps the three
+/// slices live; a click in the axial view moves the crosshair there and the coronal and
+/// sagittal planes follow (the axial plane stays); a wheel step moves the axial plane by
+/// one voxel; a double-click maximises the view and another brings the four back; a click
+/// in the 3-D view picks a point in the volume. Ends in a fixed window (snapshot).
+#[test]
+fn quad_layout_links_the_slice_views() {
+    use render::reslice::Orientation;
+    let view = ViewSpec { width: 128, height: 128, ..ViewSpec::default() };
+    let start = StartOptions {
+        source: SourceSpec::Replay(data("plus/SpinePhantomFreehand.igs.mha")),
+        config: Some(data("plus/SpinePhantom_NN_MEAN.xml")),
+        layout: Some((Layout::Quad, false)),
+        ..StartOptions::sim(&view)
+    };
+    let mut h = harness_with_dt([1100.0, 760.0], 1.0 / 30.0, move |ctx| {
+        EchoApp::with_options(ctx, start, None).with_timings_hidden(true)
+    });
+    assert!(
+        wait_until(&mut h, |a| a.output().metrics.inserted == 21 && a.output().slices.len() == 3),
+        "{:?}",
+        h.state().output().metrics
+    );
+    assert_eq!(h.state().layout(), Layout::Quad);
+    let panes = h.state().slice_views().panes.clone();
+    assert_eq!(panes.len(), 4, "{panes:?}");
+    let rect = |p: Pane| panes.iter().find(|(k, _)| *k == p).map(|(_, r)| *r).expect("pane shown");
+    let plane = |a: &EchoApp, o: Orientation| a.output().slices[o as usize].plane.centre_mm;
+    let before = h.state().slice_views().crosshair_mm.expect("crosshair");
+    let axial_at = plane(h.state(), Orientation::Axial).z;
+    assert!(h.state().output().slices.iter().all(|s| s.slice.reached_count() > 0), "the sweep reaches every plane");
+    // A click a quarter of the way into the axial view.
+    let axial = rect(Pane::Slice(Orientation::Axial));
+    let at = axial.min + axial.size() * 0.3;
+    click(&mut h, at);
+    let moved = h.state().slice_views().crosshair_mm.expect("crosshair");
+    assert!((moved.x - before.x).abs() > 1.0 && (moved.y - before.y).abs() > 1.0, "{before:?} -> {moved:?}");
+    assert_eq!(moved.z, before.z, "the axial plane stays");
+    assert!(
+        wait_until(&mut h, |a| {
+            plane(a, Orientation::Sagittal).x == moved.x && plane(a, Orientation::Coronal).y == moved.y
+        }),
+        "the other two planes follow the crosshair"
+    );
+    assert_eq!(plane(h.state(), Orientation::Axial).z, axial_at);
+    // A wheel notch up steps the axial plane one voxel.
+    let dz = h.state().output().grid.expect("grid").spacing_mm.z;
+    h.hover_at(at);
+    h.step();
+    h.event(egui::Event::MouseWheel {
+        unit: egui::MouseWheelUnit::Line,
+        delta: egui::vec2(0.0, 1.0),
+        modifiers: Default::default(),
+        phase: egui::TouchPhase::Move,
+        source: egui::MouseWheelSource::Wheel,
+    });
+    h.step();
+    assert!(wait_until(&mut h, |a| (plane(a, Orientation::Axial).z - (axial_at + dz)).abs() < 1e-9));
+    // Double-click: the axial view alone, and back.
+    double_click(&mut h, at);
+    assert_eq!(h.state().slice_views().maximized, Some(Pane::Slice(Orientation::Axial)));
+    assert_eq!(h.state().slice_views().panes.len(), 1);
+    double_click(&mut h, at);
+    assert_eq!(h.state().slice_views().maximized, None);
+    // A click on the middle of the 3-D image picks a point inside the volume.
+    let three_d = rect(Pane::ThreeD);
+    click(&mut h, three_d.center());
+    assert!(
+        wait_until(&mut h, |a| a.message().is_some_and(|(m, _)| m.starts_with("picked"))),
+        "{:?}",
+        h.state().message()
+    );
+    let picked = h.state().slice_views().crosshair_mm.expect("crosshair");
+    let b = h.state().output().grid.expect("grid").bounds();
+    assert!((0..3).all(|a| picked.get(a) >= b.min.get(a) && picked.get(a) <= b.max.get(a)), "{picked:?}");
+    // The planes move to the picked point (at the nearest voxel centres).
+    let half = 0.5 * h.state().output().grid.expect("grid").spacing_mm.z + 1e-9;
+    assert!(wait_until(&mut h, |a| (plane(a, Orientation::Axial).z - picked.z).abs() <= half));
+    h.hover_at(axial.center());
+    h.run_steps(4);
+    let opts = SnapshotOptions::new()
+        .output_path(concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/snapshots"))
+        .max_failed_pixels(0);
+    h.snapshot_options("replay_spine_quad", &opts);
+}
+
+/// A ruler in the 2 x 2 layout on the simulated sweep: "Add ruler", then a click at each of
+/// two of the phantom's features (the centres of two of its ellipsoids, taken into the
+/// axial plane) in the axial view; the ruler's length is their known separation within
+/// half a voxel, it is listed with its length, recorded as a settings change, and deleted.
+#[test]
+fn a_ruler_measures_a_known_distance_and_is_listed_and_deleted() {
+    use geom::Vec3;
+    use render::reslice::Orientation;
+    let view = ViewSpec { width: 96, height: 96, ..ViewSpec::default() };
+    let start = StartOptions { layout: Some((Layout::Quad, false)), ..StartOptions::sim(&view) };
+    let mut h = harness_with_dt([1100.0, 760.0], 1.0 / 30.0, move |ctx| EchoApp::with_options(ctx, start, None));
+    assert!(wait_until(&mut h, |a| a.output().slices.len() == 3 && a.output().metrics.inserted >= 20));
+    let grid = h.state().output().grid.expect("grid");
+    let plane = h.state().output().slices[Orientation::Axial as usize].plane;
+    let rect =
+        h.state().slice_views().panes.iter().find(|(p, _)| *p == Pane::Slice(Orientation::Axial)).expect("axial").1;
+    let shown = echo3d::gui::slices::image_rect(rect, &plane);
+    // Two ellipsoid centres of the phantom, in the axial plane and inside the view.
+    let centres: Vec<Vec3> = acquire::scanner::live_scene()
+        .shapes
+        .iter()
+        .filter_map(|s| match s {
+            acquire::phantom::Shape::Ellipsoid { centre, .. } => Some(Vec3::new(centre.x, centre.y, plane.centre_mm.z)),
+            _ => None,
+        })
+        .filter(|c| {
+            let (i, j) = echo3d::gui::slices::plane_pixel(&plane, *c);
+            i > 2.0 && j > 2.0 && i < plane.width as f64 - 3.0 && j < plane.height as f64 - 3.0
+        })
+        .collect();
+    let (a, b) = (centres[0], *centres.iter().rev().find(|c| (**c - centres[0]).length() > 10.0).expect("apart"));
+    let on_screen = |p: Vec3| {
+        let (i, j) = echo3d::gui::slices::plane_pixel(&plane, p);
+        echo3d::gui::slices::pixel_on_screen(shown, &plane, i, j)
+    };
+    h.get_by_label("Measure").click();
+    h.run_steps(2);
+    h.get_by_label("Add ruler  (M)").click();
+    h.run_steps(2);
+    assert_eq!(h.state().slice_views().placing, Some(Vec::new()), "placing a ruler");
+    click(&mut h, on_screen(a));
+    assert_eq!(h.state().slice_views().placing.as_ref().map(Vec::len), Some(1), "its first point");
+    h.run_steps(12);
+    click(&mut h, on_screen(b));
+    h.run_steps(2);
+    let rulers = h.state().slice_views().rulers.clone();
+    assert_eq!(rulers.len(), 1, "{rulers:?}");
+    let half = 0.5 * grid.spacing_mm.x.max(grid.spacing_mm.y);
+    let err = (rulers[0].length_mm() - (b - a).length()).abs();
+    assert!(err <= half, "ruler {:.3} mm against {:.3} mm", rulers[0].length_mm(), (b - a).length());
+    // Listed in the Measure menu with its length, and deleted there.
+    h.get_by_label("Measure").click();
+    h.run_steps(2);
+    h.get_by_label(&format!("L1: {:.2} mm", rulers[0].length_mm()));
+    h.get_by_label("delete").click();
+    h.run_steps(2);
+    assert!(h.state().slice_views().rulers.is_empty());
 }

@@ -44,6 +44,12 @@ pub enum Command {
         /// Record the session to this new file (.mcap) from the first frame.
         #[arg(long)]
         record: Option<PathBuf>,
+        /// The views: the 3-D view alone, 2 x 2 with three slice views, or 1 + 3.
+        #[arg(long, value_enum, default_value = "3d")]
+        layout: gui::slices::Layout,
+        /// Render the 3-D view at --width x --height, not at the view's own pixel size.
+        #[arg(long)]
+        fixed_size: bool,
         /// Camera and renderer settings.
         #[command(flatten)]
         view: render_cmd::ViewArgs,
@@ -241,7 +247,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let start = gui::StartOptions { use_stored: true, ..gui::StartOptions::sim(&render::ViewSpec::default()) };
             gui::run(start, None, None)
         }
-        Some(Command::Gui { from, screenshot, after_frames, latency_json, record, view }) => {
+        Some(Command::Gui { from, screenshot, after_frames, latency_json, record, layout, fixed_size, view }) => {
             let (source, config) = (from.spec()?, from.config);
             let session = matches!(&source, SourceSpec::Replay(p) if engine::sources::is_session(p));
             if !source.is_live() && !session && config.is_none() {
@@ -257,6 +263,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 objects: view.geometry()?,
                 use_stored: false,
                 record,
+                layout: Some((layout, !fixed_size)),
             };
             gui::run(
                 start,
@@ -273,17 +280,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 for w in &report.warnings {
                     eprintln!("warning: {w}");
                 }
-                println!(
-                    "{}: {} of {} frames ({} skipped), {:?} voxels, {:.1} ms ({:.2} ms/frame), {:.1}% non-zero",
-                    out.display(),
-                    report.frames_used,
-                    report.frames,
-                    report.frames - report.frames_used,
-                    report.grid.dims,
-                    report.total_ms,
-                    report.insert_ms / report.frames_used.max(1) as f64,
-                    100.0 * report.nonzero_fraction
-                );
+                println!("{}", report.summary(&out));
             }
             Ok(())
         }
@@ -377,6 +374,10 @@ pub struct AcquireArgs {
     /// GUI's "slice at depth"; its cost is in the clip and composite stages).
     #[arg(long)]
     pub slice_at_depth: bool,
+    /// Keep the grid's axial, coronal and sagittal slices through its middle up to date
+    /// after every frame, as the GUI's slice views (their cost is within the latency).
+    #[arg(long)]
+    pub slices: bool,
     /// Record the session to this new file (.mcap) from the first frame.
     #[arg(long)]
     pub record: Option<PathBuf>,

@@ -45,8 +45,12 @@ pub fn acquire(o: &AcquireArgs) -> anyhow::Result<()> {
     opened.geometry = o.view.geometry()?;
     let render = o.view.settings_within_budget(&opened.grid, true)?;
     render::budget::check_geometry_budget(&render, &opened.geometry)?;
-    let vol_dims = opened.grid.dims;
+    let grid = opened.grid;
     let (engine, guard) = opened.start(render, Box::new(|| {}))?;
+    if o.slices {
+        let middle = (grid.bounds().min + grid.bounds().max) * 0.5;
+        engine.send(engine::Command::Slices(Some(engine::SliceViews::orthogonal(&grid, middle))))?;
+    }
     if o.overlay {
         engine.send(engine::Command::Overlay(true))?;
     }
@@ -84,15 +88,15 @@ pub fn acquire(o: &AcquireArgs) -> anyhow::Result<()> {
                 "summary": true, "frames": m.acquired, "accepted": m.accepted, "inserted": m.inserted, "gated": m.gated,
                 "rejected": m.rejected, "merged": m.merged, "updates": m.updates, "overflow": m.overflow,
                 "pose_samples": m.pose_samples, "full_render_ms": m.full_render_ms, "coverage": m.coverage,
-                "refresh_ms": m.refresh_ms, "overlay": o.overlay, "cache_unfilled_rays": m.cache_unfilled_rays,
-                "elapsed_s": t0.elapsed().as_secs_f64(), "stopped": stopped.name(), "grid": vol_dims,
+                "refresh_ms": m.refresh_ms, "overlay": o.overlay, "slice_views": o.slices, "cache_unfilled_rays": m.cache_unfilled_rays,
+                "elapsed_s": t0.elapsed().as_secs_f64(), "stopped": stopped.name(), "grid": grid.dims,
                 "igtl": guard.igtl().map(|c| c.snapshot()),
                 "reader": guard.reader().map(|r| r.snapshot()),
                 "scanner": guard.scanner().map(|c| serde_json::json!({"frames": c.frames(), "ms_per_frame": c.ms_per_frame(),
                     "share_of_elapsed": c.total_secs() / t0.elapsed().as_secs_f64().max(1e-9)})),
                 "recording": recording,
                 "latency_ms": lat,
-                "latency_split_ms": latency_split(&records),
+                "latency_split_ms": engine::stats::latency_split(&records),
             })
         );
     } else {
@@ -145,17 +149,4 @@ pub fn arm_sim(link: Option<&std::path::Path>, seconds: Option<f64>, faults: acq
     );
     arm.run(seconds, &stop)?;
     Ok(())
-}
-
-/// Medians and 99th percentiles of the latency's parts over every frame: waiting for the
-/// tracker (`sync`), queued behind earlier updates (`queue`), the update itself (`update`).
-fn latency_split(records: &[engine::UpdateRecord]) -> serde_json::Value {
-    let quantiles = |v: Vec<f64>| {
-        let q = Quantiles::of(&v);
-        serde_json::json!({"p50": q.p50, "p99": q.p99})
-    };
-    let sync = records.iter().flat_map(|r| r.sync_ms.iter().copied()).collect();
-    let queue = records.iter().flat_map(|r| r.queue_ms.iter().copied()).collect();
-    let update = records.iter().flat_map(|r| std::iter::repeat_n(r.update_ms, r.latency_ms.len())).collect();
-    serde_json::json!({"sync": quantiles(sync), "queue": quantiles(queue), "update": quantiles(update)})
 }

@@ -41,6 +41,7 @@ pub fn info(path: &Path, json: bool) -> anyhow::Result<()> {
         "render": {"width": h.settings.render.camera.width, "height": h.settings.render.camera.height, "mode": h.settings.render.mode.to_string(),
             "shading": h.settings.render.shading.to_string(), "step_voxels": h.settings.render.step_voxels},
         "objects": h.settings.geometry.objects.iter().map(|o| o.name.clone()).collect::<Vec<_>>(),
+        "measurements": s.rulers().iter().map(|r| serde_json::json!({"name": r.name, "points_mm": r.points_mm, "length_mm": r.length_mm()})).collect::<Vec<_>>(),
         "gaps": gap_list,
         "frame_numbers_missing": missing_numbers,
         "recovery": r,
@@ -75,6 +76,9 @@ pub fn info(path: &Path, json: bool) -> anyhow::Result<()> {
     if !h.settings.geometry.objects.is_empty() {
         let names: Vec<&str> = h.settings.geometry.objects.iter().map(|o| o.name.as_str()).collect();
         println!("  objects drawn when recording began: {}", names.join(", "));
+    }
+    for r in s.rulers() {
+        println!("  measurement {}: {:.2} mm from {:?} to {:?}", r.name, r.length_mm(), r.points_mm[0], r.points_mm[1]);
     }
     println!("  gaps: {} ({} frame numbers missing)", gap_list.len(), missing_numbers);
     if r.is_partial() {

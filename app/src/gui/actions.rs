@@ -75,6 +75,7 @@ impl EchoApp {
             Purpose::ExportVolume => "echo3d-volume.mha".to_string(),
             Purpose::SavePng => "echo3d-view.png".to_string(),
             Purpose::SaveTf => "transfer-function.json".to_string(),
+            Purpose::ExportMarkups => "echo3d-measurements.mrk.json".to_string(),
             _ => String::new(),
         };
         self.dialog = Some(FileDialog::new(purpose, self.folder(), &name));
@@ -139,6 +140,7 @@ impl EchoApp {
             }
             Purpose::ExportVolume => self.export_volume(path),
             Purpose::SavePng => self.save_view_png(path),
+            Purpose::ExportMarkups => self.pending.push(files::export_markups(path, self.slices.rulers.clone())),
         }
     }
 
@@ -168,6 +170,9 @@ impl EchoApp {
         }
         if pressed(Key::R) {
             self.reset_volume();
+        }
+        if pressed(Key::M) {
+            self.slices.placing = Some(Vec::new());
         }
         if pressed(Key::H) || pressed(Key::Home) {
             self.home_view();

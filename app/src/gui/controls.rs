@@ -61,17 +61,30 @@ impl EchoApp {
                     self.toggle_overlay();
                 }
                 ui.checkbox(&mut self.prefs.slice, "Probe slice in 3-D  (L)");
+                ui.checkbox(&mut self.prefs.fit_view, "3-D image at the view's pixel size");
+                ui.separator();
+                for layout in super::slices::Layout::ALL {
+                    if ui.selectable_label(self.prefs.layout == layout, layout.label()).clicked() {
+                        self.prefs.layout = layout;
+                        ui.close();
+                    }
+                }
+                ui.separator();
                 if ui.button("Home view  (H)").clicked() {
                     self.home_view();
                     ui.close();
                 }
             });
+            ui.menu_button("Measure", |ui| self.measurements_panel(ui));
             ui.menu_button("Help", |ui| {
                 ui.label("Space: pause / resume    R: reset volume");
                 ui.label("1 / 2 / 3: over / additive / MIP");
                 ui.label("H: home view    U: undersampling    L: slice");
                 ui.label("Ctrl+S: PNG    Ctrl+E: export volume    Ctrl+O: replay    Ctrl+R: record");
-                ui.label("3-D view: drag orbit, right/shift-drag pan, wheel zoom");
+                ui.label("3-D view: click pick, drag orbit, right/shift-drag pan, wheel zoom");
+                ui.label("Slice views: click crosshair, wheel step, right-drag window/level");
+                ui.label("Double-click a slice view: maximise it and back");
+                ui.label("M: add a ruler (then click two points)");
             });
             ui.separator();
             let source = match &self.start.source {
@@ -200,7 +213,8 @@ impl EchoApp {
                 ("tracker samples", m.pose_samples),
             ] {
                 ui.label(k);
-                ui.label(v.to_string());
+                // How many frames merge depends on how fast the worker ran: a timing too.
+                ui.label(if k == "merged" { timed(v.to_string()) } else { v.to_string() });
                 ui.end_row();
             }
             let lat: Vec<f64> = m.recent_latency_ms.iter().copied().collect();
@@ -468,13 +482,18 @@ impl EchoApp {
         }
         let (w, h) = (s.camera.width, s.camera.height);
         let long = w.max(h);
-        egui::ComboBox::from_label("image size").selected_text(format!("{w} x {h}")).show_ui(ui, |ui| {
+        let fit = if self.prefs.fit_view { " (the view's size)" } else { "" };
+        egui::ComboBox::from_label("image size").selected_text(format!("{w} x {h}{fit}")).show_ui(ui, |ui| {
+            if ui.selectable_label(self.prefs.fit_view, "the view's own pixel size").clicked() {
+                self.prefs.fit_view = true;
+            }
             for n in IMAGE_PX {
                 let label = match measured::short("image_px", &n.to_string()) {
                     Some(m) => format!("{n} px  ({m})"),
                     None => format!("{n} px"),
                 };
-                if ui.selectable_label(long == n, label).clicked() && n != long {
+                if ui.selectable_label(long == n && !self.prefs.fit_view, label).clicked() {
+                    self.prefs.fit_view = false;
                     s.camera.width = (w * n).div_ceil(long).max(1);
                     s.camera.height = (h * n).div_ceil(long).max(1);
                 }

@@ -24,6 +24,8 @@ pub enum Purpose {
     ExportVolume,
     /// Save the 3-D view as PNG.
     SavePng,
+    /// Export the distance measurements as a 3D Slicer markups file.
+    ExportMarkups,
 }
 
 impl Purpose {
@@ -35,11 +37,12 @@ impl Purpose {
             Purpose::SaveTf => "Save the transfer function",
             Purpose::ExportVolume => "Export the volume",
             Purpose::SavePng => "Save the 3-D view",
+            Purpose::ExportMarkups => "Export the measurements (.mrk.json)",
         }
     }
 
     fn saving(&self) -> bool {
-        matches!(self, Purpose::SaveTf | Purpose::ExportVolume | Purpose::SavePng)
+        matches!(self, Purpose::SaveTf | Purpose::ExportVolume | Purpose::SavePng | Purpose::ExportMarkups)
     }
 
     /// File name endings offered.
@@ -50,6 +53,7 @@ impl Purpose {
             Purpose::LoadTf | Purpose::SaveTf => &[".json"],
             Purpose::ExportVolume => &[".mha", ".nrrd", ".mhd"],
             Purpose::SavePng => &[".png"],
+            Purpose::ExportMarkups => &[".mrk.json"],
         }
     }
 }
@@ -200,6 +204,14 @@ pub fn save_tf(path: PathBuf, tf: render::TransferFunction) -> Pending {
         let text = serde_json::to_string_pretty(&tf)?;
         std::fs::write(&path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
         Ok(format!("transfer function saved to {}", path.display()))
+    })
+}
+
+/// Writes the distance measurements as a 3D Slicer markups file.
+pub fn export_markups(path: PathBuf, rulers: Vec<formats::markups::Ruler>) -> Pending {
+    background("export-markups", move || {
+        formats::markups::write_markups(&path, &rulers)?;
+        Ok(format!("{} measurement(s) saved to {} (Slicer markups, LPS)", rulers.len(), path.display()))
     })
 }
 

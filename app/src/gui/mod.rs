@@ -7,11 +7,13 @@
 //! heavy work stays on the worker and on named helper threads.
 
 mod actions;
+mod central;
 mod controls;
 pub mod files;
 mod measured;
 mod objects;
 pub mod prefs;
+pub mod slices;
 pub mod tf_editor;
 pub mod view3d;
 
@@ -31,7 +33,7 @@ use files::{FileDialog, Pending};
 use prefs::Prefs;
 use render::ViewSpec;
 use tf_editor::TfEditor;
-use view3d::{ViewOptions, ViewTextures};
+use view3d::ViewTextures;
 
 /// Transfer-function presets shipped in `assets/tf`.
 const PRESETS: [(&str, &str); 3] = [
@@ -56,6 +58,9 @@ pub struct StartOptions {
     pub use_stored: bool,
     /// Record the first source's session to this new file from its first frame.
     pub record: Option<PathBuf>,
+    /// The layout to start in, and whether the 3-D image follows its view's pixel size
+    /// (`None`: the stored or default choices).
+    pub layout: Option<(slices::Layout, bool)>,
 }
 
 impl StartOptions {
@@ -68,6 +73,7 @@ impl StartOptions {
             objects: Default::default(),
             use_stored: false,
             record: None,
+            layout: None,
         }
     }
 }
@@ -126,6 +132,8 @@ pub struct EchoApp {
     seek_drag: Option<usize>,
     /// Figures measured in time (rates, latency, render times) are shown as a dash.
     timings_hidden: bool,
+    /// The slice views: crosshair, window/level, textures.
+    slices: slices::SliceState,
 }
 
 /// `--screenshot OUT.png --after-frames N`: save the window after N inserted slices, exit.
@@ -177,10 +185,13 @@ impl EchoApp {
 
     /// The app on `start`'s source; `storage` holds the settings of the last run.
     pub fn with_options(ctx: &egui::Context, start: StartOptions, storage: Option<&dyn eframe::Storage>) -> Self {
-        let prefs = match storage.and_then(|s| s.get_string(prefs::KEY)) {
+        let mut prefs = match storage.and_then(|s| s.get_string(prefs::KEY)) {
             Some(text) if start.use_stored => Prefs::from_json(&text),
             _ => Prefs::default(),
         };
+        if let Some((layout, fit_view)) = start.layout {
+            (prefs.layout, prefs.fit_view) = (layout, fit_view);
+        }
         let mut app = EchoApp {
             engine: None,
             guard: None,
@@ -218,6 +229,7 @@ impl EchoApp {
             objects: Default::default(),
             slice_at_depth: false,
             handles: Vec::new(),
+            slices: Default::default(),
         };
         app.objects = start.objects.clone();
         app.open(ctx, start.source, start.config);
@@ -353,6 +365,7 @@ impl EchoApp {
         }
         self.output = Output::default();
         self.tex = ViewTextures::default();
+        self.slices.reset();
         self.render = None;
         self.recon = None;
         self.recon_sent = None;
@@ -567,27 +580,7 @@ impl EchoApp {
                 self.tf_panel(ui);
             });
         });
-        egui::CentralPanel::default().show(ui, |ui| {
-            let progress = self.engine.as_ref().and_then(|e| e.render_progress()).filter(|_| self.output.rendering);
-            let opts = ViewOptions {
-                overlay: self.prefs.overlay,
-                slice: self.prefs.slice,
-                rendering: self.rendering(),
-                progress,
-            };
-            let input = if self.engine.is_some() || self.output.width > 0 {
-                view3d::volume_view(ui, &mut self.tex, &self.output, opts)
-            } else {
-                ui.centered_and_justified(|ui| {
-                    ui.label(if self.starting.is_some() { "opening the source..." } else { "no source" })
-                });
-                view3d::ViewInput { zoom: 1.0, ..Default::default() }
-            };
-            if let Some(rect) = input.image_rect {
-                self.box_handles(ui, rect);
-            }
-            self.view_input(input);
-        });
+        egui::CentralPanel::default().show(ui, |ui| self.central(ui));
         if let Some(mut d) = self.dialog.take() {
             let mut open = true;
             match d.show(&ctx, &mut open) {

@@ -46,6 +46,10 @@ pub struct Prefs {
     pub slice: bool,
     /// Folder the file dialogs open in.
     pub folder: Option<std::path::PathBuf>,
+    /// How the central area is divided (3-D only, 2 x 2, 1 + 3).
+    pub layout: super::slices::Layout,
+    /// Render the 3-D image at its view's own pixel size (else at `image_px`).
+    pub fit_view: bool,
 }
 
 impl Default for Prefs {
@@ -67,6 +71,8 @@ impl Default for Prefs {
             overlay: false,
             slice: true,
             folder: None,
+            layout: Default::default(),
+            fit_view: true,
         }
     }
 }

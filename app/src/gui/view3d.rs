@@ -108,6 +108,8 @@ pub struct ViewInput {
     pub released: bool,
     /// Where the image is drawn (for tools drawn over it).
     pub image_rect: Option<egui::Rect>,
+    /// A click (no drag) on the image at this pixel of the camera's image: pick there.
+    pub clicked_px: Option<(usize, usize)>,
 }
 
 impl ViewTextures {
@@ -206,13 +208,16 @@ pub fn volume_view(ui: &mut egui::Ui, tex: &mut ViewTextures, out: &Output, opts
     let id = t.id();
     let response = ui.allocate_rect(avail, egui::Sense::click_and_drag());
     let painter = ui.painter_at(avail);
-    painter.text(
-        avail.center_bottom() + egui::vec2(0.0, -4.0),
-        egui::Align2::CENTER_BOTTOM,
-        "drag: orbit · right/shift-drag: pan · wheel: zoom · double-click: home",
+    // The mouse hint, where the view is wide enough for it.
+    let hint = painter.layout_no_wrap(
+        "click: pick · drag: orbit · right/shift-drag: pan · wheel: zoom · double-click: home".into(),
         egui::FontId::proportional(11.0),
         egui::Color32::from_gray(110),
     );
+    if hint.size().x + 8.0 <= avail.width() {
+        let at = avail.center_bottom() + egui::vec2(-0.5 * hint.size().x, -4.0 - hint.size().y);
+        painter.galley(at, hint, egui::Color32::from_gray(110));
+    }
     let uv = egui::Rect::from_min_max(egui::pos2(0.0, 0.0), egui::pos2(1.0, 1.0));
     painter.image(id, rect, uv, egui::Color32::WHITE);
     if opts.overlay {
@@ -296,6 +301,13 @@ pub fn volume_view(ui: &mut egui::Ui, tex: &mut ViewTextures, out: &Output, opts
         }
     }
     input.home = response.double_clicked();
+    if let (true, Some(pos), Some(s)) = (response.clicked(), response.interact_pointer_pos(), &out.settings) {
+        if rect.contains(pos) {
+            let f = (pos - rect.min) / rect.size();
+            let px = |f: f32, n: usize| ((f as f64 * n as f64) as usize).min(n.saturating_sub(1));
+            input.clicked_px = Some((px(f.x, s.camera.width), px(f.y, s.camera.height)));
+        }
+    }
     input.released = response.drag_stopped();
     input
 }

@@ -13,6 +13,7 @@ pub mod full_render;
 pub mod pipeline;
 pub mod plot;
 pub mod record;
+pub mod slices;
 pub mod spans;
 pub mod tradeoff;
 pub mod w2;
@@ -80,7 +81,7 @@ fn run_named(name: &str, o: &Options) -> anyhow::Result<()> {
         "record" => record::record(o.json, only, o.min_secs.max(5.0)),
         "tradeoff" => tradeoff::tradeoff(o.json, only, o.plots.as_deref()),
         "spans" => spans::spans(o.json, only),
-        "slices" => full_render::slices(o.json, only),
+        "slices" => slices::run(o.json, only),
         other => anyhow::bail!("unknown benchmark `{other}` (available: {})", NAMES.join(", ")),
     }
 }

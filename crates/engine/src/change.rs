@@ -30,6 +30,8 @@ pub enum SettingsChange {
     Geometry(Box<render::geometry::Geometry>),
     /// The probe's slice drawn at its depth with this colour, or not (`None`).
     SlicePolygon(Option<[f32; 4]>),
+    /// The distance measurements now (all of them: a new one, or one deleted).
+    Rulers(Vec<formats::markups::Ruler>),
 }
 
 /// Why the worker could not carry out a command (published in [`Output::error`](crate::Output::error)).
@@ -56,6 +58,8 @@ pub struct Scene {
     pub slice_rgba: Option<[f32; 4]>,
     /// Frames are counted but not inserted.
     pub paused: bool,
+    /// The distance measurements (drawn by the UI; recorded with the session).
+    pub rulers: Vec<formats::markups::Ruler>,
 }
 
 /// What a change leaves to be drawn.
@@ -104,6 +108,10 @@ pub fn apply(change: &SettingsChange, core: &mut Incremental, scene: &mut Scene)
         SettingsChange::SlicePolygon(rgba) => {
             scene.slice_rgba = *rgba;
             Redraw::Geometry
+        }
+        SettingsChange::Rulers(r) => {
+            scene.rulers = r.clone();
+            Redraw::Nothing
         }
     })
 }

@@ -37,6 +37,7 @@ pub mod replay;
 pub mod sequence;
 pub mod session;
 mod shared;
+pub mod slices;
 pub mod sources;
 pub mod stats;
 mod sync;
@@ -48,6 +49,7 @@ pub use change::{apply, Redraw, Scene, SettingsChange};
 pub use engine::{Engine, WaitEnd};
 pub use header::{PipelineSettings, SessionHeader};
 pub use incremental::{volume_change, volume_view, BatchOutcome, Incremental, UpdateTimings};
+pub use slices::{SliceImage, SliceViews};
 pub use sources::{IgtlSpec, OpenedSource, SourceError, SourceGuard, SourceOptions, SourceSpec};
 pub use types::{
     Command, CommandError, EngineConfig, EngineError, Metrics, Output, Overlay, SendError, Sources, UpdateRecord,

@@ -298,7 +298,7 @@ pub fn replay_session<E: From<ReplayError>>(
     render::budget::check_geometry_budget(&settings, &objects).map_err(ReplayError::from)?;
     let recon = Reconstructor::new(grid, s.recon_params(threads)).map_err(ReplayError::from)?;
     let (core, full_render_ms) = start_core(recon, settings.clone(), objects.clone());
-    let scene = Scene { settings, objects, slice_rgba: None, paused: false };
+    let scene = Scene { settings, objects, slice_rgba: None, paused: false, rulers: Vec::new() };
     let mut run = SessionRun { core, scene, pending: Vec::new(), frames: 0, rejected: 0 };
     let (steps, missing) = s.plan();
     let seek_to = seek_step(s, &steps, o);

@@ -133,6 +133,18 @@ impl LoadedSession {
         &self.changes
     }
 
+    /// The distance measurements at the end of the session (its last recorded list).
+    pub fn rulers(&self) -> Vec<formats::markups::Ruler> {
+        self.changes
+            .iter()
+            .rev()
+            .find_map(|(_, c)| match c {
+                SettingsChange::Rulers(r) => Some(r.clone()),
+                _ => None,
+            })
+            .unwrap_or_default()
+    }
+
     /// The replay: the frames the live worker took, in its merge boundaries, with each
     /// recorded change before the first update that followed it. A boundary naming a frame
     /// the recording lacks (dropped or cut off) skips that frame; accepted frames after

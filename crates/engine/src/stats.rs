@@ -48,6 +48,19 @@ pub fn available_threads() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
+/// Medians and 99th percentiles of the latency's parts over every frame: waiting for the
+/// tracker (`sync`), queued behind earlier updates (`queue`), the update itself (`update`).
+pub fn latency_split(records: &[crate::UpdateRecord]) -> serde_json::Value {
+    let quantiles = |v: Vec<f64>| {
+        let q = Quantiles::of(&v);
+        serde_json::json!({"p50": q.p50, "p99": q.p99})
+    };
+    let sync = records.iter().flat_map(|r| r.sync_ms.iter().copied()).collect();
+    let queue = records.iter().flat_map(|r| r.queue_ms.iter().copied()).collect();
+    let update = records.iter().flat_map(|r| std::iter::repeat_n(r.update_ms, r.latency_ms.len())).collect();
+    serde_json::json!({"sync": quantiles(sync), "queue": quantiles(queue), "update": quantiles(update)})
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

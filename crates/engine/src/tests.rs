@@ -811,3 +811,132 @@ fn tf_edits_are_previewed_unless_the_ray_cache_answers_them() {
         }
     }
 }
+
+/// Inserts `frames` one by one into a fresh volume of `grid` by every method, keeping the
+/// three orthogonal slice views (and an oblique one) live as the worker does; after every
+/// frame each equals a full reslice of the volume, its unreached mask included.
+fn slices_follow_every_frame(what: &str, grid: Grid, frames: &[(geom::Mat4, Vec<u8>)], width: usize, height: usize) {
+    use render::reslice::{reslice, Plane};
+    let centre = (grid.bounds().min + grid.bounds().max) * 0.5;
+    let mut views = SliceViews::orthogonal(&grid, centre);
+    let u = Vec3::new(1.0, 0.3, 0.2).normalized();
+    let v = (Vec3::new(0.0, 0.2, 1.0) - u * Vec3::new(0.0, 0.2, 1.0).dot(u)).normalized();
+    views.planes.push(Plane { centre_mm: centre, u, v, spacing_mm: [0.7, 0.9], width: 80, height: 70 });
+    for kind in recon::MethodKind::ALL {
+        let params = ReconParams::with_method(kind.with_defaults(Default::default()), 2);
+        let mut rec = recon::Reconstructor::<u8>::new(grid, params).expect("recon");
+        let mut live = crate::slices::LiveSlices::default();
+        live.set(Some(views.clone()), rec.buffer());
+        let mut reached_any = false;
+        for (n, (pose, pixels)) in frames.iter().enumerate() {
+            let f = recon::Frame { number: n as u64, width, height, pixels, reference_from_image: *pose };
+            let Ok(out) = rec.insert(&f) else { continue };
+            let Some(dirty) = out.dirty else { continue };
+            live.update(rec.buffer(), &dirty.voxels);
+            let vol = volume_view(rec.buffer());
+            for (k, image) in live.images.iter().enumerate() {
+                let full = reslice(&vol, Some(&rec.buffer().acc), &image.plane, views.interp, None);
+                assert!(*image.slice == full, "{what} {}: view {k} after frame {n}", kind.name());
+                reached_any |= full.reached_count() > 0;
+            }
+        }
+        assert!(reached_any, "{what} {}: the frames reached the slices", kind.name());
+        // A reset: every view resliced in full, nothing reached.
+        let empty = recon::Reconstructor::<u8>::new(grid, params).expect("recon");
+        live.refresh_all(empty.buffer());
+        assert!(live.images.iter().all(|i| i.slice.reached_count() == 0));
+    }
+}
+
+/// Incremental == full reslice after every frame: the simulated rig's sweep.
+#[test]
+fn live_slices_equal_a_full_reslice_after_every_sim_frame() {
+    use acquire::scanner::{live_scene, SimScanner};
+    let cal = ArmCalibration::default_arm();
+    let model = ScannerModel::default();
+    let scanner =
+        SimScanner::new(live_scene(), cal.clone(), acquire::arm::default_sweep(12.0), Default::default(), model);
+    let grid = crate::sources::live_grid(&cal, &model, 1.5).expect("grid");
+    let frames: Vec<(geom::Mat4, Vec<u8>)> = (0..24)
+        .map(|k| {
+            let pose = scanner.tracker_from_image_at(k as f64 / 4.0);
+            (pose, scanner.image(&pose))
+        })
+        .collect();
+    slices_follow_every_frame("sim", grid, &frames, cal.image.width, model.height);
+}
+
+/// Incremental == full reslice after every frame: a PLUS recording (the N-wire sweep) in
+/// PLUS's own output grid.
+#[test]
+fn live_slices_equal_a_full_reslice_after_every_plus_frame() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .ancestors()
+        .map(|a| a.join("shared/data/plus"))
+        .find(|p| p.is_dir())
+        .expect("shared/data/plus beside an ancestor of the crate");
+    let config = formats::PlusConfig::read(&dir.join("NwirePhantomFreehand_LN_MEAN.xml")).expect("config");
+    let seq = formats::read_sequence(&dir.join("NwirePhantomFreehand.igs.mha")).expect("sequence");
+    let (frames, grid) = crate::sequence::replay_frames(&config, &seq).expect("frames");
+    let posed: Vec<(geom::Mat4, Vec<u8>)> =
+        frames.iter().filter_map(|f| f.reference_from_image.map(|m| (m, f.pixels.clone()))).collect();
+    assert!(posed.len() > 10, "{} posed frames", posed.len());
+    slices_follow_every_frame("PLUS N-wire", grid, &posed, seq.width, seq.height);
+}
+
+/// The live worker keeps the slice views it is asked for: after a sweep and at its stop,
+/// the published slices equal a full reslice of the final volume; a pick through the
+/// middle of the image answers a point inside the grid or nothing.
+#[test]
+fn the_worker_publishes_live_slices_and_answers_picks() {
+    use render::reslice::reslice;
+    let small = start_small(Duration::ZERO);
+    let grid = small.wait("the first image", |o| o.grid.is_some()).grid.expect("grid");
+    let centre = (grid.bounds().min + grid.bounds().max) * 0.5;
+    let views = SliceViews::orthogonal(&grid, centre);
+    small.engine.send(Command::Slices(Some(views.clone()))).expect("sent");
+    let o = small.wait("slices over inserted frames", |o| o.slices.len() == 3 && o.metrics.inserted >= 40);
+    assert_eq!(o.slices.iter().map(|s| s.plane).collect::<Vec<_>>(), views.planes);
+    let (tx, rx) = crossbeam_channel::bounded(1);
+    small.engine.send(Command::Pick { x: 32, y: 24, reply: tx }).expect("sent");
+    let pick = rx.recv_timeout(PATIENCE).expect("the worker answers a pick");
+    if let Some(p) = pick {
+        let b = grid.bounds();
+        assert!((0..3).all(|a| p.point_mm.get(a) >= b.min.get(a) - 1e-6 && p.point_mm.get(a) <= b.max.get(a) + 1e-6));
+    }
+    let (out, result) = small.engine.stop();
+    let rec = result.expect("volume").recon;
+    let vol = volume_view(rec.buffer());
+    assert!(out.slices.iter().any(|s| s.slice.reached_count() > 0), "the sweep reached a slice");
+    for s in &out.slices {
+        let full = reslice(&vol, Some(&rec.buffer().acc), &s.plane, views.interp, None);
+        assert!(*s.slice == full, "published slice differs from a full reslice");
+    }
+}
+
+/// Rulers are a recorded settings change: the session's last list is what it reports (a
+/// ruler added, another added, the first deleted).
+#[test]
+fn rulers_are_recorded_with_the_session() {
+    use formats::markups::Ruler;
+    let dir = fresh_dir("rulers");
+    let path = dir.join("rulers.mcap");
+    let small = start_small(Duration::ZERO);
+    small.engine.start_recording(&path, Default::default()).expect("recording starts");
+    let engine = &small.engine;
+    small.wait("recorded frames", |_| engine.recording().is_some_and(|r| r.frames >= 3));
+    let r1 = Ruler { name: "L1".into(), points_mm: [[0.0, 0.0, 0.0], [3.0, 4.0, 0.0]] };
+    let r2 = Ruler { name: "L2".into(), points_mm: [[1.0, 1.0, 1.0], [1.0, 1.0, 9.0]] };
+    for list in [vec![r1.clone()], vec![r1, r2.clone()], vec![r2.clone()]] {
+        small.engine.send(SettingsChange::Rulers(list)).expect("sent");
+    }
+    // Commands are applied before the next update: two updates later all three are.
+    let before = small.engine.output().metrics.updates;
+    small.wait("two updates after the changes", |o| o.metrics.updates >= before + 2);
+    small.engine.stop_recording().expect("a recording ran");
+    let s = crate::session::open_session(&path).expect("session");
+    assert_eq!(s.rulers(), vec![r2]);
+    let recorded = s.changes().iter().filter(|(_, c)| matches!(c, SettingsChange::Rulers(_))).count();
+    assert_eq!(recorded, 3);
+    let _ = std::fs::remove_dir_all(&dir);
+}

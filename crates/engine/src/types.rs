@@ -94,6 +94,19 @@ pub enum Command {
     Overlay(bool),
     /// Send a copy of the volume (for export) on this channel.
     Snapshot(Sender<VolumeSnapshot>),
+    /// Keep these slice views up to date (`None`: no slices), published in
+    /// [`Output::slices`].
+    Slices(Option<crate::slices::SliceViews>),
+    /// Answer the 3-D point under pixel (`x`, `y`) of the current image on `reply` (see
+    /// [`render::IncrementalRenderer::pick`]).
+    Pick {
+        /// Column, pixels of the camera's image.
+        x: usize,
+        /// Row, pixels of the camera's image (0 at the top).
+        y: usize,
+        /// Where the answer goes.
+        reply: Sender<Option<render::Pick>>,
+    },
 }
 
 impl From<SettingsChange> for Command {
@@ -164,6 +177,9 @@ pub struct Metrics {
     /// Time of the last refresh of coverage, histogram and (when on) overlay, ms (done
     /// every 8 updates and after every full render).
     pub refresh_ms: f64,
+    /// Time the last update spent keeping the slice views up to date, ms (within its
+    /// latency).
+    pub slices_ms: f64,
     /// Rays the ray cache did not hold yet when the image was last published (after a
     /// direct cast the worker fills them between frames; 0 once filled or with no cache).
     pub cache_unfilled_rays: usize,
@@ -227,6 +243,8 @@ pub struct Output {
     pub histogram: Arc<Vec<u64>>,
     /// The undersampling overlay, while asked for.
     pub overlay: Option<Arc<Overlay>>,
+    /// The slice views asked for ([`Command::Slices`]), as of this output.
+    pub slices: Vec<crate::slices::SliceImage>,
     /// True while the worker is doing a full render for new settings (this image is the
     /// previous one).
     pub rendering: bool,

@@ -16,6 +16,7 @@ use crate::incremental::Incremental;
 use crate::overlay::{undersampling, BrickHistogram, WEAK_WEIGHT};
 use crate::recorder::Item;
 use crate::shared::{lock, Queued, Shared};
+use crate::slices::LiveSlices;
 use crate::types::{
     Command, CommandError, EngineConfig, Metrics, Output, Overlay, UpdateRecord, VolumeSnapshot, WorkerResult,
 };
@@ -64,6 +65,8 @@ struct Worker {
     /// The settings asked for, the objects (the probe's slice is added to them when
     /// drawn), the slice's colour, pause.
     scene: Scene,
+    /// The slice views kept up to date.
+    slices: LiveSlices,
 }
 
 impl Worker {
@@ -162,6 +165,7 @@ impl Worker {
             o.frame = self.frame.clone();
             o.histogram = self.histogram.clone();
             o.overlay = self.overlay.clone();
+            o.slices = self.slices.images.clone();
             o.rendering = rendering;
             o.paused = self.scene.paused;
             o.error = self.error.clone();
@@ -224,6 +228,15 @@ impl Worker {
                 }
                 Command::Snapshot(reply) => {
                     let _ = reply.try_send(snapshot(self.core.recon()));
+                    continue;
+                }
+                Command::Slices(views) => {
+                    self.slices.set(views, self.core.recon().buffer());
+                    self.publish(false);
+                    continue;
+                }
+                Command::Pick { x, y, reply } => {
+                    let _ = reply.try_send(self.core.renderer().pick(x, y, &self.core.view()));
                     continue;
                 }
             };
@@ -324,7 +337,9 @@ impl Worker {
                 objects: cfg.settings.geometry.clone(),
                 slice_rgba: None,
                 paused: false,
+                rulers: Vec::new(),
             },
+            slices: LiveSlices::default(),
         }
     }
 
@@ -354,6 +369,7 @@ impl Worker {
             }
             Redraw::Volume => {
                 self.bricks.mark_all();
+                self.slices.refresh_all(self.core.recon().buffer());
                 let s = self.scene.settings.clone();
                 if self.full_render(false, true, |c| {
                     c.rebuild(s);
@@ -406,14 +422,16 @@ impl Worker {
         let refused = |q: &Queued| {
             q.frame.reference_from_image.is_none() || outcome.rejected.iter().any(|(n, _)| *n == q.frame.number)
         };
-        let mut slice_ms = 0.0;
+        // The slice views follow every frame, before the latency is taken.
+        self.metrics.slices_ms = self.slices.update(self.core.recon().buffer(), &outcome.voxels);
+        let mut slice_ms = self.metrics.slices_ms;
         if self.scene.slice_rgba.is_some() {
             // The probe's slice moves with every frame: redrawn before the latency is taken.
             let corners = batch.iter().rev().find(|q| !refused(q)).and_then(|q| q.frame.corners_mm());
             if corners.is_some() {
                 let t0 = std::time::Instant::now();
                 self.apply_geometry_at(corners);
-                slice_ms = t0.elapsed().as_secs_f64() * 1e3;
+                slice_ms += t0.elapsed().as_secs_f64() * 1e3;
             }
         }
         if !cx.worker_delay.is_zero() {

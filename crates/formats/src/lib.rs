@@ -11,6 +11,7 @@ mod config;
 mod config_write;
 mod error;
 mod image;
+pub mod markups;
 mod metaimage;
 mod nrrd;
 mod sequence;

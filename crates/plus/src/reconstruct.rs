@@ -45,6 +45,21 @@ pub struct ReconstructReport {
 }
 
 impl ReconstructReport {
+    /// The `echo3d reconstruct` line for people: frames used, grid, time, non-zero share.
+    pub fn summary(&self, out: &std::path::Path) -> String {
+        format!(
+            "{}: {} of {} frames ({} skipped), {:?} voxels, {:.1} ms ({:.2} ms/frame), {:.1}% non-zero",
+            out.display(),
+            self.frames_used,
+            self.frames,
+            self.frames - self.frames_used,
+            self.grid.dims,
+            self.total_ms,
+            self.insert_ms / self.frames_used.max(1) as f64,
+            100.0 * self.nonzero_fraction
+        )
+    }
+
     /// The `echo3d reconstruct --json` line: counts, grid, timings and warnings.
     pub fn to_json(&self) -> serde_json::Value {
         let (r, g) = (self, &self.grid);

@@ -37,8 +37,8 @@ pub use cast::render_scalar_reference;
 pub use composite::CompositeMode;
 pub use error::RenderError;
 pub use renderer::{
-    render_direct, render_direct_timed, uses_scalar_path, Clipping, IncrementalRenderer, Progress, RenderSettings,
-    Sampling, StageTimings, VolumeChange,
+    render_direct, render_direct_timed, uses_scalar_path, Clipping, IncrementalRenderer, Pick, Progress,
+    RenderSettings, Sampling, StageTimings, VolumeChange,
 };
 pub use shade::{Material, Rgba, Shading};
 pub use tf::{corrected_opacity, Classifier, TransferFunction};

@@ -40,6 +40,7 @@ use crate::volume::{Scalars, VolumeView};
 mod clip_rays;
 mod direct;
 mod objects;
+mod pick;
 mod resample;
 mod state;
 mod update;
@@ -47,6 +48,7 @@ mod update;
 pub use crate::composite::EARLY_TERMINATION_ALPHA;
 pub use crate::progress::Progress;
 pub use direct::{render_direct, render_direct_timed};
+pub use pick::{Pick, MIN_PICK_OPACITY, PICK_OPACITY};
 pub use state::uses_scalar_path;
 use state::{step_mm, u8_data, ScalarState};
 
