@@ -746,4 +746,12 @@ fn a_ruler_measures_a_known_distance_and_is_listed_and_deleted() {
     h.get_by_label("delete").click();
     h.run_steps(2);
     assert!(h.state().slice_views().rulers.is_empty());
+    // The probe plane (View menu): the newest frame's plane resliced from the volume.
+    h.get_by_label("View").click();
+    h.run_steps(2);
+    h.get_by_label("Probe plane from the volume (beside the frame)").click();
+    assert!(wait_until(&mut h, |a| a.output().probe_slice.as_ref().is_some_and(|p| p.slice.reached_count() > 0)));
+    let probe = h.state().output().probe_slice.clone().expect("probe plane");
+    let frame = h.state().output().frame.clone().expect("frame");
+    assert_eq!(Some(probe.plane), engine::slices::probe_plane(&frame));
 }

@@ -50,7 +50,7 @@ impl EchoApp {
         let area = ui.available_rect_before_wrap();
         let layout = self.prefs.layout;
         if let Some(grid) = self.output.grid {
-            if let Some(views) = self.slices.wanted(&grid, layout != Layout::ThreeD) {
+            if let Some(views) = self.slices.wanted(&grid, layout != Layout::ThreeD, self.prefs.probe_plane) {
                 if self.engine.as_ref().is_some_and(|e| e.send(Command::Slices(views.clone())).is_ok()) {
                     self.slices.mark_sent(views);
                 }

@@ -62,6 +62,7 @@ impl EchoApp {
                 }
                 ui.checkbox(&mut self.prefs.slice, "Probe slice in 3-D  (L)");
                 ui.checkbox(&mut self.prefs.fit_view, "3-D image at the view's pixel size");
+                ui.checkbox(&mut self.prefs.probe_plane, "Probe plane from the volume (beside the frame)");
                 ui.separator();
                 for layout in super::slices::Layout::ALL {
                     if ui.selectable_label(self.prefs.layout == layout, layout.label()).clicked() {

@@ -576,6 +576,9 @@ impl EchoApp {
                 ui.heading("B-mode frame");
                 let w = ui.available_width();
                 view3d::frame_view(ui, &mut self.tex, &self.output, w);
+                if self.prefs.probe_plane {
+                    self.slices.show_probe(ui, &self.output, w);
+                }
                 ui.separator();
                 self.tf_panel(ui);
             });

@@ -50,6 +50,8 @@ pub struct Prefs {
     pub layout: super::slices::Layout,
     /// Render the 3-D image at its view's own pixel size (else at `image_px`).
     pub fit_view: bool,
+    /// Show the probe plane resliced from the volume beside the B-mode frame.
+    pub probe_plane: bool,
 }
 
 impl Default for Prefs {
@@ -73,6 +75,7 @@ impl Default for Prefs {
             folder: None,
             layout: Default::default(),
             fit_view: true,
+            probe_plane: false,
         }
     }
 }

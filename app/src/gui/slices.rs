@@ -175,7 +175,8 @@ pub struct SliceState {
     /// The view shown alone, if any.
     pub maximized: Option<Pane>,
     sent: Option<SliceViews>,
-    textures: [Option<SliceTexture>; 3],
+    /// The three slice views' textures and the probe plane's.
+    textures: [Option<SliceTexture>; 4],
     /// A pick sent to the worker, waiting for its answer.
     pub pick: Option<crossbeam_channel::Receiver<Option<render::Pick>>>,
     /// The views drawn last frame and where.
@@ -232,12 +233,16 @@ impl SliceState {
         self.pick = None;
     }
 
-    /// The views to ask the worker for on `grid` (the crosshair kept inside it; `None`
-    /// when `shown` is false), when they differ from those last asked for.
-    pub fn wanted(&mut self, grid: &Grid, shown: bool) -> Option<Option<SliceViews>> {
+    /// The views to ask the worker for on `grid`: the three planes through the crosshair
+    /// (kept inside it) when `shown`, the probe plane with `probe`; `None` for neither.
+    /// Returned when they differ from those last asked for.
+    pub fn wanted(&mut self, grid: &Grid, shown: bool, probe: bool) -> Option<Option<SliceViews>> {
         let c = snap(grid, self.crosshair_mm.unwrap_or((grid.bounds().min + grid.bounds().max) * 0.5));
         self.crosshair_mm = Some(c);
-        let views = shown.then(|| SliceViews::orthogonal(grid, c));
+        let views = (shown || probe).then(|| {
+            let v = SliceViews::orthogonal(grid, c);
+            SliceViews { planes: if shown { v.planes } else { Vec::new() }, probe, ..v }
+        });
         (views != self.sent).then_some(views)
     }
 
@@ -247,8 +252,13 @@ impl SliceState {
     }
 
     fn texture(&mut self, ctx: &egui::Context, o: Orientation, slice: &Arc<Slice>) -> egui::TextureId {
+        self.texture_in(ctx, index(o), slice)
+    }
+
+    /// The texture of `slice` in slot `k` (0..3 the slice views, 3 the probe plane).
+    fn texture_in(&mut self, ctx: &egui::Context, k: usize, slice: &Arc<Slice>) -> egui::TextureId {
         let wl = (self.window, self.level);
-        let slot = &mut self.textures[index(o)];
+        let slot = &mut self.textures[k];
         if let Some(t) = slot.as_ref().filter(|t| Arc::ptr_eq(&t.slice, slice) && t.window_level == wl) {
             return t.texture.id();
         }
@@ -263,12 +273,31 @@ impl SliceState {
                 t.texture.id()
             }
             None => {
-                let texture = ctx.load_texture(format!("slice-{}", o.name()), image, egui::TextureOptions::NEAREST);
+                let texture = ctx.load_texture(format!("slice-{k}"), image, egui::TextureOptions::NEAREST);
                 let id = texture.id();
                 *slot = Some(SliceTexture { slice: slice.clone(), window_level: wl, texture });
                 id
             }
         }
+    }
+
+    /// The probe plane resliced from the volume (what the compounding made of the newest
+    /// frame's plane), `max_width` wide, with the slice views' window/level.
+    pub fn show_probe(&mut self, ui: &mut egui::Ui, out: &Output, max_width: f32) {
+        let Some(img) = &out.probe_slice else {
+            ui.weak("the probe plane shows once a frame is inserted");
+            return;
+        };
+        let id = self.texture_in(ui.ctx(), 3, &img.slice);
+        let p = &img.plane;
+        let (w, h) = (p.width as f32 * p.spacing_mm[0] as f32, p.height as f32 * p.spacing_mm[1] as f32);
+        let scale = (max_width / w).min(220.0 / h);
+        ui.image((id, egui::vec2(w * scale, h * scale)));
+        ui.weak(format!(
+            "the volume on this frame's plane ({} of {} pixels reached)",
+            img.slice.reached_count(),
+            p.width * p.height
+        ));
     }
 
     /// Draws the slice view of `o` in `rect` and returns what the user did there.

@@ -20,6 +20,42 @@ pub struct SliceViews {
     pub planes: Vec<Plane>,
     /// How samples between voxels are taken.
     pub interp: Interpolation,
+    /// Also the probe plane: the plane of each newest inserted frame resliced from the
+    /// volume after its insert (what the compounding made of that plane), published as
+    /// [`Output::probe_slice`](crate::Output::probe_slice).
+    pub probe: bool,
+}
+
+/// The longest side of the probe plane's image, pixels (a frame larger than this is
+/// resliced at a coarser pixel, covering the same area).
+pub const PROBE_MAX_PX: usize = 256;
+
+/// The plane of `frame` (its pose's image plane, centred on the image, rows along the
+/// image's x; `v` made orthogonal to `u` should the pose shear them), at most
+/// [`PROBE_MAX_PX`] a side; `None` without a pose or with a degenerate one.
+pub fn probe_plane(frame: &acquire::Frame) -> Option<Plane> {
+    let m = frame.reference_from_image?;
+    let (w, h) = (frame.width.max(1), frame.height.max(1));
+    let ux = m.transform_vector(geom::Vec3::new(1.0, 0.0, 0.0));
+    let vy = m.transform_vector(geom::Vec3::new(0.0, 1.0, 0.0));
+    let (su, sv) = (ux.length(), vy.length());
+    if !(su > 1e-9 && sv > 1e-9 && su.is_finite() && sv.is_finite()) {
+        return None;
+    }
+    let u = ux * (1.0 / su);
+    let v_raw = vy - u * vy.dot(u);
+    let v = v_raw * (1.0 / v_raw.length().max(1e-12));
+    let k = w.max(h).div_ceil(PROBE_MAX_PX);
+    let centre = m.transform_point(geom::Vec3::new(0.5 * (w - 1) as f64, 0.5 * (h - 1) as f64, 0.0));
+    let plane = Plane {
+        centre_mm: centre,
+        u,
+        v,
+        spacing_mm: [su * k as f64, sv * k as f64],
+        width: w.div_ceil(k),
+        height: h.div_ceil(k),
+    };
+    plane.validate().ok().map(|()| plane)
 }
 
 impl SliceViews {
@@ -27,7 +63,7 @@ impl SliceViews {
     /// each plane at the point's coordinate along its fixed axis), trilinear.
     pub fn orthogonal(grid: &Grid, at_mm: geom::Vec3) -> Self {
         let planes = Orientation::ALL.iter().map(|&o| Plane::of_grid(grid, o, at_mm.get(o.axes().0))).collect();
-        SliceViews { planes, interp: Interpolation::Linear }
+        SliceViews { planes, interp: Interpolation::Linear, probe: false }
     }
 }
 
@@ -46,12 +82,19 @@ pub(crate) struct LiveSlices {
     live: Vec<LiveSlice>,
     /// What is published (a slice's `Arc` is replaced only when its pixels changed).
     pub(crate) images: Vec<SliceImage>,
+    /// Whether the probe plane is asked for, and its latest image.
+    probe: bool,
+    pub(crate) probe_image: Option<SliceImage>,
 }
 
 impl LiveSlices {
     /// Takes new views (`None`: none) and reslices them in full.
     pub(crate) fn set(&mut self, views: Option<SliceViews>, buffer: &ReconBuffer<u8>) {
         let vol = volume_view(buffer);
+        self.probe = views.as_ref().is_some_and(|v| v.probe);
+        if !self.probe {
+            self.probe_image = None;
+        }
         self.live = views
             .map(|v| v.planes.iter().map(|p| LiveSlice::new(&vol, Some(&buffer.acc), *p, v.interp, None)).collect())
             .unwrap_or_default();
@@ -83,6 +126,17 @@ impl LiveSlices {
                 out.slice = Arc::new(l.slice.clone());
             }
         }
+        t0.elapsed().as_secs_f64() * 1e3
+    }
+
+    /// Reslices the probe plane of `frame` (the newest inserted), when asked for; returns
+    /// the time, ms.
+    pub(crate) fn update_probe(&mut self, buffer: &ReconBuffer<u8>, frame: &acquire::Frame) -> f64 {
+        let Some(plane) = self.probe.then(|| probe_plane(frame)).flatten() else { return 0.0 };
+        let t0 = Instant::now();
+        let slice =
+            render::reslice::reslice(&volume_view(buffer), Some(&buffer.acc), &plane, Interpolation::Linear, None);
+        self.probe_image = Some(SliceImage { plane, slice: Arc::new(slice) });
         t0.elapsed().as_secs_f64() * 1e3
     }
 

@@ -893,9 +893,11 @@ fn the_worker_publishes_live_slices_and_answers_picks() {
     let small = start_small(Duration::ZERO);
     let grid = small.wait("the first image", |o| o.grid.is_some()).grid.expect("grid");
     let centre = (grid.bounds().min + grid.bounds().max) * 0.5;
-    let views = SliceViews::orthogonal(&grid, centre);
+    let views = SliceViews { probe: true, ..SliceViews::orthogonal(&grid, centre) };
     small.engine.send(Command::Slices(Some(views.clone()))).expect("sent");
-    let o = small.wait("slices over inserted frames", |o| o.slices.len() == 3 && o.metrics.inserted >= 40);
+    let o = small.wait("slices over inserted frames", |o| {
+        o.slices.len() == 3 && o.probe_slice.is_some() && o.metrics.inserted >= 40
+    });
     assert_eq!(o.slices.iter().map(|s| s.plane).collect::<Vec<_>>(), views.planes);
     let (tx, rx) = crossbeam_channel::bounded(1);
     small.engine.send(Command::Pick { x: 32, y: 24, reply: tx }).expect("sent");
@@ -912,6 +914,52 @@ fn the_worker_publishes_live_slices_and_answers_picks() {
         let full = reslice(&vol, Some(&rec.buffer().acc), &s.plane, views.interp, None);
         assert!(*s.slice == full, "published slice differs from a full reslice");
     }
+    // The probe plane is the newest frame's plane, resliced from the volume after it.
+    let probe = out.probe_slice.expect("probe plane");
+    let frame = out.frame.expect("a frame");
+    assert_eq!(Some(probe.plane), crate::slices::probe_plane(&frame));
+    let full = reslice(&vol, Some(&rec.buffer().acc), &probe.plane, views.interp, None);
+    assert!(*probe.slice == full);
+    assert!(full.reached_count() * 2 > full.width * full.height, "the frame's own plane is reached");
+}
+
+/// The probe plane covers the frame: centred on its middle pixel, rows along the image's
+/// x, pixel spacing the image's (coarser for a frame larger than 256 pixels, the same area).
+#[test]
+fn the_probe_plane_is_the_frames_plane() {
+    let m = geom::Mat4::from_axes(
+        Vec3::new(0.0, 0.3, 0.0),
+        Vec3::new(0.0, 0.0, -0.4),
+        Vec3::new(1.0, 0.0, 0.0),
+        Vec3::new(10.0, 20.0, 30.0),
+    );
+    for (w, h, k) in [(100, 80, 1), (512, 300, 2)] {
+        let f = acquire::Frame {
+            number: 0,
+            time_secs: 0.0,
+            width: w,
+            height: h,
+            pixels: vec![0; w * h],
+            reference_from_image: Some(m),
+        };
+        let p = crate::slices::probe_plane(&f).expect("plane");
+        let c = m.transform_point(Vec3::new(0.5 * (w - 1) as f64, 0.5 * (h - 1) as f64, 0.0));
+        assert!((p.centre_mm - c).length() < 1e-9);
+        assert!(
+            (p.u - Vec3::new(0.0, 1.0, 0.0)).length() < 1e-12 && (p.v - Vec3::new(0.0, 0.0, -1.0)).length() < 1e-12
+        );
+        assert_eq!((p.width, p.height), (w.div_ceil(k), h.div_ceil(k)));
+        assert!((p.spacing_mm[0] - 0.3 * k as f64).abs() < 1e-12 && (p.spacing_mm[1] - 0.4 * k as f64).abs() < 1e-12);
+    }
+    let none = acquire::Frame {
+        number: 0,
+        time_secs: 0.0,
+        width: 4,
+        height: 4,
+        pixels: vec![0; 16],
+        reference_from_image: None,
+    };
+    assert_eq!(crate::slices::probe_plane(&none), None);
 }
 
 /// Rulers are a recorded settings change: the session's last list is what it reports (a

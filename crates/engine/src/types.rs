@@ -245,6 +245,9 @@ pub struct Output {
     pub overlay: Option<Arc<Overlay>>,
     /// The slice views asked for ([`Command::Slices`]), as of this output.
     pub slices: Vec<crate::slices::SliceImage>,
+    /// The probe plane resliced from the volume after the newest frame's insert, when
+    /// asked for ([`crate::SliceViews::probe`]).
+    pub probe_slice: Option<crate::slices::SliceImage>,
     /// True while the worker is doing a full render for new settings (this image is the
     /// previous one).
     pub rendering: bool,

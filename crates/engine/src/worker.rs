@@ -166,6 +166,7 @@ impl Worker {
             o.histogram = self.histogram.clone();
             o.overlay = self.overlay.clone();
             o.slices = self.slices.images.clone();
+            o.probe_slice = self.slices.probe_image.clone();
             o.rendering = rendering;
             o.paused = self.scene.paused;
             o.error = self.error.clone();
@@ -424,6 +425,9 @@ impl Worker {
         };
         // The slice views follow every frame, before the latency is taken.
         self.metrics.slices_ms = self.slices.update(self.core.recon().buffer(), &outcome.voxels);
+        if let Some(q) = batch.iter().rev().find(|q| !refused(q)) {
+            self.metrics.slices_ms += self.slices.update_probe(self.core.recon().buffer(), &q.frame);
+        }
         let mut slice_ms = self.metrics.slices_ms;
         if self.scene.slice_rgba.is_some() {
             // The probe's slice moves with every frame: redrawn before the latency is taken.
