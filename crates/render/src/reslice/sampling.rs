@@ -31,7 +31,6 @@ fn sample_at(
     q: [f64; 3],
     interp: Interpolation,
 ) -> Option<f32> {
-    const EDGE: f64 = 1e-9;
     for a in 0..3 {
         if !(q[a] >= -EDGE && q[a] <= (d[a] - 1) as f64 + EDGE) {
             return None;
@@ -73,6 +72,25 @@ fn sample_at(
     }
 }
 
+/// Rounding slack at the grid's faces, voxels: a sample at `q` along an axis of `n`
+/// voxels is inside when `-EDGE <= q <= n - 1 + EDGE`.
+const EDGE: f64 = 1e-9;
+
+#[inline]
+fn axis_inside(n: usize, q: f64) -> bool {
+    q >= -EDGE && q <= (n - 1) as f64 + EDGE
+}
+
+/// The cell and weight of `q` along an axis of `n` voxels, as [`sample_at`] takes them:
+/// the lower and upper voxel, the upper's weight.
+#[inline]
+fn axis_cell(n: usize, q: f64) -> (usize, usize, f32) {
+    let q = q.clamp(0.0, (n - 1) as f64);
+    let b = (q as usize).min(n.saturating_sub(2));
+    let f = if n == 1 { 0.0 } else { q - b as f64 };
+    (b, (b + 1).min(n - 1), f as f32)
+}
+
 /// A plane set up for sampling: per row and slab offset the first pixel's position in
 /// voxels, one pixel's step along the row in voxels.
 struct Resampler<'a> {
@@ -89,6 +107,22 @@ struct Resampler<'a> {
     /// along an axis, its columns along another) and trilinear without a slab: each row
     /// then blends its two fixed axes once per voxel and steps along the third.
     row_axis: Option<usize>,
+    /// For such a plane, each column's cell along the row axis: the same for every row
+    /// (each row starts at the same coordinate along it).
+    columns: Option<Columns>,
+}
+
+/// The cells of a grid plane's columns along its row axis.
+struct Columns {
+    /// The rows' start along the row axis, voxels (a row starting elsewhere does not use
+    /// the table).
+    start: f64,
+    /// Per column: the lower and upper voxel along the axis and the weight of the upper.
+    cells: Vec<(u32, u32, f32)>,
+    /// The first and last column whose sample lies inside the grid along the axis
+    /// (`first > last`: none).
+    first: usize,
+    last: usize,
 }
 
 impl<'a> Resampler<'a> {
@@ -114,7 +148,7 @@ impl<'a> Resampler<'a> {
             (Some(a), Some(b)) if a != b && interp == Interpolation::Linear && offsets.len() == 1 => Some(a),
             _ => None,
         };
-        Resampler {
+        let mut r = Resampler {
             vol,
             reached,
             plane: *plane,
@@ -123,7 +157,32 @@ impl<'a> Resampler<'a> {
             mode: slab.map_or(SlabMode::Mip, |s| s.mode),
             du,
             row_axis,
+            columns: None,
+        };
+        r.columns = row_axis.map(|a| r.columns_along(a));
+        r
+    }
+
+    /// The [`Columns`] of a grid plane whose rows run along `axis`.
+    fn columns_along(&self, axis: usize) -> Columns {
+        let start = self.row_starts(0)[0][axis];
+        let n = self.vol.grid.dims[axis];
+        let (mut first, mut last) = (usize::MAX, 0usize);
+        let cells = (0..self.plane.width)
+            .map(|i| {
+                let q = start + i as f64 * self.du[axis];
+                if axis_inside(n, q) {
+                    first = first.min(i);
+                    last = i;
+                }
+                let (b, up, f) = axis_cell(n, q);
+                (b as u32, up as u32, f)
+            })
+            .collect();
+        if first == usize::MAX {
+            (first, last) = (1, 0);
         }
+        Columns { start, cells, first, last }
     }
 
     /// Row `j`'s first pixel per slab offset, in voxels.
@@ -201,17 +260,10 @@ impl<'a> Resampler<'a> {
         values: &mut [f32],
         hits: &mut [bool],
     ) {
-        const EDGE: f64 = 1e-9;
         let d = self.vol.grid.dims;
         let stride = [1, d[0], d[0] * d[1]];
-        let inside = |a: usize, q: f64| q >= -EDGE && q <= (d[a] - 1) as f64 + EDGE;
-        // Cell and weight along an axis, as `sample_at` takes them.
-        let cell = |a: usize, q: f64| {
-            let q = q.clamp(0.0, (d[a] - 1) as f64);
-            let b = (q as usize).min(d[a].saturating_sub(2));
-            let f = if d[a] == 1 { 0.0 } else { q - b as f64 };
-            (b, (b + 1).min(d[a] - 1), f as f32)
-        };
+        let inside = |a: usize, q: f64| axis_inside(d[a], q);
+        let cell = |a: usize, q: f64| axis_cell(d[a], q);
         let others: Vec<usize> = (0..3).filter(|&a| a != axis).collect();
         let (c1, c2) = (others[0], others[1]);
         let clear = |values: &mut [f32], hits: &mut [bool], r: std::ops::Range<usize>| {
@@ -224,38 +276,79 @@ impl<'a> Resampler<'a> {
         }
         let (b1, n1, f1) = cell(c1, q0[c1]);
         let (b2, n2, f2) = cell(c2, q0[c2]);
-        // The voxels along the axis the run's samples read.
+        // Per column: its cell along the axis, or `None` outside the grid; from the plane's
+        // table when the row starts where the table's rows do (always, for the grid's own
+        // planes), computed otherwise: the same cells either way.
         let (s, du) = (q0[axis], self.du[axis]);
-        let at = |i: usize| s + i as f64 * du;
-        let lo = cell(axis, at(run.start)).0;
-        let hi = cell(axis, at(run.end - 1)).1;
-        let (lo, hi) = (lo.min(hi), lo.max(hi));
+        let table = self.columns.as_ref().filter(|c| c.start.to_bits() == s.to_bits());
+        let column = |i: usize| -> Option<(usize, usize, f32)> {
+            match table {
+                Some(c) => (i >= c.first && i <= c.last).then(|| {
+                    let (b, up, f) = c.cells[i];
+                    (b as usize, up as usize, f)
+                }),
+                None => {
+                    let q = s + i as f64 * du;
+                    inside(axis, q).then(|| cell(axis, q))
+                }
+            }
+        };
+        // The inside columns are one interval of the row (the position is monotonic).
+        let Some(first) = run.clone().find(|&i| column(i).is_some()) else {
+            clear(values, hits, run);
+            return;
+        };
+        let last = run.clone().rev().find(|&i| column(i).is_some()).unwrap_or(first);
+        clear(values, hits, run.start..first);
+        clear(values, hits, last + 1..run.end);
+        let (a0, a1) = (column(first).unwrap_or_default(), column(last).unwrap_or_default());
+        let (lo, hi) = (a0.0.min(a1.0), a0.1.max(a1.1));
         let lerp = |a: f32, c: f32, t: f32| a + (c - a) * t;
         let base = |b1: usize, b2: usize| b1 * stride[c1] + b2 * stride[c2];
         let (i00, i10, i01, i11) = (base(b1, b2), base(n1, b2), base(b1, n2), base(n1, n2));
-        let mut blend = Vec::with_capacity(hi - lo + 1);
-        let mut ok = Vec::with_capacity(hi - lo + 1);
-        for x in lo..=hi {
-            let o = x * stride[axis];
-            let val = |i: usize| -> f32 { v[i + o].into() };
-            blend.push(lerp(lerp(val(i00), val(i10), f1), lerp(val(i01), val(i11), f1), f2));
-            ok.push(self.reached.is_none_or(|r| {
-                let r = |i: usize| r[i + o] != 0;
-                r(i00) && (f1 == 0.0 || r(i10)) && (f2 == 0.0 || (r(i01) && (f1 == 0.0 || r(i11))))
-            }));
-        }
-        for i in run {
-            let q = at(i);
-            if !inside(axis, q) {
-                values[i] = 0.0;
-                hits[i] = false;
-                continue;
+        // Each voxel along the row, blended over the two fixed axes once: four strided runs
+        // of the volume zipped (no index arithmetic or bounds check a voxel).
+        let st = stride[axis];
+        let run_of = |base: usize| v[base + lo * st..=base + hi * st].iter().step_by(st);
+        let blend: Vec<f32> = run_of(i00)
+            .zip(run_of(i10))
+            .zip(run_of(i01))
+            .zip(run_of(i11))
+            .map(|(((&a, &b), &c), &e)| lerp(lerp(a.into(), b.into(), f1), lerp(c.into(), e.into(), f1), f2))
+            .collect();
+        match (self.reached, table) {
+            // The common case, from the table: one linear step per pixel.
+            (None, Some(c)) => {
+                let (vals, hs, cells) = (&mut values[first..=last], &mut hits[first..=last], &c.cells[first..=last]);
+                for ((val, hit), &(b, up, f)) in vals.iter_mut().zip(hs.iter_mut()).zip(cells) {
+                    let (x0, x1) = (blend[b as usize - lo], blend[up as usize - lo]);
+                    *hit = true;
+                    *val = lerp(x0, x1, f);
+                }
             }
-            let (b, n, f) = cell(axis, q);
-            let (b, n) = (b - lo, n - lo);
-            let reached = ok[b] && (f == 0.0 || ok[n]);
-            hits[i] = reached;
-            values[i] = if reached { lerp(blend[b], blend[n], f) } else { 0.0 };
+            (None, None) => {
+                for i in first..=last {
+                    let (b, up, f) = column(i).unwrap_or_default();
+                    hits[i] = true;
+                    values[i] = lerp(blend[b - lo], blend[up - lo], f);
+                }
+            }
+            (Some(r), _) => {
+                let ok: Vec<bool> = (lo..=hi)
+                    .map(|x| {
+                        let o = x * stride[axis];
+                        let r = |i: usize| r[i + o] != 0;
+                        r(i00) && (f1 == 0.0 || r(i10)) && (f2 == 0.0 || (r(i01) && (f1 == 0.0 || r(i11))))
+                    })
+                    .collect();
+                for i in first..=last {
+                    let (b, up, f) = column(i).unwrap_or_default();
+                    let (b, up) = (b - lo, up - lo);
+                    let reached = ok[b] && (f == 0.0 || ok[up]);
+                    hits[i] = reached;
+                    values[i] = if reached { lerp(blend[b], blend[up], f) } else { 0.0 };
+                }
+            }
         }
     }
 
