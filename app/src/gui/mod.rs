@@ -390,6 +390,10 @@ impl EchoApp {
                     if let Some(n) = guard.notice() {
                         self.message = Some((n.to_string(), true));
                     }
+                    if !guard.rulers().is_empty() {
+                        // A replayed session's measurements.
+                        self.slices.set_rulers(guard.rulers().to_vec());
+                    }
                     self.engine = Some(engine);
                     self.guard = Some(guard);
                     self.error = None;

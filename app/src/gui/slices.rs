@@ -419,6 +419,12 @@ impl SliceState {
         None
     }
 
+    /// Takes `rulers` (a replayed session's); new rulers are numbered after them.
+    pub fn set_rulers(&mut self, rulers: Vec<Ruler>) {
+        self.made = self.made.max(rulers.len());
+        self.rulers = rulers;
+    }
+
     /// Adds `p` to the ruler being placed; true when that made a ruler.
     pub fn place(&mut self, p: Vec3) -> bool {
         let Some(points) = self.placing.as_mut() else { return false };

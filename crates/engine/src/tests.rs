@@ -983,8 +983,12 @@ fn rulers_are_recorded_with_the_session() {
     small.wait("two updates after the changes", |o| o.metrics.updates >= before + 2);
     small.engine.stop_recording().expect("a recording ran");
     let s = crate::session::open_session(&path).expect("session");
-    assert_eq!(s.rulers(), vec![r2]);
+    assert_eq!(s.rulers(), vec![r2.clone()]);
     let recorded = s.changes().iter().filter(|(_, c)| matches!(c, SettingsChange::Rulers(_))).count();
     assert_eq!(recorded, 3);
+    // Replayed, the session hands its measurements to the app with its frames.
+    drop(small);
+    let opened = crate::sources::open(&SourceSpec::Replay(path.clone()), &SourceOptions::default()).expect("replay");
+    assert_eq!(opened.guard.rulers(), &[r2][..]);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -221,6 +221,7 @@ pub struct SourceGuard {
     replay: Option<Arc<ReplayControl>>,
     scanner: Option<Arc<acquire::FormationCost>>,
     notice: Option<String>,
+    rulers: Vec<formats::markups::Ruler>,
 }
 
 impl SourceGuard {
@@ -242,6 +243,11 @@ impl SourceGuard {
     /// A replay's timeline (pause, speed, position), for a replayed sequence or session.
     pub fn replay(&self) -> Option<&ReplayControl> {
         self.replay.as_deref()
+    }
+
+    /// The distance measurements a replayed session ended with (empty for other sources).
+    pub fn rulers(&self) -> &[formats::markups::Ruler] {
+        &self.rulers
     }
 
     /// What the user should be told about the source once (a session recovered from a
@@ -449,7 +455,7 @@ fn open_session_replay(
         tracing::warn!("{n}");
     }
     let source = replay_source(frames, clock, options);
-    let guard = SourceGuard { replay: Some(source.control()), notice, ..Default::default() };
+    let guard = SourceGuard { replay: Some(source.control()), notice, rulers: s.rulers(), ..Default::default() };
     let recon = match options.method {
         Some(k) => live_recon_params(Some(k), threads),
         None => s.recon_params(threads),
