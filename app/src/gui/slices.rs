@@ -359,7 +359,8 @@ impl SliceState {
         painter.rect_stroke(rect, 0.0, egui::Stroke::new(1.5, colour(o)), egui::StrokeKind::Inside);
         let axis = ["x", "y", "z"][fixed];
         let label = format!("{name}  {axis} = {:.1} mm", plane.centre_mm.get(fixed));
-        painter.text(rect.left_top() + egui::vec2(6.0, 4.0), egui::Align2::LEFT_TOP, label, font(13.0), colour(o));
+        let label =
+            painter.text(rect.left_top() + egui::vec2(6.0, 4.0), egui::Align2::LEFT_TOP, label, font(13.0), colour(o));
         // The value under the pointer.
         if let Some(pos) = response.hover_pos().filter(|p| shown.contains(*p)) {
             let (i, j) = to_pixel(pos);
@@ -376,13 +377,11 @@ impl SliceState {
                 grey(),
             );
         }
-        painter.text(
-            rect.right_top() + egui::vec2(-6.0, 4.0),
-            egui::Align2::RIGHT_TOP,
-            format!("W {:.0} L {:.0}", self.window, self.level),
-            font(11.0),
-            grey(),
-        );
+        // Window/level at the top right, where it does not run into the label.
+        let wl = painter.layout_no_wrap(format!("W {:.0} L {:.0}", self.window, self.level), font(11.0), grey());
+        if label.max.x + 8.0 + wl.size().x <= rect.max.x - 6.0 {
+            painter.galley(rect.right_top() + egui::vec2(-6.0 - wl.size().x, 4.0), wl, grey());
+        }
         // Input.
         if response.double_clicked() {
             return Some(SliceInput::ToggleMaximized);
