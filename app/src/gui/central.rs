@@ -113,6 +113,11 @@ impl EchoApp {
 
     /// Renders the 3-D image at the view's own pixel size (when it changed).
     fn fit_view(&mut self, size: egui::Vec2) {
+        let Some(cur) = self.render.as_ref().map(|s| (s.camera.width, s.camera.height)) else { return };
+        // Most frames the view keeps its size: no budget check, no clone.
+        if fit_size([size.x, size.y], |_, _| true) == Some(cur) {
+            return;
+        }
         let (Some(s), Some(grid)) = (self.render.clone(), self.output.grid) else { return };
         let fits = |w: usize, h: usize| {
             let mut t = s.clone();

@@ -123,15 +123,7 @@ impl EchoApp {
     pub(super) fn box_handles(&mut self, ui: &mut egui::Ui, rect: egui::Rect) {
         self.handles.clear();
         let Some(cam) = self.output.settings.as_ref().map(|s| s.camera) else { return };
-        let to_screen = |p: Vec3| {
-            cam.project(p).map(|(x, y)| {
-                rect.min
-                    + egui::vec2(
-                        x as f32 / cam.width as f32 * rect.width(),
-                        y as f32 / cam.height as f32 * rect.height(),
-                    )
-            })
-        };
+        let to_screen = |p: Vec3| super::view3d::project_to(&cam, rect, p);
         let painter = ui.painter_at(rect);
         let mut changed = false;
         for (i, o) in self.objects.objects.iter_mut().enumerate() {

@@ -459,15 +459,7 @@ impl SliceState {
     /// the 3-D view's image in `rect`, projected with the camera of the image shown.
     pub fn outline_in_3d(&self, ui: &egui::Ui, rect: egui::Rect, out: &Output, planes: bool) {
         let Some(cam) = out.settings.as_ref().map(|s| s.camera) else { return };
-        let to_screen = |p: Vec3| {
-            cam.project(p).map(|(x, y)| {
-                rect.min
-                    + egui::vec2(
-                        x as f32 / cam.width as f32 * rect.width(),
-                        y as f32 / cam.height as f32 * rect.height(),
-                    )
-            })
-        };
+        let to_screen = |p: Vec3| super::view3d::project_to(&cam, rect, p);
         let painter = ui.painter_at(rect);
         self.rulers_in_3d(&painter, &to_screen);
         if !planes {

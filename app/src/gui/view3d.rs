@@ -82,6 +82,13 @@ pub fn home(cam: &Camera, g: &Grid) -> Camera {
     c
 }
 
+/// Where `cam` shows `p` on its image drawn in `rect` (`None` behind the camera).
+pub fn project_to(cam: &Camera, rect: egui::Rect, p: Vec3) -> Option<egui::Pos2> {
+    cam.project(p).map(|(x, y)| {
+        rect.min + egui::vec2(x as f32 / cam.width as f32 * rect.width(), y as f32 / cam.height as f32 * rect.height())
+    })
+}
+
 /// Textures of the 3-D view and the B-mode frame, refreshed only when their data change.
 #[derive(Default)]
 pub struct ViewTextures {
@@ -234,18 +241,7 @@ pub fn volume_view(ui: &mut egui::Ui, tex: &mut ViewTextures, out: &Output, opts
     if opts.slice {
         if let (Some(corners), Some(s)) = (out.frame.as_ref().and_then(|f| f.corners_mm()), &out.settings) {
             let cam = &s.camera;
-            let pts: Option<Vec<egui::Pos2>> = corners
-                .iter()
-                .map(|p| {
-                    cam.project(*p).map(|(x, y)| {
-                        rect.min
-                            + egui::vec2(
-                                x as f32 / cam.width as f32 * rect.width(),
-                                y as f32 / cam.height as f32 * rect.height(),
-                            )
-                    })
-                })
-                .collect();
+            let pts: Option<Vec<egui::Pos2>> = corners.iter().map(|p| project_to(cam, rect, *p)).collect();
             if let Some(pts) = pts {
                 let stroke = egui::Stroke::new(1.5, egui::Color32::from_rgb(255, 210, 0));
                 // The first edge (row 0) is where the transducer touches the skin.
