@@ -755,3 +755,28 @@ fn a_ruler_measures_a_known_distance_and_is_listed_and_deleted() {
     let frame = h.state().output().frame.clone().expect("frame");
     assert_eq!(Some(probe.plane), engine::slices::probe_plane(&frame));
 }
+
+/// By default the 3-D image is rendered at its view's own pixel size (not the 96 x 72 it
+/// started at), and follows the window when it is resized.
+#[test]
+fn the_3d_image_follows_its_views_pixel_size() {
+    let mut h = sim_app([1000.0, 700.0]);
+    let view_px = |a: &EchoApp, ppp: f32| {
+        let r = a.slice_views().panes.iter().find(|(p, _)| *p == Pane::ThreeD).map(|(_, r)| *r)?;
+        Some(((r.width() * ppp).round() as usize, (r.height() * ppp).round() as usize))
+    };
+    let ppp = h.ctx.pixels_per_point();
+    let at_size = |a: &EchoApp| {
+        let shown = settings(a).map(|s| (s.camera.width, s.camera.height));
+        shown.is_some() && shown == view_px(a, ppp) && shown != Some((96, 72))
+    };
+    assert!(
+        wait_until(&mut h, at_size),
+        "{:?} against {:?}",
+        settings(h.state()).map(|s| s.camera),
+        view_px(h.state(), ppp)
+    );
+    let before = view_px(h.state(), ppp);
+    h.set_size(egui::vec2(1200.0, 800.0));
+    assert!(wait_until(&mut h, |a| view_px(a, ppp) != before && at_size(a)), "the image follows a larger window");
+}
