@@ -10,7 +10,7 @@
 
 use std::time::Instant;
 
-use render::reslice::{reslice, Interpolation, LiveSlice, Orientation, Plane};
+use render::reslice::{reslice, reslice_into, reslice_many_into, Interpolation, LiveSlice, Orientation, Plane};
 
 use crate::full_render::{median, pool, scenes, N};
 
@@ -58,11 +58,15 @@ fn full(json: bool) -> anyhow::Result<()> {
     let scene = &scenes[0];
     let vol = scene.view();
     let planes = planes(&scene.grid);
+    // Into the slices' buffers in one parallel pass, as the live views reslice.
+    let mut slices: Vec<_> = planes.iter().map(|p| reslice(&vol, None, p, Interpolation::Linear, None)).collect();
     let mut times = Vec::new();
     let mut reached = 0;
     for _ in 0..9 {
         let t0 = Instant::now();
-        reached = planes.iter().map(|p| reslice(&vol, None, p, Interpolation::Linear, None).reached_count()).sum();
+        let mut jobs: Vec<_> = planes.iter().copied().zip(slices.iter_mut()).collect();
+        reslice_many_into(&vol, None, &mut jobs, Interpolation::Linear, None);
+        reached = slices.iter().map(|s| s.reached_count()).sum();
         times.push(t0.elapsed().as_secs_f64() * 1e3);
     }
     let per_plane: Vec<f64> = planes
@@ -71,7 +75,7 @@ fn full(json: bool) -> anyhow::Result<()> {
             let t: Vec<f64> = (0..9)
                 .map(|_| {
                     let t0 = Instant::now();
-                    std::hint::black_box(reslice(&vol, None, p, Interpolation::Linear, None));
+                    reslice_into(&vol, None, p, Interpolation::Linear, None, &mut slices[0]);
                     t0.elapsed().as_secs_f64() * 1e3
                 })
                 .collect();

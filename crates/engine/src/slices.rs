@@ -108,9 +108,10 @@ impl LiveSlices {
             return;
         }
         let vol = volume_view(buffer);
-        for l in &mut self.live {
-            *l = LiveSlice::new(&vol, Some(&buffer.acc), l.plane, l.interp, l.slab);
-        }
+        // The views share their interpolation and have no slab: one parallel pass.
+        let interp = self.live[0].interp;
+        let mut jobs: Vec<_> = self.live.iter_mut().map(|l| (l.plane, &mut l.slice)).collect();
+        render::reslice::reslice_many_into(&vol, Some(&buffer.acc), &mut jobs, interp, None);
         self.publish_all();
     }
 

@@ -10,7 +10,7 @@ use geom::{Grid, Vec3};
 
 mod sampling;
 
-pub use sampling::{reslice, LiveSlice};
+pub use sampling::{reslice, reslice_into, reslice_many_into, LiveSlice};
 
 /// A plane of pixels in the reference frame.
 #[derive(Clone, Copy, Debug, PartialEq)]

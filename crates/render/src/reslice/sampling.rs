@@ -487,14 +487,56 @@ pub fn reslice(
     interp: Interpolation,
     slab: Option<Slab>,
 ) -> Slice {
-    let n = plane.width * plane.height;
-    let mut slice = Slice { width: plane.width, height: plane.height, values: vec![0.0; n], reached: vec![false; n] };
+    let mut slice = Slice { width: 0, height: 0, values: Vec::new(), reached: Vec::new() };
+    reslice_into(vol, reached, plane, interp, slab, &mut slice);
+    slice
+}
+
+/// [`reslice`] into `out`, reusing its buffers (no allocation when it already has the
+/// plane's size: what a live view does when its plane moves).
+pub fn reslice_into(
+    vol: &VolumeView<'_>,
+    reached: Option<&[u16]>,
+    plane: &Plane,
+    interp: Interpolation,
+    slab: Option<Slab>,
+    out: &mut Slice,
+) {
+    let (w, n) = (plane.width, plane.width * plane.height);
+    // Every pixel is written below; the resize only sets the length.
+    out.values.resize(n, 0.0);
+    out.reached.resize(n, false);
+    (out.width, out.height) = (plane.width, plane.height);
     let r = Resampler::new(vol, reached, plane, interp, slab);
-    let w = plane.width;
-    slice.values.par_chunks_mut(w).zip(slice.reached.par_chunks_mut(w)).enumerate().for_each(|(j, (row, hits))| {
+    out.values.par_chunks_mut(w).zip(out.reached.par_chunks_mut(w)).enumerate().for_each(|(j, (row, hits))| {
         r.write_row(j, 0..w, row, hits);
     });
-    slice
+}
+
+/// Reslices several planes into their slices' buffers in one parallel pass over all their
+/// rows (one wake-up of the thread pool, not one a plane); each as [`reslice_into`].
+pub fn reslice_many_into(
+    vol: &VolumeView<'_>,
+    reached: Option<&[u16]>,
+    jobs: &mut [(Plane, &mut Slice)],
+    interp: Interpolation,
+    slab: Option<Slab>,
+) {
+    let samplers: Vec<Resampler<'_>> =
+        jobs.iter().map(|(p, _)| Resampler::new(vol, reached, p, interp, slab)).collect();
+    let mut rows = Vec::new();
+    for (k, (plane, out)) in jobs.iter_mut().enumerate() {
+        let (w, n) = (plane.width, plane.width * plane.height);
+        out.values.resize(n, 0.0);
+        out.reached.resize(n, false);
+        (out.width, out.height) = (plane.width, plane.height);
+        let Slice { values, reached, .. } = &mut **out;
+        rows.extend(values.chunks_mut(w).zip(reached.chunks_mut(w)).enumerate().map(|(j, (v, h))| (k, j, v, h)));
+    }
+    rows.into_par_iter().for_each(|(k, j, v, h)| {
+        let w = v.len();
+        samplers[k].write_row(j, 0..w, v, h);
+    });
 }
 
 /// A slice kept up to date as frames change the volume.

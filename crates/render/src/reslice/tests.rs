@@ -192,3 +192,43 @@ fn incremental_equals_full_after_every_change() {
     assert!(live.iter().all(|l| l.slice.reached_count() > 0));
     assert!(resampled * 2 < whole, "{resampled} of {whole} pixels resampled");
 }
+
+/// Reslicing into a used buffer writes every pixel: the result equals a fresh reslice for
+/// the grid's planes, an oblique plane and a slab, over a buffer of other values.
+#[test]
+fn reslice_into_a_used_buffer_equals_a_fresh_reslice() {
+    let (grid, data) = volume();
+    let vol = VolumeView { grid, data: Scalars::U8(&data) };
+    let hits: Vec<u16> = (0..data.len()).map(|i| (i % 5 != 0) as u16).collect();
+    let u = Vec3::new(1.0, 1.0, 0.0).normalized();
+    let v = Vec3::new(0.0, 0.0, 1.0);
+    let oblique = Plane {
+        centre_mm: grid.origin_mm + Vec3::new(1.3, 2.2, 3.1),
+        u,
+        v,
+        spacing_mm: [0.3, 0.4],
+        width: 31,
+        height: 23,
+    };
+    let mut planes: Vec<Plane> = Orientation::ALL.iter().map(|&o| Plane::of_grid_at(&grid, o, None)).collect();
+    planes.push(Plane { spacing_mm: [0.37, 0.29], width: 40, height: 30, ..planes[0] });
+    planes.push(oblique);
+    for p in &planes {
+        for slab in [None, Some(Slab { thickness_mm: 2.0, mode: SlabMode::Mean })] {
+            for mask in [None, Some(&hits[..])] {
+                let n = p.width * p.height;
+                let mut used = Slice { width: 1, height: n, values: vec![7.0; n], reached: vec![true; n] };
+                reslice_into(&vol, mask, p, Interpolation::Linear, slab, &mut used);
+                assert_eq!(used, reslice(&vol, mask, p, Interpolation::Linear, slab), "{p:?} {slab:?}");
+            }
+        }
+    }
+    // All the planes in one pass, over used buffers: each as on its own.
+    let mut used: Vec<Slice> =
+        planes.iter().map(|_| Slice { width: 2, height: 2, values: vec![3.0; 4], reached: vec![true; 4] }).collect();
+    let mut jobs: Vec<_> = planes.iter().copied().zip(used.iter_mut()).collect();
+    reslice_many_into(&vol, Some(&hits), &mut jobs, Interpolation::Linear, None);
+    for (p, s) in planes.iter().zip(&used) {
+        assert_eq!(*s, reslice(&vol, Some(&hits), p, Interpolation::Linear, None), "{p:?} in one pass");
+    }
+}
