@@ -61,14 +61,13 @@ fn full(json: bool) -> anyhow::Result<()> {
     // Into the slices' buffers in one parallel pass, as the live views reslice.
     let mut slices: Vec<_> = planes.iter().map(|p| reslice(&vol, None, p, Interpolation::Linear, None)).collect();
     let mut times = Vec::new();
-    let mut reached = 0;
     for _ in 0..9 {
         let t0 = Instant::now();
         let mut jobs: Vec<_> = planes.iter().copied().zip(slices.iter_mut()).collect();
         reslice_many_into(&vol, None, &mut jobs, Interpolation::Linear, None);
-        reached = slices.iter().map(|s| s.reached_count()).sum();
         times.push(t0.elapsed().as_secs_f64() * 1e3);
     }
+    let reached: usize = slices.iter().map(|s| s.reached_count()).sum();
     let per_plane: Vec<f64> = planes
         .iter()
         .map(|p| {

@@ -8,9 +8,11 @@
 
 use geom::{Grid, Vec3};
 
+mod normal_blend;
+mod passes;
 mod sampling;
 
-pub use sampling::{reslice, reslice_into, reslice_many_into, LiveSlice};
+pub use passes::{reslice, reslice_into, reslice_many_into, LiveSlice};
 
 /// A plane of pixels in the reference frame.
 #[derive(Clone, Copy, Debug, PartialEq)]

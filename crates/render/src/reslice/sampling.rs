@@ -1,13 +1,11 @@
-//! How a plane's pixels are sampled: each pixel on its own from its row's start in voxel
-//! coordinates (so the result depends neither on the thread count nor on which pixels are
-//! computed), for a whole slice ([`reslice`]) or, after frames changed a box of voxels,
-//! only for the pixels whose samples read a voxel of that box ([`LiveSlice::update`]):
-//! the two give the same bits.
+//! How a plane's pixels are sampled ([`Resampler`]): each pixel on its own from its row's
+//! start in voxel coordinates, so the result depends neither on the thread count nor on
+//! which pixels of a row are computed (the passes over the rows are in `passes`).
 
 use geom::{Grid, Vec3, VoxelBox};
-use rayon::prelude::*;
 
-use super::{Interpolation, Plane, Slab, SlabMode, Slice};
+use super::normal_blend::{lerp, NormalBlend};
+use super::{Interpolation, Plane, Slab, SlabMode};
 use crate::volume::{Scalars, VolumeView};
 
 /// A voxel's value.
@@ -72,6 +70,12 @@ fn sample_at(
     }
 }
 
+thread_local! {
+    /// Buffers of [`NormalBlend`]s, kept between full reslices made on a thread (a live
+    /// view's, a bench's repeats) so that each does not fault in fresh pages.
+    static BLEND_BUFFERS: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
 /// Rounding slack at the grid's faces, voxels: a sample at `q` along an axis of `n`
 /// voxels is inside when `-EDGE <= q <= n - 1 + EDGE`.
 const EDGE: f64 = 1e-9;
@@ -93,7 +97,7 @@ fn axis_cell(n: usize, q: f64) -> (usize, usize, f32) {
 
 /// A plane set up for sampling: per row and slab offset the first pixel's position in
 /// voxels, one pixel's step along the row in voxels.
-struct Resampler<'a> {
+pub(super) struct Resampler<'a> {
     vol: &'a VolumeView<'a>,
     reached: Option<&'a [u16]>,
     plane: Plane,
@@ -103,13 +107,16 @@ struct Resampler<'a> {
     mode: SlabMode,
     /// One pixel along a row, in voxels.
     du: [f64; 3],
-    /// The grid axis the rows run along, when the plane is one of the grid's (its rows
-    /// along an axis, its columns along another) and trilinear without a slab: each row
-    /// then blends its two fixed axes once per voxel and steps along the third.
-    row_axis: Option<usize>,
+    /// The grid axes the rows run along and down the columns, when the plane is one of
+    /// the grid's (its rows along an axis, its columns along another) and trilinear
+    /// without a slab: each row then blends its two fixed axes once per voxel (the normal
+    /// first, then the column axis) and steps along the third.
+    row_axis: Option<(usize, usize)>,
     /// For such a plane, each column's cell along the row axis: the same for every row
     /// (each row starts at the same coordinate along it).
     columns: Option<Columns>,
+    /// For such a plane in a full reslice, its voxels blended over the normal once.
+    normal_blend: Option<NormalBlend>,
 }
 
 /// The cells of a grid plane's columns along its row axis.
@@ -126,7 +133,7 @@ struct Columns {
 }
 
 impl<'a> Resampler<'a> {
-    fn new(
+    pub(super) fn new(
         vol: &'a VolumeView<'a>,
         reached: Option<&'a [u16]>,
         plane: &Plane,
@@ -145,7 +152,7 @@ impl<'a> Resampler<'a> {
         let du = [0, 1, 2].map(|a| plane.u.get(a) * plane.spacing_mm[0] / g.spacing_mm.get(a));
         let axis_of = |w: Vec3| (0..3).find(|&a| w.get(a) == 1.0 && (0..3).all(|b| b == a || w.get(b) == 0.0));
         let row_axis = match (axis_of(plane.u), axis_of(plane.v)) {
-            (Some(a), Some(b)) if a != b && interp == Interpolation::Linear && offsets.len() == 1 => Some(a),
+            (Some(a), Some(b)) if a != b && interp == Interpolation::Linear && offsets.len() == 1 => Some((a, b)),
             _ => None,
         };
         let mut r = Resampler {
@@ -158,9 +165,57 @@ impl<'a> Resampler<'a> {
             du,
             row_axis,
             columns: None,
+            normal_blend: None,
         };
-        r.columns = row_axis.map(|a| r.columns_along(a));
+        r.columns = row_axis.map(|(a, _)| r.columns_along(a));
         r
+    }
+
+    /// For a full reslice of a grid plane: blends the voxels its rows read over the
+    /// normal once ([`NormalBlend`]); the rows give the same bits with or without it.
+    pub(super) fn with_normal_blend(mut self) -> Self {
+        let (Some((u_axis, v_axis)), Some(c)) = (self.row_axis, self.columns.as_ref()) else {
+            return self;
+        };
+        let d = self.vol.grid.dims;
+        let normal = 3 - u_axis - v_axis;
+        let q0 = self.row_starts(0)[0];
+        if c.first > c.last || !axis_inside(d[normal], q0[normal]) {
+            return self;
+        }
+        let (a0, a1) = (c.cells[c.first], c.cells[c.last]);
+        let u = a0.0.min(a1.0) as usize..=a0.1.max(a1.1) as usize;
+        let (mut lo, mut hi) = (usize::MAX, 0usize);
+        for j in 0..self.plane.height {
+            let q = self.row_starts(j)[0][v_axis];
+            if axis_inside(d[v_axis], q) {
+                let (b, n, _) = axis_cell(d[v_axis], q);
+                (lo, hi) = (lo.min(b), hi.max(n));
+            }
+        }
+        if lo > hi {
+            return self;
+        }
+        let (axes, cell) = ((u_axis, v_axis, normal), axis_cell(d[normal], q0[normal]));
+        let buffer = BLEND_BUFFERS.with(|b| b.borrow_mut().pop()).unwrap_or_default();
+        self.normal_blend = match self.vol.data {
+            Scalars::U8(v) => NormalBlend::new(buffer, v, d, axes, cell, u, lo..=hi),
+            Scalars::F32(v) => NormalBlend::new(buffer, v, d, axes, cell, u, lo..=hi),
+        };
+        self
+    }
+
+    /// Gives the normal blend's buffer back to this thread's pool.
+    pub(super) fn release(self) {
+        if let Some(b) = self.normal_blend {
+            let values = b.into_values();
+            BLEND_BUFFERS.with(|p| {
+                let mut pool = p.borrow_mut();
+                if pool.len() < 4 {
+                    pool.push(values);
+                }
+            });
+        }
     }
 
     /// The [`Columns`] of a grid plane whose rows run along `axis`.
@@ -218,12 +273,19 @@ impl<'a> Resampler<'a> {
     /// lies wholly inside the grid (an interval of the row) take the fast path, the others
     /// [`Resampler::pixel`]; which path a pixel takes depends only on its row and column,
     /// so a partial rewrite of the row gives the same bits as a whole one.
-    fn write_row(&self, j: usize, range: std::ops::Range<usize>, values: &mut [f32], hits: &mut [bool]) {
+    pub(super) fn write_row(
+        &self,
+        j: usize,
+        range: std::ops::Range<usize>,
+        values: &mut [f32],
+        hits: &mut [bool],
+        scratch: &mut Vec<f32>,
+    ) {
         let starts = self.row_starts(j);
-        if let Some(axis) = self.row_axis {
+        if let Some(axes) = self.row_axis {
             match self.vol.data {
-                Scalars::U8(v) => self.axis_run(v, axis, starts[0], range, values, hits),
-                Scalars::F32(v) => self.axis_run(v, axis, starts[0], range, values, hits),
+                Scalars::U8(v) => self.axis_run(v, axes, starts[0], range, values, hits, scratch),
+                Scalars::F32(v) => self.axis_run(v, axes, starts[0], range, values, hits, scratch),
             }
             return;
         }
@@ -246,26 +308,27 @@ impl<'a> Resampler<'a> {
         }
     }
 
-    /// Pixels `run` of a row along grid axis `axis` from `q0` (trilinear): the two other
-    /// axes' cell and weights are the same for the whole row, so each voxel along it is
-    /// blended over them once, and each pixel is a linear step between two blends. A
+    /// Pixels `run` of a row along grid axis `axis` from `q0` (trilinear; its columns
+    /// along `v_axis`): the two other axes' cell and weights are the same for the whole
+    /// row, so each voxel along it is blended over them once (the normal, then the column
+    /// axis), and each pixel is a linear step between two blends. A
     /// sample outside the grid (half a voxel of rounding slack at the faces is none) or on
     /// a weighed voxel the mask marks unreached is unreached.
     fn axis_run<T: Copy + Into<f32>>(
         &self,
         v: &[T],
-        axis: usize,
+        (axis, v_axis): (usize, usize),
         q0: [f64; 3],
         run: std::ops::Range<usize>,
         values: &mut [f32],
         hits: &mut [bool],
+        blend: &mut Vec<f32>,
     ) {
         let d = self.vol.grid.dims;
         let stride = [1, d[0], d[0] * d[1]];
         let inside = |a: usize, q: f64| axis_inside(d[a], q);
         let cell = |a: usize, q: f64| axis_cell(d[a], q);
-        let others: Vec<usize> = (0..3).filter(|&a| a != axis).collect();
-        let (c1, c2) = (others[0], others[1]);
+        let (c1, c2) = (3 - axis - v_axis, v_axis);
         let clear = |values: &mut [f32], hits: &mut [bool], r: std::ops::Range<usize>| {
             values[r.clone()].fill(0.0);
             hits[r].fill(false);
@@ -303,19 +366,30 @@ impl<'a> Resampler<'a> {
         clear(values, hits, last + 1..run.end);
         let (a0, a1) = (column(first).unwrap_or_default(), column(last).unwrap_or_default());
         let (lo, hi) = (a0.0.min(a1.0), a0.1.max(a1.1));
-        let lerp = |a: f32, c: f32, t: f32| a + (c - a) * t;
         let base = |b1: usize, b2: usize| b1 * stride[c1] + b2 * stride[c2];
         let (i00, i10, i01, i11) = (base(b1, b2), base(n1, b2), base(b1, n2), base(n1, n2));
-        // Each voxel along the row, blended over the two fixed axes once: four strided runs
-        // of the volume zipped (no index arithmetic or bounds check a voxel).
-        let st = stride[axis];
-        let run_of = |base: usize| v[base + lo * st..=base + hi * st].iter().step_by(st);
-        let blend: Vec<f32> = run_of(i00)
-            .zip(run_of(i10))
-            .zip(run_of(i01))
-            .zip(run_of(i11))
-            .map(|(((&a, &b), &c), &e)| lerp(lerp(a.into(), b.into(), f1), lerp(c.into(), e.into(), f1), f2))
-            .collect();
+        // Each voxel along the row, blended over the two fixed axes once: from the plane's
+        // blend over the normal (two contiguous rows) where it holds the row, else from four
+        // strided runs of the volume zipped (no index arithmetic or bounds check a voxel).
+        let normal_rows = self
+            .normal_blend
+            .as_ref()
+            .filter(|p| p.cell.0 == b1 && p.cell.1 == n1 && p.cell.2.to_bits() == f1.to_bits())
+            .and_then(|p| Some((p.row(b2, lo..=hi)?, p.row(n2, lo..=hi)?)));
+        blend.clear();
+        match normal_rows {
+            Some((r0, r1)) => blend.extend(r0.iter().zip(r1).map(|(&a, &c)| lerp(a, c, f2))),
+            None => {
+                let st = stride[axis];
+                let run_of = |base: usize| v[base + lo * st..=base + hi * st].iter().step_by(st);
+                blend.extend(
+                    run_of(i00).zip(run_of(i10)).zip(run_of(i01)).zip(run_of(i11)).map(|(((&a, &b), &c), &e)| {
+                        lerp(lerp(a.into(), b.into(), f1), lerp(c.into(), e.into(), f1), f2)
+                    }),
+                );
+            }
+        }
+        let blend = &blend[..];
         match (self.reached, table) {
             // The common case, from the table: one linear step per pixel.
             (None, Some(c)) => {
@@ -448,7 +522,7 @@ impl<'a> Resampler<'a> {
 
     /// The pixels of row `j` whose samples may read a voxel of `changed` (a conservative
     /// range: every sample's cell within one voxel of the box, with rounding slack).
-    fn touched(&self, j: usize, changed: &VoxelBox) -> Option<std::ops::Range<usize>> {
+    pub(super) fn touched(&self, j: usize, changed: &VoxelBox) -> Option<std::ops::Range<usize>> {
         const SLACK: f64 = 1e-6;
         let w = self.plane.width;
         let (mut first, mut last) = (usize::MAX, 0usize);
@@ -473,119 +547,5 @@ impl<'a> Resampler<'a> {
             }
         }
         (first <= last).then(|| first..last + 1)
-    }
-}
-
-/// Reslices `vol` on `plane`. `reached` (a hit count per voxel, x fastest; 0 = no frame
-/// reached it), when given, marks the voxels some frame reached; the others read as
-/// unreached. With a `slab`, samples one voxel apart (the smallest spacing) across its
-/// thickness combine into the pixel; a pixel is reached when any of them is.
-pub fn reslice(
-    vol: &VolumeView<'_>,
-    reached: Option<&[u16]>,
-    plane: &Plane,
-    interp: Interpolation,
-    slab: Option<Slab>,
-) -> Slice {
-    let mut slice = Slice { width: 0, height: 0, values: Vec::new(), reached: Vec::new() };
-    reslice_into(vol, reached, plane, interp, slab, &mut slice);
-    slice
-}
-
-/// [`reslice`] into `out`, reusing its buffers (no allocation when it already has the
-/// plane's size: what a live view does when its plane moves).
-pub fn reslice_into(
-    vol: &VolumeView<'_>,
-    reached: Option<&[u16]>,
-    plane: &Plane,
-    interp: Interpolation,
-    slab: Option<Slab>,
-    out: &mut Slice,
-) {
-    let (w, n) = (plane.width, plane.width * plane.height);
-    // Every pixel is written below; the resize only sets the length.
-    out.values.resize(n, 0.0);
-    out.reached.resize(n, false);
-    (out.width, out.height) = (plane.width, plane.height);
-    let r = Resampler::new(vol, reached, plane, interp, slab);
-    out.values.par_chunks_mut(w).zip(out.reached.par_chunks_mut(w)).enumerate().for_each(|(j, (row, hits))| {
-        r.write_row(j, 0..w, row, hits);
-    });
-}
-
-/// Reslices several planes into their slices' buffers in one parallel pass over all their
-/// rows (one wake-up of the thread pool, not one a plane); each as [`reslice_into`].
-pub fn reslice_many_into(
-    vol: &VolumeView<'_>,
-    reached: Option<&[u16]>,
-    jobs: &mut [(Plane, &mut Slice)],
-    interp: Interpolation,
-    slab: Option<Slab>,
-) {
-    let samplers: Vec<Resampler<'_>> =
-        jobs.iter().map(|(p, _)| Resampler::new(vol, reached, p, interp, slab)).collect();
-    let mut rows = Vec::new();
-    for (k, (plane, out)) in jobs.iter_mut().enumerate() {
-        let (w, n) = (plane.width, plane.width * plane.height);
-        out.values.resize(n, 0.0);
-        out.reached.resize(n, false);
-        (out.width, out.height) = (plane.width, plane.height);
-        let Slice { values, reached, .. } = &mut **out;
-        rows.extend(values.chunks_mut(w).zip(reached.chunks_mut(w)).enumerate().map(|(j, (v, h))| (k, j, v, h)));
-    }
-    rows.into_par_iter().for_each(|(k, j, v, h)| {
-        let w = v.len();
-        samplers[k].write_row(j, 0..w, v, h);
-    });
-}
-
-/// A slice kept up to date as frames change the volume.
-#[derive(Clone, Debug, PartialEq)]
-pub struct LiveSlice {
-    /// The plane.
-    pub plane: Plane,
-    /// How samples between voxels are taken.
-    pub interp: Interpolation,
-    /// A thick slab, if any.
-    pub slab: Option<Slab>,
-    /// The slice as of the last update.
-    pub slice: Slice,
-}
-
-impl LiveSlice {
-    /// The slice of `vol` on `plane`, resliced in full.
-    pub fn new(
-        vol: &VolumeView<'_>,
-        reached: Option<&[u16]>,
-        plane: Plane,
-        interp: Interpolation,
-        slab: Option<Slab>,
-    ) -> Self {
-        LiveSlice { plane, interp, slab, slice: reslice(vol, reached, &plane, interp, slab) }
-    }
-
-    /// Reslices again only the pixels whose samples may read a voxel of `changed` (what
-    /// an insert changed, values and reach); the result equals a full reslice of the
-    /// volume now, bit for bit. Returns the pixels resampled.
-    pub fn update(&mut self, vol: &VolumeView<'_>, reached: Option<&[u16]>, changed: &VoxelBox) -> usize {
-        if changed.is_empty() {
-            return 0;
-        }
-        let r = Resampler::new(vol, reached, &self.plane, self.interp, self.slab);
-        let w = self.plane.width;
-        let s = &mut self.slice;
-        s.values
-            .par_chunks_mut(w)
-            .zip(s.reached.par_chunks_mut(w))
-            .enumerate()
-            .map(|(j, (row, hits))| match r.touched(j, changed) {
-                Some(range) => {
-                    let n = range.len();
-                    r.write_row(j, range, row, hits);
-                    n
-                }
-                None => 0,
-            })
-            .sum()
     }
 }

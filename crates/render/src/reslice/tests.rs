@@ -148,6 +148,13 @@ fn incremental_equals_full_after_every_change() {
     };
     let mut planes: Vec<(Plane, Option<Slab>)> =
         Orientation::ALL.iter().map(|&o| (Plane::of_grid_at(&grid, o, None), None)).collect();
+    // The grid's planes between voxels too: a full reslice blends over their normal once,
+    // an update per row; both must give the same bits.
+    for o in Orientation::ALL {
+        let (fixed, ..) = o.axes();
+        let at = grid.origin_mm.get(fixed) + 2.37 * grid.spacing_mm.get(fixed);
+        planes.push((Plane::of_grid(&grid, o, at), None));
+    }
     planes.push((oblique, None));
     planes.push((oblique, Some(Slab { thickness_mm: 2.5, mode: SlabMode::Mean })));
     planes.push((
