@@ -298,6 +298,117 @@ fn hole_filling_past_its_bound_is_refused() {
     assert!(!out.exists(), "nothing written");
 }
 
+/// A long hole filling (a Gaussian of Size 15 over the spine's 1.27 million holes: ~8 s)
+/// stops at Ctrl-C: SIGINT cancels it through its progress, the error says so, and
+/// nothing is written.
+#[test]
+fn ctrl_c_cancels_a_long_reconstruction_and_writes_nothing() {
+    let original = std::fs::read_to_string(plus_file("SpinePhantom_NN_MEAN.xml").expect("data")).expect("config");
+    let slow =
+        original.replace(r#"Type="STICK""#, r#"Type="GAUSSIAN" Size="15" Stdev="10" MinimumKnownVoxelsRatio="0.01""#);
+    assert_ne!(slow, original, "the config's hole filling element");
+    let cfg = temp("slow-kernel.xml");
+    std::fs::write(&cfg, slow).expect("config");
+    let seq = plus_file("SpinePhantomFreehand.igs.mha").expect("data");
+    let out = temp("cancelled.mha");
+    let _ = std::fs::remove_file(&out);
+    let child = echo3d()
+        .args(["reconstruct", "--config"])
+        .arg(&cfg)
+        .arg("--seq")
+        .arg(&seq)
+        .arg("--out")
+        .arg(&out)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("reconstruct");
+    // Waits for the event (its SIGINT handler installed: bit 2 of SigCgt), bounded so a
+    // broken build fails, not hangs.
+    let catches_sigint = || {
+        std::fs::read_to_string(format!("/proc/{}/status", child.id())).ok().is_some_and(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("SigCgt:"))
+                .and_then(|m| u64::from_str_radix(m.trim(), 16).ok())
+                .is_some_and(|m| m & 0b10 != 0)
+        })
+    };
+    let t0 = std::time::Instant::now();
+    while !catches_sigint() && t0.elapsed().as_secs() < 180 {
+        std::thread::yield_now();
+    }
+    assert!(catches_sigint(), "the reconstruction catches SIGINT");
+    assert!(Command::new("kill").args(["-INT", &child.id().to_string()]).status().is_ok_and(|s| s.success()));
+    let o = child.wait_with_output().expect("reconstruct ends");
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("cancelled"), "{:?}: {e}", o.status);
+    assert!(!out.exists(), "nothing written");
+}
+
+/// A write that fails part way (the file-size limit of `ulimit -f`, with SIGXFSZ ignored,
+/// stands in for a full disk: the write returns EFBIG) leaves neither the output nor its
+/// temporary file, names the file, and ends with an error: for a session imported from a
+/// PLUS sequence and for a reconstructed volume.
+#[test]
+fn a_write_cut_short_leaves_no_partial_file() {
+    let dir = temp("cut-short");
+    std::fs::create_dir_all(&dir).expect("dir");
+    let seq = plus_file("SpinePhantomFreehand.igs.mha").expect("data");
+    let cfg = plus_file("SpinePhantom_NN_MEAN.xml").expect("data");
+    let (session, volume) = (dir.join("imported.mcap"), dir.join("volume.mha"));
+    let runs: [(&Path, Vec<&std::ffi::OsStr>); 2] = [
+        (
+            &session,
+            vec![
+                "export".as_ref(),
+                seq.as_os_str(),
+                "--config".as_ref(),
+                cfg.as_os_str(),
+                "--to".as_ref(),
+                session.as_os_str(),
+            ],
+        ),
+        (
+            &volume,
+            vec![
+                "reconstruct".as_ref(),
+                "--config".as_ref(),
+                cfg.as_os_str(),
+                "--seq".as_ref(),
+                seq.as_os_str(),
+                "--out".as_ref(),
+                volume.as_os_str(),
+            ],
+        ),
+    ];
+    for (out, args) in runs {
+        // 64 blocks (32 KiB or 64 KiB by the shell's unit): the output is megabytes.
+        let o = Command::new("sh")
+            .arg("-c")
+            .arg(r#"trap '' XFSZ && ulimit -f 64 && exec "$0" "$@""#)
+            .arg(env!("CARGO_BIN_EXE_echo3d"))
+            .args(&args)
+            .output()
+            .expect("sh runs");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{}: {e}", out.display());
+        assert!(e.contains(&*out.file_name().expect("name").to_string_lossy()), "the error names the file: {e}");
+        let left: Vec<_> = std::fs::read_dir(&dir).expect("dir").flatten().map(|e| e.file_name()).collect();
+        assert!(left.is_empty(), "{}: left behind {left:?}", out.display());
+    }
+}
+
+/// A recording that cannot be created is refused before the run with the OS error once
+/// (a read-only folder printed it twice; a folder that is a file fails the same way, and
+/// does so as root too).
+#[test]
+fn a_recording_that_cannot_be_created_says_so_once() {
+    let file = temp("not-a-folder");
+    std::fs::write(&file, b"x").expect("write");
+    let e = fails(echo3d().args(["acquire", "--frames", "3", "--record"]).arg(file.join("s.mcap")));
+    assert_eq!(e.matches("Not a directory").count(), 1, "{e}");
+    assert!(e.contains("s.mcap"), "{e}");
+}
+
 /// An OpenIGTLink source with no server waits for its first IMAGE no longer than the run
 /// is bounded (it waited 10 s whatever `--seconds` said).
 #[test]

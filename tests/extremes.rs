@@ -602,9 +602,9 @@ fn eight_bit_sixteen_bit_and_float_frames_agree() {
     seq32.pixels = seq.pixels.iter().flat_map(|&v| (v as f32).to_le_bytes()).collect();
     for cfg in ["SpinePhantom_NN_MEAN.xml", "SpinePhantom_LN_MAXI.xml"] {
         let config = formats::PlusConfig::read(&bench::data::plus_file(cfg).expect("config")).expect("config");
-        let (v8, _) = plus::reconstruct(&config, &seq, None, 2).expect("u8");
-        let (v16, report) = plus::reconstruct(&config, &seq16, None, 2).expect("u16");
-        let (v32, _) = plus::reconstruct(&config, &seq32, None, 2).expect("f32");
+        let (v8, _) = plus::reconstruct(&config, &seq, None, 2, None).expect("u8");
+        let (v16, report) = plus::reconstruct(&config, &seq16, None, 2, None).expect("u16");
+        let (v32, _) = plus::reconstruct(&config, &seq32, None, 2, None).expect("f32");
         assert_eq!(v16.element, formats::ElementType::U16);
         assert_eq!((v16.dims.clone(), report.frames_used > 0), (v8.dims.clone(), true));
         let wide: Vec<f64> =
@@ -727,8 +727,8 @@ fn nan_infinite_and_near_singular_poses_are_counted_and_never_reach_the_volume()
         f(m);
         without.frames[i].fields.image_ok = false;
     }
-    let (vb, rb) = plus::reconstruct(&config, &bad, None, 2).expect("corrupted");
-    let (vw, rw) = plus::reconstruct(&config, &without, None, 2).expect("without");
+    let (vb, rb) = plus::reconstruct(&config, &bad, None, 2, None).expect("corrupted");
+    let (vw, rw) = plus::reconstruct(&config, &without, None, 2, None).expect("without");
     assert_eq!((rb.skipped.bad_pose, rw.skipped.image_status), (4, 4), "{:?} {:?}", rb.skipped, rw.skipped);
     assert_eq!(rb.frames_used, rw.frames_used);
     assert_eq!(vb.dims, vw.dims);

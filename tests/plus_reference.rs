@@ -56,7 +56,7 @@ fn same_to_6_digits(ours: f64, printed: f64) -> bool {
 fn check_against_reference(config: &str, reference: &str) -> Agreement {
     let cfg = PlusConfig::read(&plus_file(config).expect("data")).expect("config");
     let seq = formats::read_sequence(&plus_file("SpinePhantomFreehand.igs.mha").expect("data")).expect("sequence");
-    let (ours, report) = reconstruct(&cfg, &seq, None, 2).expect("reconstruct");
+    let (ours, report) = reconstruct(&cfg, &seq, None, 2, None).expect("reconstruct");
     let refv: RawImage = read_metaimage(&plus_file(reference).expect("data")).expect("reference");
     assert_eq!(report.frames_used, 21, "all frames of the spine sequence are valid");
     assert_eq!(ours.element, ElementType::U8);
@@ -94,8 +94,8 @@ fn reconstruction_is_thread_count_independent() {
     let cfg = PlusConfig::read(&plus_file("SpinePhantom_LN_MAXI.xml").expect("data")).expect("config");
     let seq = formats::read_sequence(&plus_file("SpinePhantomFreehand.igs.mha").expect("data")).expect("sequence");
     for method in [recon::MethodKind::Nn, recon::MethodKind::Linear] {
-        let (one, _) = reconstruct(&cfg, &seq, Some(method), 1).expect("1 thread");
-        let (three, _) = reconstruct(&cfg, &seq, Some(method), 3).expect("3 threads");
+        let (one, _) = reconstruct(&cfg, &seq, Some(method), 1, None).expect("1 thread");
+        let (three, _) = reconstruct(&cfg, &seq, Some(method), 3, None).expect("3 threads");
         assert!(one.data == three.data, "{method:?}");
     }
 }
@@ -104,7 +104,7 @@ fn reconstruction_is_thread_count_independent() {
 fn nwire_reconstructs_with_every_frame() {
     let cfg = PlusConfig::read(&plus_file("NwirePhantomFreehand_LN_MEAN.xml").expect("data")).expect("config");
     let seq = formats::read_sequence(&plus_file("NwirePhantomFreehand.igs.mha").expect("data")).expect("sequence");
-    let (vol, report) = reconstruct(&cfg, &seq, None, 2).expect("reconstruct");
+    let (vol, report) = reconstruct(&cfg, &seq, None, 2, None).expect("reconstruct");
     assert_eq!(report.frames, 97);
     assert_eq!(report.frames_used, 97, "{:?}", report.skipped);
     assert!(report.reached_fraction > 0.3, "{}", report.reached_fraction);
@@ -182,7 +182,7 @@ fn paper_methods_on_the_spine_are_unchanged_by_the_speed_ups() {
         (recon::MethodKind::Backward, 0xcd4f_109c_0f9e_16da, 450_201),
     ] {
         for threads in [1, 2] {
-            let (vol, _) = reconstruct(&cfg, &seq, Some(method), threads).expect("reconstruct");
+            let (vol, _) = reconstruct(&cfg, &seq, Some(method), threads, None).expect("reconstruct");
             let reached = vol.data.iter().filter(|&&v| v != 0).count();
             assert_eq!(
                 (fnv1a(&vol.data), reached),

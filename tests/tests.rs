@@ -10,6 +10,7 @@ mod extremes;
 mod gui;
 mod gui_window;
 mod igtl_interop;
+mod memory_bound;
 mod plus_reference;
 mod render_incremental;
 mod sessions;

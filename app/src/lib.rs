@@ -273,7 +273,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Some(Command::Reconstruct { config, seq, out, method, threads, json }) => {
             let threads = if threads == 0 { engine::stats::available_threads() } else { threads };
-            let report = plus::reconstruct_files(&config, &seq, &out, method, threads)?;
+            let report = engine::progress_bar::run_with_progress_bar(|p| {
+                plus::reconstruct_files(&config, &seq, &out, method, threads, Some(p))
+            })??;
             if json {
                 println!("{}", report.to_json());
             } else {

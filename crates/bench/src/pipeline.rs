@@ -36,7 +36,7 @@ pub fn recon(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()
             let (mut frames, mut ms, mut runs) = (0usize, 0f64, 0usize);
             let t0 = Instant::now();
             while runs < 3 || t0.elapsed().as_secs_f64() < min_secs {
-                let (_, r) = plus::reconstruct(&config, &seq, Some(method), threads)?;
+                let (_, r) = plus::reconstruct(&config, &seq, Some(method), threads, None)?;
                 frames += r.frames_used;
                 ms += r.insert_ms;
                 runs += 1;

@@ -170,7 +170,7 @@ fn measure(
     full.sort_by(f64::total_cmp);
     let buffer = core.recon().buffer();
     // Hole filling (PLUS, offline): the filled voxels count as covered from then on.
-    let filled = p.fill.map(|f| core.recon().filled(&[f]).0);
+    let filled = p.fill.map(|f| core.recon().filled(&[f], None).map(|(v, _)| v)).transpose()?;
     let values = filled.as_deref().unwrap_or(&buffer.values);
     let (mut se, mut reached) = (0f64, 0u64);
     for (i, (&v, &a)) in values.iter().zip(&buffer.acc).enumerate() {

@@ -24,7 +24,8 @@
 //! `sync`, `worker`, [`overlay`] (histogram and undersampling), [`incremental`] (the core),
 //! [`sources`] (opening sim, serial, V4L2 and replay sources), [`recorder`] (the
 //! `recorder` thread appending the session to an MCAP file) and [`session`] (reading a
-//! session back: replay plans, PLUS export and import).
+//! session back: replay plans, PLUS export and import); [`progress_bar`] runs a long
+//! offline step with a bar on the terminal and Ctrl-C as its cancel.
 
 pub mod change;
 mod engine;
@@ -32,6 +33,7 @@ pub mod header;
 pub mod incremental;
 pub mod overlay;
 pub mod presets;
+pub mod progress_bar;
 pub mod recorder;
 pub mod replay;
 pub mod sequence;

@@ -491,15 +491,5 @@ fn write_whole<T>(out: &Path, write: impl FnOnce(&Path) -> Result<T, SessionErro
         }
         .into());
     }
-    let mut name = out.file_name().unwrap_or_default().to_os_string();
-    name.push(format!(".partial-{}", std::process::id()));
-    let tmp = out.with_file_name(name);
-    let written = write(&tmp).and_then(|v| {
-        std::fs::rename(&tmp, out).map_err(|e| formats::FormatError::Io { path: out.to_path_buf(), error: e })?;
-        Ok(v)
-    });
-    if written.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    written
+    formats::write_through_temp(out, write)
 }

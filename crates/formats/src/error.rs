@@ -170,12 +170,23 @@ pub fn check_not_input(out: &std::path::Path, inputs: &[&std::path::Path]) -> Re
 /// must pass [`check_output`], and the temporary file is removed on every error.
 pub fn write_file_safely(path: &std::path::Path, bytes: &[u8]) -> Result<(), FormatError> {
     check_output(path)?;
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(format!(".partial-{}", std::process::id()));
-    let tmp = PathBuf::from(tmp);
-    let written = std::fs::write(&tmp, bytes)
-        .map_err(|e| FormatError::io(&tmp, e))
-        .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| FormatError::io(path, e)));
+    write_through_temp(path, |tmp| std::fs::write(tmp, bytes).map_err(|e| FormatError::io(path, e)))
+}
+
+/// Runs `write` on a temporary file beside `path` (its name with `.partial-PID`
+/// appended), then renames it to `path`; on any error (a full disk) the temporary file is
+/// removed, so nothing partial is left behind. The checks on `path` are the caller's.
+pub fn write_through_temp<T, E: From<FormatError>>(
+    path: &std::path::Path,
+    write: impl FnOnce(&std::path::Path) -> Result<T, E>,
+) -> Result<T, E> {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(format!(".partial-{}", std::process::id()));
+    let tmp = path.with_file_name(name);
+    let written = write(&tmp).and_then(|v| {
+        std::fs::rename(&tmp, path).map_err(|e| FormatError::io(path, e))?;
+        Ok(v)
+    });
     if written.is_err() {
         let _ = std::fs::remove_file(&tmp);
     }

@@ -25,7 +25,10 @@ pub use config::{
     Compounding, HoleFillingElement, HoleFillingType, Interpolation, Optimization, PlusConfig,
     VolumeReconstructionConfig,
 };
-pub use error::{check_not_input, check_output, read_file, read_text, write_file_safely, FormatError, MAX_INPUT_BYTES};
+pub use error::{
+    check_not_input, check_output, read_file, read_text, write_file_safely, write_through_temp, FormatError,
+    MAX_INPUT_BYTES,
+};
 pub use image::{ElementType, RawImage};
 pub use metaimage::{read_metaimage, read_metaimage_bytes, write_metaimage, MetaWriteOptions};
 pub use nrrd::{read_nrrd, read_nrrd_bytes, write_nrrd};

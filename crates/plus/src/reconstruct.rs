@@ -5,8 +5,8 @@ use std::path::Path;
 use std::time::Instant;
 
 use formats::{ElementType, PlusConfig, RawImage, Sequence};
-use geom::Grid;
-use recon::{Frame, HoleFill, MethodKind, ReconParams, Reconstructor, Sample};
+use geom::{Grid, Progress};
+use recon::{Frame, HoleFill, MethodKind, ReconError, ReconParams, Reconstructor, Sample};
 
 use crate::{frame_poses, hole_fill, output_grid, recon_params, FramePose, PlusError, SkipCounts};
 
@@ -98,11 +98,21 @@ fn run_typed<T: Sample>(
     poses: &[FramePose],
     grid: Grid,
     report: &mut ReconstructReport,
+    progress: Option<&Progress>,
 ) -> Result<Vec<T>, PlusError> {
     let mut rec = Reconstructor::<T>::new(grid, params)?;
     let skip = config.volume_reconstruction.skip_interval.max(1);
     let t0 = Instant::now();
+    if let Some(p) = progress {
+        p.begin("inserting frames", poses.iter().step_by(skip).filter(|p| p.reference_from_image.is_some()).count());
+    }
     for frame in posed_frames(seq, samples, poses, skip) {
+        if progress.is_some_and(|p| p.is_cancelled()) {
+            return Err(ReconError::Cancelled("reconstruction").into());
+        }
+        if let Some(p) = progress {
+            p.advance(1);
+        }
         match rec.insert(&frame) {
             Ok(_) => report.frames_used += 1,
             Err(e) => {
@@ -117,7 +127,7 @@ fn run_typed<T: Sample>(
     let elements = hole_fill(config);
     check_fill_work(rec.buffer().acc.iter().filter(|&&a| a == 0).count() as u64, &elements)?;
     let t1 = Instant::now();
-    let (values, holes) = rec.filled(&elements);
+    let (values, holes) = rec.filled(&elements, progress)?;
     report.fill_ms = t1.elapsed().as_secs_f64() * 1e3;
     report.holes_filled = holes;
     let nonzero = values.iter().filter(|v| v.to_f64() != 0.0).count();
@@ -179,12 +189,15 @@ pub fn posed_frames<'a, T>(
 }
 
 /// Reconstructs `seq` with `config` (PLUS's paste as configured, or `method` in its place)
-/// into a volume on PLUS's output grid, hole-filled as the config asks.
+/// into a volume on PLUS's output grid, hole-filled as the config asks. With `progress`,
+/// reports the stages "inserting frames" (a frame a unit) and "filling holes" there, and
+/// stops with [`ReconError::Cancelled`] once it is cancelled.
 pub fn reconstruct(
     config: &PlusConfig,
     seq: &Sequence,
     method: Option<MethodKind>,
     threads: usize,
+    progress: Option<&Progress>,
 ) -> Result<(RawImage, ReconstructReport), PlusError> {
     let t0 = Instant::now();
     let mut skipped = SkipCounts::default();
@@ -225,18 +238,18 @@ pub fn reconstruct(
     let mut image = match seq.element {
         ElementType::U8 => {
             let px = first_channel(1);
-            let values = run_typed::<u8>(config, seq, &px, params, &poses, grid, &mut report)?;
+            let values = run_typed::<u8>(config, seq, &px, params, &poses, grid, &mut report, progress)?;
             RawImage::from_u8_volume(grid.dims, spacing, origin, values)
         }
         ElementType::U16 => {
             let px: Vec<u16> = first_channel(2).chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
-            let values = run_typed::<u16>(config, seq, &px, params, &poses, grid, &mut report)?;
+            let values = run_typed::<u16>(config, seq, &px, params, &poses, grid, &mut report, progress)?;
             RawImage::from_u16_volume(grid.dims, spacing, origin, &values)
         }
         ElementType::F32 => {
             let px: Vec<f32> =
                 first_channel(4).chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-            let values = run_typed::<f32>(config, seq, &px, params, &poses, grid, &mut report)?;
+            let values = run_typed::<f32>(config, seq, &px, params, &poses, grid, &mut report, progress)?;
             RawImage::from_f32_volume(grid.dims, spacing, origin, &values)
         }
         other => return Err(PlusError::PixelType(other.met_name())),
@@ -247,13 +260,15 @@ pub fn reconstruct(
 }
 
 /// Reads the config and the sequence, reconstructs, writes the volume to `out`
-/// (`.mha` / `.mhd` / `.nrrd` by extension).
+/// (`.mha` / `.mhd` / `.nrrd` by extension); `progress` as [`reconstruct`] takes it (a
+/// cancelled run writes nothing).
 pub fn reconstruct_files(
     config_path: &Path,
     seq_path: &Path,
     out: &Path,
     method: Option<MethodKind>,
     threads: usize,
+    progress: Option<&Progress>,
 ) -> Result<ReconstructReport, PlusError> {
     let t0 = Instant::now();
     // Before any work: the output must be writable and none of the inputs.
@@ -261,7 +276,7 @@ pub fn reconstruct_files(
     formats::check_output(out)?;
     let config = PlusConfig::read(config_path)?;
     let seq = formats::read_sequence(seq_path)?;
-    let (image, mut report) = reconstruct(&config, &seq, method, threads)?;
+    let (image, mut report) = reconstruct(&config, &seq, method, threads, progress)?;
     formats::write_image(out, &image)?;
     report.total_ms = t0.elapsed().as_secs_f64() * 1e3;
     Ok(report)

@@ -38,6 +38,9 @@ pub enum ReconError {
         /// What is wrong.
         message: String,
     },
+    /// The step was cancelled through its [`geom::Progress`] before it finished.
+    #[error("{0} cancelled")]
+    Cancelled(&'static str),
 }
 
 impl From<GridError> for ReconError {

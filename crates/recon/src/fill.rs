@@ -5,7 +5,8 @@
 
 use rayon::prelude::*;
 
-use crate::{Grid, Sample};
+use crate::{Grid, ReconError, Sample};
+use geom::Progress;
 
 /// A hole-filling method with its parameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -203,34 +204,64 @@ impl<T: Sample> View<'_, T> {
 }
 
 /// Fills the holes (accumulator 0) of `values`, reading only the unfilled volume; returns
-/// the filled copy and how many holes got a non-default value.
-pub fn fill_holes<T: Sample>(grid: &Grid, values: &[T], acc: &[u16], elements: &[HoleFill]) -> (Vec<T>, u64) {
+/// the filled copy and how many holes got a non-default value. With `progress`, reports
+/// stage "filling holes" a z-plane a unit, and stops with [`ReconError::Cancelled`] within
+/// a row of voxels once it is cancelled.
+pub fn fill_holes<T: Sample>(
+    grid: &Grid,
+    values: &[T],
+    acc: &[u16],
+    elements: &[HoleFill],
+    progress: Option<&Progress>,
+) -> Result<(Vec<T>, u64), ReconError> {
     let view = View { dims: grid.dims.map(|d| d as i64), values, acc };
-    let plane = grid.dims[0] * grid.dims[1];
-    let mut out = values.to_vec();
+    let (row, plane) = (grid.dims[0], grid.dims[0] * grid.dims[1]);
+    let mut out = Vec::new();
+    out.try_reserve_exact(values.len()).map_err(|_| {
+        ReconError::BadGrid(format!(
+            "hole filling needs a copy of the volume: {} bytes could not be reserved",
+            std::mem::size_of_val(values)
+        ))
+    })?;
+    out.extend_from_slice(values);
+    let cancelled = || progress.is_some_and(|p| p.is_cancelled());
+    if let Some(p) = progress {
+        p.begin("filling holes", grid.dims[2]);
+    }
     let filled: u64 = out
         .par_chunks_mut(plane)
         .enumerate()
         .map(|(k, slice)| {
             let mut n = 0u64;
-            for (o, v) in slice.iter_mut().enumerate() {
-                if acc[k * plane + o] != 0 {
-                    continue;
+            for (y, voxels) in slice.chunks_mut(row).enumerate() {
+                if cancelled() {
+                    return n;
                 }
-                let p = [(o % grid.dims[0]) as i64, (o / grid.dims[0]) as i64, k as i64];
-                *v = view.fill_one(p, elements);
-                n += (*v != T::default()) as u64;
+                for (x, v) in voxels.iter_mut().enumerate() {
+                    if acc[k * plane + y * row + x] != 0 {
+                        continue;
+                    }
+                    *v = view.fill_one([x as i64, y as i64, k as i64], elements);
+                    n += (*v != T::default()) as u64;
+                }
+            }
+            if let Some(p) = progress {
+                p.advance(1);
             }
             n
         })
         .sum();
-    (out, filled)
+    if cancelled() {
+        return Err(ReconError::Cancelled("hole filling"));
+    }
+    Ok((out, filled))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use geom::Vec3;
+    use std::sync::atomic::Ordering;
 
     fn grid(d: [usize; 3]) -> Grid {
         Grid::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), d).expect("grid")
@@ -242,13 +273,15 @@ mod tests {
         let g = grid([5, 1, 1]);
         let values = vec![10u8, 0, 0, 0, 50];
         let acc = vec![256u16, 0, 0, 0, 256];
-        let (out, n) = fill_holes(&g, &values, &acc, &[HoleFill::Stick { length_limit: 9, sticks_to_use: 1 }]);
+        let (out, n) =
+            fill_holes(&g, &values, &acc, &[HoleFill::Stick { length_limit: 9, sticks_to_use: 1 }], None).unwrap();
         // Voxel 1: fwd = 3 (to 50), rvs = 1 (to 10): total 5, weight_fwd = 2/5.
         // value = 3/5 * 10 + 2/5 * 50 = 26.
         assert_eq!(out, vec![10, 26, 34, 42, 50]);
         assert_eq!(n, 3);
         // Too short a stick finds nothing: the holes stay 0.
-        let (out, _) = fill_holes(&g, &values, &acc, &[HoleFill::Stick { length_limit: 3, sticks_to_use: 1 }]);
+        let (out, _) =
+            fill_holes(&g, &values, &acc, &[HoleFill::Stick { length_limit: 3, sticks_to_use: 1 }], None).unwrap();
         assert_eq!(out, vec![10, 0, 0, 0, 50]);
     }
 
@@ -262,13 +295,30 @@ mod tests {
             acc[o] = 256;
         }
         let nn = [HoleFill::NearestNeighbor { size: 3, min_known_ratio: 0.1 }];
-        let (out, _) = fill_holes(&g, &values, &acc, &nn);
+        let (out, _) = fill_holes(&g, &values, &acc, &nn, None).unwrap();
         assert_eq!(out[13], 100, "centre sees 4/27 > 0.1");
         let strict = [HoleFill::NearestNeighbor { size: 3, min_known_ratio: 0.5 }];
-        assert_eq!(fill_holes(&g, &values, &acc, &strict).0[13], 0);
+        assert_eq!(fill_holes(&g, &values, &acc, &strict, None).unwrap().0[13], 0);
         let gauss = [HoleFill::Gaussian { size: 3, stdev: 1.0, min_known_ratio: 0.1, by_accumulation: true }];
-        assert_eq!(fill_holes(&g, &values, &acc, &gauss).0[13], 100);
+        assert_eq!(fill_holes(&g, &values, &acc, &gauss, None).unwrap().0[13], 100);
         let inv = [HoleFill::DistanceWeightInverse { size: 3, min_known_ratio: 0.1 }];
-        assert_eq!(fill_holes(&g, &values, &acc, &inv).0[13], 100);
+        assert_eq!(fill_holes(&g, &values, &acc, &inv, None).unwrap().0[13], 100);
+    }
+
+    #[test]
+    fn filling_reports_its_planes_and_stops_when_cancelled() {
+        let g = grid([4, 3, 5]);
+        let mut values = vec![0u8; g.voxel_count()];
+        let mut acc = vec![0u16; g.voxel_count()];
+        (values[0], acc[0]) = (80, 1);
+        let nn = [HoleFill::NearestNeighbor { size: 3, min_known_ratio: 0.01 }];
+        let progress = Progress::default();
+        let (_, filled) = fill_holes(&g, &values, &acc, &nn, Some(&progress)).unwrap();
+        assert!(filled > 0);
+        assert_eq!(progress.stage(), "filling holes");
+        assert_eq!((progress.done.load(Ordering::Relaxed), progress.total.load(Ordering::Relaxed)), (5, 5));
+        progress.cancel();
+        let e = fill_holes(&g, &values, &acc, &nn, Some(&progress)).unwrap_err();
+        assert!(matches!(e, ReconError::Cancelled("hole filling")), "{e}");
     }
 }

@@ -2,7 +2,7 @@
 //! it with the chosen method and returns the dirty region (voxel box + the slab between
 //! the previous and the current slice) so the renderer touches only that.
 
-use geom::{Quad, Slab};
+use geom::{Progress, Quad, Slab};
 
 use crate::backward::{backward_frame, KeptFrame};
 use crate::fill::{fill_holes, HoleFill};
@@ -145,11 +145,12 @@ impl<T: Sample> Reconstructor<T> {
     }
 
     /// The volume after hole filling (the buffer itself is unchanged), and the number of
-    /// holes filled.
-    pub fn filled(&self, elements: &[HoleFill]) -> (Vec<T>, u64) {
+    /// holes filled; with `progress`, reported there and cancelled from there
+    /// ([`fill_holes`]).
+    pub fn filled(&self, elements: &[HoleFill], progress: Option<&Progress>) -> Result<(Vec<T>, u64), ReconError> {
         if elements.is_empty() {
-            return (self.buffer.values.clone(), 0);
+            return Ok((self.buffer.values.clone(), 0));
         }
-        fill_holes(&self.buffer.grid, &self.buffer.values, &self.buffer.acc, elements)
+        fill_holes(&self.buffer.grid, &self.buffer.values, &self.buffer.acc, elements, progress)
     }
 }

@@ -12,12 +12,12 @@ use rayon::prelude::*;
 
 use crate::composite::{CompositeMode, EARLY_TERMINATION_ALPHA};
 use crate::normals::PhongTable;
-use crate::progress::Progress;
 use crate::scalar::{march_max, march_visible, BlockRanges, FixedRay, Located, Sampler, ScalarTable, Visibility};
 use crate::shade::Material;
 use crate::shade::Rgba;
 use crate::spans::RaySpans;
 use crate::tf::{corrected_opacity, TransferFunction};
+use geom::Progress;
 
 /// Rows per band (and the tile side).
 const TILE: usize = 8;
@@ -125,8 +125,7 @@ pub(crate) fn cast_image(
     let (w, h) = (spans.width, spans.height);
     let mut image = vec![[0f32; 4]; w * h];
     if let Some(p) = progress {
-        p.done.store(0, Ordering::Relaxed);
-        p.total.store(w * h, Ordering::Relaxed);
+        p.begin("rays", w * h);
     }
     let cancelled = AtomicBool::new(false);
     let s = grid.spacing_mm;
@@ -148,7 +147,7 @@ pub(crate) fn cast_image(
             }
         }
         if let Some(pr) = progress {
-            pr.done.fetch_add(rows.len(), Ordering::Relaxed);
+            pr.advance(rows.len());
         }
     });
     (!cancelled.load(Ordering::Relaxed)).then_some(image)

@@ -21,7 +21,6 @@ pub mod geometry;
 mod names;
 pub mod normals;
 pub mod phantom;
-mod progress;
 pub mod renderer;
 pub mod reslice;
 pub mod scalar;

@@ -46,8 +46,8 @@ mod state;
 mod update;
 
 pub use crate::composite::EARLY_TERMINATION_ALPHA;
-pub use crate::progress::Progress;
 pub use direct::{render_direct, render_direct_timed};
+pub use geom::Progress;
 pub use pick::{Pick, MIN_PICK_OPACITY, PICK_OPACITY};
 pub use state::uses_scalar_path;
 use state::{step_mm, u8_data, ScalarState};
