@@ -1,5 +1,6 @@
 //! Cross-crate integration tests, one binary (real data from ../shared/data).
 
+mod calibration;
 mod cli_acquire;
 mod cli_geometry;
 mod cli_hardening;

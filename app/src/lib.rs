@@ -121,6 +121,12 @@ pub enum Command {
         #[command(subcommand)]
         command: SessionCommand,
     },
+    /// Calibrate the rig: `temporal` (the tracker's lag against the images).
+    Calibrate {
+        /// Which calibration.
+        #[command(subcommand)]
+        command: CalibrateCommand,
+    },
     /// A virtual tracking arm serving the board protocol on a pseudo-terminal.
     ArmSim {
         /// Make this path a link to the pseudo-terminal.
@@ -174,6 +180,53 @@ pub enum SessionCommand {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// `echo3d calibrate ...`.
+#[derive(Debug, Subcommand)]
+pub enum CalibrateCommand {
+    /// The tracker's lag against the images, from a sweep moving the probe up and down
+    /// over a flat reflector (PLUS's temporal calibration; its TrackerLagSec sign).
+    Temporal {
+        /// The images: a PLUS video buffer (.igs.mha).
+        #[arg(long)]
+        video: PathBuf,
+        /// The poses: a PLUS tracker buffer (.igs.mha) with ProbeToTracker and
+        /// ReferenceToTracker (or ProbeToReference).
+        #[arg(long)]
+        tracker: PathBuf,
+        /// A PLUS config whose <vtkTemporalCalibrationAlgo> clip rectangle to use.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Where the reflector is looked for: X,Y,W,H pixels (over the config's; default:
+        /// the whole image).
+        #[arg(long, value_parser = parse_clip)]
+        clip: Option<calib::line::ClipRect>,
+        /// Largest lag tried either way, seconds (0 < S <= 10).
+        #[arg(long, default_value_t = 0.5, value_parser = parse_max_lag)]
+        max_lag: f64,
+        /// One JSON line.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn parse_clip(s: &str) -> Result<calib::line::ClipRect, String> {
+    let n: Vec<usize> = s
+        .split(',')
+        .map(|v| v.trim().parse().map_err(|_| format!("`{v}` is not a whole number")))
+        .collect::<Result<_, _>>()?;
+    match n[..] {
+        [x, y, w, h] if w > 1 && h > 0 => Ok(calib::line::ClipRect { origin: [x, y], size: [w, h] }),
+        _ => Err("expected X,Y,W,H with W >= 2 and H >= 1".into()),
+    }
+}
+
+fn parse_max_lag(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v > 0.0 && v <= 10.0 => Ok(v),
+        _ => Err(format!("`{s}` is not a lag in seconds (0 < S <= 10)")),
+    }
 }
 
 /// Largest `--seconds` accepted (a year).
@@ -301,6 +354,23 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             seconds,
             acquire::Faults { garbage_bytes_per_reply: garbage as usize, bad_checksum_every, drop_every },
         ),
+        Some(Command::Calibrate {
+            command: CalibrateCommand::Temporal { video, tracker, config, clip, max_lag, json },
+        }) => {
+            let config_clip = config.as_deref().map(calib::files::config_clip).transpose()?.flatten();
+            let params = calib::temporal::TemporalParams {
+                max_lag_secs: max_lag,
+                clip: clip.or(config_clip),
+                ..Default::default()
+            };
+            let r = calib::files::temporal_files(&video, &tracker, "Probe", "Reference", &params)?;
+            if json {
+                println!("{}", r.to_json(&params));
+            } else {
+                println!("{}", r.summary());
+            }
+            Ok(())
+        }
         Some(Command::Bench { name, json, min_secs, only, plots }) => {
             bench::run(&name, &bench::Options { json, min_secs, only, plots })
         }

@@ -24,7 +24,7 @@
 //! `sync`, `worker`, [`overlay`] (histogram and undersampling), [`incremental`] (the core),
 //! [`sources`] (opening sim, serial, V4L2 and replay sources), [`recorder`] (the
 //! `recorder` thread appending the session to an MCAP file) and [`session`] (reading a
-//! session back: replay plans, PLUS export and import); [`progress_bar`] runs a long
+//! session back: replay plans, PLUS export and import; [`session_info`] its report); [`progress_bar`] runs a long
 //! offline step with a bar on the terminal and Ctrl-C as its cancel.
 
 pub mod change;
@@ -38,6 +38,7 @@ pub mod recorder;
 pub mod replay;
 pub mod sequence;
 pub mod session;
+pub mod session_info;
 mod shared;
 pub mod slices;
 pub mod sources;

@@ -33,7 +33,8 @@ pub use image::{ElementType, RawImage};
 pub use metaimage::{read_metaimage, read_metaimage_bytes, write_metaimage, MetaWriteOptions};
 pub use nrrd::{read_nrrd, read_nrrd_bytes, write_nrrd};
 pub use sequence::{
-    read_sequence, read_sequence_bytes, write_sequence, FrameFields, ImageOrientation, Sequence, SequenceFrame,
+    read_sequence, read_sequence_bytes, read_tracker_sequence, read_tracker_sequence_bytes, write_sequence,
+    FrameFields, ImageOrientation, Sequence, SequenceFrame,
 };
 pub use transforms::{TransformName, TransformRepository, TransformStatus};
 

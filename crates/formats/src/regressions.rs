@@ -3,7 +3,9 @@
 
 use std::path::Path;
 
-use crate::{read_metaimage_bytes, read_nrrd_bytes, read_sequence_bytes, FormatError, PlusConfig};
+use crate::{
+    read_metaimage_bytes, read_nrrd_bytes, read_sequence_bytes, read_tracker_sequence_bytes, FormatError, PlusConfig,
+};
 
 fn sequence(dims: &str, status: &str, pixels: usize) -> Vec<u8> {
     let mut h = format!("ObjectType = Image\nNDims = 3\nDimSize = {dims}\nElementType = MET_UCHAR\n");
@@ -108,6 +110,24 @@ fn an_absurd_dim_size_is_refused_before_allocating() {
     assert!(m.contains("sizes") && m.contains("budget"), "{m}");
 }
 
+/// PLUS's tracker buffers (`DimSize = 0 0 N` and N bytes that are no image) read as poses
+/// only; a sequence with images reads the same either way, and one without images is
+/// still refused where images are needed.
+#[test]
+fn a_tracker_buffer_reads_as_poses_only() {
+    let mut b = b"ObjectType = Image\nNDims = 3\nDimSize = 0 0 2\nElementType = MET_UCHAR\n".to_vec();
+    for k in 0..2 {
+        b.extend(format!("Seq_Frame000{k}_ProbeToTrackerTransform = 1 0 0 {k} 0 1 0 0 0 0 1 0 0 0 0 1\nSeq_Frame000{k}_ProbeToTrackerTransformStatus = OK\nSeq_Frame000{k}_Timestamp = {k}.5\n").bytes());
+    }
+    b.extend(b"ElementDataFile = LOCAL\n\x07\xb0");
+    let s = read_tracker_sequence_bytes(&b, Path::new("t.igs.mha")).expect("tracker buffer");
+    assert_eq!((s.width, s.height, s.frames.len(), s.pixels.len()), (0, 0, 2, 0));
+    assert_eq!(s.frames[1].fields.timestamp_secs, Some(1.5));
+    assert!(read_sequence_bytes(&b, Path::new("t.igs.mha")).is_err(), "no images where images are needed");
+    let seq = sequence("2 2 2", "OK", 8);
+    assert_eq!(read_tracker_sequence_bytes(&seq, Path::new("s")).expect("seq").pixels.len(), 8);
+}
+
 fn valid_files() -> Vec<Vec<u8>> {
     let seq = sequence("2 2 2", "OK", 8);
     let mut mha =
@@ -127,6 +147,7 @@ proptest::proptest! {
         let _ = read_metaimage_bytes(&bytes, p);
         let _ = read_nrrd_bytes(&bytes, p);
         let _ = read_sequence_bytes(&bytes, p);
+        let _ = read_tracker_sequence_bytes(&bytes, p);
         let _ = PlusConfig::from_bytes(&bytes, p);
     }
 
@@ -144,6 +165,7 @@ proptest::proptest! {
         let _ = read_metaimage_bytes(&b, p);
         let _ = read_nrrd_bytes(&b, p);
         let _ = read_sequence_bytes(&b, p);
+        let _ = read_tracker_sequence_bytes(&b, p);
         let _ = PlusConfig::from_bytes(&b, p);
     }
 }

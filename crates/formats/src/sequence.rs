@@ -125,10 +125,47 @@ fn line_of(bytes: &[u8], key: &str) -> usize {
 pub fn read_sequence_bytes(bytes: &[u8], path: &Path) -> Result<Sequence, FormatError> {
     let image =
         if bytes.starts_with(b"NRRD") { read_nrrd_bytes(bytes, path)? } else { read_metaimage_bytes(bytes, path)? };
-    sequence_from_image(image, path, |key| line_of(bytes, key))
+    sequence_from_image(image, path, |key| line_of(bytes, key), false)
 }
 
-fn sequence_from_image(image: RawImage, path: &Path, line: impl Fn(&str) -> usize) -> Result<Sequence, FormatError> {
+/// Reads a tracker buffer: a sequence whose frames may hold no image. PLUS writes its
+/// tracker buffers with `DimSize = 0 0 N` and N bytes after the header that are no image;
+/// such a file's poses and time stamps are read and its bytes after the header are not
+/// (its `pixels` are empty). A sequence with images reads as [`read_sequence`] reads it.
+pub fn read_tracker_sequence(path: &Path) -> Result<Sequence, FormatError> {
+    let bytes = read_file(path)?;
+    read_tracker_sequence_bytes(&bytes, path)
+}
+
+/// [`read_tracker_sequence`] from bytes.
+pub fn read_tracker_sequence_bytes(bytes: &[u8], path: &Path) -> Result<Sequence, FormatError> {
+    const LOCAL: &[u8] = b"ElementDataFile = LOCAL";
+    let header_end = bytes
+        .windows(LOCAL.len())
+        .position(|w| w == LOCAL)
+        .and_then(|i| bytes[i..].iter().position(|&b| b == b'\n').map(|n| i + n + 1));
+    let no_image = |header: &[u8]| {
+        String::from_utf8_lossy(header).lines().any(|l| {
+            l.split_once('=').is_some_and(|(k, v)| k.trim() == "DimSize" && v.split_whitespace().any(|d| d == "0"))
+        })
+    };
+    match header_end {
+        Some(end) if !bytes.starts_with(b"NRRD") && no_image(&bytes[..end]) => {
+            let image = read_metaimage_bytes(&bytes[..end], path)?;
+            sequence_from_image(image, path, |key| line_of(bytes, key), true)
+        }
+        _ => read_sequence_bytes(bytes, path),
+    }
+}
+
+/// The sequence `image` holds; `poses_only`: its frames may hold no image (width or
+/// height 0, no pixels).
+fn sequence_from_image(
+    image: RawImage,
+    path: &Path,
+    line: impl Fn(&str) -> usize,
+    poses_only: bool,
+) -> Result<Sequence, FormatError> {
     let (width, height, n) = match image.dims.as_slice() {
         [w, h] => (*w, *h, 1),
         [w, h, n] => (*w, *h, *n),
@@ -141,7 +178,7 @@ fn sequence_from_image(image: RawImage, path: &Path, line: impl Fn(&str) -> usiz
             ))
         }
     };
-    if width == 0 || height == 0 || n == 0 {
+    if n == 0 || (!poses_only && (width == 0 || height == 0)) {
         return Err(FormatError::field(
             path,
             line("DimSize"),

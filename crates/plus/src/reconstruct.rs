@@ -224,12 +224,20 @@ pub fn reconstruct(
         holes_filled: 0,
         warnings,
     };
-    let first_channel = |bytes_per: usize| -> Vec<u8> {
-        if seq.channels == 1 {
-            return seq.pixels.clone();
-        }
-        seq.pixels.chunks_exact(bytes_per * seq.channels).flat_map(|px| px[..bytes_per].to_vec()).collect()
-    };
+    // The first channel's samples, decoded: a copy the size of (a channel of) the
+    // sequence, reserved fallibly (the sequence itself was read within the budget).
+    fn samples<T>(seq: &Sequence, bytes_per: usize, decode: impl Fn(&[u8]) -> T) -> Result<Vec<T>, PlusError> {
+        let n = seq.pixels.len() / (bytes_per * seq.channels).max(1);
+        let mut out = Vec::new();
+        out.try_reserve_exact(n).map_err(|_| {
+            PlusError::Recon(recon::ReconError::BadGrid(format!(
+                "the sequence's {n} samples could not be copied for reconstruction ({} MB)",
+                (n * std::mem::size_of::<T>()) >> 20
+            )))
+        })?;
+        out.extend(seq.pixels.chunks_exact(bytes_per * seq.channels).map(|px| decode(&px[..bytes_per])));
+        Ok(out)
+    }
     if seq.channels > 1 {
         report.warnings.push(format!("{} channels per pixel: only channel 0 is reconstructed", seq.channels));
     }
@@ -237,18 +245,23 @@ pub fn reconstruct(
     let origin = grid.origin_mm.to_array();
     let mut image = match seq.element {
         ElementType::U8 => {
-            let px = first_channel(1);
-            let values = run_typed::<u8>(config, seq, &px, params, &poses, grid, &mut report, progress)?;
+            let copied;
+            let px: &[u8] = if seq.channels == 1 {
+                &seq.pixels
+            } else {
+                copied = samples(seq, 1, |b| b[0])?;
+                &copied
+            };
+            let values = run_typed::<u8>(config, seq, px, params, &poses, grid, &mut report, progress)?;
             RawImage::from_u8_volume(grid.dims, spacing, origin, values)
         }
         ElementType::U16 => {
-            let px: Vec<u16> = first_channel(2).chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
+            let px = samples(seq, 2, |b| u16::from_le_bytes([b[0], b[1]]))?;
             let values = run_typed::<u16>(config, seq, &px, params, &poses, grid, &mut report, progress)?;
             RawImage::from_u16_volume(grid.dims, spacing, origin, &values)
         }
         ElementType::F32 => {
-            let px: Vec<f32> =
-                first_channel(4).chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            let px = samples(seq, 4, |b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))?;
             let values = run_typed::<f32>(config, seq, &px, params, &poses, grid, &mut report, progress)?;
             RawImage::from_f32_volume(grid.dims, spacing, origin, &values)
         }

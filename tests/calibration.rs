@@ -1,0 +1,124 @@
+//! Calibration against PLUS's own results on PLUS's test data (`plus/calibration/`): the
+//! water-tank sweep's reflector line per frame against PLUS's line segmentation baseline,
+//! and its tracker lag against PLUS's temporal calibration result; bad inputs refused by
+//! name.
+
+use std::path::PathBuf;
+
+use bench::data::plus_file;
+use calib::line::{find_line, ClipRect, Line};
+
+use crate::cli_hardening::{echo3d, fails};
+
+fn calibration_file(name: &str) -> PathBuf {
+    plus_file(&format!("calibration/{name}")).expect("shared data")
+}
+
+/// The numbers of attribute `key` in an XML line.
+fn numbers(line: &str, key: &str) -> Option<Vec<f64>> {
+    let at = line.find(&format!("{key}=\""))? + key.len() + 2;
+    let end = at + line[at..].find('"')?;
+    Some(line[at..end].split_whitespace().filter_map(|v| v.parse().ok()).collect())
+}
+
+/// Per frame of `LineSegmentationResultsBaseline.xml`: PLUS's line (a point and a
+/// direction), or `None` where PLUS found none.
+fn plus_lines() -> Vec<Option<([f64; 2], [f64; 2])>> {
+    let text = std::fs::read_to_string(calibration_file("LineSegmentationResultsBaseline.xml")).expect("baseline");
+    text.lines()
+        .filter(|l| l.contains("<Frame "))
+        .map(|l| {
+            let ok = l.contains("SegmentationStatus=\"OK\"");
+            let o = numbers(l, "LineOriginPointPx")?;
+            let d = numbers(l, "LineDirectionVectorPx")?;
+            ok.then(|| ([o[0], o[1]], [d[0], d[1]]))
+        })
+        .collect()
+}
+
+/// The reflector's line in each frame of the water-tank sweep agrees with PLUS's baseline
+/// (its clip rectangle, 225 40 350 510, as PLUS's test runs it): the same frames found,
+/// PLUS's point within 1 pixel of our line and the directions within 1 degree on at least
+/// 95 % of them.
+#[test]
+fn the_reflector_line_matches_plus_line_segmentation() {
+    let seq =
+        formats::read_sequence(&calibration_file("WaterTankBottomTranslationVideoBuffer.igs.mha")).expect("video");
+    let baseline = plus_lines();
+    assert_eq!(baseline.len(), seq.frames.len(), "a baseline line per frame");
+    let clip = ClipRect { origin: [225, 40], size: [350, 510] };
+    let (mut same_status, mut close, mut found) = (0usize, 0usize, 0usize);
+    for (i, plus) in baseline.iter().enumerate() {
+        let ours: Option<Line> = find_line(seq.frame_pixels(i), seq.width, seq.height, clip);
+        same_status += (ours.is_some() == plus.is_some()) as usize;
+        if let (Some(l), Some((o, d))) = (ours, plus) {
+            found += 1;
+            let cos = (l.direction[0] * d[0] + l.direction[1] * d[1]).abs().min(1.0);
+            close += (l.distance_px(*o) <= 1.0 && cos.acos().to_degrees() <= 1.0) as usize;
+        }
+    }
+    let n = baseline.len();
+    assert!(same_status * 100 >= 95 * n, "the same status on {same_status} of {n} frames");
+    assert!(close * 100 >= 95 * found, "within 1 px and 1 degree on {close} of {found} frames found by both");
+}
+
+/// The tracker's lag on the water-tank pair is within 5 ms of PLUS's result
+/// (`TemporalCalibrationResultsBaseline.xml`: TrackerLagSec -0.0648266), through the CLI
+/// and its JSON.
+#[test]
+fn the_tracker_lag_matches_plus_temporal_calibration() {
+    let text = std::fs::read_to_string(calibration_file("TemporalCalibrationResultsBaseline.xml")).expect("baseline");
+    let plus = numbers(&text, "TrackerLagSec").expect("TrackerLagSec")[0];
+    let o = echo3d()
+        .args(["calibrate", "temporal", "--json", "--video"])
+        .arg(calibration_file("WaterTankBottomTranslationVideoBuffer.igs.mha"))
+        .arg("--tracker")
+        .arg(calibration_file("WaterTankBottomTranslationTrackerBuffer.igs.mha"))
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let lag = v["tracker_lag_secs"].as_f64().expect("lag");
+    assert!((lag - plus).abs() <= 0.005, "ours {lag} s, PLUS {plus} s");
+    assert!(v["correlation"].as_f64().expect("r") > 0.95, "{v}");
+    // With the fCal config's clip rectangle (27 27 766 562) the lag is the same within 5 ms.
+    let o = echo3d()
+        .args(["calibrate", "temporal", "--json", "--video"])
+        .arg(calibration_file("WaterTankBottomTranslationVideoBuffer.igs.mha"))
+        .arg("--tracker")
+        .arg(calibration_file("WaterTankBottomTranslationTrackerBuffer.igs.mha"))
+        .arg("--config")
+        .arg(calibration_file("PlusDeviceSet_fCal_Sim_TemporalCalibration.xml"))
+        .output()
+        .expect("runs");
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(v["clip"]["origin"], serde_json::json!([27, 27]), "{v}");
+    assert!((v["tracker_lag_secs"].as_f64().expect("lag") - plus).abs() <= 0.005, "{v}");
+}
+
+/// Inputs a temporal calibration cannot use are refused, naming what is missing: images
+/// with no reflector (the spine sweep), a tracker buffer as the images, poses that never
+/// move, and a clip rectangle off the image.
+#[test]
+fn temporal_calibration_refuses_what_it_cannot_use() {
+    let video = calibration_file("WaterTankBottomTranslationVideoBuffer.igs.mha");
+    let tracker = calibration_file("WaterTankBottomTranslationTrackerBuffer.igs.mha");
+    let run = |v: &std::path::Path, t: &std::path::Path, extra: &[&str]| {
+        let mut c = echo3d();
+        c.args(["calibrate", "temporal", "--video"]).arg(v).arg("--tracker").arg(t).args(extra);
+        fails(&mut c)
+    };
+    let e = run(&tracker, &tracker, &[]);
+    assert!(e.contains("DimSize") || e.contains("no images"), "{e}");
+    let e = run(&video, &tracker, &["--clip", "5000,0,10,10"]);
+    assert!(e.contains("reflector") && e.contains("found in 0 of"), "{e}");
+    let e = run(&video, &video, &[]);
+    assert!(e.contains("no frame has a valid Probe to Reference transform"), "{e}");
+    // The spine phantom's sweep: its own tracker and its own images share no time with the
+    // water tank's.
+    let spine = plus_file("SpinePhantomFreehand.igs.mha").expect("data");
+    let e = run(&video, &spine, &[]);
+    assert!(e.contains("share too short a time range"), "{e}");
+    let e = run(&video, &tracker, &["--max-lag", "0"]);
+    assert!(e.contains("--max-lag"), "{e}");
+}
