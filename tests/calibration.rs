@@ -122,3 +122,83 @@ fn temporal_calibration_refuses_what_it_cannot_use() {
     let e = run(&video, &tracker, &["--max-lag", "0"]);
     assert!(e.contains("--max-lag"), "{e}");
 }
+
+fn spatial(extra: &[&std::ffi::OsStr]) -> std::process::Output {
+    echo3d()
+        .args(["calibrate", "spatial", "--json", "--config"])
+        .arg(calibration_file("PlusDeviceSet_fCal_Sim_SpatialCalibration_1.2.xml"))
+        .arg("--points")
+        .arg(calibration_file("FreehandCalibration3NWires.results.xml"))
+        .args(extra)
+        .output()
+        .expect("runs")
+}
+
+/// From the points and poses of PLUS's freehand N-wire calibration results, the middle
+/// wires in the probe frame agree with PLUS's listed ones within 0.1 mm, Image -> Probe
+/// maps the image's corners within 0.5 mm of where PLUS's matrix maps them, and the
+/// validation reprojection error is within 10 % of PLUS's 1.247 mm; the fragment written
+/// reads back as the same transform.
+#[test]
+fn the_spatial_calibration_matches_plus_probe_calibration() {
+    let phantom = calib::plus_xml::read_phantom(&calibration_file("PlusDeviceSet_fCal_Sim_SpatialCalibration_1.2.xml"))
+        .expect("phantom");
+    let results =
+        calib::plus_xml::read_results(&calibration_file("FreehandCalibration3NWires.results.xml")).expect("results");
+    let frames = calib::plus_xml::point_frames(&phantom, &results.calibration, "Probe", "Reference");
+    assert_eq!(frames.len(), results.calibration.len(), "every calibration frame used");
+    let mut worst = 0.0f64;
+    for (f, r) in frames.iter().zip(&results.calibration) {
+        let ours = calib::spatial::middle_points(&phantom, f).expect("middle points");
+        assert_eq!(ours.len(), r.plus_middle_wires_probe.len());
+        for ((_, a), b) in ours.iter().zip(&r.plus_middle_wires_probe) {
+            worst = worst.max((*a - *b).length());
+        }
+    }
+    assert!(worst <= 0.1, "middle wires off PLUS's by up to {worst} mm");
+    let out = std::env::temp_dir().join(format!("echo3d-calibration-{}.xml", std::process::id()));
+    let _ = std::fs::remove_file(&out);
+    let o = spatial(&["--out".as_ref(), out.as_os_str()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let offsets: Vec<f64> =
+        v["plus"]["corner_offsets_mm"].as_array().expect("corners").iter().filter_map(|x| x.as_f64()).collect();
+    assert_eq!(offsets.len(), 4);
+    assert!(offsets.iter().all(|&d| d <= 0.5), "corners off PLUS's by {offsets:?} mm");
+    let ours = v["validation_frames"]["mean_3d_mm"].as_f64().expect("validation error");
+    let plus = results.plus_mean_3d_mm.expect("PLUS's errors").1;
+    assert!((ours - plus).abs() <= 0.1 * plus, "validation error {ours} mm, PLUS {plus} mm");
+    // The fragment holds the transform (as PLUS writes it: 16 row-major numbers).
+    let text = std::fs::read_to_string(&out).expect("fragment");
+    assert!(text.contains(r#"<Transform From="Image" To="Probe""#), "{text}");
+    let m = v["probe_from_image"].as_array().expect("matrix");
+    let first = format!("{:.9}", m[0].as_f64().expect("number"));
+    assert!(text.contains(&first), "{text}");
+}
+
+/// Inputs a spatial calibration cannot use are refused, naming what is missing: a config
+/// without a phantom, a points file without frames, and too few frames.
+#[test]
+fn spatial_calibration_refuses_what_it_cannot_use() {
+    let points = calibration_file("FreehandCalibration3NWires.results.xml");
+    let mut c = echo3d();
+    c.args(["calibrate", "spatial", "--config"]).arg(plus_file("SpinePhantom_NN_MEAN.xml").expect("data"));
+    let e = fails(c.arg("--points").arg(&points));
+    assert!(e.contains("NWire"), "{e}");
+    let phantom = calibration_file("PlusDeviceSet_fCal_Sim_SpatialCalibration_1.2.xml");
+    let mut c = echo3d();
+    c.args(["calibrate", "spatial", "--config"]).arg(&phantom).arg("--points").arg(&phantom);
+    let e = fails(&mut c);
+    assert!(e.contains("no <CalibrationData> frames"), "{e}");
+    // A results file cut down to 5 calibration frames.
+    let text = std::fs::read_to_string(&points).expect("results");
+    let start = text.find("<CalibrationData>").expect("section");
+    let frames: Vec<usize> = text[start..].match_indices("<Frame Index=").map(|(i, _)| start + i).collect();
+    let cut = format!("{}</CalibrationData></ErrorReport></ProbeCalibrationResult>\n", &text[..frames[5]]);
+    let few = std::env::temp_dir().join(format!("echo3d-few-points-{}.xml", std::process::id()));
+    std::fs::write(&few, cut).expect("write");
+    let mut c = echo3d();
+    c.args(["calibrate", "spatial", "--config"]).arg(&phantom).arg("--points").arg(&few);
+    let e = fails(&mut c);
+    assert!(e.contains("5 calibration frames") && e.contains("at least 10"), "{e}");
+}

@@ -200,33 +200,30 @@ pub enum CalibrateCommand {
         config: Option<PathBuf>,
         /// Where the reflector is looked for: X,Y,W,H pixels (over the config's; default:
         /// the whole image).
-        #[arg(long, value_parser = parse_clip)]
+        #[arg(long)]
         clip: Option<calib::line::ClipRect>,
-        /// Largest lag tried either way, seconds (0 < S <= 10).
-        #[arg(long, default_value_t = 0.5, value_parser = parse_max_lag)]
+        /// Largest lag tried either way, seconds.
+        #[arg(long, default_value_t = 0.5, value_parser = parse_seconds)]
         max_lag: f64,
         /// One JSON line.
         #[arg(long)]
         json: bool,
     },
-}
-
-fn parse_clip(s: &str) -> Result<calib::line::ClipRect, String> {
-    let n: Vec<usize> = s
-        .split(',')
-        .map(|v| v.trim().parse().map_err(|_| format!("`{v}` is not a whole number")))
-        .collect::<Result<_, _>>()?;
-    match n[..] {
-        [x, y, w, h] if w > 1 && h > 0 => Ok(calib::line::ClipRect { origin: [x, y], size: [w, h] }),
-        _ => Err("expected X,Y,W,H with W >= 2 and H >= 1".into()),
-    }
-}
-
-fn parse_max_lag(s: &str) -> Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if v > 0.0 && v <= 10.0 => Ok(v),
-        _ => Err(format!("`{s}` is not a lag in seconds (0 < S <= 10)")),
-    }
+    /// Image -> Probe from N-wire phantom points and poses (PLUS's probe calibration).
+    Spatial {
+        /// The PLUS config of the phantom (its <PhantomDefinition> and PhantomToReference).
+        #[arg(long)]
+        config: PathBuf,
+        /// The segmented points and poses: a PLUS probe calibration results file.
+        #[arg(long)]
+        points: PathBuf,
+        /// Write the result as a PLUS config fragment (<Transform From="Image" To="Probe">).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// One JSON line.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// Largest `--seconds` accepted (a year).
@@ -354,21 +351,16 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             seconds,
             acquire::Faults { garbage_bytes_per_reply: garbage as usize, bad_checksum_every, drop_every },
         ),
-        Some(Command::Calibrate {
-            command: CalibrateCommand::Temporal { video, tracker, config, clip, max_lag, json },
-        }) => {
-            let config_clip = config.as_deref().map(calib::files::config_clip).transpose()?.flatten();
-            let params = calib::temporal::TemporalParams {
-                max_lag_secs: max_lag,
-                clip: clip.or(config_clip),
-                ..Default::default()
+        Some(Command::Calibrate { command }) => {
+            let ((v, text), json) = match command {
+                CalibrateCommand::Temporal { video, tracker, config, clip, max_lag, json } => {
+                    (calib::files::temporal_command(&video, &tracker, config.as_deref(), clip, max_lag)?, json)
+                }
+                CalibrateCommand::Spatial { config, points, out, json } => {
+                    (calib::files::spatial_command(&config, &points, out.as_deref())?, json)
+                }
             };
-            let r = calib::files::temporal_files(&video, &tracker, "Probe", "Reference", &params)?;
-            if json {
-                println!("{}", r.to_json(&params));
-            } else {
-                println!("{}", r.summary());
-            }
+            println!("{}", if json { v.to_string() } else { text });
             Ok(())
         }
         Some(Command::Bench { name, json, min_secs, only, plots }) => {

@@ -7,6 +7,8 @@ use quick_xml::events::Event;
 
 use crate::inputs::{tracker_positions, video_frames};
 use crate::line::ClipRect;
+use crate::plus_xml::{point_frames, read_phantom, read_results};
+use crate::spatial::{Errors, SpatialResult};
 use crate::temporal::{calibrate, TemporalParams, TemporalResult};
 use crate::CalibError;
 
@@ -44,6 +46,21 @@ pub fn config_clip(path: &Path) -> Result<Option<ClipRect>, CalibError> {
             _ => Ok(None),
         };
     }
+}
+
+/// `echo3d calibrate temporal` as run from the command line: the clip rectangle `clip`,
+/// else the config's, else the whole image; the result as JSON and as text.
+pub fn temporal_command(
+    video: &Path,
+    tracker: &Path,
+    config: Option<&Path>,
+    clip: Option<ClipRect>,
+    max_lag_secs: f64,
+) -> Result<(serde_json::Value, String), CalibError> {
+    let config_clip = config.map(config_clip).transpose()?.flatten();
+    let params = TemporalParams { max_lag_secs, clip: clip.or(config_clip), ..Default::default() };
+    let r = temporal_files(video, tracker, "Probe", "Reference", &params)?;
+    Ok((r.to_json(&params), r.summary()))
 }
 
 /// `echo3d calibrate temporal`: the tracker's lag from a video buffer and a tracker buffer
@@ -95,4 +112,79 @@ impl TemporalResult {
             self.tracker_samples
         )
     }
+}
+
+/// `echo3d calibrate spatial --config PHANTOM.xml --points RESULTS.xml [--out CAL.xml]`:
+/// Image -> Probe from the segmented points and poses of a PLUS results file, on the
+/// phantom of a PLUS config; the result (beside PLUS's own, when the file has it) as JSON
+/// and as text; with `out`, a PLUS config fragment holding the transform.
+pub fn spatial_command(
+    config: &Path,
+    points: &Path,
+    out: Option<&Path>,
+) -> Result<(serde_json::Value, String), CalibError> {
+    if let Some(o) = out {
+        formats::check_not_input(o, &[config, points])?;
+        formats::check_output(o)?;
+    }
+    let phantom = read_phantom(config)?;
+    let results = read_results(points)?;
+    let calibration = point_frames(&phantom, &results.calibration, "Probe", "Reference");
+    let validation = point_frames(&phantom, &results.validation, "Probe", "Reference");
+    let r = crate::spatial::calibrate(&phantom, &calibration, &validation)?;
+    let corners = |m: &geom::Mat4| -> Vec<geom::Vec3> {
+        [[0.0, 0.0], [820.0, 0.0], [0.0, 616.0], [820.0, 616.0]]
+            .iter()
+            .map(|c| m.transform_point(geom::Vec3::new(c[0], c[1], 0.0)))
+            .collect()
+    };
+    let plus = results.plus_probe_from_image.map(|p| {
+        let off: Vec<f64> =
+            corners(&p).iter().zip(corners(&r.probe_from_image)).map(|(a, b)| (*a - b).length()).collect();
+        serde_json::json!({"probe_from_image": p.to_row_major(), "corner_offsets_mm": off,
+            "mean_3d_mm": results.plus_mean_3d_mm.map(|m| serde_json::json!({"calibration": m.0, "validation": m.1}))})
+    });
+    if let Some(o) = out {
+        formats::write_file_safely(o, fragment(&r).as_bytes())?;
+    }
+    let errors = |e: &Errors| {
+        serde_json::json!({"frames": e.frames, "mean_3d_mm": e.mean_3d_mm, "std_3d_mm": e.std_3d_mm,
+            "max_3d_mm": e.max_3d_mm, "rms_2d_px": e.rms_2d_px, "mean_2d_px": e.mean_2d_px})
+    };
+    let json = serde_json::json!({
+        "calibration": "spatial",
+        "probe_from_image": r.probe_from_image.to_row_major(),
+        "pixel_mm": r.pixel_mm,
+        "axes_angle_deg": r.axes_angle_deg,
+        "outlier_equations": r.outliers,
+        "calibration_frames": errors(&r.calibration),
+        "validation_frames": errors(&r.validation),
+        "frames_read": {"calibration": results.calibration.len(), "validation": results.validation.len()},
+        "plus": plus,
+        "out": out.map(|o| o.display().to_string()),
+    });
+    let text = format!(
+        "Image -> Probe: {:.4} x {:.4} mm per pixel, axes at {:.2} deg; 3-D error {:.3} mm mean (calibration, {} frames), {:.3} mm (validation, {} frames); 2-D RMS {:.2} px (validation)",
+        r.pixel_mm[0],
+        r.pixel_mm[1],
+        r.axes_angle_deg,
+        r.calibration.mean_3d_mm,
+        r.calibration.frames,
+        r.validation.mean_3d_mm,
+        r.validation.frames,
+        r.validation.rms_2d_px
+    );
+    Ok((json, text))
+}
+
+/// A PLUS config fragment with the Image -> Probe transform and its validation error.
+pub fn fragment(r: &SpatialResult) -> String {
+    let m = r.probe_from_image.m;
+    let rows: Vec<String> =
+        m.iter().map(|row| row.iter().map(|v| format!("{v:.9}")).collect::<Vec<_>>().join(" ")).collect();
+    format!(
+        "<PlusConfiguration version=\"2.1\">\n  <CoordinateDefinitions>\n    <Transform From=\"Image\" To=\"Probe\"\n      Matrix=\"\n        {}\"\n      Error=\"{:.6}\" />\n  </CoordinateDefinitions>\n</PlusConfiguration>\n",
+        rows.join("\n        "),
+        r.validation.mean_3d_mm
+    )
 }

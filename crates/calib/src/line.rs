@@ -32,6 +32,22 @@ pub struct ClipRect {
     pub size: [usize; 2],
 }
 
+impl std::str::FromStr for ClipRect {
+    type Err = String;
+
+    /// `X,Y,W,H` in pixels, `W >= 2`, `H >= 1`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let n: Vec<usize> = s
+            .split(',')
+            .map(|v| v.trim().parse().map_err(|_| format!("`{v}` is not a whole number")))
+            .collect::<Result<_, _>>()?;
+        match n[..] {
+            [x, y, w, h] if w > 1 && h > 0 => Ok(ClipRect { origin: [x, y], size: [w, h] }),
+            _ => Err("expected X,Y,W,H with W >= 2 and H >= 1".into()),
+        }
+    }
+}
+
 impl ClipRect {
     /// The whole of a `width` x `height` image.
     pub fn whole(width: usize, height: usize) -> Self {
