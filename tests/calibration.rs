@@ -202,3 +202,50 @@ fn spatial_calibration_refuses_what_it_cannot_use() {
     let e = fails(&mut c);
     assert!(e.contains("5 calibration frames") && e.contains("at least 10"), "{e}");
 }
+
+/// A calibration fragment's transforms replace the config's in `reconstruct`: the spine's
+/// own Image -> Probe written as a fragment reconstructs the same voxels as the config
+/// alone; the fragment `calibrate spatial --out` writes moves the volume; a file with no
+/// transform is refused by name.
+#[test]
+fn reconstruct_takes_a_calibration_fragment() {
+    let cfg = plus_file("SpinePhantom_NN_MEAN.xml").expect("data");
+    let seq = plus_file("SpinePhantomFreehand.igs.mha").expect("data");
+    let dir = std::env::temp_dir().join(format!("echo3d-calibration-fragment-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let config = formats::PlusConfig::read(&cfg).expect("config");
+    let (_, own) = config.transforms.iter().find(|(n, _)| n.to_string() == "ImageToProbe").expect("ImageToProbe");
+    let matrix: Vec<String> = own.to_row_major().iter().map(|v| format!("{v:?}")).collect();
+    let same = dir.join("same.xml");
+    std::fs::write(
+        &same,
+        format!(r#"<PlusConfiguration><CoordinateDefinitions><Transform From="Image" To="Probe" Matrix="{}"/></CoordinateDefinitions></PlusConfiguration>"#, matrix.join(" ")),
+    )
+    .expect("fragment");
+    let run = |out: &std::path::Path, calibration: Option<&std::path::Path>| {
+        let mut c = echo3d();
+        c.args(["reconstruct", "--json", "--config"]).arg(&cfg).arg("--seq").arg(&seq).arg("--out").arg(out);
+        if let Some(k) = calibration {
+            c.arg("--calibration").arg(k);
+        }
+        let o = c.output().expect("runs");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).expect("JSON")
+    };
+    let (plain, with_same) = (dir.join("plain.mha"), dir.join("same.mha"));
+    run(&plain, None);
+    run(&with_same, Some(&same));
+    assert_eq!(std::fs::read(&plain).expect("plain"), std::fs::read(&with_same).expect("same"), "the same voxels");
+    let fragment = dir.join("probe-calibration.xml");
+    let o = spatial(&["--out".as_ref(), fragment.as_os_str()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let moved = run(&dir.join("moved.mha"), Some(&fragment));
+    let plain_json = run(&dir.join("plain2.mha"), None);
+    assert_ne!(moved["grid"], plain_json["grid"], "another Image -> Probe, another grid");
+    let empty = dir.join("empty.xml");
+    std::fs::write(&empty, "<PlusConfiguration/>").expect("write");
+    let mut c = echo3d();
+    c.args(["reconstruct", "--config"]).arg(&cfg).arg("--seq").arg(&seq).arg("--out").arg(dir.join("x.mha"));
+    let e = fails(c.arg("--calibration").arg(&empty));
+    assert!(e.contains("empty.xml") && e.contains("no <CoordinateDefinitions>"), "{e}");
+}

@@ -59,6 +59,10 @@ pub enum Command {
         /// PLUS configuration XML with a <VolumeReconstruction> element.
         #[arg(long)]
         config: PathBuf,
+        /// A calibration whose transforms replace the config's (e.g. the Image -> Probe
+        /// of `calibrate spatial --out`).
+        #[arg(long)]
+        calibration: Option<PathBuf>,
         /// Tracked frames (.igs.mha or .igs.nrrd).
         #[arg(long)]
         seq: PathBuf,
@@ -321,10 +325,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 latency_json.then(|| gui::LatencyReport::new(after_frames)),
             )
         }
-        Some(Command::Reconstruct { config, seq, out, method, threads, json }) => {
+        Some(Command::Reconstruct { config, calibration, seq, out, method, threads, json }) => {
             let threads = if threads == 0 { engine::stats::available_threads() } else { threads };
             let report = engine::progress_bar::run_with_progress_bar(|p| {
-                plus::reconstruct_files(&config, &seq, &out, method, threads, Some(p))
+                plus::reconstruct_files(&config, calibration.as_deref(), &seq, &out, method, threads, Some(p))
             })??;
             if json {
                 println!("{}", report.to_json());

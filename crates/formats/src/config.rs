@@ -509,6 +509,24 @@ impl PlusConfig {
         let bytes = read_file(path)?;
         Self::from_bytes(&bytes, path)
     }
+
+    /// Takes the `<CoordinateDefinitions>` transforms of a calibration (a PLUS config or a
+    /// fragment of one, as `echo3d calibrate spatial --out` writes) over its own of the
+    /// same name; its other elements are not read. Refused when it holds no transform.
+    pub fn apply_calibration(&mut self, path: &Path) -> Result<(), FormatError> {
+        let text = read_file(path)?;
+        let fragment = Self::from_bytes(&text, path)?;
+        if fragment.transforms.is_empty() {
+            return Err(FormatError::data(path, "no <CoordinateDefinitions> <Transform> to calibrate with"));
+        }
+        for (name, m) in fragment.transforms {
+            match self.transforms.iter_mut().find(|t| t.0 == name) {
+                Some(t) => t.1 = m,
+                None => self.transforms.push((name, m)),
+            }
+        }
+        Ok(())
+    }
 }
 
 #[cfg(test)]

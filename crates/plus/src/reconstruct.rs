@@ -272,11 +272,13 @@ pub fn reconstruct(
     Ok((image, report))
 }
 
-/// Reads the config and the sequence, reconstructs, writes the volume to `out`
-/// (`.mha` / `.mhd` / `.nrrd` by extension); `progress` as [`reconstruct`] takes it (a
-/// cancelled run writes nothing).
+/// Reads the config (with `calibration`'s transforms over its own, when given: a PLUS
+/// config fragment such as `echo3d calibrate spatial --out` writes) and the sequence,
+/// reconstructs, writes the volume to `out` (`.mha` / `.mhd` / `.nrrd` by extension);
+/// `progress` as [`reconstruct`] takes it (a cancelled run writes nothing).
 pub fn reconstruct_files(
     config_path: &Path,
+    calibration: Option<&Path>,
     seq_path: &Path,
     out: &Path,
     method: Option<MethodKind>,
@@ -285,9 +287,13 @@ pub fn reconstruct_files(
 ) -> Result<ReconstructReport, PlusError> {
     let t0 = Instant::now();
     // Before any work: the output must be writable and none of the inputs.
-    formats::check_not_input(out, &[config_path, seq_path])?;
+    let inputs: Vec<&Path> = [Some(config_path), calibration, Some(seq_path)].into_iter().flatten().collect();
+    formats::check_not_input(out, &inputs)?;
     formats::check_output(out)?;
-    let config = PlusConfig::read(config_path)?;
+    let mut config = PlusConfig::read(config_path)?;
+    if let Some(c) = calibration {
+        config.apply_calibration(c)?;
+    }
     let seq = formats::read_sequence(seq_path)?;
     let (image, mut report) = reconstruct(&config, &seq, method, threads, progress)?;
     formats::write_image(out, &image)?;
