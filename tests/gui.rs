@@ -780,3 +780,37 @@ fn the_3d_image_follows_its_views_pixel_size() {
     h.set_size(egui::vec2(1200.0, 800.0));
     assert!(wait_until(&mut h, |a| view_px(a, ppp) != before && at_size(a)), "the image follows a larger window");
 }
+
+/// The Calibration window runs both calibrations on PLUS's data in the background, shows
+/// their results, and applies them to the live pipeline: Image -> Probe from the spatial
+/// result and the latency from the temporal one (PLUS's lag, negated).
+#[test]
+fn the_calibrate_menu_runs_and_applies_calibrations() {
+    let mut h = sim_app([1100.0, 800.0]);
+    assert!(wait_until(&mut h, |a| a.calibration_in_use().is_some()), "the engine runs");
+    let file = |name: &str| Some(bench::data::plus_file(&format!("calibration/{name}")).expect("data"));
+    h.state_mut().calibration.inputs = [
+        file("WaterTankBottomTranslationVideoBuffer.igs.mha"),
+        file("WaterTankBottomTranslationTrackerBuffer.igs.mha"),
+        file("PlusDeviceSet_fCal_Sim_SpatialCalibration_1.2.xml"),
+        file("FreehandCalibration3NWires.results.xml"),
+    ];
+    h.get_by_label("Calibrate").click();
+    h.run_steps(2);
+    h.get_by_label("Calibration...").click();
+    h.run_steps(2);
+    h.get_by_label("Run temporal calibration").click();
+    assert!(wait_until(&mut h, |a| a.calibration.temporal.is_some() || a.calibration.error.is_some()));
+    assert_eq!(h.state().calibration.error, None);
+    let lag = h.state().calibration.temporal.as_ref().map(|t| t.0).expect("a lag");
+    assert!((lag + 0.0648).abs() < 0.005, "{lag}");
+    h.get_by_label("Run spatial calibration").click();
+    assert!(wait_until(&mut h, |a| a.calibration.spatial.is_some() || a.calibration.error.is_some()));
+    assert_eq!(h.state().calibration.error, None);
+    let m = h.state().calibration.spatial.as_ref().map(|s| s.0).expect("Image -> Probe");
+    h.get_by_label("Apply to the live pipeline").click();
+    assert!(
+        wait_until(&mut h, |a| a.calibration_in_use().is_some_and(|(p, l)| p == m && (l + lag).abs() < 1e-12)),
+        "the pipeline poses frames with the calibration"
+    );
+}

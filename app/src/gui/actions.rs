@@ -141,6 +141,11 @@ impl EchoApp {
             Purpose::ExportVolume => self.export_volume(path),
             Purpose::SavePng => self.save_view_png(path),
             Purpose::ExportMarkups => self.pending.push(files::export_markups(path, self.slices.rulers.clone())),
+            Purpose::Calibration(k) => {
+                if let Some(slot) = self.calibration.inputs.get_mut(k) {
+                    *slot = Some(path);
+                }
+            }
         }
     }
 

@@ -77,6 +77,12 @@ impl EchoApp {
                 }
             });
             ui.menu_button("Measure", |ui| self.measurements_panel(ui));
+            ui.menu_button("Calibrate", |ui| {
+                if ui.button("Calibration...").clicked() {
+                    self.calibration.open = true;
+                    ui.close();
+                }
+            });
             ui.menu_button("Help", |ui| {
                 ui.label("Space: pause / resume    R: reset volume");
                 ui.label("1 / 2 / 3: over / additive / MIP");

@@ -26,6 +26,8 @@ pub enum Purpose {
     SavePng,
     /// Export the distance measurements as a 3D Slicer markups file.
     ExportMarkups,
+    /// An input of the Calibrate menu (`calibration::INPUTS` index).
+    Calibration(usize),
 }
 
 impl Purpose {
@@ -38,6 +40,10 @@ impl Purpose {
             Purpose::ExportVolume => "Export the volume",
             Purpose::SavePng => "Save the 3-D view",
             Purpose::ExportMarkups => "Export the measurements (.mrk.json)",
+            Purpose::Calibration(0) => "Calibration: a PLUS video buffer (.igs.mha)",
+            Purpose::Calibration(1) => "Calibration: a PLUS tracker buffer (.igs.mha)",
+            Purpose::Calibration(2) => "Calibration: the phantom's PLUS config (.xml)",
+            Purpose::Calibration(_) => "Calibration: PLUS probe calibration points (.xml)",
         }
     }
 
@@ -54,6 +60,8 @@ impl Purpose {
             Purpose::ExportVolume => &[".mha", ".nrrd", ".mhd"],
             Purpose::SavePng => &[".png"],
             Purpose::ExportMarkups => &[".mrk.json"],
+            Purpose::Calibration(0 | 1) => &[".igs.mha", ".mha"],
+            Purpose::Calibration(_) => &[".xml"],
         }
     }
 }

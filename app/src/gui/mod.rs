@@ -7,6 +7,7 @@
 //! heavy work stays on the worker and on named helper threads.
 
 mod actions;
+pub mod calibration;
 mod central;
 mod controls;
 pub mod files;
@@ -134,6 +135,8 @@ pub struct EchoApp {
     timings_hidden: bool,
     /// The slice views: crosshair, window/level, textures.
     slices: slices::SliceState,
+    /// The Calibrate menu: its files, a calibration running, its results.
+    pub calibration: calibration::CalibrationState,
 }
 
 /// `--screenshot OUT.png --after-frames N`: save the window after N inserted slices, exit.
@@ -230,6 +233,7 @@ impl EchoApp {
             slice_at_depth: false,
             handles: Vec::new(),
             slices: Default::default(),
+            calibration: Default::default(),
         };
         app.objects = start.objects.clone();
         app.open(ctx, start.source, start.config);
@@ -254,6 +258,11 @@ impl EchoApp {
     pub fn with_screenshot(mut self, shot: Option<Screenshot>) -> Self {
         self.screenshot = shot;
         self
+    }
+
+    /// The calibration the running pipeline poses frames with (Image -> Probe, latency s).
+    pub fn calibration_in_use(&self) -> Option<(geom::Mat4, f64)> {
+        self.engine.as_ref().map(Engine::calibration)
     }
 
     /// The latest engine output the UI has taken.
@@ -384,6 +393,10 @@ impl EchoApp {
 
     /// Takes a started engine, the newest image, finished writes.
     fn drain(&mut self, ctx: &egui::Context) {
+        self.calibration.poll();
+        if self.calibration.running() {
+            ctx.request_repaint_after(Duration::from_millis(50));
+        }
         if let Some(rx) = &self.starting {
             match rx.try_recv() {
                 Ok(Ok((engine, guard))) => {
@@ -588,6 +601,14 @@ impl EchoApp {
             });
         });
         egui::CentralPanel::default().show(ui, |ui| self.central(ui));
+        if self.calibration.open {
+            let mut open = true;
+            egui::Window::new("Calibration")
+                .open(&mut open)
+                .resizable(false)
+                .show(&ctx, |ui| self.calibration_panel(ui));
+            self.calibration.open &= open;
+        }
         if let Some(mut d) = self.dialog.take() {
             let mut open = true;
             match d.show(&ctx, &mut open) {

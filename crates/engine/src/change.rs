@@ -32,6 +32,16 @@ pub enum SettingsChange {
     SlicePolygon(Option<[f32; 4]>),
     /// The distance measurements now (all of them: a new one, or one deleted).
     Rulers(Vec<formats::markups::Ruler>),
+    /// The probe's calibration from now on (`echo3d calibrate`, the GUI's Calibration
+    /// window): Image -> Probe and the tracker's latency, s (a frame at `t` takes the pose
+    /// at `t - latency`). The frames after it are posed with it; recorded frames carry
+    /// their poses, so a replay is unchanged by it.
+    Calibration {
+        /// Image (pixels) -> Probe (mm).
+        probe_from_image: geom::Mat4,
+        /// The tracker's latency, s.
+        latency_secs: f64,
+    },
 }
 
 /// Why the worker could not carry out a command (published in [`Output::error`](crate::Output::error)).
@@ -43,6 +53,9 @@ pub enum CommandError {
     /// A new grid was refused; the old one stays.
     #[error("grid: {0}")]
     Grid(recon::ReconError),
+    /// A calibration was refused; the old one stays.
+    #[error("calibration: {0}")]
+    Calibration(String),
 }
 
 /// What the volume and image are drawn with besides the core's own state: the render
@@ -113,6 +126,10 @@ pub fn apply(change: &SettingsChange, core: &mut Incremental, scene: &mut Scene)
             scene.rulers = r.clone();
             Redraw::Nothing
         }
+        SettingsChange::Calibration { probe_from_image, latency_secs } => {
+            check_calibration(probe_from_image, *latency_secs).map_err(CommandError::Calibration)?;
+            Redraw::Nothing
+        }
     })
 }
 
@@ -140,4 +157,20 @@ pub fn on_threads(change: &SettingsChange, threads: usize) -> SettingsChange {
         SettingsChange::Recon(p) => SettingsChange::Recon(Box::new(ReconParams { threads, ..**p })),
         other => other.clone(),
     }
+}
+
+/// Largest latency a calibration may set, s.
+pub const MAX_LATENCY_SECS: f64 = 10.0;
+
+/// A calibration the sync thread can pose frames with: Image -> Probe affine and
+/// invertible, the latency finite and within [`MAX_LATENCY_SECS`].
+pub fn check_calibration(probe_from_image: &geom::Mat4, latency_secs: f64) -> Result<(), String> {
+    probe_from_image.check_affine().map_err(|e| format!("Image -> Probe: {e}"))?;
+    if probe_from_image.inverse().is_none() {
+        return Err("Image -> Probe is singular".into());
+    }
+    if !(latency_secs.is_finite() && latency_secs.abs() <= MAX_LATENCY_SECS) {
+        return Err(format!("latency {latency_secs} s is not within +-{MAX_LATENCY_SECS} s"));
+    }
+    Ok(())
 }

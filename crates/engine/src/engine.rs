@@ -245,6 +245,14 @@ impl Engine {
         })
     }
 
+    /// The calibration frames are posed with now: the last `SettingsChange::Calibration`
+    /// the worker took, else the config's (Image -> Probe, latency s).
+    pub fn calibration(&self) -> (geom::Mat4, f64) {
+        self.shared
+            .calibration_since(0)
+            .map_or((self.config.settings.probe_from_image, self.config.settings.latency_secs), |(_, c)| c)
+    }
+
     /// The latest image and metrics. Were the worker to panic while publishing, the last
     /// output it published whole is still returned (the lock is taken back), not a
     /// blank one.

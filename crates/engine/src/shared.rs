@@ -37,6 +37,11 @@ pub(crate) struct Shared {
     pub(crate) updates_begun: AtomicU64,
     /// The recording's tap while one runs (sync and the worker offer it records).
     pub(crate) recorder: Mutex<Option<Tap>>,
+    /// The calibration a `SettingsChange::Calibration` set (Image -> Probe, latency s),
+    /// for the sync thread, which takes it when `calibration_version` moves.
+    pub(crate) calibration: Mutex<Option<(geom::Mat4, f64)>>,
+    /// Counts the calibrations set.
+    pub(crate) calibration_version: AtomicU64,
 }
 
 impl Shared {
@@ -46,6 +51,24 @@ impl Shared {
     pub(crate) fn begin_full_render(&self) -> bool {
         self.cancel.store(false, Ordering::SeqCst);
         !self.abandoned.load(Ordering::SeqCst)
+    }
+
+    /// Hands the sync thread a new calibration (see [`Shared::calibration`]).
+    pub(crate) fn set_calibration(&self, probe_from_image: geom::Mat4, latency_secs: f64) {
+        *self.calibration.lock().unwrap_or_else(std::sync::PoisonError::into_inner) =
+            Some((probe_from_image, latency_secs));
+        self.calibration_version.fetch_add(1, Ordering::SeqCst);
+    }
+
+    /// The calibration set after `seen` (a [`Shared::calibration_version`]), if any: the
+    /// new version and the calibration.
+    pub(crate) fn calibration_since(&self, seen: u64) -> Option<(u64, (geom::Mat4, f64))> {
+        let v = self.calibration_version.load(Ordering::SeqCst);
+        if v == seen {
+            return None;
+        }
+        let c = (*self.calibration.lock().unwrap_or_else(std::sync::PoisonError::into_inner))?;
+        Some((v, c))
     }
 
     /// True once the engine was dropped (see [`Shared::abandoned`]).

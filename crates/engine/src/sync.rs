@@ -30,6 +30,9 @@ pub(crate) fn sync_loop(
     let mut backlog: VecDeque<Queued> = VecDeque::new();
     let mut source_done = false;
     let mut poses_open = poses.is_some();
+    // The calibration: the config's, until a `SettingsChange::Calibration` sets another.
+    let (mut probe_from_image, mut latency_secs) = (cfg.settings.probe_from_image, cfg.settings.latency_secs);
+    let mut calibration_seen = 0u64;
     let take_pose = |buffer: &mut PoseBuffer, s: PoseSample| {
         if sh.recording() {
             sh.record(|| {
@@ -67,9 +70,12 @@ pub(crate) fn sync_loop(
             },
             Err(_) => {}
         }
+        if let Some((v, (m, l))) = sh.calibration_since(calibration_seen) {
+            (calibration_seen, probe_from_image, latency_secs) = (v, m, l);
+        }
         // Resolve frames whose pose time the tracker has passed (or that carry a pose).
         while let Some((f, _)) = waiting.front() {
-            let t = f.time_secs - cfg.settings.latency_secs;
+            let t = f.time_secs - latency_secs;
             let mut tracker_pose = None;
             let pose = match (f.reference_from_image, &poses) {
                 (Some(m), _) => Some(m),
@@ -82,10 +88,7 @@ pub(crate) fn sync_loop(
                     }
                     buffer.at(t, cfg.settings.pose_tolerance_secs).map(|tracker_from_probe| {
                         tracker_pose = Some(tracker_from_probe);
-                        cfg.settings
-                            .reference_from_tracker
-                            .mul_mat(&tracker_from_probe)
-                            .mul_mat(&cfg.settings.probe_from_image)
+                        cfg.settings.reference_from_tracker.mul_mat(&tracker_from_probe).mul_mat(&probe_from_image)
                     })
                 }
             };

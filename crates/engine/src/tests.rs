@@ -994,3 +994,34 @@ fn rulers_are_recorded_with_the_session() {
     assert_eq!(opened.guard.rulers(), &[r2][..]);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A calibration sent while running poses the frames after it (their Image -> Reference
+/// takes the new pixel size) and is recorded with the session; one that cannot pose
+/// frames is refused and the old one stays.
+#[test]
+fn a_calibration_applies_to_the_frames_after_it_and_is_recorded() {
+    let dir = fresh_dir("calibration");
+    let path = dir.join("calibrated.mcap");
+    let small = start_small(Duration::ZERO);
+    small.engine.start_recording(&path, Default::default()).expect("recording starts");
+    small.wait("accepted frames", |o| o.metrics.accepted >= 3);
+    let bad = SettingsChange::Calibration { probe_from_image: geom::Mat4::scale(geom::Vec3::ZERO), latency_secs: 0.0 };
+    small.engine.send(bad).expect("sent");
+    small.wait("the refusal", |o| o.error.as_ref().is_some_and(|e| e.to_string().contains("calibration")));
+    let pixel_mm = |o: &Output| o.frame.as_ref().and_then(|f| f.reference_from_image).map(|m| m.column(0).length());
+    let old = pixel_mm(&small.engine.output()).expect("a posed frame");
+    assert!((old - 0.2).abs() > 0.01, "the rig's own pixel is not 0.2 mm ({old})");
+    let probe_from_image = geom::Mat4::scale(geom::Vec3::new(0.2, 0.2, 0.2));
+    small.engine.send(SettingsChange::Calibration { probe_from_image, latency_secs: 0.01 }).expect("sent");
+    small.wait("a frame posed with the new calibration", |o| pixel_mm(o).is_some_and(|p| (p - 0.2).abs() < 1e-9));
+    small.engine.stop_recording().expect("a recording ran");
+    let s = crate::session::open_session(&path).expect("session");
+    let recorded: Vec<_> = s
+        .changes()
+        .iter()
+        .filter_map(|(_, c)| matches!(c, SettingsChange::Calibration { .. }).then_some(c.clone()))
+        .collect();
+    assert_eq!(recorded, vec![SettingsChange::Calibration { probe_from_image, latency_secs: 0.01 }]);
+    drop(small);
+    let _ = std::fs::remove_dir_all(&dir);
+}

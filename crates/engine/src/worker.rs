@@ -250,6 +250,9 @@ impl Worker {
                     continue;
                 }
             };
+            if let SettingsChange::Calibration { probe_from_image, latency_secs } = &change {
+                sh.set_calibration(*probe_from_image, *latency_secs);
+            }
             self.record_change(sh, clock, || change);
             match redraw {
                 Redraw::Nothing => self.publish(false),
