@@ -146,7 +146,7 @@ pub fn full_render(json: bool, only: Option<&str>) -> anyhow::Result<()> {
             }
         }
     }
-    Ok(())
+    crate::faint::run(json, only, &pool)
 }
 
 /// Percent of the fine and the coarse blocks that are visible under `s`'s transfer function.

@@ -9,6 +9,7 @@
 //! and [`data`] (where the shared PLUS data are found; the tests use it too).
 
 pub mod data;
+pub mod faint;
 pub mod full_render;
 pub mod pipeline;
 pub mod plot;

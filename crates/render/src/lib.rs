@@ -36,8 +36,8 @@ pub use cast::render_scalar_reference;
 pub use composite::CompositeMode;
 pub use error::RenderError;
 pub use renderer::{
-    render_direct, render_direct_timed, uses_scalar_path, Clipping, IncrementalRenderer, Pick, Progress,
-    RenderSettings, Sampling, StageTimings, VolumeChange,
+    render_direct, render_direct_timed, sample_counts, uses_scalar_path, Clipping, IncrementalRenderer, Pick, Progress,
+    RenderSettings, SampleCounts, Sampling, StageTimings, VolumeChange,
 };
 pub use shade::{Material, Rgba, Shading};
 pub use tf::{corrected_opacity, Classifier, TransferFunction};

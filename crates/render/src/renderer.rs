@@ -46,7 +46,7 @@ mod state;
 mod update;
 
 pub use crate::composite::EARLY_TERMINATION_ALPHA;
-pub use direct::{render_direct, render_direct_timed};
+pub use direct::{render_direct, render_direct_timed, sample_counts, SampleCounts};
 pub use geom::Progress;
 pub use pick::{Pick, MIN_PICK_OPACITY, PICK_OPACITY};
 pub use state::uses_scalar_path;

@@ -593,7 +593,23 @@ pub fn march_all(s: &Sampler<'_>, ray: &FixedRay, a: u32, b: u32, mut f: impl Fn
 /// blocks.
 #[inline]
 pub fn march_max(s: &Sampler<'_>, ranges: &BlockRanges, ray: &FixedRay, a: u32, b: u32) -> u32 {
+    march_max_with(s, ranges, ray, a, b, || {})
+}
+
+/// [`march_max`], calling `on_sample` for each sample it interpolates (how many a ray
+/// takes, for the benchmarks' counts); it stops early once the maximum is full scale.
+#[inline(always)]
+pub fn march_max_with(
+    s: &Sampler<'_>,
+    ranges: &BlockRanges,
+    ray: &FixedRay,
+    a: u32,
+    b: u32,
+    mut on_sample: impl FnMut(),
+) -> u32 {
     let mut best = 0u32;
+    // Full scale: no sample can be larger.
+    let ceiling = 255 * VALUE_ONE;
     if a > b {
         return best;
     }
@@ -605,7 +621,11 @@ pub fn march_max(s: &Sampler<'_>, ranges: &BlockRanges, ray: &FixedRay, a: u32, 
         let p = ray.at(k);
         let l = if inside { s.locate_inside(p) } else { s.locate(p) };
         if (ranges.range[l.block][1] as u32) * VALUE_ONE > best {
+            on_sample();
             best = best.max(s.value(&l));
+            if best >= ceiling {
+                return best;
+            }
             k += 1;
         } else if (ranges.coarse_max[s.coarse(&l)] as u32) * VALUE_ONE <= best {
             let cells = if (ranges.top_max[s.top(&l)] as u32) * VALUE_ONE <= best { TOP_CELLS } else { COARSE_CELLS };

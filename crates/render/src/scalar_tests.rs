@@ -584,3 +584,42 @@ fn rays_whose_samples_stay_are_not_recomposited() {
         assert!(worst <= 1e-4, "{mode:?} {cache:?} {shading:?}: incremental vs full {worst}");
     }
 }
+
+/// MIP stops at full scale with the maximum every sample gives (a volume with saturated
+/// voxels, rays through them and past them), and the benchmarks' sample counts add up: the
+/// samples in the box are the spans', those taken no more; a saturated volume's MIP rays
+/// take one sample each.
+#[test]
+fn mip_stops_at_full_scale_and_sample_counts_add_up() {
+    let dims = [30, 27, 25];
+    let grid = Grid::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), dims).expect("grid");
+    let mut data = speckle_volume(dims, 5);
+    for (i, v) in data.iter_mut().enumerate() {
+        if i % 97 < 9 {
+            *v = 255;
+        }
+    }
+    let ranges = BlockRanges::new(&data, dims);
+    let sampler = Sampler::new(&data, dims).expect("sampler");
+    for r in 0..200u32 {
+        let f = r as f64;
+        let ray = FixedRay::new([0.2 + (f * 0.37) % 27.0, 0.1 + (f * 0.61) % 24.0, 0.3], [0.11, 0.07, 0.45]);
+        let mut brute = 0u32;
+        march_all(&sampler, &ray, 0, 50, |_, v| brute = brute.max(v));
+        assert_eq!(crate::scalar::march_max(&sampler, &ranges, &ray, 0, 50), brute, "ray {r}");
+    }
+    let vol = VolumeView { grid, data: Scalars::U8(&data) };
+    for mode in CompositeMode::ALL {
+        let s = settings(&grid, mode, 0.5, 40, 34);
+        let spans = RaySpans::new(&s.camera, &grid.bounds(), 0.5);
+        let c = sample_counts(&s, &vol).expect("the scalar path");
+        assert_eq!(c.in_box, spans.count.iter().map(|&n| n as u64).sum::<u64>(), "{mode:?}");
+        assert!(c.taken > 0 && c.taken <= c.in_box, "{mode:?}: {c:?}");
+    }
+    let full = vec![255u8; dims.iter().product()];
+    let vol = VolumeView { grid, data: Scalars::U8(&full) };
+    let s = settings(&grid, CompositeMode::Mip, 0.5, 40, 34);
+    let spans = RaySpans::new(&s.camera, &grid.bounds(), 0.5);
+    let hits = spans.count.iter().filter(|&&n| n > 0).count() as u64;
+    assert_eq!(sample_counts(&s, &vol).expect("scalar").taken, hits, "one sample a ray at full scale");
+}

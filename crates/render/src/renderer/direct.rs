@@ -55,3 +55,56 @@ pub fn render_direct_timed(settings: &RenderSettings, vol: &VolumeView<'_>) -> (
         .collect();
     (img, shade_ms, ms(t1))
 }
+
+/// What a direct render of the scalar path samples: the samples on its rays inside the
+/// volume box, and those it interpolates (the others are in blocks the transfer function
+/// hides, leapt over, past an "over" ray's early termination, or, for MIP, in blocks
+/// whose maximum cannot raise the ray's). Counted by a pass of their own, so the render's
+/// loops carry no counter.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SampleCounts {
+    /// Samples inside the volume box.
+    pub in_box: u64,
+    /// Samples interpolated.
+    pub taken: u64,
+}
+
+/// The [`SampleCounts`] of `render_direct(settings, vol)`; `None` off the scalar path.
+pub fn sample_counts(settings: &RenderSettings, vol: &VolumeView<'_>) -> Option<SampleCounts> {
+    if !uses_scalar_path(settings, vol) {
+        return None;
+    }
+    let (f, _, _) = settings.camera.basis();
+    let st = ScalarState::new(settings, vol, -f);
+    let spans = RaySpans::new(&settings.camera, &vol.grid.bounds(), step_mm(settings, &vol.grid));
+    let sampler = Sampler::new(u8_data(vol), vol.grid.dims)?;
+    let scene = st.scene(sampler);
+    let (origin, inv_s) = (vol.grid.origin_mm, inv(vol.grid.spacing_mm));
+    let (in_box, taken) = (0..spans.rays.len())
+        .into_par_iter()
+        .map(|p| {
+            let n = spans.count[p];
+            if n == 0 {
+                return (0u64, 0u64);
+            }
+            let ray = crate::cast::fixed_ray_with(&spans, p, origin, inv_s);
+            let mut taken = 0u64;
+            match settings.mode {
+                CompositeMode::Mip => {
+                    crate::scalar::march_max_with(&scene.sampler, scene.ranges, &ray, 0, n - 1, || taken += 1);
+                }
+                mode => {
+                    let mut alpha = 0f32;
+                    let stop = EARLY_TERMINATION_ALPHA as f32;
+                    crate::scalar::march_visible(&scene.sampler, scene.visible, &ray, 0, n - 1, |_, v, l| {
+                        taken += 1;
+                        alpha += (1.0 - alpha) * scene.sample(v, l)[3];
+                        mode != CompositeMode::Over || alpha < stop
+                    });
+                }
+            }
+            (n as u64, taken)
+        })
+        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    Some(SampleCounts { in_box, taken })
+}

@@ -1,0 +1,74 @@
+//! `bench full-render`'s faint-speckle and scale cases: the speckle volume under a
+//! transfer function that keeps most of the value range faintly visible (opacity 0.004 at
+//! value 35 rising to 0.1 at 255, as the comparison with VTK's CPU ray caster used: few
+//! blocks are empty and rays rarely terminate early), 256^3 into 512^2, and the scale
+//! case, a 512^3 speckle volume into 1024^2; step 0.5, over and MIP, 2 threads, median of
+//! 3. Each line reports the samples inside the volume, those interpolated and skipped, and
+//! nanoseconds per interpolated sample per core.
+
+use render::{render_direct_timed, sample_counts, CompositeMode, Shading, TransferFunction};
+
+use crate::full_render::{median, settings};
+
+/// The faint transfer function: every value from 35 up faintly visible.
+pub fn faint_tf() -> TransferFunction {
+    TransferFunction {
+        opacity: vec![[0.0, 0.0], [35.0, 0.004], [255.0, 0.1]],
+        color: vec![[0.0, 0.0, 0.0, 0.0], [35.0, 0.3, 0.3, 0.3], [255.0, 1.0, 1.0, 1.0]],
+        opacity_unit_mm: None,
+    }
+}
+
+/// Runs the cases `only` selects (names "speckle-faint 512 MODE" and "scale 1024 MODE").
+pub fn run(json: bool, only: Option<&str>, pool: &rayon::ThreadPool) -> anyhow::Result<()> {
+    let wanted = |name: &str| only.is_none_or(|o| name.contains(o));
+    for (scene, n, size) in [("speckle-faint", 256usize, 512usize), ("scale", 512, 1024)] {
+        let names: Vec<String> = CompositeMode::ALL
+            .iter()
+            .filter(|m| **m != CompositeMode::Additive)
+            .map(|m| format!("{scene} {size} {}", m.name()))
+            .collect();
+        if !names.iter().any(|c| wanted(c)) {
+            continue;
+        }
+        let s = 200.0 / n as f64;
+        let grid = geom::Grid::new(geom::Vec3::ZERO, geom::Vec3::new(s, s, s), [n; 3])?;
+        let data = pool.install(|| render::phantom::speckle_volume([n; 3], 1));
+        let vol = render::VolumeView { grid, data: render::Scalars::U8(&data) };
+        for mode in [CompositeMode::Over, CompositeMode::Mip] {
+            let name = format!("{scene} {size} {}", mode.name());
+            if !wanted(&name) {
+                continue;
+            }
+            let st = render::RenderSettings { tf: faint_tf(), ..settings(&grid, size, mode, Shading::Value, 0.5) };
+            let (mut total, mut cast) = (Vec::new(), Vec::new());
+            for _ in 0..3 {
+                let (_, shade_ms, cast_ms) = pool.install(|| render_direct_timed(&st, &vol));
+                total.push(shade_ms + cast_ms);
+                cast.push(cast_ms);
+            }
+            let (total, cast) = (median(total), median(cast));
+            let counts = pool.install(|| sample_counts(&st, &vol)).unwrap_or_default();
+            let ns = cast * 1e6 * 2.0 / counts.taken.max(1) as f64;
+            let skipped = counts.in_box - counts.taken;
+            let line = serde_json::json!({
+                "bench": "full-render", "scene": scene, "volume": [n, n, n], "image": [size, size], "threads": 2,
+                "mode": mode.name(), "shading": "value", "step_voxels": 0.5, "sampling": "scalar", "tf": "faint",
+                "total_ms": total, "raycast_ms": cast, "runs": 3, "samples_in_box": counts.in_box,
+                "samples_taken": counts.taken, "samples_skipped": skipped, "ns_per_sample_per_core": ns,
+                "volume_bytes": data.len(),
+            });
+            if json {
+                crate::emit!("{line}");
+            } else {
+                crate::emit!(
+                    "{name}: {total:.1} ms (cast {cast:.1}); {} M samples taken of {} M in the volume ({:.0} % skipped), {ns:.1} ns a sample a core",
+                    counts.taken / 1_000_000,
+                    counts.in_box / 1_000_000,
+                    100.0 * skipped as f64 / counts.in_box.max(1) as f64
+                );
+            }
+        }
+    }
+    Ok(())
+}
