@@ -249,3 +249,72 @@ fn reconstruct_takes_a_calibration_fragment() {
     let e = fails(c.arg("--calibration").arg(&empty));
     assert!(e.contains("empty.xml") && e.contains("no <CoordinateDefinitions>"), "{e}");
 }
+
+/// A recorded session (its frames and its tracker's own samples on one clock) calibrates
+/// as the PLUS buffers do: a sweep up and down over a flat reflector written with the
+/// tracker 37 ms late gives that lag back within 1 ms; a session without tracker samples
+/// is refused by name.
+#[test]
+fn a_recorded_session_gives_its_known_lag() {
+    use formats::session::{FrameMeta, FrameOutcome, SessionCompression, SessionWriter, TrackerRecord};
+    let dir = std::env::temp_dir().join(format!("echo3d-calibration-session-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    let lag = -0.037;
+    let depth = |t: f64| 100.0 + 60.0 * (2.0 * std::f64::consts::PI * t / 1.7).sin();
+    let write = |path: &std::path::Path, with_tracker: bool| {
+        let mut w = SessionWriter::create(path, &serde_json::json!({}), SessionCompression::None).expect("create");
+        let (width, height) = (96usize, 220usize);
+        for k in 0..150u64 {
+            let t = 5.0 + k as f64 / 12.0;
+            let mut px = vec![8u8; width * height];
+            for y in 0..height {
+                let d = (y as f64 - depth(t)).abs();
+                if d < 2.5 {
+                    px[y * width..(y + 1) * width].fill((220.0 - 50.0 * d) as u8);
+                }
+            }
+            let meta = FrameMeta {
+                number: k,
+                acquired_secs: t,
+                received_secs: t,
+                width,
+                height,
+                outcome: FrameOutcome::Accepted,
+                reference_from_image: None,
+                transforms: Vec::new(),
+                image_ok: true,
+                fields: Vec::new(),
+            };
+            w.frame(&meta, &px).expect("frame");
+        }
+        for k in 0..1500u64 {
+            let t = 4.5 + k as f64 / 100.0;
+            // The tracker's sample at t + lag is the probe's position at t.
+            let p = geom::Vec3::new(3.0, 0.12 * depth(t - lag), -7.0);
+            if with_tracker {
+                w.tracker(&TrackerRecord {
+                    time_secs: t,
+                    tracker_from_probe: geom::Mat4::translation(p),
+                    raw_counts: None,
+                })
+                .expect("tracker");
+            }
+        }
+        w.finish().expect("finish");
+    };
+    let session = dir.join("sweep.mcap");
+    write(&session, true);
+    let o = echo3d().args(["calibrate", "temporal", "--json", "--session"]).arg(&session).output().expect("runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let found = v["tracker_lag_secs"].as_f64().expect("lag");
+    assert!((found - lag).abs() <= 0.001, "found {found} s, written {lag} s");
+    let bare = dir.join("no-tracker.mcap");
+    write(&bare, false);
+    let e = fails(echo3d().args(["calibrate", "temporal", "--session"]).arg(&bare));
+    assert!(e.contains("no-tracker.mcap") && e.contains("no tracker sample"), "{e}");
+    let e = fails(echo3d().args(["calibrate", "temporal", "--session"]).arg(&bare).arg("--video").arg(&bare));
+    assert!(e.contains("cannot be used with"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

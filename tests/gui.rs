@@ -794,6 +794,7 @@ fn the_calibrate_menu_runs_and_applies_calibrations() {
         file("WaterTankBottomTranslationTrackerBuffer.igs.mha"),
         file("PlusDeviceSet_fCal_Sim_SpatialCalibration_1.2.xml"),
         file("FreehandCalibration3NWires.results.xml"),
+        None,
     ];
     h.get_by_label("Calibrate").click();
     h.run_steps(2);

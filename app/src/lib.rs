@@ -193,12 +193,15 @@ pub enum CalibrateCommand {
     /// over a flat reflector (PLUS's temporal calibration; its TrackerLagSec sign).
     Temporal {
         /// The images: a PLUS video buffer (.igs.mha).
-        #[arg(long)]
-        video: PathBuf,
+        #[arg(long, requires = "tracker", required_unless_present = "session")]
+        video: Option<PathBuf>,
         /// The poses: a PLUS tracker buffer (.igs.mha) with ProbeToTracker and
         /// ReferenceToTracker (or ProbeToReference).
-        #[arg(long)]
-        tracker: PathBuf,
+        #[arg(long, requires = "video")]
+        tracker: Option<PathBuf>,
+        /// Or both from a recorded session (.mcap): its frames and tracker samples.
+        #[arg(long, conflicts_with_all = ["video", "tracker"])]
+        session: Option<PathBuf>,
         /// A PLUS config whose <vtkTemporalCalibrationAlgo> clip rectangle to use.
         #[arg(long)]
         config: Option<PathBuf>,
@@ -357,8 +360,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         ),
         Some(Command::Calibrate { command }) => {
             let ((v, text), json) = match command {
-                CalibrateCommand::Temporal { video, tracker, config, clip, max_lag, json } => {
-                    (calib::files::temporal_command(&video, &tracker, config.as_deref(), clip, max_lag)?, json)
+                CalibrateCommand::Temporal { video, tracker, session, config, clip, max_lag, json } => {
+                    let source = calib::files::TemporalSource::of(session, video, tracker);
+                    (calib::files::temporal_command(&source, config.as_deref(), clip, max_lag)?, json)
                 }
                 CalibrateCommand::Spatial { config, points, out, json } => {
                     (calib::files::spatial_command(&config, &points, out.as_deref())?, json)

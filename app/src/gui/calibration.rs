@@ -12,8 +12,13 @@ use eframe::egui;
 use super::files::Purpose;
 use super::EchoApp;
 
-/// The four input files, in the order of [`Purpose::Calibration`]'s index.
-pub const INPUTS: [&str; 4] = ["video buffer", "tracker buffer", "phantom config", "calibration points"];
+/// The input files, in the order of [`Purpose::Calibration`]'s index.
+pub const INPUTS: [&str; 5] =
+    ["video buffer", "tracker buffer", "phantom config", "calibration points", "or a recorded session"];
+
+/// The index of the recorded session among [`INPUTS`] (a recording the window's app just
+/// finished is put there).
+pub const SESSION: usize = 4;
 
 /// What a finished calibration gives.
 #[derive(Clone, Debug)]
@@ -40,7 +45,7 @@ pub struct CalibrationState {
     /// The window is shown.
     pub open: bool,
     /// The files picked, by [`INPUTS`] index.
-    pub inputs: [Option<PathBuf>; 4],
+    pub inputs: [Option<PathBuf>; 5],
     /// A calibration running on its thread.
     running: Option<(&'static str, Receiver<Result<Outcome, String>>)>,
     /// The last results (temporal, spatial) and the last error.
@@ -97,14 +102,22 @@ impl EchoApp {
         ui.strong("Temporal: the tracker's lag (probe moved up and down over a flat reflector)");
         self.input_row(ui, 0);
         self.input_row(ui, 1);
+        self.input_row(ui, SESSION);
         let c = &mut self.calibration;
-        let ready = c.inputs[0].is_some() && c.inputs[1].is_some() && !c.running();
-        if ui.add_enabled(ready, egui::Button::new("Run temporal calibration")).clicked() {
-            let (video, tracker) = (c.inputs[0].clone().unwrap_or_default(), c.inputs[1].clone().unwrap_or_default());
+        let source = match &c.inputs {
+            [_, _, _, _, Some(s)] => Some(calib::files::TemporalSource::Session(s.clone())),
+            [Some(v), Some(t), ..] => {
+                Some(calib::files::TemporalSource::Buffers { video: v.clone(), tracker: t.clone() })
+            }
+            _ => None,
+        };
+        let ready = source.is_some() && !c.running();
+        let run = ui.add_enabled(ready, egui::Button::new("Run temporal calibration"));
+        if run.on_hover_text("from the recorded session when one is chosen, else from the two buffers").clicked() {
+            let source = source.unwrap_or(calib::files::TemporalSource::Session(PathBuf::new()));
             c.start("temporal calibration", move || {
                 let params = calib::temporal::TemporalParams::default();
-                let r = calib::files::temporal_files(&video, &tracker, "Probe", "Reference", &params)
-                    .map_err(|e| e.to_string())?;
+                let r = calib::files::temporal_from(&source, &params).map_err(|e| e.to_string())?;
                 Ok(Outcome::Temporal { tracker_lag_secs: r.tracker_lag_secs, summary: r.summary() })
             });
         }

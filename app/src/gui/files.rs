@@ -43,6 +43,7 @@ impl Purpose {
             Purpose::Calibration(0) => "Calibration: a PLUS video buffer (.igs.mha)",
             Purpose::Calibration(1) => "Calibration: a PLUS tracker buffer (.igs.mha)",
             Purpose::Calibration(2) => "Calibration: the phantom's PLUS config (.xml)",
+            Purpose::Calibration(4) => "Calibration: a recorded session (.mcap)",
             Purpose::Calibration(_) => "Calibration: PLUS probe calibration points (.xml)",
         }
     }
@@ -61,6 +62,7 @@ impl Purpose {
             Purpose::SavePng => &[".png"],
             Purpose::ExportMarkups => &[".mrk.json"],
             Purpose::Calibration(0 | 1) => &[".igs.mha", ".mha"],
+            Purpose::Calibration(4) => &[".mcap"],
             Purpose::Calibration(_) => &[".xml"],
         }
     }

@@ -457,6 +457,10 @@ impl EchoApp {
                             r.dropped > 0,
                         ),
                     });
+                    if r.error.is_none() {
+                        // A sweep just recorded is what a temporal calibration takes next.
+                        self.calibration.inputs[calibration::SESSION] = Some(r.path.clone());
+                    }
                     self.finishing = None;
                 }
                 Err(crossbeam_channel::TryRecvError::Disconnected) => self.finishing = None,

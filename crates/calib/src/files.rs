@@ -48,19 +48,58 @@ pub fn config_clip(path: &Path) -> Result<Option<ClipRect>, CalibError> {
     }
 }
 
+/// Where a temporal calibration's images and poses come from.
+#[derive(Clone, Debug)]
+pub enum TemporalSource {
+    /// A PLUS video buffer and tracker buffer (`.igs.mha`).
+    Buffers {
+        /// The images.
+        video: std::path::PathBuf,
+        /// The poses.
+        tracker: std::path::PathBuf,
+    },
+    /// An echo3d session (`.mcap`): its frames and its tracker's samples.
+    Session(std::path::PathBuf),
+}
+
+impl TemporalSource {
+    /// The session when given, else the two buffers (as the command line names them).
+    pub fn of(
+        session: Option<std::path::PathBuf>,
+        video: Option<std::path::PathBuf>,
+        tracker: Option<std::path::PathBuf>,
+    ) -> Self {
+        match session {
+            Some(s) => TemporalSource::Session(s),
+            None => TemporalSource::Buffers { video: video.unwrap_or_default(), tracker: tracker.unwrap_or_default() },
+        }
+    }
+}
+
 /// `echo3d calibrate temporal` as run from the command line: the clip rectangle `clip`,
 /// else the config's, else the whole image; the result as JSON and as text.
 pub fn temporal_command(
-    video: &Path,
-    tracker: &Path,
+    source: &TemporalSource,
     config: Option<&Path>,
     clip: Option<ClipRect>,
     max_lag_secs: f64,
 ) -> Result<(serde_json::Value, String), CalibError> {
     let config_clip = config.map(config_clip).transpose()?.flatten();
     let params = TemporalParams { max_lag_secs, clip: clip.or(config_clip), ..Default::default() };
-    let r = temporal_files(video, tracker, "Probe", "Reference", &params)?;
+    let r = temporal_from(source, &params)?;
     Ok((r.to_json(&params), r.summary()))
+}
+
+/// The temporal calibration of `source`.
+pub fn temporal_from(source: &TemporalSource, params: &TemporalParams) -> Result<TemporalResult, CalibError> {
+    match source {
+        TemporalSource::Buffers { video, tracker } => temporal_files(video, tracker, "Probe", "Reference", params),
+        TemporalSource::Session(path) => {
+            let session = formats::session::read_session(path)?;
+            let (video, tracker) = crate::inputs::session_inputs(&session, &path.display().to_string())?;
+            calibrate(&video, &tracker, params)
+        }
+    }
 }
 
 /// `echo3d calibrate temporal`: the tracker's lag from a video buffer and a tracker buffer

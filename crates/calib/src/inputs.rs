@@ -1,5 +1,6 @@
-//! The calibrations' inputs from PLUS's recordings: the images of a video buffer and the
-//! probe's positions of a tracker buffer (`.igs.mha`, as PLUS's fCal records them).
+//! The calibrations' inputs from PLUS's recordings (the images of a video buffer and the
+//! probe's positions of a tracker buffer, `.igs.mha`, as PLUS's fCal records them) and
+//! from an echo3d session (its frames and its tracker's own samples, on one clock).
 
 use formats::{ElementType, Sequence, TransformRepository, TransformStatus};
 
@@ -67,4 +68,34 @@ fn check_times(times: impl Iterator<Item = f64>, what: &str) -> Result<(), Calib
         last = t;
     }
     Ok(())
+}
+
+/// The frames (their capture times and pixels) and the tracker's samples (the probe's
+/// position in the tracker frame at the tracker's own times) of a recorded session, as
+/// the temporal calibration takes them; frames of another size than the first are left
+/// out.
+pub fn session_inputs<'a>(
+    session: &'a formats::session::Session,
+    what: &str,
+) -> Result<(VideoInput<'a>, TrackerInput), CalibError> {
+    let first =
+        session.frames.first().ok_or_else(|| CalibError::Input(format!("{what}: the session holds no frame")))?;
+    let (width, height) = (first.meta.width, first.meta.height);
+    let frames: Vec<(f64, &[u8])> = session
+        .frames
+        .iter()
+        .filter(|f| f.meta.image_ok && f.meta.width == width && f.meta.height == height)
+        .filter(|f| f.pixels.len() == width * height)
+        .map(|f| (f.meta.acquired_secs, &f.pixels[..]))
+        .collect();
+    let samples: Vec<(f64, [f64; 3])> =
+        session.tracker.iter().map(|t| (t.time_secs, t.tracker_from_probe.column(3).to_array())).collect();
+    if samples.is_empty() {
+        return Err(CalibError::Input(format!(
+            "{what}: the session holds no tracker sample (a replay of posed frames has none)"
+        )));
+    }
+    check_times(frames.iter().map(|f| f.0), what)?;
+    check_times(samples.iter().map(|s| s.0), what)?;
+    Ok((VideoInput { width, height, frames }, TrackerInput { samples }))
 }
