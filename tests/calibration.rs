@@ -318,3 +318,69 @@ fn a_recorded_session_gives_its_known_lag() {
     assert!(e.contains("cannot be used with"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A test case of PLUS's segmentation baseline: success, its six points, its candidates.
+type PlusCase = (bool, Vec<[f64; 2]>, Vec<[f64; 2]>);
+
+/// The test cases of PLUS's segmentation baseline, one a frame.
+fn plus_segmentation() -> Vec<PlusCase> {
+    let text = std::fs::read_to_string(calibration_file(
+        "SegmentationTest_VLCUS_RandomStepperMotionData2_Segmentation_baseline.xml",
+    ))
+    .expect("baseline");
+    text.split("<TestCase ")
+        .skip(1)
+        .map(|case| {
+            let ok = case.contains(r#"SegmentationSuccess="1""#);
+            let pts = numbers(case, "SegmentationPoints").unwrap_or_default();
+            let points = pts.chunks_exact(2).map(|p| [p[0], p[1]]).collect();
+            let candidates = case
+                .lines()
+                .filter_map(|l| numbers(l, "Positon"))
+                .filter(|p| p.len() == 2)
+                .map(|p| [p[0], p[1]])
+                .collect();
+            (ok, points, candidates)
+        })
+        .collect()
+}
+
+/// N-wire segmentation on PLUS's VLCUS sequence against PLUS's baseline: PLUS's candidate
+/// dots found, the same success or failure on at least 95 % of the frames, and the six
+/// points within 1 pixel on at least 95 % of the frames PLUS segmented (today: every
+/// candidate, 199 of 201 and 194 of 196).
+#[test]
+fn the_n_wire_segmentation_matches_plus() {
+    let seq = formats::read_sequence(&calibration_file("SegmentationTest_VLCUS_RandomStepperMotionData2.igs.mha"))
+        .expect("sequence");
+    let params = calib::plus_xml::read_segmentation(&calibration_file(
+        "PlusDeviceSet_iCal_CalibrationOnly_VLCUS_FrameGrabber.xml",
+    ))
+    .expect("segmentation parameters");
+    let baseline = plus_segmentation();
+    assert_eq!(baseline.len(), seq.frames.len());
+    let (mut same, mut close, mut plus_ok, mut cand_close, mut cand_total) = (0, 0, 0, 0, 0);
+    for (i, (ok, points, candidates)) in baseline.iter().enumerate() {
+        let dots = calib::nwire::candidate_dots(seq.frame_pixels(i), seq.width, seq.height, &params);
+        if let Some(d) = &dots {
+            for c in candidates {
+                cand_total += 1;
+                cand_close += d.iter().any(|x| (x.x - c[0]).hypot(x.y - c[1]) <= 1.0) as usize;
+            }
+        }
+        let ours = dots.as_deref().and_then(|d| calib::nwire::find_pattern(d, &params));
+        same += (ours.is_some() == *ok) as usize;
+        if *ok {
+            plus_ok += 1;
+            if let Some(o) = ours {
+                let worst = o.iter().zip(points).map(|(a, b)| (a.x - b[0]).hypot(a.y - b[1])).fold(0.0, f64::max);
+                close += (worst <= 1.0) as usize;
+            }
+        }
+    }
+    let n = baseline.len();
+    // The candidate dots are PLUS's: every one of PLUS's has one of ours within 1 pixel.
+    assert!(cand_close * 100 >= 95 * cand_total, "{cand_close} of {cand_total} of PLUS's candidate dots found");
+    assert!(same * 100 >= 95 * n, "the same status on {same} of {n} frames");
+    assert!(close * 100 >= 95 * plus_ok, "within 1 px on {close} of {plus_ok} frames");
+}

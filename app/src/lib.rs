@@ -59,8 +59,7 @@ pub enum Command {
         /// PLUS configuration XML with a <VolumeReconstruction> element.
         #[arg(long)]
         config: PathBuf,
-        /// A calibration whose transforms replace the config's (e.g. the Image -> Probe
-        /// of `calibrate spatial --out`).
+        /// A calibration whose transforms replace the config's (`calibrate spatial --out`).
         #[arg(long)]
         calibration: Option<PathBuf>,
         /// Tracked frames (.igs.mha or .igs.nrrd).
@@ -69,8 +68,7 @@ pub enum Command {
         /// Output volume (.mha, .mhd or .nrrd).
         #[arg(long)]
         out: PathBuf,
-        /// Method (nn, linear, octahedral, backward); default: the one the config names
-        /// (PLUS's paste).
+        /// Method (nn, linear, octahedral, backward); default: the config's (PLUS's paste).
         #[arg(long)]
         method: Option<MethodKind>,
         /// Threads per frame (0 = all cores). Results do not depend on it.
@@ -125,7 +123,7 @@ pub enum Command {
         #[command(subcommand)]
         command: SessionCommand,
     },
-    /// Calibrate the rig: `temporal` (the tracker's lag against the images).
+    /// Calibrate the rig: `temporal` (the tracker's lag), `segment` (N-wires), `spatial`.
     Calibrate {
         /// Which calibration.
         #[command(subcommand)]
@@ -189,14 +187,12 @@ pub enum SessionCommand {
 /// `echo3d calibrate ...`.
 #[derive(Debug, Subcommand)]
 pub enum CalibrateCommand {
-    /// The tracker's lag against the images, from a sweep moving the probe up and down
-    /// over a flat reflector (PLUS's temporal calibration; its TrackerLagSec sign).
+    /// The tracker's lag from a sweep up and down over a flat reflector (PLUS's sign).
     Temporal {
         /// The images: a PLUS video buffer (.igs.mha).
         #[arg(long, requires = "tracker", required_unless_present = "session")]
         video: Option<PathBuf>,
-        /// The poses: a PLUS tracker buffer (.igs.mha) with ProbeToTracker and
-        /// ReferenceToTracker (or ProbeToReference).
+        /// The poses: a PLUS tracker buffer (.igs.mha; ProbeToTracker, ReferenceToTracker).
         #[arg(long, requires = "video")]
         tracker: Option<PathBuf>,
         /// Or both from a recorded session (.mcap): its frames and tracker samples.
@@ -205,13 +201,24 @@ pub enum CalibrateCommand {
         /// A PLUS config whose <vtkTemporalCalibrationAlgo> clip rectangle to use.
         #[arg(long)]
         config: Option<PathBuf>,
-        /// Where the reflector is looked for: X,Y,W,H pixels (over the config's; default:
-        /// the whole image).
+        /// Where the reflector is looked for: X,Y,W,H pixels (default: the config's, or all).
         #[arg(long)]
         clip: Option<calib::line::ClipRect>,
         /// Largest lag tried either way, seconds.
         #[arg(long, default_value_t = 0.5, value_parser = parse_seconds)]
         max_lag: f64,
+        /// One JSON line.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The N-wire points of each frame of a sequence, with a status per frame.
+    Segment {
+        /// The phantom images (.igs.mha).
+        #[arg(long)]
+        seq: PathBuf,
+        /// The PLUS config with the <Segmentation> parameters and the phantom.
+        #[arg(long)]
+        config: PathBuf,
         /// One JSON line.
         #[arg(long)]
         json: bool,
@@ -233,30 +240,21 @@ pub enum CalibrateCommand {
     },
 }
 
-/// Largest `--seconds` accepted (a year).
-const MAX_SECONDS: f64 = 365.0 * 24.0 * 3600.0;
-
 /// `--seconds`: a finite, positive duration of at most a year.
 fn parse_seconds(s: &str) -> Result<f64, String> {
-    let v: f64 = s.trim().parse().map_err(|_| format!("`{s}` is not a number of seconds"))?;
-    if v.is_finite() && v > 0.0 && v <= MAX_SECONDS {
-        Ok(v)
-    } else {
-        Err(format!("`{s}`: seconds must be positive, finite and at most {MAX_SECONDS}"))
-    }
+    parse_secs(s, f64::MIN_POSITIVE, 365.0 * 24.0 * 3600.0)
 }
 
-/// Longest `bench --min-secs` accepted (an hour per case).
-const MAX_MIN_SECS: f64 = 3600.0;
-
-/// `bench --min-secs`: finite, 0 to an hour.
+/// `bench --min-secs`: finite, 0 to an hour per case.
 fn parse_min_secs(s: &str) -> Result<f64, String> {
+    parse_secs(s, 0.0, 3600.0)
+}
+
+fn parse_secs(s: &str, lo: f64, hi: f64) -> Result<f64, String> {
     let v: f64 = s.trim().parse().map_err(|_| format!("`{s}` is not a number of seconds"))?;
-    if v.is_finite() && (0.0..=MAX_MIN_SECS).contains(&v) {
-        Ok(v)
-    } else {
-        Err(format!("`{s}`: seconds per case must be finite, 0 to {MAX_MIN_SECS}"))
-    }
+    let ok = v.is_finite() && (lo..=hi).contains(&v);
+    ok.then_some(v)
+        .ok_or_else(|| format!("`{s}`: seconds must be finite, {} to {hi}", if lo > 0.0 { "above 0" } else { "0" }))
 }
 
 /// The source flags of `gui` and `acquire`.
@@ -363,6 +361,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 CalibrateCommand::Temporal { video, tracker, session, config, clip, max_lag, json } => {
                     let source = calib::files::TemporalSource::of(session, video, tracker);
                     (calib::files::temporal_command(&source, config.as_deref(), clip, max_lag)?, json)
+                }
+                CalibrateCommand::Segment { seq, config, json } => {
+                    (calib::files::segment_command(&seq, &config)?, json)
                 }
                 CalibrateCommand::Spatial { config, points, out, json } => {
                     (calib::files::spatial_command(&config, &points, out.as_deref())?, json)

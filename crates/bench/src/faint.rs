@@ -20,7 +20,8 @@ pub fn faint_tf() -> TransferFunction {
 }
 
 /// Runs the cases `only` selects (names "speckle-faint 512 MODE" and "scale 1024 MODE").
-pub fn run(json: bool, only: Option<&str>, pool: &rayon::ThreadPool) -> anyhow::Result<()> {
+pub fn run(json: bool, only: Option<&str>) -> anyhow::Result<()> {
+    let pool = &crate::full_render::pool()?;
     let wanted = |name: &str| only.is_none_or(|o| name.contains(o));
     for (scene, n, size) in [("speckle-faint", 256usize, 512usize), ("scale", 512, 1024)] {
         let names: Vec<String> = CompositeMode::ALL

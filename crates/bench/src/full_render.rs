@@ -146,7 +146,7 @@ pub fn full_render(json: bool, only: Option<&str>) -> anyhow::Result<()> {
             }
         }
     }
-    crate::faint::run(json, only, &pool)
+    Ok(())
 }
 
 /// Percent of the fine and the coarse blocks that are visible under `s`'s transfer function.

@@ -76,7 +76,7 @@ fn run_named(name: &str, o: &Options) -> anyhow::Result<()> {
         "recon" => pipeline::recon(o.json, o.min_secs, only),
         "table1" => pipeline::table1(o.json, o.min_secs, only),
         "w2" => w2::w2(o.json, o.min_secs, only),
-        "full-render" => full_render::full_render(o.json, only),
+        "full-render" => full_render::full_render(o.json, only).and_then(|()| faint::run(o.json, only)),
         "view-change" => full_render::view_change(o.json, only),
         "igtl" => pipeline::igtl(o.json),
         "record" => record::record(o.json, only, o.min_secs.max(5.0)),

@@ -227,3 +227,28 @@ pub fn fragment(r: &SpatialResult) -> String {
         r.validation.mean_3d_mm
     )
 }
+
+/// `echo3d calibrate segment --seq SWEEP.igs.mha --config PHANTOM.xml`: the N-wire points
+/// of each frame (its segmentation parameters and phantom from the config) with a status
+/// per frame, as JSON and as text.
+pub fn segment_command(seq: &Path, config: &Path) -> Result<(serde_json::Value, String), CalibError> {
+    let params = crate::plus_xml::read_segmentation(config)?;
+    let sequence = formats::read_sequence(seq)?;
+    let video = video_frames(&sequence, &seq.display().to_string())?;
+    let (w, h) = (video.width, video.height);
+    let frames: Vec<serde_json::Value> = (0..sequence.frames.len())
+        .map(|i| {
+            let (status, points) = match crate::nwire::candidate_dots(sequence.frame_pixels(i), w, h, &params) {
+                None => ("too many candidate dots", None),
+                Some(dots) => match crate::nwire::find_pattern(&dots, &params) {
+                    Some(p) => ("ok", Some(p.iter().map(|d| [d.x, d.y]).collect::<Vec<_>>())),
+                    None => ("no pattern among the candidate dots", None),
+                },
+            };
+            serde_json::json!({"frame": i, "status": status, "points_px": points})
+        })
+        .collect();
+    let ok = frames.iter().filter(|f| f["status"] == "ok").count();
+    let text = format!("{}: the N-wire pattern found in {ok} of {} frames", seq.display(), frames.len());
+    Ok((serde_json::json!({"calibration": "segmentation", "frames": frames, "segmented": ok}), text))
+}

@@ -12,6 +12,7 @@
 pub mod files;
 pub mod inputs;
 pub mod line;
+pub mod nwire;
 pub mod plus_xml;
 pub mod spatial;
 pub mod temporal;

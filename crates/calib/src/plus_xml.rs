@@ -25,6 +25,98 @@ fn numbers(text: &str) -> Option<Vec<f64>> {
 
 /// Reads the phantom (its N-wires in order and its `Phantom` to `Reference` transform).
 pub fn read_phantom(path: &Path) -> Result<Phantom, CalibError> {
+    let (n_wires, registration) = read_wires(path)?;
+    let bad = |m: String| CalibError::Input(format!("{}: {m}", path.display()));
+    let reference_from_phantom = registration
+        .ok_or_else(|| bad("no <Transform From=\"Phantom\" To=\"Reference\"> (the phantom's registration)".into()))?;
+    Ok(Phantom { n_wires, reference_from_phantom })
+}
+
+/// The segmentation parameters of a PLUS config's `<Segmentation>` element (PLUS's
+/// defaults for those it leaves out), the layers' distance from its phantom's N-wires.
+pub fn read_segmentation(path: &Path) -> Result<crate::nwire::SegmentationParams, CalibError> {
+    let (n_wires, _) = read_wires(path)?;
+    let bad = |m: String| CalibError::Input(format!("{}: {m}", path.display()));
+    if n_wires.len() != 2 {
+        return Err(bad(format!("the segmentation finds two N-wires; the phantom has {}", n_wires.len())));
+    }
+    let (a, b) = (&n_wires[0].wires[0], &n_wires[1].wires[0]);
+    let u = (a.back - a.front).normalized();
+    let d = b.front - a.front;
+    let line_distance_mm = (d - u * d.dot(u)).length();
+    let text = formats::read_text(path)?;
+    let mut reader = quick_xml::Reader::from_str(&text);
+    let mut p = crate::nwire::SegmentationParams {
+        spacing_mm: 0.078,
+        circle_radius_mm: 0.27,
+        bar_size_mm: 2.0,
+        clip: None,
+        threshold_percent: 10.0,
+        max_candidates: 20,
+        collinear_mm: 0.6,
+        max_angle_difference_deg: 10.0,
+        max_line_pair_distance_error_percent: 10.0,
+        theta_range_deg: [-70.0, 70.0],
+        line_distance_mm,
+    };
+    loop {
+        let at = reader.buffer_position();
+        match reader.read_event().map_err(|e| bad(format!("XML at byte {at}: {e}")))? {
+            Event::Start(e) | Event::Empty(e) if e.name().as_ref() == b"Segmentation" => {
+                let num = |k: &str| -> Result<Option<f64>, CalibError> {
+                    attr(&e, k)
+                        .map(|v| {
+                            v.trim()
+                                .parse::<f64>()
+                                .ok()
+                                .filter(|x| x.is_finite())
+                                .ok_or_else(|| bad(format!("<Segmentation> {k}=\"{v}\": not a finite number")))
+                        })
+                        .transpose()
+                };
+                let pair = |k: &str| {
+                    attr(&e, k).and_then(|v| numbers(&v)).filter(|v| v.len() == 2 && v.iter().all(|x| *x >= 0.0))
+                };
+                for (field, k) in [
+                    (&mut p.spacing_mm, "ApproximateSpacingMmPerPixel"),
+                    (&mut p.circle_radius_mm, "MorphologicalOpeningCircleRadiusMm"),
+                    (&mut p.bar_size_mm, "MorphologicalOpeningBarSizeMm"),
+                    (&mut p.threshold_percent, "ThresholdImagePercent"),
+                    (&mut p.collinear_mm, "CollinearPointsMaxDistanceFromLineMm"),
+                    (&mut p.max_angle_difference_deg, "MaxAngleDifferenceDegrees"),
+                    (&mut p.max_line_pair_distance_error_percent, "MaxLinePairDistanceErrorPercent"),
+                ] {
+                    if let Some(v) = num(k)? {
+                        *field = v;
+                    }
+                }
+                let [lo, hi] = &mut p.theta_range_deg;
+                for (field, k) in [(lo, "MinThetaDegrees"), (hi, "MaxThetaDegrees")] {
+                    if let Some(v) = num(k)? {
+                        *field = v;
+                    }
+                }
+                if let Some(n) = num("NumberOfMaximumFiducialPointCandidates")? {
+                    p.max_candidates = n.max(0.0) as usize;
+                }
+                if let (Some(o), Some(s)) = (pair("ClipRectangleOrigin"), pair("ClipRectangleSize")) {
+                    p.clip = Some(([o[0] as usize, o[1] as usize], [s[0] as usize, s[1] as usize]));
+                }
+                if !(p.spacing_mm > 0.0 && p.bar_size_mm >= 0.0 && p.circle_radius_mm >= 0.0) {
+                    return Err(bad(
+                        "<Segmentation>: the spacing must be positive, the bar and circle sizes not negative".into(),
+                    ));
+                }
+            }
+            Event::Eof => break,
+            _ => {}
+        }
+    }
+    Ok(p)
+}
+
+/// The phantom's N-wires and its registration, if the config has one.
+fn read_wires(path: &Path) -> Result<(Vec<NWire>, Option<Mat4>), CalibError> {
     let text = formats::read_text(path)?;
     let bad = |m: String| CalibError::Input(format!("{}: {m}", path.display()));
     let mut reader = quick_xml::Reader::from_str(&text);
@@ -75,9 +167,7 @@ pub fn read_phantom(path: &Path) -> Result<Phantom, CalibError> {
     if n_wires.is_empty() {
         return Err(bad("no <Pattern Type=\"NWire\"> in its <PhantomDefinition>".into()));
     }
-    let reference_from_phantom = registration
-        .ok_or_else(|| bad("no <Transform From=\"Phantom\" To=\"Reference\"> (the phantom's registration)".into()))?;
-    Ok(Phantom { n_wires, reference_from_phantom })
+    Ok((n_wires, registration))
 }
 
 fn matrix(e: &BytesStart<'_>) -> Option<Mat4> {
