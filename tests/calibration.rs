@@ -384,3 +384,127 @@ fn the_n_wire_segmentation_matches_plus() {
     assert!(same * 100 >= 95 * n, "the same status on {same} of {n} frames");
     assert!(close * 100 >= 95 * plus_ok, "within 1 px on {close} of {plus_ok} frames");
 }
+
+/// A tracked sweep of a two-N phantom imaged through a known Image -> Probe (dots drawn
+/// where the wires cross each image) calibrates from the images alone: segmented, posed,
+/// and solved, its corners land within 0.5 mm of the known ones.
+#[test]
+fn a_sweep_of_the_phantom_recovers_a_known_calibration() {
+    use formats::{ElementType, ImageOrientation, Sequence, SequenceFrame, TransformName, TransformStatus};
+    use geom::{Mat4, Vec3};
+    let dir = std::env::temp_dir().join(format!("echo3d-calibration-sweep-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("dir");
+    // The VLCUS phantom's two Ns (wires along z), registered to the reference.
+    let wires = [
+        ([49.86, 54.385, 62.05], [49.86, 54.385, 142.05]),
+        ([39.86, 54.385, 62.05], [19.86, 54.385, 142.05]),
+        ([9.86, 54.385, 62.05], [9.86, 54.385, 142.05]),
+        ([49.86, 34.385, 62.05], [49.86, 34.385, 142.05]),
+        ([19.86, 34.385, 62.05], [39.86, 34.385, 142.05]),
+        ([9.86, 34.385, 62.05], [9.86, 34.385, 142.05]),
+    ];
+    let reference_from_phantom =
+        Mat4::translation(Vec3::new(12.0, -40.0, 5.0)) * Mat4::rotation(Vec3::new(0.0, 0.0, 1.0), 0.3);
+    let row = |m: &Mat4| m.to_row_major().iter().map(|v| format!("{v:?}")).collect::<Vec<_>>().join(" ");
+    let wire_xml: Vec<String> = wires
+        .iter()
+        .enumerate()
+        .map(|(i, (f, b))| {
+            format!(
+                r#"<Wire Name="W{}" EndPointFront="{} {} {}" EndPointBack="{} {} {}"/>"#,
+                i + 1,
+                f[0],
+                f[1],
+                f[2],
+                b[0],
+                b[1],
+                b[2]
+            )
+        })
+        .collect();
+    let config = dir.join("phantom.xml");
+    std::fs::write(
+        &config,
+        format!(
+            r#"<PlusConfiguration version="2.1"><Segmentation ApproximateSpacingMmPerPixel="0.2" MorphologicalOpeningCircleRadiusMm="0.4" MorphologicalOpeningBarSizeMm="2.0" ClipRectangleOrigin="20 20" ClipRectangleSize="280 260" MaxLinePairDistanceErrorPercent="20" MaxAngleDifferenceDegrees="11" MinThetaDegrees="-70" MaxThetaDegrees="70" ThresholdImagePercent="10" CollinearPointsMaxDistanceFromLineMm="1.0" NumberOfMaximumFiducialPointCandidates="50"/><CoordinateDefinitions><Transform From="Phantom" To="Reference" Matrix="{}"/></CoordinateDefinitions><PhantomDefinition><Geometry><Pattern Type="NWire">{}{}{}</Pattern><Pattern Type="NWire">{}{}{}</Pattern></Geometry></PhantomDefinition></PlusConfiguration>"#,
+            row(&reference_from_phantom),
+            wire_xml[0], wire_xml[1], wire_xml[2], wire_xml[3], wire_xml[4], wire_xml[5]
+        ),
+    )
+    .expect("config");
+    // Image -> Probe: 0.2 mm pixels; the image's x along the probe's x, its y along y.
+    let truth = Mat4::from_axes(
+        Vec3::new(0.2, 0.0, 0.0),
+        Vec3::new(0.0, 0.2, 0.0),
+        Vec3::new(0.0, 0.0, 0.2),
+        Vec3::new(-5.0, 10.0, 0.0),
+    );
+    let image_from_probe = truth.inverse().expect("invertible");
+    let (width, height) = (320usize, 300usize);
+    let (mut frames, mut pixels) = (Vec::new(), Vec::new());
+    for k in 0..45usize {
+        let t = k as f64;
+        let phantom_from_probe =
+            Mat4::translation(Vec3::new(0.6 * (t * 0.7).sin(), 0.5 * (t * 0.4).cos(), 75.0 + 1.2 * t))
+                * Mat4::rotation(Vec3::new(1.0, 0.0, 0.0), (4.0 * (t * 0.3).sin()).to_radians())
+                * Mat4::rotation(Vec3::new(0.0, 1.0, 0.0), (5.0 * (t * 0.5).cos()).to_radians())
+                * Mat4::rotation(Vec3::new(0.0, 0.0, 1.0), (3.0 * (t * 0.2).sin()).to_radians());
+        let reference_from_probe = reference_from_phantom * phantom_from_probe;
+        let image_from_phantom = image_from_probe * phantom_from_probe.inverse().expect("pose");
+        let mut img = vec![10u8; width * height];
+        for (f, b) in &wires {
+            let (a, c) = (
+                image_from_phantom.transform_point(Vec3::from_array(*f)),
+                image_from_phantom.transform_point(Vec3::from_array(*b)),
+            );
+            let hit = a + (c - a) * (-a.z / (c.z - a.z));
+            for y in 0..height {
+                for x in 0..width {
+                    let d2 = (x as f64 - hit.x).powi(2) + (y as f64 - hit.y).powi(2);
+                    let v = 10.0 + 210.0 * (-d2 / (2.0 * 1.6 * 1.6)).exp();
+                    img[y * width + x] = img[y * width + x].max(v as u8);
+                }
+            }
+        }
+        pixels.extend_from_slice(&img);
+        let mut fields = formats::FrameFields { image_ok: true, timestamp_secs: Some(t * 0.1), ..Default::default() };
+        fields.transforms.push((
+            TransformName::new("Probe", "Reference"),
+            reference_from_probe,
+            Some(TransformStatus::Ok),
+        ));
+        frames.push(SequenceFrame { index: k, fields });
+    }
+    let sweep = dir.join("sweep.igs.mha");
+    let seq = Sequence {
+        width,
+        height,
+        channels: 1,
+        element: ElementType::U8,
+        stored_orientation: ImageOrientation::Mf,
+        frames,
+        global_fields: Vec::new(),
+        pixels,
+    };
+    formats::write_sequence(&sweep, &seq).expect("sweep");
+    let o = echo3d()
+        .args(["calibrate", "spatial", "--json", "--config"])
+        .arg(&config)
+        .arg("--seq")
+        .arg(&sweep)
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let m: Vec<f64> = v["probe_from_image"].as_array().expect("matrix").iter().filter_map(|x| x.as_f64()).collect();
+    let mut a = [0.0; 16];
+    a.copy_from_slice(&m);
+    let found = Mat4::from_row_major(a);
+    for corner in [[0.0, 0.0], [320.0, 0.0], [0.0, 300.0], [320.0, 300.0]] {
+        let p = Vec3::new(corner[0], corner[1], 0.0);
+        let d = (found.transform_point(p) - truth.transform_point(p)).length();
+        assert!(d <= 0.5, "corner {corner:?} off by {d} mm: {v}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -228,8 +228,8 @@ pub enum CalibrateCommand {
         /// The PLUS config of the phantom (its <PhantomDefinition> and PhantomToReference).
         #[arg(long)]
         config: PathBuf,
-        /// The segmented points and poses: a PLUS probe calibration results file.
-        #[arg(long)]
+        /// The points and poses: a PLUS calibration results file, or a sweep to segment (--seq).
+        #[arg(long, alias = "seq")]
         points: PathBuf,
         /// Write the result as a PLUS config fragment (<Transform From="Image" To="Probe">).
         #[arg(long)]

@@ -167,10 +167,14 @@ pub fn spatial_command(
         formats::check_output(o)?;
     }
     let phantom = read_phantom(config)?;
-    let results = read_results(points)?;
-    let calibration = point_frames(&phantom, &results.calibration, "Probe", "Reference");
-    let validation = point_frames(&phantom, &results.validation, "Probe", "Reference");
-    let r = crate::spatial::calibrate(&phantom, &calibration, &validation)?;
+    let (r, results) = if is_sequence(points) {
+        (spatial_from_sequence(&phantom, config, points)?, crate::plus_xml::PlusResults::default())
+    } else {
+        let results = read_results(points)?;
+        let calibration = point_frames(&phantom, &results.calibration, "Probe", "Reference");
+        let validation = point_frames(&phantom, &results.validation, "Probe", "Reference");
+        (crate::spatial::calibrate(&phantom, &calibration, &validation)?, results)
+    };
     let corners = |m: &geom::Mat4| -> Vec<geom::Vec3> {
         [[0.0, 0.0], [820.0, 0.0], [0.0, 616.0], [820.0, 616.0]]
             .iter()
@@ -251,4 +255,81 @@ pub fn segment_command(seq: &Path, config: &Path) -> Result<(serde_json::Value, 
     let ok = frames.iter().filter(|f| f["status"] == "ok").count();
     let text = format!("{}: the N-wire pattern found in {ok} of {} frames", seq.display(), frames.len());
     Ok((serde_json::json!({"calibration": "segmentation", "frames": frames, "segmented": ok}), text))
+}
+
+/// A tracked sequence (`.igs.mha` / `.igs.nrrd`) rather than a results file.
+fn is_sequence(p: &Path) -> bool {
+    let name = p.file_name().map(|n| n.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
+    name.ends_with(".igs.mha") || name.ends_with(".igs.nrrd")
+}
+
+/// Image -> Probe from a tracked sweep of the phantom: each frame's N-wire points found
+/// ([`crate::nwire`], the config's `<Segmentation>`), its pose (`Probe` to `Reference`);
+/// every third frame kept apart for validation. The image's left-right and up-down order
+/// of the lines against the phantom's depends on how the probe faces it: each of the
+/// four is tried and the one with the smallest calibration error kept.
+pub fn spatial_from_sequence(
+    phantom: &crate::spatial::Phantom,
+    config: &Path,
+    seq_path: &Path,
+) -> Result<SpatialResult, CalibError> {
+    let params = crate::plus_xml::read_segmentation(config)?;
+    if phantom.n_wires.len() != 2 {
+        return Err(CalibError::Spatial(format!(
+            "segmenting a sweep takes a phantom of two N-wires; {} has {}",
+            config.display(),
+            phantom.n_wires.len()
+        )));
+    }
+    let seq = formats::read_sequence(seq_path)?;
+    let what = seq_path.display().to_string();
+    let video = video_frames(&seq, &what)?;
+    let found: Vec<([crate::nwire::Dot; 6], geom::Mat4)> = seq
+        .frames
+        .iter()
+        .enumerate()
+        .filter_map(|(i, f)| {
+            let mut repo = formats::TransformRepository::new();
+            for (name, m, status) in &f.fields.transforms {
+                repo.set(name.clone(), *m, status.unwrap_or(formats::TransformStatus::Ok));
+            }
+            let (pose, status) = repo.get("Probe", "Reference")?;
+            if status != formats::TransformStatus::Ok {
+                return None;
+            }
+            let dots = crate::nwire::candidate_dots(seq.frame_pixels(i), video.width, video.height, &params)?;
+            Some((crate::nwire::find_pattern(&dots, &params)?, pose))
+        })
+        .collect();
+    let mut best: Option<SpatialResult> = None;
+    let mut last_error = None;
+    for (swap_lines, reverse) in [(false, false), (false, true), (true, false), (true, true)] {
+        let frames: Vec<crate::spatial::PointFrame> = found
+            .iter()
+            .map(|(dots, pose)| {
+                let line = |k: usize| -> Vec<[f64; 2]> {
+                    let mut l: Vec<[f64; 2]> = dots[3 * k..3 * k + 3].iter().map(|d| [d.x, d.y]).collect();
+                    if reverse {
+                        l.reverse();
+                    }
+                    l
+                };
+                let (a, b) = if swap_lines { (line(1), line(0)) } else { (line(0), line(1)) };
+                crate::spatial::PointFrame { points_px: [a, b].concat(), reference_from_probe: *pose }
+            })
+            .collect();
+        let (validation, calibration): (Vec<_>, Vec<_>) = frames.into_iter().enumerate().partition(|(i, _)| i % 3 == 2);
+        let strip = |v: Vec<(usize, crate::spatial::PointFrame)>| v.into_iter().map(|x| x.1).collect::<Vec<_>>();
+        match crate::spatial::calibrate(phantom, &strip(calibration), &strip(validation)) {
+            Ok(r) if best.as_ref().is_none_or(|b| r.calibration.mean_3d_mm < b.calibration.mean_3d_mm) => {
+                best = Some(r)
+            }
+            Ok(_) => {}
+            Err(e) => last_error = Some(e),
+        }
+    }
+    best.ok_or_else(|| {
+        last_error
+            .unwrap_or_else(|| CalibError::Spatial(format!("{what}: the N-wires were found in {} frames", found.len())))
+    })
 }
