@@ -795,6 +795,7 @@ fn the_calibrate_menu_runs_and_applies_calibrations() {
         file("PlusDeviceSet_fCal_Sim_SpatialCalibration_1.2.xml"),
         file("FreehandCalibration3NWires.results.xml"),
         None,
+        None,
     ];
     h.get_by_label("Calibrate").click();
     h.run_steps(2);
@@ -814,4 +815,19 @@ fn the_calibrate_menu_runs_and_applies_calibrations() {
         wait_until(&mut h, |a| a.calibration_in_use().is_some_and(|(p, l)| p == m && (l + lag).abs() < 1e-12)),
         "the pipeline poses frames with the calibration"
     );
+    assert_eq!(h.state().prefs_calibration(), Some((m, -lag)), "kept with the settings");
+    // A calibration file's Image -> Probe (a PLUS config fragment) is taken as the result.
+    let fragment = std::env::temp_dir().join(format!("echo3d-gui-fragment-{}.xml", std::process::id()));
+    std::fs::write(
+        &fragment,
+        r#"<PlusConfiguration><CoordinateDefinitions><Transform From="Image" To="Probe" Matrix="0.1 0 0 1 0 0.1 0 2 0 0 0.1 3 0 0 0 1"/></CoordinateDefinitions></PlusConfiguration>"#,
+    )
+    .expect("fragment");
+    h.state_mut().calibration.inputs[5] = Some(fragment.clone());
+    h.run_steps(2);
+    h.get_by_label("Take its Image -> Probe").click();
+    h.run_steps(2);
+    let taken = h.state().calibration.spatial.as_ref().map(|s| s.0).expect("taken");
+    assert_eq!(taken.to_row_major()[0], 0.1);
+    let _ = std::fs::remove_file(&fragment);
 }

@@ -13,8 +13,14 @@ use super::files::Purpose;
 use super::EchoApp;
 
 /// The input files, in the order of [`Purpose::Calibration`]'s index.
-pub const INPUTS: [&str; 5] =
-    ["video buffer", "tracker buffer", "phantom config", "calibration points", "or a recorded session"];
+pub const INPUTS: [&str; 6] = [
+    "video buffer",
+    "tracker buffer",
+    "phantom config",
+    "points or a phantom sweep",
+    "or a recorded session",
+    "or a calibration file",
+];
 
 /// The index of the recorded session among [`INPUTS`] (a recording the window's app just
 /// finished is put there).
@@ -45,7 +51,7 @@ pub struct CalibrationState {
     /// The window is shown.
     pub open: bool,
     /// The files picked, by [`INPUTS`] index.
-    pub inputs: [Option<PathBuf>; 5],
+    pub inputs: [Option<PathBuf>; 6],
     /// A calibration running on its thread.
     running: Option<(&'static str, Receiver<Result<Outcome, String>>)>,
     /// The last results (temporal, spatial) and the last error.
@@ -105,7 +111,7 @@ impl EchoApp {
         self.input_row(ui, SESSION);
         let c = &mut self.calibration;
         let source = match &c.inputs {
-            [_, _, _, _, Some(s)] => Some(calib::files::TemporalSource::Session(s.clone())),
+            [_, _, _, _, Some(s), _] => Some(calib::files::TemporalSource::Session(s.clone())),
             [Some(v), Some(t), ..] => {
                 Some(calib::files::TemporalSource::Buffers { video: v.clone(), tracker: t.clone() })
             }
@@ -133,11 +139,7 @@ impl EchoApp {
         if ui.add_enabled(ready, egui::Button::new("Run spatial calibration")).clicked() {
             let (config, points) = (c.inputs[2].clone().unwrap_or_default(), c.inputs[3].clone().unwrap_or_default());
             c.start("spatial calibration", move || {
-                let phantom = calib::plus_xml::read_phantom(&config).map_err(|e| e.to_string())?;
-                let results = calib::plus_xml::read_results(&points).map_err(|e| e.to_string())?;
-                let frames = |f| calib::plus_xml::point_frames(&phantom, f, "Probe", "Reference");
-                let r = calib::spatial::calibrate(&phantom, &frames(&results.calibration), &frames(&results.validation))
-                    .map_err(|e| e.to_string())?;
+                let (r, _) = calib::files::spatial_from(&config, &points).map_err(|e| e.to_string())?;
                 let summary = format!(
                     "{:.4} x {:.4} mm per pixel; 3-D error {:.3} mm (calibration, {} frames), {:.3} mm (validation, {} frames)",
                     r.pixel_mm[0],
@@ -153,17 +155,34 @@ impl EchoApp {
         if let Some((_, s)) = &c.spatial {
             ui.label(s);
         }
+        self.input_row(ui, FRAGMENT);
+        let c = &mut self.calibration;
+        let load = ui.add_enabled(c.inputs[FRAGMENT].is_some(), egui::Button::new("Take its Image -> Probe"));
+        if load.on_hover_text("a PLUS config or the fragment `calibrate spatial --out` writes").clicked() {
+            let path = c.inputs[FRAGMENT].clone().unwrap_or_default();
+            match image_to_probe_of(&path) {
+                Ok(m) => c.spatial = Some((m, format!("Image -> Probe from {}", path.display()))),
+                Err(e) => c.error = Some(e),
+            }
+        }
+        if let Some((m, latency)) = self.prefs.calibration {
+            if ui.button(format!("Use the calibration applied last (latency {latency:+.4} s)")).clicked() {
+                let c = &mut self.calibration;
+                c.spatial = Some((m, "Image -> Probe applied last".into()));
+                c.temporal = Some((-latency, "latency applied last".into()));
+            }
+        }
         ui.separator();
-        if let Some((what, _)) = &c.running {
+        if let Some((what, _)) = &self.calibration.running {
             ui.horizontal(|ui| {
                 ui.spinner();
                 ui.label(format!("{what} running"));
             });
         }
-        if let Some(e) = &c.error {
+        if let Some(e) = &self.calibration.error {
             ui.colored_label(egui::Color32::from_rgb(255, 120, 100), e);
         }
-        let results = c.temporal.is_some() || c.spatial.is_some();
+        let results = self.calibration.temporal.is_some() || self.calibration.spatial.is_some();
         let apply = ui.add_enabled(results && self.engine.is_some(), egui::Button::new("Apply to the live pipeline"));
         if apply.on_hover_text("the frames from now on are posed with it; a recording keeps it").clicked() {
             self.apply_calibration();
@@ -196,6 +215,19 @@ impl EchoApp {
             latency_secs = -lag;
         }
         self.send(engine::SettingsChange::Calibration { probe_from_image, latency_secs });
+        self.prefs.calibration = Some((probe_from_image, latency_secs));
         self.message = Some((format!("calibration applied (latency {latency_secs:+.4} s)"), false));
     }
+}
+
+/// The index of the calibration file among [`INPUTS`].
+pub const FRAGMENT: usize = 5;
+
+/// The Image -> Probe of a PLUS config or calibration fragment.
+fn image_to_probe_of(path: &std::path::Path) -> Result<geom::Mat4, String> {
+    let config = formats::PlusConfig::read(path).map_err(|e| e.to_string())?;
+    let m = config.transforms.iter().find(|(n, _)| n.from == "Image" && n.to == "Probe").map(|t| t.1);
+    let m = m.ok_or_else(|| format!("{}: no <Transform From=\"Image\" To=\"Probe\">", path.display()))?;
+    engine::change::check_calibration(&m, 0.0).map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(m)
 }

@@ -44,7 +44,9 @@ impl Purpose {
             Purpose::Calibration(1) => "Calibration: a PLUS tracker buffer (.igs.mha)",
             Purpose::Calibration(2) => "Calibration: the phantom's PLUS config (.xml)",
             Purpose::Calibration(4) => "Calibration: a recorded session (.mcap)",
-            Purpose::Calibration(_) => "Calibration: PLUS probe calibration points (.xml)",
+            Purpose::Calibration(5) => "Calibration: a PLUS config or calibration fragment (.xml)",
+            Purpose::Calibration(3) => "Calibration: PLUS calibration points (.xml) or a phantom sweep (.igs.mha)",
+            Purpose::Calibration(_) => "Calibration: a PLUS video buffer (.igs.mha)",
         }
     }
 
@@ -63,6 +65,7 @@ impl Purpose {
             Purpose::ExportMarkups => &[".mrk.json"],
             Purpose::Calibration(0 | 1) => &[".igs.mha", ".mha"],
             Purpose::Calibration(4) => &[".mcap"],
+            Purpose::Calibration(3) => &[".xml", ".igs.mha", ".igs.nrrd"],
             Purpose::Calibration(_) => &[".xml"],
         }
     }

@@ -260,6 +260,11 @@ impl EchoApp {
         self
     }
 
+    /// The calibration the settings keep (the one applied last).
+    pub fn prefs_calibration(&self) -> Option<(geom::Mat4, f64)> {
+        self.prefs.calibration
+    }
+
     /// The calibration the running pipeline poses frames with (Image -> Probe, latency s).
     pub fn calibration_in_use(&self) -> Option<(geom::Mat4, f64)> {
         self.engine.as_ref().map(Engine::calibration)

@@ -52,6 +52,9 @@ pub struct Prefs {
     pub fit_view: bool,
     /// Show the probe plane resliced from the volume beside the B-mode frame.
     pub probe_plane: bool,
+    /// The calibration last applied (Image -> Probe, latency s), offered again by the
+    /// Calibration window (not applied by itself: the next source may be another probe).
+    pub calibration: Option<(geom::Mat4, f64)>,
 }
 
 impl Default for Prefs {
@@ -76,6 +79,7 @@ impl Default for Prefs {
             layout: Default::default(),
             fit_view: true,
             probe_plane: false,
+            calibration: None,
         }
     }
 }

@@ -166,15 +166,7 @@ pub fn spatial_command(
         formats::check_not_input(o, &[config, points])?;
         formats::check_output(o)?;
     }
-    let phantom = read_phantom(config)?;
-    let (r, results) = if is_sequence(points) {
-        (spatial_from_sequence(&phantom, config, points)?, crate::plus_xml::PlusResults::default())
-    } else {
-        let results = read_results(points)?;
-        let calibration = point_frames(&phantom, &results.calibration, "Probe", "Reference");
-        let validation = point_frames(&phantom, &results.validation, "Probe", "Reference");
-        (crate::spatial::calibrate(&phantom, &calibration, &validation)?, results)
-    };
+    let (r, results) = spatial_from(config, points)?;
     let corners = |m: &geom::Mat4| -> Vec<geom::Vec3> {
         [[0.0, 0.0], [820.0, 0.0], [0.0, 616.0], [820.0, 616.0]]
             .iter()
@@ -255,6 +247,20 @@ pub fn segment_command(seq: &Path, config: &Path) -> Result<(serde_json::Value, 
     let ok = frames.iter().filter(|f| f["status"] == "ok").count();
     let text = format!("{}: the N-wire pattern found in {ok} of {} frames", seq.display(), frames.len());
     Ok((serde_json::json!({"calibration": "segmentation", "frames": frames, "segmented": ok}), text))
+}
+
+/// Image -> Probe on the phantom of `config` from `points`: a PLUS probe calibration's
+/// results file (its frames, and the file as read, with PLUS's own result) or a tracked
+/// sweep of the phantom (`.igs.mha` / `.igs.nrrd`, segmented).
+pub fn spatial_from(config: &Path, points: &Path) -> Result<(SpatialResult, crate::plus_xml::PlusResults), CalibError> {
+    let phantom = read_phantom(config)?;
+    if is_sequence(points) {
+        return Ok((spatial_from_sequence(&phantom, config, points)?, crate::plus_xml::PlusResults::default()));
+    }
+    let results = read_results(points)?;
+    let calibration = point_frames(&phantom, &results.calibration, "Probe", "Reference");
+    let validation = point_frames(&phantom, &results.validation, "Probe", "Reference");
+    Ok((crate::spatial::calibrate(&phantom, &calibration, &validation)?, results))
 }
 
 /// A tracked sequence (`.igs.mha` / `.igs.nrrd`) rather than a results file.
