@@ -52,21 +52,32 @@ pub fn run(json: bool, only: Option<&str>) -> anyhow::Result<()> {
             let counts = pool.install(|| sample_counts(&st, &vol)).unwrap_or_default();
             let ns = cast * 1e6 * 2.0 / counts.taken.max(1) as f64;
             let skipped = counts.in_box - counts.taken;
+            // Memory: the renderer's state and, for the incremental renderer, its ray cache
+            // (`render::budget`'s estimate), against the machine's budget.
+            let (direct_bytes, cached_bytes) = render::budget::estimate_bytes(&st, &grid);
+            let budget = geom::budget::memory_budget_bytes().unwrap_or(0);
+            let volume_bytes = data.len() as u64;
+            let per_voxel = (volume_bytes + direct_bytes) as f64 / grid.voxel_count() as f64;
+            let per_cached_sample = (cached_bytes - direct_bytes) as f64 / counts.in_box.max(1) as f64;
             let line = serde_json::json!({
                 "bench": "full-render", "scene": scene, "volume": [n, n, n], "image": [size, size], "threads": 2,
                 "mode": mode.name(), "shading": "value", "step_voxels": 0.5, "sampling": "scalar", "tf": "faint",
                 "total_ms": total, "raycast_ms": cast, "runs": 3, "samples_in_box": counts.in_box,
                 "samples_taken": counts.taken, "samples_skipped": skipped, "ns_per_sample_per_core": ns,
-                "volume_bytes": data.len(),
+                "volume_bytes": volume_bytes, "state_bytes_direct": direct_bytes, "state_bytes_with_cache": cached_bytes,
+                "bytes_per_voxel": per_voxel, "bytes_per_cached_sample": per_cached_sample,
+                "memory_budget_bytes": budget, "within_budget_with_cache": volume_bytes + cached_bytes <= budget,
             });
             if json {
                 crate::emit!("{line}");
             } else {
                 crate::emit!(
-                    "{name}: {total:.1} ms (cast {cast:.1}); {} M samples taken of {} M in the volume ({:.0} % skipped), {ns:.1} ns a sample a core",
+                    "{name}: {total:.1} ms (cast {cast:.1}); {} M samples taken of {} M in the volume ({:.0} % skipped), {ns:.1} ns a sample a core; {:.0} MB with the ray cache ({per_voxel:.2} B a voxel, {per_cached_sample:.2} B a cached sample; budget {:.0} MB)",
                     counts.taken / 1_000_000,
                     counts.in_box / 1_000_000,
-                    100.0 * skipped as f64 / counts.in_box.max(1) as f64
+                    100.0 * skipped as f64 / counts.in_box.max(1) as f64,
+                    (volume_bytes + cached_bytes) as f64 / 1e6,
+                    budget as f64 / 1e6
                 );
             }
         }
