@@ -508,3 +508,43 @@ fn a_sweep_of_the_phantom_recovers_a_known_calibration() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `calibrate segment` reports each frame's status and points: on the first ten frames of
+/// PLUS's VLCUS sequence (written as a sequence of their own) it finds what the library
+/// finds, frame by frame.
+#[test]
+fn calibrate_segment_reports_each_frame() {
+    let config = calibration_file("PlusDeviceSet_iCal_CalibrationOnly_VLCUS_FrameGrabber.xml");
+    let mut seq = formats::read_sequence(&calibration_file("SegmentationTest_VLCUS_RandomStepperMotionData2.igs.mha"))
+        .expect("sequence");
+    seq.frames.truncate(10);
+    seq.pixels.truncate(10 * seq.frame_bytes());
+    let dir = std::env::temp_dir().join(format!("echo3d-segment-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let ten = dir.join("ten.igs.mha");
+    let _ = std::fs::remove_file(&ten);
+    formats::write_sequence(&ten, &seq).expect("write");
+    let o = echo3d()
+        .args(["calibrate", "segment", "--json", "--seq"])
+        .arg(&ten)
+        .arg("--config")
+        .arg(&config)
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let frames = v["frames"].as_array().expect("frames");
+    assert_eq!(frames.len(), 10);
+    let params = calib::plus_xml::read_segmentation(&config).expect("parameters");
+    for (i, f) in frames.iter().enumerate() {
+        let dots = calib::nwire::candidate_dots(seq.frame_pixels(i), seq.width, seq.height, &params).expect("dots");
+        let ours = calib::nwire::find_pattern(&dots, &params);
+        assert_eq!(f["status"] == "ok", ours.is_some(), "frame {i}: {f}");
+        if let Some(p) = ours {
+            let x = f["points_px"][0][0].as_f64().expect("a point");
+            assert_eq!(x, p[0].x, "frame {i}");
+        }
+    }
+    assert_eq!(v["segmented"].as_u64(), Some(frames.iter().filter(|f| f["status"] == "ok").count() as u64));
+    let _ = std::fs::remove_dir_all(&dir);
+}

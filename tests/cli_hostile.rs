@@ -280,17 +280,24 @@ fn span_cells_are_checked_against_the_memory_budget() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
+/// The spine config with its stick hole filling replaced by a Gaussian of `size`, written
+/// to the temporary file `name`.
+fn spine_with_gaussian_filling(size: u32, name: &str) -> PathBuf {
+    let original = std::fs::read_to_string(plus_file("SpinePhantom_NN_MEAN.xml").expect("data")).expect("config");
+    let gaussian = format!(r#"Type="GAUSSIAN" Size="{size}" Stdev="10" MinimumKnownVoxelsRatio="0.01""#);
+    let changed = original.replace(r#"Type="STICK""#, &gaussian);
+    assert_ne!(changed, original, "the config's hole filling element");
+    let cfg = temp(name);
+    std::fs::write(&cfg, changed).expect("config");
+    cfg
+}
+
 /// Hole filling whose worst case visits more voxels than its bound (a Gaussian of Size 63,
 /// the largest PLUS allows, over the spine's holes: it ran for minutes) is refused at once,
 /// naming the element; the config's own stick filling runs.
 #[test]
 fn hole_filling_past_its_bound_is_refused() {
-    let original = std::fs::read_to_string(plus_file("SpinePhantom_NN_MEAN.xml").expect("data")).expect("config");
-    let big =
-        original.replace(r#"Type="STICK""#, r#"Type="GAUSSIAN" Size="63" Stdev="10" MinimumKnownVoxelsRatio="0.01""#);
-    assert_ne!(big, original, "the config's hole filling element");
-    let cfg = temp("big-kernel.xml");
-    std::fs::write(&cfg, big).expect("config");
+    let cfg = spine_with_gaussian_filling(63, "big-kernel.xml");
     let seq = plus_file("SpinePhantomFreehand.igs.mha").expect("data");
     let out = temp("filled.mha");
     let e = fails(echo3d().args(["reconstruct", "--config"]).arg(&cfg).arg("--seq").arg(&seq).arg("--out").arg(&out));
@@ -298,17 +305,13 @@ fn hole_filling_past_its_bound_is_refused() {
     assert!(!out.exists(), "nothing written");
 }
 
-/// A long hole filling (a Gaussian of Size 15 over the spine's 1.27 million holes: ~8 s)
-/// stops at Ctrl-C: SIGINT cancels it through its progress, the error says so, and
-/// nothing is written.
+/// A long reconstruction (its hole filling a Gaussian of Size 15 over the spine's 1.27
+/// million holes: ~8 s) stops at Ctrl-C: SIGINT cancels it through its progress, the error
+/// says so, and nothing is written. (The signal arrives early, while frames are inserted;
+/// `recon`'s tests cancel a hole filling part way.)
 #[test]
 fn ctrl_c_cancels_a_long_reconstruction_and_writes_nothing() {
-    let original = std::fs::read_to_string(plus_file("SpinePhantom_NN_MEAN.xml").expect("data")).expect("config");
-    let slow =
-        original.replace(r#"Type="STICK""#, r#"Type="GAUSSIAN" Size="15" Stdev="10" MinimumKnownVoxelsRatio="0.01""#);
-    assert_ne!(slow, original, "the config's hole filling element");
-    let cfg = temp("slow-kernel.xml");
-    std::fs::write(&cfg, slow).expect("config");
+    let cfg = spine_with_gaussian_filling(15, "slow-kernel.xml");
     let seq = plus_file("SpinePhantomFreehand.igs.mha").expect("data");
     let out = temp("cancelled.mha");
     let _ = std::fs::remove_file(&out);

@@ -119,8 +119,9 @@ impl EchoApp {
         };
         let ready = source.is_some() && !c.running();
         let run = ui.add_enabled(ready, egui::Button::new("Run temporal calibration"));
-        if run.on_hover_text("from the recorded session when one is chosen, else from the two buffers").clicked() {
-            let source = source.unwrap_or(calib::files::TemporalSource::Session(PathBuf::new()));
+        let clicked =
+            run.on_hover_text("from the recorded session when one is chosen, else from the two buffers").clicked();
+        if let (true, Some(source)) = (clicked, source) {
             c.start("temporal calibration", move || {
                 let params = calib::temporal::TemporalParams::default();
                 let r = calib::files::temporal_from(&source, &params).map_err(|e| e.to_string())?;

@@ -167,15 +167,17 @@ pub fn spatial_command(
         formats::check_output(o)?;
     }
     let (r, results) = spatial_from(config, points)?;
-    let corners = |m: &geom::Mat4| -> Vec<geom::Vec3> {
-        [[0.0, 0.0], [820.0, 0.0], [0.0, 616.0], [820.0, 616.0]]
+    // The image's corners (its size from the results file) mapped by PLUS's matrix and ours.
+    let corners = |m: &geom::Mat4, [w, h]: [f64; 2]| -> Vec<geom::Vec3> {
+        [[0.0, 0.0], [w, 0.0], [0.0, h], [w, h]]
             .iter()
             .map(|c| m.transform_point(geom::Vec3::new(c[0], c[1], 0.0)))
             .collect()
     };
     let plus = results.plus_probe_from_image.map(|p| {
-        let off: Vec<f64> =
-            corners(&p).iter().zip(corners(&r.probe_from_image)).map(|(a, b)| (*a - b).length()).collect();
+        let off: Option<Vec<f64>> = results.frame_size.map(|size| {
+            corners(&p, size).iter().zip(corners(&r.probe_from_image, size)).map(|(a, b)| (*a - b).length()).collect()
+        });
         serde_json::json!({"probe_from_image": p.to_row_major(), "corner_offsets_mm": off,
             "mean_3d_mm": results.plus_mean_3d_mm.map(|m| serde_json::json!({"calibration": m.0, "validation": m.1}))})
     });

@@ -202,6 +202,8 @@ pub struct PlusResults {
     pub plus_probe_from_image: Option<Mat4>,
     /// PLUS's 3-D reprojection errors, mm: (calibration mean, validation mean).
     pub plus_mean_3d_mm: Option<(f64, f64)>,
+    /// The images' size, pixels (the first `<TrackedFrame FrameSize>`).
+    pub frame_size: Option<[f64; 2]>,
 }
 
 /// Reads a results file.
@@ -232,6 +234,10 @@ pub fn read_results(path: &Path) -> Result<PlusResults, CalibError> {
                         && attr(e, "To").as_deref() == Some("Probe") =>
                 {
                     out.plus_probe_from_image = matrix(e);
+                }
+                b"TrackedFrame" if out.frame_size.is_none() => {
+                    out.frame_size =
+                        attr(e, "FrameSize").and_then(|t| numbers(&t)).and_then(|v| Some([*v.first()?, *v.get(1)?]));
                 }
                 b"ReprojectionError3DStatistics" => {
                     let v = |k: &str| attr(e, k).and_then(|t| t.trim().parse::<f64>().ok());

@@ -321,4 +321,28 @@ mod tests {
         let e = fill_holes(&g, &values, &acc, &nn, Some(&progress)).unwrap_err();
         assert!(matches!(e, ReconError::Cancelled("hole filling")), "{e}");
     }
+
+    /// Cancelled part way (once its first z-plane is done, from another thread), a long
+    /// hole filling stops with the cancelled error instead of running to its end.
+    #[test]
+    fn filling_stops_part_way_when_cancelled() {
+        let g = grid([64, 64, 64]);
+        let mut values = vec![0u8; g.voxel_count()];
+        let mut acc = vec![0u16; g.voxel_count()];
+        (values[0], acc[0]) = (80, 1);
+        // About 1e9 voxel visits: seconds, where the cancel comes after one plane of 64.
+        let gauss = [HoleFill::Gaussian { size: 15, stdev: 3.0, min_known_ratio: 0.5, by_accumulation: false }];
+        let progress = Progress::default();
+        let result = std::thread::scope(|s| {
+            s.spawn(|| {
+                while progress.done.load(Ordering::Relaxed) == 0 {
+                    std::thread::yield_now();
+                }
+                progress.cancel();
+            });
+            fill_holes(&g, &values, &acc, &gauss, Some(&progress))
+        });
+        assert!(matches!(result, Err(ReconError::Cancelled("hole filling"))), "{:?}", result.map(|r| r.1));
+        assert!(progress.done.load(Ordering::Relaxed) < 64, "stopped before the last plane");
+    }
 }

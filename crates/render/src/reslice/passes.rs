@@ -36,18 +36,7 @@ pub fn reslice_into(
     slab: Option<Slab>,
     out: &mut Slice,
 ) {
-    let (w, n) = (plane.width, plane.width * plane.height);
-    // Every pixel is written below; the resize only sets the length.
-    out.values.resize(n, 0.0);
-    out.reached.resize(n, false);
-    (out.width, out.height) = (plane.width, plane.height);
-    let r = Resampler::new(vol, reached, plane, interp, slab).with_normal_blend();
-    out.values
-        .par_chunks_mut(w)
-        .zip(out.reached.par_chunks_mut(w))
-        .enumerate()
-        .for_each_init(Vec::new, |scratch, (j, (row, hits))| r.write_row(j, 0..w, row, hits, scratch));
-    r.release();
+    reslice_many_into(vol, reached, &mut [(*plane, out)], interp, slab);
 }
 
 /// Reslices several planes into their slices' buffers in one parallel pass over all their
@@ -64,6 +53,7 @@ pub fn reslice_many_into(
     let mut rows = Vec::new();
     for (k, (plane, out)) in jobs.iter_mut().enumerate() {
         let (w, n) = (plane.width, plane.width * plane.height);
+        // Every pixel is written below; the resize only sets the length.
         out.values.resize(n, 0.0);
         out.reached.resize(n, false);
         (out.width, out.height) = (plane.width, plane.height);
