@@ -61,7 +61,7 @@ pub fn run(json: bool, only: Option<&str>) -> anyhow::Result<()> {
             let per_cached_sample = (cached_bytes - direct_bytes) as f64 / counts.in_box.max(1) as f64;
             let line = serde_json::json!({
                 "bench": "full-render", "scene": scene, "volume": [n, n, n], "image": [size, size], "threads": 2,
-                "mode": mode.name(), "shading": "value", "step_voxels": 0.5, "sampling": "scalar", "tf": "faint",
+                "mode": mode.name(), "shading": "value", "step_voxels": 0.5, "sampling": "scalar", "tf": "faint", "simd": render::simd_level(),
                 "total_ms": total, "raycast_ms": cast, "runs": 3, "samples_in_box": counts.in_box,
                 "samples_taken": counts.taken, "samples_skipped": skipped, "ns_per_sample_per_core": ns,
                 "volume_bytes": volume_bytes, "state_bytes_direct": direct_bytes, "state_bytes_with_cache": cached_bytes,

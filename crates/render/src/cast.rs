@@ -11,8 +11,9 @@ use geom::{Grid, Vec3};
 use rayon::prelude::*;
 
 use crate::composite::{CompositeMode, EARLY_TERMINATION_ALPHA};
+use crate::lanes::{self, LaneRay};
 use crate::normals::PhongTable;
-use crate::scalar::{march_max, march_visible, BlockRanges, FixedRay, Located, Sampler, ScalarTable, Visibility};
+use crate::scalar::{march_max_with, march_visible, BlockRanges, FixedRay, Located, Sampler, ScalarTable, Visibility};
 use crate::shade::Material;
 use crate::shade::Rgba;
 use crate::spans::RaySpans;
@@ -56,7 +57,7 @@ impl ScalarScene<'_> {
 
 /// A ray's first sample and per-sample step in continuous voxel coordinates (every path
 /// samples at `u0 + k * du`).
-#[inline]
+#[inline(always)]
 pub(crate) fn voxel_ray(
     ray: &crate::camera::Ray,
     t_enter: f64,
@@ -72,43 +73,151 @@ pub(crate) fn voxel_ray(
 
 /// The fixed-point ray of pixel `p`, from the grid's origin and reciprocal spacing
 /// (`1 / mm` per axis, made once for many rays).
-#[inline]
+#[inline(always)]
 pub(crate) fn fixed_ray_with(spans: &RaySpans, p: usize, origin: Vec3, inv_s: [f64; 3]) -> FixedRay {
     let (u0, du) = voxel_ray(&spans.rays[p], spans.t_enter[p], spans.step_mm, origin, inv_s);
     FixedRay::new(u0, du)
 }
 
-/// One pixel of the scalar path, direct.
-#[inline]
+/// One pixel of the scalar path, direct. A value-shaded or MIP ray samples the run of
+/// its samples that need no clamping in runs of eight ([`crate::lanes`]) and the few
+/// before and after it one by one, carrying the composite across: the same pixel bit for
+/// bit.
+#[inline(always)]
 pub(crate) fn cast_pixel(scene: &ScalarScene<'_>, mode: CompositeMode, ray: &FixedRay, n: u32) -> Rgba {
+    cast_pixel_counted(scene, mode, ray, n, |_| {})
+}
+
+/// [`cast_pixel`], calling `taken(m)` for every `m` samples it interpolates (the
+/// benchmarks' counts).
+#[inline(always)]
+pub(crate) fn cast_pixel_counted(
+    scene: &ScalarScene<'_>,
+    mode: CompositeMode,
+    ray: &FixedRay,
+    n: u32,
+    mut taken: impl FnMut(usize),
+) -> Rgba {
     if n == 0 {
         return [0.0; 4];
     }
+    let s = &scene.sampler;
+    let lanes = (scene.phong.is_none() || mode == CompositeMode::Mip)
+        .then(|| LaneRay::new(s, ray))
+        .flatten()
+        .and_then(|lr| Some((lr, inside_run(s, ray, n)?)));
+    // Samples [0, lo) one by one, [lo, hi] in lanes, (hi, n) one by one.
+    let (lo, hi) = lanes.as_ref().map_or((n, n - 1), |(_, r)| *r);
     match mode {
-        CompositeMode::Mip => scene.table.mip(march_max(&scene.sampler, scene.ranges, ray, 0, n - 1)),
-        CompositeMode::Additive => {
-            let mut acc = [0f32; 4];
-            march_visible(&scene.sampler, scene.visible, ray, 0, n - 1, |_, v, l| {
-                let x = scene.sample(v, l);
-                for c in 0..4 {
-                    acc[c] += x[c];
+        CompositeMode::Mip => {
+            let mut best = if lo > 0 { march_max_with(s, scene.ranges, ray, 0, lo - 1, || taken(1)) } else { 0 };
+            if let Some((lr, _)) = &lanes {
+                best = best.max(lanes::march_max(s, scene.ranges, lr, lo, hi, &mut taken));
+            }
+            if hi + 1 < n {
+                best = best.max(march_max_with(s, scene.ranges, ray, hi + 1, n - 1, || taken(1)));
+            }
+            scene.table.mip(best)
+        }
+        CompositeMode::Additive | CompositeMode::Over => {
+            let over = mode == CompositeMode::Over;
+            let stop = EARLY_TERMINATION_ALPHA as f32;
+            let one_by_one = |mut acc: Rgba, a: u32, b: u32, taken: &mut dyn FnMut(usize)| {
+                march_visible(s, scene.visible, ray, a, b, |_, v, l| {
+                    taken(1);
+                    let x = scene.sample(v, l);
+                    let t = if over { 1.0 - acc[3] } else { 1.0 };
+                    for c in 0..4 {
+                        acc[c] += if over { t * x[c] } else { x[c] };
+                    }
+                    !over || acc[3] < stop
+                });
+                acc
+            };
+            let mut acc = if lo > 0 { one_by_one([0.0; 4], 0, lo - 1, &mut taken) } else { [0.0; 4] };
+            if let Some((lr, _)) = &lanes {
+                if !over || acc[3] < stop {
+                    acc = cast_lanes(scene, over, lr, acc, lo, hi, &mut taken);
                 }
-                true
-            });
+            }
+            if hi + 1 < n && (!over || acc[3] < stop) {
+                acc = one_by_one(acc, hi + 1, n - 1, &mut taken);
+            }
             acc
         }
-        CompositeMode::Over => {
-            let mut acc = [0f32; 4];
-            let stop = EARLY_TERMINATION_ALPHA as f32;
-            march_visible(&scene.sampler, scene.visible, ray, 0, n - 1, |_, v, l| {
-                let x = scene.sample(v, l);
-                let t = 1.0 - acc[3];
-                for c in 0..4 {
-                    acc[c] += t * x[c];
+    }
+}
+
+/// The samples `[lo, hi]` of a ray's `n` that need no clamping, when all but a few at
+/// either end do (the samples inside the volume are one run: the ray is a line).
+#[inline(always)]
+fn inside_run(s: &Sampler<'_>, ray: &FixedRay, n: u32) -> Option<(u32, u32)> {
+    const ENDS: u32 = 4;
+    let lo = (0..n.min(ENDS)).find(|&k| s.run_inside(ray, k, k))?;
+    let hi = (lo.max(n.saturating_sub(ENDS))..n).rev().find(|&k| s.run_inside(ray, k, k))?;
+    Some((lo, hi))
+}
+
+/// The value-shaded over (or additive) composite `acc` continued over the samples
+/// `[a, b]` in runs of eight: the one-by-one loop's arithmetic, sample by sample.
+#[inline(always)]
+fn cast_lanes(
+    scene: &ScalarScene<'_>,
+    over: bool,
+    lr: &LaneRay,
+    acc: Rgba,
+    a: u32,
+    b: u32,
+    mut taken: impl FnMut(usize),
+) -> Rgba {
+    let (s, table) = (&scene.sampler, scene.table);
+    let mut acc = acc;
+    if over {
+        let stop = EARLY_TERMINATION_ALPHA as f32;
+        lanes::march_indices(s, scene.visible, lr, a, b, |_, i| {
+            taken(1);
+            let (x, t) = (table.over_at(i), 1.0 - acc[3]);
+            acc = std::array::from_fn(|c| acc[c] + t * x[c]);
+            acc[3] < stop
+        });
+    } else {
+        lanes::march_indices(s, scene.visible, lr, a, b, |_, i| {
+            taken(1);
+            let x = table.over_at(i);
+            acc = std::array::from_fn(|c| acc[c] + x[c]);
+            true
+        });
+    }
+    acc
+}
+
+/// One band of rows of a direct cast, as [`lanes::dispatch`] runs it (compiled for each
+/// instruction set: everything it calls is inlined into it).
+struct Band<'a, 'b> {
+    scene: &'a ScalarScene<'b>,
+    spans: &'a RaySpans,
+    mode: CompositeMode,
+    origin: Vec3,
+    inv_s: [f64; 3],
+    rows: &'a mut [Rgba],
+    y0: usize,
+    band_h: usize,
+}
+
+impl pulp::WithSimd for Band<'_, '_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) {
+        let w = self.spans.width;
+        for x0 in (0..w).step_by(TILE) {
+            for dy in 0..self.band_h {
+                for x in x0..(x0 + TILE).min(w) {
+                    let p = (self.y0 + dy) * w + x;
+                    let ray = fixed_ray_with(self.spans, p, self.origin, self.inv_s);
+                    self.rows[dy * w + x] = cast_pixel(self.scene, self.mode, &ray, self.spans.count[p]);
                 }
-                acc[3] < stop
-            });
-            acc
+            }
         }
     }
 }
@@ -137,15 +246,7 @@ pub(crate) fn cast_image(
         }
         let y0 = band * TILE;
         let band_h = rows.len() / w;
-        for x0 in (0..w).step_by(TILE) {
-            for dy in 0..band_h {
-                for x in x0..(x0 + TILE).min(w) {
-                    let p = (y0 + dy) * w + x;
-                    let ray = fixed_ray_with(spans, p, grid.origin_mm, inv_s);
-                    rows[dy * w + x] = cast_pixel(scene, mode, &ray, spans.count[p]);
-                }
-            }
-        }
+        lanes::dispatch(Band { scene, spans, mode, origin: grid.origin_mm, inv_s, rows, y0, band_h });
         if let Some(pr) = progress {
             pr.advance(rows.len());
         }

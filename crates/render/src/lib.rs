@@ -18,6 +18,7 @@ pub mod composite;
 mod error;
 mod footprint;
 pub mod geometry;
+mod lanes;
 mod names;
 pub mod normals;
 pub mod phantom;
@@ -35,6 +36,7 @@ pub use camera::{Camera, Projection, Ray, RayMaker};
 pub use cast::render_scalar_reference;
 pub use composite::CompositeMode;
 pub use error::RenderError;
+pub use lanes::simd_level;
 pub use renderer::{
     render_direct, render_direct_timed, sample_counts, uses_scalar_path, Clipping, IncrementalRenderer, Pick, Progress,
     RenderSettings, SampleCounts, Sampling, StageTimings, VolumeChange,
@@ -46,6 +48,8 @@ pub use volume::{Scalars, VolumeView};
 
 #[cfg(test)]
 mod footprint_tests;
+#[cfg(test)]
+mod lanes_tests;
 #[cfg(test)]
 mod scalar_tests;
 #[cfg(test)]

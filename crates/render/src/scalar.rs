@@ -426,6 +426,66 @@ impl<'a> Sampler<'a> {
         self.finish(c, w)
     }
 
+    /// The volume's voxels.
+    #[inline(always)]
+    pub(crate) fn data(&self) -> &'a [u8] {
+        self.data
+    }
+
+    /// Voxels a row (x).
+    #[inline(always)]
+    pub(crate) fn row_len(&self) -> usize {
+        self.nx
+    }
+
+    /// Voxels a slice (x y).
+    #[inline(always)]
+    pub(crate) fn slice_len(&self) -> usize {
+        self.nxy
+    }
+
+    /// Blocks a row and a slice of blocks.
+    #[inline(always)]
+    pub(crate) fn block_strides(&self) -> [usize; 2] {
+        [self.bx, self.bxy]
+    }
+
+    /// [`Sampler::locate`] of a position inside the volume (as [`Sampler::inside`] tells).
+    #[inline(always)]
+    pub(crate) fn locate_unclamped(&self, p: [i64; 3]) -> Located {
+        self.locate_inside(p)
+    }
+
+    /// Linear index of the coarse block of a located sample.
+    #[inline(always)]
+    pub(crate) fn coarse_of(&self, l: &Located) -> usize {
+        self.coarse(l)
+    }
+
+    /// The side (cells) of the block to leap out of from `l`: its top block when
+    /// `top_hidden(top index)`, else its coarse block.
+    #[inline(always)]
+    pub(crate) fn leap_cells(&self, l: &Located, top_hidden: impl Fn(usize) -> bool) -> usize {
+        if top_hidden(self.top(l)) {
+            TOP_CELLS
+        } else {
+            COARSE_CELLS
+        }
+    }
+
+    /// [`Sampler::leave`]: the first sample after `k` that may lie outside the block of
+    /// `cells` cells a side that holds `l`.
+    #[inline]
+    pub(crate) fn leave_block(&self, ray: &FixedRay, inv_dp: &[f64; 3], k: u32, l: &Located, cells: usize) -> u32 {
+        self.leave(ray, inv_dp, k, l, cells)
+    }
+
+    /// True when samples `a` to `b` of `ray` need no clamping.
+    #[inline]
+    pub(crate) fn run_inside(&self, ray: &FixedRay, a: u32, b: u32) -> bool {
+        self.inside(ray, a, b)
+    }
+
     /// [`Sampler::locate`] for a `p` known to lie in `[0, max)` on every axis (no clamps).
     #[inline(always)]
     fn locate_inside(&self, p: [i64; 3]) -> Located {

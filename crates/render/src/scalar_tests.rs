@@ -621,5 +621,8 @@ fn mip_stops_at_full_scale_and_sample_counts_add_up() {
     let s = settings(&grid, CompositeMode::Mip, 0.5, 40, 34);
     let spans = RaySpans::new(&s.camera, &grid.bounds(), 0.5);
     let hits = spans.count.iter().filter(|&&n| n > 0).count() as u64;
-    assert_eq!(sample_counts(&s, &vol).expect("scalar").taken, hits, "one sample a ray at full scale");
+    // A ray stops at its first sample at full scale, or takes none: the lanes' lower bound
+    // (the blocks' minima) is full scale already.
+    let taken = sample_counts(&s, &vol).expect("scalar").taken;
+    assert!(taken <= hits, "at most one sample a ray at full scale: {taken} > {hits}");
 }

@@ -89,20 +89,7 @@ pub fn sample_counts(settings: &RenderSettings, vol: &VolumeView<'_>) -> Option<
             }
             let ray = crate::cast::fixed_ray_with(&spans, p, origin, inv_s);
             let mut taken = 0u64;
-            match settings.mode {
-                CompositeMode::Mip => {
-                    crate::scalar::march_max_with(&scene.sampler, scene.ranges, &ray, 0, n - 1, || taken += 1);
-                }
-                mode => {
-                    let mut alpha = 0f32;
-                    let stop = EARLY_TERMINATION_ALPHA as f32;
-                    crate::scalar::march_visible(&scene.sampler, scene.visible, &ray, 0, n - 1, |_, v, l| {
-                        taken += 1;
-                        alpha += (1.0 - alpha) * scene.sample(v, l)[3];
-                        mode != CompositeMode::Over || alpha < stop
-                    });
-                }
-            }
+            crate::cast::cast_pixel_counted(&scene, settings.mode, &ray, n, |m| taken += m as u64);
             (n as u64, taken)
         })
         .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));

@@ -1,0 +1,285 @@
+//! Eight samples of a ray at once: the scalar path's direct cast of value-shaded over /
+//! additive rays and of MIP rays, on runs of samples that need no clamping. Positions,
+//! cells, weights, voxel and block indices and the trilinear blend are computed in
+//! `wide::i32x8` lanes; the eight corner pairs of each lane are read as `u16` pairs (one
+//! load per two voxels of a row) and the table lookup and compositing stay in order,
+//! sample by sample, so every sample's value, classification and the pixel are those of
+//! the one-sample loops of [`crate::scalar`] bit for bit.
+//!
+//! Over / additive visit every sample of a run whose first sample lies in a visible
+//! coarse block (a sample in a hidden fine block classifies as transparent, so computing
+//! it changes nothing) and leap over hidden coarse and top blocks as the one-sample loop
+//! does. MIP first takes a lower bound of the ray's maximum, the largest block minimum at
+//! every eighth sample (every sample of a block is at least its minimum), so that the
+//! blocks in front of the brightest one are stepped over as soon as the ray starts;
+//! a run of eight is interpolated only when one of its samples' blocks can raise the
+//! maximum, coarse and top blocks that cannot are leapt over, and the ray stops at full
+//! scale.
+
+use wide::i32x8;
+
+use crate::scalar::{BlockRanges, FixedRay, Sampler, Visibility, POS_FRAC, TABLE_LEN, VALUE_ONE};
+
+/// Samples a run computes at once.
+pub const LANES: usize = 8;
+const WEIGHT_BITS: u32 = VALUE_ONE.trailing_zeros();
+const FRAC_MASK: i64 = (1 << POS_FRAC) - 1;
+
+/// Eight i32 lanes.
+type L = i32x8;
+
+/// Lane offsets.
+const STEPS: L = i32x8::from_array([0, 1, 2, 3, 4, 5, 6, 7]);
+
+#[inline(always)]
+fn splat(v: i32) -> L {
+    i32x8::splat(v)
+}
+
+/// Runs `op` compiled for the best instruction set this CPU has (AVX-512, AVX2 or the
+/// x86-64 baseline), detected once: everything `op` inlines is compiled for it.
+/// `ECHO3D_SIMD=baseline` in the environment keeps the baseline (to measure what the
+/// dispatch gains).
+#[inline(always)]
+pub(crate) fn dispatch<Op: pulp::WithSimd>(op: Op) -> Op::Output {
+    arch().dispatch(op)
+}
+
+fn arch() -> pulp::Arch {
+    static ARCH: std::sync::OnceLock<pulp::Arch> = std::sync::OnceLock::new();
+    *ARCH.get_or_init(|| {
+        if std::env::var_os("ECHO3D_SIMD").is_some_and(|v| v == "baseline") {
+            pulp::Arch::Scalar
+        } else {
+            pulp::Arch::new()
+        }
+    })
+}
+
+/// The instruction set the sampling loops run on here: "avx512" (x86-64-v4), "avx2"
+/// (x86-64-v3) or "baseline".
+pub fn simd_level() -> &'static str {
+    match arch() {
+        #[cfg(target_arch = "x86_64")]
+        pulp::Arch::V4(_) => "avx512",
+        #[cfg(target_arch = "x86_64")]
+        pulp::Arch::V3(_) => "avx2",
+        _ => "baseline",
+    }
+}
+
+/// What the lanes of one ray share: its step per lane, in i32.
+#[derive(Clone, Copy)]
+pub(crate) struct LaneRay {
+    ray: FixedRay,
+    /// `j * dp` per axis for lanes j = 0..7.
+    offsets: [L; 3],
+}
+
+/// One run's lanes: each lane's cell (linear index of its lowest corner, relative to the
+/// run's first cell), block (linear index) and weights.
+struct Run {
+    voxel: [i32; LANES],
+    w: [L; 3],
+    block: [i32; LANES],
+}
+
+impl LaneRay {
+    /// The lanes of `ray` for sampler `s`; `None` when a step or an index offset within a
+    /// run of eight could leave i32 (steps of 2^27 / 2^20 = 128 voxels, or grids of more
+    /// than 2^26 voxels a slice), where the one-sample loops run instead.
+    #[inline(always)]
+    pub(crate) fn new(s: &Sampler<'_>, ray: &FixedRay) -> Option<Self> {
+        let limit = 1i64 << 27;
+        if ray.dp.iter().any(|d| d.abs() >= limit) || s.slice_len() >= 1 << 26 {
+            return None;
+        }
+        let off = |a: usize| STEPS * splat(ray.dp[a] as i32);
+        Some(LaneRay { ray: *ray, offsets: [off(0), off(1), off(2)] })
+    }
+
+    /// The lanes of the run from sample `k` (its first `n` lanes are samples k.., the
+    /// others repeat the last one); the run's first cell's linear index.
+    #[inline(always)]
+    fn run(&self, s: &Sampler<'_>, k: u32, n: usize) -> (usize, Run) {
+        let p = self.ray.at(k);
+        let mut cell0 = [0usize; 3];
+        let mut d = [splat(0); 3];
+        let mut w = [splat(0); 3];
+        for a in 0..3 {
+            // p = cell << FRAC + frac; lane j at cell + ((frac + j dp) >> FRAC).
+            cell0[a] = (p[a] >> POS_FRAC) as usize;
+            let frac = (p[a] & FRAC_MASK) as i32;
+            let off = if n == LANES {
+                self.offsets[a]
+            } else {
+                STEPS.min(splat(n as i32 - 1)) * splat(self.ray.dp[a] as i32)
+            };
+            let q = splat(frac) + off;
+            d[a] = q >> POS_FRAC;
+            w[a] = (q >> (POS_FRAC - WEIGHT_BITS)) & splat(VALUE_ONE as i32 - 1);
+        }
+        let (nx, nxy) = (s.row_len() as i32, s.slice_len() as i32);
+        let voxel = (d[0] + d[1] * splat(nx) + d[2] * splat(nxy)).to_array();
+        // Blocks of the lanes' absolute cells.
+        let shift = crate::scalar::BLOCK.trailing_zeros();
+        let [bx, bxy] = s.block_strides().map(|v| v as i32);
+        let cell = |a: usize| (splat(cell0[a] as i32) + d[a]) >> shift;
+        let block = (cell(0) + cell(1) * splat(bx) + cell(2) * splat(bxy)).to_array();
+        let base = cell0[0] + cell0[1] * s.row_len() + cell0[2] * s.slice_len();
+        (base, Run { voxel, w, block })
+    }
+}
+
+/// The volume as four views of equal length, offset by the four rows of a cell's corners
+/// (`0`, `nx`, `nxy`, `nxy + nx`): a cell's corner pairs are the same two bytes of each,
+/// so one bounds check serves all four.
+#[derive(Clone, Copy)]
+pub(crate) struct CellRows<'a> {
+    rows: [&'a [u8]; 4],
+}
+
+impl<'a> CellRows<'a> {
+    /// The views of `s`'s volume.
+    #[inline(always)]
+    pub(crate) fn new(s: &Sampler<'a>) -> Self {
+        let (data, nx, nxy) = (s.data(), s.row_len(), s.slice_len());
+        let len = data.len().saturating_sub(nxy + nx);
+        let view = |off: usize| data.get(off..off + len).unwrap_or(&[]);
+        CellRows { rows: [view(0), view(nx), view(nxy), view(nxy + nx)] }
+    }
+
+    /// The corner pairs (low byte the lower x) of the cell at voxel `i`, per row.
+    #[inline(always)]
+    fn pairs(&self, i: usize) -> [i32; 4] {
+        let [r0, r1, r2, r3] = self.rows;
+        let end = i.wrapping_add(2);
+        match (r0.get(i..end), r1.get(i..end), r2.get(i..end), r3.get(i..end)) {
+            (Some(a), Some(b), Some(c), Some(d)) => {
+                let pair = |p: &[u8]| i32::from(p[0]) | i32::from(p[1]) << 8;
+                [pair(a), pair(b), pair(c), pair(d)]
+            }
+            _ => [0; 4],
+        }
+    }
+}
+
+/// The interpolated values (8.10 fixed) of a run's lanes: the arithmetic of
+/// [`Sampler::value`] lane by lane.
+#[inline(always)]
+fn values(rows: &CellRows<'_>, base: usize, r: &Run) -> L {
+    let mut pairs = [[0i32; LANES]; 4];
+    for j in 0..LANES {
+        let p = rows.pairs(base.wrapping_add_signed(r.voxel[j] as isize));
+        for row in 0..4 {
+            pairs[row][j] = p[row];
+        }
+    }
+    let [wx, wy, wz] = r.w;
+    let low = splat(0xff);
+    let x = |row: usize| {
+        let v = i32x8::from_array(pairs[row]);
+        let (a, c) = (v & low, v >> 8);
+        (a << WEIGHT_BITS) + (c - a) * wx
+    };
+    let lerp = |a: L, c: L, t: L| a + (((c - a) * t) >> WEIGHT_BITS);
+    let y0 = lerp(x(0), x(1), wy);
+    let y1 = lerp(x(2), x(3), wy);
+    lerp(y0, y1, wz)
+}
+
+/// Calls `f(k, table index)` for the samples `k` of `[a, b]` (all inside the volume, as
+/// [`Sampler::run_inside`] tells) in runs of eight, leaping over hidden coarse and top
+/// blocks; stops when `f` returns false. Samples of a run in hidden fine blocks are
+/// passed too (they classify as transparent).
+#[inline(always)]
+pub(crate) fn march_indices(
+    s: &Sampler<'_>,
+    visible: &Visibility,
+    lr: &LaneRay,
+    a: u32,
+    b: u32,
+    mut f: impl FnMut(u32, usize) -> bool,
+) {
+    let rows = CellRows::new(s);
+    let mut inv_dp: Option<[f64; 3]> = None;
+    let half = 1 << (WEIGHT_BITS - 5);
+    let last = TABLE_LEN as i32 - 1;
+    let mut k = a;
+    while k <= b {
+        let l = s.locate_unclamped(lr.ray.at(k));
+        if visible.block[l.block] == 0 && visible.coarse[s.coarse_of(&l)] == 0 {
+            let cells = s.leap_cells(&l, |t| visible.top[t] == 0);
+            let inv = inv_dp.get_or_insert_with(|| lr.ray.dp.map(|d| if d == 0 { 0.0 } else { 1.0 / d as f64 }));
+            k = s.leave_block(&lr.ray, inv, k, &l, cells);
+            continue;
+        }
+        let n = ((b - k) as usize + 1).min(LANES);
+        let (base, run) = lr.run(s, k, n);
+        let index = ((values(&rows, base, &run) + splat(half)) >> (WEIGHT_BITS - 4)).min(splat(last)).to_array();
+        for (j, &i) in index.iter().enumerate().take(n) {
+            if !f(k + j as u32, i as usize) {
+                return;
+            }
+        }
+        k += n as u32;
+    }
+}
+
+/// The largest interpolated value of samples `[a, b]` (all inside the volume), 0 when
+/// none: [`crate::scalar::march_max`] in runs of eight; `on_run(n)` is called for each
+/// run of `n` samples interpolated.
+#[inline(always)]
+pub(crate) fn march_max(
+    s: &Sampler<'_>,
+    ranges: &BlockRanges,
+    lr: &LaneRay,
+    a: u32,
+    b: u32,
+    mut on_run: impl FnMut(usize),
+) -> u32 {
+    if a > b {
+        return 0;
+    }
+    let one = VALUE_ONE as i32;
+    let ceiling = 255 * one;
+    // A lower bound: the largest minimum of the blocks of every eighth sample.
+    let mut floor = 0u8;
+    let mut k = a;
+    while k <= b {
+        let l = s.locate_unclamped(lr.ray.at(k));
+        floor = floor.max(ranges.range[l.block][0]);
+        k = k.saturating_add(LANES as u32);
+    }
+    // Values at or under `best` cannot raise the maximum (which is at least `floor`).
+    let mut best = floor as i32 * one;
+    if best >= ceiling {
+        return best as u32;
+    }
+    let rows = CellRows::new(s);
+    let mut inv_dp: Option<[f64; 3]> = None;
+    let mut k = a;
+    while k <= b {
+        let l = s.locate_unclamped(lr.ray.at(k));
+        if ranges.coarse_max[s.coarse_of(&l)] as i32 * one <= best {
+            let cells = s.leap_cells(&l, |t| ranges.top_max[t] as i32 * one <= best);
+            let inv = inv_dp.get_or_insert_with(|| lr.ray.dp.map(|d| if d == 0 { 0.0 } else { 1.0 / d as f64 }));
+            k = s.leave_block(&lr.ray, inv, k, &l, cells);
+            continue;
+        }
+        let n = ((b - k) as usize + 1).min(LANES);
+        let (base, run) = lr.run(s, k, n);
+        if run.block[..n].iter().any(|&bl| ranges.range[bl as usize][1] as i32 * one > best) {
+            on_run(n);
+            let v = values(&rows, base, &run).to_array();
+            best = best.max(v[..n].iter().copied().max().unwrap_or(0));
+            if best >= ceiling {
+                break;
+            }
+        }
+        k += n as u32;
+    }
+    // The ray's maximum is at least the bound, and a larger one was found (its block and
+    // coarse block could raise `best` when the run was reached).
+    best as u32
+}

@@ -1,0 +1,108 @@
+//! The eight-lane direct cast against the one-sample loops, bit for bit: over, additive
+//! and MIP, rays at random positions and steps (grazing faces, partly outside, runs
+//! shorter than eight, steps too long for the lanes), on speckle and on a volume of
+//! constant and of extreme values.
+
+use proptest::prelude::*;
+
+use crate::cast::{cast_pixel, ScalarScene};
+use crate::composite::{CompositeMode, EARLY_TERMINATION_ALPHA};
+use crate::phantom::speckle_volume;
+use crate::scalar::{march_all, march_visible, visibility, BlockRanges, FixedRay, Sampler, ScalarTable};
+use crate::shade::Rgba;
+use crate::tf::TransferFunction;
+
+/// The pixel of the one-sample loops (what the direct cast was before the lanes).
+fn one_by_one(scene: &ScalarScene<'_>, mode: CompositeMode, ray: &FixedRay, n: u32) -> Rgba {
+    if n == 0 {
+        return [0.0; 4];
+    }
+    let s = &scene.sampler;
+    match mode {
+        CompositeMode::Mip => {
+            let mut best = 0;
+            march_all(s, ray, 0, n - 1, |_, v| best = best.max(v));
+            scene.table.mip(best)
+        }
+        _ => {
+            let mut acc = [0f32; 4];
+            let stop = EARLY_TERMINATION_ALPHA as f32;
+            march_visible(s, scene.visible, ray, 0, n - 1, |_, v, l| {
+                let x = scene.sample(v, l);
+                let over = mode == CompositeMode::Over;
+                let t = if over { 1.0 - acc[3] } else { 1.0 };
+                for c in 0..4 {
+                    acc[c] += if over { t * x[c] } else { x[c] };
+                }
+                !over || acc[3] < stop
+            });
+            acc
+        }
+    }
+}
+
+fn tfs() -> [TransferFunction; 3] {
+    let ramp = |lo: f32, a: f32| TransferFunction {
+        opacity: vec![[0.0, 0.0], [lo, 0.0], [255.0, a]],
+        color: vec![[0.0, 0.1, 0.5, 0.9], [255.0, 1.0, 0.8, 0.2]],
+        opacity_unit_mm: None,
+    };
+    // Faint everywhere, a B-mode-like threshold, and nearly opaque (rays stop early).
+    [ramp(0.0, 0.1), ramp(40.0, 0.6), ramp(5.0, 1.0)]
+}
+
+/// Rays from `u0` with step `du`, `n` samples, on `data`: the lanes' pixel equals the
+/// one-sample loops' under every transfer function and mode.
+fn check(data: &[u8], dims: [usize; 3], u0: [f64; 3], du: [f64; 3], n: u32) -> Result<(), TestCaseError> {
+    let sampler = Sampler::new(data, dims).expect("sampler");
+    let ranges = BlockRanges::new(data, dims);
+    let ray = FixedRay::new(u0, du);
+    for tf in tfs() {
+        let table = ScalarTable::new(&tf, 0.5, 1.0);
+        let visible = visibility(&ranges, &table);
+        let scene = ScalarScene { sampler, table: &table, visible: &visible, ranges: &ranges, phong: None };
+        for mode in CompositeMode::ALL {
+            let (fast, slow) = (cast_pixel(&scene, mode, &ray, n), one_by_one(&scene, mode, &ray, n));
+            prop_assert!(fast == slow, "{mode:?} u0 {u0:?} du {du:?} n {n}: {fast:?} != {slow:?}");
+        }
+    }
+    Ok(())
+}
+
+const DIMS: [usize; 3] = [37, 29, 23];
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+    #[test]
+    fn lanes_equal_the_one_sample_loops(
+        u0 in prop::array::uniform3(-3.0f64..40.0),
+        dir in prop::array::uniform3(-1.0f64..1.0),
+        step in prop_oneof![Just(0.5), Just(1.0), 0.01f64..3.0, Just(130.0)],
+        n in prop_oneof![1u32..9, 9u32..200],
+        seed in 0u64..4,
+    ) {
+        let len = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt().max(1e-6);
+        let du = dir.map(|d| d / len * step);
+        check(&speckle_volume(DIMS, seed), DIMS, u0, du, n)?;
+    }
+}
+
+#[test]
+fn lanes_on_extreme_and_flat_volumes() {
+    let len = DIMS.iter().product();
+    let volumes = [vec![255u8; len], vec![0u8; len], (0..len).map(|i| if i % 2 == 0 { 255 } else { 0 }).collect()];
+    for data in &volumes {
+        // Along each axis, on voxel centres, through cell corners and along the far faces.
+        for (u0, du) in [
+            ([0.0, 0.0, 0.0], [0.5, 0.0, 0.0]),
+            ([0.0, 0.0, 0.0], [0.0, 0.0, 0.5]),
+            ([0.0, 28.0, 22.0], [0.5, 0.0, 0.0]),
+            ([36.0, 28.0, 0.0], [0.0, 0.0, 0.25]),
+            ([0.1, 0.2, 0.3], [0.7, 0.55, 0.41]),
+            ([36.0, 28.0, 22.0], [-0.7, -0.55, -0.41]),
+        ] {
+            check(data, DIMS, u0, du, 120).expect("lanes equal the one-sample loops");
+        }
+    }
+}
