@@ -121,30 +121,63 @@ pub(crate) fn cast_pixel_counted(
         }
         CompositeMode::Additive | CompositeMode::Over => {
             let over = mode == CompositeMode::Over;
-            let stop = EARLY_TERMINATION_ALPHA as f32;
-            let one_by_one = |mut acc: Rgba, a: u32, b: u32, taken: &mut dyn FnMut(usize)| {
+            let one_by_one = |mut front: Front, a: u32, b: u32, taken: &mut dyn FnMut(usize)| {
                 march_visible(s, scene.visible, ray, a, b, |_, v, l| {
                     taken(1);
-                    let x = scene.sample(v, l);
-                    let t = if over { 1.0 - acc[3] } else { 1.0 };
-                    for c in 0..4 {
-                        acc[c] += if over { t * x[c] } else { x[c] };
-                    }
-                    !over || acc[3] < stop
+                    front.add(scene.sample(v, l), over)
                 });
-                acc
+                front
             };
-            let mut acc = if lo > 0 { one_by_one([0.0; 4], 0, lo - 1, &mut taken) } else { [0.0; 4] };
+            let mut front = Front::EMPTY;
+            if lo > 0 {
+                front = one_by_one(front, 0, lo - 1, &mut taken);
+            }
             if let Some((lr, _)) = &lanes {
-                if !over || acc[3] < stop {
-                    acc = cast_lanes(scene, over, lr, acc, lo, hi, &mut taken);
+                if !front.done(over) {
+                    front = cast_lanes(scene, over, lr, front, lo, hi, &mut taken);
                 }
             }
-            if hi + 1 < n && (!over || acc[3] < stop) {
-                acc = one_by_one(acc, hi + 1, n - 1, &mut taken);
+            if hi + 1 < n && !front.done(over) {
+                front = one_by_one(front, hi + 1, n - 1, &mut taken);
             }
-            acc
+            front.acc
         }
+    }
+}
+
+/// A ray's composite so far, front to back, and for "over" the transmittance left (the
+/// product of one minus the opacity of its samples so far): an "over" sample adds
+/// `t * sample` and multiplies `t` by one minus its opacity, so consecutive samples
+/// depend on each other through one multiply (and one add), where the composite's own
+/// opacity (`acc += (1 - acc.a) * sample`) chains a subtract, a multiply and an add.
+#[derive(Clone, Copy)]
+struct Front {
+    acc: Rgba,
+    t: f32,
+}
+
+impl Front {
+    const EMPTY: Front = Front { acc: [0.0; 4], t: 1.0 };
+
+    /// Adds sample `x` behind (over) or to (additive) the composite; false once an
+    /// "over" ray is opaque to [`EARLY_TERMINATION_ALPHA`].
+    #[inline(always)]
+    fn add(&mut self, x: Rgba, over: bool) -> bool {
+        if over {
+            let t = self.t;
+            self.acc = [self.acc[0] + t * x[0], self.acc[1] + t * x[1], self.acc[2] + t * x[2], self.acc[3] + t * x[3]];
+            self.t = t * (1.0 - x[3]);
+            !self.done(true)
+        } else {
+            self.acc = [self.acc[0] + x[0], self.acc[1] + x[1], self.acc[2] + x[2], self.acc[3] + x[3]];
+            true
+        }
+    }
+
+    /// True when an "over" ray can stop.
+    #[inline(always)]
+    fn done(&self, over: bool) -> bool {
+        over && self.acc[3] >= EARLY_TERMINATION_ALPHA as f32
     }
 }
 
@@ -158,37 +191,32 @@ fn inside_run(s: &Sampler<'_>, ray: &FixedRay, n: u32) -> Option<(u32, u32)> {
     Some((lo, hi))
 }
 
-/// The value-shaded over (or additive) composite `acc` continued over the samples
+/// The value-shaded over (or additive) composite `front` continued over the samples
 /// `[a, b]` in runs of eight: the one-by-one loop's arithmetic, sample by sample.
 #[inline(always)]
 fn cast_lanes(
     scene: &ScalarScene<'_>,
     over: bool,
     lr: &LaneRay,
-    acc: Rgba,
+    front: Front,
     a: u32,
     b: u32,
     mut taken: impl FnMut(usize),
-) -> Rgba {
+) -> Front {
     let (s, table) = (&scene.sampler, scene.table);
-    let mut acc = acc;
+    let mut front = front;
     if over {
-        let stop = EARLY_TERMINATION_ALPHA as f32;
         lanes::march_indices(s, scene.visible, lr, a, b, |_, i| {
             taken(1);
-            let (x, t) = (table.over_at(i), 1.0 - acc[3]);
-            acc = std::array::from_fn(|c| acc[c] + t * x[c]);
-            acc[3] < stop
+            front.add(table.over_at(i), true)
         });
     } else {
         lanes::march_indices(s, scene.visible, lr, a, b, |_, i| {
             taken(1);
-            let x = table.over_at(i);
-            acc = std::array::from_fn(|c| acc[c] + x[c]);
-            true
+            front.add(table.over_at(i), false)
         });
     }
-    acc
+    front
 }
 
 /// One band of rows of a direct cast, as [`lanes::dispatch`] runs it (compiled for each

@@ -144,8 +144,10 @@ impl<'a> CellRows<'a> {
     #[inline(always)]
     pub(crate) fn new(s: &Sampler<'a>) -> Self {
         let (data, nx, nxy) = (s.data(), s.row_len(), s.slice_len());
-        let len = data.len().saturating_sub(nxy + nx);
-        let view = |off: usize| data.get(off..off + len).unwrap_or(&[]);
+        // Every axis has two voxels at least: the last view ends at the volume's end.
+        let len = data.len() - (nxy + nx);
+        // All four of one length (the same value), so the compiler merges their checks.
+        let view = |off: usize| &data[off..][..len];
         CellRows { rows: [view(0), view(nx), view(nxy), view(nxy + nx)] }
     }
 
@@ -190,8 +192,9 @@ fn values(rows: &CellRows<'_>, base: usize, r: &Run) -> L {
 
 /// Calls `f(k, table index)` for the samples `k` of `[a, b]` (all inside the volume, as
 /// [`Sampler::run_inside`] tells) in runs of eight, leaping over hidden coarse and top
-/// blocks; stops when `f` returns false. Samples of a run in hidden fine blocks are
-/// passed too (they classify as transparent).
+/// blocks and stepping over runs inside one hidden fine block; stops when `f` returns
+/// false. The other samples of a run in hidden fine blocks are passed too (they classify
+/// as transparent).
 #[inline(always)]
 pub(crate) fn march_indices(
     s: &Sampler<'_>,
@@ -216,6 +219,13 @@ pub(crate) fn march_indices(
         }
         let n = ((b - k) as usize + 1).min(LANES);
         let (base, run) = lr.run(s, k, n);
+        // A run whose ends lie in one hidden block lies in it whole (a block is convex):
+        // every sample is transparent, none is computed.
+        let (first, end) = (run.block[0] as usize, run.block[n - 1] as usize);
+        if first == end && visible.block[first] == 0 {
+            k += n as u32;
+            continue;
+        }
         let index = ((values(&rows, base, &run) + splat(half)) >> (WEIGHT_BITS - 4)).min(splat(last)).to_array();
         for (j, &i) in index.iter().enumerate().take(n) {
             if !f(k + j as u32, i as usize) {

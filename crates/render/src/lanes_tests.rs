@@ -25,16 +25,23 @@ fn one_by_one(scene: &ScalarScene<'_>, mode: CompositeMode, ray: &FixedRay, n: u
             scene.table.mip(best)
         }
         _ => {
-            let mut acc = [0f32; 4];
+            // Front to back with the transmittance left (`t`), as the direct cast does.
+            let (mut acc, mut t) = ([0f32; 4], 1f32);
             let stop = EARLY_TERMINATION_ALPHA as f32;
             march_visible(s, scene.visible, ray, 0, n - 1, |_, v, l| {
                 let x = scene.sample(v, l);
-                let over = mode == CompositeMode::Over;
-                let t = if over { 1.0 - acc[3] } else { 1.0 };
-                for c in 0..4 {
-                    acc[c] += if over { t * x[c] } else { x[c] };
+                if mode == CompositeMode::Over {
+                    for c in 0..4 {
+                        acc[c] += t * x[c];
+                    }
+                    t *= 1.0 - x[3];
+                    acc[3] < stop
+                } else {
+                    for c in 0..4 {
+                        acc[c] += x[c];
+                    }
+                    true
                 }
-                !over || acc[3] < stop
             });
             acc
         }
