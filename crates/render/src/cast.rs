@@ -201,21 +201,41 @@ fn cast_lanes(
     front: Front,
     a: u32,
     b: u32,
+    taken: impl FnMut(usize),
+) -> Front {
+    if over {
+        lanes_composite::<true>(scene, lr, front, a, b, taken)
+    } else {
+        lanes_composite::<false>(scene, lr, front, a, b, taken)
+    }
+}
+
+/// [`cast_lanes`] for one mode (`OVER` or additive).
+#[inline(always)]
+fn lanes_composite<const OVER: bool>(
+    scene: &ScalarScene<'_>,
+    lr: &LaneRay,
+    front: Front,
+    a: u32,
+    b: u32,
     mut taken: impl FnMut(usize),
 ) -> Front {
-    let (s, table) = (&scene.sampler, scene.table);
+    let Some(table) = scene.table.over_padded() else { return front };
+    let mask = table.len() - 1;
     let mut front = front;
-    if over {
-        lanes::march_indices(s, scene.visible, lr, a, b, |_, i| {
-            taken(1);
-            front.add(table.over_at(i), true)
-        });
-    } else {
-        lanes::march_indices(s, scene.visible, lr, a, b, |_, i| {
-            taken(1);
-            front.add(table.over_at(i), false)
-        });
-    }
+    // Each run composited in locals (kept in registers), the state stored once a run.
+    lanes::march_indices(&scene.sampler, scene.visible, lr, a, b, |_, n, index| {
+        taken(n);
+        let mut f = front;
+        for &i in &index[..n] {
+            if !f.add(table[i as usize & mask], OVER) {
+                front = f;
+                return false;
+            }
+        }
+        front = f;
+        true
+    });
     front
 }
 

@@ -190,7 +190,7 @@ fn values(rows: &CellRows<'_>, base: usize, r: &Run) -> L {
     lerp(y0, y1, wz)
 }
 
-/// Calls `f(k, table index)` for the samples `k` of `[a, b]` (all inside the volume, as
+/// Calls `f(k, n, table indices)` for runs of `n` samples `k..k + n` of `[a, b]` (all inside the volume, as
 /// [`Sampler::run_inside`] tells) in runs of eight, leaping over hidden coarse and top
 /// blocks and stepping over runs inside one hidden fine block; stops when `f` returns
 /// false. The other samples of a run in hidden fine blocks are passed too (they classify
@@ -202,7 +202,7 @@ pub(crate) fn march_indices(
     lr: &LaneRay,
     a: u32,
     b: u32,
-    mut f: impl FnMut(u32, usize) -> bool,
+    mut f: impl FnMut(u32, usize, &[i32; LANES]) -> bool,
 ) {
     let rows = CellRows::new(s);
     let mut inv_dp: Option<[f64; 3]> = None;
@@ -227,10 +227,8 @@ pub(crate) fn march_indices(
             continue;
         }
         let index = ((values(&rows, base, &run) + splat(half)) >> (WEIGHT_BITS - 4)).min(splat(last)).to_array();
-        for (j, &i) in index.iter().enumerate().take(n) {
-            if !f(k + j as u32, i as usize) {
-                return;
-            }
+        if !f(k, n, &index) {
+            return;
         }
         k += n as u32;
     }

@@ -37,6 +37,9 @@ const TABLE_SHIFT: u32 = WEIGHT_BITS - 4;
 /// Entries of a classification table: values 0, 1/16, .., 255.
 pub const TABLE_LEN: usize = 255 * TABLE_STEPS + 1;
 
+/// Entries of the padded over table ([`ScalarTable::over_padded`]), a power of two.
+pub(crate) const PADDED_LEN: usize = (TABLE_LEN + 1).next_power_of_two();
+
 /// The table index a cache stores for a sample not computed (in an invisible block):
 /// classifies as transparent.
 pub const SKIPPED: u16 = TABLE_LEN as u16;
@@ -88,7 +91,16 @@ impl ScalarTable {
         over.push([0.0; 4]);
         mip.push([0.0; 4]);
         color.push([0.0; 3]);
+        // Transparent up to a power of two: indices masked to it need no bounds check.
+        over.resize(PADDED_LEN, [0.0; 4]);
         ScalarTable { over, color, mip, visible_prefix }
+    }
+
+    /// The over / additive entries (index [`SKIPPED`] and above transparent), padded to
+    /// [`PADDED_LEN`]: an index masked with `PADDED_LEN - 1` is in bounds.
+    #[inline(always)]
+    pub(crate) fn over_padded(&self) -> Option<&[Rgba; PADDED_LEN]> {
+        self.over.first_chunk()
     }
 
     /// Classified sample of interpolated value `v` (8.10 fixed) for over / additive.
