@@ -186,8 +186,8 @@ impl Front {
 #[inline(always)]
 fn inside_run(s: &Sampler<'_>, ray: &FixedRay, n: u32) -> Option<(u32, u32)> {
     const ENDS: u32 = 4;
-    let lo = (0..n.min(ENDS)).find(|&k| s.run_inside(ray, k, k))?;
-    let hi = (lo.max(n.saturating_sub(ENDS))..n).rev().find(|&k| s.run_inside(ray, k, k))?;
+    let lo = (0..n.min(ENDS)).find(|&k| s.inside(ray, k, k))?;
+    let hi = (lo.max(n.saturating_sub(ENDS))..n).rev().find(|&k| s.inside(ray, k, k))?;
     Some((lo, hi))
 }
 

@@ -210,11 +210,11 @@ pub(crate) fn march_indices(
     let last = TABLE_LEN as i32 - 1;
     let mut k = a;
     while k <= b {
-        let l = s.locate_unclamped(lr.ray.at(k));
-        if visible.block[l.block] == 0 && visible.coarse[s.coarse_of(&l)] == 0 {
+        let l = s.locate_inside(lr.ray.at(k));
+        if visible.block[l.block] == 0 && visible.coarse[s.coarse(&l)] == 0 {
             let cells = s.leap_cells(&l, |t| visible.top[t] == 0);
             let inv = inv_dp.get_or_insert_with(|| lr.ray.dp.map(|d| if d == 0 { 0.0 } else { 1.0 / d as f64 }));
-            k = s.leave_block(&lr.ray, inv, k, &l, cells);
+            k = s.leave(&lr.ray, inv, k, &l, cells);
             continue;
         }
         let n = ((b - k) as usize + 1).min(LANES);
@@ -255,7 +255,7 @@ pub(crate) fn march_max(
     let mut floor = 0u8;
     let mut k = a;
     while k <= b {
-        let l = s.locate_unclamped(lr.ray.at(k));
+        let l = s.locate_inside(lr.ray.at(k));
         floor = floor.max(ranges.range[l.block][0]);
         k = k.saturating_add(LANES as u32);
     }
@@ -268,11 +268,11 @@ pub(crate) fn march_max(
     let mut inv_dp: Option<[f64; 3]> = None;
     let mut k = a;
     while k <= b {
-        let l = s.locate_unclamped(lr.ray.at(k));
-        if ranges.coarse_max[s.coarse_of(&l)] as i32 * one <= best {
+        let l = s.locate_inside(lr.ray.at(k));
+        if ranges.coarse_max[s.coarse(&l)] as i32 * one <= best {
             let cells = s.leap_cells(&l, |t| ranges.top_max[t] as i32 * one <= best);
             let inv = inv_dp.get_or_insert_with(|| lr.ray.dp.map(|d| if d == 0 { 0.0 } else { 1.0 / d as f64 }));
-            k = s.leave_block(&lr.ray, inv, k, &l, cells);
+            k = s.leave(&lr.ray, inv, k, &l, cells);
             continue;
         }
         let n = ((b - k) as usize + 1).min(LANES);
