@@ -76,8 +76,8 @@ pub(crate) struct LaneRay {
     offsets: [L; 3],
 }
 
-/// One run's lanes: each lane's cell (linear index of its lowest corner, relative to the
-/// run's first cell), block (linear index) and weights.
+/// One run's lanes: each lane's cell (linear index of its lowest corner), block (linear
+/// index) and weights.
 struct Run {
     voxel: [i32; LANES],
     w: [L; 3],
@@ -85,13 +85,13 @@ struct Run {
 }
 
 impl LaneRay {
-    /// The lanes of `ray` for sampler `s`; `None` when a step or an index offset within a
-    /// run of eight could leave i32 (steps of 2^27 / 2^20 = 128 voxels, or grids of more
-    /// than 2^26 voxels a slice), where the one-sample loops run instead.
+    /// The lanes of `ray` for sampler `s`; `None` when a position offset or a voxel index
+    /// could leave i32 (steps of 2^27 / 2^20 = 128 voxels or more, grids of 2^31 voxels or
+    /// more), where the one-sample loops run instead.
     #[inline(always)]
     pub(crate) fn new(s: &Sampler<'_>, ray: &FixedRay) -> Option<Self> {
         let limit = 1i64 << 27;
-        if ray.dp.iter().any(|d| d.abs() >= limit) || s.slice_len() >= 1 << 26 {
+        if ray.dp.iter().any(|d| d.abs() >= limit) || s.data().len() >= 1 << 31 {
             return None;
         }
         let off = |a: usize| STEPS * splat(ray.dp[a] as i32);
@@ -99,9 +99,9 @@ impl LaneRay {
     }
 
     /// The lanes of the run from sample `k` (its first `n` lanes are samples k.., the
-    /// others repeat the last one); the run's first cell's linear index.
+    /// others repeat the last one).
     #[inline(always)]
-    fn run(&self, s: &Sampler<'_>, k: u32, n: usize) -> (usize, Run) {
+    fn run(&self, s: &Sampler<'_>, k: u32, n: usize) -> Run {
         let p = self.ray.at(k);
         let mut cell0 = [0usize; 3];
         let mut d = [splat(0); 3];
@@ -120,14 +120,15 @@ impl LaneRay {
             w[a] = (q >> (POS_FRAC - WEIGHT_BITS)) & splat(VALUE_ONE as i32 - 1);
         }
         let (nx, nxy) = (s.row_len() as i32, s.slice_len() as i32);
-        let voxel = (d[0] + d[1] * splat(nx) + d[2] * splat(nxy)).to_array();
+        let base = cell0[0] + cell0[1] * s.row_len() + cell0[2] * s.slice_len();
+        // Absolute indices: the volume has fewer than 2^31 voxels.
+        let voxel = (splat(base as i32) + d[0] + d[1] * splat(nx) + d[2] * splat(nxy)).to_array();
         // Blocks of the lanes' absolute cells.
         let shift = crate::scalar::BLOCK.trailing_zeros();
         let [bx, bxy] = s.block_strides().map(|v| v as i32);
         let cell = |a: usize| (splat(cell0[a] as i32) + d[a]) >> shift;
         let block = (cell(0) + cell(1) * splat(bx) + cell(2) * splat(bxy)).to_array();
-        let base = cell0[0] + cell0[1] * s.row_len() + cell0[2] * s.slice_len();
-        (base, Run { voxel, w, block })
+        Run { voxel, w, block }
     }
 }
 
@@ -155,24 +156,22 @@ impl<'a> CellRows<'a> {
     #[inline(always)]
     fn pairs(&self, i: usize) -> [i32; 4] {
         let [r0, r1, r2, r3] = self.rows;
-        let end = i.wrapping_add(2);
-        match (r0.get(i..end), r1.get(i..end), r2.get(i..end), r3.get(i..end)) {
-            (Some(a), Some(b), Some(c), Some(d)) => {
-                let pair = |p: &[u8]| i32::from(p[0]) | i32::from(p[1]) << 8;
-                [pair(a), pair(b), pair(c), pair(d)]
-            }
-            _ => [0; 4],
-        }
+        // The views hold two voxels at least (every axis has two); an index past their
+        // end (none, for a run inside the volume) is clamped, so no access is checked.
+        let Some(last) = r0.len().checked_sub(2) else { return [0; 4] };
+        let i = i.min(last);
+        let pair = |r: &[u8]| i32::from(r[i]) | i32::from(r[i + 1]) << 8;
+        [pair(r0), pair(r1), pair(r2), pair(r3)]
     }
 }
 
 /// The interpolated values (8.10 fixed) of a run's lanes: the arithmetic of
 /// [`Sampler::value`] lane by lane.
 #[inline(always)]
-fn values(rows: &CellRows<'_>, base: usize, r: &Run) -> L {
+fn values(rows: &CellRows<'_>, r: &Run) -> L {
     let mut pairs = [[0i32; LANES]; 4];
     for j in 0..LANES {
-        let p = rows.pairs(base.wrapping_add_signed(r.voxel[j] as isize));
+        let p = rows.pairs(r.voxel[j] as usize);
         for row in 0..4 {
             pairs[row][j] = p[row];
         }
@@ -218,7 +217,7 @@ pub(crate) fn march_indices(
             continue;
         }
         let n = ((b - k) as usize + 1).min(LANES);
-        let (base, run) = lr.run(s, k, n);
+        let run = lr.run(s, k, n);
         // A run whose ends lie in one hidden block lies in it whole (a block is convex):
         // every sample is transparent, none is computed.
         let (first, end) = (run.block[0] as usize, run.block[n - 1] as usize);
@@ -226,7 +225,7 @@ pub(crate) fn march_indices(
             k += n as u32;
             continue;
         }
-        let index = ((values(&rows, base, &run) + splat(half)) >> (WEIGHT_BITS - 4)).min(splat(last)).to_array();
+        let index = ((values(&rows, &run) + splat(half)) >> (WEIGHT_BITS - 4)).min(splat(last)).to_array();
         if !f(k, n, &index) {
             return;
         }
@@ -276,10 +275,10 @@ pub(crate) fn march_max(
             continue;
         }
         let n = ((b - k) as usize + 1).min(LANES);
-        let (base, run) = lr.run(s, k, n);
+        let run = lr.run(s, k, n);
         if run.block[..n].iter().any(|&bl| ranges.range[bl as usize][1] as i32 * one > best) {
             on_run(n);
-            let v = values(&rows, base, &run).to_array();
+            let v = values(&rows, &run).to_array();
             best = best.max(v[..n].iter().copied().max().unwrap_or(0));
             if best >= ceiling {
                 break;
