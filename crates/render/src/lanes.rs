@@ -3,13 +3,14 @@
 //! cells, weights, voxel and block indices and the trilinear blend are computed in
 //! `wide::i32x8` lanes; the eight corner pairs of each lane are read as `u16` pairs (one
 //! load per two voxels of a row) and the table lookup and compositing stay in order,
-//! sample by sample, so every sample's value, classification and the pixel are those of
-//! the one-sample loops of [`crate::scalar`] bit for bit.
+//! sample by sample, so every sample's value and classification, and the pixel, are
+//! those of the one-sample loops ([`crate::scalar::march_visible`] with the same
+//! compositing) bit for bit.
 //!
 //! Over / additive visit every sample of a run whose first sample lies in a visible
 //! coarse block (a sample in a hidden fine block classifies as transparent, so computing
-//! it changes nothing) and leap over hidden coarse and top blocks as the one-sample loop
-//! does. MIP first takes a lower bound of the ray's maximum, the largest block minimum at
+//! it changes nothing) but for runs inside one hidden fine block, and leap over hidden
+//! coarse and top blocks as the one-sample loop does. MIP first takes a lower bound of the ray's maximum, the largest block minimum at
 //! every eighth sample (every sample of a block is at least its minimum), so that the
 //! blocks in front of the brightest one are stepped over as soon as the ray starts;
 //! a run of eight is interpolated only when one of its samples' blocks can raise the
@@ -134,7 +135,7 @@ impl LaneRay {
 
 /// The volume as four views of equal length, offset by the four rows of a cell's corners
 /// (`0`, `nx`, `nxy`, `nxy + nx`): a cell's corner pairs are the same two bytes of each,
-/// so one bounds check serves all four.
+/// so one index, clamped once to their last pair, reads all four unchecked.
 #[derive(Clone, Copy)]
 pub(crate) struct CellRows<'a> {
     rows: [&'a [u8]; 4],
