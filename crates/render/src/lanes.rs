@@ -213,7 +213,7 @@ pub(crate) fn march_indices(
         let l = s.locate_inside(lr.ray.at(k));
         if visible.block[l.block] == 0 && visible.coarse[s.coarse(&l)] == 0 {
             let cells = s.leap_cells(&l, |t| visible.top[t] == 0);
-            let inv = inv_dp.get_or_insert_with(|| lr.ray.dp.map(|d| if d == 0 { 0.0 } else { 1.0 / d as f64 }));
+            let inv = inv_dp.get_or_insert_with(|| lr.ray.inv_dp());
             k = s.leave(&lr.ray, inv, k, &l, cells);
             continue;
         }
@@ -271,7 +271,7 @@ pub(crate) fn march_max(
         let l = s.locate_inside(lr.ray.at(k));
         if ranges.coarse_max[s.coarse(&l)] as i32 * one <= best {
             let cells = s.leap_cells(&l, |t| ranges.top_max[t] as i32 * one <= best);
-            let inv = inv_dp.get_or_insert_with(|| lr.ray.dp.map(|d| if d == 0 { 0.0 } else { 1.0 / d as f64 }));
+            let inv = inv_dp.get_or_insert_with(|| lr.ray.inv_dp());
             k = s.leave(&lr.ray, inv, k, &l, cells);
             continue;
         }

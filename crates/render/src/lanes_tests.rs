@@ -1,5 +1,6 @@
 //! The eight-lane direct cast against the one-sample loops, bit for bit: over, additive
-//! and MIP, rays at random positions and steps (grazing faces, partly outside, runs
+//! and MIP, compiled for this CPU's best instruction set and for the baseline, rays at
+//! random positions and steps (grazing faces, partly outside, runs
 //! shorter than eight, steps too long for the lanes), on speckle and on a volume of
 //! constant and of extreme values.
 
@@ -48,6 +49,24 @@ fn one_by_one(scene: &ScalarScene<'_>, mode: CompositeMode, ray: &FixedRay, n: u
     }
 }
 
+/// One pixel as [`crate::lanes::dispatch`] runs a band: inlined into the dispatched code.
+#[derive(Clone, Copy)]
+struct Pixel<'a, 'b> {
+    scene: &'a ScalarScene<'b>,
+    mode: CompositeMode,
+    ray: &'a FixedRay,
+    n: u32,
+}
+
+impl pulp::WithSimd for Pixel<'_, '_> {
+    type Output = Rgba;
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _: S) -> Rgba {
+        cast_pixel(self.scene, self.mode, self.ray, self.n)
+    }
+}
+
 fn tfs() -> [TransferFunction; 3] {
     let ramp = |lo: f32, a: f32| TransferFunction {
         opacity: vec![[0.0, 0.0], [lo, 0.0], [255.0, a]],
@@ -71,6 +90,11 @@ fn check(data: &[u8], dims: [usize; 3], u0: [f64; 3], du: [f64; 3], n: u32) -> R
         for mode in CompositeMode::ALL {
             let (fast, slow) = (cast_pixel(&scene, mode, &ray, n), one_by_one(&scene, mode, &ray, n));
             prop_assert!(fast == slow, "{mode:?} u0 {u0:?} du {du:?} n {n}: {fast:?} != {slow:?}");
+            // Compiled for this CPU's best instruction set (as the cast runs) and for the
+            // baseline: the same bits.
+            let pixel = Pixel { scene: &scene, mode, ray: &ray, n };
+            let (best, base) = (pulp::Arch::new().dispatch(pixel), pulp::Arch::Scalar.dispatch(pixel));
+            prop_assert!(best == base && best == fast, "{mode:?} u0 {u0:?} du {du:?} n {n}: {best:?} != {base:?}");
         }
     }
     Ok(())

@@ -171,6 +171,13 @@ impl FixedRay {
         FixedRay { p0: [fix(u0[0]), fix(u0[1]), fix(u0[2])], dp: [fix(du[0]), fix(du[1]), fix(du[2])] }
     }
 
+    /// The reciprocal of the step per axis (0 where the step is): what a leap out of a
+    /// block divides by.
+    #[inline]
+    pub fn inv_dp(&self) -> [f64; 3] {
+        self.dp.map(|d| if d == 0 { 0.0 } else { 1.0 / d as f64 })
+    }
+
     /// Position of sample `k`.
     #[inline(always)]
     pub fn at(&self, k: u32) -> [i64; 3] {
@@ -425,7 +432,7 @@ pub fn march_visible(
         let l = locate(p);
         if visible.block[l.block] == 0 && visible.coarse[s.coarse(&l)] == 0 {
             let cells = if visible.top[s.top(&l)] == 0 { TOP_CELLS } else { COARSE_CELLS };
-            let inv = inv_dp.get_or_insert_with(|| ray.dp.map(|d| if d == 0 { 0.0 } else { 1.0 / d as f64 }));
+            let inv = inv_dp.get_or_insert_with(|| ray.inv_dp());
             k = s.leave(ray, inv, k, &l, cells);
             p = ray.at(k);
             continue;
@@ -494,7 +501,7 @@ pub fn march_max_with(
             k += 1;
         } else if (ranges.coarse_max[s.coarse(&l)] as u32) * VALUE_ONE <= best {
             let cells = if (ranges.top_max[s.top(&l)] as u32) * VALUE_ONE <= best { TOP_CELLS } else { COARSE_CELLS };
-            let inv = inv_dp.get_or_insert_with(|| ray.dp.map(|d| if d == 0 { 0.0 } else { 1.0 / d as f64 }));
+            let inv = inv_dp.get_or_insert_with(|| ray.inv_dp());
             k = s.leave(ray, inv, k, &l, cells);
         } else {
             k += 1;
