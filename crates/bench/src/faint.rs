@@ -6,18 +6,11 @@
 //! 3. Each line reports the samples inside the volume, those interpolated and skipped, and
 //! nanoseconds per interpolated sample per core.
 
-use render::{render_direct_timed, sample_counts, CompositeMode, Shading, TransferFunction};
+use render::{render_direct_timed, sample_counts, CompositeMode, Shading};
 
 use crate::full_render::{median, settings};
 
-/// The faint transfer function: every value from 35 up faintly visible.
-pub fn faint_tf() -> TransferFunction {
-    TransferFunction {
-        opacity: vec![[0.0, 0.0], [35.0, 0.004], [255.0, 0.1]],
-        color: vec![[0.0, 0.0, 0.0, 0.0], [35.0, 0.3, 0.3, 0.3], [255.0, 1.0, 1.0, 1.0]],
-        opacity_unit_mm: None,
-    }
-}
+pub use crate::full_render::faint_tf;
 
 /// Runs the cases `only` selects (names "speckle-faint 512 MODE" and "scale 1024 MODE").
 pub fn run(json: bool, only: Option<&str>) -> anyhow::Result<()> {

@@ -37,6 +37,15 @@ pub(crate) fn scenes() -> anyhow::Result<Vec<Scene>> {
     ])
 }
 
+/// The faint transfer function: every value from 35 up faintly visible.
+pub fn faint_tf() -> TransferFunction {
+    TransferFunction {
+        opacity: vec![[0.0, 0.0], [35.0, 0.004], [255.0, 0.1]],
+        color: vec![[0.0, 0.0, 0.0, 0.0], [35.0, 0.3, 0.3, 0.3], [255.0, 1.0, 1.0, 1.0]],
+        opacity_unit_mm: None,
+    }
+}
+
 pub(crate) fn median(v: Vec<f64>) -> f64 {
     engine::stats::median(&v)
 }
@@ -187,19 +196,28 @@ fn middle_slab(grid: &geom::Grid) -> VolumeChange {
 /// cache), `update` (a frame after that), `tf-edit-sweep` (a TF edit with the cache in
 /// place, as during a sweep: recomposited from the cache when the edit shows no skipped
 /// block), `prepare-cache` (what an idle worker does after a view change) and
-/// `tf-edit-idle` (a TF edit after it); Phong included.
+/// `tf-edit-idle` (a TF edit after it); Phong included. A third scene, `speckle-faint`,
+/// is the speckle volume under [`faint_tf`] (most of the value range faintly visible: few
+/// empty blocks, rays rarely terminate early).
 pub fn view_change(json: bool, only: Option<&str>) -> anyhow::Result<()> {
     let pool = pool()?;
-    for scene in scenes()? {
+    let scenes = scenes()?;
+    let faint = scenes.iter().filter(|s| s.name == "speckle").map(|s| ("speckle-faint", s, Some(faint_tf())));
+    let cases: Vec<(&str, &Scene, Option<TransferFunction>)> =
+        scenes.iter().map(|s| (s.name, s, None)).chain(faint).collect();
+    for (scene_name, scene, tf) in cases {
         let vol = scene.view();
         for size in [256usize, 512] {
             for step in [0.5, 1.0] {
                 for shading in [Shading::Value, Shading::Phong(Material::default())] {
-                    let name = format!("{} {size} {step} {}", scene.name, shading_name(shading));
+                    let name = format!("{scene_name} {size} {step} {}", shading_name(shading));
                     if only.is_some_and(|o| !name.contains(o)) {
                         continue;
                     }
-                    let base = settings(&scene.grid, size, CompositeMode::Over, shading, step);
+                    let mut base = settings(&scene.grid, size, CompositeMode::Over, shading, step);
+                    if let Some(tf) = &tf {
+                        base.tf = tf.clone();
+                    }
                     let mut moved = base.clone();
                     let c = &mut moved.camera;
                     let r = geom::Mat4::rotation(c.up, 10f64.to_radians());
@@ -283,32 +301,45 @@ pub fn view_change(json: bool, only: Option<&str>) -> anyhow::Result<()> {
                             }
                         }
                     });
-                    let (rss, peak) = resident_mb().unwrap_or((f64::NAN, f64::NAN));
-                    for (change, t) in times {
-                        if t.is_empty() {
-                            continue;
-                        }
-                        let m = median(t);
-                        let line = serde_json::json!({
-                            "bench": "view-change", "scene": scene.name, "volume": [N, N, N], "image": [size, size],
-                            "threads": 2, "mode": "over", "shading": shading_name(shading), "step_voxels": step,
-                            "sampling": if scalar { "scalar" } else { "shaded" }, "change": change,
-                            "median_ms": m, "total_ms": m, "runs": 5, "cache_bytes": cache_bytes,
-                            "resident_mb": rss, "peak_resident_mb": peak,
-                        });
-                        if json {
-                            crate::emit!("{line}");
-                        } else {
-                            crate::emit!(
-                                "{:>7} {size}^2 step {step} {:>5} {change:>15}: {m:7.1} ms",
-                                scene.name,
-                                shading_name(shading)
-                            );
-                        }
-                    }
+                    let case = Case { scene: scene_name, size, step, shading, scalar, cache_bytes };
+                    emit_view_change(json, &case, times);
                 }
             }
         }
     }
     Ok(())
+}
+
+/// One view-change case: what its JSON lines name.
+struct Case<'a> {
+    scene: &'a str,
+    size: usize,
+    step: f64,
+    shading: Shading,
+    scalar: bool,
+    cache_bytes: usize,
+}
+
+/// One line per change of `times` (its median), with the process's resident memory.
+fn emit_view_change(json: bool, case: &Case<'_>, times: Vec<(&str, Vec<f64>)>) {
+    let Case { scene, size, step, shading, scalar, cache_bytes } = *case;
+    let (rss, peak) = resident_mb().unwrap_or((f64::NAN, f64::NAN));
+    for (change, t) in times {
+        if t.is_empty() {
+            continue;
+        }
+        let m = median(t);
+        let line = serde_json::json!({
+            "bench": "view-change", "scene": scene, "volume": [N, N, N], "image": [size, size],
+            "threads": 2, "mode": "over", "shading": shading_name(shading), "step_voxels": step,
+            "sampling": if scalar { "scalar" } else { "shaded" }, "change": change,
+            "median_ms": m, "total_ms": m, "runs": 5, "cache_bytes": cache_bytes,
+            "resident_mb": rss, "peak_resident_mb": peak,
+        });
+        if json {
+            crate::emit!("{line}");
+        } else {
+            crate::emit!("{scene:>13} {size}^2 step {step} {:>5} {change:>15}: {m:7.1} ms", shading_name(shading));
+        }
+    }
 }

@@ -8,6 +8,8 @@ use crate::kernel::{accumulate, for_each_part, normalised, slice_axes, Decay};
 use crate::plus::{ImageMask, PreparedMask};
 use crate::{Frame, ReconBuffer, Sample};
 
+mod lanes;
+
 /// A frame kept for the next backward step (pixels copied).
 #[derive(Clone, Debug)]
 pub struct KeptFrame<T> {
@@ -168,6 +170,11 @@ struct RowAt<'c> {
 }
 
 impl<'c> RowAt<'c> {
+    /// The first `n` candidates (the row's output length).
+    fn cut(&self, n: usize) -> RowAt<'c> {
+        RowAt { x: &self.x[..n], y: &self.y[..n], e: &self.e[..n], row: self.row }
+    }
+
     fn new(cols: &'c [Vec<f64>; 3], row: [(f64, f64, f64); 3], range: std::ops::Range<usize>) -> Self {
         RowAt { x: &cols[0][range.clone()], y: &cols[1][range.clone()], e: &cols[2][range], row }
     }
@@ -238,11 +245,74 @@ fn single_row<T: Sample>(
     (first <= last).then_some((first, last, reach))
 }
 
+/// A slab row's two projections and its tests: what [`pair_row`] and its lanes
+/// ([`lanes::pair_chunk`]) share.
+struct PairRow<'r, T> {
+    cur: &'r Projector<'r, T>,
+    cur_at: &'r RowAt<'r>,
+    prev: &'r Projector<'r, T>,
+    prev_at: &'r RowAt<'r>,
+    half_voxel: f64,
+    max_gap_mm: f64,
+}
+
+impl<T: Sample> PairRow<'_, T> {
+    /// Candidate `t` of the row: `None` if no rule writes it, else the quotient of its
+    /// value (numerator, denominator) and its distance to the nearer plane.
+    #[inline(always)]
+    fn voxel(&self, t: usize) -> Option<(f64, f64, f64)> {
+        let (cur_at, prev_at) = (self.cur_at, self.prev_at);
+        // Cheap rejection by the signed distances before any projection.
+        let dc = sum_at(cur_at.e[t], &cur_at.row, 2);
+        let dp = sum_at(prev_at.e[t], &prev_at.row, 2);
+        let (ac, ap) = (dc.abs(), dp.abs());
+        let near_cur = ac <= self.half_voxel;
+        let same_side = dp * dc > 0.0;
+        let in_gap = ap + ac <= self.max_gap_mm;
+        if !near_cur && (same_side || !in_gap) {
+            return None;
+        }
+        let vc = self.cur.sample_xy(sum_at(cur_at.x[t], &cur_at.row, 0), sum_at(cur_at.y[t], &cur_at.row, 1))?;
+        let vp = if in_gap {
+            self.prev.sample_xy(sum_at(prev_at.x[t], &prev_at.row, 0), sum_at(prev_at.y[t], &prev_at.row, 1))
+        } else {
+            None
+        };
+        // The value as a quotient (`vc / 1` is `vc` exactly), divided in the second pass.
+        match vp {
+            // Past the first test, a voxel on the same side of both planes is near the
+            // current one: it takes the current sample.
+            Some(vp) if !(same_side || ap + ac == 0.0) => {
+                Some((ac * vp as f64 + ap * vc as f64, ap + ac, if ap < ac { ap } else { ac }))
+            }
+            Some(_) => Some((vc as f64, 1.0, ac)),
+            // The previous slice cannot give it: the current sample, if near its plane.
+            None if near_cur => Some((vc as f64, 1.0, ac)),
+            None => None,
+        }
+    }
+
+    /// [`Self::voxel`] of candidate `t` onto the second pass's list, with its distance
+    /// to the nearer plane into `reach`.
+    #[inline(always)]
+    fn push(&self, t: usize, scratch: &mut Vec<(u32, f64, f64)>, reach: &mut f64) {
+        if let Some((num, den, near)) = self.voxel(t) {
+            scratch.push((t as u32, num, den));
+            if near > *reach {
+                *reach = near;
+            }
+        }
+    }
+}
+
 /// A row of the slab between the previous slice `prev` and the current one `cur`: a voxel
 /// between the planes and within `max_gap_mm` of both takes the two bilinear samples
 /// weighted by its distance to the other plane; one within `half_voxel` of the current
 /// plane that the previous slice cannot give takes the current sample. Returns what
-/// [`single_row`] returns (the distance to the nearer plane).
+/// [`single_row`] returns (the distance to the nearer plane). Four candidates at a time
+/// go through [`lanes`] (the same bits), unless a mask applies or one of them needs the
+/// one-voxel path ([`PairRow::voxel`]).
+#[inline(always)]
 fn pair_row<T: Sample>(
     (cur, cur_at): (&Projector<'_, T>, &RowAt<'_>),
     (prev, prev_at): (&Projector<'_, T>, &RowAt<'_>),
@@ -255,48 +325,34 @@ fn pair_row<T: Sample>(
 ) -> Option<(usize, usize, f64)> {
     let n = out.sum.len();
     scratch.clear();
-    let (cx, cy, ce) = (&cur_at.x[..n], &cur_at.y[..n], &cur_at.e[..n]);
-    let (px, py, pe) = (&prev_at.x[..n], &prev_at.y[..n], &prev_at.e[..n]);
+    let (cur_at, prev_at) = (&cur_at.cut(n), &prev_at.cut(n));
+    let row = PairRow { cur, cur_at, prev, prev_at, half_voxel, max_gap_mm };
     let mut reach = 0f64;
-    for t in 0..n {
-        // Cheap rejection by the signed distances before any projection.
-        let dc = sum_at(ce[t], &cur_at.row, 2);
-        let dp = sum_at(pe[t], &prev_at.row, 2);
-        let (ac, ap) = (dc.abs(), dp.abs());
-        let near_cur = ac <= half_voxel;
-        let same_side = dp * dc > 0.0;
-        let in_gap = ap + ac <= max_gap_mm;
-        if !near_cur && (same_side || !in_gap) {
-            continue;
-        }
-        let Some(vc) = cur.sample_xy(sum_at(cx[t], &cur_at.row, 0), sum_at(cy[t], &cur_at.row, 1)) else {
-            continue;
-        };
-        let vp =
-            if in_gap { prev.sample_xy(sum_at(px[t], &prev_at.row, 0), sum_at(py[t], &prev_at.row, 1)) } else { None };
-        // The value as a quotient (`vc / 1` is `vc` exactly), divided in the second pass.
-        let (num, den, near) = match vp {
-            // Past the first test, a voxel on the same side of both planes is near the
-            // current one: it takes the current sample.
-            Some(vp) if !(same_side || ap + ac == 0.0) => {
-                (ac * vp as f64 + ap * vc as f64, ap + ac, if ap < ac { ap } else { ac })
+    let mut t = 0;
+    if !cur.masked && !prev.masked {
+        while t + lanes::LANES <= n {
+            match lanes::pair_chunk(&row, t) {
+                lanes::Chunk::Empty => {}
+                lanes::Chunk::Lanes { num, den, near, written } => {
+                    for l in 0..lanes::LANES {
+                        if written & (1 << l) != 0 {
+                            scratch.push(((t + l) as u32, num[l], den[l]));
+                            if near[l] > reach {
+                                reach = near[l];
+                            }
+                        }
+                    }
+                }
+                lanes::Chunk::OneByOne => (t..t + lanes::LANES).for_each(|u| row.push(u, scratch, &mut reach)),
             }
-            Some(_) => (vc as f64, 1.0, ac),
-            // The previous slice cannot give it: the current sample, if near its plane.
-            None if near_cur => (vc as f64, 1.0, ac),
-            None => continue,
-        };
-        scratch.push((t as u32, num, den));
-        if near > reach {
-            reach = near;
+            t += lanes::LANES;
         }
     }
+    (t..n).for_each(|u| row.push(u, scratch, &mut reach));
     // Second pass: the divisions and the accumulators, apart from the sampling (meant to
     // let the two chains of dependent operations overlap; measured only together with
     // the other changes of this kernel, see docs/performance.md).
-    for &(t, num, den) in scratch.iter() {
-        out.write(t as usize, decay, tag, (num / den) as f32);
-    }
+    lanes::write_all(scratch, &mut out, decay, tag);
     Some((scratch.first()?.0 as usize, scratch.last()?.0 as usize, reach))
 }
 
