@@ -400,6 +400,9 @@ fn row_candidates(
     hull(near, between).map(|(lo, hi)| (lo - 1.0, hi + 1.0))
 }
 
+/// Z-slabs per thread that [`backward_frame`] splits a frame's region into.
+const SLABS_PER_THREAD: usize = 8;
+
 /// Fills the slab between `prev` (if any) and `frame`. With no previous frame, voxels
 /// within half a voxel of the slice take its value; so do voxels near the slice that the
 /// previous one cannot reach within `max_gap_mm`. Returns the voxels touched and the
@@ -447,7 +450,10 @@ pub(crate) fn backward_frame<T: Sample>(
     let cur_cols = cur.columns(&grid);
     let prev = prev_proj.as_ref().map(|pp| (pp, pp.columns(&grid)));
     let touched = std::sync::Mutex::new((VoxelBox::EMPTY, 0f64));
-    for_each_part(buffer, region.lo[2] as usize, region.hi[2] as usize + 1, threads, |part| {
+    // More slabs than threads, each taken by whichever thread is free: the halves of a
+    // frame's region rarely hold the same work (see docs/performance.md).
+    let parts = if threads > 1 { threads * SLABS_PER_THREAD } else { 1 };
+    for_each_part(buffer, region.lo[2] as usize, region.hi[2] as usize + 1, parts, |part| {
         let mut local = VoxelBox::EMPTY;
         let mut reach = 0f64;
         let mut scratch = Vec::with_capacity(nx);

@@ -184,20 +184,20 @@ pub(crate) struct KernelPart<'a, T> {
     pub acc: &'a mut [u16],
 }
 
-/// Splits the accumulators of z-planes `[zlo, zhi)` into up to `threads` slabs and runs
-/// `f` on each in parallel.
+/// Splits the accumulators of z-planes `[zlo, zhi)` into up to `slabs` slabs and runs
+/// `f` on each in parallel (on the current rayon pool).
 pub(crate) fn for_each_part<T: Sample>(
     buffer: &mut ReconBuffer<T>,
     zlo: usize,
     zhi: usize,
-    threads: usize,
+    slabs: usize,
     f: impl Fn(&mut KernelPart<'_, T>) + Sync,
 ) {
     if zhi <= zlo {
         return;
     }
     let plane = buffer.grid.dims[0] * buffer.grid.dims[1];
-    let step = (zhi - zlo).div_ceil(threads.max(1)) * plane;
+    let step = (zhi - zlo).div_ceil(slabs.max(1)) * plane;
     let r = zlo * plane..zhi * plane;
     let mut parts: Vec<KernelPart<'_, T>> = buffer.sum[r.clone()]
         .chunks_mut(step)
