@@ -59,6 +59,12 @@ fn acquire_sim_runs_the_live_pipeline_headless() {
         assert!(s["latency_split_ms"][part]["p50"].as_f64().is_some_and(|v| v >= 0.0), "{part}: {s}");
     }
     assert!(s["latency_split_ms"]["update"]["p50"].as_f64().is_some_and(|v| v > 0.0), "{s}");
+    // The update's stages: every one reported, the reconstruction taking time.
+    let stages = &s["latency_split_ms"]["update_stages_p50"];
+    for stage in ["recon", "shade", "clip", "sample", "composite", "other"] {
+        assert!(stages[stage].as_f64().is_some_and(|v| v >= 0.0), "{stage}: {s}");
+    }
+    assert!(stages["recon"].as_f64().is_some_and(|v| v > 0.0), "{s}");
     assert!(s["scanner"]["frames"].as_u64().is_some_and(|n| n >= 40), "{s}");
     assert!(s["scanner"]["ms_per_frame"].as_f64().is_some_and(|v| v > 0.0), "{s}");
     // Each update line says how much it resampled; the sweep resamples something.

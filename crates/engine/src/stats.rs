@@ -49,7 +49,9 @@ pub fn available_threads() -> usize {
 }
 
 /// Medians and 99th percentiles of the latency's parts over every frame: waiting for the
-/// tracker (`sync`), queued behind earlier updates (`queue`), the update itself (`update`).
+/// tracker (`sync`), queued behind earlier updates (`queue`), the update itself (`update`);
+/// and the medians of the update's stages over the updates (`update_stages_p50`:
+/// reconstruction, the render's stages, and the worker's own bookkeeping, `other`).
 pub fn latency_split(records: &[crate::UpdateRecord]) -> serde_json::Value {
     let quantiles = |v: Vec<f64>| {
         let q = Quantiles::of(&v);
@@ -58,7 +60,18 @@ pub fn latency_split(records: &[crate::UpdateRecord]) -> serde_json::Value {
     let sync = records.iter().flat_map(|r| r.sync_ms.iter().copied()).collect();
     let queue = records.iter().flat_map(|r| r.queue_ms.iter().copied()).collect();
     let update = records.iter().flat_map(|r| std::iter::repeat_n(r.update_ms, r.latency_ms.len())).collect();
-    serde_json::json!({"sync": quantiles(sync), "queue": quantiles(queue), "update": quantiles(update)})
+    let p50 = |f: fn(&crate::UpdateRecord) -> f64| Quantiles::of(&records.iter().map(f).collect::<Vec<_>>()).p50;
+    let stages = serde_json::json!({
+        "recon": p50(|r| r.recon_ms),
+        "shade": p50(|r| r.stages.shade_ms),
+        "clip": p50(|r| r.stages.clip_ms),
+        "sample": p50(|r| r.stages.sample_ms),
+        "composite": p50(|r| r.stages.composite_ms),
+        "other": p50(|r| r.update_ms - r.total_ms),
+    });
+    serde_json::json!({
+        "sync": quantiles(sync), "queue": quantiles(queue), "update": quantiles(update), "update_stages_p50": stages,
+    })
 }
 
 #[cfg(test)]
