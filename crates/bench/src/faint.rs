@@ -8,9 +8,7 @@
 
 use render::{render_direct_timed, sample_counts, CompositeMode, Shading};
 
-use crate::full_render::{median, settings};
-
-pub use crate::full_render::faint_tf;
+use crate::full_render::{faint_tf, median, settings};
 
 /// Runs the cases `only` selects (names "speckle-faint 512 MODE" and "scale 1024 MODE").
 pub fn run(json: bool, only: Option<&str>) -> anyhow::Result<()> {

@@ -67,7 +67,8 @@ pub fn latency_split(records: &[crate::UpdateRecord]) -> serde_json::Value {
         "clip": p50(|r| r.stages.clip_ms),
         "sample": p50(|r| r.stages.sample_ms),
         "composite": p50(|r| r.stages.composite_ms),
-        "other": p50(|r| r.update_ms - r.total_ms),
+        // Two clocks: a difference below zero is their rounding.
+        "other": p50(|r| (r.update_ms - r.total_ms).max(0.0)),
     });
     serde_json::json!({
         "sync": quantiles(sync), "queue": quantiles(queue), "update": quantiles(update), "update_stages_p50": stages,
