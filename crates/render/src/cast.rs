@@ -11,7 +11,7 @@ use geom::{Grid, Vec3};
 use rayon::prelude::*;
 
 use crate::composite::{CompositeMode, EARLY_TERMINATION_ALPHA};
-use crate::lanes::{self, LaneRay};
+use crate::lanes::{self, LaneRay, Lanes, Wide};
 use crate::normals::PhongTable;
 use crate::scalar::{march_max_with, march_visible, BlockRanges, FixedRay, Located, Sampler, ScalarTable, Visibility};
 use crate::shade::Material;
@@ -85,13 +85,39 @@ pub(crate) fn fixed_ray_with(spans: &RaySpans, p: usize, origin: Vec3, inv_s: [f
 /// bit.
 #[inline(always)]
 pub(crate) fn cast_pixel(scene: &ScalarScene<'_>, mode: CompositeMode, ray: &FixedRay, n: u32) -> Rgba {
-    cast_pixel_counted(scene, mode, ray, n, |_| {})
+    cast_pixel_counted(Wide, scene, mode, ray, n, |_| {})
 }
 
-/// [`cast_pixel`], calling `taken(m)` for every `m` samples it interpolates (the
-/// benchmarks' counts).
+/// [`cast_pixel`] with the lanes of the instruction set `simd` stands for (inside
+/// [`lanes::dispatch`]): the same pixel.
 #[inline(always)]
-pub(crate) fn cast_pixel_counted(
+pub(crate) fn cast_pixel_simd<S: pulp::Simd>(
+    simd: S,
+    scene: &ScalarScene<'_>,
+    mode: CompositeMode,
+    ray: &FixedRay,
+    n: u32,
+) -> Rgba {
+    struct Pixel<'a, 'b> {
+        scene: &'a ScalarScene<'b>,
+        mode: CompositeMode,
+        ray: &'a FixedRay,
+        n: u32,
+    }
+    impl lanes::LanesFn<Rgba> for Pixel<'_, '_> {
+        #[inline(always)]
+        fn call<O: Lanes>(self, ops: O) -> Rgba {
+            cast_pixel_counted(ops, self.scene, self.mode, self.ray, self.n, |_| {})
+        }
+    }
+    lanes::with_lanes(simd, Pixel { scene, mode, ray, n })
+}
+
+/// [`cast_pixel`] in the lanes `ops`, calling `taken(m)` for every `m` samples it
+/// interpolates (the benchmarks' counts).
+#[inline(always)]
+pub(crate) fn cast_pixel_counted<O: Lanes>(
+    ops: O,
     scene: &ScalarScene<'_>,
     mode: CompositeMode,
     ray: &FixedRay,
@@ -103,7 +129,7 @@ pub(crate) fn cast_pixel_counted(
     }
     let s = &scene.sampler;
     let lanes = (scene.phong.is_none() || mode == CompositeMode::Mip)
-        .then(|| LaneRay::new(s, ray))
+        .then(|| LaneRay::new(ops, s, ray))
         .flatten()
         .and_then(|lr| Some((lr, inside_run(s, ray, n)?)));
     // Samples [0, lo) one by one, [lo, hi] in lanes, (hi, n) one by one.
@@ -164,14 +190,21 @@ impl Front {
     #[inline(always)]
     fn add(&mut self, x: Rgba, over: bool) -> bool {
         if over {
-            let t = self.t;
-            self.acc = [self.acc[0] + t * x[0], self.acc[1] + t * x[1], self.acc[2] + t * x[2], self.acc[3] + t * x[3]];
-            self.t = t * (1.0 - x[3]);
+            self.behind(x);
             !self.done(true)
         } else {
             self.acc = [self.acc[0] + x[0], self.acc[1] + x[1], self.acc[2] + x[2], self.acc[3] + x[3]];
             true
         }
+    }
+
+    /// Adds sample `x` behind the composite ("over"), whatever its opacity. The
+    /// composite's opacity never falls (it gains `t * x.a >= 0`).
+    #[inline(always)]
+    fn behind(&mut self, x: Rgba) {
+        let t = self.t;
+        self.acc = [self.acc[0] + t * x[0], self.acc[1] + t * x[1], self.acc[2] + t * x[2], self.acc[3] + t * x[3]];
+        self.t = t * (1.0 - x[3]);
     }
 
     /// True when an "over" ray can stop.
@@ -194,27 +227,27 @@ fn inside_run(s: &Sampler<'_>, ray: &FixedRay, n: u32) -> Option<(u32, u32)> {
 /// The value-shaded over (or additive) composite `front` continued over the samples
 /// `[a, b]` in runs of eight: the one-by-one loop's arithmetic, sample by sample.
 #[inline(always)]
-fn cast_lanes(
+fn cast_lanes<O: Lanes>(
     scene: &ScalarScene<'_>,
     over: bool,
-    lr: &LaneRay,
+    lr: &LaneRay<O>,
     front: Front,
     a: u32,
     b: u32,
     taken: impl FnMut(usize),
 ) -> Front {
     if over {
-        lanes_composite::<true>(scene, lr, front, a, b, taken)
+        lanes_composite::<true, O>(scene, lr, front, a, b, taken)
     } else {
-        lanes_composite::<false>(scene, lr, front, a, b, taken)
+        lanes_composite::<false, O>(scene, lr, front, a, b, taken)
     }
 }
 
 /// [`cast_lanes`] for one mode (`OVER` or additive).
 #[inline(always)]
-fn lanes_composite<const OVER: bool>(
+fn lanes_composite<const OVER: bool, O: Lanes>(
     scene: &ScalarScene<'_>,
-    lr: &LaneRay,
+    lr: &LaneRay<O>,
     front: Front,
     a: u32,
     b: u32,
@@ -226,6 +259,20 @@ fn lanes_composite<const OVER: bool>(
     // Each run composited in locals (kept in registers), the state stored once a run.
     lanes::march_indices(&scene.sampler, scene.visible, lr, a, b, |_, n, index| {
         taken(n);
+        if OVER {
+            // The run composited without a look at the opacity: the opacity never falls
+            // as samples are added, so when the run ends below the threshold no sample of
+            // it reached it, and these are the bits of the sample-by-sample loop below
+            // (which redoes the run when it does not).
+            let mut f = front;
+            for &i in &index[..n] {
+                f.behind(table[i as usize & mask]);
+            }
+            if !f.done(true) {
+                front = f;
+                return true;
+            }
+        }
         let mut f = front;
         for &i in &index[..n] {
             if !f.add(table[i as usize & mask], OVER) {
@@ -256,14 +303,14 @@ impl pulp::WithSimd for Band<'_, '_> {
     type Output = ();
 
     #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _: S) {
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
         let w = self.spans.width;
         for x0 in (0..w).step_by(TILE) {
             for dy in 0..self.band_h {
                 for x in x0..(x0 + TILE).min(w) {
                     let p = (self.y0 + dy) * w + x;
                     let ray = fixed_ray_with(self.spans, p, self.origin, self.inv_s);
-                    self.rows[dy * w + x] = cast_pixel(self.scene, self.mode, &ray, self.spans.count[p]);
+                    self.rows[dy * w + x] = cast_pixel_simd(simd, self.scene, self.mode, &ray, self.spans.count[p]);
                 }
             }
         }

@@ -1,7 +1,8 @@
 //! Eight samples of a ray at once: the scalar path's direct cast of value-shaded over /
 //! additive rays and of MIP rays, on runs of samples that need no clamping. Positions,
-//! cells, weights, voxel and block indices and the trilinear blend are computed in
-//! `wide::i32x8` lanes; the eight corner pairs of each lane are read as `u16` pairs (one
+//! cells, weights, voxel and block indices and the trilinear blend are computed in eight
+//! i32 lanes ([`crate::simd::Lanes`]: one AVX2 register inside the AVX2 dispatch,
+//! `wide::i32x8` elsewhere); the eight corner pairs of each lane are read as `u16` pairs (one
 //! load per two voxels of a row) and the table lookup and compositing stay in order,
 //! sample by sample, so every sample's value and classification, and the pixel, are
 //! those of the one-sample loops ([`crate::scalar::march_visible`] with the same
@@ -17,25 +18,17 @@
 //! maximum, coarse and top blocks that cannot are leapt over, and the ray stops at full
 //! scale.
 
-use wide::i32x8;
+pub(crate) use crate::simd::{with_lanes, Lanes, LanesFn, Wide, LANES};
 
 use crate::scalar::{BlockRanges, FixedRay, Sampler, Visibility, POS_FRAC, TABLE_LEN, VALUE_ONE};
 
-/// Samples a run computes at once.
-pub const LANES: usize = 8;
 const WEIGHT_BITS: u32 = VALUE_ONE.trailing_zeros();
+/// The shift from a position's fraction to a weight, as the lanes' shift count.
+const TO_WEIGHT: i32 = (POS_FRAC - WEIGHT_BITS) as i32;
 const FRAC_MASK: i64 = (1 << POS_FRAC) - 1;
 
-/// Eight i32 lanes.
-type L = i32x8;
-
 /// Lane offsets.
-const STEPS: L = i32x8::from_array([0, 1, 2, 3, 4, 5, 6, 7]);
-
-#[inline(always)]
-fn splat(v: i32) -> L {
-    i32x8::splat(v)
-}
+const STEPS: [i32; LANES] = [0, 1, 2, 3, 4, 5, 6, 7];
 
 /// Runs `op` compiled for the best instruction set this CPU has (AVX-512, AVX2 or the
 /// x86-64 baseline), detected once: everything `op` inlines is compiled for it.
@@ -71,42 +64,44 @@ pub fn simd_level() -> &'static str {
 
 /// What the lanes of one ray share: its step per lane, in i32.
 #[derive(Clone, Copy)]
-pub(crate) struct LaneRay {
+pub(crate) struct LaneRay<O: Lanes = Wide> {
     ray: FixedRay,
     /// `j * dp` per axis for lanes j = 0..7.
-    offsets: [L; 3],
+    offsets: [O::V; 3],
+    ops: O,
 }
 
 /// One run's lanes: each lane's cell (linear index of its lowest corner), block (linear
 /// index) and weights.
-struct Run {
+struct Run<V> {
     voxel: [i32; LANES],
-    w: [L; 3],
+    w: [V; 3],
     block: [i32; LANES],
 }
 
-impl LaneRay {
-    /// The lanes of `ray` for sampler `s`; `None` when a position offset or a voxel index
-    /// could leave i32 (steps of 2^27 / 2^20 = 128 voxels or more, grids of 2^31 voxels or
-    /// more), where the one-sample loops run instead.
+impl<O: Lanes> LaneRay<O> {
+    /// The lanes of `ray` for sampler `s`, in `ops`; `None` when a position offset or a
+    /// voxel index could leave i32 (steps of 2^27 / 2^20 = 128 voxels or more, grids of
+    /// 2^31 voxels or more), where the one-sample loops run instead.
     #[inline(always)]
-    pub(crate) fn new(s: &Sampler<'_>, ray: &FixedRay) -> Option<Self> {
+    pub(crate) fn new(ops: O, s: &Sampler<'_>, ray: &FixedRay) -> Option<Self> {
         let limit = 1i64 << 27;
         if ray.dp.iter().any(|d| d.abs() >= limit) || s.data().len() >= 1 << 31 {
             return None;
         }
-        let off = |a: usize| STEPS * splat(ray.dp[a] as i32);
-        Some(LaneRay { ray: *ray, offsets: [off(0), off(1), off(2)] })
+        let off = |a: usize| ops.mul(ops.load(STEPS), ops.splat(ray.dp[a] as i32));
+        Some(LaneRay { ray: *ray, offsets: [off(0), off(1), off(2)], ops })
     }
 
     /// The lanes of the run from sample `k` (its first `n` lanes are samples k.., the
     /// others repeat the last one).
     #[inline(always)]
-    fn run(&self, s: &Sampler<'_>, k: u32, n: usize) -> Run {
+    fn run(&self, s: &Sampler<'_>, k: u32, n: usize) -> Run<O::V> {
+        let o = self.ops;
         let p = self.ray.at(k);
         let mut cell0 = [0usize; 3];
-        let mut d = [splat(0); 3];
-        let mut w = [splat(0); 3];
+        let mut d = [o.splat(0); 3];
+        let mut w = [o.splat(0); 3];
         for a in 0..3 {
             // p = cell << FRAC + frac; lane j at cell + ((frac + j dp) >> FRAC).
             cell0[a] = (p[a] >> POS_FRAC) as usize;
@@ -114,21 +109,22 @@ impl LaneRay {
             let off = if n == LANES {
                 self.offsets[a]
             } else {
-                STEPS.min(splat(n as i32 - 1)) * splat(self.ray.dp[a] as i32)
+                o.mul(o.min(o.load(STEPS), o.splat(n as i32 - 1)), o.splat(self.ray.dp[a] as i32))
             };
-            let q = splat(frac) + off;
-            d[a] = q >> POS_FRAC;
-            w[a] = (q >> (POS_FRAC - WEIGHT_BITS)) & splat(VALUE_ONE as i32 - 1);
+            let q = o.add(o.splat(frac), off);
+            d[a] = o.shr::<{ POS_FRAC as i32 }>(q);
+            w[a] = o.and(o.shr::<TO_WEIGHT>(q), o.splat(VALUE_ONE as i32 - 1));
         }
         let (nx, nxy) = (s.row_len() as i32, s.slice_len() as i32);
         let base = cell0[0] + cell0[1] * s.row_len() + cell0[2] * s.slice_len();
         // Absolute indices: the volume has fewer than 2^31 voxels.
-        let voxel = (splat(base as i32) + d[0] + d[1] * splat(nx) + d[2] * splat(nxy)).to_array();
+        let rel = o.add(o.add(d[0], o.mul(d[1], o.splat(nx))), o.mul(d[2], o.splat(nxy)));
+        let voxel = o.store(o.add(o.splat(base as i32), rel));
         // Blocks of the lanes' absolute cells.
-        let shift = crate::scalar::BLOCK.trailing_zeros();
+        const SHIFT: i32 = crate::scalar::BLOCK.trailing_zeros() as i32;
         let [bx, bxy] = s.block_strides().map(|v| v as i32);
-        let cell = |a: usize| (splat(cell0[a] as i32) + d[a]) >> shift;
-        let block = (cell(0) + cell(1) * splat(bx) + cell(2) * splat(bxy)).to_array();
+        let cell = |a: usize| o.shr::<SHIFT>(o.add(o.splat(cell0[a] as i32), d[a]));
+        let block = o.store(o.add(o.add(cell(0), o.mul(cell(1), o.splat(bx))), o.mul(cell(2), o.splat(bxy))));
         Run { voxel, w, block }
     }
 }
@@ -161,7 +157,7 @@ impl<'a> CellRows<'a> {
         // end (none, for a run inside the volume) is clamped, so no access is checked.
         let Some(last) = r0.len().checked_sub(2) else { return [0; 4] };
         let i = i.min(last);
-        let pair = |r: &[u8]| i32::from(r[i]) | i32::from(r[i + 1]) << 8;
+        let pair = |r: &[u8]| i32::from(u16::from_le_bytes([r[i], r[i + 1]]));
         [pair(r0), pair(r1), pair(r2), pair(r3)]
     }
 }
@@ -169,7 +165,8 @@ impl<'a> CellRows<'a> {
 /// The interpolated values (8.10 fixed) of a run's lanes: the arithmetic of
 /// [`Sampler::value`] lane by lane.
 #[inline(always)]
-fn values(rows: &CellRows<'_>, r: &Run) -> L {
+fn values<O: Lanes>(o: O, rows: &CellRows<'_>, r: &Run<O::V>) -> O::V {
+    // Each row's pairs stored lane by lane, then loaded as one vector.
     let mut pairs = [[0i32; LANES]; 4];
     for j in 0..LANES {
         let p = rows.pairs(r.voxel[j] as usize);
@@ -178,13 +175,14 @@ fn values(rows: &CellRows<'_>, r: &Run) -> L {
         }
     }
     let [wx, wy, wz] = r.w;
-    let low = splat(0xff);
+    let low = o.splat(0xff);
+    const W: i32 = WEIGHT_BITS as i32;
     let x = |row: usize| {
-        let v = i32x8::from_array(pairs[row]);
-        let (a, c) = (v & low, v >> 8);
-        (a << WEIGHT_BITS) + (c - a) * wx
+        let v = o.load(pairs[row]);
+        let (a, c) = (o.and(v, low), o.shr::<8>(v));
+        o.add(o.shl::<W>(a), o.mul(o.sub(c, a), wx))
     };
-    let lerp = |a: L, c: L, t: L| a + (((c - a) * t) >> WEIGHT_BITS);
+    let lerp = |a: O::V, c: O::V, t: O::V| o.add(a, o.shr::<W>(o.mul(o.sub(c, a), t)));
     let y0 = lerp(x(0), x(1), wy);
     let y1 = lerp(x(2), x(3), wy);
     lerp(y0, y1, wz)
@@ -196,10 +194,10 @@ fn values(rows: &CellRows<'_>, r: &Run) -> L {
 /// false. The other samples of a run in hidden fine blocks are passed too (they classify
 /// as transparent).
 #[inline(always)]
-pub(crate) fn march_indices(
+pub(crate) fn march_indices<O: Lanes>(
     s: &Sampler<'_>,
     visible: &Visibility,
-    lr: &LaneRay,
+    lr: &LaneRay<O>,
     a: u32,
     b: u32,
     mut f: impl FnMut(u32, usize, &[i32; LANES]) -> bool,
@@ -226,7 +224,9 @@ pub(crate) fn march_indices(
             k += n as u32;
             continue;
         }
-        let index = ((values(&rows, &run) + splat(half)) >> (WEIGHT_BITS - 4)).min(splat(last)).to_array();
+        let o = lr.ops;
+        let v = o.add(values(o, &rows, &run), o.splat(half));
+        let index = o.store(o.min(o.shr::<{ WEIGHT_BITS as i32 - 4 }>(v), o.splat(last)));
         if !f(k, n, &index) {
             return;
         }
@@ -238,10 +238,10 @@ pub(crate) fn march_indices(
 /// none: [`crate::scalar::march_max`] in runs of eight; `on_run(n)` is called for each
 /// run of `n` samples interpolated.
 #[inline(always)]
-pub(crate) fn march_max(
+pub(crate) fn march_max<O: Lanes>(
     s: &Sampler<'_>,
     ranges: &BlockRanges,
-    lr: &LaneRay,
+    lr: &LaneRay<O>,
     a: u32,
     b: u32,
     mut on_run: impl FnMut(usize),
@@ -279,7 +279,7 @@ pub(crate) fn march_max(
         let run = lr.run(s, k, n);
         if run.block[..n].iter().any(|&bl| ranges.range[bl as usize][1] as i32 * one > best) {
             on_run(n);
-            let v = values(&rows, &run).to_array();
+            let v = lr.ops.store(values(lr.ops, &rows, &run));
             best = best.max(v[..n].iter().copied().max().unwrap_or(0));
             if best >= ceiling {
                 break;

@@ -6,7 +6,7 @@
 
 use proptest::prelude::*;
 
-use crate::cast::{cast_pixel, ScalarScene};
+use crate::cast::{cast_pixel, cast_pixel_simd, ScalarScene};
 use crate::composite::{CompositeMode, EARLY_TERMINATION_ALPHA};
 use crate::phantom::speckle_volume;
 use crate::scalar::{march_all, march_visible, visibility, BlockRanges, FixedRay, Sampler, ScalarTable};
@@ -62,8 +62,8 @@ impl pulp::WithSimd for Pixel<'_, '_> {
     type Output = Rgba;
 
     #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _: S) -> Rgba {
-        cast_pixel(self.scene, self.mode, self.ray, self.n)
+    fn with_simd<S: pulp::Simd>(self, simd: S) -> Rgba {
+        cast_pixel_simd(simd, self.scene, self.mode, self.ray, self.n)
     }
 }
 

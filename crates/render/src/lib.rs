@@ -26,6 +26,7 @@ pub mod renderer;
 pub mod reslice;
 pub mod scalar;
 pub mod shade;
+mod simd;
 pub mod spans;
 pub mod tf;
 pub mod view;

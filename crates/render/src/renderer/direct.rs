@@ -89,7 +89,7 @@ pub fn sample_counts(settings: &RenderSettings, vol: &VolumeView<'_>) -> Option<
             }
             let ray = crate::cast::fixed_ray_with(&spans, p, origin, inv_s);
             let mut taken = 0u64;
-            crate::cast::cast_pixel_counted(&scene, settings.mode, &ray, n, |m| taken += m as u64);
+            crate::cast::cast_pixel_counted(crate::lanes::Wide, &scene, settings.mode, &ray, n, |m| taken += m as u64);
             (n as u64, taken)
         })
         .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
