@@ -11,7 +11,7 @@ use geom::{Grid, Vec3};
 use rayon::prelude::*;
 
 use crate::composite::{CompositeMode, EARLY_TERMINATION_ALPHA};
-use crate::lanes::{self, LaneRay, Lanes, Wide};
+use crate::lanes::{self, LaneRay, Lanes};
 use crate::normals::PhongTable;
 use crate::scalar::{march_max_with, march_visible, BlockRanges, FixedRay, Located, Sampler, ScalarTable, Visibility};
 use crate::shade::Material;
@@ -82,10 +82,23 @@ pub(crate) fn fixed_ray_with(spans: &RaySpans, p: usize, origin: Vec3, inv_s: [f
 /// One pixel of the scalar path, direct. A value-shaded or MIP ray samples the run of
 /// its samples that need no clamping in runs of eight ([`crate::lanes`]) and the few
 /// before and after it one by one, carrying the composite across: the same pixel bit for
-/// bit.
-#[inline(always)]
+/// bit. Compiled for the best instruction set this CPU has ([`lanes::dispatch`]); a band
+/// of rows of a direct cast calls [`cast_pixel_simd`] inside one dispatch instead.
 pub(crate) fn cast_pixel(scene: &ScalarScene<'_>, mode: CompositeMode, ray: &FixedRay, n: u32) -> Rgba {
-    cast_pixel_counted(Wide, scene, mode, ray, n, |_| {})
+    struct Op<'a, 'b> {
+        scene: &'a ScalarScene<'b>,
+        mode: CompositeMode,
+        ray: &'a FixedRay,
+        n: u32,
+    }
+    impl pulp::WithSimd for Op<'_, '_> {
+        type Output = Rgba;
+        #[inline(always)]
+        fn with_simd<S: pulp::Simd>(self, simd: S) -> Rgba {
+            cast_pixel_simd(simd, self.scene, self.mode, self.ray, self.n)
+        }
+    }
+    lanes::dispatch(Op { scene, mode, ray, n })
 }
 
 /// [`cast_pixel`] with the lanes of the instruction set `simd` stands for (inside
