@@ -4,23 +4,27 @@
 //! blocks are empty and rays rarely terminate early), 256^3 into 512^2, and the scale
 //! case, a 512^3 speckle volume into 1024^2; step 0.5, over and MIP, 2 threads, median of
 //! 3. Each line reports the samples inside the volume, those interpolated and skipped, and
-//! nanoseconds per interpolated sample per core.
+//! nanoseconds per interpolated sample per core; a scale line also its time over the
+//! 512^2 case's of the same run.
 
 use render::{render_direct_timed, sample_counts, CompositeMode, Shading};
 
 use crate::full_render::{faint_tf, median, settings};
 
 /// Runs the cases `only` selects (names "speckle-faint 512 MODE" and "scale 1024 MODE").
+/// A scale case runs its speckle-faint case first, in the same minute of the machine,
+/// and reports its time as a multiple of it (`times_the_512_case`, the target's figure).
 pub fn run(json: bool, only: Option<&str>) -> anyhow::Result<()> {
     let pool = &crate::full_render::pool()?;
-    let wanted = |name: &str| only.is_none_or(|o| name.contains(o));
+    let selected = |name: &str| only.is_none_or(|o| name.contains(o));
+    // The 512^2 total of each mode, for the scale case of the same mode.
+    let mut faint_ms: Vec<(CompositeMode, f64)> = Vec::new();
     for (scene, n, size) in [("speckle-faint", 256usize, 512usize), ("scale", 512, 1024)] {
-        let names: Vec<String> = CompositeMode::ALL
-            .iter()
-            .filter(|m| **m != CompositeMode::Additive)
-            .map(|m| format!("{scene} {size} {}", m.name()))
-            .collect();
-        if !names.iter().any(|c| wanted(c)) {
+        let wanted = |mode: CompositeMode| {
+            let name = |scene: &str, size: usize| format!("{scene} {size} {}", mode.name());
+            selected(&name(scene, size)) || (scene == "speckle-faint" && selected(&name("scale", 1024)))
+        };
+        if ![CompositeMode::Over, CompositeMode::Mip].into_iter().any(wanted) {
             continue;
         }
         let s = 200.0 / n as f64;
@@ -29,7 +33,7 @@ pub fn run(json: bool, only: Option<&str>) -> anyhow::Result<()> {
         let vol = render::VolumeView { grid, data: render::Scalars::U8(&data) };
         for mode in [CompositeMode::Over, CompositeMode::Mip] {
             let name = format!("{scene} {size} {}", mode.name());
-            if !wanted(&name) {
+            if !wanted(mode) {
                 continue;
             }
             let st = render::RenderSettings { tf: faint_tf(), ..settings(&grid, size, mode, Shading::Value, 0.5) };
@@ -40,6 +44,13 @@ pub fn run(json: bool, only: Option<&str>) -> anyhow::Result<()> {
                 cast.push(cast_ms);
             }
             let (total, cast) = (median(total), median(cast));
+            let times_the_512_case = match scene {
+                "scale" => faint_ms.iter().find(|(m, _)| *m == mode).map(|&(_, ms)| total / ms.max(1e-9)),
+                _ => {
+                    faint_ms.push((mode, total));
+                    None
+                }
+            };
             let counts = pool.install(|| sample_counts(&st, &vol)).unwrap_or_default();
             let ns = cast * 1e6 * 2.0 / counts.taken.max(1) as f64;
             let skipped = counts.in_box - counts.taken;
@@ -58,12 +69,14 @@ pub fn run(json: bool, only: Option<&str>) -> anyhow::Result<()> {
                 "volume_bytes": volume_bytes, "state_bytes_direct": direct_bytes, "state_bytes_with_cache": cached_bytes,
                 "bytes_per_voxel": per_voxel, "bytes_per_cached_sample": per_cached_sample,
                 "memory_budget_bytes": budget, "within_budget_with_cache": volume_bytes + cached_bytes <= budget,
+                "times_the_512_case": times_the_512_case,
             });
             if json {
                 crate::emit!("{line}");
             } else {
+                let times = times_the_512_case.map(|x| format!(", {x:.2}x the 512^2 case")).unwrap_or_default();
                 crate::emit!(
-                    "{name}: {total:.1} ms (cast {cast:.1}); {} M samples taken of {} M in the volume ({:.0} % skipped), {ns:.1} ns a sample a core; {:.0} MB with the ray cache ({per_voxel:.2} B a voxel, {per_cached_sample:.2} B a cached sample; budget {:.0} MB)",
+                    "{name}: {total:.1} ms (cast {cast:.1}{times}); {} M samples taken of {} M in the volume ({:.0} % skipped), {ns:.1} ns a sample a core; {:.0} MB with the ray cache ({per_voxel:.2} B a voxel, {per_cached_sample:.2} B a cached sample; budget {:.0} MB)",
                     counts.taken / 1_000_000,
                     counts.in_box / 1_000_000,
                     100.0 * skipped as f64 / counts.in_box.max(1) as f64,
