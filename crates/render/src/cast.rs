@@ -85,20 +85,7 @@ pub(crate) fn fixed_ray_with(spans: &RaySpans, p: usize, origin: Vec3, inv_s: [f
 /// bit. Compiled for the best instruction set this CPU has ([`lanes::dispatch`]); a band
 /// of rows of a direct cast calls [`cast_pixel_simd`] inside one dispatch instead.
 pub(crate) fn cast_pixel(scene: &ScalarScene<'_>, mode: CompositeMode, ray: &FixedRay, n: u32) -> Rgba {
-    struct Op<'a, 'b> {
-        scene: &'a ScalarScene<'b>,
-        mode: CompositeMode,
-        ray: &'a FixedRay,
-        n: u32,
-    }
-    impl pulp::WithSimd for Op<'_, '_> {
-        type Output = Rgba;
-        #[inline(always)]
-        fn with_simd<S: pulp::Simd>(self, simd: S) -> Rgba {
-            cast_pixel_simd(simd, self.scene, self.mode, self.ray, self.n)
-        }
-    }
-    lanes::dispatch(Op { scene, mode, ray, n })
+    lanes::dispatch(PixelCast { scene, mode, ray, n })
 }
 
 /// [`cast_pixel`] with the lanes of the instruction set `simd` stands for (inside
@@ -111,19 +98,32 @@ pub(crate) fn cast_pixel_simd<S: pulp::Simd>(
     ray: &FixedRay,
     n: u32,
 ) -> Rgba {
-    struct Pixel<'a, 'b> {
-        scene: &'a ScalarScene<'b>,
-        mode: CompositeMode,
-        ray: &'a FixedRay,
-        n: u32,
+    lanes::with_lanes(simd, PixelCast { scene, mode, ray, n })
+}
+
+/// One pixel's cast, as a dispatch runs it: compiled for an instruction set
+/// (`pulp::WithSimd`, through [`cast_pixel_simd`]) and in its lanes ([`lanes::LanesFn`]).
+#[derive(Clone, Copy)]
+pub(crate) struct PixelCast<'a, 'b> {
+    pub scene: &'a ScalarScene<'b>,
+    pub mode: CompositeMode,
+    pub ray: &'a FixedRay,
+    pub n: u32,
+}
+
+impl pulp::WithSimd for PixelCast<'_, '_> {
+    type Output = Rgba;
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) -> Rgba {
+        lanes::with_lanes(simd, self)
     }
-    impl lanes::LanesFn<Rgba> for Pixel<'_, '_> {
-        #[inline(always)]
-        fn call<O: Lanes>(self, ops: O) -> Rgba {
-            cast_pixel_counted(ops, self.scene, self.mode, self.ray, self.n, |_| {})
-        }
+}
+
+impl lanes::LanesFn<Rgba> for PixelCast<'_, '_> {
+    #[inline(always)]
+    fn call<O: Lanes>(self, ops: O) -> Rgba {
+        cast_pixel_counted(ops, self.scene, self.mode, self.ray, self.n, |_| {})
     }
-    lanes::with_lanes(simd, Pixel { scene, mode, ray, n })
 }
 
 /// [`cast_pixel`] in the lanes `ops`, calling `taken(m)` for every `m` samples it

@@ -6,7 +6,7 @@
 
 use proptest::prelude::*;
 
-use crate::cast::{cast_pixel, cast_pixel_simd, ScalarScene};
+use crate::cast::{cast_pixel, PixelCast, ScalarScene};
 use crate::composite::{CompositeMode, EARLY_TERMINATION_ALPHA};
 use crate::phantom::speckle_volume;
 use crate::scalar::{march_all, march_visible, visibility, BlockRanges, FixedRay, Sampler, ScalarTable};
@@ -49,24 +49,6 @@ fn one_by_one(scene: &ScalarScene<'_>, mode: CompositeMode, ray: &FixedRay, n: u
     }
 }
 
-/// One pixel as [`crate::lanes::dispatch`] runs a band: inlined into the dispatched code.
-#[derive(Clone, Copy)]
-struct Pixel<'a, 'b> {
-    scene: &'a ScalarScene<'b>,
-    mode: CompositeMode,
-    ray: &'a FixedRay,
-    n: u32,
-}
-
-impl pulp::WithSimd for Pixel<'_, '_> {
-    type Output = Rgba;
-
-    #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, simd: S) -> Rgba {
-        cast_pixel_simd(simd, self.scene, self.mode, self.ray, self.n)
-    }
-}
-
 fn tfs() -> [TransferFunction; 3] {
     let ramp = |lo: f32, a: f32| TransferFunction {
         opacity: vec![[0.0, 0.0], [lo, 0.0], [255.0, a]],
@@ -92,7 +74,7 @@ fn check(data: &[u8], dims: [usize; 3], u0: [f64; 3], du: [f64; 3], n: u32) -> R
             prop_assert!(fast == slow, "{mode:?} u0 {u0:?} du {du:?} n {n}: {fast:?} != {slow:?}");
             // Compiled for this CPU's best instruction set (as the cast runs) and for the
             // baseline: the same bits.
-            let pixel = Pixel { scene: &scene, mode, ray: &ray, n };
+            let pixel = PixelCast { scene: &scene, mode, ray: &ray, n };
             let (best, base) = (pulp::Arch::new().dispatch(pixel), pulp::Arch::Scalar.dispatch(pixel));
             prop_assert!(best == base && best == fast, "{mode:?} u0 {u0:?} du {du:?} n {n}: {best:?} != {base:?}");
         }
