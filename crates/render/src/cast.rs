@@ -1,8 +1,9 @@
 //! Direct (uncached) casting on the scalar path: every ray sampled and composited in
 //! one pass, the image in bands of 8 rows walked in 8 x 8 tiles (neighbouring rays share
 //! cache lines of the volume), over / additive with empty-block skipping and early ray
-//! termination, MIP as the largest scalar classified once. Also the f64 reference the
-//! scalar path is measured against. A render can be cancelled between bands; a cancelled
+//! termination, MIP as the largest scalar classified once; the same lanes fill a
+//! value-shaded ray's index leaves of the ray cache. Also the f64 reference the scalar
+//! path is measured against. A render can be cancelled between bands; a cancelled
 //! render returns nothing.
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -11,9 +12,12 @@ use geom::{Grid, Vec3};
 use rayon::prelude::*;
 
 use crate::composite::{CompositeMode, EARLY_TERMINATION_ALPHA};
-use crate::lanes::{self, LaneRay, Lanes};
+use crate::cache::LeafWriter;
+use crate::lanes::{self, LaneRay, Lanes, LanesFn};
 use crate::normals::PhongTable;
-use crate::scalar::{march_max_with, march_visible, BlockRanges, FixedRay, Located, Sampler, ScalarTable, Visibility};
+use crate::scalar::{
+    march_max_with, march_visible, table_index, BlockRanges, FixedRay, Located, Sampler, ScalarTable, Visibility,
+};
 use crate::shade::Material;
 use crate::shade::Rgba;
 use crate::spans::RaySpans;
@@ -119,10 +123,63 @@ impl pulp::WithSimd for PixelCast<'_, '_> {
     }
 }
 
-impl lanes::LanesFn<Rgba> for PixelCast<'_, '_> {
+impl LanesFn<Rgba> for PixelCast<'_, '_> {
     #[inline(always)]
     fn call<O: Lanes>(self, ops: O) -> Rgba {
         cast_pixel_counted(ops, self.scene, self.mode, self.ray, self.n, |_| {})
+    }
+}
+
+/// Samples `[a, b]` of a value-shaded ray into its index leaves (`SKIPPED` in hidden
+/// blocks): the samples that need no clamping in runs of eight ([`crate::lanes`]), the few
+/// at either end one by one; the leaves of the one-by-one march, bit for bit. Compiled
+/// for the best instruction set this CPU has ([`lanes::dispatch`]).
+pub(crate) struct IndexFill<'a, 'b, 'w> {
+    pub s: &'a Sampler<'b>,
+    pub visible: &'a Visibility,
+    pub ray: &'a FixedRay,
+    pub a: u32,
+    pub b: u32,
+    pub w: &'a mut LeafWriter<'w, u16>,
+}
+
+impl pulp::WithSimd for IndexFill<'_, '_, '_> {
+    type Output = ();
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
+        lanes::with_lanes(simd, self)
+    }
+}
+
+impl LanesFn<()> for IndexFill<'_, '_, '_> {
+    #[inline(always)]
+    fn call<O: Lanes>(self, ops: O) {
+        let IndexFill { s, visible, ray, a, b, w } = self;
+        let one_by_one = |w: &mut LeafWriter<'_, u16>, a: u32, b: u32| {
+            march_visible(s, visible, ray, a, b, |k, v, _| {
+                w.set(k as usize, table_index(v) as u16);
+                true
+            });
+        };
+        let Some((lr, (lo, hi))) = LaneRay::new(ops, s, ray).and_then(|lr| Some((lr, lanes::inside_span(s, ray, a, b)?)))
+        else {
+            one_by_one(w, a, b);
+            return;
+        };
+        if lo > a {
+            one_by_one(w, a, lo - 1);
+        }
+        lanes::march_indices(s, visible, &lr, lo, hi, |k, n, index, block| {
+            for j in 0..n {
+                if visible.block[block[j] as usize] != 0 {
+                    w.set(k as usize + j, index[j] as u16);
+                }
+            }
+            true
+        });
+        if hi < b {
+            one_by_one(w, hi + 1, b);
+        }
     }
 }
 
@@ -144,7 +201,7 @@ pub(crate) fn cast_pixel_counted<O: Lanes>(
     let lanes = (scene.phong.is_none() || mode == CompositeMode::Mip)
         .then(|| LaneRay::new(ops, s, ray))
         .flatten()
-        .and_then(|lr| Some((lr, inside_run(s, ray, n)?)));
+        .and_then(|lr| Some((lr, lanes::inside_span(s, ray, 0, n - 1)?)));
     // Samples [0, lo) one by one, [lo, hi] in lanes, (hi, n) one by one.
     let (lo, hi) = lanes.as_ref().map_or((n, n - 1), |(_, r)| *r);
     match mode {
@@ -227,15 +284,6 @@ impl Front {
     }
 }
 
-/// The samples `[lo, hi]` of a ray's `n` that need no clamping, when all but a few at
-/// either end do (the samples inside the volume are one run: the ray is a line).
-#[inline(always)]
-fn inside_run(s: &Sampler<'_>, ray: &FixedRay, n: u32) -> Option<(u32, u32)> {
-    const ENDS: u32 = 4;
-    let lo = (0..n.min(ENDS)).find(|&k| s.inside(ray, k, k))?;
-    let hi = (lo.max(n.saturating_sub(ENDS))..n).rev().find(|&k| s.inside(ray, k, k))?;
-    Some((lo, hi))
-}
 
 /// The value-shaded over (or additive) composite `front` continued over the samples
 /// `[a, b]` in runs of eight: the one-by-one loop's arithmetic, sample by sample.
@@ -270,7 +318,7 @@ fn lanes_composite<const OVER: bool, O: Lanes>(
     let mask = table.len() - 1;
     let mut front = front;
     // Each run composited in locals (kept in registers), the state stored once a run.
-    lanes::march_indices(&scene.sampler, scene.visible, lr, a, b, |_, n, index| {
+    lanes::march_indices(&scene.sampler, scene.visible, lr, a, b, |_, n, index, _| {
         taken(n);
         if OVER {
             // The run composited without a look at the opacity: the opacity never falls

@@ -188,11 +188,11 @@ fn values<O: Lanes>(o: O, rows: &CellRows<'_>, r: &Run<O::V>) -> O::V {
     lerp(y0, y1, wz)
 }
 
-/// Calls `f(k, n, table indices)` for runs of `n` samples `k..k + n` of `[a, b]` (all inside the volume, as
-/// [`Sampler::run_inside`] tells) in runs of eight, leaping over hidden coarse and top
-/// blocks and stepping over runs inside one hidden fine block; stops when `f` returns
-/// false. The other samples of a run in hidden fine blocks are passed too (they classify
-/// as transparent).
+/// Calls `f(k, n, table indices, blocks)` for runs of `n` samples `k..k + n` of `[a, b]`
+/// (all inside the volume, as [`inside_span`] tells) in runs of eight, leaping over hidden
+/// coarse and top blocks and stepping over runs inside one hidden fine block; stops when
+/// `f` returns false. The other samples of a run in hidden fine blocks are passed too (they
+/// classify as transparent; `blocks` holds each sample's fine block).
 #[inline(always)]
 pub(crate) fn march_indices<O: Lanes>(
     s: &Sampler<'_>,
@@ -200,7 +200,7 @@ pub(crate) fn march_indices<O: Lanes>(
     lr: &LaneRay<O>,
     a: u32,
     b: u32,
-    mut f: impl FnMut(u32, usize, &[i32; LANES]) -> bool,
+    mut f: impl FnMut(u32, usize, &[i32; LANES], &[i32; LANES]) -> bool,
 ) {
     let rows = CellRows::new(s);
     let mut inv_dp: Option<[f64; 3]> = None;
@@ -227,11 +227,24 @@ pub(crate) fn march_indices<O: Lanes>(
         let o = lr.ops;
         let v = o.add(values(o, &rows, &run), o.splat(half));
         let index = o.store(o.min(o.shr::<{ WEIGHT_BITS as i32 - 4 }>(v), o.splat(last)));
-        if !f(k, n, &index) {
+        if !f(k, n, &index, &run.block) {
             return;
         }
         k += n as u32;
     }
+}
+
+/// The samples `[lo, hi]` of `[a, b]` that need no clamping, when all but a few at either
+/// end do (the samples inside the volume are one run: the ray is a line).
+#[inline(always)]
+pub(crate) fn inside_span(s: &Sampler<'_>, ray: &FixedRay, a: u32, b: u32) -> Option<(u32, u32)> {
+    const ENDS: u32 = 4;
+    if a > b {
+        return None;
+    }
+    let lo = (a..=b.min(a.saturating_add(ENDS - 1))).find(|&k| s.inside(ray, k, k))?;
+    let hi = (lo.max(b.saturating_sub(ENDS - 1))..=b).rev().find(|&k| s.inside(ray, k, k))?;
+    Some((lo, hi))
 }
 
 /// The largest interpolated value of samples `[a, b]` (all inside the volume), 0 when

@@ -2,14 +2,18 @@
 //! and MIP, compiled for this CPU's best instruction set and for the baseline, rays at
 //! random positions and steps (grazing faces, partly outside, runs
 //! shorter than eight, steps too long for the lanes), on speckle and on a volume of
-//! constant and of extreme values.
+//! constant and of extreme values. The ray cache's index leaves filled in lanes against
+//! those filled one sample at a time, the same way.
 
 use proptest::prelude::*;
 
-use crate::cast::{cast_pixel, PixelCast, ScalarScene};
+use crate::cache::LeafWriter;
+use crate::cast::{cast_pixel, IndexFill, PixelCast, ScalarScene};
 use crate::composite::{CompositeMode, EARLY_TERMINATION_ALPHA};
 use crate::phantom::speckle_volume;
-use crate::scalar::{march_all, march_visible, visibility, BlockRanges, FixedRay, Sampler, ScalarTable};
+use crate::scalar::{
+    march_all, march_visible, table_index, visibility, BlockRanges, FixedRay, Sampler, ScalarTable, Visibility, SKIPPED,
+};
 use crate::shade::Rgba;
 use crate::tf::TransferFunction;
 
@@ -59,6 +63,29 @@ fn tfs() -> [TransferFunction; 3] {
     [ramp(0.0, 0.1), ramp(40.0, 0.6), ramp(5.0, 1.0)]
 }
 
+/// The index leaves of samples `[a, b]` of `ray` written over `old` (`arch`: in lanes,
+/// compiled for it; `None`: one sample at a time), and whether any leaf changed.
+fn fill(
+    s: &Sampler<'_>,
+    visible: &Visibility,
+    ray: &FixedRay,
+    (a, b): (u32, u32),
+    old: &[u16],
+    arch: Option<pulp::Arch>,
+) -> (Vec<u16>, bool) {
+    let mut leaves = old.to_vec();
+    let mut w = LeafWriter::new(&mut leaves, a as usize, SKIPPED);
+    match arch {
+        Some(arch) => arch.dispatch(IndexFill { s, visible, ray, a, b, w: &mut w }),
+        None => march_visible(s, visible, ray, a, b, |k, v, _| {
+            w.set(k as usize, table_index(v) as u16);
+            true
+        }),
+    }
+    let changed = w.finish(b as usize);
+    (leaves, changed)
+}
+
 /// Rays from `u0` with step `du`, `n` samples, on `data`: the lanes' pixel equals the
 /// one-sample loops' under every transfer function and mode.
 fn check(data: &[u8], dims: [usize; 3], u0: [f64; 3], du: [f64; 3], n: u32) -> Result<(), TestCaseError> {
@@ -77,6 +104,19 @@ fn check(data: &[u8], dims: [usize; 3], u0: [f64; 3], du: [f64; 3], n: u32) -> R
             let pixel = PixelCast { scene: &scene, mode, ray: &ray, n };
             let (best, base) = (pulp::Arch::new().dispatch(pixel), pulp::Arch::Scalar.dispatch(pixel));
             prop_assert!(best == base && best == fast, "{mode:?} u0 {u0:?} du {du:?} n {n}: {best:?} != {base:?}");
+        }
+        // The cache's index leaves of the whole ray and of its last two thirds, over
+        // leaves that differ and over the leaves the fill writes (nothing changes).
+        for span in [(0, n - 1), (n / 3, n - 1)] {
+            let stale = vec![7u16; n as usize];
+            let slow = fill(&sampler, &visible, &ray, span, &stale, None);
+            for old in [&stale, &slow.0] {
+                let expected = fill(&sampler, &visible, &ray, span, old, None);
+                for arch in [pulp::Arch::new(), pulp::Arch::Scalar] {
+                    let fast = fill(&sampler, &visible, &ray, span, old, Some(arch));
+                    prop_assert!(fast == expected, "fill {span:?} u0 {u0:?} du {du:?} n {n}: {fast:?} != {expected:?}");
+                }
+            }
         }
     }
     Ok(())

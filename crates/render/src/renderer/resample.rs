@@ -4,7 +4,8 @@
 
 use super::*;
 use crate::cache::{changes_leaves, LeafWriter, PixelCache};
-use crate::cast::{cast_pixel, fixed_ray_with};
+use crate::cast::{cast_pixel, fixed_ray_with, IndexFill};
+use crate::lanes;
 
 use super::clip_rays::{Clipped, Ranges};
 
@@ -70,10 +71,7 @@ impl RayJob<'_> {
                         // MIP keeps every sample; the root's largest index is classified.
                         march_all(&sampler, &ray, a, b, |k, v| w.set(k as usize, table_index(v) as u16));
                     } else {
-                        march_visible(&sampler, &st.visible, &ray, a, b, |k, v, _| {
-                            w.set(k as usize, table_index(v) as u16);
-                            true
-                        });
+                        lanes::dispatch(IndexFill { s: &sampler, visible: &st.visible, ray: &ray, a, b, w: &mut w });
                     }
                     changed |= w.finish(b as usize);
                 }
