@@ -13,6 +13,7 @@ mod grid;
 mod mat4;
 pub mod paste;
 mod progress;
+pub mod simd;
 mod slab;
 
 pub use boxes::{Aabb, VoxelBox};

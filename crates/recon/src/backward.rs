@@ -453,6 +453,7 @@ pub(crate) fn backward_frame<T: Sample>(
     // More slabs than threads, each taken by whichever thread is free: the halves of a
     // frame's region rarely hold the same work (see docs/performance.md).
     let parts = if threads > 1 { threads * SLABS_PER_THREAD } else { 1 };
+    let arch = geom::simd::arch();
     for_each_part(buffer, region.lo[2] as usize, region.hi[2] as usize + 1, parts, |part| {
         let mut local = VoxelBox::EMPTY;
         let mut reach = 0f64;
@@ -485,19 +486,25 @@ pub(crate) fn backward_frame<T: Sample>(
                 };
                 let (i0u, i1u) = (i0 as usize, i0 as usize + n);
                 let cur_row = RowAt::new(&cur_cols, cur.row(x0), i0u..i1u);
-                let written = match &prev {
-                    Some((pp, cols)) => pair_row(
-                        (&cur, &cur_row),
-                        (pp, &RowAt::new(cols, pp.row(x0), i0u..i1u)),
-                        out,
-                        &mut scratch,
-                        decay,
-                        tag,
-                        half_voxel,
-                        max_gap_mm,
-                    ),
-                    None => single_row(&cur, &cur_row, out, decay, tag, half_voxel),
-                };
+                // Compiled for the best instruction set this CPU has: the same
+                // operations (the same bits) in its encoding and, for `wide`'s lanes, its
+                // registers.
+                let written = arch.dispatch(
+                    #[inline(always)]
+                    || match &prev {
+                        Some((pp, cols)) => pair_row(
+                            (&cur, &cur_row),
+                            (pp, &RowAt::new(cols, pp.row(x0), i0u..i1u)),
+                            out,
+                            &mut scratch,
+                            decay,
+                            tag,
+                            half_voxel,
+                            max_gap_mm,
+                        ),
+                        None => single_row(&cur, &cur_row, out, decay, tag, half_voxel),
+                    },
+                );
                 if let Some((first, last, near)) = written {
                     local.include([i0 + first as i64, j, k]);
                     local.include([i0 + last as i64, j, k]);

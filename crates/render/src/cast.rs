@@ -11,8 +11,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use geom::{Grid, Vec3};
 use rayon::prelude::*;
 
-use crate::composite::{CompositeMode, EARLY_TERMINATION_ALPHA};
 use crate::cache::LeafWriter;
+use crate::composite::{CompositeMode, EARLY_TERMINATION_ALPHA};
 use crate::lanes::{self, LaneRay, Lanes, LanesFn};
 use crate::normals::PhongTable;
 use crate::scalar::{
@@ -161,7 +161,8 @@ impl LanesFn<()> for IndexFill<'_, '_, '_> {
                 true
             });
         };
-        let Some((lr, (lo, hi))) = LaneRay::new(ops, s, ray).and_then(|lr| Some((lr, lanes::inside_span(s, ray, a, b)?)))
+        let Some((lr, (lo, hi))) =
+            LaneRay::new(ops, s, ray).and_then(|lr| Some((lr, lanes::inside_span(s, ray, a, b)?)))
         else {
             one_by_one(w, a, b);
             return;
@@ -283,7 +284,6 @@ impl Front {
         over && self.acc[3] >= EARLY_TERMINATION_ALPHA as f32
     }
 }
-
 
 /// The value-shaded over (or additive) composite `front` continued over the samples
 /// `[a, b]` in runs of eight: the one-by-one loop's arithmetic, sample by sample.

@@ -31,35 +31,17 @@ const FRAC_MASK: i64 = (1 << POS_FRAC) - 1;
 const STEPS: [i32; LANES] = [0, 1, 2, 3, 4, 5, 6, 7];
 
 /// Runs `op` compiled for the best instruction set this CPU has (AVX-512, AVX2 or the
-/// x86-64 baseline), detected once: everything `op` inlines is compiled for it.
-/// `ECHO3D_SIMD=baseline` in the environment keeps the baseline (to measure what the
-/// dispatch gains).
+/// x86-64 baseline; [`geom::simd::arch`], which `ECHO3D_SIMD=baseline` keeps at the
+/// baseline): everything `op` inlines is compiled for it.
 #[inline(always)]
 pub(crate) fn dispatch<Op: pulp::WithSimd>(op: Op) -> Op::Output {
-    arch().dispatch(op)
-}
-
-fn arch() -> pulp::Arch {
-    static ARCH: std::sync::OnceLock<pulp::Arch> = std::sync::OnceLock::new();
-    *ARCH.get_or_init(|| {
-        if std::env::var_os("ECHO3D_SIMD").is_some_and(|v| v == "baseline") {
-            pulp::Arch::Scalar
-        } else {
-            pulp::Arch::new()
-        }
-    })
+    geom::simd::arch().dispatch(op)
 }
 
 /// The instruction set the sampling loops run on here: "avx512" (x86-64-v4), "avx2"
 /// (x86-64-v3) or "baseline".
 pub fn simd_level() -> &'static str {
-    match arch() {
-        #[cfg(target_arch = "x86_64")]
-        pulp::Arch::V4(_) => "avx512",
-        #[cfg(target_arch = "x86_64")]
-        pulp::Arch::V3(_) => "avx2",
-        _ => "baseline",
-    }
+    geom::simd::level()
 }
 
 /// What the lanes of one ray share: its step per lane, in i32.
