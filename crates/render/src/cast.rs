@@ -16,7 +16,8 @@ use crate::composite::{CompositeMode, EARLY_TERMINATION_ALPHA};
 use crate::lanes::{self, LaneRay, Lanes, LanesFn};
 use crate::normals::PhongTable;
 use crate::scalar::{
-    march_max_with, march_visible, table_index, BlockRanges, FixedRay, Located, Sampler, ScalarTable, Visibility,
+    march_all, march_max_with, march_visible, table_index, BlockRanges, FixedRay, Located, Sampler, ScalarTable,
+    Visibility,
 };
 use crate::shade::Material;
 use crate::shade::Rgba;
@@ -130,13 +131,14 @@ impl LanesFn<Rgba> for PixelCast<'_, '_> {
     }
 }
 
-/// Samples `[a, b]` of a value-shaded ray into its index leaves (`SKIPPED` in hidden
-/// blocks): the samples that need no clamping in runs of eight ([`crate::lanes`]), the few
-/// at either end one by one; the leaves of the one-by-one march, bit for bit. Compiled
-/// for the best instruction set this CPU has ([`lanes::dispatch`]).
+/// Samples `[a, b]` of a value-shaded or MIP ray into its index leaves: the samples that
+/// need no clamping in runs of eight ([`crate::lanes`]), the few at either end one by one;
+/// the leaves of the one-by-one march, bit for bit. With `visible` (over / additive) a
+/// sample in a hidden block is `SKIPPED`; without (MIP) every sample is kept. Compiled for
+/// the best instruction set this CPU has ([`lanes::dispatch`]).
 pub(crate) struct IndexFill<'a, 'b, 'w> {
     pub s: &'a Sampler<'b>,
-    pub visible: &'a Visibility,
+    pub visible: Option<&'a Visibility>,
     pub ray: &'a FixedRay,
     pub a: u32,
     pub b: u32,
@@ -155,11 +157,12 @@ impl LanesFn<()> for IndexFill<'_, '_, '_> {
     #[inline(always)]
     fn call<O: Lanes>(self, ops: O) {
         let IndexFill { s, visible, ray, a, b, w } = self;
-        let one_by_one = |w: &mut LeafWriter<'_, u16>, a: u32, b: u32| {
-            march_visible(s, visible, ray, a, b, |k, v, _| {
+        let one_by_one = |w: &mut LeafWriter<'_, u16>, a: u32, b: u32| match visible {
+            Some(visible) => march_visible(s, visible, ray, a, b, |k, v, _| {
                 w.set(k as usize, table_index(v) as u16);
                 true
-            });
+            }),
+            None => march_all(s, ray, a, b, |k, v| w.set(k as usize, table_index(v) as u16)),
         };
         let Some((lr, (lo, hi))) =
             LaneRay::new(ops, s, ray).and_then(|lr| Some((lr, lanes::inside_span(s, ray, a, b)?)))
@@ -170,14 +173,21 @@ impl LanesFn<()> for IndexFill<'_, '_, '_> {
         if lo > a {
             one_by_one(w, a, lo - 1);
         }
-        lanes::march_indices(s, visible, &lr, lo, hi, |k, n, index, block| {
-            for j in 0..n {
-                if visible.block[block[j] as usize] != 0 {
+        match visible {
+            Some(visible) => lanes::march_indices(s, visible, &lr, lo, hi, |k, n, index, block| {
+                for j in 0..n {
+                    if visible.block[block[j] as usize] != 0 {
+                        w.set(k as usize + j, index[j] as u16);
+                    }
+                }
+                true
+            }),
+            None => lanes::march_all_indices(s, &lr, lo, hi, |k, n, index| {
+                for j in 0..n {
                     w.set(k as usize + j, index[j] as u16);
                 }
-            }
-            true
-        });
+            }),
+        }
         if hi < b {
             one_by_one(w, hi + 1, b);
         }

@@ -186,8 +186,6 @@ pub(crate) fn march_indices<O: Lanes>(
 ) {
     let rows = CellRows::new(s);
     let mut inv_dp: Option<[f64; 3]> = None;
-    let half = 1 << (WEIGHT_BITS - 5);
-    let last = TABLE_LEN as i32 - 1;
     let mut k = a;
     while k <= b {
         let l = s.locate_inside(lr.ray.at(k));
@@ -206,12 +204,39 @@ pub(crate) fn march_indices<O: Lanes>(
             k += n as u32;
             continue;
         }
-        let o = lr.ops;
-        let v = o.add(values(o, &rows, &run), o.splat(half));
-        let index = o.store(o.min(o.shr::<{ WEIGHT_BITS as i32 - 4 }>(v), o.splat(last)));
+        let index = indices(lr.ops, &rows, &run);
         if !f(k, n, &index, &run.block) {
             return;
         }
+        k += n as u32;
+    }
+}
+
+/// The table indices of a run's lanes: [`crate::scalar::table_index`] of their values.
+#[inline(always)]
+fn indices<O: Lanes>(o: O, rows: &CellRows<'_>, run: &Run<O::V>) -> [i32; LANES] {
+    let half = 1 << (WEIGHT_BITS - 5);
+    let last = TABLE_LEN as i32 - 1;
+    let v = o.add(values(o, rows, run), o.splat(half));
+    o.store(o.min(o.shr::<{ WEIGHT_BITS as i32 - 4 }>(v), o.splat(last)))
+}
+
+/// Calls `f(k, n, table indices)` for every sample of `[a, b]` (all inside the volume, as
+/// [`inside_span`] tells) in runs of eight: [`crate::scalar::march_all`]'s samples, as
+/// table indices.
+#[inline(always)]
+pub(crate) fn march_all_indices<O: Lanes>(
+    s: &Sampler<'_>,
+    lr: &LaneRay<O>,
+    a: u32,
+    b: u32,
+    mut f: impl FnMut(u32, usize, &[i32; LANES]),
+) {
+    let rows = CellRows::new(s);
+    let mut k = a;
+    while k <= b {
+        let n = ((b - k) as usize + 1).min(LANES);
+        f(k, n, &indices(lr.ops, &rows, &lr.run(s, k, n)));
         k += n as u32;
     }
 }

@@ -64,10 +64,11 @@ fn tfs() -> [TransferFunction; 3] {
 }
 
 /// The index leaves of samples `[a, b]` of `ray` written over `old` (`arch`: in lanes,
-/// compiled for it; `None`: one sample at a time), and whether any leaf changed.
+/// compiled for it; `None`: one sample at a time; `visible`: over / additive, else MIP's
+/// every sample), and whether any leaf changed.
 fn fill(
     s: &Sampler<'_>,
-    visible: &Visibility,
+    visible: Option<&Visibility>,
     ray: &FixedRay,
     (a, b): (u32, u32),
     old: &[u16],
@@ -77,10 +78,13 @@ fn fill(
     let mut w = LeafWriter::new(&mut leaves, a as usize, SKIPPED);
     match arch {
         Some(arch) => arch.dispatch(IndexFill { s, visible, ray, a, b, w: &mut w }),
-        None => march_visible(s, visible, ray, a, b, |k, v, _| {
-            w.set(k as usize, table_index(v) as u16);
-            true
-        }),
+        None => match visible {
+            Some(visible) => march_visible(s, visible, ray, a, b, |k, v, _| {
+                w.set(k as usize, table_index(v) as u16);
+                true
+            }),
+            None => march_all(s, ray, a, b, |k, v| w.set(k as usize, table_index(v) as u16)),
+        },
     }
     let changed = w.finish(b as usize);
     (leaves, changed)
@@ -105,16 +109,21 @@ fn check(data: &[u8], dims: [usize; 3], u0: [f64; 3], du: [f64; 3], n: u32) -> R
             let (best, base) = (pulp::Arch::new().dispatch(pixel), pulp::Arch::Scalar.dispatch(pixel));
             prop_assert!(best == base && best == fast, "{mode:?} u0 {u0:?} du {du:?} n {n}: {best:?} != {base:?}");
         }
-        // The cache's index leaves of the whole ray and of its last two thirds, over
-        // leaves that differ and over the leaves the fill writes (nothing changes).
-        for span in [(0, n - 1), (n / 3, n - 1)] {
+        // The cache's index leaves (over / additive, and MIP's) of the whole ray and of
+        // its last two thirds, over leaves that differ and over the leaves the fill
+        // writes (nothing changes).
+        for (span, vis) in [(0, n - 1), (n / 3, n - 1)].into_iter().flat_map(|s| [(s, Some(&visible)), (s, None)]) {
             let stale = vec![7u16; n as usize];
-            let slow = fill(&sampler, &visible, &ray, span, &stale, None);
+            let slow = fill(&sampler, vis, &ray, span, &stale, None);
             for old in [&stale, &slow.0] {
-                let expected = fill(&sampler, &visible, &ray, span, old, None);
+                let expected = fill(&sampler, vis, &ray, span, old, None);
                 for arch in [pulp::Arch::new(), pulp::Arch::Scalar] {
-                    let fast = fill(&sampler, &visible, &ray, span, old, Some(arch));
-                    prop_assert!(fast == expected, "fill {span:?} u0 {u0:?} du {du:?} n {n}: {fast:?} != {expected:?}");
+                    let fast = fill(&sampler, vis, &ray, span, old, Some(arch));
+                    let mip = vis.is_none();
+                    prop_assert!(
+                        fast == expected,
+                        "fill {span:?} mip {mip} u0 {u0:?} du {du:?} n {n}: {fast:?} != {expected:?}"
+                    );
                 }
             }
         }

@@ -67,12 +67,9 @@ impl RayJob<'_> {
                 let index = pc.indices();
                 for &(a, b) in r.iter().filter(|(a, b)| a <= b) {
                     let mut w = LeafWriter::new(&mut *index, a as usize, SKIPPED);
-                    if self.mip_scalar {
-                        // MIP keeps every sample; the root's largest index is classified.
-                        march_all(&sampler, &ray, a, b, |k, v| w.set(k as usize, table_index(v) as u16));
-                    } else {
-                        lanes::dispatch(IndexFill { s: &sampler, visible: &st.visible, ray: &ray, a, b, w: &mut w });
-                    }
+                    // MIP keeps every sample (the root's largest index is classified).
+                    let visible = (!self.mip_scalar).then_some(&st.visible);
+                    lanes::dispatch(IndexFill { s: &sampler, visible, ray: &ray, a, b, w: &mut w });
                     changed |= w.finish(b as usize);
                 }
             }
