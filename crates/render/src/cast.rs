@@ -2,7 +2,7 @@
 //! one pass, the image in bands of 8 rows walked in 8 x 8 tiles (neighbouring rays share
 //! cache lines of the volume), over / additive with empty-block skipping and early ray
 //! termination, MIP as the largest scalar classified once; the same lanes fill a
-//! value-shaded ray's index leaves of the ray cache. Also the f64 reference the scalar
+//! value-shaded or MIP ray's index leaves of the ray cache. Also the f64 reference the scalar
 //! path is measured against. A render can be cancelled between bands; a cancelled
 //! render returns nothing.
 
@@ -157,21 +157,14 @@ impl LanesFn<()> for IndexFill<'_, '_, '_> {
     #[inline(always)]
     fn call<O: Lanes>(self, ops: O) {
         let IndexFill { s, visible, ray, a, b, w } = self;
-        let one_by_one = |w: &mut LeafWriter<'_, u16>, a: u32, b: u32| match visible {
-            Some(visible) => march_visible(s, visible, ray, a, b, |k, v, _| {
-                w.set(k as usize, table_index(v) as u16);
-                true
-            }),
-            None => march_all(s, ray, a, b, |k, v| w.set(k as usize, table_index(v) as u16)),
-        };
         let Some((lr, (lo, hi))) =
             LaneRay::new(ops, s, ray).and_then(|lr| Some((lr, lanes::inside_span(s, ray, a, b)?)))
         else {
-            one_by_one(w, a, b);
+            fill_one_by_one(s, visible, ray, a, b, w);
             return;
         };
         if lo > a {
-            one_by_one(w, a, lo - 1);
+            fill_one_by_one(s, visible, ray, a, lo - 1, w);
         }
         match visible {
             Some(visible) => lanes::march_indices(s, visible, &lr, lo, hi, |k, n, index, block| {
@@ -189,8 +182,28 @@ impl LanesFn<()> for IndexFill<'_, '_, '_> {
             }),
         }
         if hi < b {
-            one_by_one(w, hi + 1, b);
+            fill_one_by_one(s, visible, ray, hi + 1, b, w);
         }
+    }
+}
+
+/// [`IndexFill`] one sample at a time (what it does at a ray's clamped ends, and what the
+/// cache was filled with before the lanes).
+#[inline(always)]
+pub(crate) fn fill_one_by_one(
+    s: &Sampler<'_>,
+    visible: Option<&Visibility>,
+    ray: &FixedRay,
+    a: u32,
+    b: u32,
+    w: &mut LeafWriter<'_, u16>,
+) {
+    match visible {
+        Some(visible) => march_visible(s, visible, ray, a, b, |k, v, _| {
+            w.set(k as usize, table_index(v) as u16);
+            true
+        }),
+        None => march_all(s, ray, a, b, |k, v| w.set(k as usize, table_index(v) as u16)),
     }
 }
 

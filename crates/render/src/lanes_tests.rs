@@ -8,11 +8,11 @@
 use proptest::prelude::*;
 
 use crate::cache::LeafWriter;
-use crate::cast::{cast_pixel, IndexFill, PixelCast, ScalarScene};
+use crate::cast::{cast_pixel, fill_one_by_one, IndexFill, PixelCast, ScalarScene};
 use crate::composite::{CompositeMode, EARLY_TERMINATION_ALPHA};
 use crate::phantom::speckle_volume;
 use crate::scalar::{
-    march_all, march_visible, table_index, visibility, BlockRanges, FixedRay, Sampler, ScalarTable, Visibility, SKIPPED,
+    march_all, march_visible, visibility, BlockRanges, FixedRay, Sampler, ScalarTable, Visibility, SKIPPED,
 };
 use crate::shade::Rgba;
 use crate::tf::TransferFunction;
@@ -78,13 +78,7 @@ fn fill(
     let mut w = LeafWriter::new(&mut leaves, a as usize, SKIPPED);
     match arch {
         Some(arch) => arch.dispatch(IndexFill { s, visible, ray, a, b, w: &mut w }),
-        None => match visible {
-            Some(visible) => march_visible(s, visible, ray, a, b, |k, v, _| {
-                w.set(k as usize, table_index(v) as u16);
-                true
-            }),
-            None => march_all(s, ray, a, b, |k, v| w.set(k as usize, table_index(v) as u16)),
-        },
+        None => fill_one_by_one(s, visible, ray, a, b, &mut w),
     }
     let changed = w.finish(b as usize);
     (leaves, changed)
