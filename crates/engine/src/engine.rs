@@ -28,15 +28,20 @@ pub enum WaitEnd {
     Seconds,
     /// The source ended and every frame it delivered was counted.
     SourceEnded,
+    /// The worker ended before any of these (a pipeline thread died: [`Engine::stop`]
+    /// names it).
+    WorkerEnded,
 }
 
 impl WaitEnd {
-    /// The name `acquire --json` reports (`frames`, `seconds`, `source_ended`).
+    /// The name `acquire --json` reports (`frames`, `seconds`, `source_ended`,
+    /// `worker_ended`).
     pub fn name(self) -> &'static str {
         match self {
             WaitEnd::Frames => "frames",
             WaitEnd::Seconds => "seconds",
             WaitEnd::SourceEnded => "source_ended",
+            WaitEnd::WorkerEnded => "worker_ended",
         }
     }
 }
@@ -280,7 +285,8 @@ impl Engine {
 
     /// Waits until `frames` frames were inserted, `seconds` passed, or the source ended
     /// and every frame it delivered was counted (whichever comes first; with neither
-    /// limit, 10 s at most), and says which it was.
+    /// limit, 10 s at most), or the worker ended before that (a thread died, and no more
+    /// frames will be counted), and says which it was.
     pub fn wait(&self, frames: Option<u64>, seconds: Option<f64>) -> WaitEnd {
         let t0 = std::time::Instant::now();
         let limit_secs = match (frames, seconds) {
@@ -289,6 +295,8 @@ impl Engine {
         };
         loop {
             std::thread::sleep(Duration::from_millis(20));
+            // Read before the metrics: a worker that ended has published its last.
+            let worker_ended = self.worker.as_ref().is_none_or(JoinHandle::is_finished);
             let m = self.output().metrics;
             if frames.is_some_and(|n| m.inserted >= n) {
                 return WaitEnd::Frames;
@@ -298,6 +306,9 @@ impl Engine {
             }
             if limit_secs.is_some_and(|s| t0.elapsed().as_secs_f64() >= s) {
                 return WaitEnd::Seconds;
+            }
+            if worker_ended {
+                return WaitEnd::WorkerEnded;
             }
         }
     }

@@ -502,14 +502,19 @@ impl acquire::FrameSource for PanickingSource {
     fn next_frame(&mut self, _stop: &std::sync::atomic::AtomicBool) -> Option<acquire::Frame> {
         self.0 += 1;
         assert!(self.0 < 3, "a source that breaks");
-        Some(acquire::Frame {
-            number: self.0,
-            time_secs: self.0 as f64 * 0.03,
-            width: 8,
-            height: 8,
-            pixels: vec![100; 64],
-            reference_from_image: Some(geom::Mat4::translation(Vec3::new(300.0, 50.0 + self.0 as f64, 100.0))),
-        })
+        Some(posed_frame(self.0, 50.0 + self.0 as f64))
+    }
+}
+
+/// Frame `number`, 8 x 8 pixels of 100, 30 ms after the one before, posed at height `y_mm`.
+fn posed_frame(number: u64, y_mm: f64) -> acquire::Frame {
+    acquire::Frame {
+        number,
+        time_secs: number as f64 * 0.03,
+        width: 8,
+        height: 8,
+        pixels: vec![100; 64],
+        reference_from_image: Some(geom::Mat4::translation(Vec3::new(300.0, y_mm, 100.0))),
     }
 }
 
@@ -524,14 +529,46 @@ fn a_dying_frame_source_is_reported_not_waited_for() {
         Engine::start(config(&cal, &scanner, Duration::ZERO), sources, Clock::new(), Box::new(|| {})).expect("engine");
     let ended = engine.wait(Some(1000), Some(PATIENCE.as_secs_f64()));
     assert_eq!(ended, WaitEnd::SourceEnded, "the wait ends when the source dies");
-    let (_, result) = engine.stop();
-    match result {
+    assert_died(engine, "frame-source", "a source that breaks");
+}
+
+/// Stops `engine` and checks it reports the death of thread `thread` with a panic message
+/// holding `says`.
+fn assert_died(engine: Engine, thread: &str, says: &str) {
+    match engine.stop().1 {
         Err(EngineError::Died { name, message }) => {
-            assert_eq!(name, "frame-source");
-            assert!(message.contains("a source that breaks"), "{message}");
+            assert_eq!(name, thread);
+            assert!(message.contains(says), "{message}");
         }
-        other => panic!("expected the frame source's death, got {:?}", other.map(|r| r.records.len())),
+        other => panic!("expected the death of {thread}, got {:?}", other.map(|r| r.records.len())),
     }
+}
+
+/// A frame source that never ends, its frames posed at eight heights 1 mm apart in turn.
+struct EndlessSource(u64);
+
+impl acquire::FrameSource for EndlessSource {
+    fn next_frame(&mut self, stop: &std::sync::atomic::AtomicBool) -> Option<acquire::Frame> {
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            return None;
+        }
+        self.0 += 1;
+        Some(posed_frame(self.0, 50.0 + (self.0 % 8) as f64))
+    }
+}
+
+/// A worker that dies ends a wait for frames at once, with no time limit (it used to wait
+/// for frames that would never be counted), and `stop` reports it by name.
+#[test]
+fn a_dying_worker_is_reported_not_waited_for() {
+    let cal = small_arm();
+    let scanner = ScannerModel { fps: 25.0, height: 90, ..ScannerModel::default() };
+    let sources = Sources { frames: Box::new(EndlessSource(0)), poses: None };
+    let on_update = Box::new(|| panic!("an update that breaks"));
+    let engine =
+        Engine::start(config(&cal, &scanner, Duration::ZERO), sources, Clock::new(), on_update).expect("engine");
+    assert_eq!(engine.wait(Some(u64::MAX), None), WaitEnd::WorkerEnded);
+    assert_died(engine, "worker", "an update that breaks");
 }
 
 /// The brick histogram, read again only where updates changed the volume, equals a full
