@@ -1,7 +1,8 @@
 //! The instruction set the SIMD loops of the other crates run on: `pulp`'s runtime choice
 //! (AVX-512, AVX2 or the x86-64 baseline), detected once and shared, so that the render
 //! lanes and the reconstruction kernel run on the same one and one environment variable
-//! (`ECHO3D_SIMD=baseline`, to measure what the dispatch gains) governs both.
+//! (`ECHO3D_SIMD=baseline`, to measure what the dispatch gains) governs both; and a safe
+//! prefetch hint.
 
 /// The best instruction set this CPU has, or the baseline where `ECHO3D_SIMD=baseline` is
 /// set in the environment; detected once. `dispatch` on it runs an operation compiled for it.
@@ -26,4 +27,28 @@ pub fn level() -> &'static str {
         pulp::Arch::V3(_) => "avx2",
         _ => "baseline",
     }
+}
+
+/// Asks the memory system to bring the cache lines of `items` into the core's L2 cache,
+/// without waiting for them (a prefetch hint, `T1`: nothing is read, nothing can fault).
+/// For data a loop will read after other work, at addresses the hardware prefetchers
+/// cannot guess. L2, not L1: lines brought into L1 ahead of need evict what the work in
+/// between reads (the ray cache's trees prefetched into L1 made a W1 update 25 % slower).
+/// No effect off x86-64.
+#[inline(always)]
+pub fn prefetch<T>(items: &[T]) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(sse) = pulp::core_arch::x86::Sse::try_new() {
+        use std::arch::x86_64::_MM_HINT_T1;
+        let (start, bytes) = (items.as_ptr().cast::<i8>(), std::mem::size_of_val(items));
+        // One byte every line's length, and the last: every line the slice touches.
+        for at in (0..bytes).step_by(64) {
+            sse._mm_prefetch::<_MM_HINT_T1>(start.wrapping_add(at));
+        }
+        if bytes > 0 {
+            sse._mm_prefetch::<_MM_HINT_T1>(start.wrapping_add(bytes - 1));
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = items;
 }

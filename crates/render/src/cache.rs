@@ -125,6 +125,33 @@ impl PixelCache<'_> {
         self.n == 0
     }
 
+    /// Asks for the memory a [`PixelCache::refresh_with`] of leaves `[lo, hi]` will read
+    /// and write (a prefetch: each level's run of children, the root), so that a refresh
+    /// made after other work finds the tree in cache. The linear cache streams its leaves
+    /// in order, which the hardware prefetchers follow: nothing asked.
+    pub fn prefetch_refresh(&self, lo: usize, hi: usize) {
+        if self.n == 0 {
+            return;
+        }
+        let CacheKind::Hierarchical { arity: k } = self.kind else { return };
+        let (mut lo, mut hi) = (lo.min(self.n - 1), hi.min(self.n - 1));
+        let mut len = self.n;
+        let mut start = 0;
+        if !self.index.is_empty() {
+            let g = self.group;
+            geom::simd::prefetch(&self.index[lo / g * g..((hi / g + 1) * g).min(self.n)]);
+            (lo, hi, len) = (lo / g, hi / g, self.n.div_ceil(g));
+        }
+        while len > 1 {
+            let (plo, phi) = (lo / k, hi / k);
+            geom::simd::prefetch(&self.nodes[start + plo * k..start + ((phi + 1) * k).min(len)]);
+            start += len;
+            len = len.div_ceil(k);
+            (lo, hi) = (plo, phi);
+        }
+        geom::simd::prefetch(&self.nodes[start..start + 1]);
+    }
+
     /// Recomposites after leaves `[lo, hi]` changed and returns the pixel (RGBA leaves).
     pub fn refresh(&mut self, mode: CompositeMode, lo: usize, hi: usize) -> Rgba {
         self.refresh_with(mode, lo, hi, |_| [0.0; 4])

@@ -14,6 +14,15 @@ fn samples(n: usize, a: f32, seed: u32) -> Vec<Rgba> {
         .collect()
 }
 
+/// The prefetch of a refresh's tree stays within the pixel's slices (it indexes them as
+/// the refresh does): the update's range, the whole ray, each end, a range past the end.
+fn prefetch_every_edge(pc: &PixelCache<'_>, lo: usize, hi: usize) {
+    let n = pc.len();
+    for (a, b) in [(lo, hi), (0, n - 1), (0, 0), (n - 1, n - 1), (n / 2, n + 5)] {
+        pc.prefetch_refresh(a, b);
+    }
+}
+
 /// (b) HRC root == linear compositing within 1e-5 relative, 1..4096 samples, arities
 /// 2..16, opacities {0, 1e-7, 0.5, 1 - 1e-7, 1}, after random partial updates.
 #[test]
@@ -33,6 +42,7 @@ fn hrc_root_equals_linear() {
                     let (lo, hi) = (n / 3, (n / 2).max(n / 3));
                     let fresh = samples(hi - lo + 1, a, 7);
                     pc.leaves()[lo..=hi].copy_from_slice(&fresh);
+                    prefetch_every_edge(&pc, lo, hi);
                     let root = pc.refresh(mode, lo, hi);
                     let reference = mode.fold(pc.leaves());
                     for c in 0..4 {
@@ -78,6 +88,7 @@ fn index_leaves_hrc_root_equals_linear() {
                 for i in lo..=hi {
                     pc.indices()[i] = (rnd() % 300) as u16;
                 }
+                prefetch_every_edge(&pc, lo, hi);
                 let root = pc.refresh_with(mode, lo, hi, leaf);
                 let classified: Vec<Rgba> = pc.indices().iter().map(|&i| leaf(i)).collect();
                 let reference = mode.fold(&classified);

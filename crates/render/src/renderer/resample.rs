@@ -85,6 +85,13 @@ impl RayJob<'_> {
             }
             (None, None) => changed = true,
         }
+        if changed {
+            // The refresh runs after the rest of the row is sampled: time for its tree
+            // to arrive.
+            if let Some((lo, hi)) = touched_span(r) {
+                pc.prefetch_refresh(lo as usize, hi as usize);
+            }
+        }
         changed
     }
 
