@@ -20,6 +20,10 @@ fn main() -> std::process::ExitCode {
         .with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr))
         .with(filter)
         .init();
+    // The compute threads, named and each held to one CPU, before any parallel work.
+    if let Err(e) = engine::compute_pool::init_global() {
+        tracing::warn!("compute pool: {e}");
+    }
     match echo3d::run(echo3d::Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

@@ -25,9 +25,11 @@
 //! [`sources`] (opening sim, serial, V4L2 and replay sources), [`recorder`] (the
 //! `recorder` thread appending the session to an MCAP file) and [`session`] (reading a
 //! session back: replay plans, PLUS export and import; [`session_info`] its report); [`progress_bar`] runs a long
-//! offline step with a bar on the terminal and Ctrl-C as its cancel.
+//! offline step with a bar on the terminal and Ctrl-C as its cancel; [`compute_pool`] makes
+//! the compute threads' pool, each worker held to one CPU.
 
 pub mod change;
+pub mod compute_pool;
 mod engine;
 pub mod header;
 pub mod incremental;
