@@ -1,6 +1,8 @@
 //! Four candidates of a slab row at once (`wide::f64x4` / `f32x4` lanes): the plane
 //! distances and their tests, the two projections, the bilinear samples of points inside
-//! both images and the quotient, then the divisions of the second pass. Each lane does the
+//! both images and the quotient, then the quotients' divisions of the second pass (the
+//! accumulators' divisions stay one voxel at a time: built into a vector from four
+//! stores, their operands waited on the stores, see docs/performance.md). Each lane does the
 //! operations of [`PairRow::voxel`] and [`RowOut::write`] in their order (no fused
 //! multiply-add), so the volume is the same bit for bit; a chunk with a point on or off
 //! an image's last column or row, or a pixel the frame lacks, goes one voxel at a time.
@@ -8,7 +10,7 @@
 use wide::{f32x4, f64x4};
 
 use super::{PairRow, Projector, RowOut};
-use crate::kernel::{accumulate, Decay, MIN_WEIGHT};
+use crate::kernel::Decay;
 use crate::Sample;
 
 /// Candidates a chunk takes.
@@ -133,9 +135,9 @@ pub(super) fn pair_chunk<T: Sample>(row: &PairRow<'_, T>, t: usize) -> Chunk {
     }
 }
 
-/// The second pass of [`super::pair_row`]: each candidate's value `num / den`, added to
-/// its accumulators, and its value made final ([`RowOut::write`]), the divisions
-/// [`LANES`] at a time.
+/// The second pass of [`super::pair_row`]: each candidate's value `num / den` (the
+/// divisions [`LANES`] at a time), added to its accumulators, and its value made final
+/// ([`RowOut::write`]).
 #[inline(always)]
 pub(super) fn write_all<T: Sample>(scratch: &[(u32, f64, f64)], out: &mut RowOut<'_, T>, decay: &Decay, tag: u32) {
     let mut chunks = scratch.chunks_exact(LANES);
@@ -143,19 +145,8 @@ pub(super) fn write_all<T: Sample>(scratch: &[(u32, f64, f64)], out: &mut RowOut
         let num = f64x4::from([c[0].1, c[1].1, c[2].1, c[3].1]);
         let den = f64x4::from([c[0].2, c[1].2, c[2].2, c[3].2]);
         let value = narrow(num / den).to_array();
-        let (mut sum, mut weight) = ([0f32; LANES], [0f32; LANES]);
         for l in 0..LANES {
-            let t = c[l].0 as usize;
-            let (s, w) = (&mut out.sum[t], &mut out.weight[t]);
-            accumulate(decay, tag, value[l], 1.0, s, w, &mut out.age[t], &mut out.acc[t]);
-            (sum[l], weight[l]) = (*s, *w);
-        }
-        let q = (f32x4::from(sum) / f32x4::from(weight)).to_array();
-        for l in 0..LANES {
-            // `kernel::normalised`, its division done above.
-            if weight[l] > MIN_WEIGHT {
-                out.values[c[l].0 as usize] = T::from_f32_nearest(q[l]);
-            }
+            out.write(c[l].0 as usize, decay, tag, value[l]);
         }
     }
     for &(t, num, den) in chunks.remainder() {
