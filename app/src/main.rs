@@ -1,8 +1,7 @@
 //! The `echo3d` binary: parse arguments, install logging, run.
 
 use clap::Parser;
-use tracing_subscriber::filter::Targets;
-use tracing_subscriber::prelude::*;
+use tracing_subscriber::{filter::Targets, prelude::*};
 
 /// What is logged when `RUST_LOG` is unset (or unreadable): warnings and errors.
 const DEFAULT_LEVEL: tracing::Level = tracing::Level::WARN;
@@ -20,10 +19,7 @@ fn main() -> std::process::ExitCode {
         .with(tracing_subscriber::fmt::layer().with_writer(std::io::stderr))
         .with(filter)
         .init();
-    // The compute threads, named and each held to one CPU, before any parallel work.
-    if let Err(e) = engine::compute_pool::init_global() {
-        tracing::warn!("compute pool: {e}");
-    }
+    let _ = engine::compute_pool::init_global().inspect_err(|e| tracing::warn!("compute pool: {e}"));
     match echo3d::run(echo3d::Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
