@@ -25,6 +25,8 @@ use crate::spans::RaySpans;
 use crate::tf::{corrected_opacity, TransferFunction};
 use geom::Progress;
 
+mod packet;
+
 /// Rows per band (and the tile side).
 const TILE: usize = 8;
 
@@ -241,16 +243,9 @@ pub(crate) fn cast_pixel_counted<O: Lanes>(
         }
         CompositeMode::Additive | CompositeMode::Over => {
             let over = mode == CompositeMode::Over;
-            let one_by_one = |mut front: Front, a: u32, b: u32, taken: &mut dyn FnMut(usize)| {
-                march_visible(s, scene.visible, ray, a, b, |_, v, l| {
-                    taken(1);
-                    front.add(scene.sample(v, l), over)
-                });
-                front
-            };
             let mut front = Front::EMPTY;
             if lo > 0 {
-                front = one_by_one(front, 0, lo - 1, &mut taken);
+                front = one_by_one(scene, over, ray, front, 0, lo - 1, &mut taken);
             }
             if let Some((lr, _)) = &lanes {
                 if !front.done(over) {
@@ -258,11 +253,30 @@ pub(crate) fn cast_pixel_counted<O: Lanes>(
                 }
             }
             if hi + 1 < n && !front.done(over) {
-                front = one_by_one(front, hi + 1, n - 1, &mut taken);
+                front = one_by_one(scene, over, ray, front, hi + 1, n - 1, &mut taken);
             }
             front.acc
         }
     }
+}
+
+/// `front` continued over the samples `[a, b]` of `ray` one by one (over or additive),
+/// calling `taken(1)` for each sample computed.
+#[inline(always)]
+fn one_by_one(
+    scene: &ScalarScene<'_>,
+    over: bool,
+    ray: &FixedRay,
+    mut front: Front,
+    a: u32,
+    b: u32,
+    taken: &mut impl FnMut(usize),
+) -> Front {
+    march_visible(&scene.sampler, scene.visible, ray, a, b, |_, v, l| {
+        taken(1);
+        front.add(scene.sample(v, l), over)
+    });
+    front
 }
 
 /// A ray's composite so far, front to back, and for "over" the transmittance left (the
@@ -381,6 +395,8 @@ struct Band<'a, 'b> {
     rows: &'a mut [Rgba],
     y0: usize,
     band_h: usize,
+    /// Eight rays at once ([`packet::packets_pay`]).
+    packets: bool,
 }
 
 impl pulp::WithSimd for Band<'_, '_> {
@@ -388,6 +404,10 @@ impl pulp::WithSimd for Band<'_, '_> {
 
     #[inline(always)]
     fn with_simd<S: pulp::Simd>(self, simd: S) {
+        if self.packets {
+            lanes::with_lanes(simd, self);
+            return;
+        }
         let w = self.spans.width;
         for x0 in (0..w).step_by(TILE) {
             for dy in 0..self.band_h {
@@ -396,6 +416,26 @@ impl pulp::WithSimd for Band<'_, '_> {
                     let ray = fixed_ray_with(self.spans, p, self.origin, self.inv_s);
                     self.rows[dy * w + x] = cast_pixel_simd(simd, self.scene, self.mode, &ray, self.spans.count[p]);
                 }
+            }
+        }
+    }
+}
+
+/// The band in packets ([`packet`]): each tile's row of eight rays at once.
+impl LanesFn<()> for Band<'_, '_> {
+    #[inline(always)]
+    fn call<O: Lanes>(self, ops: O) {
+        let w = self.spans.width;
+        let over = self.mode == CompositeMode::Over;
+        for x0 in (0..w).step_by(TILE) {
+            let m = TILE.min(w - x0);
+            for dy in 0..self.band_h {
+                let p0 = (self.y0 + dy) * w + x0;
+                let at = |j: usize| (p0 + j).min(p0 + m - 1);
+                let rays = std::array::from_fn(|j| fixed_ray_with(self.spans, at(j), self.origin, self.inv_s));
+                let n = std::array::from_fn(|j| if j < m { self.spans.count[at(j)] } else { 0 });
+                let px = packet::cast_packet(ops, self.scene, over, &rays, &n, m);
+                self.rows[dy * w + x0..][..m].copy_from_slice(&px[..m]);
             }
         }
     }
@@ -418,6 +458,7 @@ pub(crate) fn cast_image(
     let cancelled = AtomicBool::new(false);
     let s = grid.spacing_mm;
     let inv_s = [1.0 / s.x, 1.0 / s.y, 1.0 / s.z];
+    let packets = packet::packets_pay(scene, mode);
     image.par_chunks_mut(w * TILE).enumerate().for_each(|(band, rows)| {
         if cancelled.load(Ordering::Relaxed) || cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
             cancelled.store(true, Ordering::Relaxed);
@@ -425,7 +466,7 @@ pub(crate) fn cast_image(
         }
         let y0 = band * TILE;
         let band_h = rows.len() / w;
-        lanes::dispatch(Band { scene, spans, mode, origin: grid.origin_mm, inv_s, rows, y0, band_h });
+        lanes::dispatch(Band { scene, spans, mode, origin: grid.origin_mm, inv_s, rows, y0, band_h, packets });
         if let Some(pr) = progress {
             pr.advance(rows.len());
         }

@@ -139,35 +139,62 @@ impl<'a> CellRows<'a> {
         // end (none, for a run inside the volume) is clamped, so no access is checked.
         let Some(last) = r0.len().checked_sub(2) else { return [0; 4] };
         let i = i.min(last);
-        let pair = |r: &[u8]| i32::from(u16::from_le_bytes([r[i], r[i + 1]]));
+        // One 16-bit load (two byte loads let the vectoriser build the row from bytes).
+        let pair = |r: &[u8]| i32::from(r[i..].first_chunk::<2>().map_or(0, |b| u16::from_le_bytes(*b)));
         [pair(r0), pair(r1), pair(r2), pair(r3)]
     }
 }
 
-/// The interpolated values (8.10 fixed) of a run's lanes: the arithmetic of
-/// [`Sampler::value`] lane by lane.
+/// The interpolated values (8.10 fixed) of lanes whose cells start at `voxel` with
+/// weights `w`: the arithmetic of [`Sampler::value`] lane by lane.
 #[inline(always)]
-fn values<O: Lanes>(o: O, rows: &CellRows<'_>, r: &Run<O::V>) -> O::V {
-    // Each row's pairs stored lane by lane, then loaded as one vector.
+fn values<O: Lanes>(o: O, rows: &CellRows<'_>, voxel: &[i32; LANES], w: [O::V; 3]) -> O::V {
+    // Each row's pairs stored lane by lane, then loaded as one vector. A lane's index as
+    // u32 (zero-extended, not sign-extended; a negative one, of a lane not used, is past
+    // the end and clamped).
     let mut pairs = [[0i32; LANES]; 4];
     for j in 0..LANES {
-        let p = rows.pairs(r.voxel[j] as usize);
+        let p = rows.pairs(voxel[j] as u32 as usize);
         for row in 0..4 {
             pairs[row][j] = p[row];
         }
     }
-    let [wx, wy, wz] = r.w;
-    let low = o.splat(0xff);
+    let [wx, wy, wz] = w;
     const W: i32 = WEIGHT_BITS as i32;
-    let x = |row: usize| {
-        let v = o.load(pairs[row]);
-        let (a, c) = (o.and(v, low), o.shr::<8>(v));
-        o.add(o.shl::<W>(a), o.mul(o.sub(c, a), wx))
-    };
+    // `(a << W) + (c - a) wx` of a row's pair (a, c) is `a (ONE - wx) + c wx`: one
+    // multiply-add of the pair's bytes as i16 halves with the weights (ONE - wx, wx)
+    // (the pair's bytes spread to the halves; every product and sum fits).
+    let weights = o.or(o.sub(o.splat(VALUE_ONE as i32), wx), o.shl::<16>(wx));
+    let x = |row: usize| o.madd16(o.spread_bytes(o.load(pairs[row])), weights);
     let lerp = |a: O::V, c: O::V, t: O::V| o.add(a, o.shr::<W>(o.mul(o.sub(c, a), t)));
     let y0 = lerp(x(0), x(1), wy);
     let y1 = lerp(x(2), x(3), wy);
     lerp(y0, y1, wz)
+}
+
+/// The table indices ([`crate::scalar::table_index`], at most the table's last) of the
+/// values [`values`] interpolates.
+#[inline(always)]
+fn index_lanes<O: Lanes>(o: O, rows: &CellRows<'_>, voxel: &[i32; LANES], w: [O::V; 3]) -> O::V {
+    let half = 1 << (WEIGHT_BITS - 5);
+    let last = TABLE_LEN as i32 - 1;
+    let v = o.add(values(o, rows, voxel, w), o.splat(half));
+    o.min(o.shr::<{ WEIGHT_BITS as i32 - 4 }>(v), o.splat(last))
+}
+
+/// The table indices of samples at the absolute fixed-point positions `p` (voxels <<
+/// [`POS_FRAC`], each lane's inside the volume where it is used; the others read a
+/// clamped cell) of a volume of rows of `nx` and slices of `nxy` voxels: the indices a
+/// run's lanes or the one-sample loops give at those positions.
+#[inline(always)]
+pub(crate) fn indices_at<O: Lanes>(o: O, rows: &CellRows<'_>, nx: O::V, nxy: O::V, p: [O::V; 3]) -> O::V {
+    // Axis by axis (`array::map` is a call here, out of the dispatch's instruction set).
+    let cell = |a: usize| o.shr::<{ POS_FRAC as i32 }>(p[a]);
+    let weight = |a: usize| o.and(o.shr::<TO_WEIGHT>(p[a]), o.splat(VALUE_ONE as i32 - 1));
+    let (cx, cy, cz) = (cell(0), cell(1), cell(2));
+    let w = [weight(0), weight(1), weight(2)];
+    let voxel = o.store(o.add(o.add(cx, o.mul(cy, nx)), o.mul(cz, nxy)));
+    index_lanes(o, rows, &voxel, w)
 }
 
 /// Calls `f(k, n, table indices, blocks)` for runs of `n` samples `k..k + n` of `[a, b]`
@@ -215,10 +242,7 @@ pub(crate) fn march_indices<O: Lanes>(
 /// The table indices of a run's lanes: [`crate::scalar::table_index`] of their values.
 #[inline(always)]
 fn indices<O: Lanes>(o: O, rows: &CellRows<'_>, run: &Run<O::V>) -> [i32; LANES] {
-    let half = 1 << (WEIGHT_BITS - 5);
-    let last = TABLE_LEN as i32 - 1;
-    let v = o.add(values(o, rows, run), o.splat(half));
-    o.store(o.min(o.shr::<{ WEIGHT_BITS as i32 - 4 }>(v), o.splat(last)))
+    o.store(index_lanes(o, rows, &run.voxel, run.w))
 }
 
 /// Calls `f(k, n, table indices)` for every sample of `[a, b]` (all inside the volume, as
@@ -299,7 +323,7 @@ pub(crate) fn march_max<O: Lanes>(
         let run = lr.run(s, k, n);
         if run.block[..n].iter().any(|&bl| ranges.range[bl as usize][1] as i32 * one > best) {
             on_run(n);
-            let v = lr.ops.store(values(lr.ops, &rows, &run));
+            let v = lr.ops.store(values(lr.ops, &rows, &run.voxel, run.w));
             best = best.max(v[..n].iter().copied().max().unwrap_or(0));
             if best >= ceiling {
                 break;

@@ -263,6 +263,12 @@ impl<'a> Sampler<'a> {
         self.finish(c, w)
     }
 
+    /// True when every position inside the volume (voxels << [`POS_FRAC`]) fits an i32.
+    #[inline]
+    pub(crate) fn positions_fit_i32(&self) -> bool {
+        self.max_pos.iter().all(|&m| m <= i32::MAX as i64)
+    }
+
     /// The volume's voxels.
     #[inline(always)]
     pub(crate) fn data(&self) -> &'a [u8] {
