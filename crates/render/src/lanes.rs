@@ -3,7 +3,8 @@
 //! cells, weights, voxel and block indices and the trilinear blend are computed in eight
 //! i32 lanes ([`crate::simd::Lanes`]: one AVX2 register inside the AVX2 dispatch,
 //! `wide::i32x8` elsewhere); the eight corner pairs of each lane are read as `u16` pairs (one
-//! load per two voxels of a row) and the table lookup and compositing stay in order,
+//! load per two voxels of a row, blended in x by one multiply-add of their bytes,
+//! `Lanes::madd16`: the same integers) and the table lookup and compositing stay in order,
 //! sample by sample, so every sample's value and classification, and the pixel, are
 //! those of the one-sample loops ([`crate::scalar::march_visible`] with the same
 //! compositing) bit for bit.
@@ -17,6 +18,9 @@
 //! a run of eight is interpolated only when one of its samples' blocks can raise the
 //! maximum, coarse and top blocks that cannot are leapt over, and the ray stops at full
 //! scale.
+//!
+//! [`indices_at`] is the same sampling at eight absolute positions: the packets of
+//! `cast::packet`, one sample of eight rays a step.
 
 pub(crate) use crate::simd::{with_lanes, Lanes, LanesFn, Wide, LANES};
 
