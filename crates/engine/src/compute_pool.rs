@@ -10,6 +10,9 @@
 //! started 2.05-2.17 ms after the first's, and a frame took 6.8-6.9 ms; held, 0.03 ms
 //! and 4.5-5.3 ms (3.3 ms back to back either way). `ECHO3D_PIN=0` leaves the workers
 //! free.
+//!
+//! [`Awake`] keeps the workers busy while a stream's next frame is due, so that their CPUs
+//! do not idle between frames (`ECHO3D_KEEP_AWAKE=0` lets them).
 
 /// How the pool was set up, for the log.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -30,6 +33,11 @@ pub fn pin_plan(allowed: &[usize], threads: usize) -> Option<Vec<usize>> {
 /// Whether `ECHO3D_PIN` (its value `value`) leaves the workers free: `0`, `off`, `no` or
 /// `false`.
 pub fn pin_disabled(value: Option<&str>) -> bool {
+    switched_off(value)
+}
+
+/// Whether a switch's value is `0`, `off`, `no` or `false`.
+fn switched_off(value: Option<&str>) -> bool {
     value.is_some_and(|v| matches!(v.trim().to_ascii_lowercase().as_str(), "0" | "off" | "no" | "false"))
 }
 
@@ -106,9 +114,90 @@ pub fn init_global() -> Result<ComputePool, rayon::ThreadPoolBuildError> {
     Ok(pool)
 }
 
+/// The compute workers kept busy while the pipeline waits for its next frame: each
+/// worker of the global pool runs a loop that yields its CPU to any other thread that can
+/// run and returns when this is dropped, or after `max`. Live, a CPU left idle for the
+/// pause between frames comes back with its caches cold (the hypervisor here, a deep
+/// sleep state on bare metal), and the next frame's work runs ~1.4x slower; see
+/// docs/performance.md, "Live pipeline". `None` when `ECHO3D_KEEP_AWAKE` says not to.
+pub struct Awake {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+/// Turns of `pause` between two offers of the CPU in [`Awake`]'s loops.
+const SPINS_PER_YIELD: usize = 1_000;
+
+impl Awake {
+    /// Starts the loops (on the current pool: the global one outside `install`) for at
+    /// most `max`; `None` when `ECHO3D_KEEP_AWAKE` is `0`, `off`, `no` or `false`.
+    pub fn begin(max: std::time::Duration) -> Option<Awake> {
+        if switched_off(std::env::var("ECHO3D_KEEP_AWAKE").ok().as_deref()) {
+            return None;
+        }
+        Some(Self::begin_with(max, |_| {}))
+    }
+
+    /// [`Awake::begin`] whatever the switch says; each worker's loop calls `ended(true)`
+    /// when it ends because this was dropped, `ended(false)` when `max` passed.
+    fn begin_with(max: std::time::Duration, ended: impl Fn(bool) + Send + Sync + 'static) -> Awake {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        rayon::spawn_broadcast(move |_| {
+            let t0 = std::time::Instant::now();
+            while !flag.load(Ordering::Acquire) && t0.elapsed() < max {
+                // A few microseconds of `pause`, then the CPU offered to any other thread
+                // (one system call in ~1,000 turns, not one a turn).
+                for _ in 0..SPINS_PER_YIELD {
+                    if flag.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    std::hint::spin_loop();
+                }
+                std::thread::yield_now();
+            }
+            ended(flag.load(Ordering::Acquire));
+        });
+        Awake { stop }
+    }
+}
+
+impl Drop for Awake {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Release);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every worker of the pool runs the loop, and dropping the handle ends each loop
+    /// (long before its hour).
+    #[test]
+    fn awake_workers_loop_until_the_handle_is_dropped() {
+        let (pool, _) = builder(2, false);
+        let pool = pool.build().expect("pool");
+        let (tx, rx) = crossbeam_channel::bounded(2);
+        let awake = pool.install(|| {
+            Awake::begin_with(std::time::Duration::from_secs(3600), move |stopped| {
+                let _ = tx.send((rayon::current_thread_index(), stopped));
+            })
+        });
+        // No loop has ended on its own.
+        assert!(rx.is_empty());
+        drop(awake);
+        let mut ended: Vec<_> = (0..2)
+            .map(|_| rx.recv_timeout(std::time::Duration::from_secs(60)).expect("a loop ended when dropped"))
+            .collect();
+        ended.sort();
+        assert_eq!(ended, vec![(Some(0), true), (Some(1), true)]);
+        // The pool takes work again.
+        assert_eq!(pool.broadcast(|c| c.index()), vec![0, 1]);
+        assert!(
+            switched_off(Some("0")) && switched_off(Some(" Off ")) && !switched_off(Some("1")) && !switched_off(None)
+        );
+    }
 
     #[test]
     fn workers_take_the_first_cpus_unless_there_are_more_workers_than_cpus() {

@@ -12,6 +12,7 @@ use formats::session::{SettingsRecord, UpdateBoundary};
 use recon::{Method, Reconstructor};
 
 use crate::change::{apply, Redraw, Scene, SettingsChange};
+use crate::compute_pool::Awake;
 use crate::incremental::Incremental;
 use crate::overlay::{undersampling, BrickHistogram, WEAK_WEIGHT};
 use crate::recorder::Item;
@@ -481,6 +482,10 @@ impl Worker {
 /// Update records a worker keeps (the run's report); later updates are not recorded.
 const MAX_RECORDS: usize = 100_000;
 
+/// The longest pause between a stream's frames over which the compute workers are kept
+/// busy ([`Awake`]): a stream of 10 frames/s or more.
+const STREAM_GAP: Duration = Duration::from_millis(100);
+
 /// What an update needs besides the worker.
 struct UpdateContext<'a> {
     sh: &'a Shared,
@@ -515,6 +520,7 @@ pub(crate) fn worker_loop(
     // The last full render was cancelled: render the settings again even when no newer
     // command waits (a cancel can outrun its command).
     let mut redo_cancelled = None;
+    let mut last_frame: Option<Instant> = None;
     loop {
         if sh.is_abandoned() {
             return WorkerResult { recon: w.core.into_recon(), records };
@@ -550,7 +556,11 @@ pub(crate) fn worker_loop(
             // slab and a transfer-function edit recomposites.
             continue;
         }
-        let first = match work.recv_timeout(Duration::from_millis(10)) {
+        // While a stream runs, the compute workers stay busy until its next frame.
+        let awake = last_frame.is_some_and(|t| t.elapsed() < STREAM_GAP).then(|| Awake::begin(STREAM_GAP)).flatten();
+        let received = work.recv_timeout(Duration::from_millis(10));
+        drop(awake);
+        let first = match received {
             Ok(f) => f,
             Err(RecvTimeoutError::Timeout) => continue,
             // Sync has ended (it does once the source stops and every frame it delivered
@@ -563,6 +573,7 @@ pub(crate) fn worker_loop(
                 continue;
             }
         };
+        last_frame = Some(Instant::now());
         // Take everything that waits: one merged update.
         let mut batch = vec![first];
         batch.extend(work.try_iter());
