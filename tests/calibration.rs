@@ -156,7 +156,7 @@ fn the_spatial_calibration_matches_plus_probe_calibration() {
         }
     }
     assert!(worst <= 0.1, "middle wires off PLUS's by up to {worst} mm");
-    let out = std::env::temp_dir().join(format!("echo3d-calibration-{}.xml", std::process::id()));
+    let out = crate::scratch::path("calibration", ".xml");
     let _ = std::fs::remove_file(&out);
     let o = spatial(&["--out".as_ref(), out.as_os_str()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -195,7 +195,7 @@ fn spatial_calibration_refuses_what_it_cannot_use() {
     let start = text.find("<CalibrationData>").expect("section");
     let frames: Vec<usize> = text[start..].match_indices("<Frame Index=").map(|(i, _)| start + i).collect();
     let cut = format!("{}</CalibrationData></ErrorReport></ProbeCalibrationResult>\n", &text[..frames[5]]);
-    let few = std::env::temp_dir().join(format!("echo3d-few-points-{}.xml", std::process::id()));
+    let few = crate::scratch::path("few-points", ".xml");
     std::fs::write(&few, cut).expect("write");
     let mut c = echo3d();
     c.args(["calibrate", "spatial", "--config"]).arg(&phantom).arg("--points").arg(&few);
@@ -211,8 +211,7 @@ fn spatial_calibration_refuses_what_it_cannot_use() {
 fn reconstruct_takes_a_calibration_fragment() {
     let cfg = plus_file("SpinePhantom_NN_MEAN.xml").expect("data");
     let seq = plus_file("SpinePhantomFreehand.igs.mha").expect("data");
-    let dir = std::env::temp_dir().join(format!("echo3d-calibration-fragment-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("dir");
+    let dir = crate::scratch::dir("calibration-fragment");
     let config = formats::PlusConfig::read(&cfg).expect("config");
     let (_, own) = config.transforms.iter().find(|(n, _)| n.to_string() == "ImageToProbe").expect("ImageToProbe");
     let matrix: Vec<String> = own.to_row_major().iter().map(|v| format!("{v:?}")).collect();

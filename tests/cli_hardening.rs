@@ -12,9 +12,7 @@ pub(crate) fn echo3d() -> Command {
 }
 
 fn temp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("echo3d-hardening-{}", std::process::id()));
-    std::fs::create_dir_all(&d).expect("temp dir");
-    d.join(name)
+    crate::scratch::dir("hardening").join(name)
 }
 
 /// Runs and expects failure; returns stderr.

@@ -12,9 +12,7 @@ use formats::{ElementType, RawImage};
 use crate::cli_hardening::{echo3d, fails};
 
 fn temp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("echo3d-hostile-{}", std::process::id()));
-    std::fs::create_dir_all(&d).expect("temp dir");
-    d.join(name)
+    crate::scratch::dir("hostile").join(name)
 }
 
 /// A 16^3 float volume: a ball bright at its centre, dimming to the dark box around it,

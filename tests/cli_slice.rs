@@ -13,9 +13,7 @@ fn echo3d() -> Command {
 }
 
 fn temp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("echo3d-slice-{}", std::process::id()));
-    std::fs::create_dir_all(&d).expect("temp dir");
-    d.join(name)
+    crate::scratch::dir("slice").join(name)
 }
 
 fn volume() -> PathBuf {

@@ -14,9 +14,7 @@ use proptest::prelude::*;
 const LIMIT_KIB: u64 = 2 << 20;
 
 fn temp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("echo3d-memory-bound-{}", std::process::id()));
-    std::fs::create_dir_all(&d).expect("temp dir");
-    d.join(name)
+    crate::scratch::dir("memory-bound").join(name)
 }
 
 /// Header numbers from the extremes.

@@ -14,4 +14,5 @@ mod igtl_interop;
 mod memory_bound;
 mod plus_reference;
 mod render_incremental;
+mod scratch;
 mod sessions;
