@@ -69,7 +69,10 @@ pub(crate) fn cast_packet<O: Lanes>(
         if n[j] == 0 {
             continue;
         }
-        let span = LaneRay::new(o, s, &rays[j]).and_then(|_| lanes::inside_span(s, &rays[j], 0, n[j] - 1));
+        // Spans whose ends fit the lanes' i32 sample numbers.
+        let span = LaneRay::new(o, s, &rays[j])
+            .and_then(|_| lanes::inside_span(s, &rays[j], 0, n[j] - 1))
+            .filter(|&(_, b)| b < i32::MAX as u32);
         let Some((a, b)) = span else {
             out[j] = cast_pixel_counted(o, scene, mode, &rays[j], n[j], none);
             continue;
@@ -122,7 +125,8 @@ fn composite<const OVER: bool, O: Lanes>(
     // Positions of sample `first` (the lanes' i32 arithmetic wraps, and is exact for the
     // samples a lane takes: they lie inside the volume, whose positions fit i32).
     let axis = |a: usize| {
-        let p: [i32; LANES] = std::array::from_fn(|j| (rays[j].p0[a] + first as i64 * rays[j].dp[a]) as i32);
+        let p: [i32; LANES] =
+            std::array::from_fn(|j| rays[j].p0[a].wrapping_add(i64::from(first).wrapping_mul(rays[j].dp[a])) as i32);
         o.load(p)
     };
     let mut p = [axis(0), axis(1), axis(2)];
