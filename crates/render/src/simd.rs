@@ -130,16 +130,15 @@ impl Lanes for Wide {
     }
     #[inline(always)]
     fn gt(self, a: i32x8, b: i32x8) -> i32x8 {
-        let (a, b) = (a.to_array(), b.to_array());
-        i32x8::from_array(std::array::from_fn(|j| -i32::from(a[j] > b[j])))
+        a.simd_gt(b)
     }
     #[inline(always)]
     fn select(self, mask: i32x8, a: i32x8, b: i32x8) -> i32x8 {
-        (mask & a) | (!mask & b)
+        mask.select(a, b)
     }
     #[inline(always)]
     fn none(self, mask: i32x8) -> bool {
-        mask.to_array().iter().all(|&m| m == 0)
+        mask.none()
     }
     #[inline(always)]
     fn madd16(self, a: i32x8, b: i32x8) -> i32x8 {
@@ -267,21 +266,12 @@ impl Lanes for Avx2 {
     }
     #[inline(always)]
     fn spread_bytes(self, a: Self::V) -> Self::V {
-        // Per i32 lane, bytes [0, 1, 2, 3] -> [0, zero, 1, zero] (0x80: a zero byte).
+        // Per i32 lane, bytes [0, 1, 2, 3] -> [0, zero, 1, zero] (Z: a zero byte); the
+        // shuffle indexes within each 128-bit half, so both halves take the same control.
         const Z: u8 = 0x80;
-        const LANE: [u8; 4] = [0, Z, 1, Z];
-        const CONTROL: [u8; 32] = {
-            let mut c = [0u8; 32];
-            let mut i = 0;
-            while i < 32 {
-                // Within each 128-bit half, lane (i / 4) % 4 reads its own bytes.
-                let own = (i / 4 % 4) as u8 * 4;
-                c[i] = if LANE[i % 4] == Z { Z } else { own + LANE[i % 4] };
-                i += 1;
-            }
-            c
-        };
-        self.0.avx2._mm256_shuffle_epi8(a, pulp::bytemuck::cast(CONTROL))
+        const HALF: [u8; 16] = [0, Z, 1, Z, 4, Z, 5, Z, 8, Z, 9, Z, 12, Z, 13, Z];
+        let control: [[u8; 16]; 2] = [HALF, HALF];
+        self.0.avx2._mm256_shuffle_epi8(a, pulp::bytemuck::cast(control))
     }
 
     type F = core::arch::x86_64::__m256;

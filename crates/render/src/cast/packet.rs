@@ -61,9 +61,8 @@ pub(crate) fn cast_packet<O: Lanes>(
     let mode = if over { CompositeMode::Over } else { CompositeMode::Additive };
     let mut out = [[0f32; 4]; LANES];
     let mut front = [Front::EMPTY; LANES];
-    // Each lane's span in the packet; an empty one (1 > 0) never takes a sample.
+    // Each lane's span in the packet; an empty one (1 > 0): not in the packet.
     let (mut lo, mut hi) = ([1i32; LANES], [0i32; LANES]);
-    let mut in_packet = [false; LANES];
     let mut none = |_: usize| {};
     for j in 0..m.min(LANES) {
         if n[j] == 0 {
@@ -84,9 +83,10 @@ pub(crate) fn cast_packet<O: Lanes>(
             out[j] = front[j].acc;
             continue;
         }
-        (lo[j], hi[j], in_packet[j]) = (a as i32, b as i32, true);
+        (lo[j], hi[j]) = (a as i32, b as i32);
     }
-    if !in_packet.contains(&true) {
+    let in_packet = |j: usize| lo[j] <= hi[j];
+    if !(0..LANES).any(in_packet) {
         return out;
     }
     if over {
@@ -94,10 +94,7 @@ pub(crate) fn cast_packet<O: Lanes>(
     } else {
         composite::<false, O>(o, scene, rays, (&lo, &hi), &mut front);
     }
-    for j in 0..LANES {
-        if !in_packet[j] {
-            continue;
-        }
+    for j in (0..LANES).filter(|&j| in_packet(j)) {
         let after = hi[j] as u32 + 1;
         if after < n[j] && !front[j].done(over) {
             front[j] = one_by_one(scene, over, &rays[j], front[j], after, n[j] - 1, &mut none);
@@ -122,13 +119,11 @@ fn composite<const OVER: bool, O: Lanes>(
     let in_span = |j: usize| lo[j] <= hi[j];
     let first = (0..LANES).filter(|&j| in_span(j)).map(|j| lo[j]).min().unwrap_or(0);
     let last = (0..LANES).filter(|&j| in_span(j)).map(|j| hi[j]).max().unwrap_or(-1);
-    // Positions of sample `first` (the lanes' i32 arithmetic wraps, and is exact for the
-    // samples a lane takes: they lie inside the volume, whose positions fit i32).
-    let axis = |a: usize| {
-        let p: [i32; LANES] =
-            std::array::from_fn(|j| rays[j].p0[a].wrapping_add(i64::from(first).wrapping_mul(rays[j].dp[a])) as i32);
-        o.load(p)
-    };
+    // Positions of sample `first` (at most 3: a span starts within a ray's first four
+    // samples; `p0` and `dp` are at most 1e15, so the i64 sum cannot overflow). The lanes'
+    // i32 arithmetic wraps, and is exact for the samples a lane takes: they lie inside
+    // the volume, whose positions fit i32.
+    let axis = |a: usize| o.load(std::array::from_fn(|j| (rays[j].p0[a] + i64::from(first) * rays[j].dp[a]) as i32));
     let mut p = [axis(0), axis(1), axis(2)];
     let dp = [0, 1, 2].map(|a| o.load(std::array::from_fn(|j| rays[j].dp[a] as i32)));
     let (lo_v, hi_v) = (o.load(*lo), o.load(*hi));
