@@ -17,6 +17,23 @@ pub fn arch() -> pulp::Arch {
     })
 }
 
+/// The AVX2 token where [`arch`] stands for AVX2 or AVX-512 (x86-64-v3 or v4), for code
+/// that picks its lanes per instruction set inside a dispatch; `None` at the baseline.
+#[cfg(target_arch = "x86_64")]
+pub fn avx2() -> Option<pulp::x86::V3> {
+    match arch() {
+        pulp::Arch::V3(v3) => Some(v3),
+        pulp::Arch::V4(v4) => Some(*v4),
+        _ => None,
+    }
+}
+
+/// No AVX2 off x86-64.
+#[cfg(not(target_arch = "x86_64"))]
+pub fn avx2() -> Option<std::convert::Infallible> {
+    None
+}
+
 /// The instruction set [`arch`] stands for: "avx512" (x86-64-v4), "avx2" (x86-64-v3) or
 /// "baseline".
 pub fn level() -> &'static str {

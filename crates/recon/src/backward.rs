@@ -9,6 +9,8 @@ use crate::plus::{ImageMask, PreparedMask};
 use crate::{Frame, ReconBuffer, Sample};
 
 mod lanes;
+mod simd;
+mod write;
 
 /// A frame kept for the next backward step (pixels copied).
 #[derive(Clone, Debug)]
@@ -292,15 +294,50 @@ impl<T: Sample> PairRow<'_, T> {
         }
     }
 
-    /// [`Self::voxel`] of candidate `t` onto the second pass's list, with its distance
-    /// to the nearer plane into `reach`.
+    /// [`Self::voxel`] of candidate `t` into the second pass's scratch (its value, the
+    /// quotient rounded to f32), with its distance to the nearer plane into `reach`.
     #[inline(always)]
-    fn push(&self, t: usize, scratch: &mut Vec<(u32, f64, f64)>, reach: &mut f64) {
+    fn mark(&self, t: usize, scratch: &mut RowScratch, reach: &mut f64) {
         if let Some((num, den, near)) = self.voxel(t) {
-            scratch.push((t as u32, num, den));
-            if near > *reach {
-                *reach = near;
-            }
+            scratch.mark(t, (num / den) as f32, near, reach);
+        }
+    }
+}
+
+/// What the first pass of a slab row leaves for the second: per candidate its value and
+/// whether a rule writes it, and the first and last candidate written.
+pub(crate) struct RowScratch {
+    value: Vec<f32>,
+    /// 1 where a rule writes the candidate, else 0.
+    written: Vec<u32>,
+    first: usize,
+    last: usize,
+}
+
+impl RowScratch {
+    /// Room for rows of up to `n` candidates.
+    fn with_capacity(n: usize) -> Self {
+        RowScratch { value: Vec::with_capacity(n), written: Vec::with_capacity(n), first: usize::MAX, last: 0 }
+    }
+
+    /// Ready for a row of `n` candidates, none written.
+    fn clear(&mut self, n: usize) {
+        self.value.clear();
+        self.value.resize(n, 0.0);
+        self.written.clear();
+        self.written.resize(n, 0);
+        (self.first, self.last) = (usize::MAX, 0);
+    }
+
+    /// Candidate `t` takes `value`; `near`, its distance to the nearer plane, into `reach`.
+    #[inline(always)]
+    fn mark(&mut self, t: usize, value: f32, near: f64, reach: &mut f64) {
+        self.value[t] = value;
+        self.written[t] = 1;
+        self.first = self.first.min(t);
+        self.last = t;
+        if near > *reach {
+            *reach = near;
         }
     }
 }
@@ -317,14 +354,14 @@ fn pair_row<T: Sample>(
     (cur, cur_at): (&Projector<'_, T>, &RowAt<'_>),
     (prev, prev_at): (&Projector<'_, T>, &RowAt<'_>),
     mut out: RowOut<'_, T>,
-    scratch: &mut Vec<(u32, f64, f64)>,
+    scratch: &mut RowScratch,
     decay: &Decay,
     tag: u32,
     half_voxel: f64,
     max_gap_mm: f64,
 ) -> Option<(usize, usize, f64)> {
     let n = out.sum.len();
-    scratch.clear();
+    scratch.clear(n);
     let (cur_at, prev_at) = (&cur_at.cut(n), &prev_at.cut(n));
     let row = PairRow { cur, cur_at, prev, prev_at, half_voxel, max_gap_mm };
     let mut reach = 0f64;
@@ -333,27 +370,27 @@ fn pair_row<T: Sample>(
         while t + lanes::LANES <= n {
             match lanes::pair_chunk(&row, t) {
                 lanes::Chunk::Empty => {}
-                lanes::Chunk::Lanes { num, den, near, written } => {
+                lanes::Chunk::Lanes { value, near, written } => {
                     for l in 0..lanes::LANES {
                         if written & (1 << l) != 0 {
-                            scratch.push(((t + l) as u32, num[l], den[l]));
-                            if near[l] > reach {
-                                reach = near[l];
-                            }
+                            scratch.mark(t + l, value[l], near[l], &mut reach);
                         }
                     }
                 }
-                lanes::Chunk::OneByOne => (t..t + lanes::LANES).for_each(|u| row.push(u, scratch, &mut reach)),
+                lanes::Chunk::OneByOne => (t..t + lanes::LANES).for_each(|u| row.mark(u, scratch, &mut reach)),
             }
             t += lanes::LANES;
         }
     }
-    (t..n).for_each(|u| row.push(u, scratch, &mut reach));
-    // Second pass: the divisions and the accumulators, apart from the sampling (meant to
-    // let the two chains of dependent operations overlap; measured only together with
-    // the other changes of this kernel, see docs/performance.md).
-    lanes::write_all(scratch, &mut out, decay, tag);
-    Some((scratch.first()?.0 as usize, scratch.last()?.0 as usize, reach))
+    (t..n).for_each(|u| row.mark(u, scratch, &mut reach));
+    if scratch.first > scratch.last {
+        return None;
+    }
+    // Second pass: the accumulators, apart from the sampling (meant to let the two
+    // chains of dependent operations overlap; measured only together with the other
+    // changes of this kernel, see docs/performance.md).
+    write::write_all(scratch, scratch.first..scratch.last + 1, &mut out, decay, tag);
+    Some((scratch.first, scratch.last, reach))
 }
 
 /// Real i with |a + b i| <= t (a closed interval; unbounded when b is ~0 and |a| <= t).
@@ -457,7 +494,7 @@ pub(crate) fn backward_frame<T: Sample>(
     for_each_part(buffer, region.lo[2] as usize, region.hi[2] as usize + 1, parts, |part| {
         let mut local = VoxelBox::EMPTY;
         let mut reach = 0f64;
-        let mut scratch = Vec::with_capacity(nx);
+        let mut scratch = RowScratch::with_capacity(nx);
         for k in region.lo[2].max(part.z0)..=region.hi[2].min(part.z1 - 1) {
             for j in region.lo[1]..=region.hi[1] {
                 let (mut i0, mut i1) = (region.lo[0], region.hi[0]);

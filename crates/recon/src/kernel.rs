@@ -65,6 +65,18 @@ pub(crate) struct Decay {
     table: Vec<f32>,
 }
 
+/// What [`Decay::apply`] does, for a kernel that ages several voxels at once.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum DecayLanes<'a> {
+    /// Nothing: the accumulators keep their sums.
+    None,
+    /// Voxels written more than this many frames ago are cleared.
+    Stale(u32),
+    /// The factor of age `dt` is `table[dt]` (the ages past the table are computed:
+    /// such a voxel takes [`Decay::apply`]).
+    Table(&'a [f32]),
+}
+
 /// Ages (frames) whose decay [`Decay`] tables.
 const DECAY_TABLE_FRAMES: u32 = 1024;
 
@@ -85,6 +97,15 @@ impl Decay {
     #[inline]
     fn factor(dt: u32, half_life_frames: f32) -> f32 {
         (-(dt as f32) / half_life_frames).exp2()
+    }
+
+    /// The policy as lanes of voxels take it ([`DecayLanes`]).
+    pub(crate) fn lanes(&self) -> DecayLanes<'_> {
+        match (self.stale_after_frames, self.half_life_frames) {
+            (Some(stale), _) => DecayLanes::Stale(stale),
+            (None, Some(_)) => DecayLanes::Table(&self.table),
+            (None, None) => DecayLanes::None,
+        }
     }
 
     /// Ages the accumulators of a voxel last written `dt` frames ago.

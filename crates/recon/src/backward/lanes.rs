@@ -1,16 +1,13 @@
 //! Four candidates of a slab row at once (`wide::f64x4` / `f32x4` lanes): the plane
 //! distances and their tests, the two projections, the bilinear samples of points inside
-//! both images and the quotient, then the quotients' divisions of the second pass (the
-//! accumulators' divisions stay one voxel at a time: built into a vector from four
-//! stores, their operands waited on the stores, see docs/performance.md). Each lane does the
-//! operations of [`PairRow::voxel`] and [`RowOut::write`] in their order (no fused
-//! multiply-add), so the volume is the same bit for bit; a chunk with a point on or off
-//! an image's last column or row, or a pixel the frame lacks, goes one voxel at a time.
+//! both images and the quotient's division. Each lane does the operations of
+//! [`PairRow::voxel`] in their order (no fused multiply-add), so the volume is the same
+//! bit for bit; a chunk with a point on or off an image's last column or row, or a pixel
+//! the frame lacks, goes one voxel at a time.
 
 use wide::{f32x4, f64x4};
 
-use super::{PairRow, Projector, RowOut};
-use crate::kernel::Decay;
+use super::{PairRow, Projector};
 use crate::Sample;
 
 /// Candidates a chunk takes.
@@ -20,9 +17,9 @@ pub(super) const LANES: usize = 4;
 pub(super) enum Chunk {
     /// No candidate passes the distance tests.
     Empty,
-    /// Each lane's quotient (numerator, denominator) and distance to the nearer plane;
+    /// Each lane's value (its quotient rounded to f32) and distance to the nearer plane;
     /// bit `l` of `written` is set when lane `l` is written.
-    Lanes { num: [f64; LANES], den: [f64; LANES], near: [f64; LANES], written: u32 },
+    Lanes { value: [f32; LANES], near: [f64; LANES], written: u32 },
     /// A lane needs [`PairRow::voxel`].
     OneByOne,
 }
@@ -127,30 +124,11 @@ pub(super) fn pair_chunk<T: Sample>(row: &PairRow<'_, T>, t: usize) -> Chunk {
     // Inside both images every lane of `written` has its current sample, and those of
     // `with_prev` the previous one too: the match of `PairRow::voxel` as blends.
     let mix = with_prev & !(same_side | gap.simd_eq(zero));
+    let (num, den) = (mix.select(ac * vp + ap * vc, vc), mix.select(gap, f64x4::splat(1.0)));
     Chunk::Lanes {
-        num: mix.select(ac * vp + ap * vc, vc).to_array(),
-        den: mix.select(gap, f64x4::splat(1.0)).to_array(),
+        value: narrow(num / den).to_array(),
         near: mix.select(ap.simd_lt(ac).select(ap, ac), ac).to_array(),
         written: written.to_bitmask(),
-    }
-}
-
-/// The second pass of [`super::pair_row`]: each candidate's value `num / den` (the
-/// divisions [`LANES`] at a time), added to its accumulators, and its value made final
-/// ([`RowOut::write`]).
-#[inline(always)]
-pub(super) fn write_all<T: Sample>(scratch: &[(u32, f64, f64)], out: &mut RowOut<'_, T>, decay: &Decay, tag: u32) {
-    let mut chunks = scratch.chunks_exact(LANES);
-    for c in &mut chunks {
-        let num = f64x4::from([c[0].1, c[1].1, c[2].1, c[3].1]);
-        let den = f64x4::from([c[0].2, c[1].2, c[2].2, c[3].2]);
-        let value = narrow(num / den).to_array();
-        for l in 0..LANES {
-            out.write(c[l].0 as usize, decay, tag, value[l]);
-        }
-    }
-    for &(t, num, den) in chunks.remainder() {
-        out.write(t as usize, decay, tag, (num / den) as f32);
     }
 }
 
@@ -231,12 +209,13 @@ mod tests {
                 match pair_chunk(&row, t) {
                     Chunk::Empty => assert!((t..t + LANES).all(|u| row.voxel(u).is_none())),
                     Chunk::OneByOne => {}
-                    Chunk::Lanes { num, den, near, written } => {
+                    Chunk::Lanes { value, near, written } => {
                         lanes += 1;
                         for l in 0..LANES {
-                            let lane = (written & (1 << l) != 0).then(|| (num[l], den[l], near[l]));
-                            let bits = |v: Option<(f64, f64, f64)>| v.map(|(a, b, c)| [a, b, c].map(f64::to_bits));
-                            assert_eq!(bits(lane), bits(row.voxel(t + l)), "lane {l} of {t}");
+                            let lane = (written & (1 << l) != 0).then(|| (value[l], near[l]));
+                            let one = row.voxel(t + l).map(|(num, den, near)| ((num / den) as f32, near));
+                            let bits = |v: Option<(f32, f64)>| v.map(|(a, b)| (a.to_bits(), b.to_bits()));
+                            assert_eq!(bits(lane), bits(one), "lane {l} of {t}");
                         }
                     }
                 }
