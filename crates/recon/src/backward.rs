@@ -10,6 +10,7 @@ use crate::{Frame, ReconBuffer, Sample};
 
 mod lanes;
 mod simd;
+mod simd4;
 mod write;
 
 /// A frame kept for the next backward step (pixels copied).
@@ -367,20 +368,11 @@ fn pair_row<T: Sample>(
     let mut reach = 0f64;
     let mut t = 0;
     if !cur.masked && !prev.masked {
-        while t + lanes::LANES <= n {
-            match lanes::pair_chunk(&row, t) {
-                lanes::Chunk::Empty => {}
-                lanes::Chunk::Lanes { value, near, written } => {
-                    for l in 0..lanes::LANES {
-                        if written & (1 << l) != 0 {
-                            scratch.mark(t + l, value[l], near[l], &mut reach);
-                        }
-                    }
-                }
-                lanes::Chunk::OneByOne => (t..t + lanes::LANES).for_each(|u| row.mark(u, scratch, &mut reach)),
-            }
-            t += lanes::LANES;
-        }
+        t = match geom::simd::avx2() {
+            #[cfg(target_arch = "x86_64")]
+            Some(v3) => lane_chunks(simd4::Avx2x4(v3), &row, scratch, &mut reach),
+            _ => lane_chunks(simd4::Wide4, &row, scratch, &mut reach),
+        };
     }
     (t..n).for_each(|u| row.mark(u, scratch, &mut reach));
     if scratch.first > scratch.last {
@@ -391,6 +383,34 @@ fn pair_row<T: Sample>(
     // changes of this kernel, see docs/performance.md).
     write::write_all(scratch, scratch.first..scratch.last + 1, &mut out, decay, tag);
     Some((scratch.first, scratch.last, reach))
+}
+
+/// The first pass of [`pair_row`] over the row's whole chunks of [`lanes::LANES`]
+/// candidates, in lanes of `L`; returns where the chunks end.
+#[inline(always)]
+fn lane_chunks<T: Sample, L: simd4::Lanes4>(
+    lanes: L,
+    row: &PairRow<'_, T>,
+    scratch: &mut RowScratch,
+    reach: &mut f64,
+) -> usize {
+    let n = row.cur_at.x.len();
+    let mut t = 0;
+    while t + lanes::LANES <= n {
+        match lanes::pair_chunk(lanes, row, t) {
+            lanes::Chunk::Empty => {}
+            lanes::Chunk::Lanes { value, near, written } => {
+                for l in 0..lanes::LANES {
+                    if written & (1 << l) != 0 {
+                        scratch.mark(t + l, value[l], near[l], reach);
+                    }
+                }
+            }
+            lanes::Chunk::OneByOne => (t..t + lanes::LANES).for_each(|u| row.mark(u, scratch, reach)),
+        }
+        t += lanes::LANES;
+    }
+    t
 }
 
 /// Real i with |a + b i| <= t (a closed interval; unbounded when b is ~0 and |a| <= t).

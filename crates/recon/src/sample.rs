@@ -65,6 +65,13 @@ pub trait Sample: Copy + Default + PartialOrd + Send + Sync + std::fmt::Debug + 
     fn to_f32(self) -> f32 {
         self.to_f64() as f32
     }
+    /// The slice as bytes where `Self` is `u8` (else `None`): lets a kernel read two
+    /// neighbouring pixels in one load.
+    #[inline]
+    fn as_bytes(pixels: &[Self]) -> Option<&[u8]> {
+        let _ = pixels;
+        None
+    }
     /// C-style conversion: truncation toward zero for integers (saturating), plain for floats.
     fn from_f64_trunc(x: f64) -> Self;
     /// PLUS's Round for integers (saturating), plain for floats.
@@ -103,6 +110,10 @@ impl Sample for u8 {
     #[inline]
     fn to_f32(self) -> f32 {
         self as f32
+    }
+    #[inline]
+    fn as_bytes(pixels: &[Self]) -> Option<&[u8]> {
+        Some(pixels)
     }
     #[inline]
     fn from_f64_trunc(x: f64) -> Self {

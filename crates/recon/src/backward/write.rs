@@ -231,9 +231,7 @@ mod tests {
                         one.write(l, &decay, tag, value[l]);
                     }
                 }
-                let bits = |s: &State| {
-                    (s.0.map(f32::to_bits), s.1.map(f32::to_bits), s.2, s.3, s.4)
-                };
+                let bits = |s: &State| (s.0.map(f32::to_bits), s.1.map(f32::to_bits), s.2, s.3, s.4);
                 let mut run = |lanes: &dyn Fn(ChunkOut<'_, u8>) -> bool| {
                     let mut got = (sum, weight, age, acc, values);
                     let out = ChunkOut {
