@@ -41,7 +41,7 @@ fn params(method: Method, policy: UpdatePolicy) -> ReconParams {
 }
 
 /// Uniform numbers in [0, 1) from a xorshift generator seeded with `seed` (not 0).
-fn uniform(mut seed: u64) -> impl FnMut() -> f64 {
+pub(crate) fn uniform(mut seed: u64) -> impl FnMut() -> f64 {
     move || {
         seed ^= seed << 13;
         seed ^= seed >> 7;

@@ -157,13 +157,7 @@ mod tests {
     }
 
     fn chunks_of<T: Sample>(max: f64) {
-        let mut state = 0x2545_f491_4f6c_dd1du64;
-        let mut rnd = move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rnd = crate::tests::uniform(0x2545_f491_4f6c_dd1d);
         let (w, h) = (13usize, 9usize);
         let px: [Vec<T>; 2] = [0, 1].map(|_| (0..w * h).map(|_| T::from_f64_trunc(rnd() * max)).collect());
         let pose =

@@ -166,16 +166,6 @@ mod tests {
     /// A chunk's sums, weights, ages, counts and values.
     type State = ([f32; LANES], [f32; LANES], [u32; LANES], [u16; LANES], [u8; LANES]);
 
-    /// A xorshift stream of reproducible values in [0, 1).
-    fn stream(mut state: u64) -> impl FnMut() -> f64 {
-        move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
-
     /// The chunk's lanes give what [`RowOut::write`] gives lane by lane, bit for bit, in
     /// both instruction sets: random accumulators (weights at and around the floor, zero,
     /// large), ages never written, this frame's, recent, past the decay table and after
@@ -183,7 +173,7 @@ mod tests {
     /// as it was, and holds an age past the table.
     #[test]
     fn chunks_equal_the_one_voxel_write() {
-        let mut rnd = stream(0x9e37_79b9_7f4a_7c15);
+        let mut rnd = crate::tests::uniform(0x9e37_79b9_7f4a_7c15);
         let policies = [
             UpdatePolicy::WeightedAverage { half_life_frames: 64.0 },
             UpdatePolicy::WeightedAverage { half_life_frames: f32::INFINITY },
