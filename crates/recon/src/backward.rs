@@ -309,7 +309,7 @@ impl<T: Sample> PairRow<'_, T> {
 /// whether a rule writes it, and the first and last candidate written.
 pub(crate) struct RowScratch {
     value: Vec<f32>,
-    /// 1 where a rule writes the candidate, else 0.
+    /// All ones where a rule writes the candidate (a lane mask), else 0.
     written: Vec<u32>,
     first: usize,
     last: usize,
@@ -321,9 +321,9 @@ impl RowScratch {
         RowScratch { value: Vec::with_capacity(n), written: Vec::with_capacity(n), first: usize::MAX, last: 0 }
     }
 
-    /// Ready for a row of `n` candidates, none written.
+    /// Ready for a row of `n` candidates, none written (the values of candidates not
+    /// written are never read: left as they were).
     fn clear(&mut self, n: usize) {
-        self.value.clear();
         self.value.resize(n, 0.0);
         self.written.clear();
         self.written.resize(n, 0);
@@ -334,7 +334,7 @@ impl RowScratch {
     #[inline(always)]
     fn mark(&mut self, t: usize, value: f32, near: f64, reach: &mut f64) {
         self.value[t] = value;
-        self.written[t] = 1;
+        self.written[t] = u32::MAX;
         self.first = self.first.min(t);
         self.last = t;
         if near > *reach {

@@ -1,10 +1,8 @@
 //! The second pass of a slab row: each written candidate's value added to its
-//! accumulators and its value made final, [`LANES`] neighbouring candidates at a time.
-//! The chunk is written as plain per-lane operations on arrays, in the order
-//! [`RowOut::write`] does them (the same bits); inside the dispatched row
-//! (`geom::simd::arch`) the compiler turns them into one 256-bit operation each where the
-//! CPU has AVX2. A chunk with an age the decay table does not hold, and the row's last
-//! candidates, go one voxel at a time.
+//! accumulators and its value made final, [`LANES`] neighbouring candidates at a time, in
+//! the lanes of [`super::simd`] (AVX2's where `geom::simd::avx2` has them) and in the
+//! order [`RowOut::write`] does its operations (the same bits). A chunk with an age the
+//! decay table does not hold, and the row's last candidates, go one voxel at a time.
 
 use super::simd::{Lanes, Plain, LANES};
 use super::{RowOut, RowScratch};
@@ -97,7 +95,7 @@ fn write_chunk<T: Sample, L: Lanes>(
     decay: DecayLanes<'_>,
     tag: u32,
 ) -> bool {
-    let w = lanes.gt(lanes.load(written), lanes.splat(0));
+    let w = lanes.load(written);
     let age = lanes.load(out.age);
     let tag_v = lanes.splat(tag);
     // First touched by this frame, and of those the ones written before: `accumulate`'s
@@ -114,17 +112,17 @@ fn write_chunk<T: Sample, L: Lanes>(
             weight = lanes.fselect(clear, lanes.fsplat(0.0), weight);
         }
         DecayLanes::Table(table) => {
-            // Lanes not aged read entry 0; their sums are kept below.
-            let (old_bits, dt) = (lanes.bits(old), lanes.store(lanes.select(old, dt, lanes.splat(0))));
-            let mut factor = [0f32; LANES];
-            for l in 0..LANES {
-                match table.get(dt[l] as usize) {
-                    Some(f) => factor[l] = *f,
-                    None => return false,
+            if lanes.bits(old) != 0 {
+                // Lanes not aged read entry 0; their sums are kept.
+                let dt = lanes.store(lanes.select(old, dt, lanes.splat(0)));
+                let mut factor = [0f32; LANES];
+                for l in 0..LANES {
+                    match table.get(dt[l] as usize) {
+                        Some(f) => factor[l] = *f,
+                        None => return false,
+                    }
                 }
-            }
-            let factor = lanes.fload(&factor);
-            if old_bits != 0 {
+                let factor = lanes.fload(&factor);
                 sum = lanes.fselect(old, lanes.fmul(sum, factor), sum);
                 weight = lanes.fselect(old, lanes.fmul(weight, factor), weight);
             }
@@ -207,7 +205,8 @@ mod tests {
                 let acc: [u16; LANES] = std::array::from_fn(|_| if r() < 0.2 { u16::MAX } else { (r() * 9.0) as u16 });
                 let values: [u8; LANES] = std::array::from_fn(|_| (r() * 256.0) as u8);
                 let value: [f32; LANES] = std::array::from_fn(|_| (r() * 255.0) as f32);
-                let written: [u32; LANES] = std::array::from_fn(|_| u32::from(case % 5 == 0 || r() < 0.7));
+                let written: [u32; LANES] =
+                    std::array::from_fn(|_| if case % 5 == 0 || r() < 0.7 { u32::MAX } else { 0 });
                 let mut want = (sum, weight, age, acc, values);
                 let mut one = RowOut {
                     sum: &mut want.0,
