@@ -192,13 +192,27 @@ fn index_lanes<O: Lanes>(o: O, rows: &CellRows<'_>, voxel: &[i32; LANES], w: [O:
 /// run's lanes or the one-sample loops give at those positions.
 #[inline(always)]
 pub(crate) fn indices_at<O: Lanes>(o: O, rows: &CellRows<'_>, nx: O::V, nxy: O::V, p: [O::V; 3]) -> O::V {
+    let (voxel, w) = cells_at(o, nx, nxy, p);
+    index_lanes(o, rows, &voxel, w)
+}
+
+/// The interpolated values (8.10 fixed) at the positions `p`, as [`indices_at`] reads
+/// them: the values a run's lanes or the one-sample loops give at those positions.
+#[inline(always)]
+pub(crate) fn values_at<O: Lanes>(o: O, rows: &CellRows<'_>, nx: O::V, nxy: O::V, p: [O::V; 3]) -> O::V {
+    let (voxel, w) = cells_at(o, nx, nxy, p);
+    values(o, rows, &voxel, w)
+}
+
+/// The cells (linear index of the lowest corner) and weights of the positions `p`.
+#[inline(always)]
+fn cells_at<O: Lanes>(o: O, nx: O::V, nxy: O::V, p: [O::V; 3]) -> ([i32; LANES], [O::V; 3]) {
     // Axis by axis (`array::map` is a call here, out of the dispatch's instruction set).
     let cell = |a: usize| o.shr::<{ POS_FRAC as i32 }>(p[a]);
     let weight = |a: usize| o.and(o.shr::<TO_WEIGHT>(p[a]), o.splat(VALUE_ONE as i32 - 1));
     let (cx, cy, cz) = (cell(0), cell(1), cell(2));
     let w = [weight(0), weight(1), weight(2)];
-    let voxel = o.store(o.add(o.add(cx, o.mul(cy, nx)), o.mul(cz, nxy)));
-    index_lanes(o, rows, &voxel, w)
+    (o.store(o.add(o.add(cx, o.mul(cy, nx)), o.mul(cz, nxy))), w)
 }
 
 /// Calls `f(k, n, table indices, blocks)` for runs of `n` samples `k..k + n` of `[a, b]`

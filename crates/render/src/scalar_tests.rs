@@ -588,7 +588,7 @@ fn rays_whose_samples_stay_are_not_recomposited() {
 /// MIP stops at full scale with the maximum every sample gives (a volume with saturated
 /// voxels, rays through them and past them), and the benchmarks' sample counts add up: the
 /// samples in the box are the spans', those taken no more; a saturated volume's MIP rays
-/// take one sample each.
+/// take at most eight each.
 #[test]
 fn mip_stops_at_full_scale_and_sample_counts_add_up() {
     let dims = [30, 27, 25];
@@ -621,8 +621,11 @@ fn mip_stops_at_full_scale_and_sample_counts_add_up() {
     let s = settings(&grid, CompositeMode::Mip, 0.5, 40, 34);
     let spans = RaySpans::new(&s.camera, &grid.bounds(), 0.5);
     let hits = spans.count.iter().filter(|&&n| n > 0).count() as u64;
-    // A ray stops at its first sample at full scale, or takes none: the lanes' lower bound
-    // (the blocks' minima) is full scale already.
+    // Every block is visible: the rays run in packets, which end once every lane is at
+    // full scale, at the first eighth step after it (a span starts within its ray's first
+    // four samples): eight samples a ray at most. (A ray cast on its own stops at its
+    // first sample at full scale, or takes none: its lower bound, the blocks' minima, is
+    // full scale already.)
     let taken = sample_counts(&s, &vol).expect("scalar").taken;
-    assert!(taken <= hits, "at most one sample a ray at full scale: {taken} > {hits}");
+    assert!(taken <= 8 * hits, "at most eight samples a ray at full scale: {taken} > 8 x {hits}");
 }

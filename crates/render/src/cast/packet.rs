@@ -1,5 +1,6 @@
 //! Eight rays at once: the direct cast of a tile's row of value-shaded over / additive
-//! rays, one sample of each ray a step, each ray in one lane ([`crate::simd::Lanes`]).
+//! rays and of MIP rays, one sample of each ray a step, each ray in one lane
+//! ([`crate::simd::Lanes`]).
 //! A lane holds its ray's fixed-point position, steps by its own `dp`, and composites in
 //! f32 lanes with the table's entries transposed into red, green, blue and opacity
 //! vectors, so the per-sample work a run of [`crate::lanes`] does for one ray (position,
@@ -15,12 +16,17 @@
 //! and adding a transparent sample changes no bit. A lane outside its span, or stopped,
 //! reads the table's transparent entry.
 //!
+//! A MIP lane keeps the largest value of its samples (interpolated exactly as a run's
+//! lanes do, so the maximum, and the pixel, are the one-ray cast's); it computes every
+//! sample of its span, where the cast of one ray steps over blocks whose maximum cannot
+//! raise its own, and the packet ends when every lane is at full scale or past its span.
+//!
 //! Packets pay where blocks are seldom hidden and rays seldom stop early (every lane runs
 //! until the packet's longest ray ends); [`packets_pay`] chooses them for a scene.
 
 use crate::composite::EARLY_TERMINATION_ALPHA;
 use crate::lanes::{self, CellRows, LaneRay, Lanes, LANES};
-use crate::scalar::{FixedRay, Visibility, SKIPPED};
+use crate::scalar::{march_max_with, FixedRay, Visibility, SKIPPED, VALUE_ONE};
 use crate::shade::Rgba;
 
 use super::{cast_pixel_counted, one_by_one, CompositeMode, Front, ScalarScene};
@@ -29,12 +35,13 @@ use super::{cast_pixel_counted, one_by_one, CompositeMode, Front, ScalarScene};
 /// additive rays runs in packets (docs/performance.md has the measurements behind it).
 const PACKETS_FROM_VISIBLE: f64 = 0.5;
 
-/// True when the direct cast of `scene` in `mode` runs in packets: value shading, over or
-/// additive, a volume whose fixed-point positions fit i32 lanes, and at least
-/// [`PACKETS_FROM_VISIBLE`] of its fine blocks visible.
+/// True when the direct cast of `scene` in `mode` runs in packets: MIP (never shaded), or
+/// over or additive with value shading; a volume whose fixed-point positions fit i32
+/// lanes, and at least [`PACKETS_FROM_VISIBLE`] of its fine blocks visible (for MIP a
+/// stand-in for how little of the volume its rays can step over: measured on the faint
+/// and B-mode speckle scenes, docs/performance.md).
 pub(crate) fn packets_pay(scene: &ScalarScene<'_>, mode: CompositeMode) -> bool {
-    mode != CompositeMode::Mip
-        && scene.phong.is_none()
+    (mode == CompositeMode::Mip || scene.phong.is_none())
         && scene.sampler.positions_fit_i32()
         && visible_share(scene.visible) >= PACKETS_FROM_VISIBLE
 }
@@ -45,25 +52,28 @@ fn visible_share(v: &Visibility) -> f64 {
     shown as f64 / v.block.len().max(1) as f64
 }
 
-/// The pixels of `rays[..m]` (`n[j]` samples each), over (`over`) or additive: each the
-/// pixel [`super::cast_pixel`] gives its ray. Rays the lanes cannot take (steps too long,
-/// no inside span) are cast on their own.
+/// The pixels of `rays[..m]` (`n[j]` samples each) in `mode`: each the pixel
+/// [`super::cast_pixel`] gives its ray. Rays the lanes cannot take (steps too long, no
+/// inside span) are cast on their own. `taken(k)` is called for samples computed: each
+/// lane's samples of its span up to the packet's last step, and those taken one by one.
 #[inline(always)]
 pub(crate) fn cast_packet<O: Lanes>(
     o: O,
     scene: &ScalarScene<'_>,
-    over: bool,
+    mode: CompositeMode,
     rays: &[FixedRay; LANES],
     n: &[u32; LANES],
     m: usize,
+    taken: &mut impl FnMut(usize),
 ) -> [Rgba; LANES] {
     let s = &scene.sampler;
-    let mode = if over { CompositeMode::Over } else { CompositeMode::Additive };
+    let (over, mip) = (mode == CompositeMode::Over, mode == CompositeMode::Mip);
     let mut out = [[0f32; 4]; LANES];
     let mut front = [Front::EMPTY; LANES];
+    // MIP: each lane's largest value so far.
+    let mut best = [0u32; LANES];
     // Each lane's span in the packet; an empty one (1 > 0): not in the packet.
     let (mut lo, mut hi) = ([1i32; LANES], [0i32; LANES]);
-    let mut none = |_: usize| {};
     for j in 0..m.min(LANES) {
         if n[j] == 0 {
             continue;
@@ -73,13 +83,17 @@ pub(crate) fn cast_packet<O: Lanes>(
             .and_then(|_| lanes::inside_span(s, &rays[j], 0, n[j] - 1))
             .filter(|&(_, b)| b < i32::MAX as u32);
         let Some((a, b)) = span else {
-            out[j] = cast_pixel_counted(o, scene, mode, &rays[j], n[j], none);
+            out[j] = cast_pixel_counted(o, scene, mode, &rays[j], n[j], &mut *taken);
             continue;
         };
-        if a > 0 {
-            front[j] = one_by_one(scene, over, &rays[j], front[j], 0, a - 1, &mut none);
+        if mip {
+            if a > 0 {
+                best[j] = march_max_with(s, scene.ranges, &rays[j], 0, a - 1, || taken(1));
+            }
+        } else if a > 0 {
+            front[j] = one_by_one(scene, over, &rays[j], front[j], 0, a - 1, taken);
         }
-        if front[j].done(over) {
+        if !mip && front[j].done(over) {
             out[j] = front[j].acc;
             continue;
         }
@@ -89,15 +103,25 @@ pub(crate) fn cast_packet<O: Lanes>(
     if !(0..LANES).any(in_packet) {
         return out;
     }
-    if over {
-        composite::<true, O>(o, scene, rays, (&lo, &hi), &mut front);
-    } else {
-        composite::<false, O>(o, scene, rays, (&lo, &hi), &mut front);
+    let end = match mode {
+        CompositeMode::Over => composite::<true, O>(o, scene, rays, (&lo, &hi), &mut front),
+        CompositeMode::Additive => composite::<false, O>(o, scene, rays, (&lo, &hi), &mut front),
+        CompositeMode::Mip => maximum(o, scene, rays, (&lo, &hi), &mut best),
+    };
+    for j in (0..LANES).filter(|&j| in_packet(j)) {
+        taken((hi[j].min(end) - lo[j] + 1).max(0) as usize);
     }
     for j in (0..LANES).filter(|&j| in_packet(j)) {
         let after = hi[j] as u32 + 1;
+        if mip {
+            if after < n[j] {
+                best[j] = best[j].max(march_max_with(s, scene.ranges, &rays[j], after, n[j] - 1, || taken(1)));
+            }
+            out[j] = scene.table.mip(best[j]);
+            continue;
+        }
         if after < n[j] && !front[j].done(over) {
-            front[j] = one_by_one(scene, over, &rays[j], front[j], after, n[j] - 1, &mut none);
+            front[j] = one_by_one(scene, over, &rays[j], front[j], after, n[j] - 1, taken);
         }
         out[j] = front[j].acc;
     }
@@ -105,7 +129,7 @@ pub(crate) fn cast_packet<O: Lanes>(
 }
 
 /// Continues each lane's `front` over its samples `lo[j]..=hi[j]` (inside the volume),
-/// one sample of every lane a step, over (`OVER`) or additive.
+/// one sample of every lane a step, over (`OVER`) or additive; returns the last step.
 #[inline(always)]
 fn composite<const OVER: bool, O: Lanes>(
     o: O,
@@ -113,8 +137,8 @@ fn composite<const OVER: bool, O: Lanes>(
     rays: &[FixedRay; LANES],
     (lo, hi): (&[i32; LANES], &[i32; LANES]),
     front: &mut [Front; LANES],
-) {
-    let Some(table) = scene.table.over_padded() else { return };
+) -> i32 {
+    let Some(table) = scene.table.over_padded() else { return -1 };
     let s = &scene.sampler;
     let in_span = |j: usize| lo[j] <= hi[j];
     let first = (0..LANES).filter(|&j| in_span(j)).map(|j| lo[j]).min().unwrap_or(0);
@@ -167,6 +191,54 @@ fn composite<const OVER: bool, O: Lanes>(
     for j in (0..LANES).filter(|&j| in_span(j)) {
         front[j] = Front { acc: [r[j], g[j], b[j], alpha[j]], t: t[j] };
     }
+    k.min(last)
+}
+
+/// Raises each lane's `best` to the largest value of its samples `lo[j]..=hi[j]` (inside
+/// the volume), one sample of every lane a step, until every lane is at full scale or
+/// past its span; returns the last step.
+#[inline(always)]
+fn maximum<O: Lanes>(
+    o: O,
+    scene: &ScalarScene<'_>,
+    rays: &[FixedRay; LANES],
+    (lo, hi): (&[i32; LANES], &[i32; LANES]),
+    best: &mut [u32; LANES],
+) -> i32 {
+    let s = &scene.sampler;
+    let in_span = |j: usize| lo[j] <= hi[j];
+    let first = (0..LANES).filter(|&j| in_span(j)).map(|j| lo[j]).min().unwrap_or(0);
+    let last = (0..LANES).filter(|&j| in_span(j)).map(|j| hi[j]).max().unwrap_or(-1);
+    // Positions as in `composite`.
+    let axis = |a: usize| o.load(std::array::from_fn(|j| (rays[j].p0[a] + i64::from(first) * rays[j].dp[a]) as i32));
+    let mut p = [axis(0), axis(1), axis(2)];
+    let dp = [0, 1, 2].map(|a| o.load(std::array::from_fn(|j| rays[j].dp[a] as i32)));
+    let (lo_v, hi_v) = (o.load(*lo), o.load(*hi));
+    // Values are at most full scale, 255 << 10: they fit i32.
+    let ceiling = o.splat((255 * VALUE_ONE) as i32);
+    let mut top = o.load(best.map(|b| b as i32));
+    let rows = CellRows::new(s);
+    let (nx, nxy) = (o.splat(s.row_len() as i32), o.splat(s.slice_len() as i32));
+    let mut k = first;
+    let mut value = lanes::values_at(o, &rows, nx, nxy, p);
+    while k <= last {
+        p = [o.add(p[0], dp[0]), o.add(p[1], dp[1]), o.add(p[2], dp[2])];
+        let next = lanes::values_at(o, &rows, nx, nxy, p);
+        let kv = o.splat(k);
+        let active = o.andnot(o.or(o.gt(lo_v, kv), o.gt(kv, hi_v)), o.splat(-1));
+        top = o.select(o.and(active, o.gt(value, top)), value, top);
+        value = next;
+        // Every lane at full scale or past its span: the packet is done.
+        if k % 8 == 7 && o.none(o.and(o.gt(ceiling, top), o.gt(hi_v, kv))) {
+            break;
+        }
+        k += 1;
+    }
+    let top = o.store(top);
+    for j in (0..LANES).filter(|&j| in_span(j)) {
+        best[j] = top[j] as u32;
+    }
+    k.min(last)
 }
 
 /// [`cast_packet`] as a dispatch runs it (compiled for an instruction set), for the tests.
@@ -174,7 +246,7 @@ fn composite<const OVER: bool, O: Lanes>(
 #[derive(Clone, Copy)]
 pub(crate) struct PacketCast<'a, 'b> {
     pub scene: &'a ScalarScene<'b>,
-    pub over: bool,
+    pub mode: CompositeMode,
     pub rays: &'a [FixedRay; LANES],
     pub n: &'a [u32; LANES],
     pub m: usize,
@@ -193,7 +265,7 @@ impl pulp::WithSimd for PacketCast<'_, '_> {
 impl crate::lanes::LanesFn<[Rgba; LANES]> for PacketCast<'_, '_> {
     #[inline(always)]
     fn call<O: Lanes>(self, ops: O) -> [Rgba; LANES] {
-        cast_packet(ops, self.scene, self.over, self.rays, self.n, self.m)
+        cast_packet(ops, self.scene, self.mode, self.rays, self.n, self.m, &mut |_| {})
     }
 }
 

@@ -1,8 +1,9 @@
 //! Packets against the cast of one ray, bit for bit: eight neighbouring rays (random
 //! origins and directions, partly outside the volume, grazing its faces, steps too long
-//! for the lanes, rays of no samples, fewer than eight rays), over and additive, under
-//! faint, B-mode-like and nearly opaque transfer functions, compiled for this CPU's best
-//! instruction set and for the baseline; and on volumes of constant and extreme values.
+//! for the lanes, rays of no samples, fewer than eight rays), under
+//! faint, B-mode-like and nearly opaque transfer functions, over, additive and MIP,
+//! compiled for this CPU's best instruction set and for the baseline; and on volumes of
+//! constant and extreme values.
 
 use proptest::prelude::*;
 
@@ -54,8 +55,8 @@ fn check(data: &[u8], rays: &[FixedRay; LANES], n: &[u32; LANES], m: usize) -> R
         let table = ScalarTable::new(&tf, 0.5, 1.0);
         let visible = visibility(&ranges, &table);
         let scene = ScalarScene { sampler, table: &table, visible: &visible, ranges: &ranges, phong: None };
-        for (mode, over) in [(CompositeMode::Over, true), (CompositeMode::Additive, false)] {
-            let packet = PacketCast { scene: &scene, over, rays, n, m };
+        for mode in [CompositeMode::Over, CompositeMode::Additive, CompositeMode::Mip] {
+            let packet = PacketCast { scene: &scene, mode, rays, n, m };
             let (best, base) = (pulp::Arch::new().dispatch(packet), pulp::Arch::Scalar.dispatch(packet));
             prop_assert!(best == base, "{mode:?}: {best:?} != {base:?} (best instruction set, baseline)");
             for j in 0..m {
@@ -132,10 +133,48 @@ fn packets_are_chosen_where_blocks_are_seldom_hidden() {
         let table = ScalarTable::new(&tf, 0.5, 1.0);
         let visible = visibility(&ranges, &table);
         let scene = ScalarScene { sampler, table: &table, visible: &visible, ranges: &ranges, phong: None };
-        assert_eq!(packets_pay(&scene, CompositeMode::Over), expected);
-        assert_eq!(packets_pay(&scene, CompositeMode::Additive), expected);
-        assert!(!packets_pay(&scene, CompositeMode::Mip), "MIP rays are cast on their own");
+        for mode in [CompositeMode::Over, CompositeMode::Additive, CompositeMode::Mip] {
+            assert_eq!(packets_pay(&scene, mode), expected, "{mode:?}");
+        }
+        // MIP is not shaded: its packets do not depend on the shading.
+        let codes = vec![0u16; data.len()];
+        let pt = crate::normals::PhongTable { factors: Vec::new(), material: Default::default(), light: [0.0; 3] };
+        let phong = ScalarScene { phong: Some((&codes, &pt)), ..scene };
+        assert!(!packets_pay(&phong, CompositeMode::Over));
+        assert_eq!(packets_pay(&phong, CompositeMode::Mip), expected);
     }
+}
+
+/// The counts of samples a cast computes: in packets, every sample of every span (no
+/// block is hidden and no lane stops under the transfer function visible from 0, in
+/// additive); at least those of the rays cast on their own (MIP's, which step over blocks
+/// that cannot raise the maximum).
+#[test]
+fn packets_count_the_samples_they_compute() {
+    use crate::camera::Camera;
+    use crate::cast::count_samples;
+    use crate::spans::RaySpans;
+    use geom::{Grid, Vec3};
+
+    let data = speckle_volume(DIMS, 3);
+    let grid = Grid::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), DIMS).expect("grid");
+    let sampler = Sampler::new(&data, DIMS).expect("sampler");
+    let ranges = BlockRanges::new(&data, DIMS);
+    let spans = RaySpans::new(&Camera::framing(&grid.bounds(), 29, 23), &grid.bounds(), 0.5);
+    let [from_zero, bmode, ..] = tfs();
+    let count = |tf: &TransferFunction, mode| {
+        let table = ScalarTable::new(tf, 0.5, 1.0);
+        let visible = visibility(&ranges, &table);
+        let scene = ScalarScene { sampler, table: &table, visible: &visible, ranges: &ranges, phong: None };
+        (packets_pay(&scene, mode), count_samples(&scene, &spans, &grid, mode))
+    };
+    let (packets, (in_box, taken)) = count(&from_zero, CompositeMode::Additive);
+    assert!(packets && in_box > 0);
+    assert_eq!(taken, in_box, "additive packets compute every sample");
+    let (packets, (_, in_packets)) = count(&from_zero, CompositeMode::Mip);
+    let (one_by_one, (_, on_their_own)) = count(&bmode, CompositeMode::Mip);
+    assert!(packets && !one_by_one);
+    assert!(in_packets >= on_their_own && in_packets <= in_box, "{in_packets} {on_their_own} {in_box}");
 }
 
 /// A whole image cast in packets (a width and height that leave tiles of fewer than eight
@@ -156,7 +195,7 @@ fn an_image_in_packets_equals_its_pixels_cast_on_their_own() {
         let table = ScalarTable::new(&tf, 0.5, 1.0);
         let visible = visibility(&ranges, &table);
         let scene = ScalarScene { sampler, table: &table, visible: &visible, ranges: &ranges, phong: None };
-        for mode in [CompositeMode::Over, CompositeMode::Additive] {
+        for mode in [CompositeMode::Over, CompositeMode::Additive, CompositeMode::Mip] {
             assert!(packets_pay(&scene, mode));
             let spans = RaySpans::new(&Camera::framing(&grid.bounds(), w, h), &grid.bounds(), 0.5);
             let image = cast_image(&scene, &spans, &grid, mode, None, None).expect("not cancelled");

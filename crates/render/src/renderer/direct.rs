@@ -59,8 +59,9 @@ pub fn render_direct_timed(settings: &RenderSettings, vol: &VolumeView<'_>) -> (
 /// What a direct render of the scalar path samples: the samples on its rays inside the
 /// volume box, and those it interpolates (the others are in blocks the transfer function
 /// hides, leapt over, past an "over" ray's early termination, or, for MIP, in blocks
-/// whose maximum cannot raise the ray's). Counted by a pass of their own, so the render's
-/// loops carry no counter.
+/// whose maximum cannot raise the ray's; rays cast in packets count every sample their
+/// lanes compute). Counted by a pass of their own, so the render's loops carry no
+/// counter.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct SampleCounts {
     /// Samples inside the volume box.
@@ -79,19 +80,6 @@ pub fn sample_counts(settings: &RenderSettings, vol: &VolumeView<'_>) -> Option<
     let spans = RaySpans::new(&settings.camera, &vol.grid.bounds(), step_mm(settings, &vol.grid));
     let sampler = Sampler::new(u8_data(vol), vol.grid.dims)?;
     let scene = st.scene(sampler);
-    let (origin, inv_s) = (vol.grid.origin_mm, inv(vol.grid.spacing_mm));
-    let (in_box, taken) = (0..spans.rays.len())
-        .into_par_iter()
-        .map(|p| {
-            let n = spans.count[p];
-            if n == 0 {
-                return (0u64, 0u64);
-            }
-            let ray = crate::cast::fixed_ray_with(&spans, p, origin, inv_s);
-            let mut taken = 0u64;
-            crate::cast::cast_pixel_counted(crate::lanes::Wide, &scene, settings.mode, &ray, n, |m| taken += m as u64);
-            (n as u64, taken)
-        })
-        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    let (in_box, taken) = crate::cast::count_samples(&scene, &spans, &vol.grid, settings.mode);
     Some(SampleCounts { in_box, taken })
 }
