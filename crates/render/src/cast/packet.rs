@@ -26,7 +26,7 @@
 
 use crate::composite::EARLY_TERMINATION_ALPHA;
 use crate::lanes::{self, CellRows, LaneRay, Lanes, LANES};
-use crate::scalar::{march_max_with, FixedRay, Visibility, SKIPPED, VALUE_ONE};
+use crate::scalar::{march_max_with, FixedRay, Sampler, Visibility, SKIPPED, VALUE_ONE};
 use crate::shade::Rgba;
 
 use super::{cast_pixel_counted, one_by_one, CompositeMode, Front, ScalarScene};
@@ -110,8 +110,6 @@ pub(crate) fn cast_packet<O: Lanes>(
     };
     for j in (0..LANES).filter(|&j| in_packet(j)) {
         taken((hi[j].min(end) - lo[j] + 1).max(0) as usize);
-    }
-    for j in (0..LANES).filter(|&j| in_packet(j)) {
         let after = hi[j] as u32 + 1;
         if mip {
             if after < n[j] {
@@ -128,6 +126,46 @@ pub(crate) fn cast_packet<O: Lanes>(
     out
 }
 
+/// What the packet loops start from: the steps the lanes' spans cover, each lane's position
+/// at the first and its step, the spans as lanes, and the volume's corner rows and strides.
+struct Steps<'a, O: Lanes> {
+    first: i32,
+    last: i32,
+    p: [O::V; 3],
+    dp: [O::V; 3],
+    lo_v: O::V,
+    hi_v: O::V,
+    rows: CellRows<'a>,
+    nx: O::V,
+    nxy: O::V,
+}
+
+impl<'a, O: Lanes> Steps<'a, O> {
+    #[inline(always)]
+    fn new(o: O, s: &Sampler<'a>, rays: &[FixedRay; LANES], (lo, hi): (&[i32; LANES], &[i32; LANES])) -> Self {
+        let in_span = |j: usize| lo[j] <= hi[j];
+        let first = (0..LANES).filter(|&j| in_span(j)).map(|j| lo[j]).min().unwrap_or(0);
+        let last = (0..LANES).filter(|&j| in_span(j)).map(|j| hi[j]).max().unwrap_or(-1);
+        // Positions of sample `first` (at most 3: a span starts within a ray's first four
+        // samples; `p0` and `dp` are at most 1e15, so the i64 sum cannot overflow). The
+        // lanes' i32 arithmetic wraps, and is exact for the samples a lane takes: they lie
+        // inside the volume, whose positions fit i32.
+        let axis =
+            |a: usize| o.load(std::array::from_fn(|j| (rays[j].p0[a] + i64::from(first) * rays[j].dp[a]) as i32));
+        Steps {
+            first,
+            last,
+            p: [axis(0), axis(1), axis(2)],
+            dp: [0, 1, 2].map(|a| o.load(std::array::from_fn(|j| rays[j].dp[a] as i32))),
+            lo_v: o.load(*lo),
+            hi_v: o.load(*hi),
+            rows: CellRows::new(s),
+            nx: o.splat(s.row_len() as i32),
+            nxy: o.splat(s.slice_len() as i32),
+        }
+    }
+}
+
 /// Continues each lane's `front` over its samples `lo[j]..=hi[j]` (inside the volume),
 /// one sample of every lane a step, over (`OVER`) or additive; returns the last step.
 #[inline(always)]
@@ -139,25 +177,12 @@ fn composite<const OVER: bool, O: Lanes>(
     front: &mut [Front; LANES],
 ) -> i32 {
     let Some(table) = scene.table.over_padded() else { return -1 };
-    let s = &scene.sampler;
-    let in_span = |j: usize| lo[j] <= hi[j];
-    let first = (0..LANES).filter(|&j| in_span(j)).map(|j| lo[j]).min().unwrap_or(0);
-    let last = (0..LANES).filter(|&j| in_span(j)).map(|j| hi[j]).max().unwrap_or(-1);
-    // Positions of sample `first` (at most 3: a span starts within a ray's first four
-    // samples; `p0` and `dp` are at most 1e15, so the i64 sum cannot overflow). The lanes'
-    // i32 arithmetic wraps, and is exact for the samples a lane takes: they lie inside
-    // the volume, whose positions fit i32.
-    let axis = |a: usize| o.load(std::array::from_fn(|j| (rays[j].p0[a] + i64::from(first) * rays[j].dp[a]) as i32));
-    let mut p = [axis(0), axis(1), axis(2)];
-    let dp = [0, 1, 2].map(|a| o.load(std::array::from_fn(|j| rays[j].dp[a] as i32)));
-    let (lo_v, hi_v) = (o.load(*lo), o.load(*hi));
+    let Steps { first, last, mut p, dp, lo_v, hi_v, rows, nx, nxy } = Steps::new(o, &scene.sampler, rays, (lo, hi));
     let channel = |c: usize| o.fload(std::array::from_fn(|j| front[j].acc[c]));
     let (mut r, mut g, mut b, mut alpha) = (channel(0), channel(1), channel(2), channel(3));
     let mut t = o.fload(std::array::from_fn(|j| front[j].t));
     let (one, stop) = (o.fsplat(1.0), o.fsplat(EARLY_TERMINATION_ALPHA as f32));
     let skipped = o.splat(i32::from(SKIPPED));
-    let rows = CellRows::new(s);
-    let (nx, nxy) = (o.splat(s.row_len() as i32), o.splat(s.slice_len() as i32));
     // Lanes not yet stopped (all ones).
     let mut live = o.splat(-1);
     let mut k = first;
@@ -188,7 +213,7 @@ fn composite<const OVER: bool, O: Lanes>(
         k += 1;
     }
     let (r, g, b, alpha, t) = (o.fstore(r), o.fstore(g), o.fstore(b), o.fstore(alpha), o.fstore(t));
-    for j in (0..LANES).filter(|&j| in_span(j)) {
+    for j in (0..LANES).filter(|&j| lo[j] <= hi[j]) {
         front[j] = Front { acc: [r[j], g[j], b[j], alpha[j]], t: t[j] };
     }
     k.min(last)
@@ -205,20 +230,10 @@ fn maximum<O: Lanes>(
     (lo, hi): (&[i32; LANES], &[i32; LANES]),
     best: &mut [u32; LANES],
 ) -> i32 {
-    let s = &scene.sampler;
-    let in_span = |j: usize| lo[j] <= hi[j];
-    let first = (0..LANES).filter(|&j| in_span(j)).map(|j| lo[j]).min().unwrap_or(0);
-    let last = (0..LANES).filter(|&j| in_span(j)).map(|j| hi[j]).max().unwrap_or(-1);
-    // Positions as in `composite`.
-    let axis = |a: usize| o.load(std::array::from_fn(|j| (rays[j].p0[a] + i64::from(first) * rays[j].dp[a]) as i32));
-    let mut p = [axis(0), axis(1), axis(2)];
-    let dp = [0, 1, 2].map(|a| o.load(std::array::from_fn(|j| rays[j].dp[a] as i32)));
-    let (lo_v, hi_v) = (o.load(*lo), o.load(*hi));
+    let Steps { first, last, mut p, dp, lo_v, hi_v, rows, nx, nxy } = Steps::new(o, &scene.sampler, rays, (lo, hi));
     // Values are at most full scale, 255 << 10: they fit i32.
     let ceiling = o.splat((255 * VALUE_ONE) as i32);
     let mut top = o.load(best.map(|b| b as i32));
-    let rows = CellRows::new(s);
-    let (nx, nxy) = (o.splat(s.row_len() as i32), o.splat(s.slice_len() as i32));
     let mut k = first;
     let mut value = lanes::values_at(o, &rows, nx, nxy, p);
     while k <= last {
@@ -235,7 +250,7 @@ fn maximum<O: Lanes>(
         k += 1;
     }
     let top = o.store(top);
-    for j in (0..LANES).filter(|&j| in_span(j)) {
+    for j in (0..LANES).filter(|&j| lo[j] <= hi[j]) {
         best[j] = top[j] as u32;
     }
     k.min(last)

@@ -145,10 +145,10 @@ fn packets_are_chosen_where_blocks_are_seldom_hidden() {
     }
 }
 
-/// The counts of samples a cast computes: in packets, every sample of every span (no
-/// block is hidden and no lane stops under the transfer function visible from 0, in
-/// additive); at least those of the rays cast on their own (MIP's, which step over blocks
-/// that cannot raise the maximum).
+/// The counts of samples a cast computes: in packets every sample of every span (additive
+/// under the transfer function visible from 0, and MIP, which in packets steps over
+/// nothing), where MIP's rays cast on their own (under the B-mode function, whose blocks
+/// are mostly hidden) step over the blocks that cannot raise their maximum.
 #[test]
 fn packets_count_the_samples_they_compute() {
     use crate::camera::Camera;
@@ -174,7 +174,8 @@ fn packets_count_the_samples_they_compute() {
     let (packets, (_, in_packets)) = count(&from_zero, CompositeMode::Mip);
     let (one_by_one, (_, on_their_own)) = count(&bmode, CompositeMode::Mip);
     assert!(packets && !one_by_one);
-    assert!(in_packets >= on_their_own && in_packets <= in_box, "{in_packets} {on_their_own} {in_box}");
+    assert_eq!(in_packets, in_box, "MIP packets compute every sample");
+    assert!(on_their_own < in_box, "MIP rays on their own step over samples: {on_their_own} of {in_box}");
 }
 
 /// A whole image cast in packets (a width and height that leave tiles of fewer than eight
