@@ -25,7 +25,10 @@ use crate::spans::RaySpans;
 use crate::tf::{corrected_opacity, TransferFunction};
 use geom::Progress;
 
+mod counts;
 mod packet;
+
+pub(crate) use counts::count_samples;
 
 /// Rows per band (and the tile side).
 const TILE: usize = 8;
@@ -397,6 +400,8 @@ struct Band<'a, 'b> {
     band_h: usize,
     /// Eight rays at once ([`packet::packets_pay`]).
     packets: bool,
+    /// What MIP packets leap by.
+    mip_bound: Option<&'a packet::MipBound>,
 }
 
 impl pulp::WithSimd for Band<'_, '_> {
@@ -421,6 +426,14 @@ impl pulp::WithSimd for Band<'_, '_> {
     }
 }
 
+impl Band<'_, '_> {
+    /// How its packets composite.
+    #[inline(always)]
+    fn how(&self) -> packet::PacketMode<'_> {
+        packet::PacketMode { mode: self.mode, mip_bound: self.mip_bound }
+    }
+}
+
 /// The band in packets ([`packet`]): each tile's row of eight rays at once.
 impl LanesFn<()> for Band<'_, '_> {
     #[inline(always)]
@@ -433,7 +446,7 @@ impl LanesFn<()> for Band<'_, '_> {
                 let at = |j: usize| (p0 + j).min(p0 + m - 1);
                 let rays = std::array::from_fn(|j| fixed_ray_with(self.spans, at(j), self.origin, self.inv_s));
                 let n = std::array::from_fn(|j| if j < m { self.spans.count[at(j)] } else { 0 });
-                let px = packet::cast_packet(ops, self.scene, self.mode, &rays, &n, m, &mut |_| {});
+                let px = packet::cast_packet(ops, self.scene, self.how(), &rays, &n, m, &mut |_| {});
                 self.rows[dy * w + x0..][..m].copy_from_slice(&px[..m]);
             }
         }
@@ -458,6 +471,8 @@ pub(crate) fn cast_image(
     let s = grid.spacing_mm;
     let inv_s = [1.0 / s.x, 1.0 / s.y, 1.0 / s.z];
     let packets = packet::packets_pay(scene, mode);
+    let mip_bound = packet::MipBound::for_packets(packets, mode, scene);
+    let mip_bound = mip_bound.as_ref();
     image.par_chunks_mut(w * TILE).enumerate().for_each(|(band, rows)| {
         if cancelled.load(Ordering::Relaxed) || cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
             cancelled.store(true, Ordering::Relaxed);
@@ -465,48 +480,13 @@ pub(crate) fn cast_image(
         }
         let y0 = band * TILE;
         let band_h = rows.len() / w;
-        lanes::dispatch(Band { scene, spans, mode, origin: grid.origin_mm, inv_s, rows, y0, band_h, packets });
+        let origin = grid.origin_mm;
+        lanes::dispatch(Band { scene, spans, mode, origin, inv_s, rows, y0, band_h, packets, mip_bound });
         if let Some(pr) = progress {
             pr.advance(rows.len());
         }
     });
     (!cancelled.load(Ordering::Relaxed)).then_some(image)
-}
-
-/// The samples inside the volume on the rays of `spans` and those a direct cast computes:
-/// in packets where [`packet::packets_pay`] chooses them (every sample of a lane's span up
-/// to the packet's last step), one ray at a time elsewhere. A pass of its own, so the
-/// render's loops carry no counter.
-pub(crate) fn count_samples(scene: &ScalarScene<'_>, spans: &RaySpans, grid: &Grid, mode: CompositeMode) -> (u64, u64) {
-    let w = spans.width;
-    let s = grid.spacing_mm;
-    let (origin, inv_s) = (grid.origin_mm, [1.0 / s.x, 1.0 / s.y, 1.0 / s.z]);
-    let packets = packet::packets_pay(scene, mode);
-    let in_box = spans.count.iter().map(|&n| u64::from(n)).sum();
-    let taken = (0..spans.height)
-        .into_par_iter()
-        .map(|y| {
-            let mut taken = 0u64;
-            let mut count = |m: usize| taken += m as u64;
-            for x0 in (0..w).step_by(TILE) {
-                let m = TILE.min(w - x0);
-                let p0 = y * w + x0;
-                if packets {
-                    let at = |j: usize| (p0 + j).min(p0 + m - 1);
-                    let rays = std::array::from_fn(|j| fixed_ray_with(spans, at(j), origin, inv_s));
-                    let n = std::array::from_fn(|j| if j < m { spans.count[at(j)] } else { 0 });
-                    packet::cast_packet(lanes::Wide, scene, mode, &rays, &n, m, &mut count);
-                    continue;
-                }
-                for p in p0..p0 + m {
-                    let ray = fixed_ray_with(spans, p, origin, inv_s);
-                    cast_pixel_counted(lanes::Wide, scene, mode, &ray, spans.count[p], &mut count);
-                }
-            }
-            taken
-        })
-        .sum();
-    (in_box, taken)
 }
 
 /// The f64 reference of the scalar path: f64 trilinear scalar samples at the same points

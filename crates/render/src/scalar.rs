@@ -22,7 +22,7 @@ pub const BLOCK: usize = 4;
 /// Blocks per side of a coarse block (the leap: a ray jumps over an invisible coarse
 /// block, 16 cells a side, in one step).
 pub const COARSE: usize = 4;
-const COARSE_CELLS: usize = BLOCK * COARSE;
+pub(crate) const COARSE_CELLS: usize = BLOCK * COARSE;
 /// Coarse blocks per side of a top block (64 cells a side: long leaps through wide
 /// empty space).
 const TOP_CELLS: usize = COARSE_CELLS * COARSE;
@@ -285,6 +285,12 @@ impl<'a> Sampler<'a> {
     #[inline(always)]
     pub(crate) fn slice_len(&self) -> usize {
         self.nxy
+    }
+
+    /// The largest cell index per axis (voxels less two).
+    #[inline(always)]
+    pub(crate) fn max_cells(&self) -> [i64; 3] {
+        self.max_cell
     }
 
     /// Blocks a row and a slice of blocks.

@@ -17,16 +17,23 @@
 //! reads the table's transparent entry.
 //!
 //! A MIP lane keeps the largest value of its samples (interpolated exactly as a run's
-//! lanes do, so the maximum, and the pixel, are the one-ray cast's); it computes every
-//! sample of its span, where the cast of one ray steps over blocks whose maximum cannot
-//! raise its own, and the packet ends when every lane is at full scale or past its span.
+//! lanes do, so the maximum, and the pixel, are the one-ray cast's). It starts from a
+//! lower bound, the largest minimum of the blocks of every eighth sample, and the packet
+//! leaps eight steps where no lane's [`MipBound`] (its coarse block's neighbourhood, which
+//! holds the eight steps) exceeds the lane's maximum: only samples that cannot raise a
+//! maximum are left out. It ends when every lane is at full scale or past its span.
 //!
 //! Packets pay where blocks are seldom hidden and rays seldom stop early (every lane runs
 //! until the packet's longest ray ends); [`packets_pay`] chooses them for a scene.
 
 use crate::composite::EARLY_TERMINATION_ALPHA;
 use crate::lanes::{self, CellRows, LaneRay, Lanes, LANES};
-use crate::scalar::{march_max_with, FixedRay, Sampler, Visibility, SKIPPED, VALUE_ONE};
+use crate::scalar::{
+    march_max_with, BlockRanges, FixedRay, Sampler, Visibility, BLOCK, COARSE_CELLS, POS_FRAC, SKIPPED, VALUE_ONE,
+};
+
+/// Bits of a fixed-point weight: 8.10 values are the scalar << this.
+const WEIGHT_BITS: u32 = VALUE_ONE.trailing_zeros();
 use crate::shade::Rgba;
 
 use super::{cast_pixel_counted, one_by_one, CompositeMode, Front, ScalarScene};
@@ -60,13 +67,14 @@ fn visible_share(v: &Visibility) -> f64 {
 pub(crate) fn cast_packet<O: Lanes>(
     o: O,
     scene: &ScalarScene<'_>,
-    mode: CompositeMode,
+    how: PacketMode<'_>,
     rays: &[FixedRay; LANES],
     n: &[u32; LANES],
     m: usize,
     taken: &mut impl FnMut(usize),
 ) -> [Rgba; LANES] {
     let s = &scene.sampler;
+    let mode = how.mode;
     let (over, mip) = (mode == CompositeMode::Over, mode == CompositeMode::Mip);
     let mut out = [[0f32; 4]; LANES];
     let mut front = [Front::EMPTY; LANES];
@@ -103,13 +111,13 @@ pub(crate) fn cast_packet<O: Lanes>(
     if !(0..LANES).any(in_packet) {
         return out;
     }
-    let end = match mode {
+    let computed = match mode {
         CompositeMode::Over => composite::<true, O>(o, scene, rays, (&lo, &hi), &mut front),
         CompositeMode::Additive => composite::<false, O>(o, scene, rays, (&lo, &hi), &mut front),
-        CompositeMode::Mip => maximum(o, scene, rays, (&lo, &hi), &mut best),
+        CompositeMode::Mip => maximum(o, scene, how.mip_bound, rays, (&lo, &hi), &mut best),
     };
     for j in (0..LANES).filter(|&j| in_packet(j)) {
-        taken((hi[j].min(end) - lo[j] + 1).max(0) as usize);
+        taken(computed[j].max(0) as usize);
         let after = hi[j] as u32 + 1;
         if mip {
             if after < n[j] {
@@ -167,7 +175,8 @@ impl<'a, O: Lanes> Steps<'a, O> {
 }
 
 /// Continues each lane's `front` over its samples `lo[j]..=hi[j]` (inside the volume),
-/// one sample of every lane a step, over (`OVER`) or additive; returns the last step.
+/// one sample of every lane a step, over (`OVER`) or additive; returns the samples each
+/// lane computed (those of its span up to the packet's last step).
 #[inline(always)]
 fn composite<const OVER: bool, O: Lanes>(
     o: O,
@@ -175,8 +184,8 @@ fn composite<const OVER: bool, O: Lanes>(
     rays: &[FixedRay; LANES],
     (lo, hi): (&[i32; LANES], &[i32; LANES]),
     front: &mut [Front; LANES],
-) -> i32 {
-    let Some(table) = scene.table.over_padded() else { return -1 };
+) -> [i32; LANES] {
+    let Some(table) = scene.table.over_padded() else { return [0; LANES] };
     let Steps { first, last, mut p, dp, lo_v, hi_v, rows, nx, nxy } = Steps::new(o, &scene.sampler, rays, (lo, hi));
     let channel = |c: usize| o.fload(std::array::from_fn(|j| front[j].acc[c]));
     let (mut r, mut g, mut b, mut alpha) = (channel(0), channel(1), channel(2), channel(3));
@@ -216,44 +225,182 @@ fn composite<const OVER: bool, O: Lanes>(
     for j in (0..LANES).filter(|&j| lo[j] <= hi[j]) {
         front[j] = Front { acc: [r[j], g[j], b[j], alpha[j]], t: t[j] };
     }
-    k.min(last)
+    let end = k.min(last);
+    std::array::from_fn(|j| hi[j].min(end) - lo[j] + 1)
 }
 
 /// Raises each lane's `best` to the largest value of its samples `lo[j]..=hi[j]` (inside
 /// the volume), one sample of every lane a step, until every lane is at full scale or
-/// past its span; returns the last step.
+/// past its span; returns the samples each lane computed. With `bound`, each lane first
+/// takes a lower bound of its maximum (the largest minimum of the blocks of every eighth
+/// sample of the packet: every sample is at least its block's minimum), and eight steps
+/// none of whose lanes could exceed its maximum by [`MipBound`] are stepped over.
 #[inline(always)]
 fn maximum<O: Lanes>(
     o: O,
     scene: &ScalarScene<'_>,
+    bound: Option<&MipBound>,
     rays: &[FixedRay; LANES],
     (lo, hi): (&[i32; LANES], &[i32; LANES]),
     best: &mut [u32; LANES],
-) -> i32 {
-    let Steps { first, last, mut p, dp, lo_v, hi_v, rows, nx, nxy } = Steps::new(o, &scene.sampler, rays, (lo, hi));
+) -> [i32; LANES] {
+    let s = &scene.sampler;
+    let Steps { first, last, mut p, dp, lo_v, hi_v, rows, nx, nxy } = Steps::new(o, s, rays, (lo, hi));
     // Values are at most full scale, 255 << 10: they fit i32.
     let ceiling = o.splat((255 * VALUE_ONE) as i32);
     let mut top = o.load(best.map(|b| b as i32));
+    // Eight steps of every lane: the positions and steps of lanes in the packet (the others
+    // never read a bound) within a coarse block of the first per axis.
+    let bound = bound.filter(|_| {
+        let short = |j: usize| rays[j].dp.iter().all(|d| d.abs() <= MipBound::MAX_STEP);
+        (0..LANES).filter(|&j| lo[j] <= hi[j]).all(short)
+    });
+    let dp8 = [o.shl::<3>(dp[0]), o.shl::<3>(dp[1]), o.shl::<3>(dp[2])];
+    if let Some(b) = bound {
+        top = b.floor(o, s, scene.ranges, (p, dp8), (lo_v, hi_v), (first, last), top);
+    }
+    let mut count = o.splat(0);
+    // The values at `p`, when computed (not after a leap).
+    let mut ahead = None;
     let mut k = first;
-    let mut value = lanes::values_at(o, &rows, nx, nxy, p);
     while k <= last {
-        p = [o.add(p[0], dp[0]), o.add(p[1], dp[1]), o.add(p[2], dp[2])];
-        let next = lanes::values_at(o, &rows, nx, nxy, p);
-        let kv = o.splat(k);
-        let active = o.andnot(o.or(o.gt(lo_v, kv), o.gt(kv, hi_v)), o.splat(-1));
-        top = o.select(o.and(active, o.gt(value, top)), value, top);
-        value = next;
-        // Every lane at full scale or past its span: the packet is done.
-        if k % 8 == 7 && o.none(o.and(o.gt(ceiling, top), o.gt(hi_v, kv))) {
+        let k7 = k.saturating_add(7);
+        // Lanes whose span meets steps k..k + 7 and below full scale.
+        let rising = o.andnot(o.or(o.gt(lo_v, o.splat(k7)), o.gt(o.splat(k), hi_v)), o.gt(ceiling, top));
+        if o.none(rising) {
             break;
         }
-        k += 1;
+        if let Some(b) = bound {
+            if o.none(o.and(rising, o.gt(b.lanes(o, s, p), top))) {
+                p = [o.add(p[0], dp8[0]), o.add(p[1], dp8[1]), o.add(p[2], dp8[2])];
+                ahead = None;
+                k = k.saturating_add(8);
+                continue;
+            }
+        }
+        let mut value = ahead.unwrap_or_else(|| lanes::values_at(o, &rows, nx, nxy, p));
+        while k <= k7.min(last) {
+            p = [o.add(p[0], dp[0]), o.add(p[1], dp[1]), o.add(p[2], dp[2])];
+            let next = lanes::values_at(o, &rows, nx, nxy, p);
+            let kv = o.splat(k);
+            let active = o.andnot(o.or(o.gt(lo_v, kv), o.gt(kv, hi_v)), o.splat(-1));
+            top = o.select(o.and(active, o.gt(value, top)), value, top);
+            count = o.sub(count, active);
+            value = next;
+            k += 1;
+        }
+        ahead = Some(value);
     }
     let top = o.store(top);
     for j in (0..LANES).filter(|&j| lo[j] <= hi[j]) {
         best[j] = top[j] as u32;
     }
-    k.min(last)
+    o.store(count)
+}
+
+/// Per coarse block (16 cells a side), the largest voxel of it and of its 26 neighbours
+/// (`render::scalar::BlockRanges::coarse_max` spread by one block): no sample within 16
+/// cells per axis of a position in the block, its corners included, is larger. What MIP
+/// packets leap by.
+pub(crate) struct MipBound {
+    max: Vec<u8>,
+    dims: [usize; 3],
+}
+
+impl MipBound {
+    /// The largest step per axis (fixed point) whose eight steps, and the cell beyond,
+    /// stay within 16 cells: two cells.
+    const MAX_STEP: i64 = 2 << POS_FRAC;
+
+    /// The bound of a direct cast of `scene` in MIP packets (none for other casts).
+    pub(crate) fn for_packets(packets: bool, mode: CompositeMode, scene: &ScalarScene<'_>) -> Option<Self> {
+        (packets && mode == CompositeMode::Mip).then(|| Self::new(scene.ranges))
+    }
+
+    /// The bound of `ranges`' coarse blocks.
+    pub(crate) fn new(ranges: &BlockRanges) -> Self {
+        let dims = ranges.coarse_dims;
+        let mut max = ranges.coarse_max.clone();
+        // The largest of three neighbours along each axis in turn: of the 27 around.
+        let strides = [1, dims[0], dims[0] * dims[1]];
+        for a in 0..3 {
+            let from = max.clone();
+            for (i, m) in max.iter_mut().enumerate() {
+                let c = i / strides[a] % dims[a];
+                let below = if c > 0 { from[i - strides[a]] } else { 0 };
+                let above = if c + 1 < dims[a] { from[i + strides[a]] } else { 0 };
+                *m = (*m).max(below).max(above);
+            }
+        }
+        MipBound { max, dims }
+    }
+
+    /// The bound (8.10 fixed) of the coarse block of each lane's position `p` (clamped into
+    /// the volume).
+    #[inline(always)]
+    fn lanes<O: Lanes>(&self, o: O, s: &Sampler<'_>, p: [O::V; 3]) -> O::V {
+        const SHIFT: i32 = COARSE_CELLS.trailing_zeros() as i32;
+        let c = cells(o, s, p);
+        let (cx, cy, cz) = (o.shr::<SHIFT>(c[0]), o.shr::<SHIFT>(c[1]), o.shr::<SHIFT>(c[2]));
+        let [dx, dxy] = [self.dims[0] as i32, (self.dims[0] * self.dims[1]) as i32];
+        let index = o.store(o.add(o.add(cx, o.mul(cy, o.splat(dx))), o.mul(cz, o.splat(dxy))));
+        let top = |j: usize| self.max.get(index[j] as usize).map_or(255, |&m| i32::from(m));
+        o.shl::<{ WEIGHT_BITS as i32 }>(o.load(std::array::from_fn(top)))
+    }
+
+    /// `top` raised to the largest minimum (8.10 fixed) of the fine blocks of every eighth
+    /// step `first, first + 8, ..` of each lane's span, from the positions `p` at `first`.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn floor<O: Lanes>(
+        &self,
+        o: O,
+        s: &Sampler<'_>,
+        ranges: &BlockRanges,
+        (mut p, dp8): ([O::V; 3], [O::V; 3]),
+        (lo_v, hi_v): (O::V, O::V),
+        (first, last): (i32, i32),
+        mut top: O::V,
+    ) -> O::V {
+        const SHIFT: i32 = BLOCK.trailing_zeros() as i32;
+        let [bx, bxy] = s.block_strides().map(|v| v as i32);
+        let mut k = first;
+        while k <= last {
+            let kv = o.splat(k);
+            let active = o.andnot(o.or(o.gt(lo_v, kv), o.gt(kv, hi_v)), o.splat(-1));
+            let c = cells(o, s, p);
+            let (cx, cy, cz) = (o.shr::<SHIFT>(c[0]), o.shr::<SHIFT>(c[1]), o.shr::<SHIFT>(c[2]));
+            let index = o.store(o.add(o.add(cx, o.mul(cy, o.splat(bx))), o.mul(cz, o.splat(bxy))));
+            let low = |j: usize| ranges.range.get(index[j] as usize).map_or(0, |r| i32::from(r[0]));
+            let low = o.shl::<{ WEIGHT_BITS as i32 }>(o.load(std::array::from_fn(low)));
+            top = o.select(o.and(active, o.gt(low, top)), low, top);
+            p = [o.add(p[0], dp8[0]), o.add(p[1], dp8[1]), o.add(p[2], dp8[2])];
+            k = k.saturating_add(8);
+        }
+        top
+    }
+}
+
+/// Each lane's cell per axis, clamped into the volume as [`Sampler::locate`] clamps.
+#[inline(always)]
+fn cells<O: Lanes>(o: O, s: &Sampler<'_>, p: [O::V; 3]) -> [O::V; 3] {
+    let max = s.max_cells();
+    let zero = o.splat(0);
+    let cell = |a: usize| {
+        let c = o.min(o.shr::<{ POS_FRAC as i32 }>(p[a]), o.splat(max[a] as i32));
+        o.select(o.gt(c, zero), c, zero)
+    };
+    [cell(0), cell(1), cell(2)]
+}
+
+/// How a packet composites: the mode, and for MIP the bound it leaps by (none: every
+/// sample of every span).
+#[derive(Clone, Copy)]
+pub(crate) struct PacketMode<'a> {
+    /// Over, additive or MIP.
+    pub mode: CompositeMode,
+    /// MIP's bound.
+    pub mip_bound: Option<&'a MipBound>,
 }
 
 /// [`cast_packet`] as a dispatch runs it (compiled for an instruction set), for the tests.
@@ -261,7 +408,7 @@ fn maximum<O: Lanes>(
 #[derive(Clone, Copy)]
 pub(crate) struct PacketCast<'a, 'b> {
     pub scene: &'a ScalarScene<'b>,
-    pub mode: CompositeMode,
+    pub how: PacketMode<'a>,
     pub rays: &'a [FixedRay; LANES],
     pub n: &'a [u32; LANES],
     pub m: usize,
@@ -280,7 +427,7 @@ impl pulp::WithSimd for PacketCast<'_, '_> {
 impl crate::lanes::LanesFn<[Rgba; LANES]> for PacketCast<'_, '_> {
     #[inline(always)]
     fn call<O: Lanes>(self, ops: O) -> [Rgba; LANES] {
-        cast_packet(ops, self.scene, self.mode, self.rays, self.n, self.m, &mut |_| {})
+        cast_packet(ops, self.scene, self.how, self.rays, self.n, self.m, &mut |_| {})
     }
 }
 

@@ -7,7 +7,7 @@
 
 use proptest::prelude::*;
 
-use super::{packets_pay, PacketCast};
+use super::{packets_pay, MipBound, PacketCast, PacketMode};
 use crate::cast::{cast_pixel, ScalarScene};
 use crate::composite::CompositeMode;
 use crate::lanes::LANES;
@@ -55,8 +55,16 @@ fn check(data: &[u8], rays: &[FixedRay; LANES], n: &[u32; LANES], m: usize) -> R
         let table = ScalarTable::new(&tf, 0.5, 1.0);
         let visible = visibility(&ranges, &table);
         let scene = ScalarScene { sampler, table: &table, visible: &visible, ranges: &ranges, phong: None };
-        for mode in [CompositeMode::Over, CompositeMode::Additive, CompositeMode::Mip] {
-            let packet = PacketCast { scene: &scene, mode, rays, n, m };
+        let bound = MipBound::new(&ranges);
+        let hows = [
+            (CompositeMode::Over, None),
+            (CompositeMode::Additive, None),
+            (CompositeMode::Mip, None),
+            (CompositeMode::Mip, Some(&bound)),
+        ];
+        for (mode, mip_bound) in hows {
+            let how = PacketMode { mode, mip_bound };
+            let packet = PacketCast { scene: &scene, how, rays, n, m };
             let (best, base) = (pulp::Arch::new().dispatch(packet), pulp::Arch::Scalar.dispatch(packet));
             prop_assert!(best == base, "{mode:?}: {best:?} != {base:?} (best instruction set, baseline)");
             for j in 0..m {
@@ -145,37 +153,46 @@ fn packets_are_chosen_where_blocks_are_seldom_hidden() {
     }
 }
 
-/// The counts of samples a cast computes: in packets every sample of every span (additive
-/// under the transfer function visible from 0, and MIP, which in packets steps over
-/// nothing), where MIP's rays cast on their own (under the B-mode function, whose blocks
-/// are mostly hidden) step over the blocks that cannot raise their maximum.
+/// The counts of samples a cast computes: in packets, every sample of every lane's span up
+/// to the packet's last step (additive under the transfer function visible from 0: every
+/// sample; over under the nearly opaque one: more than the rays cast on their own take,
+/// which stop at their own opacity), and MIP packets leap over samples.
 #[test]
 fn packets_count_the_samples_they_compute() {
     use crate::camera::Camera;
-    use crate::cast::count_samples;
+    use crate::cast::{cast_pixel_counted, count_samples, fixed_ray_with};
+    use crate::lanes::Wide;
     use crate::spans::RaySpans;
     use geom::{Grid, Vec3};
 
-    let data = speckle_volume(DIMS, 3);
-    let grid = Grid::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), DIMS).expect("grid");
-    let sampler = Sampler::new(&data, DIMS).expect("sampler");
-    let ranges = BlockRanges::new(&data, DIMS);
+    // Large enough for coarse blocks a MIP ray can leap (its bound spans three a side).
+    let dims = [100, 90, 80];
+    let data = speckle_volume(dims, 3);
+    let grid = Grid::new(Vec3::ZERO, Vec3::new(1.0, 1.0, 1.0), dims).expect("grid");
+    let sampler = Sampler::new(&data, dims).expect("sampler");
+    let ranges = BlockRanges::new(&data, dims);
     let spans = RaySpans::new(&Camera::framing(&grid.bounds(), 29, 23), &grid.bounds(), 0.5);
-    let [from_zero, bmode, ..] = tfs();
+    let [from_zero, _, _, opaque] = tfs();
     let count = |tf: &TransferFunction, mode| {
         let table = ScalarTable::new(tf, 0.5, 1.0);
         let visible = visibility(&ranges, &table);
         let scene = ScalarScene { sampler, table: &table, visible: &visible, ranges: &ranges, phong: None };
-        (packets_pay(&scene, mode), count_samples(&scene, &spans, &grid, mode))
+        let mut one_ray = 0u64;
+        for p in 0..spans.rays.len() {
+            let ray = fixed_ray_with(&spans, p, grid.origin_mm, [1.0; 3]);
+            cast_pixel_counted(Wide, &scene, mode, &ray, spans.count[p], |m| one_ray += m as u64);
+        }
+        let (in_box, taken) = count_samples(&scene, &spans, &grid, mode);
+        assert!(packets_pay(&scene, mode), "{mode:?}");
+        (in_box, taken, one_ray)
     };
-    let (packets, (in_box, taken)) = count(&from_zero, CompositeMode::Additive);
-    assert!(packets && in_box > 0);
+    let (in_box, taken, _) = count(&from_zero, CompositeMode::Additive);
+    assert!(in_box > 0);
     assert_eq!(taken, in_box, "additive packets compute every sample");
-    let (packets, (_, in_packets)) = count(&from_zero, CompositeMode::Mip);
-    let (one_by_one, (_, on_their_own)) = count(&bmode, CompositeMode::Mip);
-    assert!(packets && !one_by_one);
-    assert_eq!(in_packets, in_box, "MIP packets compute every sample");
-    assert!(on_their_own < in_box, "MIP rays on their own step over samples: {on_their_own} of {in_box}");
+    let (_, taken, one_ray) = count(&opaque, CompositeMode::Over);
+    assert!(taken > one_ray, "over packets count their stopped lanes' steps: {taken} <= {one_ray}");
+    let (in_box, taken, _) = count(&from_zero, CompositeMode::Mip);
+    assert!(taken < in_box, "MIP packets leap: {taken} of {in_box}");
 }
 
 /// A whole image cast in packets (a width and height that leave tiles of fewer than eight
@@ -208,5 +225,78 @@ fn an_image_in_packets_equals_its_pixels_cast_on_their_own() {
                 assert!(image[p] == one, "{mode:?} pixel {p}: {:?} != {one:?}", image[p]);
             }
         }
+    }
+}
+
+/// MIP packets that leap (a volume large enough for it, in the range of views a user
+/// turns to) give every pixel the cast of one ray gives, bit for bit.
+#[test]
+fn mip_packets_that_leap_equal_rays_cast_on_their_own() {
+    use crate::camera::Camera;
+    use crate::cast::{cast_image, count_samples, fixed_ray_with};
+    use crate::spans::RaySpans;
+    use geom::{Grid, Vec3};
+
+    let dims = [100, 90, 80];
+    let grid = Grid::new(Vec3::new(-3.0, 1.0, 2.0), Vec3::new(0.9, 1.1, 1.0), dims).expect("grid");
+    let s = grid.spacing_mm;
+    let inv_s = [1.0 / s.x, 1.0 / s.y, 1.0 / s.z];
+    for seed in [4, 5] {
+        let mut data = speckle_volume(dims, seed);
+        // Saturated voxels in the lowest slices: lanes at full scale beside lanes below it.
+        for v in data[..dims[0] * dims[1] * 12].iter_mut().step_by(97) {
+            *v = 255;
+        }
+        let sampler = Sampler::new(&data, dims).expect("sampler");
+        let ranges = BlockRanges::new(&data, dims);
+        let table = ScalarTable::new(&tfs()[0], 0.5, 1.0);
+        let visible = visibility(&ranges, &table);
+        let scene = ScalarScene { sampler, table: &table, visible: &visible, ranges: &ranges, phong: None };
+        assert!(packets_pay(&scene, CompositeMode::Mip));
+        let (w, h) = (41, 33);
+        for (i, step) in [0.5, 1.7].into_iter().enumerate() {
+            let mut camera = Camera::framing(&grid.bounds(), w, h);
+            let (d, a) = (camera.eye - camera.target, i as f64 * 1.3 + seed as f64);
+            let turned = Vec3::new(d.x * a.cos() - d.y * a.sin(), d.x * a.sin() + d.y * a.cos(), d.z);
+            camera.eye = camera.target + turned;
+            let spans = RaySpans::new(&camera, &grid.bounds(), step);
+            let (in_box, taken) = count_samples(&scene, &spans, &grid, CompositeMode::Mip);
+            assert!(taken < in_box, "the packets leap: {taken} of {in_box}");
+            let image = cast_image(&scene, &spans, &grid, CompositeMode::Mip, None, None).expect("not cancelled");
+            for p in 0..w * h {
+                let ray = fixed_ray_with(&spans, p, grid.origin_mm, inv_s);
+                let one = cast_pixel(&scene, CompositeMode::Mip, &ray, spans.count[p]);
+                assert!(image[p] == one, "seed {seed} step {step} pixel {p}: {:?} != {one:?}", image[p]);
+            }
+        }
+    }
+}
+
+/// A MIP packet's leap is bounded by the coarse blocks around its position, not its own:
+/// eight steps that start in a dim coarse block reach a bright plane two cells into the
+/// next, and the maximum is the one the cast of one ray finds there.
+#[test]
+fn mip_packets_leap_only_where_nothing_within_reach_is_larger() {
+    let dims = [40, 6, 6];
+    let data: Vec<u8> = (0..dims.iter().product()).map(|i: usize| if i % dims[0] == 18 { 200 } else { 10 }).collect();
+    let sampler = Sampler::new(&data, dims).expect("sampler");
+    let ranges = BlockRanges::new(&data, dims);
+    let table = ScalarTable::new(&tfs()[0], 0.5, 1.0);
+    let visible = visibility(&ranges, &table);
+    let scene = ScalarScene { sampler, table: &table, visible: &visible, ranges: &ranges, phong: None };
+    let bound = MipBound::new(&ranges);
+    // Along x from x = 14.9, half a voxel a step: the first eight steps start in the first
+    // coarse block (cells 0..15) and pass x = 17.9, beside the plane.
+    let rays: [FixedRay; LANES] =
+        std::array::from_fn(|j| FixedRay::new([14.9, 1.0 + 0.4 * j as f64, 2.5], [0.5, 0.0, 0.0]));
+    let n = [40; LANES];
+    let how = PacketMode { mode: CompositeMode::Mip, mip_bound: Some(&bound) };
+    let packet = pulp::Arch::new().dispatch(PacketCast { scene: &scene, how, rays: &rays, n: &n, m: LANES });
+    for j in 0..LANES {
+        let one = cast_pixel(&scene, CompositeMode::Mip, &rays[j], n[j]);
+        assert!(packet[j] == one, "lane {j}: {:?} != {one:?}", packet[j]);
+        let mut brute = 0u32;
+        crate::scalar::march_all(&sampler, &rays[j], 0, n[j] - 1, |_, v| brute = brute.max(v));
+        assert!(brute > 150 << 10 && one == scene.table.mip(brute), "the plane's sample: {one:?}");
     }
 }
