@@ -56,7 +56,7 @@ pub enum Command {
     },
     /// Reconstruct a PLUS sequence into a volume (.mha / .nrrd).
     Reconstruct {
-        /// PLUS configuration XML with a <VolumeReconstruction> element.
+        /// PLUS configuration XML with a VolumeReconstruction element.
         #[arg(long)]
         config: PathBuf,
         /// A calibration whose transforms replace the config's (`calibrate spatial --out`).
@@ -198,7 +198,7 @@ pub enum CalibrateCommand {
         /// Or both from a recorded session (.mcap): its frames and tracker samples.
         #[arg(long, conflicts_with_all = ["video", "tracker"])]
         session: Option<PathBuf>,
-        /// A PLUS config whose <vtkTemporalCalibrationAlgo> clip rectangle to use.
+        /// A PLUS config whose vtkTemporalCalibrationAlgo clip rectangle to use.
         #[arg(long)]
         config: Option<PathBuf>,
         /// Where the reflector is looked for: X,Y,W,H pixels (default: the config's, or all).
@@ -216,7 +216,7 @@ pub enum CalibrateCommand {
         /// The phantom images (.igs.mha).
         #[arg(long)]
         seq: PathBuf,
-        /// The PLUS config with the <Segmentation> parameters and the phantom.
+        /// The PLUS config with the Segmentation parameters and the phantom.
         #[arg(long)]
         config: PathBuf,
         /// One JSON line.
@@ -225,13 +225,13 @@ pub enum CalibrateCommand {
     },
     /// Image -> Probe from N-wire phantom points and poses (PLUS's probe calibration).
     Spatial {
-        /// The PLUS config of the phantom (its <PhantomDefinition> and PhantomToReference).
+        /// The PLUS config of the phantom (its PhantomDefinition and PhantomToReference).
         #[arg(long)]
         config: PathBuf,
         /// The points and poses: a PLUS calibration results file, or a sweep to segment (--seq).
         #[arg(long, alias = "seq")]
         points: PathBuf,
-        /// Write the result as a PLUS config fragment (<Transform From="Image" To="Probe">).
+        /// Write the result as a PLUS config fragment (a Transform element From="Image" To="Probe").
         #[arg(long)]
         out: Option<PathBuf>,
         /// One JSON line.

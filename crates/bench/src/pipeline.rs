@@ -14,7 +14,7 @@ use recon::MethodKind;
 use crate::data::plus_file;
 
 /// `bench recon`: frames/s of each method on SpinePhantomFreehand (820x616, 0.5 mm), one
-/// and two threads, then at W2 ([`recon_w2`]). Insert time only (file reading and hole
+/// and two threads, then at W2 (`recon_w2`). Insert time only (file reading and hole
 /// filling excluded). `only`: the cases whose "SET METHOD" ("spine nn", "w2 backward")
 /// contains it.
 pub fn recon(json: bool, min_secs: f64, only: Option<&str>) -> anyhow::Result<()> {

@@ -1,7 +1,7 @@
 //! Calibration of the tracked probe: what a reconstruction needs right before scanning.
 //! - [`temporal`]: the tracker's lag against the images, from a sweep moving the probe up
 //!   and down over a flat reflector (the bottom of a water tank), as PLUS's temporal
-//!   calibration finds it; its reflector line per image in [`line`].
+//!   calibration finds it; its reflector line per image in [`mod@line`].
 //! - [`spatial`]: Image -> Probe from N-wire phantom points and poses, as PLUS's probe
 //!   calibration computes it, with its reprojection errors; PLUS's phantom definitions
 //!   and calibration results files read in [`plus_xml`].

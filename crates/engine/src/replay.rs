@@ -1,7 +1,7 @@
 //! Replays through the incremental core, without the live threads: a PLUS sequence one
 //! slice at a time ([`replay_sequence`]), and a recorded session in the live run's merge
 //! boundaries with its settings changes applied where they took effect
-//! ([`replay_session`], through the same [`apply`](crate::change::apply) as the live
+//! ([`replay_session`], through the same [`apply`] as the live
 //! worker). Each update is handed to the caller (who prints it or writes its image); the
 //! report and the core at the end come back.
 

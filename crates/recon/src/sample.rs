@@ -129,7 +129,7 @@ impl Sample for u8 {
     }
     /// An f32 widened is exact in f64 with room to spare, so `x + 0.5` is exact and its
     /// truncation (x >= 0) is `round` half away from zero; NaN casts to 0, as
-    /// [`round_non_negative`] gives.
+    /// `round_non_negative` gives.
     #[inline]
     fn from_f32_nearest(q: f32) -> Self {
         ((q as f64).clamp(0.0, 255.0) + 0.5) as u8
@@ -143,7 +143,7 @@ impl Sample for u8 {
         ((256 * input as u32 + out as u32 * acc) / n) as u8
     }
     /// The quotient is `(input + out (m - 1)) / m`, a numerator below 2^16, which
-    /// [`RECIPROCALS_U8`] divides exactly by a multiply and a shift; `input r` does not
+    /// `RECIPROCALS_U8` divides exactly by a multiply and a shift; `input r` does not
     /// wait on `out`, so a voxel's chain of updates is a multiply, an add and a shift (the
     /// value stays a u64 below 256 between them).
     #[inline]
@@ -196,7 +196,7 @@ impl Sample for u16 {
     }
     /// An f32 widened is exact in f64 with room to spare, so `x + 0.5` is exact and its
     /// truncation (x >= 0) is `round` half away from zero; NaN casts to 0, as
-    /// [`round_non_negative`] gives.
+    /// `round_non_negative` gives.
     #[inline]
     fn from_f32_nearest(q: f32) -> Self {
         ((q as f64).clamp(0.0, 65535.0) + 0.5) as u16

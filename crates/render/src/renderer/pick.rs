@@ -95,7 +95,7 @@ impl IncrementalRenderer {
     }
 
     /// The 3-D point under pixel (`x`, `y`) of the image (row 0 at the top), by the rule
-    /// of [`crate::renderer::pick`]; `None` when the ray misses the volume or nothing on it
+    /// of `renderer::pick`; `None` when the ray misses the volume or nothing on it
     /// is opaque enough.
     pub fn pick(&self, x: usize, y: usize, vol: &VolumeView<'_>) -> Option<Pick> {
         let spans = &self.spans;
