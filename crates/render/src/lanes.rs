@@ -24,9 +24,8 @@
 
 pub(crate) use crate::simd::{with_lanes, Lanes, LanesFn, Wide, LANES};
 
-use crate::scalar::{BlockRanges, FixedRay, Sampler, Visibility, POS_FRAC, TABLE_LEN, VALUE_ONE};
+use crate::scalar::{BlockRanges, FixedRay, Sampler, Visibility, POS_FRAC, TABLE_LEN, VALUE_ONE, WEIGHT_BITS};
 
-const WEIGHT_BITS: u32 = VALUE_ONE.trailing_zeros();
 /// The shift from a position's fraction to a weight, as the lanes' shift count.
 const TO_WEIGHT: i32 = (POS_FRAC - WEIGHT_BITS) as i32;
 const FRAC_MASK: i64 = (1 << POS_FRAC) - 1;

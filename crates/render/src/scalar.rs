@@ -28,7 +28,8 @@ pub(crate) const COARSE_CELLS: usize = BLOCK * COARSE;
 const TOP_CELLS: usize = COARSE_CELLS * COARSE;
 /// Fractional bits of sample positions.
 pub const POS_FRAC: u32 = 20;
-const WEIGHT_BITS: u32 = 10;
+/// Fractional bits of interpolated values and weights: 8.10 values are the scalar << this.
+pub(crate) const WEIGHT_BITS: u32 = 10;
 /// One scalar unit in interpolated values (8.10 fixed point).
 pub const VALUE_ONE: u32 = 1 << WEIGHT_BITS;
 /// Classification steps per scalar unit.

@@ -30,10 +30,8 @@ use crate::composite::EARLY_TERMINATION_ALPHA;
 use crate::lanes::{self, CellRows, LaneRay, Lanes, LANES};
 use crate::scalar::{
     march_max_with, BlockRanges, FixedRay, Sampler, Visibility, BLOCK, COARSE_CELLS, POS_FRAC, SKIPPED, VALUE_ONE,
+    WEIGHT_BITS,
 };
-
-/// Bits of a fixed-point weight: 8.10 values are the scalar << this.
-const WEIGHT_BITS: u32 = VALUE_ONE.trailing_zeros();
 use crate::shade::Rgba;
 
 use super::{cast_pixel_counted, one_by_one, CompositeMode, Front, ScalarScene};
@@ -340,10 +338,7 @@ impl MipBound {
     #[inline(always)]
     fn lanes<O: Lanes>(&self, o: O, s: &Sampler<'_>, p: [O::V; 3]) -> O::V {
         const SHIFT: i32 = COARSE_CELLS.trailing_zeros() as i32;
-        let c = cells(o, s, p);
-        let (cx, cy, cz) = (o.shr::<SHIFT>(c[0]), o.shr::<SHIFT>(c[1]), o.shr::<SHIFT>(c[2]));
-        let [dx, dxy] = [self.dims[0] as i32, (self.dims[0] * self.dims[1]) as i32];
-        let index = o.store(o.add(o.add(cx, o.mul(cy, o.splat(dx))), o.mul(cz, o.splat(dxy))));
+        let index = block_index::<SHIFT, O>(o, s, p, [self.dims[0], self.dims[0] * self.dims[1]]);
         let top = |j: usize| self.max.get(index[j] as usize).map_or(255, |&m| i32::from(m));
         o.shl::<{ WEIGHT_BITS as i32 }>(o.load(std::array::from_fn(top)))
     }
@@ -363,14 +358,11 @@ impl MipBound {
         mut top: O::V,
     ) -> O::V {
         const SHIFT: i32 = BLOCK.trailing_zeros() as i32;
-        let [bx, bxy] = s.block_strides().map(|v| v as i32);
         let mut k = first;
         while k <= last {
             let kv = o.splat(k);
             let active = o.andnot(o.or(o.gt(lo_v, kv), o.gt(kv, hi_v)), o.splat(-1));
-            let c = cells(o, s, p);
-            let (cx, cy, cz) = (o.shr::<SHIFT>(c[0]), o.shr::<SHIFT>(c[1]), o.shr::<SHIFT>(c[2]));
-            let index = o.store(o.add(o.add(cx, o.mul(cy, o.splat(bx))), o.mul(cz, o.splat(bxy))));
+            let index = block_index::<SHIFT, O>(o, s, p, s.block_strides());
             let low = |j: usize| ranges.range.get(index[j] as usize).map_or(0, |r| i32::from(r[0]));
             let low = o.shl::<{ WEIGHT_BITS as i32 }>(o.load(std::array::from_fn(low)));
             top = o.select(o.and(active, o.gt(low, top)), low, top);
@@ -381,16 +373,19 @@ impl MipBound {
     }
 }
 
-/// Each lane's cell per axis, clamped into the volume as [`Sampler::locate`] clamps.
+/// The linear index of each lane's block of `1 << SHIFT` cells a side (rows of
+/// `strides[0]` blocks, slices of `strides[1]`), its cell clamped into the volume as
+/// [`Sampler::locate`] clamps.
 #[inline(always)]
-fn cells<O: Lanes>(o: O, s: &Sampler<'_>, p: [O::V; 3]) -> [O::V; 3] {
+fn block_index<const SHIFT: i32, O: Lanes>(o: O, s: &Sampler<'_>, p: [O::V; 3], strides: [usize; 2]) -> [i32; LANES] {
     let max = s.max_cells();
     let zero = o.splat(0);
-    let cell = |a: usize| {
+    let block = |a: usize| {
         let c = o.min(o.shr::<{ POS_FRAC as i32 }>(p[a]), o.splat(max[a] as i32));
-        o.select(o.gt(c, zero), c, zero)
+        o.shr::<SHIFT>(o.select(o.gt(c, zero), c, zero))
     };
-    [cell(0), cell(1), cell(2)]
+    let [row, slice] = strides.map(|v| o.splat(v as i32));
+    o.store(o.add(o.add(block(0), o.mul(block(1), row)), o.mul(block(2), slice)))
 }
 
 /// How a packet composites: the mode, and for MIP the bound it leaps by (none: every
